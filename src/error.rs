@@ -1,0 +1,85 @@
+//! The crate's error type.
+//!
+//! Every fallible entry point returns [`Result`]. Errors carry enough context to act on: the file
+//! that failed and why, the layer that is degenerate, the geometry that cannot be estimated.
+//! Nothing reachable from user data panics.
+
+use std::path::PathBuf;
+
+/// Errors of the library.
+#[derive(Debug, thiserror::Error)]
+pub enum IbrError {
+    /// A file could not be opened or read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the operating system said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file was read but its contents are not what they should be.
+    #[error("{path}: {reason}")]
+    BadFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Two inputs that must agree in size do not.
+    #[error("size mismatch: {what} is {got_w}x{got_h}, expected {want_w}x{want_h}")]
+    SizeMismatch {
+        /// Which input.
+        what: String,
+        /// Its width.
+        got_w: u32,
+        /// Its height.
+        got_h: u32,
+        /// The expected width.
+        want_w: u32,
+        /// The expected height.
+        want_h: u32,
+    },
+    /// A number that must be finite (a pose, a depth, an intrinsic) is NaN or infinite.
+    #[error("non-finite value in {0}")]
+    NonFinite(String),
+    /// Geometry that cannot be estimated or used: too few or collinear matches, coincident
+    /// cameras, a virtual camera at the reference centre, a singular matrix.
+    #[error("degenerate geometry: {0}")]
+    Degenerate(String),
+    /// A parameter outside its valid range (a zero size, a negative scale, ...).
+    #[error("invalid parameter: {0}")]
+    Invalid(String),
+    /// A scene description that does not parse or refers to something that does not exist.
+    #[error("scene {path}: {reason}")]
+    Scene {
+        /// The scene file (or `<memory>`).
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Result with [`IbrError`].
+pub type Result<T, E = IbrError> = std::result::Result<T, E>;
+
+impl IbrError {
+    /// Wraps an I/O error with the file it came from.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        IbrError::Io { path: path.into(), source }
+    }
+
+    /// A file whose contents are wrong.
+    pub fn bad_file(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
+        IbrError::BadFile { path: path.into(), reason: reason.into() }
+    }
+}
+
+/// Fails with [`IbrError::NonFinite`] unless every value is finite.
+pub(crate) fn ensure_finite(what: &str, values: &[f64]) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(IbrError::NonFinite(what.to_string()))
+    }
+}

@@ -1,0 +1,53 @@
+//! # bevy_layered_ibr
+//!
+//! Multi-layered image-based rendering (S. B. Kang and H. Q. Dinh, "Multi-layered Image-Based
+//! Rendering") for Bevy and for plain Rust.
+//!
+//! A scene is made of independent *layers*: a photo pair of a static scene with dense
+//! correspondence, a cut-out image with a depth profile, a frame-indexable matted video, or a 3-D
+//! model. The first layer is the *background*; its two reference viewpoints are where every layer
+//! is drawn into a *cached composite*. Novel views come from that composite by pixel transfer with
+//! the trilinear tensor; the holes left behind are classified as *intralayer* (filled by Elliptical
+//! Weighted Average interpolation) or *interlayer* (filled from the original layers).
+//!
+//! The numerical core ([`camera`], [`geometry`], [`render`], [`layer`]) knows nothing of Bevy's
+//! ECS and can be used on its own.
+//!
+//! ```
+//! use bevy_layered_ibr::prelude::*;
+//! use glam::{DVec2, DVec3};
+//!
+//! // A fronto-parallel plane at depth 4 seen by a 64x48 camera...
+//! let k = Intrinsics::new(60.0, DVec2::new(32.0, 24.0));
+//! let reference = Camera::new(k, Pose::IDENTITY);
+//! let mut pixels = Frame::new(64, 48).unwrap();
+//! for i in 0..pixels.len() {
+//!     pixels.color[i] = [(i % 64 * 4) as u8, (i / 64 * 5) as u8, 128, 255];
+//!     pixels.depth[i] = 4.0;
+//!     pixels.layer[i] = 0;
+//! }
+//! let view = ReferenceView::new(reference, pixels).unwrap();
+//! // ...and the camera moved 10 cm to the right: the plane shifts left by f * t / Z = 1.5 px.
+//! let moved = Camera::new(k, Pose::new(glam::DMat3::IDENTITY, DVec3::new(-0.1, 0.0, 0.0)));
+//! let map = TransferMap::new(&view.camera, &moved).unwrap();
+//! let (x, _depth) = map.apply(DVec2::new(10.5, 10.5), 1.0 / 4.0).unwrap();
+//! assert!((x.x - 9.0).abs() < 1e-9);
+//! ```
+#![warn(missing_docs)]
+
+pub mod camera;
+pub mod error;
+pub mod geometry;
+pub mod io;
+pub mod layer;
+pub mod metrics;
+pub mod render;
+pub mod scene;
+
+/// The types most users need.
+pub mod prelude {
+    pub use crate::camera::{Camera, Intrinsics, Pose};
+    pub use crate::error::{IbrError, Result};
+    pub use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+    pub use crate::render::transfer::TransferMap;
+}
