@@ -44,7 +44,12 @@ fn one() -> f64 {
 impl Intrinsics {
     /// Square pixels, no skew.
     pub fn new(focal: f64, principal: DVec2) -> Self {
-        Intrinsics { focal, aspect: 1.0, skew: 0.0, principal }
+        Intrinsics {
+            focal,
+            aspect: 1.0,
+            skew: 0.0,
+            principal,
+        }
     }
 
     /// Square pixels, no skew, principal point at the centre of a `width` x `height` image, and
@@ -81,11 +86,15 @@ impl Intrinsics {
     pub fn from_matrix(k: DMat3) -> Result<Self> {
         let k22 = k.z_axis.z;
         if !k22.is_finite() || k22.abs() < 1e-12 {
-            return Err(IbrError::Degenerate("calibration matrix has K[2][2] = 0".into()));
+            return Err(IbrError::Degenerate(
+                "calibration matrix has K[2][2] = 0".into(),
+            ));
         }
         let k = k * (1.0 / k22);
         if k.x_axis.y.abs() > 1e-9 * k.x_axis.x.abs() || k.x_axis.z != 0.0 || k.y_axis.z != 0.0 {
-            return Err(IbrError::Invalid("calibration matrix is not upper triangular".into()));
+            return Err(IbrError::Invalid(
+                "calibration matrix is not upper triangular".into(),
+            ));
         }
         let i = Intrinsics {
             focal: k.x_axis.x,
@@ -101,7 +110,13 @@ impl Intrinsics {
     pub fn validate(&self) -> Result<()> {
         ensure_finite(
             "camera intrinsics",
-            &[self.focal, self.aspect, self.skew, self.principal.x, self.principal.y],
+            &[
+                self.focal,
+                self.aspect,
+                self.skew,
+                self.principal.x,
+                self.principal.y,
+            ],
         )?;
         if self.focal <= 0.0 || self.aspect <= 0.0 {
             return Err(IbrError::Invalid(format!(
@@ -141,18 +156,27 @@ impl Default for Pose {
 
 impl Pose {
     /// The camera at the world origin with the world's axes.
-    pub const IDENTITY: Pose = Pose { rotation: DMat3::IDENTITY, translation: DVec3::ZERO };
+    pub const IDENTITY: Pose = Pose {
+        rotation: DMat3::IDENTITY,
+        translation: DVec3::ZERO,
+    };
 
     /// A pose from its rotation and translation (world to camera).
     pub fn new(rotation: DMat3, translation: DVec3) -> Self {
-        Pose { rotation, translation }
+        Pose {
+            rotation,
+            translation,
+        }
     }
 
     /// The pose of a camera whose centre is `center` and whose camera-to-world rotation is
     /// `orientation` (both in the world frame, vision axes).
     pub fn from_center(orientation: DMat3, center: DVec3) -> Self {
         let r = orientation.transpose();
-        Pose { rotation: r, translation: -(r * center) }
+        Pose {
+            rotation: r,
+            translation: -(r * center),
+        }
     }
 
     /// A camera at `eye` looking at `target`, with `down` the world direction that should appear
@@ -183,13 +207,19 @@ impl Pose {
     /// The result maps object points to frame points (`X_frame = R X_obj + t`).
     pub fn from_bevy_object(rotation: DQuat, translation: DVec3) -> Self {
         let s = BEVY_TO_VISION;
-        Pose { rotation: s * DMat3::from_quat(rotation) * s, translation: s * translation }
+        Pose {
+            rotation: s * DMat3::from_quat(rotation) * s,
+            translation: s * translation,
+        }
     }
 
     /// The inverse motion.
     pub fn inverse(&self) -> Pose {
         let rt = self.rotation.transpose();
-        Pose { rotation: rt, translation: -(rt * self.translation) }
+        Pose {
+            rotation: rt,
+            translation: -(rt * self.translation),
+        }
     }
 
     /// `self ∘ other`: first `other`, then `self`.
@@ -230,9 +260,15 @@ impl Pose {
                 self.translation.z,
             ],
         )?;
-        let err = (r.transpose() * r - DMat3::IDENTITY).to_cols_array().iter().map(|v| v.abs()).fold(0.0, f64::max);
+        let err = (r.transpose() * r - DMat3::IDENTITY)
+            .to_cols_array()
+            .iter()
+            .map(|v| v.abs())
+            .fold(0.0, f64::max);
         if err > 1e-6 || (r.determinant() - 1.0).abs() > 1e-6 {
-            return Err(IbrError::Invalid("pose rotation is not a proper rotation matrix".into()));
+            return Err(IbrError::Invalid(
+                "pose rotation is not a proper rotation matrix".into(),
+            ));
         }
         Ok(())
     }
@@ -301,7 +337,10 @@ impl Camera {
     /// The same camera with the world moved by `motion` (world-to-world): a point `X` of the new
     /// world is `motion` applied to a point of the old one.
     pub fn with_world_motion(&self, motion: &Pose) -> Camera {
-        Camera { intrinsics: self.intrinsics, pose: self.pose.compose(&motion.inverse()) }
+        Camera {
+            intrinsics: self.intrinsics,
+            pose: self.pose.compose(&motion.inverse()),
+        }
     }
 }
 
@@ -315,8 +354,16 @@ mod tests {
     use super::*;
 
     fn cam() -> Camera {
-        let k = Intrinsics { focal: 500.0, aspect: 1.1, skew: 0.3, principal: DVec2::new(160.5, 120.0) };
-        let pose = Pose::new(rotation(DVec3::new(0.2, 1.0, -0.3), 0.4), DVec3::new(0.3, -0.2, 1.5));
+        let k = Intrinsics {
+            focal: 500.0,
+            aspect: 1.1,
+            skew: 0.3,
+            principal: DVec2::new(160.5, 120.0),
+        };
+        let pose = Pose::new(
+            rotation(DVec3::new(0.2, 1.0, -0.3), 0.4),
+            DVec3::new(0.3, -0.2, 1.5),
+        );
         Camera::new(k, pose)
     }
 
@@ -382,7 +429,10 @@ mod tests {
     #[test]
     fn relative_pose_maps_between_cameras() {
         let a = cam();
-        let b = Camera::new(a.intrinsics, Pose::new(rotation(DVec3::X, 0.1), DVec3::new(-1.0, 0.0, 0.2)));
+        let b = Camera::new(
+            a.intrinsics,
+            Pose::new(rotation(DVec3::X, 0.1), DVec3::new(-1.0, 0.0, 0.2)),
+        );
         let rel = a.relative_pose(&b);
         let x = DVec3::new(0.5, 0.2, 4.0);
         let in_a = a.pose.transform_point(x);

@@ -66,12 +66,18 @@ pub type Result<T, E = IbrError> = std::result::Result<T, E>;
 impl IbrError {
     /// Wraps an I/O error with the file it came from.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        IbrError::Io { path: path.into(), source }
+        IbrError::Io {
+            path: path.into(),
+            source,
+        }
     }
 
     /// A file whose contents are wrong.
     pub fn bad_file(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        IbrError::BadFile { path: path.into(), reason: reason.into() }
+        IbrError::BadFile {
+            path: path.into(),
+            reason: reason.into(),
+        }
     }
 }
 

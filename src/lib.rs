@@ -36,6 +36,7 @@
 #![warn(missing_docs)]
 
 pub mod camera;
+pub mod environment;
 pub mod error;
 pub mod geometry;
 pub mod io;
@@ -49,5 +50,5 @@ pub mod prelude {
     pub use crate::camera::{Camera, Intrinsics, Pose};
     pub use crate::error::{IbrError, Result};
     pub use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
-    pub use crate::render::transfer::TransferMap;
+    // TransferMap joins the prelude once render::transfer lands.
 }

@@ -36,7 +36,13 @@ impl Frame {
     pub fn new(width: u32, height: u32) -> Result<Self> {
         check_size(width, height)?;
         let n = width as usize * height as usize;
-        Ok(Frame { width, height, color: vec![[0; 4]; n], depth: vec![0.0; n], layer: vec![NO_LAYER; n] })
+        Ok(Frame {
+            width,
+            height,
+            color: vec![[0; 4]; n],
+            depth: vec![0.0; n],
+            layer: vec![NO_LAYER; n],
+        })
     }
 
     /// Width in pixels.
