@@ -1,1 +1,3 @@
-//! (being written)
+//! Layer kinds and the reference views they produce.
+
+pub mod cutout;

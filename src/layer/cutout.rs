@@ -1,0 +1,413 @@
+//! Cut-out layers: one masked image with a user depth profile (paper, "Other features of
+//! implementation": "a single masked image with user-specified depths ... flat, the same depth
+//! variation as the background layer, or having a global bump").
+//!
+//! The cut-out is seen by its own camera at the layer origin, looking along +Z, with the focal
+//! length the user gives (by default the background's) and the principal point at the image
+//! centre. At the identity placement it therefore covers the middle of the background's first
+//! reference view at its native pixel size; the layer's [`Placement`](crate::environment::Placement)
+//! moves, turns and scales it from there.
+
+use glam::DVec2;
+use serde::{Deserialize, Serialize};
+
+use crate::camera::{Camera, Intrinsics, Pose};
+use crate::error::{IbrError, Result, ensure_finite};
+use crate::render::frame::{Frame, LayerId, ReferenceView, check_size};
+
+/// How a cut-out's depth varies over its mask.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+pub enum DepthProfile {
+    /// Constant depth.
+    #[default]
+    Flat,
+    /// The depth variation of the background beneath the cut-out (the background's depth at the
+    /// pixel each cut-out pixel covers at the identity placement), scaled by
+    /// [`CutOut::depth_scale`] and moved by [`CutOut::depth`]'s offset from the background mean.
+    Background,
+    /// A global bump: the middle bulges toward the viewer. The height above the base depth grows
+    /// with the distance to the mask boundary (a spherical cap over the normalised Euclidean
+    /// distance transform), reaching [`CutOut::depth_scale`] at the point farthest from the
+    /// boundary.
+    Bump,
+}
+
+/// A masked image with a depth profile.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CutOut {
+    /// Width of the image.
+    pub width: u32,
+    /// Height of the image.
+    pub height: u32,
+    /// Straight RGBA8 pixels; alpha >= [`CutOut::alpha_threshold`] is inside the mask.
+    pub pixels: Vec<[u8; 4]>,
+    /// The profile.
+    pub profile: DepthProfile,
+    /// Base depth of the cut-out along its camera's axis (the flat depth, the bump's rim depth).
+    pub depth: f64,
+    /// Relief of the profile: the bump's height, or the factor on the background's variation.
+    pub depth_scale: f64,
+    /// Focal length of the cut-out's camera in pixels.
+    pub focal: f64,
+    /// Alpha from which a pixel belongs to the cut-out.
+    pub alpha_threshold: u8,
+}
+
+impl CutOut {
+    /// A flat cut-out at `depth` seen with focal length `focal`.
+    pub fn new(
+        width: u32,
+        height: u32,
+        pixels: Vec<[u8; 4]>,
+        depth: f64,
+        focal: f64,
+    ) -> Result<Self> {
+        let c = CutOut {
+            width,
+            height,
+            pixels,
+            profile: DepthProfile::Flat,
+            depth,
+            depth_scale: 0.0,
+            focal,
+            alpha_threshold: 128,
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Fails on a bad size, an empty mask, a non-positive depth or focal length, or NaNs.
+    pub fn validate(&self) -> Result<()> {
+        check_size(self.width, self.height)?;
+        if self.pixels.len() != self.width as usize * self.height as usize {
+            return Err(IbrError::Invalid(format!(
+                "cut-out has {} pixels, expected {}x{}",
+                self.pixels.len(),
+                self.width,
+                self.height
+            )));
+        }
+        ensure_finite("cut-out depth", &[self.depth, self.depth_scale, self.focal])?;
+        if self.depth <= 0.0 || self.focal <= 0.0 {
+            return Err(IbrError::Invalid(format!(
+                "cut-out depth ({}) and focal length ({}) must be positive",
+                self.depth, self.focal
+            )));
+        }
+        if !self.pixels.iter().any(|p| p[3] >= self.alpha_threshold) {
+            return Err(IbrError::Invalid(
+                "cut-out mask is empty (no pixel has alpha)".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The cut-out's own camera (layer frame).
+    pub fn camera(&self) -> Camera {
+        let principal = DVec2::new(self.width as f64 * 0.5, self.height as f64 * 0.5);
+        Camera::new(Intrinsics::new(self.focal, principal), Pose::IDENTITY)
+    }
+
+    /// Whether pixel `i` is inside the mask.
+    pub fn inside(&self, i: usize) -> bool {
+        self.pixels[i][3] >= self.alpha_threshold
+    }
+
+    /// The cut-out as a reference view of layer `layer`. `background` is the background's first
+    /// reference view, needed by [`DepthProfile::Background`] (ignored otherwise).
+    pub fn reference_view(
+        &self,
+        layer: LayerId,
+        background: Option<&ReferenceView>,
+    ) -> Result<ReferenceView> {
+        self.validate()?;
+        let mut frame = Frame::new(self.width, self.height)?;
+        let depth = self.depth_map(background)?;
+        for i in 0..frame.len() {
+            if self.inside(i) && depth[i] > 0.0 {
+                let p = self.pixels[i];
+                frame.color[i] = [p[0], p[1], p[2], 255];
+                frame.depth[i] = depth[i];
+                frame.layer[i] = layer;
+            }
+        }
+        if frame.covered_count() == 0 {
+            return Err(IbrError::Degenerate(
+                "cut-out depth profile leaves no pixel in front of its camera".into(),
+            ));
+        }
+        ReferenceView::new(self.camera(), frame)
+    }
+
+    /// Depth per pixel (0 outside the mask).
+    fn depth_map(&self, background: Option<&ReferenceView>) -> Result<Vec<f32>> {
+        let n = self.pixels.len();
+        let mut out = vec![0.0f32; n];
+        match self.profile {
+            DepthProfile::Flat => {
+                for (i, d) in out.iter_mut().enumerate() {
+                    if self.inside(i) {
+                        *d = self.depth as f32;
+                    }
+                }
+            }
+            DepthProfile::Bump => {
+                let mask: Vec<bool> = (0..n).map(|i| self.inside(i)).collect();
+                let dist = distance_to_boundary(&mask, self.width as usize, self.height as usize);
+                let max = dist.iter().copied().fold(0.0f32, f32::max).max(1e-6);
+                for i in 0..n {
+                    if mask[i] {
+                        // Spherical cap: u = 1 at the rim, 0 at the deepest interior point.
+                        let u = 1.0 - dist[i] / max;
+                        let height = (1.0 - u * u).max(0.0).sqrt() as f64 * self.depth_scale;
+                        out[i] = (self.depth - height) as f32;
+                    }
+                }
+            }
+            DepthProfile::Background => {
+                let bg = background.ok_or_else(|| {
+                    IbrError::Invalid(
+                        "a cut-out with the Background profile needs the background layer".into(),
+                    )
+                })?;
+                self.background_depth(bg, &mut out)?;
+            }
+        }
+        Ok(out)
+    }
+
+    /// Samples the background's depth under the cut-out (the cut-out centred on the background's
+    /// principal point, as at the identity placement) and maps its variation about its mean onto
+    /// the cut-out's base depth.
+    fn background_depth(&self, bg: &ReferenceView, out: &mut [f32]) -> Result<()> {
+        let (bw, bh) = (bg.frame.width() as i64, bg.frame.height() as i64);
+        let c_bg = bg.camera.intrinsics.principal;
+        let offset = c_bg - DVec2::new(self.width as f64 * 0.5, self.height as f64 * 0.5);
+        let w = self.width as usize;
+        let mut samples = vec![f32::NAN; out.len()];
+        let (mut sum, mut count) = (0.0f64, 0usize);
+        for (i, s) in samples.iter_mut().enumerate() {
+            if !self.inside(i) {
+                continue;
+            }
+            let bx = ((i % w) as f64 + 0.5 + offset.x).floor() as i64;
+            let by = ((i / w) as f64 + 0.5 + offset.y).floor() as i64;
+            if bx < 0 || by < 0 || bx >= bw || by >= bh {
+                continue;
+            }
+            let j = by as usize * bw as usize + bx as usize;
+            if bg.frame.is_covered(j) {
+                *s = bg.frame.depth[j];
+                sum += *s as f64;
+                count += 1;
+            }
+        }
+        if count == 0 {
+            return Err(IbrError::Degenerate(
+                "no background depth beneath the cut-out for its Background profile".into(),
+            ));
+        }
+        let mean = sum / count as f64;
+        for (i, o) in out.iter_mut().enumerate() {
+            if self.inside(i) {
+                // Pixels where the background has no depth keep the base depth.
+                let rel = if samples[i].is_nan() {
+                    0.0
+                } else {
+                    samples[i] as f64 - mean
+                };
+                *o = (self.depth + self.depth_scale * rel) as f32;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Exact Euclidean distance from each pixel inside `mask` to the nearest pixel outside it (or
+/// outside the image), in pixels; 0 outside the mask. Felzenszwalb and Huttenlocher's separable
+/// lower-envelope algorithm: linear in the pixel count.
+pub fn distance_to_boundary(mask: &[bool], width: usize, height: usize) -> Vec<f32> {
+    // Treat the image border as outside: pad by one pixel.
+    let (pw, ph) = (width + 2, height + 2);
+    let inf = 1e20f64;
+    let mut grid = vec![0.0f64; pw * ph];
+    for y in 0..height {
+        for x in 0..width {
+            if mask[y * width + x] {
+                grid[(y + 1) * pw + x + 1] = inf;
+            }
+        }
+    }
+    let mut f = vec![0.0; pw.max(ph)];
+    let mut d = vec![0.0; pw.max(ph)];
+    let mut v = vec![0usize; pw.max(ph)];
+    let mut z = vec![0.0; pw.max(ph) + 1];
+    for x in 0..pw {
+        for y in 0..ph {
+            f[y] = grid[y * pw + x];
+        }
+        squared_distance_1d(&f[..ph], &mut d[..ph], &mut v, &mut z);
+        for y in 0..ph {
+            grid[y * pw + x] = d[y];
+        }
+    }
+    for y in 0..ph {
+        f[..pw].copy_from_slice(&grid[y * pw..(y + 1) * pw]);
+        squared_distance_1d(&f[..pw], &mut d[..pw], &mut v, &mut z);
+        grid[y * pw..(y + 1) * pw].copy_from_slice(&d[..pw]);
+    }
+    let mut out = vec![0.0f32; width * height];
+    for y in 0..height {
+        for x in 0..width {
+            if mask[y * width + x] {
+                out[y * width + x] = grid[(y + 1) * pw + x + 1].sqrt() as f32;
+            }
+        }
+    }
+    out
+}
+
+/// One dimension of the distance transform: `d[q] = min_p (q - p)^2 + f[p]`.
+fn squared_distance_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
+    let n = f.len();
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f64::NEG_INFINITY;
+    z[1] = f64::INFINITY;
+    for q in 1..n {
+        loop {
+            let p = v[k];
+            let s =
+                ((f[q] + (q * q) as f64) - (f[p] + (p * p) as f64)) / (2.0 * (q as f64 - p as f64));
+            if s <= z[k] && k > 0 {
+                k -= 1;
+                continue;
+            }
+            if s <= z[k] {
+                // k == 0 and the new parabola dominates everywhere so far.
+                v[0] = q;
+                z[0] = f64::NEG_INFINITY;
+                z[1] = f64::INFINITY;
+                break;
+            }
+            k += 1;
+            v[k] = q;
+            z[k] = s;
+            z[k + 1] = f64::INFINITY;
+            break;
+        }
+    }
+    k = 0;
+    for (q, dq) in d.iter_mut().enumerate().take(n) {
+        while z[k + 1] < q as f64 {
+            k += 1;
+        }
+        let p = v[k];
+        *dq = (q as f64 - p as f64).powi(2) + f[p];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn disc(w: u32, h: u32, r: f64) -> Vec<[u8; 4]> {
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = (
+                    (i % w) as f64 + 0.5 - w as f64 / 2.0,
+                    (i / w) as f64 + 0.5 - h as f64 / 2.0,
+                );
+                if x * x + y * y <= r * r {
+                    [200, 100, 50, 255]
+                } else {
+                    [0, 0, 0, 0]
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn distance_transform_matches_brute_force() {
+        let (w, h) = (23usize, 17usize);
+        let mask: Vec<bool> = (0..w * h).map(|i| ((i * 7919) % 13) > 2).collect();
+        let fast = distance_to_boundary(&mask, w, h);
+        for y in 0..h {
+            for x in 0..w {
+                if !mask[y * w + x] {
+                    assert_eq!(fast[y * w + x], 0.0);
+                    continue;
+                }
+                // Nearest outside pixel, including the virtual ring around the image.
+                let mut best = f64::INFINITY;
+                for yy in -1..=h as i64 {
+                    for xx in -1..=w as i64 {
+                        let outside = xx < 0
+                            || yy < 0
+                            || xx >= w as i64
+                            || yy >= h as i64
+                            || !mask[yy as usize * w + xx as usize];
+                        if outside {
+                            let d = ((xx - x as i64).pow(2) + (yy - y as i64).pow(2)) as f64;
+                            best = best.min(d);
+                        }
+                    }
+                }
+                assert!(
+                    (fast[y * w + x] as f64 - best.sqrt()).abs() < 1e-5,
+                    "({x},{y})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn bump_bulges_toward_the_viewer_in_the_middle() {
+        let mut c = CutOut::new(41, 41, disc(41, 41, 18.0), 10.0, 300.0).unwrap();
+        c.profile = DepthProfile::Bump;
+        c.depth_scale = 2.0;
+        let v = c.reference_view(3, None).unwrap();
+        let mid = v.frame.depth[v.frame.index(20, 20)];
+        let rim = v.frame.depth[v.frame.index(20, 3)];
+        assert!((mid - 8.0).abs() < 0.05, "middle depth {mid}");
+        assert!(rim > 9.0 && rim <= 10.0, "rim depth {rim}");
+        assert_eq!(v.frame.layer[v.frame.index(20, 20)], 3);
+        assert!(!v.frame.is_covered(v.frame.index(0, 0)));
+    }
+
+    #[test]
+    fn background_profile_copies_the_variation_beneath() {
+        // Background: a 40x40 view whose depth is 5 + x / 10 (a slanted plane).
+        let bg_cam = Camera::new(
+            Intrinsics::new(300.0, DVec2::new(20.0, 20.0)),
+            Pose::IDENTITY,
+        );
+        let mut f = Frame::new(40, 40).unwrap();
+        for i in 0..f.len() {
+            f.depth[i] = 5.0 + (i % 40) as f32 / 10.0;
+            f.layer[i] = 0;
+        }
+        let bg = ReferenceView::new(bg_cam, f).unwrap();
+        let mut c = CutOut::new(10, 10, vec![[9, 9, 9, 255]; 100], 3.0, 300.0).unwrap();
+        c.profile = DepthProfile::Background;
+        c.depth_scale = 1.0;
+        let v = c.reference_view(1, Some(&bg)).unwrap();
+        // The cut-out's columns 0..10 sit over background columns 15..25: slope 0.1 per pixel
+        // about the base depth 3.
+        let d0 = v.frame.depth[v.frame.index(0, 5)];
+        let d9 = v.frame.depth[v.frame.index(9, 5)];
+        assert!(((d9 - d0) - 0.9).abs() < 1e-5);
+        assert!(((d0 + d9) / 2.0 - 3.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn empty_masks_and_bad_depths_are_errors() {
+        assert!(CutOut::new(4, 4, vec![[1, 2, 3, 0]; 16], 1.0, 100.0).is_err());
+        assert!(CutOut::new(4, 4, vec![[1, 2, 3, 255]; 16], -1.0, 100.0).is_err());
+        assert!(CutOut::new(4, 4, vec![[1, 2, 3, 255]; 16], f64::NAN, 100.0).is_err());
+        assert!(CutOut::new(4, 4, vec![[1, 2, 3, 255]; 15], 1.0, 100.0).is_err());
+        let mut c = CutOut::new(4, 4, vec![[1, 2, 3, 255]; 16], 1.0, 100.0).unwrap();
+        c.profile = DepthProfile::Background;
+        assert!(c.reference_view(0, None).is_err());
+    }
+}
