@@ -4,6 +4,7 @@
 //! into both of them, and the drawings are merged by depth into the cached composite pair; novel
 //! views are transferred from that pair and their holes filled by type.
 
+pub mod composite;
 pub mod placement;
 
 pub use placement::Placement;

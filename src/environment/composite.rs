@@ -1,0 +1,266 @@
+//! The cached composite: every layer drawn into the background's reference viewpoints and merged
+//! by depth (paper: "we first create cached reference composite images using depth ordering").
+//!
+//! Each layer keeps its own drawing per reference viewpoint (a [`LayerDrawing`]), so moving one
+//! layer redraws only that layer and re-merges; the merge itself only visits each layer's
+//! bounding box. Per layer and reference the merge also records the pixels of its drawing that
+//! the composite does not expose (hidden behind nearer layers): interlayer filling goes back to
+//! them when a novel view disoccludes what they show.
+
+use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+
+/// An axis-aligned pixel rectangle, `x0..x1` by `y0..y1` (exclusive ends).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct PixelRect {
+    /// First column.
+    pub x0: u32,
+    /// First row.
+    pub y0: u32,
+    /// One past the last column.
+    pub x1: u32,
+    /// One past the last row.
+    pub y1: u32,
+}
+
+impl PixelRect {
+    /// The bounding box of the covered pixels of `frame`, or `None` if nothing is covered.
+    pub fn of_covered(frame: &Frame) -> Option<PixelRect> {
+        let w = frame.width() as usize;
+        let mut r: Option<PixelRect> = None;
+        for (y, row) in frame.layer.chunks_exact(w).enumerate() {
+            let Some(first) = row.iter().position(|&l| l != NO_LAYER) else {
+                continue;
+            };
+            let last = row.iter().rposition(|&l| l != NO_LAYER).unwrap_or(first);
+            let (y, first, last) = (y as u32, first as u32, last as u32);
+            r = Some(match r {
+                None => PixelRect {
+                    x0: first,
+                    y0: y,
+                    x1: last + 1,
+                    y1: y + 1,
+                },
+                Some(r) => PixelRect {
+                    x0: r.x0.min(first),
+                    y0: r.y0,
+                    x1: r.x1.max(last + 1),
+                    y1: y + 1,
+                },
+            });
+        }
+        r
+    }
+
+    /// Number of pixels inside.
+    pub fn area(&self) -> usize {
+        (self.x1 - self.x0) as usize * (self.y1 - self.y0) as usize
+    }
+}
+
+/// One layer drawn into one reference viewpoint of the background.
+#[derive(Clone, Debug)]
+pub struct LayerDrawing {
+    /// The layer's pixels as the reference camera sees them (only this layer's id is covered).
+    pub frame: Frame,
+    /// Where the drawing covers anything.
+    pub bounds: Option<PixelRect>,
+}
+
+impl LayerDrawing {
+    /// Wraps a drawing, computing its bounds.
+    pub fn new(frame: Frame) -> Self {
+        let bounds = PixelRect::of_covered(&frame);
+        LayerDrawing { frame, bounds }
+    }
+}
+
+/// The composite pair (or single view, for a one-image background) and what it hides.
+#[derive(Clone, Debug, Default)]
+pub struct CachedComposite {
+    /// The merged reference views, one per background reference viewpoint.
+    pub views: Vec<ReferenceView>,
+    /// `unexposed[layer][reference]`: indices (into that reference's pixels) of the layer's drawn
+    /// pixels that the composite does not show. Empty for layers not drawn.
+    pub unexposed: Vec<Vec<Vec<u32>>>,
+    /// Number of merges so far.
+    pub merges: u64,
+}
+
+impl CachedComposite {
+    /// Merges the drawings by depth into `self.views`, reusing their buffers.
+    ///
+    /// `drawings[layer]` is `None` for an absent or failed layer, else one drawing per reference
+    /// camera (in the order of `cameras`). Nearer depth wins; on equal depth the lower layer id
+    /// wins so the result does not depend on iteration order.
+    pub fn merge(
+        &mut self,
+        cameras: &[crate::camera::Camera],
+        size: (u32, u32),
+        drawings: &[Option<&[LayerDrawing]>],
+    ) -> crate::error::Result<()> {
+        let (w, h) = size;
+        self.views.truncate(cameras.len());
+        while self.views.len() < cameras.len() {
+            let camera = cameras[self.views.len()];
+            self.views.push(ReferenceView {
+                camera,
+                frame: Frame::new(w, h)?,
+            });
+        }
+        for (k, view) in self.views.iter_mut().enumerate() {
+            view.camera = cameras[k];
+            if view.frame.width() != w || view.frame.height() != h {
+                view.frame.resize(w, h)?;
+            } else {
+                view.frame.clear();
+            }
+            let out = &mut view.frame;
+            for d in drawings.iter().flatten() {
+                let Some(drawing) = d.get(k) else { continue };
+                let Some(b) = drawing.bounds else { continue };
+                let src = &drawing.frame;
+                for y in b.y0..b.y1 {
+                    let row = y as usize * w as usize;
+                    for i in row + b.x0 as usize..row + b.x1 as usize {
+                        let l = src.layer[i];
+                        if l == NO_LAYER {
+                            continue;
+                        }
+                        let o = out.layer[i];
+                        let nearer = o == NO_LAYER
+                            || src.depth[i] < out.depth[i]
+                            || (src.depth[i] == out.depth[i] && l < o);
+                        if nearer {
+                            out.layer[i] = l;
+                            out.depth[i] = src.depth[i];
+                            out.color[i] = src.color[i];
+                        }
+                    }
+                }
+            }
+        }
+        // What each layer's drawing has that the composite does not show.
+        self.unexposed.resize_with(drawings.len(), Vec::new);
+        for (layer, d) in drawings.iter().enumerate() {
+            let lists = &mut self.unexposed[layer];
+            lists.resize_with(cameras.len(), Vec::new);
+            lists.iter_mut().for_each(Vec::clear);
+            let Some(d) = d else { continue };
+            for (k, drawing) in d.iter().enumerate().take(cameras.len()) {
+                let Some(b) = drawing.bounds else { continue };
+                let comp = &self.views[k].frame;
+                for y in b.y0..b.y1 {
+                    let row = y as usize * w as usize;
+                    for i in row + b.x0 as usize..row + b.x1 as usize {
+                        let l = drawing.frame.layer[i];
+                        if l != NO_LAYER && comp.layer[i] != l {
+                            lists[k].push(i as u32);
+                        }
+                    }
+                }
+            }
+        }
+        self.merges += 1;
+        Ok(())
+    }
+
+    /// The layer ids present in the composite's first view.
+    pub fn exposed_layers(&self) -> Vec<LayerId> {
+        let mut seen = vec![];
+        if let Some(v) = self.views.first() {
+            for &l in &v.frame.layer {
+                if l != NO_LAYER && !seen.contains(&l) {
+                    seen.push(l);
+                }
+            }
+        }
+        seen.sort_unstable();
+        seen
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Camera, Intrinsics, Pose};
+    use glam::DVec2;
+
+    fn drawing(w: u32, h: u32, layer: LayerId, depth: f32, rect: PixelRect) -> LayerDrawing {
+        let mut f = Frame::new(w, h).unwrap();
+        for y in rect.y0..rect.y1 {
+            for x in rect.x0..rect.x1 {
+                let i = f.index(x, y);
+                f.layer[i] = layer;
+                f.depth[i] = depth;
+                f.color[i] = [layer as u8 * 50, 0, 0, 255];
+            }
+        }
+        LayerDrawing::new(f)
+    }
+
+    #[test]
+    fn nearest_layer_wins_and_hidden_pixels_are_listed() {
+        let cam = Camera::new(Intrinsics::new(10.0, DVec2::new(4.0, 4.0)), Pose::IDENTITY);
+        let bg = vec![drawing(
+            8,
+            8,
+            0,
+            10.0,
+            PixelRect {
+                x0: 0,
+                y0: 0,
+                x1: 8,
+                y1: 8,
+            },
+        )];
+        let fg = vec![drawing(
+            8,
+            8,
+            1,
+            2.0,
+            PixelRect {
+                x0: 2,
+                y0: 2,
+                x1: 5,
+                y1: 5,
+            },
+        )];
+        // A layer behind the background is hidden entirely.
+        let behind = vec![drawing(
+            8,
+            8,
+            2,
+            20.0,
+            PixelRect {
+                x0: 6,
+                y0: 6,
+                x1: 8,
+                y1: 8,
+            },
+        )];
+        let mut c = CachedComposite::default();
+        c.merge(&[cam], (8, 8), &[Some(&bg), Some(&fg), Some(&behind)])
+            .unwrap();
+        let f = &c.views[0].frame;
+        assert_eq!(f.layer[f.index(3, 3)], 1);
+        assert_eq!(f.layer[f.index(0, 0)], 0);
+        assert_eq!(f.layer[f.index(7, 7)], 0);
+        assert_eq!(
+            c.unexposed[0][0].len(),
+            9,
+            "background pixels behind the foreground"
+        );
+        assert_eq!(c.unexposed[1][0].len(), 0);
+        assert_eq!(c.unexposed[2][0].len(), 4);
+        assert_eq!(c.exposed_layers(), vec![0, 1]);
+        assert_eq!(
+            bg[0].bounds,
+            Some(PixelRect {
+                x0: 0,
+                y0: 0,
+                x1: 8,
+                y1: 8
+            })
+        );
+    }
+}
