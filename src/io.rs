@@ -1,1 +1,636 @@
-//! (being written)
+//! Reading and writing the images a layer is made of: colour (PNG, JPEG), depth or disparity
+//! (16-bit grey PNG with a scale, or PFM), and the PNGs and PFMs the tools write back.
+//!
+//! Every reader takes the whole file into memory first (a missing or unreadable file is
+//! [`IbrError::Io`]) and then decodes it with checks that run before any large allocation, so
+//! arbitrary bytes give [`IbrError::BadFile`] naming the file, never a panic or a
+//! multi-gigabyte buffer: sizes are limited to [`MAX_DIMENSION`] per side, a PFM's data length
+//! must match its header exactly, and a PNG whose header claims more pixels than its compressed
+//! size could possibly hold is refused before decoding.
+//!
+//! # Middlebury conventions
+//!
+//! The Middlebury stereo datasets (and the bundled `assets/motorcycle`) store disparity as PFM:
+//! - header `Pf` (one channel; `PF` is three channels), then `width height`, then a scale whose
+//!   *sign* gives the byte order (negative: little endian, positive: big endian); its magnitude is
+//!   not a multiplier and is ignored here;
+//! - 32-bit floats, rows stored **bottom to top** (the first row in the file is the bottom row of
+//!   the image); [`decode_pfm`] returns rows top to bottom like every other image in the crate;
+//! - invalid pixels (no ground truth, occluded in the other view) are `+inf`; any non-finite
+//!   value is treated as invalid here;
+//! - the disparity `d` of left pixel `(x, y)` says it matches right pixel `(x - d, y)`; the two
+//!   cameras are rectified, the right one displaced by the baseline `b` along the left camera's x
+//!   axis, with principal points differing by `doffs = cx_right - cx_left`. The depth (left
+//!   camera Z) is then `Z = f * b / (d + doffs)` in the units of `b`
+//!   ([`disparity_to_depth`]).
+//!
+//! 16-bit PNG depth maps (Kinect, TUM, many renderers) store an integer per pixel; the metric
+//! value is `raw * scale`, and one raw value (0 by default) marks "no measurement".
+//!
+//! Scalar maps ([`ScalarMap`]) mark invalid pixels with `+inf` (any non-finite value read from a
+//! file becomes `+inf`), so an invalid pixel can never be mistaken for a measurement.
+
+use std::io::Cursor;
+use std::path::Path;
+
+use image::{DynamicImage, ImageError, ImageFormat, ImageReader, Limits};
+
+use crate::error::{IbrError, Result};
+use crate::render::frame::{MAX_DIMENSION, check_size};
+
+/// Zlib (and so PNG) cannot expand data by much more than this factor; a PNG header claiming a
+/// larger image than `factor * file size` raw bytes cannot be genuine.
+const PNG_MAX_EXPANSION: u64 = 1100;
+
+/// An RGBA8 image, rows top to bottom.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ColorImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Straight (not premultiplied) RGBA, row-major, `width * height` entries.
+    pub pixels: Vec<[u8; 4]>,
+}
+
+impl ColorImage {
+    /// An image from its pixels; fails if the size is out of range or the pixel count is wrong.
+    pub fn new(width: u32, height: u32, pixels: Vec<[u8; 4]>) -> Result<Self> {
+        check_size(width, height)?;
+        if pixels.len() != width as usize * height as usize {
+            return Err(IbrError::Invalid(format!(
+                "colour image of {width}x{height} needs {} pixels, got {}",
+                width as usize * height as usize,
+                pixels.len()
+            )));
+        }
+        Ok(ColorImage {
+            width,
+            height,
+            pixels,
+        })
+    }
+
+    /// The pixel at `(x, y)`, or `None` outside the image.
+    pub fn get(&self, x: u32, y: u32) -> Option<[u8; 4]> {
+        if x < self.width && y < self.height {
+            self.pixels
+                .get(y as usize * self.width as usize + x as usize)
+                .copied()
+        } else {
+            None
+        }
+    }
+}
+
+/// A float image with one or three interleaved channels, rows top to bottom (what a PFM holds).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FloatImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Channels per pixel: 1 (`Pf`) or 3 (`PF`).
+    pub channels: usize,
+    /// `width * height * channels` values, row-major, channels interleaved. Non-finite values
+    /// are kept as read.
+    pub data: Vec<f32>,
+}
+
+impl FloatImage {
+    /// An image from its values; fails if the size, channel count or value count is wrong.
+    pub fn new(width: u32, height: u32, channels: usize, data: Vec<f32>) -> Result<Self> {
+        check_size(width, height)?;
+        if channels != 1 && channels != 3 {
+            return Err(IbrError::Invalid(format!(
+                "a float image has 1 or 3 channels, not {channels}"
+            )));
+        }
+        let n = width as usize * height as usize * channels;
+        if data.len() != n {
+            return Err(IbrError::Invalid(format!(
+                "float image of {width}x{height}x{channels} needs {n} values, got {}",
+                data.len()
+            )));
+        }
+        Ok(FloatImage {
+            width,
+            height,
+            channels,
+            data,
+        })
+    }
+
+    /// The channels of pixel `(x, y)`, or `None` outside the image.
+    pub fn pixel(&self, x: u32, y: u32) -> Option<&[f32]> {
+        if x >= self.width || y >= self.height {
+            return None;
+        }
+        let i = (y as usize * self.width as usize + x as usize) * self.channels;
+        self.data.get(i..i + self.channels)
+    }
+}
+
+/// One value per pixel (depth or disparity), rows top to bottom; `+inf` marks invalid pixels.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScalarMap {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Row-major values; every non-finite value means "invalid".
+    pub values: Vec<f32>,
+}
+
+impl ScalarMap {
+    /// A map from its values (non-finite values become `+inf`); fails if the size or the value
+    /// count is wrong.
+    pub fn new(width: u32, height: u32, mut values: Vec<f32>) -> Result<Self> {
+        check_size(width, height)?;
+        if values.len() != width as usize * height as usize {
+            return Err(IbrError::Invalid(format!(
+                "scalar map of {width}x{height} needs {} values, got {}",
+                width as usize * height as usize,
+                values.len()
+            )));
+        }
+        for v in &mut values {
+            if !v.is_finite() {
+                *v = f32::INFINITY;
+            }
+        }
+        Ok(ScalarMap {
+            width,
+            height,
+            values,
+        })
+    }
+
+    /// The valid value at `(x, y)`, or `None` where it is invalid or outside the map.
+    pub fn get(&self, x: u32, y: u32) -> Option<f32> {
+        if x >= self.width || y >= self.height {
+            return None;
+        }
+        self.values
+            .get(y as usize * self.width as usize + x as usize)
+            .copied()
+            .filter(|v| v.is_finite())
+    }
+
+    /// Number of valid (finite) values.
+    pub fn valid_count(&self) -> usize {
+        self.values.iter().filter(|v| v.is_finite()).count()
+    }
+
+    /// Smallest and largest valid value, or `None` if nothing is valid.
+    pub fn valid_range(&self) -> Option<(f32, f32)> {
+        self.values
+            .iter()
+            .filter(|v| v.is_finite())
+            .fold(None, |acc, &v| match acc {
+                None => Some((v, v)),
+                Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
+            })
+    }
+
+    /// The map as a one-channel float image (for [`write_pfm`]); invalid pixels are `+inf`.
+    pub fn to_float_image(&self) -> FloatImage {
+        FloatImage {
+            width: self.width,
+            height: self.height,
+            channels: 1,
+            data: self.values.clone(),
+        }
+    }
+}
+
+/// How the integers of a grey PNG become values: `raw * scale`, with `invalid` marking pixels
+/// without a measurement. PFM files take `scale` too (their header's scale only gives the byte
+/// order).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapEncoding {
+    /// Multiplier from stored value to metric value (or to disparity pixels); finite and > 0.
+    pub scale: f64,
+    /// The raw PNG value that means "invalid" (`None`: every value is a measurement).
+    pub invalid: Option<u16>,
+}
+
+impl Default for MapEncoding {
+    fn default() -> Self {
+        MapEncoding {
+            scale: 1.0,
+            invalid: Some(0),
+        }
+    }
+}
+
+impl MapEncoding {
+    /// Fails unless the scale is finite and positive.
+    pub fn validate(&self) -> Result<()> {
+        if !self.scale.is_finite() || self.scale <= 0.0 {
+            return Err(IbrError::Invalid(format!(
+                "depth/disparity scale must be finite and positive, got {}",
+                self.scale
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Depth (camera Z, in the units of `baseline`) of a rectified-stereo disparity:
+/// `focal * baseline / (disparity + doffs)`, or `None` if the disparity is not finite or the
+/// point would be at or beyond infinity (`disparity + doffs <= 0`).
+pub fn disparity_to_depth(disparity: f64, focal: f64, baseline: f64, doffs: f64) -> Option<f64> {
+    let denom = disparity + doffs;
+    let z = focal * baseline / denom;
+    (disparity.is_finite() && denom > 0.0 && z.is_finite() && z > 0.0).then_some(z)
+}
+
+fn read_file(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|e| IbrError::io(path, e))
+}
+
+fn image_error(path: &Path, e: ImageError) -> IbrError {
+    match e {
+        // The bytes are already in memory, so an I/O error while decoding is a short file.
+        ImageError::IoError(io) => {
+            IbrError::bad_file(path, format!("truncated or corrupt image: {io}"))
+        }
+        ImageError::Limits(l) => IbrError::bad_file(
+            path,
+            format!("image too large (at most {MAX_DIMENSION} pixels per side): {l}"),
+        ),
+        ImageError::Unsupported(u) => IbrError::bad_file(path, format!("unsupported image: {u}")),
+        other => IbrError::bad_file(path, format!("corrupt image: {other}")),
+    }
+}
+
+/// Decodes PNG or JPEG bytes with the crate's size limits and the PNG plausibility check.
+fn decode_image(bytes: &[u8], path: &Path) -> Result<DynamicImage> {
+    let reader = ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| IbrError::bad_file(path, format!("cannot detect image format: {e}")))?;
+    let format = reader.format().ok_or_else(|| {
+        IbrError::bad_file(path, "not a PNG or JPEG image (unrecognised signature)")
+    })?;
+    if format != ImageFormat::Png && format != ImageFormat::Jpeg {
+        return Err(IbrError::bad_file(
+            path,
+            format!("unsupported image format {format:?} (use PNG or JPEG)"),
+        ));
+    }
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_DIMENSION);
+    limits.max_image_height = Some(MAX_DIMENSION);
+    let mut probe = ImageReader::with_format(Cursor::new(bytes), format);
+    probe.limits(limits.clone());
+    let (w, h) = probe.into_dimensions().map_err(|e| image_error(path, e))?;
+    check_size(w, h).map_err(|e| IbrError::bad_file(path, e.to_string()))?;
+    // Even a 1-bit image needs w*h/8 raw bytes, and deflate cannot expand beyond ~1032:1.
+    if format == ImageFormat::Png
+        && (w as u64 * h as u64) / 8 > PNG_MAX_EXPANSION * bytes.len() as u64
+    {
+        return Err(IbrError::bad_file(
+            path,
+            format!(
+                "PNG header claims {w}x{h} pixels, more than a {}-byte file can hold",
+                bytes.len()
+            ),
+        ));
+    }
+    let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
+    reader.limits(limits);
+    reader.decode().map_err(|e| image_error(path, e))
+}
+
+/// Reads a colour PNG or JPEG (any bit depth, grey or colour, with or without alpha) as RGBA8.
+pub fn load_color(path: impl AsRef<Path>) -> Result<ColorImage> {
+    let path = path.as_ref();
+    decode_color(&read_file(path)?, path)
+}
+
+/// Decodes colour PNG or JPEG bytes as RGBA8; `path` only names the source in errors.
+pub fn decode_color(bytes: &[u8], path: impl AsRef<Path>) -> Result<ColorImage> {
+    let path = path.as_ref();
+    let img = decode_image(bytes, path)?.into_rgba8();
+    let (width, height) = img.dimensions();
+    let pixels = img
+        .into_raw()
+        .chunks_exact(4)
+        .map(|c| [c[0], c[1], c[2], c[3]])
+        .collect();
+    ColorImage::new(width, height, pixels)
+}
+
+/// Reads a greyscale PNG (16 or 8 bits per pixel) as a scalar map: `raw * scale`, and the
+/// `invalid` raw value becomes `+inf`. Colour or grey-with-alpha PNGs are refused.
+pub fn load_gray_png(path: impl AsRef<Path>, encoding: &MapEncoding) -> Result<ScalarMap> {
+    let path = path.as_ref();
+    decode_gray_png(&read_file(path)?, path, encoding)
+}
+
+/// Decodes greyscale PNG bytes as a scalar map (see [`load_gray_png`]).
+pub fn decode_gray_png(
+    bytes: &[u8],
+    path: impl AsRef<Path>,
+    encoding: &MapEncoding,
+) -> Result<ScalarMap> {
+    let path = path.as_ref();
+    encoding.validate()?;
+    let img = decode_image(bytes, path)?;
+    let (width, height) = (img.width(), img.height());
+    let convert = |raw: u16| -> f32 {
+        if encoding.invalid == Some(raw) {
+            f32::INFINITY
+        } else {
+            (raw as f64 * encoding.scale) as f32
+        }
+    };
+    let values: Vec<f32> = match img {
+        DynamicImage::ImageLuma16(buf) => buf.into_raw().into_iter().map(convert).collect(),
+        DynamicImage::ImageLuma8(buf) => buf
+            .into_raw()
+            .into_iter()
+            .map(|v| convert(v as u16))
+            .collect(),
+        other => {
+            return Err(IbrError::bad_file(
+                path,
+                format!(
+                    "a depth/disparity PNG must have one grey channel, this one is {:?} ({} channels)",
+                    other.color(),
+                    other.color().channel_count()
+                ),
+            ));
+        }
+    };
+    ScalarMap::new(width, height, values).map_err(|e| IbrError::bad_file(path, e.to_string()))
+}
+
+/// Reads a PFM file (`Pf` or `PF`, either byte order); rows are returned top to bottom.
+pub fn load_pfm(path: impl AsRef<Path>) -> Result<FloatImage> {
+    let path = path.as_ref();
+    decode_pfm(&read_file(path)?, path)
+}
+
+/// Reads one whitespace-delimited ASCII header token starting at `*pos`.
+fn pfm_token<'a>(bytes: &'a [u8], pos: &mut usize, path: &Path, what: &str) -> Result<&'a str> {
+    while bytes.get(*pos).is_some_and(|b| b.is_ascii_whitespace()) {
+        *pos += 1;
+    }
+    let start = *pos;
+    while bytes.get(*pos).is_some_and(|b| !b.is_ascii_whitespace()) {
+        *pos += 1;
+        if *pos - start > 64 {
+            return Err(IbrError::bad_file(
+                path,
+                format!("PFM header: {what} is not a number"),
+            ));
+        }
+    }
+    let token = bytes.get(start..*pos).unwrap_or_default();
+    if token.is_empty() {
+        return Err(IbrError::bad_file(
+            path,
+            format!("PFM header ends before the {what}"),
+        ));
+    }
+    std::str::from_utf8(token)
+        .map_err(|_| IbrError::bad_file(path, format!("PFM header: {what} is not ASCII")))
+}
+
+/// Decodes PFM bytes (see [`load_pfm`]); `path` only names the source in errors.
+pub fn decode_pfm(bytes: &[u8], path: impl AsRef<Path>) -> Result<FloatImage> {
+    let path = path.as_ref();
+    let channels = match bytes.get(..2) {
+        Some(b"Pf") => 1,
+        Some(b"PF") => 3,
+        _ => {
+            return Err(IbrError::bad_file(
+                path,
+                "not a PFM file (it must start with \"Pf\" or \"PF\")",
+            ));
+        }
+    };
+    if !bytes.get(2).is_some_and(|b| b.is_ascii_whitespace()) {
+        return Err(IbrError::bad_file(
+            path,
+            "not a PFM file (no whitespace after \"Pf\"/\"PF\")",
+        ));
+    }
+    let mut pos = 2;
+    let dim = |s: &str, what: &str| -> Result<u32> {
+        let v: u32 = s
+            .parse()
+            .map_err(|_| IbrError::bad_file(path, format!("PFM header: bad {what} {s:?}")))?;
+        if v == 0 || v > MAX_DIMENSION {
+            return Err(IbrError::bad_file(
+                path,
+                format!("PFM header: {what} {v} is outside 1..={MAX_DIMENSION}"),
+            ));
+        }
+        Ok(v)
+    };
+    let width = dim(pfm_token(bytes, &mut pos, path, "width")?, "width")?;
+    let height = dim(pfm_token(bytes, &mut pos, path, "height")?, "height")?;
+    let scale_s = pfm_token(bytes, &mut pos, path, "scale")?;
+    let scale: f64 = scale_s
+        .parse()
+        .map_err(|_| IbrError::bad_file(path, format!("PFM header: bad scale {scale_s:?}")))?;
+    if !scale.is_finite() || scale == 0.0 {
+        return Err(IbrError::bad_file(
+            path,
+            format!("PFM header: scale {scale} gives no byte order"),
+        ));
+    }
+    let little = scale < 0.0;
+    let n = width as usize * height as usize * channels;
+    let expected = n * 4;
+    // One whitespace byte separates header and data; accept "\r\n" too. The data length is
+    // known, so the data is the tail of the file and whatever precedes it must be that separator.
+    let rest = bytes.get(pos..).unwrap_or_default();
+    let sep = rest.len().checked_sub(expected);
+    let data = match sep {
+        Some(1) if rest[0].is_ascii_whitespace() => &rest[1..],
+        Some(2) if &rest[..2] == b"\r\n" => &rest[2..],
+        Some(0) | None => {
+            return Err(IbrError::bad_file(
+                path,
+                format!(
+                    "truncated PFM: the header says {width}x{height}x{channels} floats ({expected} bytes), \
+                     the file has {} bytes after the header",
+                    rest.len().saturating_sub(1)
+                ),
+            ));
+        }
+        Some(extra) => {
+            return Err(IbrError::bad_file(
+                path,
+                format!(
+                    "PFM has {} bytes more than its header's {width}x{height}x{channels} floats",
+                    extra.saturating_sub(1)
+                ),
+            ));
+        }
+    };
+    let mut out = vec![0.0f32; n];
+    let row_len = width as usize * channels;
+    for (file_row, chunk) in data.chunks_exact(row_len * 4).enumerate() {
+        // The file's first row is the image's bottom row.
+        let y = height as usize - 1 - file_row;
+        let dst = &mut out[y * row_len..(y + 1) * row_len];
+        for (d, b) in dst.iter_mut().zip(chunk.chunks_exact(4)) {
+            let b = [b[0], b[1], b[2], b[3]];
+            *d = if little {
+                f32::from_le_bytes(b)
+            } else {
+                f32::from_be_bytes(b)
+            };
+        }
+    }
+    Ok(FloatImage {
+        width,
+        height,
+        channels,
+        data: out,
+    })
+}
+
+/// Encodes a float image as a little-endian PFM (scale `-1`), rows bottom to top.
+pub fn encode_pfm(image: &FloatImage) -> Vec<u8> {
+    let magic = if image.channels == 3 { "PF" } else { "Pf" };
+    let mut out = format!("{magic}\n{} {}\n-1\n", image.width, image.height).into_bytes();
+    out.reserve(image.data.len() * 4);
+    let row_len = image.width as usize * image.channels;
+    if row_len > 0 {
+        for row in image.data.chunks_exact(row_len).rev() {
+            for v in row {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+    }
+    out
+}
+
+/// Writes a float image as a little-endian PFM (see [`encode_pfm`]).
+pub fn write_pfm(path: impl AsRef<Path>, image: &FloatImage) -> Result<()> {
+    let path = path.as_ref();
+    check_size(image.width, image.height)?;
+    if (image.channels != 1 && image.channels != 3)
+        || image.data.len() != image.width as usize * image.height as usize * image.channels
+    {
+        return Err(IbrError::Invalid(format!(
+            "{}: a PFM holds 1 or 3 channels of width*height values; got {}x{}x{} with {} values",
+            path.display(),
+            image.width,
+            image.height,
+            image.channels,
+            image.data.len()
+        )));
+    }
+    std::fs::write(path, encode_pfm(image)).map_err(|e| IbrError::io(path, e))
+}
+
+/// Reads a single-channel PFM as a scalar map (non-finite values become invalid), multiplying
+/// the values by `encoding.scale`.
+pub fn load_pfm_map(path: impl AsRef<Path>, encoding: &MapEncoding) -> Result<ScalarMap> {
+    let path = path.as_ref();
+    pfm_to_map(load_pfm(path)?, path, encoding)
+}
+
+fn pfm_to_map(img: FloatImage, path: &Path, encoding: &MapEncoding) -> Result<ScalarMap> {
+    encoding.validate()?;
+    if img.channels != 1 {
+        return Err(IbrError::bad_file(
+            path,
+            format!(
+                "a depth/disparity PFM must have one channel (\"Pf\"), this one has {}",
+                img.channels
+            ),
+        ));
+    }
+    let scale = encoding.scale as f32;
+    let values = img.data.into_iter().map(|v| v * scale).collect();
+    ScalarMap::new(img.width, img.height, values)
+}
+
+/// Reads a depth or disparity map from a PFM or a grey PNG, recognised by its first bytes (not
+/// its extension).
+pub fn load_scalar_map(path: impl AsRef<Path>, encoding: &MapEncoding) -> Result<ScalarMap> {
+    let path = path.as_ref();
+    decode_scalar_map(&read_file(path)?, path, encoding)
+}
+
+/// Decodes a PFM or grey PNG as a scalar map (see [`load_scalar_map`]).
+pub fn decode_scalar_map(
+    bytes: &[u8],
+    path: impl AsRef<Path>,
+    encoding: &MapEncoding,
+) -> Result<ScalarMap> {
+    let path = path.as_ref();
+    if bytes.starts_with(b"Pf") || bytes.starts_with(b"PF") {
+        pfm_to_map(decode_pfm(bytes, path)?, path, encoding)
+    } else {
+        decode_gray_png(bytes, path, encoding)
+    }
+}
+
+fn save_png(path: &Path, result: image::ImageResult<()>) -> Result<()> {
+    result.map_err(|e| match e {
+        ImageError::IoError(io) => IbrError::io(path, io),
+        other => IbrError::bad_file(path, format!("cannot write PNG: {other}")),
+    })
+}
+
+/// Writes RGBA8 pixels as a PNG.
+pub fn write_png_rgba(
+    path: impl AsRef<Path>,
+    width: u32,
+    height: u32,
+    pixels: &[[u8; 4]],
+) -> Result<()> {
+    let path = path.as_ref();
+    check_size(width, height)?;
+    if pixels.len() != width as usize * height as usize {
+        return Err(IbrError::Invalid(format!(
+            "{}: {width}x{height} PNG needs {} pixels, got {}",
+            path.display(),
+            width as usize * height as usize,
+            pixels.len()
+        )));
+    }
+    let raw: Vec<u8> = pixels.iter().flatten().copied().collect();
+    save_png(
+        path,
+        image::save_buffer_with_format(
+            path,
+            &raw,
+            width,
+            height,
+            image::ExtendedColorType::Rgba8,
+            ImageFormat::Png,
+        ),
+    )
+}
+
+/// Writes 16-bit grey values as a PNG (e.g. a depth map in millimetres).
+pub fn write_png_gray16(
+    path: impl AsRef<Path>,
+    width: u32,
+    height: u32,
+    values: &[u16],
+) -> Result<()> {
+    let path = path.as_ref();
+    check_size(width, height)?;
+    let buf =
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, values.to_vec())
+            .ok_or_else(|| {
+                IbrError::Invalid(format!(
+                    "{}: {width}x{height} PNG needs {} values, got {}",
+                    path.display(),
+                    width as usize * height as usize,
+                    values.len()
+                ))
+            })?;
+    save_png(path, buf.save_with_format(path, ImageFormat::Png))
+}
