@@ -1,1 +1,772 @@
-//! (being written)
+//! Forward pixel transfer from reference views into a novel view.
+//!
+//! # The transfer
+//! A reference pixel `x` (homogeneous, at the pixel centre) with inverse depth `rho = 1 / Z_ref`
+//! lands in the target view at
+//!
+//! ```text
+//! x_v ~ B x + rho b4
+//! ```
+//!
+//! For calibrated cameras `B = K_v R K_r^-1` and `b4 = K_v t`, `(R, t)` the pose of the target
+//! relative to the reference ([`TransferMap::new`]). The same `[B | b4]` is what the trilinear
+//! tensor of the reference pair yields for a virtual camera, so depth maps and correspondence
+//! maps share one kernel.
+//!
+//! The kernel multiplies the homogeneous point by the reference depth `Z_ref` (a positive scale,
+//! which leaves the image point unchanged): `h = Z_ref (B x) + b4`. Then `h.z` is the target depth
+//! itself and one reciprocal per pixel gives both coordinates. Along a reference row `B x` is
+//! affine in the column, so the inner loop is three fused multiply-adds for `B x`, three for the
+//! parallax term and one reciprocal: no matrix product per pixel. (The row's start and step are
+//! computed once a row; each pixel evaluates `start + column * step` rather than accumulating
+//! `step`, which costs the same and does not drift.)
+//!
+//! # Visibility
+//! Several reference pixels may land on one target pixel. Two orders decide which one shows
+//! ([`TransferOrder`]):
+//! - [`TransferOrder::ZBuffer`]: the nearest wins. Rows are splatted in parallel on Bevy's
+//!   compute task pool into a visibility buffer of packed `u64` keys (`depth bits << 32 |
+//!   source index`) updated with `AtomicU64::fetch_min`; positive `f32` depths order like their
+//!   bit patterns, and ties go to the lower source index, so the result does not depend on thread
+//!   timing.
+//! - [`TransferOrder::OcclusionCompatible`]: McMillan and Bishop's painter order, no depth test:
+//!   the last pixel drawn wins. The projection of the target's centre into the reference, the
+//!   epipole `e = K_r (R_r C_v + t_r)`, splits the reference image along its row and column into
+//!   up to four sheets (epipole inside the image: 4; beside it: 2; diagonal to it: 1). When
+//!   `e_w > 0` (target centre in front of the reference camera) each sheet is scanned from the
+//!   image border toward the epipole, otherwise from the epipole away. Two reference pixels that
+//!   can land on the same target pixel lie on one epipolar ray, in one sheet, and that scan draws
+//!   the nearer one last. When the centres coincide (pure rotation) `e = 0`: there is no parallax,
+//!   no two pixels of one surface compete in depth order, and any order is right (rows top to
+//!   bottom are used). When `e_w = 0` the epipole is at infinity in the direction `(e_x, e_y)`
+//!   and every pixel is scanned along that direction.
+//!
+//! # Resolve
+//! After the splat every covered target pixel knows which reference pixel won it and that
+//! pixel's exact landing position. With [`Resample::Bilinear`] the target pixel's own centre is
+//! carried back into the reference by the local inverse Jacobian of the transfer, and the
+//! reference is sampled bilinearly there, using only the taps of the same layer whose depth is
+//! continuous with the winner's (renormalised weights). That removes the half-pixel jitter of
+//! nearest-pixel splatting. [`Resample::Nearest`] copies the winner's colour.
+//!
+//! # Several references
+//! [`ForwardTransfer::run`] transfers a list of references into one frame in turn. The first one
+//! fills the frame; each later one fills what is still empty and replaces a covered pixel only
+//! where it is nearer by the relative margin [`TransferSettings::merge_margin`], so the earlier
+//! references have priority where both see the same surface. Per target pixel it keeps the
+//! reference and the source pixel that won it ([`ForwardTransfer::source`],
+//! [`ForwardTransfer::reference`]), which the EWA fill and the interlayer fill use.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use bevy::tasks::{ComputeTaskPool, TaskPool};
+use glam::{DMat3, DVec2, DVec3, Vec3};
+
+use crate::camera::Camera;
+use crate::error::{IbrError, Result, ensure_finite};
+use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+
+/// The transfer `x_v ~ B x + rho b4` from one reference view into one target view.
+///
+/// `B` and `b4` are kept in `f64` for [`TransferMap::apply`] and as `f32` copies for the per-pixel
+/// kernel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TransferMap {
+    b: DMat3,
+    b4: DVec3,
+    epipole: DVec3,
+    kernel: Kernel,
+}
+
+/// The `f32` copy of a map that the per-pixel loops use: the three columns of `B` and `b4`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Kernel {
+    pub(crate) c0: Vec3,
+    pub(crate) c1: Vec3,
+    pub(crate) c2: Vec3,
+    pub(crate) b4: Vec3,
+}
+
+impl Kernel {
+    fn new(b: &DMat3, b4: &DVec3) -> Self {
+        Kernel { c0: b.x_axis.as_vec3(), c1: b.y_axis.as_vec3(), c2: b.z_axis.as_vec3(), b4: b4.as_vec3() }
+    }
+
+    /// `B (0, y, 1)`: the start of a reference row whose pixel centres have ordinate `y`.
+    #[inline(always)]
+    pub(crate) fn row_start(&self, y: f32) -> Vec3 {
+        Vec3::new(
+            self.c1.x.mul_add(y, self.c2.x),
+            self.c1.y.mul_add(y, self.c2.y),
+            self.c1.z.mul_add(y, self.c2.z),
+        )
+    }
+
+    /// `Z (B (x, y, 1)) + b4`, the target's homogeneous point scaled so that its third
+    /// coordinate is the target depth (for metric maps).
+    #[inline(always)]
+    pub(crate) fn point(&self, row: Vec3, x: f32, depth: f32) -> Vec3 {
+        let ax = self.c0.x.mul_add(x, row.x);
+        let ay = self.c0.y.mul_add(x, row.y);
+        let az = self.c0.z.mul_add(x, row.z);
+        Vec3::new(ax.mul_add(depth, self.b4.x), ay.mul_add(depth, self.b4.y), az.mul_add(depth, self.b4.z))
+    }
+}
+
+impl TransferMap {
+    /// The map between two calibrated cameras: `B = K_v R K_r^-1`, `b4 = K_v t`, with `(R, t)`
+    /// the pose of `target` relative to `reference`. Target depths are metric.
+    pub fn new(reference: &Camera, target: &Camera) -> Result<TransferMap> {
+        reference.validate().map_err(|e| context("reference camera", e))?;
+        target.validate().map_err(|e| context("target camera", e))?;
+        let rel = reference.relative_pose(target);
+        let kv = target.intrinsics.matrix();
+        let b = kv * rel.rotation * reference.intrinsics.inverse_matrix();
+        let b4 = kv * rel.translation;
+        let epipole = reference.intrinsics.matrix() * reference.pose.transform_point(target.center());
+        TransferMap::build(b, b4, epipole)
+    }
+
+    /// A map from its projective form: reference pixel `x` with projective inverse depth `rho`
+    /// goes to `B x + rho b4`.
+    ///
+    /// The scaling convention is the calibrated one: `rho > 0` for points in front of the
+    /// reference and the third coordinate of `B x + rho b4` positive for points in front of the
+    /// target; the "depth" the map reports is that coordinate divided by `rho` (metric when `B`
+    /// and `b4` come from calibrated cameras, otherwise a projective depth that still orders
+    /// points along a ray). Fails for non-finite entries or a singular `B`.
+    pub fn from_projective(b: DMat3, b4: DVec3) -> Result<TransferMap> {
+        let mut all = b.to_cols_array().to_vec();
+        all.extend_from_slice(&b4.to_array());
+        ensure_finite("transfer map [B | b4]", &all)?;
+        let det = b.determinant();
+        let scale = b.to_cols_array().iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        if !(scale > 0.0) || det.abs() <= 1e-12 * scale * scale * scale {
+            return Err(IbrError::Degenerate("transfer map: B is singular".into()));
+        }
+        // The target centre maps to 0: B X + rho b4 = 0 for (X, rho) = (-B^-1 b4, 1).
+        let epipole = -(b.inverse() * b4);
+        TransferMap::build(b, b4, epipole)
+    }
+
+    fn build(b: DMat3, b4: DVec3, epipole: DVec3) -> Result<TransferMap> {
+        let kernel = Kernel::new(&b, &b4);
+        let ok = [kernel.c0, kernel.c1, kernel.c2, kernel.b4].iter().all(|c| c.is_finite());
+        if !ok {
+            return Err(IbrError::NonFinite("transfer map does not fit in f32".into()));
+        }
+        Ok(TransferMap { b, b4, epipole, kernel })
+    }
+
+    /// `B`, the map of reference pixels at infinite depth.
+    pub fn b(&self) -> DMat3 {
+        self.b
+    }
+
+    /// `b4`, the parallax column.
+    pub fn b4(&self) -> DVec3 {
+        self.b4
+    }
+
+    /// The target camera's centre projected into the reference image, homogeneous (`e_w > 0`: in
+    /// front of the reference camera; all zero: the centres coincide).
+    pub fn epipole(&self) -> DVec3 {
+        self.epipole
+    }
+
+    pub(crate) fn kernel(&self) -> &Kernel {
+        &self.kernel
+    }
+
+    /// Transfers one reference pixel (position in pixels, pixel-centre convention) with inverse
+    /// depth `inv_depth` (`1 / Z_ref`); returns the target pixel and the target depth, or `None`
+    /// if the point is not in front of the target camera. A point at infinity (`inv_depth = 0`)
+    /// has infinite depth.
+    pub fn apply(&self, pixel: DVec2, inv_depth: f64) -> Option<(DVec2, f64)> {
+        let h = self.b * pixel.extend(1.0) + inv_depth * self.b4;
+        if !(h.z > 0.0) || !h.is_finite() {
+            return None;
+        }
+        Some((DVec2::new(h.x / h.z, h.y / h.z), h.z / inv_depth))
+    }
+
+    /// Runs the per-pixel kernel over one reference row, as the splat does: for each pixel of
+    /// `depth` (row `y`, columns from 0) the target position and depth, or `None` for a pixel
+    /// with no valid depth or one that is not in front of the target camera. For tests and tools;
+    /// the renderer uses the same arithmetic inline.
+    pub fn transfer_row(&self, y: u32, depth: &[f32], out: &mut Vec<Option<(glam::Vec2, f32)>>) {
+        out.clear();
+        let row = self.kernel.row_start(y as f32 + 0.5);
+        for (x, &d) in depth.iter().enumerate() {
+            out.push(if valid_depth(d) {
+                let h = self.kernel.point(row, x as f32 + 0.5, d);
+                (h.z > 0.0).then(|| {
+                    let inv = 1.0 / h.z;
+                    (glam::Vec2::new(h.x * inv, h.y * inv), h.z)
+                })
+            } else {
+                None
+            });
+        }
+    }
+}
+
+fn context(what: &str, e: IbrError) -> IbrError {
+    match e {
+        IbrError::NonFinite(m) => IbrError::NonFinite(format!("{what}: {m}")),
+        IbrError::Invalid(m) => IbrError::Invalid(format!("{what}: {m}")),
+        other => other,
+    }
+}
+
+#[inline(always)]
+fn valid_depth(d: f32) -> bool {
+    d > 0.0 && d < f32::INFINITY
+}
+
+/// Which reference pixel shows where several land on one target pixel.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum TransferOrder {
+    /// McMillan and Bishop's occlusion-compatible painter order (sequential, no depth test).
+    OcclusionCompatible,
+    /// Nearest depth wins; parallel over rows.
+    #[default]
+    ZBuffer,
+}
+
+/// How a covered target pixel takes its colour from the reference.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Resample {
+    /// The colour of the reference pixel that landed there.
+    Nearest,
+    /// The reference sampled bilinearly at the exact preimage of the target pixel centre (same
+    /// layer, depth-continuous taps only).
+    #[default]
+    Bilinear,
+}
+
+/// Parameters of the forward transfer.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TransferSettings {
+    /// Visibility order.
+    pub order: TransferOrder,
+    /// Colour resampling of covered pixels.
+    pub resample: Resample,
+    /// Relative depth difference below which two reference pixels count as one surface (for the
+    /// bilinear taps).
+    pub depth_tolerance: f32,
+    /// A later reference replaces a pixel an earlier one covered only where it is nearer by this
+    /// fraction of the depth.
+    pub merge_margin: f32,
+}
+
+impl Default for TransferSettings {
+    fn default() -> Self {
+        TransferSettings {
+            order: TransferOrder::default(),
+            resample: Resample::default(),
+            depth_tolerance: 0.05,
+            merge_margin: 0.02,
+        }
+    }
+}
+
+impl TransferSettings {
+    /// Fails for negative or non-finite tolerances.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [("depth_tolerance", self.depth_tolerance), ("merge_margin", self.merge_margin)] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return Err(IbrError::Invalid(format!("transfer setting {name} = {v} is outside [0, 1)")));
+            }
+        }
+        Ok(())
+    }
+}
+
+const EMPTY: u64 = u64::MAX;
+
+/// The largest number of references one [`ForwardTransfer::run`] merges.
+pub const MAX_REFERENCES: usize = u16::MAX as usize;
+
+/// Forward transfer into one target frame, with its reusable buffers.
+///
+/// Allocated once per view; [`ForwardTransfer::run`] reuses the buffers while the target size is
+/// unchanged.
+#[derive(Debug, Default)]
+pub struct ForwardTransfer {
+    /// Packed `depth bits << 32 | source index` per target pixel; all [`EMPTY`] between runs.
+    vis: Vec<AtomicU64>,
+    source: Vec<u32>,
+    reference: Vec<u16>,
+    maps: Vec<TransferMap>,
+}
+
+impl ForwardTransfer {
+    /// Empty buffers; they grow on the first run.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Transfers `sources` (each a reference view and its map into the target) into `frame`,
+    /// which keeps its size. Every pixel of `frame` is rewritten: covered ones get colour,
+    /// target depth and layer id, the others are cleared.
+    pub fn run(
+        &mut self,
+        frame: &mut Frame,
+        sources: &[(&ReferenceView, TransferMap)],
+        settings: &TransferSettings,
+    ) -> Result<()> {
+        settings.validate()?;
+        if sources.len() > MAX_REFERENCES {
+            return Err(IbrError::Invalid(format!(
+                "{} reference views given, at most {MAX_REFERENCES} can be merged",
+                sources.len()
+            )));
+        }
+        for (r, (view, _)) in sources.iter().enumerate() {
+            let f = &view.frame;
+            let n = f.width() as usize * f.height() as usize;
+            if f.color.len() != n || f.depth.len() != n || f.layer.len() != n {
+                return Err(IbrError::Invalid(format!(
+                    "reference view {r}: buffers do not match its {}x{} size",
+                    f.width(),
+                    f.height()
+                )));
+            }
+        }
+        let n = frame.len();
+        if frame.depth.len() != n || frame.layer.len() != n {
+            return Err(IbrError::Invalid("target frame buffers do not match its size".into()));
+        }
+        if self.vis.len() != n {
+            self.vis.clear();
+            self.vis.resize_with(n, || AtomicU64::new(EMPTY));
+        }
+        self.source.resize(n, 0);
+        self.reference.resize(n, 0);
+        self.maps.clear();
+        self.maps.extend(sources.iter().map(|(_, m)| *m));
+        if sources.is_empty() {
+            frame.clear();
+            return Ok(());
+        }
+        for (r, (view, map)) in sources.iter().enumerate() {
+            let target = Target { width: frame.width(), height: frame.height() };
+            match settings.order {
+                TransferOrder::ZBuffer => splat_zbuffer(view, map.kernel(), target, &self.vis),
+                TransferOrder::OcclusionCompatible => splat_painter(view, map, target, &mut self.vis),
+            }
+            let job = Resolve {
+                view,
+                kernel: *map.kernel(),
+                target,
+                reference: r as u16,
+                first: r == 0,
+                settings: *settings,
+            };
+            job.run(frame, &mut self.vis, &mut self.source, &mut self.reference);
+        }
+        Ok(())
+    }
+
+    /// Per target pixel, the index (in its reference's buffers) of the reference pixel that
+    /// covers it; meaningful only where the transferred frame is covered.
+    pub fn source(&self) -> &[u32] {
+        &self.source
+    }
+
+    /// Per target pixel, which of the references given to [`ForwardTransfer::run`] covers it;
+    /// meaningful only where the transferred frame is covered.
+    pub fn reference(&self) -> &[u16] {
+        &self.reference
+    }
+
+    /// The maps of the last run, in the order of its references.
+    pub fn maps(&self) -> &[TransferMap] {
+        &self.maps
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Target {
+    width: u32,
+    height: u32,
+}
+
+/// Bevy's compute pool, created with default settings when no Bevy app made it.
+pub(crate) fn task_pool() -> &'static TaskPool {
+    ComputeTaskPool::get_or_init(TaskPool::default)
+}
+
+/// How many pieces to cut `rows` rows into for the pool: a few per thread, for balance.
+pub(crate) fn task_count(rows: usize) -> usize {
+    (task_pool().thread_num().max(1) * 4).clamp(1, rows.max(1))
+}
+
+/// The target pixel and packed key of one reference pixel, or `None`.
+#[inline(always)]
+fn splat_key(k: &Kernel, row: Vec3, x: u32, d: f32, index: u32, t: Target) -> Option<(usize, u64)> {
+    if !valid_depth(d) {
+        return None;
+    }
+    let h = k.point(row, x as f32 + 0.5, d);
+    if !(h.z > 0.0) {
+        return None;
+    }
+    let inv = 1.0 / h.z;
+    let tx = h.x * inv;
+    let ty = h.y * inv;
+    // Written so that NaN fails the test.
+    if !(tx >= 0.0 && ty >= 0.0 && tx < t.width as f32 && ty < t.height as f32) {
+        return None;
+    }
+    let ti = ty as usize * t.width as usize + tx as usize;
+    Some((ti, ((h.z.to_bits() as u64) << 32) | index as u64))
+}
+
+fn splat_zbuffer(view: &ReferenceView, k: &Kernel, t: Target, vis: &[AtomicU64]) {
+    let f = &view.frame;
+    let w = f.width() as usize;
+    let rows = f.height() as usize;
+    let tasks = task_count(rows);
+    let per = rows.div_ceil(tasks);
+    let k = *k;
+    task_pool().scope(|scope| {
+        for y0 in (0..rows).step_by(per) {
+            let y1 = (y0 + per).min(rows);
+            scope.spawn(async move {
+                for y in y0..y1 {
+                    let row = k.row_start(y as f32 + 0.5);
+                    let base = y * w;
+                    let depth = &f.depth[base..base + w];
+                    let layer = &f.layer[base..base + w];
+                    for (x, (&d, &l)) in depth.iter().zip(layer).enumerate() {
+                        if l == NO_LAYER {
+                            continue;
+                        }
+                        if let Some((ti, key)) = splat_key(&k, row, x as u32, d, (base + x) as u32, t)
+                            && let Some(slot) = vis.get(ti)
+                            && key < slot.load(Ordering::Relaxed)
+                        {
+                            slot.fetch_min(key, Ordering::Relaxed);
+                        }
+                    }
+                }
+            });
+        }
+    });
+}
+
+/// A range of reference rows or columns scanned in one direction.
+#[derive(Clone, Copy, Debug)]
+struct Span {
+    start: u32,
+    end: u32,
+    forward: bool,
+}
+
+impl Span {
+    fn iter(self) -> impl Iterator<Item = u32> {
+        let (s, e, f) = (self.start, self.end, self.forward);
+        let (a, b) = if f { (Some(s..e), None) } else { (None, Some((s..e).rev())) };
+        a.into_iter().flatten().chain(b.into_iter().flatten())
+    }
+}
+
+/// Splits `0..n` at the epipole's coordinate `p` (pixel units) into the part before it (scanned
+/// increasing when `toward`) and the part after it (scanned decreasing when `toward`).
+fn split_axis(n: u32, p: f64, toward: bool) -> [Span; 2] {
+    // Pixels whose centre lies before the epipole: i + 0.5 < p.
+    let c = if p.is_nan() {
+        0
+    } else {
+        (p - 0.5).ceil().clamp(0.0, n as f64) as u32
+    };
+    [Span { start: 0, end: c, forward: toward }, Span { start: c, end: n, forward: !toward }]
+}
+
+/// The sheets of McMillan and Bishop's order for a `w x h` reference image and epipole `e`, as
+/// (rows, columns) span pairs, each scanned row by row.
+fn painter_sheets(w: u32, h: u32, e: DVec3) -> Vec<(Span, Span)> {
+    let scale = e.length();
+    if !(scale > 0.0) || !e.is_finite() {
+        // Coincident centres: no parallax, any order.
+        return vec![(Span { start: 0, end: h, forward: true }, Span { start: 0, end: w, forward: true })];
+    }
+    let en = e / scale;
+    if en.z.abs() < 1e-12 {
+        // Epipole at infinity in direction (e_x, e_y): scan along that direction everywhere.
+        let fx = en.x >= 0.0;
+        let fy = en.y >= 0.0;
+        return vec![(Span { start: 0, end: h, forward: fy }, Span { start: 0, end: w, forward: fx })];
+    }
+    let toward = en.z > 0.0;
+    let (px, py) = (en.x / en.z, en.y / en.z);
+    let cols = split_axis(w, px, toward);
+    let rows = split_axis(h, py, toward);
+    let mut sheets = Vec::with_capacity(4);
+    for r in rows {
+        for c in cols {
+            if r.start < r.end && c.start < c.end {
+                sheets.push((r, c));
+            }
+        }
+    }
+    sheets
+}
+
+fn splat_painter(view: &ReferenceView, map: &TransferMap, t: Target, vis: &mut [AtomicU64]) {
+    let f = &view.frame;
+    let w = f.width();
+    let k = map.kernel();
+    for (rows, cols) in painter_sheets(w, f.height(), map.epipole()) {
+        for y in rows.iter() {
+            let row = k.row_start(y as f32 + 0.5);
+            let base = y as usize * w as usize;
+            for x in cols.iter() {
+                let i = base + x as usize;
+                let (Some(&d), Some(&l)) = (f.depth.get(i), f.layer.get(i)) else { continue };
+                if l == NO_LAYER {
+                    continue;
+                }
+                if let Some((ti, key)) = splat_key(k, row, x, d, i as u32, t)
+                    && let Some(slot) = vis.get_mut(ti)
+                {
+                    *slot.get_mut() = key;
+                }
+            }
+        }
+    }
+}
+
+/// One reference's resolve pass into the target frame.
+struct Resolve<'a> {
+    view: &'a ReferenceView,
+    kernel: Kernel,
+    target: Target,
+    reference: u16,
+    first: bool,
+    settings: TransferSettings,
+}
+
+impl Resolve<'_> {
+    fn run(&self, frame: &mut Frame, vis: &mut [AtomicU64], source: &mut [u32], reference: &mut [u16]) {
+        let w = self.target.width as usize;
+        let rows = self.target.height as usize;
+        let tasks = task_count(rows);
+        let per_rows = rows.div_ceil(tasks);
+        let chunk = per_rows * w;
+        task_pool().scope(|scope| {
+            let parts = frame
+                .color
+                .chunks_mut(chunk)
+                .zip(frame.depth.chunks_mut(chunk))
+                .zip(frame.layer.chunks_mut(chunk))
+                .zip(vis.chunks_mut(chunk))
+                .zip(source.chunks_mut(chunk))
+                .zip(reference.chunks_mut(chunk));
+            for (band, (((((color, depth), layer), vis), source), reference)) in parts.enumerate() {
+                let y0 = band * per_rows;
+                scope.spawn(async move {
+                    self.band(y0, color, depth, layer, vis, source, reference);
+                });
+            }
+        });
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn band(
+        &self,
+        y0: usize,
+        color: &mut [[u8; 4]],
+        depth: &mut [f32],
+        layer: &mut [LayerId],
+        vis: &mut [AtomicU64],
+        source: &mut [u32],
+        reference: &mut [u16],
+    ) {
+        let w = self.target.width as usize;
+        let margin = 1.0 - self.settings.merge_margin;
+        let sampler = Sampler::new(self.view, self.settings.depth_tolerance);
+        for (i, slot) in vis.iter_mut().enumerate() {
+            let key = *slot.get_mut();
+            if key == EMPTY {
+                if self.first {
+                    color[i] = [0; 4];
+                    depth[i] = 0.0;
+                    layer[i] = NO_LAYER;
+                }
+                continue;
+            }
+            *slot.get_mut() = EMPTY;
+            let s = key as u32;
+            let z = f32::from_bits((key >> 32) as u32);
+            if !self.first && layer[i] != NO_LAYER && !(z < depth[i] * margin) {
+                continue;
+            }
+            let Some(sample) = sampler.get(s) else { continue };
+            let c = match self.settings.resample {
+                Resample::Nearest => sample.color,
+                Resample::Bilinear => {
+                    let p = glam::Vec2::new((i % w) as f32 + 0.5, (y0 + i / w) as f32 + 0.5);
+                    let u = self.preimage(&sample, p);
+                    sampler.bilinear(&sample, u)
+                }
+            };
+            color[i] = c;
+            depth[i] = z;
+            layer[i] = sample.layer;
+            source[i] = s;
+            reference[i] = self.reference;
+        }
+    }
+
+    /// The reference position whose transfer lands on target point `p`, from the winner's exact
+    /// landing point and the transfer's Jacobian there (at the winner's depth: the inverse-depth
+    /// gradient adds a term of the order of the parallax times the surface slope, negligible over
+    /// the sub-pixel distance corrected here).
+    #[inline(always)]
+    fn preimage(&self, s: &Sample, p: glam::Vec2) -> glam::Vec2 {
+        let k = &self.kernel;
+        let row = k.row_start(s.pos.y);
+        let h = k.point(row, s.pos.x, s.depth);
+        let inv = 1.0 / h.z;
+        let m = glam::Vec2::new(h.x * inv, h.y * inv);
+        // d(h / h_z)/dx with h = Z (B x) + b4 and Z held fixed: Z (c - m c_z) / h_z.
+        let sc = s.depth * inv;
+        let j00 = (k.c0.x - m.x * k.c0.z) * sc;
+        let j10 = (k.c0.y - m.y * k.c0.z) * sc;
+        let j01 = (k.c1.x - m.x * k.c1.z) * sc;
+        let j11 = (k.c1.y - m.y * k.c1.z) * sc;
+        let det = j00 * j11 - j01 * j10;
+        if !(det.abs() > 1e-8) {
+            return s.pos;
+        }
+        let d = p - m;
+        let du = ((j11 * d.x - j01 * d.y) / det).clamp(-1.0, 1.0);
+        let dv = ((j00 * d.y - j10 * d.x) / det).clamp(-1.0, 1.0);
+        s.pos + glam::Vec2::new(du, dv)
+    }
+}
+
+/// One reference pixel, looked up for resampling.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Sample {
+    pub(crate) pos: glam::Vec2,
+    pub(crate) depth: f32,
+    pub(crate) layer: LayerId,
+    pub(crate) color: [u8; 4],
+}
+
+/// Reads reference pixels for resampling, restricted to one surface.
+pub(crate) struct Sampler<'a> {
+    frame: &'a Frame,
+    w: usize,
+    h: usize,
+    tolerance: f32,
+}
+
+impl<'a> Sampler<'a> {
+    pub(crate) fn new(view: &'a ReferenceView, tolerance: f32) -> Self {
+        let f = &view.frame;
+        Sampler { frame: f, w: f.width() as usize, h: f.height() as usize, tolerance }
+    }
+
+    #[inline(always)]
+    pub(crate) fn get(&self, s: u32) -> Option<Sample> {
+        let s = s as usize;
+        let f = self.frame;
+        let (&depth, &layer, &color) = (f.depth.get(s)?, f.layer.get(s)?, f.color.get(s)?);
+        let pos = glam::Vec2::new((s % self.w) as f32 + 0.5, (s / self.w) as f32 + 0.5);
+        Some(Sample { pos, depth, layer, color })
+    }
+
+    /// Bilinear colour at reference point `u` from the taps that are on `s`'s surface; `s`'s own
+    /// colour when none is.
+    #[inline(always)]
+    pub(crate) fn bilinear(&self, s: &Sample, u: glam::Vec2) -> [u8; 4] {
+        let fx = u.x - 0.5;
+        let fy = u.y - 0.5;
+        let x0 = fx.floor();
+        let y0 = fy.floor();
+        let ax = fx - x0;
+        let ay = fy - y0;
+        let (x0, y0) = (x0 as isize, y0 as isize);
+        let tol = self.tolerance * s.depth;
+        let f = self.frame;
+        let mut acc = [0.0f32; 4];
+        let mut wsum = 0.0f32;
+        for (dy, wy) in [(0isize, 1.0 - ay), (1, ay)] {
+            let y = y0 + dy;
+            if y < 0 || y as usize >= self.h || wy <= 0.0 {
+                continue;
+            }
+            for (dx, wx) in [(0isize, 1.0 - ax), (1, ax)] {
+                let x = x0 + dx;
+                if x < 0 || x as usize >= self.w || wx <= 0.0 {
+                    continue;
+                }
+                let i = y as usize * self.w + x as usize;
+                let (Some(&l), Some(&d), Some(c)) = (f.layer.get(i), f.depth.get(i), f.color.get(i)) else {
+                    continue;
+                };
+                if l != s.layer || !((d - s.depth).abs() <= tol) {
+                    continue;
+                }
+                let wt = wx * wy;
+                for k in 0..4 {
+                    acc[k] += wt * c[k] as f32;
+                }
+                wsum += wt;
+            }
+        }
+        if !(wsum > 1e-6) {
+            return s.color;
+        }
+        let inv = 1.0 / wsum;
+        acc.map(|v| (v * inv + 0.5).clamp(0.0, 255.0) as u8)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spans(n: u32, p: f64, toward: bool) -> Vec<Vec<u32>> {
+        split_axis(n, p, toward).iter().map(|s| s.iter().collect()).collect()
+    }
+
+    #[test]
+    fn axis_split_scans_toward_and_away_from_the_epipole() {
+        assert_eq!(spans(5, 2.2, true), vec![vec![0, 1], vec![4, 3, 2]]);
+        assert_eq!(spans(5, 2.2, false), vec![vec![1, 0], vec![2, 3, 4]]);
+        // Epipole left of the image: everything is after it.
+        assert_eq!(spans(3, -4.0, true), vec![vec![], vec![2, 1, 0]]);
+        // Right of the image: everything before it.
+        assert_eq!(spans(3, 10.0, true), vec![vec![0, 1, 2], vec![]]);
+    }
+
+    #[test]
+    fn sheet_counts_follow_the_epipole_placement() {
+        let count = |ex: f64, ey: f64| painter_sheets(10, 8, DVec3::new(ex, ey, 1.0)).len();
+        assert_eq!(count(5.0, 4.0), 4);
+        assert_eq!(count(5.0, -3.0), 2);
+        assert_eq!(count(-3.0, 4.0), 2);
+        assert_eq!(count(20.0, 20.0), 1);
+        assert_eq!(painter_sheets(10, 8, DVec3::ZERO).len(), 1);
+    }
+
+    #[test]
+    fn projective_map_matches_calibrated_map() {
+        let k = crate::camera::Intrinsics::new(300.0, DVec2::new(160.0, 120.0));
+        let a = Camera::new(k, crate::camera::Pose::IDENTITY);
+        let pose = crate::camera::Pose::new(crate::camera::rotation(DVec3::Y, 0.1), DVec3::new(0.3, 0.1, -0.2));
+        let b = Camera::new(k, pose);
+        let m = TransferMap::new(&a, &b).unwrap();
+        let p = TransferMap::from_projective(m.b(), m.b4()).unwrap();
+        let e = p.epipole() / p.epipole().z - m.epipole() / m.epipole().z;
+        assert!(e.length() < 1e-9, "{e}");
+        assert!(m.epipole().z * p.epipole().z > 0.0);
+        assert!(TransferMap::from_projective(DMat3::ZERO, DVec3::X).is_err());
+    }
+}
