@@ -1,3 +1,12 @@
 //! Layer kinds and the reference views they produce.
+//!
+//! Every layer ends up as one or two [`ReferenceView`](crate::render::frame::ReferenceView)s: a
+//! calibrated camera, the colour it saw and the metric depth of each covered pixel, tagged with
+//! the layer's id. [`depth::DepthLayer`] builds them from one image with a depth or disparity
+//! map, [`correspondence::CorrespondenceLayer`] from an image pair with dense correspondence, and
+//! [`cutout::CutOut`] from a masked image with a depth profile.
 
+pub mod correspondence;
 pub mod cutout;
+pub mod depth;
+pub mod splat;

@@ -1,0 +1,566 @@
+//! Layers built from real and synthetic data: depth from disparity, the second reference view by
+//! forward mapping, and depth from dense correspondence.
+
+use std::path::{Path, PathBuf};
+
+use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose, rotation};
+use bevy_layered_ibr::error::IbrError;
+use bevy_layered_ibr::io::{
+    ColorImage, FloatImage, MapEncoding, ScalarMap, load_color, load_pfm_map, write_pfm,
+};
+use bevy_layered_ibr::layer::correspondence::{
+    CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap, PairSettings,
+    cameras_from_projection, relative_projection,
+};
+use bevy_layered_ibr::layer::depth::{DepthKind, DepthLayer};
+use bevy_layered_ibr::layer::splat::MeshSettings;
+use bevy_layered_ibr::render::frame::{NO_LAYER, ReferenceView};
+use glam::{DMat3, DVec2, DVec3};
+
+fn asset(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("assets")
+        .join(rel)
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ibr-layers-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Middlebury Motorcycle calibration (scikit-image's 4x downsampled copy), baseline in metres.
+const F: f64 = 994.978;
+const CX: f64 = 311.193;
+const CY: f64 = 254.877;
+const DOFFS: f64 = 31.086;
+const BASELINE: f64 = 0.193001;
+
+fn motorcycle_intrinsics() -> Intrinsics {
+    Intrinsics::new(F, DVec2::new(CX, CY))
+}
+
+fn disparity() -> ScalarMap {
+    load_pfm_map(asset("motorcycle/disp_left.pfm"), &MapEncoding::default()).unwrap()
+}
+
+fn motorcycle() -> DepthLayer {
+    DepthLayer::load(
+        asset("motorcycle/left.png"),
+        asset("motorcycle/disp_left.pfm"),
+        DepthKind::Disparity {
+            baseline: BASELINE,
+            doffs: DOFFS,
+        },
+        &MapEncoding::default(),
+        motorcycle_intrinsics(),
+    )
+    .unwrap()
+}
+
+fn motorcycle_views() -> (DepthLayer, ReferenceView, ReferenceView) {
+    let layer = motorcycle();
+    let v1 = layer.reference_view(0).unwrap();
+    let right = load_color(asset("motorcycle/right.png")).unwrap();
+    let cam2 = layer.rectified_second_camera().unwrap();
+    let v2 = layer
+        .second_view(&right, &cam2, 0, &MeshSettings::default())
+        .unwrap();
+    (layer, v1, v2)
+}
+
+/// Depth of view `v` at the continuous point `(x, y)` of row `y` (a pixel-centre row), by linear
+/// interpolation of 1/Z between the two pixel centres around `x`, if both are covered and on
+/// one surface.
+fn depth_along_row(v: &ReferenceView, x: f64, row: u32) -> Option<f64> {
+    let k = (x - 0.5).floor();
+    if k < 0.0 || k + 1.0 >= v.frame.width() as f64 {
+        return None;
+    }
+    let (i0, i1) = (
+        v.frame.index(k as u32, row),
+        v.frame.index(k as u32 + 1, row),
+    );
+    if !v.frame.is_covered(i0) || !v.frame.is_covered(i1) {
+        return None;
+    }
+    let (z0, z1) = (v.frame.depth[i0] as f64, v.frame.depth[i1] as f64);
+    if (z0 / z1 - 1.0).abs() > 0.01 {
+        return None;
+    }
+    let t = x - 0.5 - k;
+    Some(1.0 / ((1.0 - t) / z0 + t / z1))
+}
+
+#[test]
+fn right_pixels_lie_exactly_on_the_left_surface() {
+    // View 2's depth is view 1's surface (linear in disparity between neighbouring left pixels
+    // of a row) cut at view 2's pixel centres: the disparity a right pixel's depth implies must
+    // be the left disparity interpolated at its match.
+    let (_, _, v2) = motorcycle_views();
+    let disp = disparity();
+    let mut errs = Vec::new();
+    for y in 0..500u32 {
+        for x in 0..741u32 {
+            let i = v2.frame.index(x, y);
+            if !v2.frame.is_covered(i) {
+                continue;
+            }
+            let d = F * BASELINE / v2.frame.depth[i] as f64 - DOFFS;
+            let xl = x as f64 + 0.5 + d;
+            let k = (xl - 0.5).floor();
+            if k < 0.0 || k >= 740.0 {
+                continue;
+            }
+            let (Some(d0), Some(d1)) = (disp.get(k as u32, y), disp.get(k as u32 + 1, y)) else {
+                continue;
+            };
+            if (d0 - d1).abs() > 1.0 {
+                continue;
+            }
+            let t = xl - 0.5 - k;
+            errs.push(((1.0 - t) * d0 as f64 + t * d1 as f64 - d).abs());
+        }
+    }
+    errs.sort_by(f64::total_cmp);
+    assert!(errs.len() > 250_000, "{}", errs.len());
+    let q = |p: f64| errs[(p * errs.len() as f64) as usize];
+    // f32 depths hold disparity to ~1e-5 px; the rest are pixels where a nearer surface won.
+    assert!(
+        q(0.5) < 1e-5 && q(0.98) < 1e-4,
+        "median {} px, 98% {} px",
+        q(0.5),
+        q(0.98)
+    );
+}
+
+#[test]
+fn left_pixels_and_their_right_matches_are_the_same_3d_points() {
+    let (layer, v1, v2) = motorcycle_views();
+    let disp = disparity();
+    let (mut occluded, mut errs) = (0usize, Vec::new());
+    for y in (0..500).step_by(3) {
+        for x in (0..741).step_by(3) {
+            let Some(d) = disp.get(x, y) else { continue };
+            // Middlebury: left (x, y) matches right (x - d, y).
+            let (xl, yc) = (x as f64 + 0.5, y as f64 + 0.5);
+            let Some(zr) = depth_along_row(&v2, xl - d as f64, y) else {
+                continue;
+            };
+            let p_right = v2.camera.back_project(DVec2::new(xl - d as f64, yc), zr);
+            let i = v1.frame.index(x, y);
+            let p_left = v1
+                .camera
+                .back_project(DVec2::new(xl, yc), v1.frame.depth[i] as f64);
+            // The ground truth has disparities for left pixels the right camera cannot see:
+            // there view 2 shows the nearer occluder.
+            if zr < 0.99 * p_left.z {
+                occluded += 1;
+                continue;
+            }
+            errs.push((p_right - p_left).length() / p_left.z);
+        }
+    }
+    errs.sort_by(f64::total_cmp);
+    let q = |p: f64| errs[(p * errs.len() as f64) as usize];
+    assert!(errs.len() > 25_000, "{}", errs.len());
+    assert!(occluded < errs.len() / 10, "{occluded}");
+    // Sampling view 2 between its pixel centres re-interpolates a curved surface: 1e-3 of the
+    // depth is ~0.07 px of disparity.
+    assert!(
+        q(0.5) < 1e-4 && q(0.99) < 1e-3,
+        "median {}, 99% {}",
+        q(0.5),
+        q(0.99)
+    );
+    assert_eq!(layer.camera.pose, Pose::IDENTITY);
+}
+
+#[test]
+fn right_view_colours_match_the_left_image_where_its_depth_says() {
+    let (_, v1, v2) = motorcycle_views();
+    let left = &v1.frame;
+    // For a right pixel with depth Z the disparity is f b / Z - doffs and the left match is at
+    // x + d. Compare colours there, and with the wrong sign of the shift as a control.
+    let (mut good, mut bad, mut n) = (0.0, 0.0, 0usize);
+    for y in 0..500u32 {
+        for x in 0..741u32 {
+            let i = v2.frame.index(x, y);
+            if !v2.frame.is_covered(i) {
+                continue;
+            }
+            let d = F * BASELINE / v2.frame.depth[i] as f64 - DOFFS;
+            let sample = |xl: f64| {
+                let xi = xl.floor();
+                (xi >= 0.0 && xi < 741.0).then(|| load(&left.color[left.index(xi as u32, y)]))
+            };
+            let c = load(&v2.frame.color[i]);
+            if let (Some(m), Some(w)) = (sample(x as f64 + 0.5 + d), sample(x as f64 + 0.5 - d)) {
+                good += dist(c, m);
+                bad += dist(c, w);
+                n += 1;
+            }
+        }
+    }
+    let (good, bad) = (good / n as f64, bad / n as f64);
+    assert!(
+        good < 8.0 && bad > 4.0 * good,
+        "matched {good}, mismatched {bad}"
+    );
+}
+
+fn load(c: &[u8; 4]) -> [f64; 3] {
+    [c[0] as f64, c[1] as f64, c[2] as f64]
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).abs() + (a[1] - b[1]).abs() + (a[2] - b[2]).abs()) / 3.0
+}
+
+#[test]
+fn what_the_left_camera_cannot_see_is_uncovered() {
+    let (layer, v1, v2) = motorcycle_views();
+    let disp = disparity();
+    // Every valid disparity gives a covered left pixel with Z = f b / (d + doffs), the rest none.
+    assert_eq!(v1.frame.covered_count(), disp.valid_count());
+    for (i, &d) in disp.values.iter().enumerate() {
+        if d.is_finite() {
+            let z = F * BASELINE / (d as f64 + DOFFS);
+            assert!((v1.frame.depth[i] as f64 / z - 1.0).abs() < 1e-6);
+            assert_eq!(v1.frame.color[i], layer.color.pixels[i]);
+        } else {
+            assert_eq!(v1.frame.layer[i], NO_LAYER);
+        }
+    }
+    // Right pixels beyond x = 741 - d_min (about 733.8) map outside the left image.
+    for y in 0..500 {
+        for x in 734..741 {
+            assert!(!v2.frame.is_covered(v2.frame.index(x, y)), "({x}, {y})");
+        }
+    }
+    let share = v2.frame.covered_count() as f64 / v2.frame.len() as f64;
+    assert!((0.7..0.92).contains(&share), "{share}");
+    // The right camera: same orientation, centre one baseline along +x, principal point + doffs.
+    assert!((v2.camera.center() - DVec3::new(BASELINE, 0.0, 0.0)).length() < 1e-12);
+    assert_eq!(v2.camera.intrinsics.principal.x, CX + DOFFS);
+}
+
+#[test]
+fn bad_depth_layer_inputs_are_clear_errors() {
+    let mut k = motorcycle_intrinsics();
+    k.focal = f64::NAN;
+    let disp_kind = DepthKind::Disparity {
+        baseline: BASELINE,
+        doffs: DOFFS,
+    };
+    let load = |k: Intrinsics, kind: DepthKind, depth: &Path| {
+        DepthLayer::load(
+            asset("motorcycle/left.png"),
+            depth,
+            kind,
+            &MapEncoding::default(),
+            k,
+        )
+    };
+    let pfm = asset("motorcycle/disp_left.pfm");
+    assert!(matches!(
+        load(k, disp_kind, &pfm),
+        Err(IbrError::NonFinite(_))
+    ));
+    let k = motorcycle_intrinsics();
+    let zero = DepthKind::Disparity {
+        baseline: 0.0,
+        doffs: DOFFS,
+    };
+    assert!(matches!(load(k, zero, &pfm), Err(IbrError::Invalid(m)) if m.contains("baseline")));
+    let nan = DepthKind::Disparity {
+        baseline: BASELINE,
+        doffs: f64::NAN,
+    };
+    assert!(matches!(load(k, nan, &pfm), Err(IbrError::NonFinite(_))));
+    match load(k, disp_kind, &asset("motorcycle/nothing.pfm")) {
+        Err(IbrError::Io { path, .. }) => assert!(path.ends_with("nothing.pfm")),
+        other => panic!("{other:?}"),
+    }
+    // A depth map one column short of the colour image: both files are named.
+    let small = FloatImage::new(740, 500, 1, vec![20.0; 740 * 500]).unwrap();
+    let path = scratch("mismatch").join("short.pfm");
+    write_pfm(&path, &small).unwrap();
+    let err = load(k, disp_kind, &path).unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        matches!(
+            err,
+            IbrError::SizeMismatch {
+                got_w: 740,
+                want_w: 741,
+                ..
+            }
+        ),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("short.pfm") && msg.contains("left.png"),
+        "{msg}"
+    );
+
+    let layer = motorcycle();
+    assert!(matches!(
+        layer.reference_view(NO_LAYER),
+        Err(IbrError::Invalid(_))
+    ));
+    let right = load_color(asset("motorcycle/right.png")).unwrap();
+    let same_place = layer.camera;
+    assert!(matches!(
+        layer.second_view(&right, &same_place, 0, &MeshSettings::default()),
+        Err(IbrError::Degenerate(_))
+    ));
+    let mut nan_pose = layer.rectified_second_camera().unwrap();
+    nan_pose.pose.translation.y = f64::NAN;
+    assert!(matches!(
+        layer.second_view(&right, &nan_pose, 0, &MeshSettings::default()),
+        Err(IbrError::NonFinite(_))
+    ));
+}
+
+/// A textured 64x48 image (every pixel different).
+fn texture(w: u32, h: u32) -> ColorImage {
+    let px = (0..w * h).map(|i| {
+        [
+            (i % w * 3) as u8,
+            (i / w * 5) as u8,
+            (i % 7 * 30) as u8,
+            255,
+        ]
+    });
+    ColorImage::new(w, h, px.collect()).unwrap()
+}
+
+/// The plane `n . X = 1` (camera-1 coordinates) seen by two general cameras, and the exact
+/// match of every pixel of image 1.
+struct PlaneScene {
+    cam1: Camera,
+    cam2: Camera,
+    n: DVec3,
+    matches: CorrespondenceMap,
+}
+
+fn plane_scene() -> PlaneScene {
+    let cam1 = Camera::new(
+        Intrinsics {
+            focal: 80.0,
+            aspect: 1.05,
+            skew: 0.2,
+            principal: DVec2::new(31.0, 25.0),
+        },
+        Pose::IDENTITY,
+    );
+    let cam2 = Camera::new(
+        Intrinsics::new(90.0, DVec2::new(33.0, 23.5)),
+        Pose::new(
+            rotation(DVec3::new(0.1, 1.0, 0.05), 0.12),
+            DVec3::new(-0.4, 0.05, 0.1),
+        ),
+    );
+    let n = DVec3::new(0.03, -0.02, 0.2);
+    let (w, h) = (64u32, 48u32);
+    let targets = (0..w * h)
+        .map(|i| {
+            let x1 = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            let ray = cam1.intrinsics.inverse_matrix() * x1.extend(1.0);
+            cam2.project(ray / n.dot(ray))
+        })
+        .collect();
+    PlaneScene {
+        cam1,
+        cam2,
+        n,
+        matches: CorrespondenceMap::new(w, h, targets).unwrap(),
+    }
+}
+
+#[test]
+fn exact_matches_of_a_plane_give_its_depth() {
+    let s = plane_scene();
+    let img = texture(64, 48);
+    let layer = CorrespondenceLayer::new(
+        img.clone(),
+        img,
+        &s.matches,
+        s.cam1,
+        s.cam2,
+        &PairSettings::default(),
+    )
+    .unwrap();
+    assert_eq!(layer.stats.used, 64 * 48);
+    let [v1, v2] = layer.reference_views(3).unwrap();
+    for i in 0..v1.frame.len() {
+        let x1 = DVec2::new((i % 64) as f64 + 0.5, (i / 64) as f64 + 0.5);
+        let ray = s.cam1.intrinsics.inverse_matrix() * x1.extend(1.0);
+        let want = 1.0 / s.n.dot(ray);
+        let got = layer.depth1.values[i] as f64;
+        // f32 storage limits this to ~1e-7 relative.
+        assert!(
+            (got / want - 1.0).abs() < 1e-6,
+            "pixel {i}: {got} vs {want}"
+        );
+        assert_eq!(v1.frame.layer[i], 3);
+    }
+    // View 2: where covered, its depth is the plane's depth along camera 2's rays.
+    let rel = s.cam1.relative_pose(&s.cam2);
+    let plane_in_2 = |x2: DVec2| {
+        // Points X1 = R^T (X2 - t) on n . X1 = 1: along the ray X2 = z r, solve for z.
+        let r = s.cam2.intrinsics.inverse_matrix() * x2.extend(1.0);
+        let rt = rel.rotation.transpose();
+        (1.0 + s.n.dot(rt * rel.translation)) / s.n.dot(rt * r)
+    };
+    let mut covered = 0;
+    for i in 0..v2.frame.len() {
+        if v2.frame.is_covered(i) {
+            covered += 1;
+            let want = plane_in_2(DVec2::new((i % 64) as f64 + 0.5, (i / 64) as f64 + 0.5));
+            let got = v2.frame.depth[i] as f64;
+            assert!(
+                (got / want - 1.0).abs() < 1e-5,
+                "view 2 pixel {i}: {got} vs {want}"
+            );
+        }
+    }
+    assert!(covered > 64 * 48 / 2, "{covered}");
+}
+
+#[test]
+fn matches_off_their_epipolar_line_are_rejected_and_counted() {
+    let s = plane_scene();
+    let mut matches = s.matches.clone();
+    let (a, a4) = relative_projection(&s.cam1, &s.cam2);
+    let mut moved = 0;
+    for (i, t) in matches.targets.iter_mut().enumerate() {
+        if i % 10 == 0 {
+            // Push the match 3 px across its epipolar line.
+            let x1 = DVec3::new((i % 64) as f64 + 0.5, (i / 64) as f64 + 0.5, 1.0);
+            let l = a4.cross(a * x1);
+            let normal = DVec2::new(l.x, l.y).normalize();
+            *t = t.map(|x| x + 3.0 * normal);
+            moved += 1;
+        } else if i % 10 == 5 {
+            *t = None;
+        }
+    }
+    let img = texture(64, 48);
+    let settings = PairSettings {
+        epipolar_tolerance_px: 1.0,
+        ..Default::default()
+    };
+    let layer =
+        CorrespondenceLayer::new(img.clone(), img, &matches, s.cam1, s.cam2, &settings).unwrap();
+    assert_eq!(layer.stats.off_epipolar, moved);
+    assert_eq!(layer.stats.missing, 64 * 48 / 10);
+    assert_eq!(layer.stats.used, 64 * 48 - moved - 64 * 48 / 10);
+    let v1 = layer.first_view(0).unwrap();
+    assert_eq!(v1.frame.covered_count(), layer.stats.used);
+    assert!(!v1.frame.is_covered(0) && !v1.frame.is_covered(5) && v1.frame.is_covered(1));
+}
+
+#[test]
+fn motorcycle_correspondence_layer_agrees_with_the_depth_layer() {
+    let (depth_layer, dv1, dv2) = motorcycle_views();
+    let k2 = Intrinsics::new(F, DVec2::new(CX + DOFFS, CY));
+    let cam2 = Camera::new(
+        k2,
+        Pose::new(DMat3::IDENTITY, DVec3::new(-BASELINE, 0.0, 0.0)),
+    );
+    let layer = CorrespondenceLayer::load(
+        asset("motorcycle/left.png"),
+        asset("motorcycle/right.png"),
+        asset("motorcycle/disp_left.pfm"),
+        CorrespondenceFormat::Disparity,
+        &MapEncoding::default(),
+        Camera::new(motorcycle_intrinsics(), Pose::IDENTITY),
+        cam2,
+        &PairSettings::default(),
+    )
+    .unwrap();
+    let disp = disparity();
+    assert_eq!(layer.stats.used, disp.valid_count());
+    assert_eq!(layer.stats.off_epipolar, 0);
+    let [v1, v2] = layer.reference_views(0).unwrap();
+    for (i, (&a, &b)) in v1.frame.depth.iter().zip(&dv1.frame.depth).enumerate() {
+        assert_eq!(v1.frame.layer[i], dv1.frame.layer[i]);
+        if v1.frame.is_covered(i) {
+            assert!((a / b - 1.0).abs() < 1e-5, "pixel {i}: {a} vs {b}");
+        }
+    }
+    let agree = (0..v2.frame.len())
+        .filter(|&i| {
+            v2.frame.layer[i] == dv2.frame.layer[i]
+                && (!v2.frame.is_covered(i)
+                    || (v2.frame.depth[i] / dv2.frame.depth[i] - 1.0).abs() < 1e-4)
+        })
+        .count();
+    assert!(agree as f64 > 0.999 * v2.frame.len() as f64, "{agree}");
+    assert_eq!(v2.camera, depth_layer.rectified_second_camera().unwrap());
+}
+
+#[test]
+fn flow_files_round_trip_and_disparity_means_x_minus_d() {
+    let disp = ScalarMap::new(3, 2, vec![1.0, 2.0, f32::INFINITY, 0.5, 0.0, 3.0]).unwrap();
+    let m = CorrespondenceMap::from_disparity(&disp);
+    assert_eq!(m.targets[0], Some(DVec2::new(-0.5, 0.5)));
+    assert_eq!(m.targets[1], Some(DVec2::new(-0.5, 0.5)));
+    assert_eq!(m.targets[2], None);
+    assert_eq!(m.targets[5], Some(DVec2::new(-0.5, 1.5)));
+    let path = scratch("flow").join("flow.pfm");
+    write_pfm(&path, &m.to_flow()).unwrap();
+    let back = CorrespondenceMap::load(&path, CorrespondenceFormat::Flow, &MapEncoding::default())
+        .unwrap();
+    assert_eq!(back, m);
+    // A one-channel file is not a flow map.
+    let one = scratch("flow").join("one.pfm");
+    write_pfm(&one, &disp.to_float_image()).unwrap();
+    let err = CorrespondenceMap::load(&one, CorrespondenceFormat::Flow, &MapEncoding::default());
+    assert!(matches!(err, Err(IbrError::BadFile { reason, .. }) if reason.contains("3 channels")));
+}
+
+#[test]
+fn pair_cameras_round_trip_through_the_projection_and_degenerate_pairs_fail() {
+    let s = plane_scene();
+    let (a, a4) = relative_projection(&s.cam1, &s.cam2);
+    let (c1, c2) = cameras_from_projection(s.cam1.intrinsics, s.cam2.intrinsics, a, a4).unwrap();
+    assert_eq!(c1.pose, Pose::IDENTITY);
+    let rel = s.cam1.relative_pose(&s.cam2);
+    assert!((c2.pose.translation - rel.translation).length() < 1e-12);
+    assert!((c2.pose.rotation - rel.rotation).abs_diff_eq(DMat3::ZERO, 1e-12));
+    // A projective (non-Euclidean) A is refused.
+    let skewed = a * DMat3::from_diagonal(DVec3::new(1.0, 1.3, 1.0));
+    assert!(matches!(
+        cameras_from_projection(s.cam1.intrinsics, s.cam2.intrinsics, skewed, a4),
+        Err(IbrError::Invalid(_))
+    ));
+    // Cameras with one centre cannot triangulate.
+    let img = texture(64, 48);
+    let turned = Camera::new(
+        s.cam2.intrinsics,
+        Pose::new(rotation(DVec3::Y, 0.1), DVec3::ZERO),
+    );
+    let err = CorrespondenceLayer::new(
+        img.clone(),
+        img.clone(),
+        &s.matches,
+        s.cam1,
+        turned,
+        &PairSettings::default(),
+    );
+    assert!(matches!(err, Err(IbrError::Degenerate(_))));
+    let mut nan = s.cam2;
+    nan.intrinsics.principal.x = f64::INFINITY;
+    let err = CorrespondenceLayer::new(
+        img.clone(),
+        img,
+        &s.matches,
+        s.cam1,
+        nan,
+        &PairSettings::default(),
+    );
+    assert!(matches!(err, Err(IbrError::NonFinite(_))));
+}
