@@ -1,1 +1,470 @@
-//! (being written)
+//! Intralayer hole filling by Elliptical Weighted Average interpolation.
+//!
+//! Greene and Heckbert's EWA filter with Zwicker et al.'s resampling kernel: a reference sample
+//! `u_k` that the transfer carries to `m(u_k)` contributes to a target point `x` the weight
+//!
+//! ```text
+//! w_k(x) = exp(-1/2 (x - m(u_k))^T V^-1 (x - m(u_k))),   V = J V_r J^T + V_h
+//! ```
+//!
+//! with `J` the 2x2 Jacobian of the transfer at the sample, `V_r` the reconstruction kernel of
+//! the reference grid (variance [`EwaSettings::reconstruction_variance`], reference pixels²) and
+//! `V_h` the low-pass of the target grid ([`EwaSettings::lowpass_variance`], target pixels²).
+//! Where the transfer magnifies, `J` is large and so is the kernel: the holes it leaves between
+//! transferred samples are covered, whatever the magnification (a one-pixel crack or the lattice
+//! of gaps of a 4x zoom alike).
+//!
+//! # Evaluation
+//! The kernel is evaluated where it is cheapest and exact for the surface the hole lies on. For
+//! a hole pixel `x` of an intralayer hole, [`classify`](crate::render::holes::classify) gives its
+//! nearest covered pixel (the *anchor*). The anchor's winning reference pixel and its depth
+//! neighbours define the local surface, the plane `rho(u) = n . (u, 1)` in the reference's pixel
+//! coordinates; that plane induces the homography `H = B + b4 n^T` from reference to target, so
+//! `x` comes back to the reference at `u = H^-1 x` and the local Jacobian there is the
+//! derivative of `H`. With `d = J d_ref` for affine neighbourhoods,
+//!
+//! ```text
+//! d^T (J V_r J^T + V_h)^-1 d = d_ref^T (V_r + J^-1 V_h J^-T)^-1 d_ref,
+//! ```
+//!
+//! so the sum over reference samples becomes a sum over the reference pixels around `u` with the
+//! texture-space ellipse `V_r + J^-1 V_h J^-T`: only as many taps as the ellipse covers, and the
+//! reference samples need not have won a target pixel. Taps are restricted to the anchor's layer
+//! and to depths on the anchor's surface, the weights are normalised, and a table of the
+//! Gaussian replaces `exp` (as Greene and Heckbert did). The ellipse's half-axes are capped at
+//! [`EwaSettings::max_radius`] reference pixels, and hole pixels farther than `max_radius`
+//! target pixels from any sample are not filled.
+//!
+//! When the surface behind the hole is not in the reference (a disocclusion inside one layer:
+//! the taps around `u` lie on another surface and carry less than
+//! [`EwaSettings::min_support`] of the kernel's mass), the pixel is filled in the target
+//! instead, from the covered pixels of its layer around it that lie on the farthest surface
+//! there (a disocclusion shows what is behind). Hole pixels whose preimage is outside the
+//! reference image altogether are left alone.
+//!
+//! Covered pixels are never changed; only pixels of intralayer holes are written.
+
+use glam::{Mat3, Vec2, Vec3};
+
+use crate::error::{IbrError, Result};
+use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+use crate::render::holes::{HoleKind, HoleMap};
+use crate::render::transfer::{ForwardTransfer, TransferMap, task_count, task_pool};
+
+/// Parameters of the EWA fill.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EwaSettings {
+    /// `V_r`: variance of the reconstruction kernel on the reference grid, in reference pixels².
+    pub reconstruction_variance: f32,
+    /// `V_h`: variance of the low-pass on the target grid, in target pixels².
+    pub lowpass_variance: f32,
+    /// The kernel is cut where the Mahalanobis distance reaches this many standard deviations.
+    pub cutoff: f32,
+    /// Cap on the kernel's half-axes (reference pixels) and on the distance from the nearest
+    /// sample at which a hole pixel is still filled (target pixels).
+    pub max_radius: u32,
+    /// Relative depth difference within which a tap counts as on the anchor's surface.
+    pub depth_tolerance: f32,
+    /// Least fraction of the kernel's mass the accepted taps must carry for the reference to
+    /// fill the pixel.
+    pub min_support: f32,
+}
+
+impl Default for EwaSettings {
+    fn default() -> Self {
+        EwaSettings {
+            reconstruction_variance: 0.3,
+            lowpass_variance: 0.3,
+            cutoff: 2.5,
+            max_radius: 8,
+            depth_tolerance: 0.05,
+            min_support: 0.2,
+        }
+    }
+}
+
+impl EwaSettings {
+    /// Fails for variances that are not positive, a cutoff outside `(0, 8]`, a radius of 0 or
+    /// over 64, or tolerances outside `[0, 1)`.
+    pub fn validate(&self) -> Result<()> {
+        let pos = |name: &str, v: f32| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(IbrError::Invalid(format!("EWA setting {name} = {v} must be positive")))
+            }
+        };
+        pos("reconstruction_variance", self.reconstruction_variance)?;
+        pos("lowpass_variance", self.lowpass_variance)?;
+        if !(self.cutoff > 0.0 && self.cutoff <= 8.0) {
+            return Err(IbrError::Invalid(format!("EWA cutoff {} is outside (0, 8]", self.cutoff)));
+        }
+        if !(1..=64).contains(&self.max_radius) {
+            return Err(IbrError::Invalid(format!("EWA max_radius {} is outside 1..=64", self.max_radius)));
+        }
+        for (name, v) in [("depth_tolerance", self.depth_tolerance), ("min_support", self.min_support)] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return Err(IbrError::Invalid(format!("EWA setting {name} = {v} is outside [0, 1)")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What one fill did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FillStats {
+    /// Intralayer hole pixels filled from the reference.
+    pub filled: usize,
+    /// Intralayer hole pixels filled from the surrounding target pixels (disocclusions).
+    pub extrapolated: usize,
+    /// Intralayer hole pixels left empty (too far from a sample, or outside the reference).
+    pub unfilled: usize,
+}
+
+const LUT_SIZE: usize = 512;
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Fill {
+    color: [u8; 4],
+    depth: f32,
+    layer: LayerId,
+    how: u8,
+}
+
+const NOT_FILLED: u8 = 0;
+const FROM_REFERENCE: u8 = 1;
+const FROM_TARGET: u8 = 2;
+const SKIPPED: u8 = 3;
+
+/// The EWA filler with its reusable buffers.
+#[derive(Clone, Debug, Default)]
+pub struct EwaFill {
+    out: Vec<Fill>,
+    lut: Vec<f32>,
+    lut_cutoff: f32,
+}
+
+/// Read-only inputs of one fill.
+struct Ctx<'a> {
+    frame: &'a Frame,
+    holes: &'a HoleMap,
+    views: &'a [&'a ReferenceView],
+    maps: &'a [TransferMap],
+    source: &'a [u32],
+    reference: &'a [u16],
+    s: EwaSettings,
+    lut: &'a [f32],
+    lut_scale: f32,
+    /// Kernel mass inside the cutoff for unit variance: 2 pi (1 - exp(-c^2 / 2)).
+    unit_mass: f32,
+}
+
+impl EwaFill {
+    /// Empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Fills the intralayer holes of `frame` that `holes` found, from the references `views` the
+    /// frame was transferred from by `transfer` (same order as given to
+    /// [`ForwardTransfer::run`]). Only intralayer hole pixels are written; filled ones become
+    /// covered with the layer of their hole.
+    pub fn fill(
+        &mut self,
+        frame: &mut Frame,
+        holes: &HoleMap,
+        transfer: &ForwardTransfer,
+        views: &[&ReferenceView],
+        settings: &EwaSettings,
+    ) -> Result<FillStats> {
+        settings.validate()?;
+        if views.len() != transfer.maps().len() {
+            return Err(IbrError::Invalid(format!(
+                "EWA fill: {} reference views given, the transfer used {}",
+                views.len(),
+                transfer.maps().len()
+            )));
+        }
+        if holes.width() != frame.width() || holes.height() != frame.height() {
+            return Err(IbrError::SizeMismatch {
+                what: "hole map".into(),
+                got_w: holes.width(),
+                got_h: holes.height(),
+                want_w: frame.width(),
+                want_h: frame.height(),
+            });
+        }
+        let n = frame.len();
+        if transfer.source().len() != n || transfer.reference().len() != n || frame.layer.len() != n {
+            return Err(IbrError::Invalid("EWA fill: transfer buffers do not match the frame".into()));
+        }
+        if self.lut.len() != LUT_SIZE || self.lut_cutoff != settings.cutoff {
+            let c2 = settings.cutoff * settings.cutoff;
+            self.lut = (0..LUT_SIZE).map(|k| (-0.5 * (k as f32 + 0.5) * c2 / LUT_SIZE as f32).exp()).collect();
+            self.lut_cutoff = settings.cutoff;
+        }
+        let pixels = holes.hole_pixels();
+        self.out.clear();
+        self.out.resize(pixels.len(), Fill::default());
+        let c2 = settings.cutoff * settings.cutoff;
+        let ctx = Ctx {
+            frame,
+            holes,
+            views,
+            maps: transfer.maps(),
+            source: transfer.source(),
+            reference: transfer.reference(),
+            s: *settings,
+            lut: &self.lut,
+            lut_scale: LUT_SIZE as f32 / c2,
+            unit_mass: std::f32::consts::TAU * (1.0 - (-0.5 * c2).exp()),
+        };
+        if !pixels.is_empty() {
+            let tasks = task_count(pixels.len().div_ceil(256));
+            let per = pixels.len().div_ceil(tasks);
+            let ctx = &ctx;
+            task_pool().scope(|scope| {
+                for (out, px) in self.out.chunks_mut(per).zip(pixels.chunks(per)) {
+                    scope.spawn(async move {
+                        for (o, &p) in out.iter_mut().zip(px) {
+                            *o = ctx.fill_pixel(p as usize);
+                        }
+                    });
+                }
+            });
+        }
+        let mut stats = FillStats::default();
+        for (o, &p) in self.out.iter().zip(pixels) {
+            let p = p as usize;
+            match o.how {
+                FROM_REFERENCE | FROM_TARGET => {
+                    if o.how == FROM_REFERENCE {
+                        stats.filled += 1;
+                    } else {
+                        stats.extrapolated += 1;
+                    }
+                    if let (Some(c), Some(d), Some(l)) = (frame.color.get_mut(p), frame.depth.get_mut(p), frame.layer.get_mut(p))
+                    {
+                        *c = o.color;
+                        *d = o.depth;
+                        *l = o.layer;
+                    }
+                }
+                NOT_FILLED => stats.unfilled += 1,
+                _ => {}
+            }
+        }
+        Ok(stats)
+    }
+}
+
+impl Ctx<'_> {
+    fn fill_pixel(&self, p: usize) -> Fill {
+        let skip = Fill { how: SKIPPED, ..Fill::default() };
+        let none = Fill::default();
+        if self.holes.kind(p) != Some(HoleKind::Intralayer) {
+            return skip;
+        }
+        let Some((a, dist)) = self.holes.anchor(p) else { return none };
+        if dist as u32 > self.s.max_radius {
+            return none;
+        }
+        let (Some(&r), Some(&s), Some(&layer)) = (self.reference.get(a), self.source.get(a), self.frame.layer.get(a))
+        else {
+            return none;
+        };
+        let (Some(view), Some(map)) = (self.views.get(r as usize), self.maps.get(r as usize)) else { return none };
+        let w = self.frame.width() as usize;
+        let x = Vec2::new((p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
+        match self.from_reference(view, map, s as usize, layer, x) {
+            Ok(f) => f,
+            Err(true) => self.from_target(p, layer, dist),
+            Err(false) => none,
+        }
+    }
+
+    /// The EWA sum over reference pixels around the preimage of `x` on the anchor's surface.
+    /// `Err(true)`: the preimage is in the reference but not enough of the kernel lies on that
+    /// surface; `Err(false)`: no preimage in the reference.
+    fn from_reference(
+        &self,
+        view: &ReferenceView,
+        map: &TransferMap,
+        s: usize,
+        layer: LayerId,
+        x: Vec2,
+    ) -> std::result::Result<Fill, bool> {
+        let f = &view.frame;
+        let rw = f.width() as usize;
+        let rh = f.height() as usize;
+        let (Some(&ds), true) = (f.depth.get(s), s < rw * rh) else { return Err(false) };
+        let (sx, sy) = (s % rw, s / rw);
+        let tol = self.s.depth_tolerance;
+        let rho_s = 1.0 / ds;
+        // Inverse-depth gradient from the neighbours on the same surface (central where both
+        // sides are, one-sided otherwise).
+        let rho_at = |i: usize| -> Option<f32> {
+            let d = *f.depth.get(i)?;
+            (*f.layer.get(i)? == layer && (d - ds).abs() <= tol * ds).then(|| 1.0 / d)
+        };
+        let grad = |lo: Option<f32>, hi: Option<f32>| match (lo, hi) {
+            (Some(l), Some(h)) => 0.5 * (h - l),
+            (Some(l), None) => rho_s - l,
+            (None, Some(h)) => h - rho_s,
+            (None, None) => 0.0,
+        };
+        let gx = grad((sx > 0).then(|| rho_at(s - 1)).flatten(), (sx + 1 < rw).then(|| rho_at(s + 1)).flatten());
+        let gy = grad((sy > 0).then(|| rho_at(s - rw)).flatten(), (sy + 1 < rh).then(|| rho_at(s + rw)).flatten());
+        let (xs, ys) = (sx as f32 + 0.5, sy as f32 + 0.5);
+        let n = Vec3::new(gx, gy, rho_s - gx * xs - gy * ys);
+        let k = map.kernel();
+        let b4 = k.b4;
+        // H = B + b4 n^T.
+        let hm = Mat3::from_cols(k.c0 + b4 * n.x, k.c1 + b4 * n.y, k.c2 + b4 * n.z);
+        let det = hm.determinant();
+        if !(det.abs() > 1e-20) || !det.is_finite() {
+            return Err(false);
+        }
+        let hi = hm.inverse();
+        let ut = hi * x.extend(1.0);
+        if !(ut.z.abs() > 1e-12) {
+            return Err(false);
+        }
+        let u = Vec2::new(ut.x / ut.z, ut.y / ut.z);
+        let rho_u = n.dot(u.extend(1.0));
+        // The preimage must be in front of the reference and of the target (same sign as the
+        // anchor's): otherwise the plane does not reach x.
+        let hz = (hm * u.extend(1.0)).z;
+        if !(rho_u > 0.0) || !(hz > 0.0) {
+            return Err(false);
+        }
+        // du/dx: the derivative of the projective map H^-1 at x.
+        let iz = 1.0 / ut.z;
+        let k00 = (hi.x_axis.x - u.x * hi.x_axis.z) * iz;
+        let k10 = (hi.x_axis.y - u.y * hi.x_axis.z) * iz;
+        let k01 = (hi.y_axis.x - u.x * hi.y_axis.z) * iz;
+        let k11 = (hi.y_axis.y - u.y * hi.y_axis.z) * iz;
+        let (vr, vh) = (self.s.reconstruction_variance, self.s.lowpass_variance);
+        let vxx = vr + vh * (k00 * k00 + k01 * k01);
+        let vxy = vh * (k00 * k10 + k01 * k11);
+        let vyy = vr + vh * (k10 * k10 + k11 * k11);
+        let vdet = vxx * vyy - vxy * vxy;
+        if !(vdet > 0.0) || !vdet.is_finite() {
+            return Err(false);
+        }
+        let (qxx, qxy, qyy) = (vyy / vdet, -vxy / vdet, vxx / vdet);
+        let c = self.s.cutoff;
+        let cap = self.s.max_radius as f32;
+        let rx = (c * vxx.sqrt()).min(cap);
+        let ry = (c * vyy.sqrt()).min(cap);
+        let i0 = (u.x - 0.5 - rx).ceil().max(0.0);
+        let i1 = (u.x - 0.5 + rx).floor().min(rw as f32 - 1.0);
+        let j0 = (u.y - 0.5 - ry).ceil().max(0.0);
+        let j1 = (u.y - 0.5 + ry).floor().min(rh as f32 - 1.0);
+        if !(i0 <= i1 && j0 <= j1) {
+            return Err(false);
+        }
+        let (i0, i1, j0, j1) = (i0 as usize, i1 as usize, j0 as usize, j1 as usize);
+        let c2 = c * c;
+        let mut acc = [0.0f32; 4];
+        let mut wsum = 0.0f32;
+        for j in j0..=j1 {
+            let dy = j as f32 + 0.5 - u.y;
+            let row = j * rw;
+            let rho_row = n.y * (j as f32 + 0.5) + n.z;
+            for i in i0..=i1 {
+                let dx = i as f32 + 0.5 - u.x;
+                let q = qxx * dx * dx + 2.0 * qxy * dx * dy + qyy * dy * dy;
+                if !(q < c2) {
+                    continue;
+                }
+                let t = row + i;
+                let (Some(&l), Some(&d), Some(col)) = (f.layer.get(t), f.depth.get(t), f.color.get(t)) else {
+                    continue;
+                };
+                let rho_plane = n.x * (i as f32 + 0.5) + rho_row;
+                if l != layer || !((d * rho_plane - 1.0).abs() <= tol) {
+                    continue;
+                }
+                let wt = self.lut.get((q * self.lut_scale) as usize).copied().unwrap_or(0.0);
+                for ch in 0..4 {
+                    acc[ch] += wt * col[ch] as f32;
+                }
+                wsum += wt;
+            }
+        }
+        let mass = self.unit_mass * vdet.sqrt();
+        if !(wsum >= self.s.min_support * mass) || !(wsum > 0.0) {
+            let inside = u.x >= 0.0 && u.y >= 0.0 && u.x <= rw as f32 && u.y <= rh as f32;
+            return Err(inside);
+        }
+        let inv = 1.0 / wsum;
+        Ok(Fill {
+            color: acc.map(|v| (v * inv + 0.5).clamp(0.0, 255.0) as u8),
+            depth: hz / rho_u,
+            layer,
+            how: FROM_REFERENCE,
+        })
+    }
+
+    /// Fills from the target: the covered pixels of `layer` within the pixel's distance to the
+    /// hole border (plus one), on the farthest surface there, Gaussian-weighted by distance.
+    fn from_target(&self, p: usize, layer: LayerId, dist: u16) -> Fill {
+        let f = self.frame;
+        let w = f.width() as usize;
+        let h = f.height() as usize;
+        let r = (dist as usize + 1).min(self.s.max_radius as usize);
+        let (px, py) = (p % w, p / w);
+        let (x0, x1) = (px.saturating_sub(r), (px + r).min(w - 1));
+        let (y0, y1) = (py.saturating_sub(r), (py + r).min(h - 1));
+        let mut zmax = 0.0f32;
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let i = y * w + x;
+                if f.layer.get(i) == Some(&layer) && self.holes.kind(i).is_none() {
+                    zmax = zmax.max(f.depth.get(i).copied().unwrap_or(0.0));
+                }
+            }
+        }
+        if !(zmax > 0.0) {
+            return Fill::default();
+        }
+        let zmin = zmax * (1.0 - self.s.depth_tolerance);
+        let sigma2 = {
+            let s = 0.5 * r as f32 + 0.5;
+            s * s
+        };
+        let c2 = self.s.cutoff * self.s.cutoff;
+        let mut acc = [0.0f32; 4];
+        let mut dacc = 0.0f32;
+        let mut wsum = 0.0f32;
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let i = y * w + x;
+                let (Some(&l), Some(&d), Some(c)) = (f.layer.get(i), f.depth.get(i), f.color.get(i)) else { continue };
+                if l != layer || l == NO_LAYER || d < zmin || self.holes.kind(i).is_some() {
+                    continue;
+                }
+                let (dx, dy) = (x as f32 - px as f32, y as f32 - py as f32);
+                let q = ((dx * dx + dy * dy) / sigma2).min(c2 * 0.999);
+                let wt = self.lut.get((q * self.lut_scale) as usize).copied().unwrap_or(0.0);
+                for ch in 0..4 {
+                    acc[ch] += wt * c[ch] as f32;
+                }
+                dacc += wt * d;
+                wsum += wt;
+            }
+        }
+        if !(wsum > 0.0) {
+            return Fill::default();
+        }
+        let inv = 1.0 / wsum;
+        Fill {
+            color: acc.map(|v| (v * inv + 0.5).clamp(0.0, 255.0) as u8),
+            depth: dacc * inv,
+            layer,
+            how: FROM_TARGET,
+        }
+    }
+}

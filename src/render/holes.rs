@@ -1,1 +1,446 @@
-//! (being written)
+//! Finding and classifying the holes a forward transfer leaves.
+//!
+//! The paper: "Intralayer holes are identified by those that are surrounded by pixels from the
+//! same layer. Interlayer holes are surrounded by pixels from different layers." [`classify`]
+//! finds the 8-connected components of uncovered pixels (breadth-first with an explicit queue:
+//! linear time, no recursion), collects the layer ids of the covered pixels 8-adjacent to each
+//! component, and names the component:
+//!
+//! - [`HoleKind::Exterior`]: no reference sample surrounds it. Either no covered pixel borders it
+//!   at all, or it reaches the frame border at a pixel farther than
+//!   [`HoleMap::exterior_margin`] (chessboard distance) from every covered pixel: it opens onto
+//!   the frame edge, like the band a view sees beyond the references' field of view. A thin gap
+//!   between the last samples and the frame edge (a magnified surface that ends its sample grid
+//!   a pixel or two short of the border) stays inside the margin and keeps the kind of its
+//!   border.
+//! - [`HoleKind::Intralayer`]: every covered pixel around it belongs to one layer (magnification
+//!   cracks, or a disocclusion inside one layer): filled by EWA from that layer.
+//! - [`HoleKind::Interlayer`]: two or more layers border it (a disocclusion between layers):
+//!   filled from the original layers, never by blending across them.
+//!
+//! Exterior components keep their border layers too, so a filler that can reach beyond the
+//! references (a 3-D model layer) may still try them.
+//!
+//! Besides the components, [`classify`] records for every hole pixel its nearest covered pixel
+//! (an *anchor*, by a multi-source breadth-first search from the component borders) and the
+//! chessboard distance to it. The EWA fill starts from the anchor.
+
+use crate::render::frame::{Frame, LayerId, NO_LAYER};
+
+/// The type of a hole.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum HoleKind {
+    /// Surrounded by pixels of one layer.
+    Intralayer,
+    /// Bordered by two or more layers.
+    Interlayer,
+    /// Surrounded by no reference sample (open onto the frame border, or bordered by nothing).
+    Exterior,
+}
+
+impl HoleKind {
+    /// The colour [`HoleMap::to_rgba`] paints this kind with.
+    pub fn color(self) -> [u8; 4] {
+        match self {
+            HoleKind::Intralayer => [255, 210, 0, 255],
+            HoleKind::Interlayer => [255, 0, 200, 255],
+            HoleKind::Exterior => [0, 120, 255, 255],
+        }
+    }
+
+    fn index(self) -> usize {
+        match self {
+            HoleKind::Intralayer => 0,
+            HoleKind::Interlayer => 1,
+            HoleKind::Exterior => 2,
+        }
+    }
+}
+
+/// One connected set of hole pixels.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HoleComponent {
+    /// Its kind.
+    pub kind: HoleKind,
+    /// Number of pixels.
+    pub pixel_count: u32,
+    /// Whether it contains a pixel on the frame border.
+    pub touches_border: bool,
+    /// Bounding box, inclusive: `[min_x, min_y, max_x, max_y]`.
+    pub bounds: [u32; 4],
+    /// Largest distance from a covered pixel among its frame-border pixels (0 when it does not
+    /// touch the border; `u16::MAX` when no covered pixel borders it).
+    pub border_distance: u16,
+    pixels: (u32, u32),
+    layers: (u32, u32),
+}
+
+/// Pixel and component counts per hole kind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct HoleCounts {
+    /// Intralayer hole pixels.
+    pub intralayer: usize,
+    /// Interlayer hole pixels.
+    pub interlayer: usize,
+    /// Exterior hole pixels.
+    pub exterior: usize,
+    /// Components of each kind: intralayer, interlayer, exterior.
+    pub components: [usize; 3],
+}
+
+impl HoleCounts {
+    /// Hole pixels of all kinds.
+    pub fn total(&self) -> usize {
+        self.intralayer + self.interlayer + self.exterior
+    }
+
+    /// Hole pixels of one kind.
+    pub fn pixels(&self, kind: HoleKind) -> usize {
+        match kind {
+            HoleKind::Intralayer => self.intralayer,
+            HoleKind::Interlayer => self.interlayer,
+            HoleKind::Exterior => self.exterior,
+        }
+    }
+}
+
+const COVERED: u32 = u32::MAX;
+const UNSEEN: u32 = u32::MAX - 1;
+
+/// The default [`HoleMap::exterior_margin`].
+pub const DEFAULT_EXTERIOR_MARGIN: u16 = 4;
+
+/// The holes of one frame: a component label per pixel, the components with their kinds and
+/// border layers, and per hole pixel its nearest covered pixel. Reuses its buffers from frame to
+/// frame.
+#[derive(Clone, Debug)]
+pub struct HoleMap {
+    width: u32,
+    height: u32,
+    label: Vec<u32>,
+    distance: Vec<u16>,
+    anchor: Vec<u32>,
+    components: Vec<HoleComponent>,
+    pixels: Vec<u32>,
+    layers: Vec<LayerId>,
+    frontier: Vec<u32>,
+    stamp: Vec<u32>,
+    exterior_margin: u16,
+    counts: HoleCounts,
+}
+
+impl Default for HoleMap {
+    fn default() -> Self {
+        HoleMap::new()
+    }
+}
+
+impl HoleMap {
+    /// An empty map; [`classify`] sizes it.
+    pub fn new() -> Self {
+        HoleMap {
+            width: 0,
+            height: 0,
+            label: Vec::new(),
+            distance: Vec::new(),
+            anchor: Vec::new(),
+            components: Vec::new(),
+            pixels: Vec::new(),
+            layers: Vec::new(),
+            frontier: Vec::new(),
+            stamp: Vec::new(),
+            exterior_margin: DEFAULT_EXTERIOR_MARGIN,
+            counts: HoleCounts::default(),
+        }
+    }
+
+    /// How far (chessboard distance, pixels) from every covered pixel a frame-border pixel of a
+    /// component must be for the component to count as exterior.
+    pub fn exterior_margin(&self) -> u16 {
+        self.exterior_margin
+    }
+
+    /// Sets [`HoleMap::exterior_margin`] for the next [`classify`].
+    pub fn set_exterior_margin(&mut self, margin: u16) {
+        self.exterior_margin = margin;
+    }
+
+    /// Width of the classified frame.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// Height of the classified frame.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// Counts per kind.
+    pub fn counts(&self) -> HoleCounts {
+        self.counts
+    }
+
+    /// All components, in the order of their first pixel in row-major order.
+    pub fn components(&self) -> &[HoleComponent] {
+        &self.components
+    }
+
+    /// The component pixel `i` belongs to, or `None` if it is covered (or out of range).
+    pub fn component_of(&self, i: usize) -> Option<usize> {
+        match self.label.get(i) {
+            Some(&l) if l < UNSEEN => Some(l as usize),
+            _ => None,
+        }
+    }
+
+    /// The hole kind of pixel `i`, or `None` if it is covered.
+    pub fn kind(&self, i: usize) -> Option<HoleKind> {
+        self.component_of(i)
+            .and_then(|c| self.components.get(c))
+            .map(|c| c.kind)
+    }
+
+    /// The hole kind of pixel `(x, y)`, or `None` if it is covered or outside the frame.
+    pub fn kind_at(&self, x: u32, y: u32) -> Option<HoleKind> {
+        if x >= self.width || y >= self.height {
+            return None;
+        }
+        self.kind(y as usize * self.width as usize + x as usize)
+    }
+
+    /// The pixel indices of a component (breadth-first order from its first pixel).
+    pub fn component_pixels(&self, c: &HoleComponent) -> &[u32] {
+        self.pixels
+            .get(c.pixels.0 as usize..c.pixels.1 as usize)
+            .unwrap_or(&[])
+    }
+
+    /// The layers bordering a component, sorted.
+    pub fn border_layers(&self, c: &HoleComponent) -> &[LayerId] {
+        self.layers
+            .get(c.layers.0 as usize..c.layers.1 as usize)
+            .unwrap_or(&[])
+    }
+
+    /// Every hole pixel, grouped by component.
+    pub fn hole_pixels(&self) -> &[u32] {
+        &self.pixels
+    }
+
+    /// The hole pixels of one kind.
+    pub fn pixels_of_kind(&self, kind: HoleKind) -> impl Iterator<Item = u32> + '_ {
+        self.components
+            .iter()
+            .filter(move |c| c.kind == kind)
+            .flat_map(|c| self.component_pixels(c).iter().copied())
+    }
+
+    /// For hole pixel `i`, its nearest covered pixel (by breadth-first search through the hole)
+    /// and the chessboard distance to it; `None` for covered pixels and for holes no covered
+    /// pixel borders.
+    pub fn anchor(&self, i: usize) -> Option<(usize, u16)> {
+        self.component_of(i)?;
+        match (self.distance.get(i), self.anchor.get(i)) {
+            (Some(&d), Some(&a)) if d > 0 => Some((a as usize, d)),
+            _ => None,
+        }
+    }
+
+    /// The map as an RGBA picture (`4 * width * height` bytes): hole pixels in their kind's
+    /// [`HoleKind::color`], covered pixels as a dimmed grey of `frame`'s colour.
+    pub fn to_rgba(&self, frame: &Frame) -> Vec<u8> {
+        let mut out = vec![0u8; self.label.len() * 4];
+        self.write_rgba(frame, &mut out);
+        out
+    }
+
+    /// [`HoleMap::to_rgba`] into an existing buffer; pixels beyond the shorter of `out` and the
+    /// map are left alone.
+    pub fn write_rgba(&self, frame: &Frame, out: &mut [u8]) {
+        for (i, dst) in out.chunks_exact_mut(4).enumerate().take(self.label.len()) {
+            let c = match self.kind(i) {
+                Some(k) => k.color(),
+                None => {
+                    let [r, g, b, _] = frame.color.get(i).copied().unwrap_or([0; 4]);
+                    let luma = (54 * r as u32 + 183 * g as u32 + 19 * b as u32) >> 8;
+                    let v = (40 + luma * 2 / 5) as u8;
+                    [v, v, v, 255]
+                }
+            };
+            dst.copy_from_slice(&c);
+        }
+    }
+}
+
+/// Finds and classifies the holes of `frame` into `map` (see the module documentation).
+pub fn classify(frame: &Frame, map: &mut HoleMap) {
+    let w = frame.width() as usize;
+    let h = frame.height() as usize;
+    let n = w * h;
+    map.width = frame.width();
+    map.height = frame.height();
+    map.label.resize(n, COVERED);
+    map.distance.resize(n, 0);
+    map.anchor.resize(n, 0);
+    map.components.clear();
+    map.pixels.clear();
+    map.layers.clear();
+    map.frontier.clear();
+    map.counts = HoleCounts::default();
+    if map.stamp.len() != NO_LAYER as usize {
+        map.stamp.clear();
+        map.stamp.resize(NO_LAYER as usize, u32::MAX);
+    }
+    if frame.layer.len() < n {
+        return;
+    }
+    for (i, (label, &l)) in map.label.iter_mut().zip(&frame.layer).enumerate() {
+        if l == NO_LAYER {
+            *label = UNSEEN;
+            if let Some(d) = map.distance.get_mut(i) {
+                *d = 0;
+            }
+        } else {
+            *label = COVERED;
+        }
+    }
+
+    // 4-neighbours first, so that an anchor is an edge neighbour when there is one.
+    const STEPS: [(isize, isize); 8] = [
+        (-1, 0),
+        (1, 0),
+        (0, -1),
+        (0, 1),
+        (-1, -1),
+        (1, -1),
+        (-1, 1),
+        (1, 1),
+    ];
+    let neighbours = move |p: usize| {
+        let (x, y) = ((p % w) as isize, (p / w) as isize);
+        STEPS.iter().filter_map(move |&(dx, dy)| {
+            let (qx, qy) = (x + dx, y + dy);
+            (qx >= 0 && qy >= 0 && (qx as usize) < w && (qy as usize) < h)
+                .then(|| qy as usize * w + qx as usize)
+        })
+    };
+
+    for start in 0..n {
+        if map.label[start] != UNSEEN {
+            continue;
+        }
+        let c = map.components.len() as u32;
+        let first_pixel = map.pixels.len();
+        let first_layer = map.layers.len();
+        map.label[start] = c;
+        map.pixels.push(start as u32);
+        let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0u32, 0u32);
+        let mut head = first_pixel;
+        while let Some(&p) = map.pixels.get(head) {
+            head += 1;
+            let p = p as usize;
+            let (px, py) = ((p % w) as u32, (p / w) as u32);
+            x0 = x0.min(px);
+            y0 = y0.min(py);
+            x1 = x1.max(px);
+            y1 = y1.max(py);
+            let mut anchored = false;
+            for q in neighbours(p) {
+                match map.label[q] {
+                    UNSEEN => {
+                        map.label[q] = c;
+                        map.pixels.push(q as u32);
+                    }
+                    COVERED => {
+                        let l = frame.layer[q];
+                        if let Some(s) = map.stamp.get_mut(l as usize)
+                            && *s != c
+                        {
+                            *s = c;
+                            map.layers.push(l);
+                        }
+                        if !anchored {
+                            anchored = true;
+                            map.distance[p] = 1;
+                            map.anchor[p] = q as u32;
+                            map.frontier.push(p as u32);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let layers = &mut map.layers[first_layer..];
+        layers.sort_unstable();
+        let touches_border = x0 == 0 || y0 == 0 || x1 as usize == w - 1 || y1 as usize == h - 1;
+        map.components.push(HoleComponent {
+            kind: HoleKind::Exterior,
+            pixel_count: (map.pixels.len() - first_pixel) as u32,
+            touches_border,
+            bounds: [x0, y0, x1, y1],
+            border_distance: 0,
+            pixels: (first_pixel as u32, map.pixels.len() as u32),
+            layers: (first_layer as u32, map.layers.len() as u32),
+        });
+    }
+    // A stamp equal to a later frame's component index must not survive: reset the used ones.
+    for &l in &map.layers {
+        if let Some(s) = map.stamp.get_mut(l as usize) {
+            *s = u32::MAX;
+        }
+    }
+
+    // Multi-source breadth-first search from the pixels next to covered ones.
+    let mut head = 0;
+    while let Some(&p) = map.frontier.get(head) {
+        head += 1;
+        let p = p as usize;
+        let d = map.distance[p].saturating_add(1);
+        let a = map.anchor[p];
+        for q in neighbours(p) {
+            if map.label[q] < UNSEEN && map.distance[q] == 0 {
+                map.distance[q] = d;
+                map.anchor[q] = a;
+                map.frontier.push(q as u32);
+            }
+        }
+    }
+
+    // Distance to a covered pixel along the frame border.
+    let border = (0..w)
+        .flat_map(|x| [x, (h - 1) * w + x])
+        .chain((0..h).flat_map(|y| [y * w, y * w + w - 1]));
+    for p in border {
+        let l = map.label[p];
+        if l >= UNSEEN {
+            continue;
+        }
+        let d = match map.distance[p] {
+            0 => u16::MAX,
+            d => d,
+        };
+        if let Some(c) = map.components.get_mut(l as usize) {
+            c.border_distance = c.border_distance.max(d);
+        }
+    }
+
+    let margin = map.exterior_margin;
+    let mut counts = HoleCounts::default();
+    for c in &mut map.components {
+        let nlayers = c.layers.1 - c.layers.0;
+        c.kind = if nlayers == 0 || (c.touches_border && c.border_distance > margin) {
+            HoleKind::Exterior
+        } else if nlayers == 1 {
+            HoleKind::Intralayer
+        } else {
+            HoleKind::Interlayer
+        };
+        counts.components[c.kind.index()] += 1;
+        match c.kind {
+            HoleKind::Intralayer => counts.intralayer += c.pixel_count as usize,
+            HoleKind::Interlayer => counts.interlayer += c.pixel_count as usize,
+            HoleKind::Exterior => counts.exterior += c.pixel_count as usize,
+        }
+    }
+    map.counts = counts;
+}

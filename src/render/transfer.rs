@@ -89,7 +89,12 @@ pub(crate) struct Kernel {
 
 impl Kernel {
     fn new(b: &DMat3, b4: &DVec3) -> Self {
-        Kernel { c0: b.x_axis.as_vec3(), c1: b.y_axis.as_vec3(), c2: b.z_axis.as_vec3(), b4: b4.as_vec3() }
+        Kernel {
+            c0: b.x_axis.as_vec3(),
+            c1: b.y_axis.as_vec3(),
+            c2: b.z_axis.as_vec3(),
+            b4: b4.as_vec3(),
+        }
     }
 
     /// `B (0, y, 1)`: the start of a reference row whose pixel centres have ordinate `y`.
@@ -109,7 +114,11 @@ impl Kernel {
         let ax = self.c0.x.mul_add(x, row.x);
         let ay = self.c0.y.mul_add(x, row.y);
         let az = self.c0.z.mul_add(x, row.z);
-        Vec3::new(ax.mul_add(depth, self.b4.x), ay.mul_add(depth, self.b4.y), az.mul_add(depth, self.b4.z))
+        Vec3::new(
+            ax.mul_add(depth, self.b4.x),
+            ay.mul_add(depth, self.b4.y),
+            az.mul_add(depth, self.b4.z),
+        )
     }
 }
 
@@ -117,13 +126,16 @@ impl TransferMap {
     /// The map between two calibrated cameras: `B = K_v R K_r^-1`, `b4 = K_v t`, with `(R, t)`
     /// the pose of `target` relative to `reference`. Target depths are metric.
     pub fn new(reference: &Camera, target: &Camera) -> Result<TransferMap> {
-        reference.validate().map_err(|e| context("reference camera", e))?;
+        reference
+            .validate()
+            .map_err(|e| context("reference camera", e))?;
         target.validate().map_err(|e| context("target camera", e))?;
         let rel = reference.relative_pose(target);
         let kv = target.intrinsics.matrix();
         let b = kv * rel.rotation * reference.intrinsics.inverse_matrix();
         let b4 = kv * rel.translation;
-        let epipole = reference.intrinsics.matrix() * reference.pose.transform_point(target.center());
+        let epipole =
+            reference.intrinsics.matrix() * reference.pose.transform_point(target.center());
         TransferMap::build(b, b4, epipole)
     }
 
@@ -151,11 +163,20 @@ impl TransferMap {
 
     fn build(b: DMat3, b4: DVec3, epipole: DVec3) -> Result<TransferMap> {
         let kernel = Kernel::new(&b, &b4);
-        let ok = [kernel.c0, kernel.c1, kernel.c2, kernel.b4].iter().all(|c| c.is_finite());
+        let ok = [kernel.c0, kernel.c1, kernel.c2, kernel.b4]
+            .iter()
+            .all(|c| c.is_finite());
         if !ok {
-            return Err(IbrError::NonFinite("transfer map does not fit in f32".into()));
+            return Err(IbrError::NonFinite(
+                "transfer map does not fit in f32".into(),
+            ));
         }
-        Ok(TransferMap { b, b4, epipole, kernel })
+        Ok(TransferMap {
+            b,
+            b4,
+            epipole,
+            kernel,
+        })
     }
 
     /// `B`, the map of reference pixels at infinite depth.
@@ -274,9 +295,14 @@ impl Default for TransferSettings {
 impl TransferSettings {
     /// Fails for negative or non-finite tolerances.
     pub fn validate(&self) -> Result<()> {
-        for (name, v) in [("depth_tolerance", self.depth_tolerance), ("merge_margin", self.merge_margin)] {
+        for (name, v) in [
+            ("depth_tolerance", self.depth_tolerance),
+            ("merge_margin", self.merge_margin),
+        ] {
             if !(v.is_finite() && (0.0..1.0).contains(&v)) {
-                return Err(IbrError::Invalid(format!("transfer setting {name} = {v} is outside [0, 1)")));
+                return Err(IbrError::Invalid(format!(
+                    "transfer setting {name} = {v} is outside [0, 1)"
+                )));
             }
         }
         Ok(())
@@ -307,23 +333,28 @@ impl ForwardTransfer {
         Self::default()
     }
 
-    /// Transfers `sources` (each a reference view and its map into the target) into `frame`,
-    /// which keeps its size. Every pixel of `frame` is rewritten: covered ones get colour,
-    /// target depth and layer id, the others are cleared.
+    /// Transfers `views` into `frame` (which keeps its size), `maps[i]` carrying `views[i]` into
+    /// the target. Every pixel of `frame` is rewritten: covered ones get colour, target depth
+    /// and layer id, the others are cleared.
     pub fn run(
         &mut self,
         frame: &mut Frame,
-        sources: &[(&ReferenceView, TransferMap)],
+        views: &[&ReferenceView],
+        maps: &[TransferMap],
         settings: &TransferSettings,
     ) -> Result<()> {
         settings.validate()?;
+        if views.len() != maps.len() {
+            return Err(IbrError::Invalid(format!("{} reference views and {} transfer maps", views.len(), maps.len())));
+        }
+        let sources = views;
         if sources.len() > MAX_REFERENCES {
             return Err(IbrError::Invalid(format!(
                 "{} reference views given, at most {MAX_REFERENCES} can be merged",
                 sources.len()
             )));
         }
-        for (r, (view, _)) in sources.iter().enumerate() {
+        for (r, view) in views.iter().enumerate() {
             let f = &view.frame;
             let n = f.width() as usize * f.height() as usize;
             if f.color.len() != n || f.depth.len() != n || f.layer.len() != n {
@@ -336,7 +367,9 @@ impl ForwardTransfer {
         }
         let n = frame.len();
         if frame.depth.len() != n || frame.layer.len() != n {
-            return Err(IbrError::Invalid("target frame buffers do not match its size".into()));
+            return Err(IbrError::Invalid(
+                "target frame buffers do not match its size".into(),
+            ));
         }
         if self.vis.len() != n {
             self.vis.clear();
@@ -345,16 +378,21 @@ impl ForwardTransfer {
         self.source.resize(n, 0);
         self.reference.resize(n, 0);
         self.maps.clear();
-        self.maps.extend(sources.iter().map(|(_, m)| *m));
+        self.maps.extend_from_slice(maps);
         if sources.is_empty() {
             frame.clear();
             return Ok(());
         }
-        for (r, (view, map)) in sources.iter().enumerate() {
-            let target = Target { width: frame.width(), height: frame.height() };
+        for (r, (view, map)) in views.iter().zip(maps).enumerate() {
+            let target = Target {
+                width: frame.width(),
+                height: frame.height(),
+            };
             match settings.order {
                 TransferOrder::ZBuffer => splat_zbuffer(view, map.kernel(), target, &self.vis),
-                TransferOrder::OcclusionCompatible => splat_painter(view, map, target, &mut self.vis),
+                TransferOrder::OcclusionCompatible => {
+                    splat_painter(view, map, target, &mut self.vis)
+                }
             }
             let job = Resolve {
                 view,
@@ -444,7 +482,8 @@ fn splat_zbuffer(view: &ReferenceView, k: &Kernel, t: Target, vis: &[AtomicU64])
                         if l == NO_LAYER {
                             continue;
                         }
-                        if let Some((ti, key)) = splat_key(&k, row, x as u32, d, (base + x) as u32, t)
+                        if let Some((ti, key)) =
+                            splat_key(&k, row, x as u32, d, (base + x) as u32, t)
                             && let Some(slot) = vis.get(ti)
                             && key < slot.load(Ordering::Relaxed)
                         {
@@ -468,7 +507,11 @@ struct Span {
 impl Span {
     fn iter(self) -> impl Iterator<Item = u32> {
         let (s, e, f) = (self.start, self.end, self.forward);
-        let (a, b) = if f { (Some(s..e), None) } else { (None, Some((s..e).rev())) };
+        let (a, b) = if f {
+            (Some(s..e), None)
+        } else {
+            (None, Some((s..e).rev()))
+        };
         a.into_iter().flatten().chain(b.into_iter().flatten())
     }
 }
@@ -482,7 +525,18 @@ fn split_axis(n: u32, p: f64, toward: bool) -> [Span; 2] {
     } else {
         (p - 0.5).ceil().clamp(0.0, n as f64) as u32
     };
-    [Span { start: 0, end: c, forward: toward }, Span { start: c, end: n, forward: !toward }]
+    [
+        Span {
+            start: 0,
+            end: c,
+            forward: toward,
+        },
+        Span {
+            start: c,
+            end: n,
+            forward: !toward,
+        },
+    ]
 }
 
 /// The sheets of McMillan and Bishop's order for a `w x h` reference image and epipole `e`, as
@@ -491,14 +545,36 @@ fn painter_sheets(w: u32, h: u32, e: DVec3) -> Vec<(Span, Span)> {
     let scale = e.length();
     if !(scale > 0.0) || !e.is_finite() {
         // Coincident centres: no parallax, any order.
-        return vec![(Span { start: 0, end: h, forward: true }, Span { start: 0, end: w, forward: true })];
+        return vec![(
+            Span {
+                start: 0,
+                end: h,
+                forward: true,
+            },
+            Span {
+                start: 0,
+                end: w,
+                forward: true,
+            },
+        )];
     }
     let en = e / scale;
     if en.z.abs() < 1e-12 {
         // Epipole at infinity in direction (e_x, e_y): scan along that direction everywhere.
         let fx = en.x >= 0.0;
         let fy = en.y >= 0.0;
-        return vec![(Span { start: 0, end: h, forward: fy }, Span { start: 0, end: w, forward: fx })];
+        return vec![(
+            Span {
+                start: 0,
+                end: h,
+                forward: fy,
+            },
+            Span {
+                start: 0,
+                end: w,
+                forward: fx,
+            },
+        )];
     }
     let toward = en.z > 0.0;
     let (px, py) = (en.x / en.z, en.y / en.z);
@@ -525,7 +601,9 @@ fn splat_painter(view: &ReferenceView, map: &TransferMap, t: Target, vis: &mut [
             let base = y as usize * w as usize;
             for x in cols.iter() {
                 let i = base + x as usize;
-                let (Some(&d), Some(&l)) = (f.depth.get(i), f.layer.get(i)) else { continue };
+                let (Some(&d), Some(&l)) = (f.depth.get(i), f.layer.get(i)) else {
+                    continue;
+                };
                 if l == NO_LAYER {
                     continue;
                 }
@@ -550,7 +628,13 @@ struct Resolve<'a> {
 }
 
 impl Resolve<'_> {
-    fn run(&self, frame: &mut Frame, vis: &mut [AtomicU64], source: &mut [u32], reference: &mut [u16]) {
+    fn run(
+        &self,
+        frame: &mut Frame,
+        vis: &mut [AtomicU64],
+        source: &mut [u32],
+        reference: &mut [u16],
+    ) {
         let w = self.target.width as usize;
         let rows = self.target.height as usize;
         let tasks = task_count(rows);
@@ -604,7 +688,9 @@ impl Resolve<'_> {
             if !self.first && layer[i] != NO_LAYER && !(z < depth[i] * margin) {
                 continue;
             }
-            let Some(sample) = sampler.get(s) else { continue };
+            let Some(sample) = sampler.get(s) else {
+                continue;
+            };
             let c = match self.settings.resample {
                 Resample::Nearest => sample.color,
                 Resample::Bilinear => {
@@ -669,7 +755,12 @@ pub(crate) struct Sampler<'a> {
 impl<'a> Sampler<'a> {
     pub(crate) fn new(view: &'a ReferenceView, tolerance: f32) -> Self {
         let f = &view.frame;
-        Sampler { frame: f, w: f.width() as usize, h: f.height() as usize, tolerance }
+        Sampler {
+            frame: f,
+            w: f.width() as usize,
+            h: f.height() as usize,
+            tolerance,
+        }
     }
 
     #[inline(always)]
@@ -678,7 +769,12 @@ impl<'a> Sampler<'a> {
         let f = self.frame;
         let (&depth, &layer, &color) = (f.depth.get(s)?, f.layer.get(s)?, f.color.get(s)?);
         let pos = glam::Vec2::new((s % self.w) as f32 + 0.5, (s / self.w) as f32 + 0.5);
-        Some(Sample { pos, depth, layer, color })
+        Some(Sample {
+            pos,
+            depth,
+            layer,
+            color,
+        })
     }
 
     /// Bilinear colour at reference point `u` from the taps that are on `s`'s surface; `s`'s own
@@ -707,7 +803,9 @@ impl<'a> Sampler<'a> {
                     continue;
                 }
                 let i = y as usize * self.w + x as usize;
-                let (Some(&l), Some(&d), Some(c)) = (f.layer.get(i), f.depth.get(i), f.color.get(i)) else {
+                let (Some(&l), Some(&d), Some(c)) =
+                    (f.layer.get(i), f.depth.get(i), f.color.get(i))
+                else {
                     continue;
                 };
                 if l != s.layer || !((d - s.depth).abs() <= tol) {
@@ -733,7 +831,10 @@ mod tests {
     use super::*;
 
     fn spans(n: u32, p: f64, toward: bool) -> Vec<Vec<u32>> {
-        split_axis(n, p, toward).iter().map(|s| s.iter().collect()).collect()
+        split_axis(n, p, toward)
+            .iter()
+            .map(|s| s.iter().collect())
+            .collect()
     }
 
     #[test]
@@ -760,7 +861,10 @@ mod tests {
     fn projective_map_matches_calibrated_map() {
         let k = crate::camera::Intrinsics::new(300.0, DVec2::new(160.0, 120.0));
         let a = Camera::new(k, crate::camera::Pose::IDENTITY);
-        let pose = crate::camera::Pose::new(crate::camera::rotation(DVec3::Y, 0.1), DVec3::new(0.3, 0.1, -0.2));
+        let pose = crate::camera::Pose::new(
+            crate::camera::rotation(DVec3::Y, 0.1),
+            DVec3::new(0.3, 0.1, -0.2),
+        );
         let b = Camera::new(k, pose);
         let m = TransferMap::new(&a, &b).unwrap();
         let p = TransferMap::from_projective(m.b(), m.b4()).unwrap();

@@ -1,1 +1,265 @@
-//! (being written)
+//! The per-view pipeline: forward transfer, hole classification, intralayer EWA fill.
+//!
+//! A [`ViewRenderer`] belongs to one view (a window, an offscreen target, a frame of a headless
+//! render). It owns every buffer the pipeline needs and reuses them: once the target size is
+//! stable, a render allocates nothing but the few bytes of per-call task bookkeeping of the
+//! task pool.
+//!
+//! ```
+//! use bevy_layered_ibr::prelude::*;
+//! use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+//! use glam::{DMat3, DVec2, DVec3};
+//!
+//! let k = Intrinsics::new(60.0, DVec2::new(32.0, 24.0));
+//! let mut pixels = Frame::new(64, 48).unwrap();
+//! for i in 0..pixels.len() {
+//!     pixels.color[i] = [(i % 64 * 4) as u8, (i / 64 * 5) as u8, 128, 255];
+//!     pixels.depth[i] = 4.0;
+//!     pixels.layer[i] = 0;
+//! }
+//! let reference = ReferenceView::new(Camera::new(k, Pose::IDENTITY), pixels).unwrap();
+//! // Move 20 cm toward the plane: it magnifies by 4 / 3.8, leaving cracks the EWA fills.
+//! let camera = Camera::new(k, Pose::new(DMat3::IDENTITY, DVec3::new(0.0, 0.0, -0.2)));
+//! let mut renderer = ViewRenderer::new();
+//! let view = renderer.render(&[&reference], &camera, 64, 48, &RenderSettings::default()).unwrap();
+//! assert!(view.stats.holes.intralayer > 0);
+//! assert_eq!(view.stats.unfilled, 0);
+//! ```
+
+use crate::camera::Camera;
+use crate::error::{IbrError, Result};
+use crate::render::ewa::{EwaFill, EwaSettings, FillStats};
+use crate::render::frame::{Frame, ReferenceView, check_size};
+use crate::render::holes::{DEFAULT_EXTERIOR_MARGIN, HoleCounts, HoleKind, HoleMap, classify};
+use crate::render::transfer::{ForwardTransfer, Resample, TransferMap, TransferOrder, TransferSettings};
+
+/// Parameters of one view's render.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RenderSettings {
+    /// Visibility order of the transfer.
+    pub order: TransferOrder,
+    /// How covered pixels take their colour.
+    pub resample: Resample,
+    /// Whether intralayer holes are filled by EWA.
+    pub intralayer_fill: bool,
+    /// The EWA parameters.
+    pub ewa: EwaSettings,
+    /// Relative depth difference within which reference pixels count as one surface.
+    pub depth_tolerance: f32,
+    /// A later reference replaces an earlier one's pixel only where nearer by this fraction.
+    pub merge_margin: f32,
+    /// See [`HoleMap::exterior_margin`].
+    pub exterior_margin: u16,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        let t = TransferSettings::default();
+        RenderSettings {
+            order: t.order,
+            resample: t.resample,
+            intralayer_fill: true,
+            ewa: EwaSettings::default(),
+            depth_tolerance: t.depth_tolerance,
+            merge_margin: t.merge_margin,
+            exterior_margin: DEFAULT_EXTERIOR_MARGIN,
+        }
+    }
+}
+
+impl RenderSettings {
+    /// The transfer part of the settings.
+    pub fn transfer(&self) -> TransferSettings {
+        TransferSettings {
+            order: self.order,
+            resample: self.resample,
+            depth_tolerance: self.depth_tolerance,
+            merge_margin: self.merge_margin,
+        }
+    }
+}
+
+/// Pixel counts of one render.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RenderStats {
+    /// Pixels covered by the transfer.
+    pub covered: usize,
+    /// Holes before filling, by kind.
+    pub holes: HoleCounts,
+    /// Intralayer hole pixels the EWA filled from the references.
+    pub filled: usize,
+    /// Intralayer hole pixels filled from the surrounding target pixels (disocclusions inside a
+    /// layer).
+    pub extrapolated: usize,
+    /// Intralayer hole pixels left empty (0 when the fill is off: then nothing is attempted).
+    pub unfilled: usize,
+}
+
+/// The result of [`ViewRenderer::render`].
+#[derive(Debug)]
+pub struct RenderedView {
+    /// The view: transferred, then intralayer holes filled (when enabled). Interlayer and
+    /// exterior holes are still uncovered.
+    pub frame: Frame,
+    /// The holes as the transfer left them, before any filling.
+    pub holes: HoleMap,
+    /// Counts.
+    pub stats: RenderStats,
+    transfer: ForwardTransfer,
+}
+
+impl RenderedView {
+    /// The transfer's per-pixel record of which reference pixel covers each target pixel.
+    pub fn transfer(&self) -> &ForwardTransfer {
+        &self.transfer
+    }
+
+    /// Whether pixel `i` was a hole after the transfer and is covered now.
+    pub fn was_filled(&self, i: usize) -> bool {
+        self.holes.kind(i).is_some() && self.frame.is_covered(i)
+    }
+
+    /// The frame as the transfer left it (holes as `background`), as RGBA8 bytes.
+    pub fn unfilled_rgba8(&self, background: [u8; 4]) -> Vec<u8> {
+        let mut out = self.frame.to_rgba8(background);
+        for (i, px) in out.chunks_exact_mut(4).enumerate() {
+            if self.holes.kind(i).is_some() {
+                px.copy_from_slice(&background);
+            }
+        }
+        out
+    }
+
+    /// Pixels of a hole kind that are still uncovered.
+    pub fn remaining(&self, kind: HoleKind) -> usize {
+        self.holes.pixels_of_kind(kind).filter(|&p| !self.frame.is_covered(p as usize)).count()
+    }
+}
+
+/// Renders one view from reference views, reusing its buffers from call to call.
+#[derive(Debug)]
+pub struct ViewRenderer {
+    out: RenderedView,
+    ewa: EwaFill,
+    sources: Vec<TransferMap>,
+}
+
+impl Default for ViewRenderer {
+    fn default() -> Self {
+        ViewRenderer::new()
+    }
+}
+
+impl ViewRenderer {
+    /// A renderer with empty buffers (they are sized by the first render).
+    pub fn new() -> Self {
+        // Replaced by the first render's size.
+        let frame = Frame::new(1, 1).expect("1x1 is a valid frame size");
+        ViewRenderer {
+            out: RenderedView { frame, holes: HoleMap::new(), stats: RenderStats::default(), transfer: ForwardTransfer::new() },
+            ewa: EwaFill::new(),
+            sources: Vec::new(),
+        }
+    }
+
+    /// Renders `references` (merged in this order: earlier ones have priority, see
+    /// [`TransferSettings::merge_margin`]) into a `width x height` view from `camera`.
+    ///
+    /// Fails for an invalid camera (NaN, not a rotation), a size of 0 or over
+    /// [`MAX_DIMENSION`](crate::render::frame::MAX_DIMENSION), or invalid settings.
+    pub fn render(
+        &mut self,
+        references: &[&ReferenceView],
+        camera: &Camera,
+        width: u32,
+        height: u32,
+        settings: &RenderSettings,
+    ) -> Result<&RenderedView> {
+        camera.validate().map_err(|e| match e {
+            IbrError::NonFinite(m) => IbrError::NonFinite(format!("virtual camera: {m}")),
+            IbrError::Invalid(m) => IbrError::Invalid(format!("virtual camera: {m}")),
+            e => e,
+        })?;
+        let mut maps = std::mem::take(&mut self.sources);
+        maps.clear();
+        for (i, r) in references.iter().enumerate() {
+            match TransferMap::new(&r.camera, camera) {
+                Ok(m) => maps.push(m),
+                Err(e) => {
+                    self.sources = maps;
+                    return Err(IbrError::Invalid(format!("reference view {i}: {e}")));
+                }
+            }
+        }
+        let result = self.render_maps_inner(references, &maps, width, height, settings);
+        self.sources = maps;
+        result?;
+        Ok(&self.out)
+    }
+
+    /// [`ViewRenderer::render`] with the transfer maps given (for example from the trilinear
+    /// tensor, [`TransferMap::from_tensor`]); `maps[i]` carries `references[i]` into the view.
+    pub fn render_with_maps(
+        &mut self,
+        references: &[&ReferenceView],
+        maps: &[TransferMap],
+        width: u32,
+        height: u32,
+        settings: &RenderSettings,
+    ) -> Result<&RenderedView> {
+        self.render_maps_inner(references, maps, width, height, settings)?;
+        Ok(&self.out)
+    }
+
+    fn render_maps_inner(
+        &mut self,
+        references: &[&ReferenceView],
+        maps: &[TransferMap],
+        width: u32,
+        height: u32,
+        settings: &RenderSettings,
+    ) -> Result<()> {
+        check_size(width, height)?;
+        if references.len() != maps.len() {
+            return Err(IbrError::Invalid(format!(
+                "{} reference views and {} transfer maps",
+                references.len(),
+                maps.len()
+            )));
+        }
+        settings.ewa.validate()?;
+        let transfer_settings = settings.transfer();
+        transfer_settings.validate()?;
+        let out = &mut self.out;
+        if out.frame.width() != width || out.frame.height() != height {
+            out.frame.resize(width, height)?;
+        }
+        out.transfer.run(&mut out.frame, references, maps, &transfer_settings)?;
+        out.holes.set_exterior_margin(settings.exterior_margin);
+        classify(&out.frame, &mut out.holes);
+        let counts = out.holes.counts();
+        let fill = if settings.intralayer_fill && counts.intralayer > 0 {
+            self.ewa.fill(&mut out.frame, &out.holes, &out.transfer, references, &settings.ewa)?
+        } else {
+            FillStats::default()
+        };
+        out.stats = RenderStats {
+            covered: out.frame.len() - counts.total(),
+            holes: counts,
+            filled: fill.filled,
+            extrapolated: fill.extrapolated,
+            unfilled: fill.unfilled,
+        };
+        Ok(())
+    }
+
+    /// The last render's result.
+    pub fn output(&self) -> &RenderedView {
+        &self.out
+    }
+
+    /// The last render's result, for a later stage that fills more (the interlayer fill).
+    pub fn output_mut(&mut self) -> &mut RenderedView {
+        &mut self.out
+    }
+}
