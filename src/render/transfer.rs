@@ -10,8 +10,10 @@
 //!
 //! For calibrated cameras `B = K_v R K_r^-1` and `b4 = K_v t`, `(R, t)` the pose of the target
 //! relative to the reference ([`TransferMap::new`]). The same `[B | b4]` is what the trilinear
-//! tensor of the reference pair yields for a virtual camera, so depth maps and correspondence
-//! maps share one kernel.
+//! tensor of the reference pair yields for a virtual camera ([`TransferMap::from_tensor`]), with
+//! `rho` the projective depth the pair's correspondence fixes, so depth maps and correspondence
+//! maps share one kernel; [`transfer_by_contraction`] is the explicit tensor contraction it is
+//! tested against.
 //!
 //! The kernel multiplies the homogeneous point by the reference depth `Z_ref` (a positive scale,
 //! which leaves the image point unchanged): `h = Z_ref (B x) + b4`. Then `h.z` is the target depth
@@ -64,6 +66,7 @@ use glam::{DMat3, DVec2, DVec3, Vec3};
 
 use crate::camera::Camera;
 use crate::error::{IbrError, Result, ensure_finite};
+use crate::geometry::trifocal::{Trifocal, perpendicular_line};
 use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 
 /// The transfer `x_v ~ B x + rho b4` from one reference view into one target view.
@@ -161,6 +164,26 @@ impl TransferMap {
         TransferMap::build(b, b4, epipole)
     }
 
+    /// The map for the third camera of a trilinear tensor.
+    ///
+    /// The tensor `g` links the reference (camera `[I | 0]` in its pixel coordinates), the second
+    /// view (`[A | a4]`, given) and the target (`[B | b4]`, which the tensor encodes:
+    /// `G_i^{jk} = a_i^j b4^k - a4^j b_i^k`). [`Trifocal::third_camera`] recovers `[B | b4]` from
+    /// `g`, `A` and `a4`; the map then transfers reference pixels whose `rho` is the projective
+    /// depth of the pair (`x2 ~ A x + rho a4`, [`projective_depth`](crate::geometry::trifocal::projective_depth)),
+    /// exactly as the contraction `x^i l'_j G_i^{jk}` does ([`transfer_by_contraction`]).
+    ///
+    /// A tensor is known up to scale: the sign is fixed so that `det B > 0` (as for
+    /// `K_v R K_r^-1`), which puts points in front of both cameras at positive third
+    /// coordinate. The magnitude is the tensor's: depths are metric when the tensor is the
+    /// Avidan–Shashua update of a calibrated seed (`A = K R12 K^-1`, `a4 = K t12`), and otherwise
+    /// a common multiple of the metric depth, which orders points correctly.
+    pub fn from_tensor(g: &Trifocal, a: &DMat3, a4: &DVec3) -> Result<TransferMap> {
+        let (b, b4) = g.third_camera(a, a4)?;
+        let s = if b.determinant() < 0.0 { -1.0 } else { 1.0 };
+        TransferMap::from_projective(b * s, b4 * s)
+    }
+
     fn build(b: DMat3, b4: DVec3, epipole: DVec3) -> Result<TransferMap> {
         let kernel = Kernel::new(&b, &b4);
         let ok = [kernel.c0, kernel.c1, kernel.c2, kernel.b4]
@@ -238,6 +261,24 @@ fn context(what: &str, e: IbrError) -> IbrError {
         IbrError::Invalid(m) => IbrError::Invalid(format!("{what}: {m}")),
         other => other,
     }
+}
+
+/// The scalar reference path of the tensor transfer: the explicit contraction
+/// `x3^k = x^i l'_j G_i^{jk}` for one reference pixel `x` with projective depth `rho`.
+///
+/// The second view's point is `x2 = A x + rho a4`; `l'` is the line through `x2` perpendicular
+/// to its epipolar line `a4 x (A x)`, the well-conditioned choice (the epipolar line itself gives
+/// 0). Returns the target pixel, or `None` where the contraction is degenerate (`x` at the
+/// epipole, or a result at infinity).
+pub fn transfer_by_contraction(g: &Trifocal, a: &DMat3, a4: &DVec3, pixel: DVec2, rho: f64) -> Option<DVec2> {
+    let ax = *a * pixel.extend(1.0);
+    let x2 = ax + rho * *a4;
+    if !(x2.z.abs() > 1e-300) {
+        return None;
+    }
+    let l = perpendicular_line(a4.cross(ax), DVec2::new(x2.x / x2.z, x2.y / x2.z))?;
+    let x3 = g.transfer_with_line(pixel, l);
+    (x3.z.abs() > 1e-300 && x3.is_finite()).then(|| DVec2::new(x3.x / x3.z, x3.y / x3.z))
 }
 
 #[inline(always)]
