@@ -613,6 +613,36 @@ pub fn write_png_rgba(
     )
 }
 
+/// Writes packed RGBA8 bytes (`4 * width * height` of them) as a PNG.
+pub fn write_png_rgba_bytes(
+    path: impl AsRef<Path>,
+    width: u32,
+    height: u32,
+    bytes: &[u8],
+) -> Result<()> {
+    let path = path.as_ref();
+    check_size(width, height)?;
+    if bytes.len() != width as usize * height as usize * 4 {
+        return Err(IbrError::Invalid(format!(
+            "{}: {width}x{height} RGBA PNG needs {} bytes, got {}",
+            path.display(),
+            width as usize * height as usize * 4,
+            bytes.len()
+        )));
+    }
+    save_png(
+        path,
+        image::save_buffer_with_format(
+            path,
+            bytes,
+            width,
+            height,
+            image::ExtendedColorType::Rgba8,
+            ImageFormat::Png,
+        ),
+    )
+}
+
 /// Writes 16-bit grey values as a PNG (e.g. a depth map in millimetres).
 pub fn write_png_gray16(
     path: impl AsRef<Path>,

@@ -109,7 +109,7 @@ fn right_pixels_lie_exactly_on_the_left_surface() {
             let d = F * BASELINE / v2.frame.depth[i] as f64 - DOFFS;
             let xl = x as f64 + 0.5 + d;
             let k = (xl - 0.5).floor();
-            if k < 0.0 || k >= 740.0 {
+            if !(0.0..740.0).contains(&k) {
                 continue;
             }
             let (Some(d0), Some(d1)) = (disp.get(k as u32, y), disp.get(k as u32 + 1, y)) else {
@@ -192,7 +192,9 @@ fn right_view_colours_match_the_left_image_where_its_depth_says() {
             let d = F * BASELINE / v2.frame.depth[i] as f64 - DOFFS;
             let sample = |xl: f64| {
                 let xi = xl.floor();
-                (xi >= 0.0 && xi < 741.0).then(|| load(&left.color[left.index(xi as u32, y)]))
+                (0.0..741.0)
+                    .contains(&xi)
+                    .then(|| load(&left.color[left.index(xi as u32, y)]))
             };
             let c = load(&v2.frame.color[i]);
             if let (Some(m), Some(w)) = (sample(x as f64 + 0.5 + d), sample(x as f64 + 0.5 - d)) {

@@ -5,7 +5,7 @@
 //! `P1 = K1 [I | 0]` and `P2 = [A | a4]` relative to camera 1 (`A = K2 R K1^-1`, `a4 = K2 t`),
 //! a matched pair satisfies `x2 ~ A x1 + rho a4`, and for these calibrated matrices the
 //! projective depth `rho` is `1 / Z`, the inverse depth of the point in camera 1. `rho` is
-//! found from the tensor's point-line form: with `l'` the line through `x2` perpendicular to the
+//! found from the tensor's point-line form ([`projective_depth`]): with `l'` the line through `x2` perpendicular to the
 //! epipolar line of `x1` (the well-conditioned choice; the epipolar line itself would give 0/0),
 //! `l' . (A x1 + rho a4) = 0`. That is view independent and done once; the renderer then
 //! transfers `(x1, rho)` into any view.
@@ -35,6 +35,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result, ensure_finite};
+use crate::geometry::trifocal::projective_depth;
 use crate::io::{
     ColorImage, FloatImage, MapEncoding, ScalarMap, load_color, load_pfm, load_scalar_map,
 };
@@ -256,18 +257,6 @@ pub fn cameras_from_projection(
     Ok((Camera::new(k1, Pose::IDENTITY), Camera::new(k2, pose)))
 }
 
-/// The projective depth `rho` with `x2 ~ A x1 + rho a4`, from the line through `x2`
-/// perpendicular to the epipolar line `a4 x (A x1)`; `None` where that is undefined (`x2` at
-/// the epipole, or `A x1` at it).
-fn projective_depth(ax1: DVec3, a4: DVec3, x2: DVec2) -> Option<f64> {
-    let epi = a4.cross(ax1);
-    // The epipolar line's direction is (-b, a); a line with that normal through x2.
-    let l = DVec3::new(-epi.y, epi.x, epi.y * x2.x - epi.x * x2.y);
-    let den = l.dot(a4);
-    let rho = -l.dot(ax1) / den;
-    (den.abs() > 1e-12 * l.truncate().length() * a4.length() && rho.is_finite()).then_some(rho)
-}
-
 impl CorrespondenceLayer {
     /// Recovers the depth of image 1 from the matches and the two cameras.
     pub fn new(
@@ -319,12 +308,17 @@ impl CorrespondenceLayer {
             let ax1 = a * x1;
             let epi = a4.cross(ax1);
             let norm = epi.truncate().length();
+            if !(norm > 0.0) {
+                // x1 maps onto the epipole: no epipolar line, no depth.
+                stats.behind += 1;
+                continue;
+            }
             let dist = epi.dot(x2.extend(1.0)).abs() / norm;
             if dist.is_nan() || dist > settings.epipolar_tolerance_px {
                 stats.off_epipolar += 1;
                 continue;
             }
-            let z = projective_depth(ax1, a4, x2).map(|rho| 1.0 / rho);
+            let z = projective_depth(&a, &a4, x1.truncate(), x2).map(|rho| 1.0 / rho);
             let in_front = |z: f64| {
                 let ray = camera1.intrinsics.inverse_matrix() * x1;
                 z.is_finite() && z > 0.0 && rel.transform_point(ray * z).z > 0.0

@@ -1,0 +1,225 @@
+//! Headless renderer: a scene file in, PNG frames and hole pictures out.
+//!
+//! ```sh
+//! cargo run --release --example render -- [SCENE] [--out DIR] [--frames A..B] [--size WxH]
+//! ```
+//!
+//! For every frame of the scene's camera path (or of `--frames`), writes `DIR/frame_NNNN.png`
+//! (the rendered view after intralayer hole filling; holes that remain show the scene's
+//! background colour) and `DIR/holes_NNNN.png` (the holes the transfer left, before any
+//! filling: intralayer yellow, interlayer magenta, exterior blue, covered pixels grey).
+//! Progress goes to stderr. With no SCENE it renders `assets/motorcycle.ron`.
+//!
+//! Every layer's reference views, placed by the layer's pose, are transferred into the view and
+//! merged by depth (the direct method).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use bevy_layered_ibr::camera::Camera;
+use bevy_layered_ibr::io::write_png_rgba_bytes;
+use bevy_layered_ibr::render::frame::{MAX_DIMENSION, ReferenceView};
+use bevy_layered_ibr::render::holes::HoleKind;
+use bevy_layered_ibr::render::view::ViewRenderer;
+use bevy_layered_ibr::scene::SceneDescription;
+
+const USAGE: &str = "\
+usage: render [SCENE] [--out DIR] [--frames A..B] [--size WxH]
+
+  SCENE          RON scene file (default: assets/motorcycle.ron of this crate)
+  --out DIR      output directory (default: out)
+  --frames A..B  frames A (inclusive) to B (exclusive) of the camera path; also A, A.., ..B
+  --size WxH     output size in pixels (default: the scene's)
+  -h, --help     this text";
+
+/// The parsed command line.
+struct Args {
+    scene: PathBuf,
+    out: PathBuf,
+    frames: (Option<u32>, Option<u32>),
+    size: Option<(u32, u32)>,
+}
+
+fn parse_frames(s: &str) -> Result<(Option<u32>, Option<u32>), String> {
+    let num = |t: &str| -> Result<Option<u32>, String> {
+        if t.is_empty() {
+            Ok(None)
+        } else {
+            t.parse()
+                .map(Some)
+                .map_err(|_| format!("--frames: {t:?} is not a frame number"))
+        }
+    };
+    match s.split_once("..") {
+        Some((a, b)) => {
+            let (a, b) = (num(a)?, num(b)?);
+            if let (Some(a), Some(b)) = (a, b)
+                && a >= b
+            {
+                return Err(format!("--frames: empty range {s}"));
+            }
+            Ok((a, b))
+        }
+        None => {
+            let a = num(s)?.ok_or("--frames needs a value")?;
+            Ok((Some(a), Some(a.saturating_add(1))))
+        }
+    }
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("--size: expected WxH, got {s:?}"))?;
+    let (w, h): (u32, u32) = match (w.parse(), h.parse()) {
+        (Ok(w), Ok(h)) => (w, h),
+        _ => return Err(format!("--size: expected WxH, got {s:?}")),
+    };
+    if w == 0 || h == 0 || w > MAX_DIMENSION || h > MAX_DIMENSION {
+        return Err(format!(
+            "--size: {w}x{h} is outside 1..={MAX_DIMENSION} per side"
+        ));
+    }
+    Ok((w, h))
+}
+
+/// `Ok(None)` means help was asked for.
+fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, String> {
+    let mut scene = None;
+    let mut out = PathBuf::from("out");
+    let mut frames = (None, None);
+    let mut size = None;
+    while let Some(a) = it.next() {
+        let mut value = |name: &str| it.next().ok_or_else(|| format!("{name} needs a value"));
+        match a.as_str() {
+            "-h" | "--help" => return Ok(None),
+            "--out" => out = PathBuf::from(value("--out")?),
+            "--frames" => frames = parse_frames(&value("--frames")?)?,
+            "--size" => size = Some(parse_size(&value("--size")?)?),
+            s if s.starts_with('-') => return Err(format!("unknown option {s}")),
+            s => {
+                if scene.replace(PathBuf::from(s)).is_some() {
+                    return Err("more than one SCENE given".into());
+                }
+            }
+        }
+    }
+    let scene = scene
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/motorcycle.ron"));
+    Ok(Some(Args {
+        scene,
+        out,
+        frames,
+        size,
+    }))
+}
+
+fn main() -> ExitCode {
+    let args = match parse_args(std::env::args().skip(1)) {
+        Ok(Some(a)) => a,
+        Ok(None) => {
+            println!("{USAGE}");
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => {
+            eprintln!("render: {e}\n\n{USAGE}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("render: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
+    let t0 = Instant::now();
+    let scene = SceneDescription::load(&args.scene)?;
+    let count = scene.frame_count();
+    let first = args.frames.0.unwrap_or(0);
+    let end = args.frames.1.unwrap_or(count).min(count);
+    if first >= end {
+        return Err(format!(
+            "--frames {first}..{end} selects no frame: the camera path has {count} (0..{count})"
+        )
+        .into());
+    }
+    let layers = scene.build_layers()?;
+    let mut views: Vec<ReferenceView> = Vec::new();
+    for layer in &layers {
+        views.extend(layer.placed_views()?);
+    }
+    let background = views
+        .first()
+        .ok_or("the background layer has no reference view")?;
+    let bg_camera = background.camera;
+    let bg_size = (background.frame.width(), background.frame.height());
+    let (width, height) = scene.camera_path.output_size(bg_size, args.size);
+    let intrinsics =
+        scene
+            .camera_path
+            .intrinsics_for((width, height), &bg_camera.intrinsics, bg_size);
+    let refs: Vec<&ReferenceView> = views.iter().collect();
+    let output = scene.output_settings();
+    eprintln!(
+        "scene {}: {} layer(s), {} reference view(s), frames {first}..{end} of {count} at {width}x{height} \
+         (loaded in {:.0} ms)",
+        args.scene.display(),
+        layers.len(),
+        views.len(),
+        t0.elapsed().as_secs_f64() * 1e3
+    );
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| format!("cannot create output directory {}: {e}", args.out.display()))?;
+
+    let mut renderer = ViewRenderer::new();
+    let (mut render_total, mut write_total) = (0.0f64, 0.0f64);
+    for f in first..end {
+        // Path poses are relative to the background's first reference camera.
+        let pose = scene.camera_path.pose_at(f).compose(&bg_camera.pose);
+        let camera = Camera::new(intrinsics, pose);
+        let t = Instant::now();
+        let view = renderer.render(&refs, &camera, width, height, &output.render)?;
+        let render_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let frame_png = args.out.join(format!("frame_{f:04}.png"));
+        write_png_rgba_bytes(
+            &frame_png,
+            width,
+            height,
+            &view.frame.to_rgba8(output.background),
+        )?;
+        let holes_png = args.out.join(format!("holes_{f:04}.png"));
+        write_png_rgba_bytes(&holes_png, width, height, &view.holes.to_rgba(&view.frame))?;
+        let write_s = t.elapsed().as_secs_f64();
+        render_total += render_s;
+        write_total += write_s;
+        let s = view.stats;
+        eprintln!(
+            "frame {}/{} (#{f}): render {:.1} ms, write {:.1} ms; holes intralayer {} (filled {}), \
+             interlayer {}, exterior {}",
+            f - first + 1,
+            end - first,
+            render_s * 1e3,
+            write_s * 1e3,
+            s.holes.pixels(HoleKind::Intralayer),
+            s.filled + s.extrapolated,
+            s.holes.pixels(HoleKind::Interlayer),
+            s.holes.pixels(HoleKind::Exterior),
+        );
+    }
+    let n = (end - first) as f64;
+    eprintln!(
+        "done: {} frame(s) in {}, render {:.1} ms/frame, PNG writing {:.1} ms/frame, total {:.2} s",
+        end - first,
+        args.out.display(),
+        render_total / n * 1e3,
+        write_total / n * 1e3,
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
