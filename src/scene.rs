@@ -57,6 +57,7 @@ use crate::render::view::RenderSettings;
 
 /// A whole scene: layers, camera path and output settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SceneDescription {
     /// The layers; the first is the background.
     pub layers: Vec<LayerDescription>,
@@ -75,6 +76,7 @@ pub struct SceneDescription {
 
 /// One layer of the scene.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LayerDescription {
     /// A name for messages.
     pub name: String,
@@ -88,6 +90,7 @@ pub struct LayerDescription {
 
 /// The kinds of layer a scene can hold.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub enum LayerSourceDescription {
     /// One image with a depth or disparity map (and optionally a second photograph).
     DepthImage {
@@ -124,6 +127,7 @@ pub enum LayerSourceDescription {
 
 /// A depth or disparity map file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DepthMapDescription {
     /// PFM or grey PNG (recognised by content).
     pub path: PathBuf,
@@ -140,6 +144,7 @@ pub struct DepthMapDescription {
 
 /// A correspondence map file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CorrespondenceDescription {
     /// The file.
     pub path: PathBuf,
@@ -156,6 +161,7 @@ pub struct CorrespondenceDescription {
 
 /// The second reference view of a depth-image layer.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SecondViewDescription {
     /// Colour image of the second view.
     pub color: PathBuf,
@@ -166,6 +172,7 @@ pub struct SecondViewDescription {
 
 /// A camera relative to a layer's first reference camera.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraDescription {
     /// Its calibration (default: that of the first view).
     #[serde(default)]
@@ -181,6 +188,7 @@ pub struct CameraDescription {
 /// A layer's pose relative to the background: `X_background = scale * R * X_layer +
 /// translation`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 #[serde(default)]
 pub struct LayerPose {
     /// Translation, in background units.
@@ -225,6 +233,7 @@ impl LayerPose {
 
 /// The virtual camera's path: poses at keyframes, interpolated in between.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CameraPath {
     /// Output size in pixels (default: the background's first view).
     #[serde(default)]
@@ -244,6 +253,7 @@ pub struct CameraPath {
 
 /// A camera pose on the path, relative to the background's first reference camera.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Keyframe {
     /// Camera centre.
     #[serde(default)]
@@ -268,6 +278,7 @@ pub enum Interpolation {
 
 /// How frames are rendered.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct OutputSettings {
     /// Colour of pixels no layer covers.
     #[serde(default = "black")]

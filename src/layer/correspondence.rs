@@ -173,6 +173,7 @@ impl CorrespondenceMap {
 
 /// Settings of the correspondence layer.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 #[serde(default)]
 pub struct PairSettings {
     /// Largest distance, in pixels of image 2, of a match from its epipolar line.

@@ -25,6 +25,7 @@ use crate::render::frame::{LayerId, ReferenceView};
 
 /// What the values of a depth map mean.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub enum DepthKind {
     /// Camera-space Z, in scene units.
     Depth,

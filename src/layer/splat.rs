@@ -21,6 +21,7 @@ use crate::render::frame::{Frame, LayerId, NO_LAYER};
 
 /// When neighbouring samples count as one surface (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 #[serde(default)]
 pub struct MeshSettings {
     /// Largest ratio between the depths of a triangle's corners (> 1).

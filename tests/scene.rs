@@ -1,0 +1,326 @@
+//! The RON scene description: parsing (with positions in errors), validation of bad numbers,
+//! camera paths, and building the bundled scenes' reference views.
+
+use std::path::{Path, PathBuf};
+
+use bevy_layered_ibr::camera::Intrinsics;
+use bevy_layered_ibr::error::IbrError;
+use bevy_layered_ibr::layer::depth::DepthKind;
+use bevy_layered_ibr::scene::{
+    CameraPath, Interpolation, Keyframe, LayerPose, LayerSourceDescription, SceneDescription,
+    rotation_from_degrees,
+};
+use glam::{DMat3, DVec2, DVec3};
+
+fn assets() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
+}
+
+/// A one-layer scene in memory whose file paths point into `assets/`.
+fn scene_text(layer_extra: &str, depth_extra: &str, intrinsics: &str) -> String {
+    format!(
+        r#"(
+    layers: [
+        (
+            name: "bike",
+            source: DepthImage(
+                color: "motorcycle/left.png",
+                depth: (path: "motorcycle/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086){depth_extra}),
+                intrinsics: {intrinsics},
+            ),
+            {layer_extra}
+        ),
+    ],
+    camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
+)"#
+    )
+}
+
+const GOOD_K: &str = "(focal: 994.978, principal: (311.193, 254.877))";
+
+fn parse(text: &str) -> Result<SceneDescription, IbrError> {
+    SceneDescription::parse(text, "test.ron", assets())
+}
+
+fn scene_reason(r: Result<SceneDescription, IbrError>) -> String {
+    match r {
+        Err(IbrError::Scene { path, reason }) => {
+            assert_eq!(path, Path::new("test.ron"));
+            reason
+        }
+        other => panic!("expected a scene error, got {other:?}"),
+    }
+}
+
+#[test]
+fn the_bundled_scene_builds_both_reference_views() {
+    let scene = SceneDescription::load(assets().join("motorcycle.ron")).unwrap();
+    assert_eq!(scene.layers.len(), 1);
+    assert_eq!(scene.frame_count(), 48);
+    let layers = scene.build_layers().unwrap();
+    let views = &layers[0].views;
+    assert_eq!(views.len(), 2);
+    assert_eq!(
+        (views[0].frame.width(), views[0].frame.height()),
+        (741, 500)
+    );
+    // View 2 is the rectified right camera, one baseline along +x.
+    assert!((views[1].camera.center() - DVec3::new(0.193001, 0.0, 0.0)).length() < 1e-12);
+    // The path starts at the left camera and comes back to it.
+    let p0 = scene.camera_path.pose_at(0);
+    assert!((p0.center()).length() < 1e-12 && p0.rotation.abs_diff_eq(DMat3::IDENTITY, 1e-12));
+    assert!(scene.camera_path.pose_at(24).center().length() > 0.1);
+
+    // The pair description of the same data gives the same cameras and depths.
+    let pair = SceneDescription::load(assets().join("motorcycle_pair.ron")).unwrap();
+    let pair_views = &pair.build_layers().unwrap()[0].views;
+    assert!(matches!(
+        pair.layers[0].source,
+        LayerSourceDescription::ImagePair { .. }
+    ));
+    for (a, b) in pair_views.iter().zip(views) {
+        assert!(
+            a.camera
+                .pose
+                .translation
+                .abs_diff_eq(b.camera.pose.translation, 1e-12)
+        );
+        assert_eq!(a.camera.intrinsics, b.camera.intrinsics);
+        let same = (0..a.frame.len())
+            .filter(|&i| {
+                a.frame.layer[i] == b.frame.layer[i]
+                    && (!a.frame.is_covered(i)
+                        || (a.frame.depth[i] / b.frame.depth[i] - 1.0).abs() < 1e-4)
+            })
+            .count();
+        assert!(same as f64 > 0.999 * a.frame.len() as f64);
+    }
+}
+
+#[test]
+fn scenes_round_trip_through_ron() {
+    let scene = SceneDescription::load(assets().join("motorcycle.ron")).unwrap();
+    let text = scene.to_ron().unwrap();
+    let back = SceneDescription::parse(&text, &scene.source_path, scene.base_dir.clone()).unwrap();
+    assert_eq!(back, scene);
+    // `Some(...)` may be written out or left implicit.
+    for output in [
+        "Some((background: (1, 2, 3, 255)))",
+        "(background: (1, 2, 3, 255))",
+    ] {
+        let text = scene_text("", "", GOOD_K).replace(
+            "    camera_path:",
+            &format!("    output: {output},\n    camera_path:"),
+        );
+        let scene = parse(&text).unwrap();
+        assert_eq!(scene.output_settings().background, [1, 2, 3, 255]);
+    }
+}
+
+#[test]
+fn parse_errors_carry_the_file_and_position() {
+    // Line 7 (1-based) has a misspelled field.
+    let text = scene_text("", "", GOOD_K).replace("intrinsics:", "intrinsix:");
+    let line = text.lines().position(|l| l.contains("intrinsix")).unwrap() + 1;
+    let reason = scene_reason(parse(&text));
+    assert!(
+        reason.starts_with(&format!("line {line}, column")),
+        "{reason}"
+    );
+    assert!(reason.contains("intrinsix"), "{reason}");
+    // A syntax error: an unclosed tuple at the end.
+    let reason = scene_reason(parse("(\n  layers: [\n    (name: \"x\"\n"));
+    assert!(reason.contains("line "), "{reason}");
+    // From a file: the error names it.
+    let dir = std::env::temp_dir().join(format!("ibr-scene-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("broken.ron");
+    std::fs::write(&file, "(layers: [], camera_path: (keyframes: [])) trailing").unwrap();
+    match SceneDescription::load(&file) {
+        Err(IbrError::Scene { path, reason }) => {
+            assert_eq!(path, file);
+            assert!(reason.contains("line 1, column"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(
+        SceneDescription::load(dir.join("absent.ron")),
+        Err(IbrError::Io { .. })
+    ));
+}
+
+#[test]
+fn bad_numbers_in_a_scene_are_named() {
+    let nan_k = "(focal: NaN, principal: (311.193, 254.877))";
+    let reason = scene_reason(parse(&scene_text("", "", nan_k)));
+    assert!(
+        reason.contains("\"bike\"") && reason.contains("non-finite"),
+        "{reason}"
+    );
+    let inf_k = "(focal: 994.978, principal: (inf, 254.877))";
+    assert!(scene_reason(parse(&scene_text("", "", inf_k))).contains("non-finite"));
+    let reason = scene_reason(parse(&scene_text("", ", scale: 0.0", GOOD_K)));
+    assert!(
+        reason.contains("scale") && reason.contains("positive"),
+        "{reason}"
+    );
+    // The background's pose must be the identity; a pose's scale must be positive.
+    let reason = scene_reason(parse(&scene_text(
+        "pose: (translation: (1.0, 0.0, 0.0)),",
+        "",
+        GOOD_K,
+    )));
+    assert!(reason.contains("background"), "{reason}");
+    let reason = scene_reason(parse(&scene_text("pose: (scale: 0.0),", "", GOOD_K)));
+    assert!(reason.contains("scale must be positive"), "{reason}");
+    let reason = scene_reason(parse(&scene_text(
+        "pose: (rotation_deg: (NaN, 0.0, 0.0)),",
+        "",
+        GOOD_K,
+    )));
+    assert!(reason.contains("non-finite"), "{reason}");
+    // A disparity map needs a positive baseline.
+    let zero_b = scene_text("", "", GOOD_K).replace("baseline: 0.193001", "baseline: 0.0");
+    assert!(scene_reason(parse(&zero_b)).contains("baseline"));
+    // Empty scenes and keyframes with no frames.
+    assert!(
+        scene_reason(parse(
+            "(layers: [], camera_path: (keyframes: [(frames: 3)]))"
+        ))
+        .contains("no layers")
+    );
+    let no_frames =
+        scene_text("", "", GOOD_K).replace("(position: (0.0, 0.0, 0.0))", "(frames: 0)");
+    assert!(scene_reason(parse(&no_frames)).contains("frames: 0"));
+}
+
+#[test]
+fn missing_layer_files_name_the_resolved_path() {
+    let text = scene_text("", "", GOOD_K).replace("motorcycle/left.png", "motorcycle/nope.png");
+    let scene = parse(&text).unwrap();
+    match scene.build_layer(0) {
+        Err(IbrError::Io { path, .. }) => assert_eq!(path, assets().join("motorcycle/nope.png")),
+        other => panic!("{other:?}"),
+    }
+    assert!(scene.build_layer(1).is_err());
+}
+
+fn path(keyframes: Vec<Keyframe>, interpolation: Interpolation, looped: bool) -> CameraPath {
+    CameraPath {
+        size: None,
+        intrinsics: None,
+        keyframes,
+        interpolation,
+        looped,
+    }
+}
+
+fn key(position: [f64; 3], ry: f64, frames: u32) -> Keyframe {
+    Keyframe {
+        position,
+        rotation_deg: [0.0, ry, 0.0],
+        frames,
+    }
+}
+
+#[test]
+fn camera_paths_interpolate_between_keyframes() {
+    let open = path(
+        vec![
+            key([0.0, 0.0, 0.0], 0.0, 4),
+            key([1.0, 0.0, 2.0], 20.0, 2),
+            key([1.0, 1.0, 2.0], 20.0, 9),
+        ],
+        Interpolation::Linear,
+        false,
+    );
+    // 4 + 2 frames between keyframes, plus the last keyframe itself.
+    assert_eq!(open.frame_count(), 7);
+    let c = |f: u32| open.pose_at(f).center();
+    assert!((c(1) - DVec3::new(0.25, 0.0, 0.5)).length() < 1e-12);
+    assert!((c(5) - DVec3::new(1.0, 0.5, 2.0)).length() < 1e-12);
+    assert!((c(6) - DVec3::new(1.0, 1.0, 2.0)).length() < 1e-12);
+    assert!(
+        (c(100) - c(6)).length() < 1e-12,
+        "frames past the end hold the last pose"
+    );
+    // Rotation slerps: half way from 0 to 20 degrees is 10 degrees.
+    let r2 = open.pose_at(2).rotation.transpose();
+    assert!(r2.abs_diff_eq(rotation_from_degrees([0.0, 10.0, 0.0]), 1e-12));
+    // Positive ry pans right: the camera's forward axis turns toward +x.
+    let forward = r2 * DVec3::Z;
+    assert!(forward.x > 0.17 && forward.x < 0.18, "{forward}");
+
+    let looped = path(
+        vec![key([0.0; 3], 0.0, 4), key([2.0, 0.0, 0.0], 0.0, 4)],
+        Interpolation::Smooth,
+        true,
+    );
+    assert_eq!(looped.frame_count(), 8);
+    // Smoothstep at t = 1/4 is 5/32 of the way.
+    assert!((looped.pose_at(1).center().x - 2.0 * 5.0 / 32.0).abs() < 1e-12);
+    // The second half goes back toward the start.
+    assert!((looped.pose_at(6).center().x - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn output_intrinsics_default_to_the_background_scaled_to_the_output() {
+    let bg = Intrinsics::new(1000.0, DVec2::new(370.0, 250.0));
+    let p = path(vec![key([0.0; 3], 0.0, 1)], Interpolation::Linear, false);
+    let size = p.output_size((740, 500), Some((370, 250)));
+    assert_eq!(size, (370, 250));
+    let k = p.intrinsics_for(size, &bg, (740, 500));
+    assert_eq!(k.focal, 500.0);
+    assert_eq!(k.principal, DVec2::new(185.0, 125.0));
+    // Explicit intrinsics are for the path's own size.
+    let mut q = p.clone();
+    q.size = Some([200, 100]);
+    q.intrinsics = Some(Intrinsics::new(100.0, DVec2::new(100.0, 50.0)));
+    assert_eq!(q.output_size((740, 500), None), (200, 100));
+    let k = q.intrinsics_for((400, 200), &bg, (740, 500));
+    assert_eq!((k.focal, k.principal), (200.0, DVec2::new(200.0, 100.0)));
+}
+
+#[test]
+fn layer_poses_are_similarities() {
+    let pose = LayerPose {
+        translation: [1.0, 2.0, 3.0],
+        rotation_deg: [0.0, 0.0, 90.0],
+        scale: 2.0,
+    };
+    let p = pose.to_placement().unwrap();
+    // X_bg = 2 Rz(90) X + t: (1, 0, 0) -> 2 (0, 1, 0) + t.
+    assert!((p.transform_point(DVec3::X) - DVec3::new(1.0, 4.0, 3.0)).length() < 1e-12);
+    assert!(
+        LayerPose::default()
+            .to_placement()
+            .unwrap()
+            .transform_point(DVec3::ONE)
+            == DVec3::ONE
+    );
+    for scale in [0.0, -1.0, f64::NAN] {
+        assert!(
+            LayerPose {
+                scale,
+                ..Default::default()
+            }
+            .to_placement()
+            .is_err()
+        );
+    }
+    // Kinds read from RON as written in the docs.
+    let scene = parse(&scene_text("", "", GOOD_K)).unwrap();
+    match &scene.layers[0].source {
+        LayerSourceDescription::DepthImage { depth, .. } => {
+            assert_eq!(
+                depth.kind,
+                DepthKind::Disparity {
+                    baseline: 0.193001,
+                    doffs: 31.086
+                }
+            );
+            assert_eq!((depth.scale, depth.invalid), (1.0, Some(0)));
+        }
+        other => panic!("{other:?}"),
+    }
+}
