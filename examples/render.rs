@@ -13,6 +13,7 @@
 //! Every layer's reference views, placed by the layer's pose, are transferred into the view and
 //! merged by depth (the direct method).
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -119,7 +120,8 @@ fn main() -> ExitCode {
     let args = match parse_args(std::env::args().skip(1)) {
         Ok(Some(a)) => a,
         Ok(None) => {
-            println!("{USAGE}");
+            // Ignore a closed stdout (`render --help | head`).
+            let _ = writeln!(std::io::stdout(), "{USAGE}");
             return ExitCode::SUCCESS;
         }
         Err(e) => {
@@ -129,24 +131,41 @@ fn main() -> ExitCode {
     };
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
+        Err(Failure::Usage(e)) => {
+            eprintln!("render: {e}\n\n{USAGE}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Scene(e)) => {
             eprintln!("render: {e}");
             ExitCode::from(1)
         }
     }
 }
 
-fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
+/// Why a run failed: a command line that does not fit the scene (exit 2), or a scene that
+/// cannot be loaded, built or rendered (exit 1).
+enum Failure {
+    Usage(String),
+    Scene(Box<dyn std::error::Error>),
+}
+
+impl<E: Into<Box<dyn std::error::Error>>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Failure::Scene(e.into())
+    }
+}
+
+fn run(args: &Args) -> Result<(), Failure> {
     let t0 = Instant::now();
     let scene = SceneDescription::load(&args.scene)?;
     let count = scene.frame_count();
     let first = args.frames.0.unwrap_or(0);
     let end = args.frames.1.unwrap_or(count).min(count);
     if first >= end {
-        return Err(format!(
-            "--frames {first}..{end} selects no frame: the camera path has {count} (0..{count})"
-        )
-        .into());
+        return Err(Failure::Usage(format!(
+            "--frames {first}..{} selects no frame: the camera path has {count} (0..{count})",
+            args.frames.1.map_or(String::new(), |b| b.to_string())
+        )));
     }
     let layers = scene.build_layers()?;
     let mut views: Vec<ReferenceView> = Vec::new();
