@@ -566,3 +566,59 @@ fn pair_cameras_round_trip_through_the_projection_and_degenerate_pairs_fail() {
     );
     assert!(matches!(err, Err(IbrError::NonFinite(_))));
 }
+
+#[test]
+fn a_sixteen_bit_depth_png_gives_metric_depth_and_zero_means_uncovered() {
+    // A slanted plane, stored in millimetres, with a hole of zeros.
+    let (w, h) = (40u32, 30u32);
+    let raw: Vec<u16> = (0..w * h)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            if (10..14).contains(&x) && (5..8).contains(&y) {
+                0
+            } else {
+                (2000 + 10 * x + 3 * y) as u16
+            }
+        })
+        .collect();
+    let dir = scratch("depth16");
+    let (depth_path, color_path) = (dir.join("depth.png"), dir.join("color.png"));
+    bevy_layered_ibr::io::write_png_gray16(&depth_path, w, h, &raw).unwrap();
+    let color = texture(w, h);
+    bevy_layered_ibr::io::write_png_rgba(&color_path, w, h, &color.pixels).unwrap();
+    let k = Intrinsics::new(50.0, DVec2::new(20.0, 15.0));
+    let enc = MapEncoding {
+        scale: 0.001,
+        invalid: Some(0),
+    };
+    let layer = DepthLayer::load(&color_path, &depth_path, DepthKind::Depth, &enc, k).unwrap();
+    assert!(layer.rectified_second_camera().is_none());
+    let v = layer.reference_view(7).unwrap();
+    assert_eq!(v.frame.covered_count(), (w * h - 12) as usize);
+    for (i, &r) in raw.iter().enumerate() {
+        if r == 0 {
+            assert_eq!(v.frame.layer[i], NO_LAYER);
+        } else {
+            assert_eq!(v.frame.layer[i], 7);
+            assert!((v.frame.depth[i] as f64 - r as f64 * 1e-3).abs() < 1e-6);
+        }
+    }
+    // A second view moved 5 cm to the right: a point's depth is unchanged, its image shifts
+    // left by f * 0.05 / Z (about 1.2 px), so the right view's column x sees the left's column
+    // near x + 1.2.
+    let cam2 = Camera::new(k, Pose::new(DMat3::IDENTITY, DVec3::new(-0.05, 0.0, 0.0)));
+    let v2 = layer
+        .second_view(&color, &cam2, 7, &MeshSettings::default())
+        .unwrap();
+    let (x, y) = (25u32, 20u32);
+    let z = v2.frame.depth[v2.frame.index(x, y)] as f64;
+    // Solve x + 0.5 = xl - f b / Z(xl) with Z(xl) = 2 + 0.01 (xl - 0.5) + 0.003 y (xl a centre).
+    let zl = |xl: f64| 2.0 + 0.01 * (xl - 0.5) + 0.003 * y as f64;
+    let mut xl = x as f64 + 0.5 + 1.2;
+    for _ in 0..50 {
+        xl = x as f64 + 0.5 + 50.0 * 0.05 / zl(xl);
+    }
+    // The mesh interpolates 1/Z between pixel centres, this depth is linear in x: they differ
+    // by up to ~1.3e-5 here; a pixel's error would be 1e-2.
+    assert!((z - zl(xl)).abs() < 3e-5, "{z} vs {}", zl(xl));
+}
