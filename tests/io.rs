@@ -348,3 +348,26 @@ proptest! {
         let _ = decode_pfm(&flipped, p);
     }
 }
+
+#[test]
+fn jpeg_colour_images_load_as_opaque_rgba() {
+    let (w, h) = (32u32, 16u32);
+    let rgb: Vec<u8> = (0..w * h)
+        .flat_map(|i| [(i % w * 8) as u8, (i / w * 16) as u8, 128])
+        .collect();
+    let mut bytes = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 95)
+        .encode(&rgb, w, h, image::ExtendedColorType::Rgb8)
+        .unwrap();
+    let img = decode_color(&bytes, "mem.jpg").unwrap();
+    assert_eq!((img.width, img.height), (w, h));
+    // Lossy, but close to the smooth gradient it encoded.
+    for (p, c) in img.pixels.iter().zip(rgb.chunks_exact(3)) {
+        assert_eq!(p[3], 255);
+        for k in 0..3 {
+            assert!((p[k] as i32 - c[k] as i32).abs() <= 12, "{p:?} vs {c:?}");
+        }
+    }
+    // Truncated JPEG data is a clean error.
+    assert!(decode_color(&bytes[..bytes.len() / 2], "mem.jpg").is_err());
+}
