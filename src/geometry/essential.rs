@@ -2,10 +2,9 @@
 //! picks one, and linear triangulation.
 
 use glam::{DMat3, DVec2, DVec3, DVec4};
-use nalgebra::Matrix4;
 
 use super::Match;
-use super::linalg::{is_finite_mat, svd3};
+use super::linalg::{is_finite_mat, svd, svd3};
 use crate::camera::Pose;
 use crate::error::{IbrError, Result};
 
@@ -49,7 +48,7 @@ pub fn decompose_essential(e: &DMat3) -> [Pose; 4] {
 
 /// Homogeneous linear (DLT) triangulation of `x1 ~ P1 X`, `x2 ~ P2 X` with each camera given as
 /// its left 3x3 block and last column. Each equation row is scaled to unit length so pixel
-/// coordinates do not swamp the last column.
+/// coordinates do not swamp the last column. `None` for non-finite input or coincident rays.
 pub(crate) fn triangulate_homogeneous(
     p1: &(DMat3, DVec3),
     p2: &(DMat3, DVec3),
@@ -60,31 +59,32 @@ pub(crate) fn triangulate_homogeneous(
         let m = p.0.transpose();
         m.col(r).extend(p.1[r])
     };
-    let mut a = Matrix4::<f64>::zeros();
+    // Column-major 4x4.
+    let mut a = [0.0; 16];
     let mut put = |i: usize, v: DVec4| {
         let n = v.length();
         let v = if n > 0.0 { v / n } else { v };
         for c in 0..4 {
-            a[(i, c)] = v[c];
+            a[c * 4 + i] = v[c];
         }
     };
     put(0, row(p1, 2) * x1.x - row(p1, 0));
     put(1, row(p1, 2) * x1.y - row(p1, 1));
     put(2, row(p2, 2) * x2.x - row(p2, 0));
     put(3, row(p2, 2) * x2.y - row(p2, 1));
-    if !a.iter().all(|v| v.is_finite()) {
+    let d = svd(a.to_vec(), 4, 4)?;
+    // Two (near) zero singular values: the rays coincide and any point on them fits.
+    if d.s[2] <= 1e-12 * d.s[0] {
         return None;
     }
-    let svd = nalgebra::SVD::try_new(a, false, true, f64::EPSILON, 0)?;
-    let v_t = svd.v_t?;
-    // try_new sorts the singular values in descending order: the last row is the null vector.
-    let x = DVec4::new(v_t[(3, 0)], v_t[(3, 1)], v_t[(3, 2)], v_t[(3, 3)]);
+    let v = d.v_col(3);
+    let x = DVec4::new(v[0], v[1], v[2], v[3]);
     x.is_finite().then_some(x)
 }
 
 /// The world point seen at `x1` by `p1 = (M1, p1_4)` and at `x2` by `p2`, by linear (DLT)
-/// triangulation. Returns `None` for non-finite input and for points at infinity (parallel
-/// rays, which includes any match of a pair with zero baseline).
+/// triangulation. Returns `None` for non-finite input, for points at infinity (parallel rays)
+/// and where the rays coincide (the match lies on the baseline, or the cameras are the same).
 pub fn triangulate(p1: (DMat3, DVec3), p2: (DMat3, DVec3), x1: DVec2, x2: DVec2) -> Option<DVec3> {
     let x = triangulate_homogeneous(&p1, &p2, x1, x2)?;
     let xyz = x.truncate();

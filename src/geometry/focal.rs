@@ -234,33 +234,158 @@ pub fn kruppa_equal_focal(f: &DMat3, p1: DVec2, p2: DVec2) -> Result<f64> {
 pub struct FocalFit {
     /// The focal length shared by both cameras, in pixels.
     pub focal: f64,
-    /// RMS reprojection error over both images of the triangulated matches, in pixels.
+    /// RMS reprojection error over both images of the matches triangulated (linear DLT) with
+    /// `pose` and `focal`, in pixels.
     pub reprojection_rms: f64,
-    /// Estimated standard deviation of `focal` (pixels), from the curvature of the reprojection
-    /// error and the residual noise (at least [`NOISE_FLOOR_PX`]).
+    /// Estimated standard deviation of `focal` (pixels), from the curvature of the error profile
+    /// and the residual noise (taken as at least [`NOISE_FLOOR_PX`]).
     pub uncertainty: f64,
     /// The relative pose of camera 2 (`X2 = R X1 + t`, `|t| = 1`) at `focal`.
     pub pose: Pose,
 }
 
-/// Sum of squared reprojection errors (both images) over the matches for focal length `focal`,
-/// with the number of matches used and the pose.
-fn reprojection_cost(
-    focal: f64,
-    fmat: &DMat3,
-    matches: &[Match],
-    p1: DVec2,
-    p2: DVec2,
-) -> Option<(f64, usize, Pose)> {
+/// `K2^-T [t]_x R K1^-1`.
+fn f_of(pose: &Pose, k1inv: &DMat3, k2inv: &DMat3) -> DMat3 {
+    k2inv.transpose() * skew(pose.translation) * pose.rotation * *k1inv
+}
+
+/// Signed Sampson residuals (pixels) of the matches for a pose.
+fn sampson_residuals(pose: &Pose, k1inv: &DMat3, k2inv: &DMat3, m: &[Match], out: &mut [f64]) {
+    let f = f_of(pose, k1inv, k2inv);
+    let ft = f.transpose();
+    for (r, (a, b)) in out.iter_mut().zip(m) {
+        let (x1, x2) = (a.extend(1.0), b.extend(1.0));
+        let fx1 = f * x1;
+        let ftx2 = ft * x2;
+        let g = fx1.x * fx1.x + fx1.y * fx1.y + ftx2.x * ftx2.x + ftx2.y * ftx2.y;
+        *r = if g > 0.0 { x2.dot(fx1) / g.sqrt() } else { 0.0 };
+    }
+}
+
+/// The pose moved by `d`: a rotation by the vector `d[0..3]` (radians) applied after `base`'s,
+/// and the translation direction moved by `d[3] b1 + d[4] b2` in the plane orthogonal to it.
+fn perturbed(base: &Pose, b1: DVec3, b2: DVec3, d: &[f64; 5]) -> Pose {
+    let w = DVec3::new(d[0], d[1], d[2]);
+    let rot = glam::DMat3::from_quat(glam::DQuat::from_scaled_axis(w));
+    let t = (base.translation + d[3] * b1 + d[4] * b2).normalize_or(base.translation);
+    Pose::new(rot * base.rotation, t)
+}
+
+/// Solves the 5x5 system `a x = b` by Gaussian elimination with partial pivoting.
+fn solve5(mut a: [[f64; 5]; 5], mut b: [f64; 5]) -> Option<[f64; 5]> {
+    for col in 0..5 {
+        let piv = (col..5).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if !(a[piv][col].abs() > 1e-300) {
+            return None;
+        }
+        a.swap(col, piv);
+        b.swap(col, piv);
+        for row in col + 1..5 {
+            let k = a[row][col] / a[col][col];
+            for c in col..5 {
+                a[row][c] -= k * a[col][c];
+            }
+            b[row] -= k * b[col];
+        }
+    }
+    let mut x = [0.0; 5];
+    for row in (0..5).rev() {
+        let s: f64 = (row + 1..5).map(|c| a[row][c] * x[c]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Levenberg–Marquardt on the five pose parameters, minimising the squared Sampson residuals
+/// (the first-order reprojection error) for fixed calibrations. Returns the pose and the sum of
+/// squares.
+fn refine_pose(start: Pose, k1inv: &DMat3, k2inv: &DMat3, m: &[Match]) -> (Pose, f64) {
+    let n = m.len();
+    let mut pose = start;
+    let mut r = vec![0.0; n];
+    let mut rp = vec![0.0; n];
+    let mut rm = vec![0.0; n];
+    let mut jac = vec![[0.0; 5]; n];
+    sampson_residuals(&pose, k1inv, k2inv, m, &mut r);
+    let mut cost: f64 = r.iter().map(|v| v * v).sum();
+    let mut lambda = 1e-3;
+    for _ in 0..50 {
+        let b1 = pose.translation.any_orthonormal_vector();
+        let b2 = pose.translation.cross(b1);
+        // Central differences: the residuals are smooth and cheap.
+        let h = 1e-6;
+        for p in 0..5 {
+            let mut d = [0.0; 5];
+            d[p] = h;
+            sampson_residuals(&perturbed(&pose, b1, b2, &d), k1inv, k2inv, m, &mut rp);
+            d[p] = -h;
+            sampson_residuals(&perturbed(&pose, b1, b2, &d), k1inv, k2inv, m, &mut rm);
+            for i in 0..n {
+                jac[i][p] = (rp[i] - rm[i]) / (2.0 * h);
+            }
+        }
+        let mut jtj = [[0.0; 5]; 5];
+        let mut jtr = [0.0; 5];
+        for (ji, ri) in jac.iter().zip(&r) {
+            for a in 0..5 {
+                jtr[a] += ji[a] * ri;
+                for b in 0..5 {
+                    jtj[a][b] += ji[a] * ji[b];
+                }
+            }
+        }
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut a = jtj;
+            for (k, row) in a.iter_mut().enumerate() {
+                row[k] += lambda * jtj[k][k].max(1e-12);
+            }
+            let Some(step) = solve5(a, jtr.map(|v| -v)) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let cand = perturbed(&pose, b1, b2, &step);
+            sampson_residuals(&cand, k1inv, k2inv, m, &mut rp);
+            let c: f64 = rp.iter().map(|v| v * v).sum();
+            if c < cost {
+                let gain = cost - c;
+                pose = cand;
+                std::mem::swap(&mut r, &mut rp);
+                cost = c;
+                lambda = (lambda * 0.1).max(1e-12);
+                improved = gain > 1e-12 * cost.max(1e-300);
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    (pose, cost)
+}
+
+/// The error profile at one focal length: the pose from `E = K^T F K` (cheirality), refined by
+/// minimising the Sampson error of the matches; returns the sum of squared Sampson residuals
+/// and the pose.
+fn profile(focal: f64, fmat: &DMat3, m: &[Match], p1: DVec2, p2: DVec2) -> Option<(f64, Pose)> {
     let k1 = k_matrix(focal, p1);
     let k2 = k_matrix(focal, p2);
     let e = essential_from_fundamental(fmat, &k1, &k2);
-    let pose = relative_pose(&e, &k1, &k2, matches).ok()?;
+    let start = relative_pose(&e, &k1, &k2, m).ok()?;
+    let (pose, cost) = refine_pose(start, &k1.inverse(), &k2.inverse(), m);
+    cost.is_finite().then_some((cost, pose))
+}
+
+/// RMS reprojection error of the matches triangulated (DLT) with a pose and focal length.
+fn reprojection_rms(focal: f64, pose: &Pose, m: &[Match], p1: DVec2, p2: DVec2) -> f64 {
+    let k1 = k_matrix(focal, p1);
+    let k2 = k_matrix(focal, p2);
     let c1 = (k1, DVec3::ZERO);
     let c2 = (k2 * pose.rotation, k2 * pose.translation);
     let mut sse = 0.0;
     let mut n = 0;
-    for (a, b) in matches {
+    for (a, b) in m {
         let Some(x) = triangulate_homogeneous(&c1, &c2, *a, *b) else {
             continue;
         };
@@ -274,20 +399,28 @@ fn reprojection_cost(
         sse += r1.length_squared() + r2.length_squared();
         n += 1;
     }
-    (n > 0 && sse.is_finite()).then_some((sse, n, pose))
+    if n == 0 {
+        f64::INFINITY
+    } else {
+        (sse / (2 * n) as f64).sqrt()
+    }
 }
 
 /// Refines a focal length shared by both cameras by minimising the reprojection error of
-/// `matches` (inliers of `fmat`): for a candidate `f`, `E = K^T F K` gives the pose (cheirality),
-/// the matches are triangulated and reprojected into both images. A 41-sample scan of
+/// `matches` (inliers of `fmat`) over the focal length, the paper's image-based metric. For a
+/// candidate `f`, `E = K^T F K` gives the pose (cheirality test), which is then refined for that
+/// `f` by Levenberg–Marquardt on the Sampson error of the matches (the first-order reprojection
+/// error of optimally triangulated points), so the profile measures how well the *matches*, not
+/// only `fmat`, fit a Euclidean pair with that focal length. A 41-sample scan of
 /// `[f_init / 2, 2 f_init]` (log-spaced) brackets the minimum and golden-section search on
 /// `log f` finishes it. At most 1000 matches (evenly strided) are used.
 ///
-/// The focal length's standard deviation is estimated from the error curve's curvature; when it
-/// exceeds [`MAX_RELATIVE_UNCERTAINTY`] of the focal length, or the minimum lies at the end of the
-/// range, the focal length is not determined by the data and the function fails with
-/// [`IbrError::Degenerate`] (near-parallel, rectified or forward-moving pairs: module
-/// documentation). Bad input gives [`IbrError::Invalid`] or [`IbrError::NonFinite`].
+/// The focal length's standard deviation is estimated from the profile's curvature and the
+/// residual noise; when it exceeds [`MAX_RELATIVE_UNCERTAINTY`] of the focal length, or the
+/// minimum lies at the end of the range, the data do not determine the focal length and the
+/// function fails with [`IbrError::Degenerate`] (near-parallel, rectified or forward-moving
+/// pairs: module documentation). Bad input gives [`IbrError::Invalid`] or
+/// [`IbrError::NonFinite`].
 pub fn refine_focal(
     f_init: f64,
     fmat: &DMat3,
@@ -311,20 +444,18 @@ pub fn refine_focal(
     {
         return Err(IbrError::NonFinite(format!("match {i}")));
     }
-    if matches.len() < 6 {
+    const PARAMS: usize = 6;
+    if matches.len() < 2 * PARAMS {
         return Err(IbrError::Degenerate(format!(
-            "focal refinement needs at least 6 matches, got {}",
+            "focal refinement needs at least {} matches, got {}",
+            2 * PARAMS,
             matches.len()
         )));
     }
     let stride = matches.len().div_ceil(1000);
     let used: Vec<Match> = matches.iter().step_by(stride).copied().collect();
-    // Mean squared error per match (robust to a match failing to triangulate at some f).
     let cost = |log_f: f64| -> f64 {
-        match reprojection_cost(log_f.exp(), fmat, &used, p1, p2) {
-            Some((sse, n, _)) => sse / n as f64,
-            None => f64::INFINITY,
-        }
+        profile(log_f.exp(), fmat, &used, p1, p2).map_or(f64::INFINITY, |(c, _)| c)
     };
     const SAMPLES: usize = 41;
     let (lo, hi) = ((0.5 * f_init).ln(), (2.0 * f_init).ln());
@@ -347,7 +478,8 @@ pub fn refine_focal(
     if imin == 0 || imin == SAMPLES - 1 {
         return Err(IbrError::Degenerate(format!(
             "reprojection error is smallest at the end of the search range [{:.1}, {:.1}] px: \
-             the initial focal length {f_init:.1} is far off or the pair does not determine it",
+             the initial focal length {f_init:.1} is far off, or the pair does not determine it \
+             (near-parallel, rectified or forward-moving cameras)",
             0.5 * f_init,
             2.0 * f_init
         )));
@@ -358,7 +490,7 @@ pub fn refine_focal(
     let mut c = b - inv_phi * (b - a);
     let mut d = a + inv_phi * (b - a);
     let (mut fc, mut fd) = (cost(c), cost(d));
-    while b - a > 1e-9 {
+    while b - a > 1e-8 {
         if fc < fd {
             b = d;
             d = c;
@@ -375,16 +507,16 @@ pub fn refine_focal(
     }
     let log_f = 0.5 * (a + b);
     let focal = log_f.exp();
-    let (sse, n, pose) = reprojection_cost(focal, fmat, &used, p1, p2)
-        .ok_or_else(|| IbrError::Degenerate("reprojection failed at the optimum".into()))?;
-    let mean = sse / n as f64;
-    // Curvature of the mean squared error in f from +-2 % steps; sse'' = n * mean''.
+    let (best, pose) = profile(focal, fmat, &used, p1, p2)
+        .ok_or_else(|| IbrError::Degenerate("pose estimation failed at the optimum".into()))?;
+    // Curvature of the profile in f from +-2 % steps.
     let h = 0.02;
-    let up = cost(log_f + h) - mean;
-    let down = cost(log_f - h) - mean;
-    let curvature = n as f64 * (up + down) / (h * focal).powi(2);
-    // Each match has one residual degree of freedom after triangulation: sse ~ n sigma^2.
-    let sigma2 = mean.max(NOISE_FLOOR_PX * NOISE_FLOOR_PX);
+    let up = cost(log_f + h) - best;
+    let down = cost(log_f - h) - best;
+    let curvature = (up + down) / (h * focal).powi(2);
+    // Each match keeps one residual degree of freedom after triangulation; six parameters.
+    let dof = (used.len() - PARAMS) as f64;
+    let sigma2 = (best / dof).max(NOISE_FLOOR_PX * NOISE_FLOOR_PX);
     let uncertainty = if curvature > 0.0 {
         (2.0 * sigma2 / curvature).sqrt()
     } else {
@@ -397,9 +529,10 @@ pub fn refine_focal(
              near-parallel, rectified or forward-moving cameras)"
         )));
     }
+    let reprojection_rms = reprojection_rms(focal, &pose, &used, p1, p2);
     Ok(FocalFit {
         focal,
-        reprojection_rms: (sse / (2 * n) as f64).sqrt(),
+        reprojection_rms,
         uncertainty,
         pose,
     })

@@ -5,7 +5,8 @@
 //!   `(i + 0.5, j + 0.5)`) and become homogeneous as `(x, y, 1)`. A [`Match`] is `(x1, x2)`: the
 //!   same scene point in image 1 and image 2.
 //! - Matrices are glam [`DMat3`](glam::DMat3) values, which store *columns*; the documentation
-//!   writes `M[r][c]` for row `r`, column `c`. Decompositions use nalgebra internally.
+//!   writes `M[r][c]` for row `r`, column `c`. Decompositions use the one-sided Jacobi SVD of
+//!   the private `linalg` module (see there why not nalgebra's).
 //! - The fundamental matrix satisfies `x2^T F x1 = 0`; `F x1` is the epipolar line in image 2.
 //!   Estimates are returned with unit Frobenius norm and their largest entry positive.
 //! - Relative poses follow [`crate::camera::Pose`]: `X2 = R X1 + t`, with `|t| = 1` when they
