@@ -73,8 +73,8 @@ pub struct EwaSettings {
 impl Default for EwaSettings {
     fn default() -> Self {
         EwaSettings {
-            reconstruction_variance: 0.3,
-            lowpass_variance: 0.3,
+            reconstruction_variance: 0.2,
+            lowpass_variance: 0.1,
             cutoff: 2.5,
             max_radius: 8,
             depth_tolerance: 0.05,

@@ -6,13 +6,15 @@
 //! linear time, no recursion), collects the layer ids of the covered pixels 8-adjacent to each
 //! component, and names the component:
 //!
-//! - [`HoleKind::Exterior`]: no reference sample surrounds it. Either no covered pixel borders it
-//!   at all, or it reaches the frame border at a pixel farther than
-//!   [`HoleMap::exterior_margin`] (chessboard distance) from every covered pixel: it opens onto
-//!   the frame edge, like the band a view sees beyond the references' field of view. A thin gap
-//!   between the last samples and the frame edge (a magnified surface that ends its sample grid
-//!   a pixel or two short of the border) stays inside the margin and keeps the kind of its
-//!   border.
+//! - [`HoleKind::Exterior`]: no reference sample surrounds it. These are the hole pixels
+//!   farther than [`HoleMap::exterior_margin`] (chessboard distance) from every covered pixel
+//!   that connect to the frame border through such pixels (the band a view sees beyond the
+//!   references' field of view), together with the rim of at most that margin between them and
+//!   the covered pixels; and every component that no covered pixel borders. A thin gap between
+//!   the last samples and the frame edge (a magnified surface whose sample grid ends a pixel or
+//!   two short of the border) is within the margin and keeps the kind of its border, and a crack
+//!   that runs into the exterior band is cut off where it comes within the margin of the band's
+//!   core, so that the crack is still filled.
 //! - [`HoleKind::Intralayer`]: every covered pixel around it belongs to one layer (magnification
 //!   cracks, or a disocclusion inside one layer): filled by EWA from that layer.
 //! - [`HoleKind::Interlayer`]: two or more layers border it (a disocclusion between layers):
@@ -21,9 +23,13 @@
 //! Exterior components keep their border layers too, so a filler that can reach beyond the
 //! references (a 3-D model layer) may still try them.
 //!
-//! Besides the components, [`classify`] records for every hole pixel its nearest covered pixel
-//! (an *anchor*, by a multi-source breadth-first search from the component borders) and the
-//! chessboard distance to it. The EWA fill starts from the anchor.
+//! Exterior pixels are found first (from a multi-source breadth-first search of the distance to
+//! the nearest covered pixel), then the components are labelled with exterior and other pixels
+//! kept apart, so every component has one kind. [`classify`] also records for every hole pixel
+//! its nearest covered pixel (its *anchor*) and the distance to it: the EWA fill starts from the
+//! anchor. The anchor of a pixel next to the covered ones is its farthest covered neighbour (at
+//! a silhouette or a disocclusion the hole shows what is behind); the others inherit the anchor
+//! of the pixel the search reached them from.
 
 use crate::render::frame::{Frame, LayerId, NO_LAYER};
 
@@ -68,9 +74,9 @@ pub struct HoleComponent {
     pub touches_border: bool,
     /// Bounding box, inclusive: `[min_x, min_y, max_x, max_y]`.
     pub bounds: [u32; 4],
-    /// Largest distance from a covered pixel among its frame-border pixels (0 when it does not
-    /// touch the border; `u16::MAX` when no covered pixel borders it).
-    pub border_distance: u16,
+    /// Largest chessboard distance from a covered pixel among its pixels (`u16::MAX` when no
+    /// covered pixel can be reached from it).
+    pub max_distance: u16,
     pixels: (u32, u32),
     layers: (u32, u32),
 }
@@ -106,6 +112,7 @@ impl HoleCounts {
 
 const COVERED: u32 = u32::MAX;
 const UNSEEN: u32 = u32::MAX - 1;
+const EXTERIOR_UNSEEN: u32 = u32::MAX - 2;
 
 /// The default [`HoleMap::exterior_margin`].
 pub const DEFAULT_EXTERIOR_MARGIN: u16 = 4;
@@ -188,7 +195,7 @@ impl HoleMap {
     /// The component pixel `i` belongs to, or `None` if it is covered (or out of range).
     pub fn component_of(&self, i: usize) -> Option<usize> {
         match self.label.get(i) {
-            Some(&l) if l < UNSEEN => Some(l as usize),
+            Some(&l) if l < EXTERIOR_UNSEEN => Some(l as usize),
             _ => None,
         }
     }
@@ -291,7 +298,7 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
         map.stamp.clear();
         map.stamp.resize(NO_LAYER as usize, u32::MAX);
     }
-    if frame.layer.len() < n {
+    if frame.layer.len() < n || n == 0 {
         return;
     }
     for (i, (label, &l)) in map.label.iter_mut().zip(&frame.layer).enumerate() {
@@ -305,28 +312,94 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
         }
     }
 
-    // 4-neighbours first, so that an anchor is an edge neighbour when there is one.
-    const STEPS: [(isize, isize); 8] = [
-        (-1, 0),
-        (1, 0),
-        (0, -1),
-        (0, 1),
-        (-1, -1),
-        (1, -1),
-        (-1, 1),
-        (1, 1),
-    ];
+    const STEPS: [(isize, isize); 8] = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (1, -1), (-1, 1), (1, 1)];
     let neighbours = move |p: usize| {
         let (x, y) = ((p % w) as isize, (p / w) as isize);
         STEPS.iter().filter_map(move |&(dx, dy)| {
             let (qx, qy) = (x + dx, y + dy);
-            (qx >= 0 && qy >= 0 && (qx as usize) < w && (qy as usize) < h)
-                .then(|| qy as usize * w + qx as usize)
+            (qx >= 0 && qy >= 0 && (qx as usize) < w && (qy as usize) < h).then(|| qy as usize * w + qx as usize)
         })
     };
 
+    // 1. Distance to, and nearest, covered pixel: multi-source breadth-first search from the
+    // hole pixels next to covered ones.
+    for p in 0..n {
+        if map.label[p] != UNSEEN {
+            continue;
+        }
+        // The farthest covered neighbour: at a silhouette a hole shows what is behind.
+        let far = neighbours(p)
+            .filter(|&q| map.label[q] == COVERED)
+            .map(|q| (q, frame.depth.get(q).copied().unwrap_or(0.0)))
+            .reduce(|a, b| if b.1 > a.1 { b } else { a });
+        if let Some((q, _)) = far {
+            map.distance[p] = 1;
+            map.anchor[p] = q as u32;
+            map.frontier.push(p as u32);
+        }
+    }
+    let mut head = 0;
+    while let Some(&p) = map.frontier.get(head) {
+        head += 1;
+        let p = p as usize;
+        let d = map.distance[p].saturating_add(1);
+        let a = map.anchor[p];
+        for q in neighbours(p) {
+            if map.label[q] == UNSEEN && map.distance[q] == 0 {
+                map.distance[q] = d;
+                map.anchor[q] = a;
+                map.frontier.push(q as u32);
+            }
+        }
+    }
+
+    // 2. The exterior: hole pixels farther than the margin from every sample that connect to the
+    // frame border through such pixels, grown by the margin so that the rim between them and
+    // the samples goes with them.
+    let margin = map.exterior_margin;
+    let deep = |d: u16| d == 0 || d > margin;
+    map.frontier.clear();
+    let border = (0..w).flat_map(|x| [x, (h - 1) * w + x]).chain((0..h).flat_map(|y| [y * w, y * w + w - 1]));
+    for p in border {
+        if map.label[p] == UNSEEN && deep(map.distance[p]) {
+            map.label[p] = EXTERIOR_UNSEEN;
+            map.frontier.push(p as u32);
+        }
+    }
+    let mut head = 0;
+    while let Some(&p) = map.frontier.get(head) {
+        head += 1;
+        for q in neighbours(p as usize) {
+            if map.label[q] == UNSEEN && deep(map.distance[q]) {
+                map.label[q] = EXTERIOR_UNSEEN;
+                map.frontier.push(q as u32);
+            }
+        }
+    }
+    // Grow ring by ring; `frontier[ring_start..]` is the last ring.
+    let mut ring_start = 0;
+    for _ in 0..margin {
+        let ring_end = map.frontier.len();
+        if ring_start == ring_end {
+            break;
+        }
+        for k in ring_start..ring_end {
+            let p = map.frontier[k] as usize;
+            for q in neighbours(p) {
+                if map.label[q] == UNSEEN {
+                    map.label[q] = EXTERIOR_UNSEEN;
+                    map.frontier.push(q as u32);
+                }
+            }
+        }
+        ring_start = ring_end;
+    }
+
+    // 3. Components: 8-connected, exterior and other pixels kept apart.
+    let mut counts = HoleCounts::default();
     for start in 0..n {
-        if map.label[start] != UNSEEN {
+        let class = map.label[start];
+        if class != UNSEEN && class != EXTERIOR_UNSEEN {
             continue;
         }
         let c = map.components.len() as u32;
@@ -335,6 +408,7 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
         map.label[start] = c;
         map.pixels.push(start as u32);
         let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0u32, 0u32);
+        let mut max_distance = 0u16;
         let mut head = first_pixel;
         while let Some(&p) = map.pixels.get(head) {
             head += 1;
@@ -344,41 +418,46 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
             y0 = y0.min(py);
             x1 = x1.max(px);
             y1 = y1.max(py);
-            let mut anchored = false;
+            max_distance = max_distance.max(match map.distance[p] {
+                0 => u16::MAX,
+                d => d,
+            });
             for q in neighbours(p) {
-                match map.label[q] {
-                    UNSEEN => {
-                        map.label[q] = c;
-                        map.pixels.push(q as u32);
+                let lq = map.label[q];
+                if lq == class {
+                    map.label[q] = c;
+                    map.pixels.push(q as u32);
+                } else if lq == COVERED {
+                    let l = frame.layer[q];
+                    if let Some(s) = map.stamp.get_mut(l as usize)
+                        && *s != c
+                    {
+                        *s = c;
+                        map.layers.push(l);
                     }
-                    COVERED => {
-                        let l = frame.layer[q];
-                        if let Some(s) = map.stamp.get_mut(l as usize)
-                            && *s != c
-                        {
-                            *s = c;
-                            map.layers.push(l);
-                        }
-                        if !anchored {
-                            anchored = true;
-                            map.distance[p] = 1;
-                            map.anchor[p] = q as u32;
-                            map.frontier.push(p as u32);
-                        }
-                    }
-                    _ => {}
                 }
             }
         }
         let layers = &mut map.layers[first_layer..];
         layers.sort_unstable();
-        let touches_border = x0 == 0 || y0 == 0 || x1 as usize == w - 1 || y1 as usize == h - 1;
+        let kind = match (class == EXTERIOR_UNSEEN, layers.len()) {
+            (true, _) | (_, 0) => HoleKind::Exterior,
+            (false, 1) => HoleKind::Intralayer,
+            _ => HoleKind::Interlayer,
+        };
+        let pixel_count = (map.pixels.len() - first_pixel) as u32;
+        counts.components[kind.index()] += 1;
+        match kind {
+            HoleKind::Intralayer => counts.intralayer += pixel_count as usize,
+            HoleKind::Interlayer => counts.interlayer += pixel_count as usize,
+            HoleKind::Exterior => counts.exterior += pixel_count as usize,
+        }
         map.components.push(HoleComponent {
-            kind: HoleKind::Exterior,
-            pixel_count: (map.pixels.len() - first_pixel) as u32,
-            touches_border,
+            kind,
+            pixel_count,
+            touches_border: x0 == 0 || y0 == 0 || x1 as usize == w - 1 || y1 as usize == h - 1,
             bounds: [x0, y0, x1, y1],
-            border_distance: 0,
+            max_distance,
             pixels: (first_pixel as u32, map.pixels.len() as u32),
             layers: (first_layer as u32, map.layers.len() as u32),
         });
@@ -387,59 +466,6 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     for &l in &map.layers {
         if let Some(s) = map.stamp.get_mut(l as usize) {
             *s = u32::MAX;
-        }
-    }
-
-    // Multi-source breadth-first search from the pixels next to covered ones.
-    let mut head = 0;
-    while let Some(&p) = map.frontier.get(head) {
-        head += 1;
-        let p = p as usize;
-        let d = map.distance[p].saturating_add(1);
-        let a = map.anchor[p];
-        for q in neighbours(p) {
-            if map.label[q] < UNSEEN && map.distance[q] == 0 {
-                map.distance[q] = d;
-                map.anchor[q] = a;
-                map.frontier.push(q as u32);
-            }
-        }
-    }
-
-    // Distance to a covered pixel along the frame border.
-    let border = (0..w)
-        .flat_map(|x| [x, (h - 1) * w + x])
-        .chain((0..h).flat_map(|y| [y * w, y * w + w - 1]));
-    for p in border {
-        let l = map.label[p];
-        if l >= UNSEEN {
-            continue;
-        }
-        let d = match map.distance[p] {
-            0 => u16::MAX,
-            d => d,
-        };
-        if let Some(c) = map.components.get_mut(l as usize) {
-            c.border_distance = c.border_distance.max(d);
-        }
-    }
-
-    let margin = map.exterior_margin;
-    let mut counts = HoleCounts::default();
-    for c in &mut map.components {
-        let nlayers = c.layers.1 - c.layers.0;
-        c.kind = if nlayers == 0 || (c.touches_border && c.border_distance > margin) {
-            HoleKind::Exterior
-        } else if nlayers == 1 {
-            HoleKind::Intralayer
-        } else {
-            HoleKind::Interlayer
-        };
-        counts.components[c.kind.index()] += 1;
-        match c.kind {
-            HoleKind::Intralayer => counts.intralayer += c.pixel_count as usize,
-            HoleKind::Interlayer => counts.interlayer += c.pixel_count as usize,
-            HoleKind::Exterior => counts.exterior += c.pixel_count as usize,
         }
     }
     map.counts = counts;

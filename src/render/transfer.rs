@@ -49,7 +49,10 @@
 //! carried back into the reference by the local inverse Jacobian of the transfer, and the
 //! reference is sampled bilinearly there, using only the taps of the same layer whose depth is
 //! continuous with the winner's (renormalised weights). That removes the half-pixel jitter of
-//! nearest-pixel splatting. [`Resample::Nearest`] copies the winner's colour.
+//! nearest-pixel splatting. When the reference pixel nearest to that preimage is not on the
+//! winner's surface, the target pixel's centre lies beyond the surface's silhouette: the pixel
+//! is left uncovered (the hole fill then shows what is behind) instead of fattening the
+//! silhouette by up to a pixel. [`Resample::Nearest`] copies the winner's colour.
 //!
 //! # Several references
 //! [`ForwardTransfer::run`] transfers a list of references into one frame in turn. The first one
@@ -320,6 +323,12 @@ pub struct TransferSettings {
     /// A later reference replaces a pixel an earlier one covered only where it is nearer by this
     /// fraction of the depth.
     pub merge_margin: f32,
+    /// A covered pixel inside a gap of at most two pixels in a nearer surface (nearer samples of
+    /// one layer on both sides along a row, column or diagonal, nearer by more than this
+    /// fraction of its depth) is a far sample seen through a crack of the magnified near
+    /// surface; it is uncovered so that the hole fill completes the near surface. 0 turns the
+    /// test off.
+    pub see_through_margin: f32,
 }
 
 impl Default for TransferSettings {
@@ -329,6 +338,7 @@ impl Default for TransferSettings {
             resample: Resample::default(),
             depth_tolerance: 0.05,
             merge_margin: 0.02,
+            see_through_margin: 0.1,
         }
     }
 }
@@ -366,6 +376,7 @@ pub struct ForwardTransfer {
     source: Vec<u32>,
     reference: Vec<u16>,
     maps: Vec<TransferMap>,
+    flags: Vec<bool>,
 }
 
 impl ForwardTransfer {
@@ -445,7 +456,44 @@ impl ForwardTransfer {
             };
             job.run(frame, &mut self.vis, &mut self.source, &mut self.reference);
         }
+        if settings.see_through_margin > 0.0 {
+            self.remove_see_through(frame, settings.see_through_margin);
+        }
         Ok(())
+    }
+
+    /// Uncovers far samples seen through cracks of a nearer surface (see
+    /// [`TransferSettings::see_through_margin`]). Decisions are taken on the frame as the
+    /// transfer left it, then applied.
+    fn remove_see_through(&mut self, frame: &mut Frame, margin: f32) {
+        let w = frame.width() as usize;
+        let h = frame.height() as usize;
+        let n = w * h;
+        self.flags.clear();
+        self.flags.resize(n, false);
+        let rows = h;
+        let tasks = task_count(rows);
+        let per = rows.div_ceil(tasks);
+        let (depth, layer) = (&frame.depth, &frame.layer);
+        let keep = 1.0 - margin;
+        task_pool().scope(|scope| {
+            for (band, flags) in self.flags.chunks_mut(per * w).enumerate() {
+                scope.spawn(async move {
+                    let y0 = band * per;
+                    for (k, flag) in flags.iter_mut().enumerate() {
+                        let i = y0 * w + k;
+                        *flag = see_through(depth, layer, w, h, i, keep);
+                    }
+                });
+            }
+        });
+        for (i, &f) in self.flags.iter().enumerate() {
+            if f && let (Some(l), Some(c), Some(d)) = (frame.layer.get_mut(i), frame.color.get_mut(i), frame.depth.get_mut(i)) {
+                *l = NO_LAYER;
+                *c = [0; 4];
+                *d = 0.0;
+            }
+        }
     }
 
     /// Per target pixel, the index (in its reference's buffers) of the reference pixel that
@@ -535,6 +583,36 @@ fn splat_zbuffer(view: &ReferenceView, k: &Kernel, t: Target, vis: &[AtomicU64])
             });
         }
     });
+}
+
+/// Whether covered pixel `i` lies in a gap of at most two pixels between nearer samples of one
+/// layer (depth below `keep` times its own) along a row, column or diagonal.
+#[inline]
+fn see_through(depth: &[f32], layer: &[LayerId], w: usize, h: usize, i: usize, keep: f32) -> bool {
+    let (Some(&z), Some(&l)) = (depth.get(i), layer.get(i)) else { return false };
+    if l == NO_LAYER {
+        return false;
+    }
+    let limit = z * keep;
+    let (x, y) = ((i % w) as isize, (i / w) as isize);
+    // The nearer sample's layer at offset k along (dx, dy), if any.
+    let nearer = |dx: isize, dy: isize| -> Option<LayerId> {
+        let (qx, qy) = (x + dx, y + dy);
+        if qx < 0 || qy < 0 || qx as usize >= w || qy as usize >= h {
+            return None;
+        }
+        let q = qy as usize * w + qx as usize;
+        let lq = *layer.get(q)?;
+        (lq != NO_LAYER && *depth.get(q)? < limit).then_some(lq)
+    };
+    for (dx, dy) in [(1isize, 0isize), (0, 1), (1, 1), (1, -1)] {
+        let Some(a) = nearer(-dx, -dy).or_else(|| nearer(-2 * dx, -2 * dy)) else { continue };
+        let Some(b) = nearer(dx, dy).or_else(|| nearer(2 * dx, 2 * dy)) else { continue };
+        if a == b {
+            return true;
+        }
+    }
+    false
 }
 
 /// A range of reference rows or columns scanned in one direction.
@@ -737,7 +815,17 @@ impl Resolve<'_> {
                 Resample::Bilinear => {
                     let p = glam::Vec2::new((i % w) as f32 + 0.5, (y0 + i / w) as f32 + 0.5);
                     let u = self.preimage(&sample, p);
-                    sampler.bilinear(&sample, u)
+                    match sampler.bilinear(&sample, u) {
+                        Some(c) => c,
+                        None => {
+                            if self.first {
+                                color[i] = [0; 4];
+                                depth[i] = 0.0;
+                                layer[i] = NO_LAYER;
+                            }
+                            continue;
+                        }
+                    }
                 }
             };
             color[i] = c;
@@ -818,10 +906,11 @@ impl<'a> Sampler<'a> {
         })
     }
 
-    /// Bilinear colour at reference point `u` from the taps that are on `s`'s surface; `s`'s own
-    /// colour when none is.
+    /// Bilinear colour at reference point `u` from the taps that are on `s`'s surface, or `None`
+    /// when the reference pixel nearest to `u` is not on it: then the target pixel's centre is
+    /// beyond the surface's silhouette, and the surface does not cover it.
     #[inline(always)]
-    pub(crate) fn bilinear(&self, s: &Sample, u: glam::Vec2) -> [u8; 4] {
+    pub(crate) fn bilinear(&self, s: &Sample, u: glam::Vec2) -> Option<[u8; 4]> {
         let fx = u.x - 0.5;
         let fy = u.y - 0.5;
         let x0 = fx.floor();
@@ -831,39 +920,37 @@ impl<'a> Sampler<'a> {
         let (x0, y0) = (x0 as isize, y0 as isize);
         let tol = self.tolerance * s.depth;
         let f = self.frame;
+        let nearest = (ax >= 0.5, ay >= 0.5);
         let mut acc = [0.0f32; 4];
         let mut wsum = 0.0f32;
         for (dy, wy) in [(0isize, 1.0 - ay), (1, ay)] {
-            let y = y0 + dy;
-            if y < 0 || y as usize >= self.h || wy <= 0.0 {
-                continue;
-            }
             for (dx, wx) in [(0isize, 1.0 - ax), (1, ax)] {
-                let x = x0 + dx;
-                if x < 0 || x as usize >= self.w || wx <= 0.0 {
-                    continue;
-                }
-                let i = y as usize * self.w + x as usize;
-                let (Some(&l), Some(&d), Some(c)) =
-                    (f.layer.get(i), f.depth.get(i), f.color.get(i))
-                else {
-                    continue;
+                let is_nearest = (dx == 1) == nearest.0 && (dy == 1) == nearest.1;
+                let (x, y) = (x0 + dx, y0 + dy);
+                let on_surface = x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h && {
+                    let i = y as usize * self.w + x as usize;
+                    match (f.layer.get(i), f.depth.get(i), f.color.get(i)) {
+                        (Some(&l), Some(&d), Some(c)) if l == s.layer && (d - s.depth).abs() <= tol => {
+                            let wt = wx * wy;
+                            for k in 0..4 {
+                                acc[k] += wt * c[k] as f32;
+                            }
+                            wsum += wt;
+                            true
+                        }
+                        _ => false,
+                    }
                 };
-                if l != s.layer || !((d - s.depth).abs() <= tol) {
-                    continue;
+                if is_nearest && !on_surface {
+                    return None;
                 }
-                let wt = wx * wy;
-                for k in 0..4 {
-                    acc[k] += wt * c[k] as f32;
-                }
-                wsum += wt;
             }
         }
         if !(wsum > 1e-6) {
-            return s.color;
+            return Some(s.color);
         }
         let inv = 1.0 / wsum;
-        acc.map(|v| (v * inv + 0.5).clamp(0.0, 255.0) as u8)
+        Some(acc.map(|v| (v * inv + 0.5).clamp(0.0, 255.0) as u8))
     }
 }
 

@@ -48,6 +48,8 @@ pub struct RenderSettings {
     pub depth_tolerance: f32,
     /// A later reference replaces an earlier one's pixel only where nearer by this fraction.
     pub merge_margin: f32,
+    /// See [`TransferSettings::see_through_margin`] (0: off).
+    pub see_through_margin: f32,
     /// See [`HoleMap::exterior_margin`].
     pub exterior_margin: u16,
 }
@@ -62,6 +64,7 @@ impl Default for RenderSettings {
             ewa: EwaSettings::default(),
             depth_tolerance: t.depth_tolerance,
             merge_margin: t.merge_margin,
+            see_through_margin: t.see_through_margin,
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
         }
     }
@@ -75,6 +78,7 @@ impl RenderSettings {
             resample: self.resample,
             depth_tolerance: self.depth_tolerance,
             merge_margin: self.merge_margin,
+            see_through_margin: self.see_through_margin,
         }
     }
 }

@@ -1,0 +1,468 @@
+//! Forward transfer, hole classification and EWA fill against an exact ray-caster.
+
+mod ibr_scenes;
+
+use bevy_layered_ibr::geometry::trifocal::{Trifocal, projective_depth};
+use bevy_layered_ibr::metrics::psnr;
+use bevy_layered_ibr::prelude::*;
+use bevy_layered_ibr::render::holes::HoleKind;
+use bevy_layered_ibr::render::transfer::{Resample, TransferOrder, transfer_by_contraction};
+use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::render::transfer::TransferMap;
+use glam::{DMat3, DVec2, DVec3};
+use ibr_scenes::*;
+
+fn settings(order: TransferOrder) -> RenderSettings {
+    RenderSettings { order, ..RenderSettings::default() }
+}
+
+fn mask_psnr(a: &[[u8; 4]], b: &[[u8; 4]], mask: &[bool]) -> f64 {
+    psnr(a, b, Some(mask)).unwrap()
+}
+
+#[test]
+fn translation_shifts_a_fronto_parallel_plane_by_f_t_over_z() {
+    let (w, h, f, z) = (96u32, 64u32, 120.0, 4.0);
+    let scene = Scene::default().with(wall(z), 0, BUSY);
+    let rc = at(f, w, h, DVec3::ZERO);
+    let (reference, _) = scene.reference(&rc, w, h);
+    // Camera 0.2 right and 1/6 down: the plane moves left by f t / Z = 6 px and up by 5 px.
+    let t = DVec3::new(0.2, 1.0 / 6.0, 0.0);
+    let vc = at(f, w, h, t);
+    let map = TransferMap::new(&rc, &vc).unwrap();
+    let shift = DVec2::new(-f * t.x / z, -f * t.y / z);
+    assert!((shift - DVec2::new(-6.0, -5.0)).length() < 1e-12);
+    for &(x, y) in &[(0.5, 0.5), (10.5, 33.5), (95.5, 63.5), (47.25, 12.75)] {
+        let (p, d) = map.apply(DVec2::new(x, y), 1.0 / z).unwrap();
+        assert!((p - DVec2::new(x, y) - shift).length() < 1e-9, "{p}");
+        assert!((d - z).abs() < 1e-12);
+    }
+    // The f32 kernel, row by row.
+    let mut row = Vec::new();
+    for y in 0..h {
+        let base = (y * w) as usize;
+        map.transfer_row(y, &reference.frame.depth[base..base + w as usize], &mut row);
+        for (x, p) in row.iter().enumerate() {
+            let (p, d) = p.unwrap();
+            let want = DVec2::new(x as f64 + 0.5, y as f64 + 0.5) + shift;
+            assert!((p.as_dvec2() - want).length() < 1e-3, "{x},{y}: {p}");
+            assert!((d as f64 - z).abs() < 1e-5);
+        }
+    }
+    // The rendered view is the reference moved by exactly (-6, -5) px, colour for colour; the
+    // uncovered band on the right and bottom is exterior.
+    for order in [TransferOrder::ZBuffer, TransferOrder::OcclusionCompatible] {
+        let mut r = ViewRenderer::new();
+        let out = r.render(&[&reference], &vc, w, h, &settings(order)).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let i = (y * w + x) as usize;
+                if x + 6 < w && y + 5 < h {
+                    let j = ((y + 5) * w + x + 6) as usize;
+                    assert_eq!(out.frame.color[i], reference.frame.color[j], "{order:?} pixel {x},{y}");
+                    assert_eq!(out.frame.depth[i], z as f32);
+                } else {
+                    assert_eq!(out.holes.kind(i), Some(HoleKind::Exterior), "{x},{y}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn rotation_about_the_centre_is_the_homography_k_r_k_inverse() {
+    let (w, h, f) = (160u32, 120u32, 150.0);
+    // Several depths: with no parallax they must not matter.
+    let scene = Scene::default()
+        .with(wall(6.0), 0, SMOOTH)
+        .with(Shape::Rect { center: DVec3::new(-0.4, 0.1, 3.0), u: DVec3::X, v: DVec3::Y, half: DVec2::new(0.5, 0.4) }, 0, SMOOTH);
+    let k = Intrinsics::new(f, DVec2::new(w as f64 / 2.0, h as f64 / 2.0));
+    let rc = Camera::new(k, Pose::IDENTITY);
+    let (reference, ref_surface) = scene.reference(&rc, w, h);
+    let r = bevy_layered_ibr::camera::rotation(DVec3::new(0.3, 1.0, 0.1), 0.06);
+    let vc = Camera::new(k, Pose::new(r, DVec3::ZERO));
+    let map = TransferMap::new(&rc, &vc).unwrap();
+    let hom = k.matrix() * r * k.inverse_matrix();
+    let err = (map.b() - hom).to_cols_array().iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(err < 1e-9, "B differs from K R K^-1 by {err}");
+    assert!(map.b4().length() < 1e-12);
+    assert!(map.epipole().length() < 1e-12, "coincident centres have no epipole");
+    for &(x, y) in &[(3.5, 7.5), (80.0, 60.0), (150.5, 110.5)] {
+        let hp = hom * DVec3::new(x, y, 1.0);
+        let want = DVec2::new(hp.x / hp.z, hp.y / hp.z);
+        for rho in [0.0, 0.2, 1.0 / 3.0] {
+            let (p, _) = map.apply(DVec2::new(x, y), rho).unwrap();
+            assert!((p - want).length() < 1e-9);
+        }
+    }
+    // The image: compare with the exact homography warp of the reference (bilinear at
+    // H^-1 x: the oracle for a pure rotation) and with the ray-cast truth.
+    let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+    let hinv = hom.inverse();
+    let rf = &reference.frame;
+    let mut warp = vec![[0u8; 4]; (w * h) as usize];
+    let mut wmask = mask.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let i = (y * w + x) as usize;
+            let q = hinv * DVec3::new(x as f64 + 0.5, y as f64 + 0.5, 1.0);
+            let (fx, fy) = (q.x / q.z - 0.5, q.y / q.z - 0.5);
+            if fx < 0.0 || fy < 0.0 || fx >= (w - 1) as f64 || fy >= (h - 1) as f64 {
+                wmask[i] = false;
+                continue;
+            }
+            let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
+            let (ax, ay) = (fx - x0 as f64, fy - y0 as f64);
+            let mut c = [0.0; 3];
+            for (dx, dy, wt) in [(0, 0, (1.0 - ax) * (1.0 - ay)), (1, 0, ax * (1.0 - ay)), (0, 1, (1.0 - ax) * ay), (1, 1, ax * ay)] {
+                let col = rf.color[(y0 + dy) * w as usize + x0 + dx];
+                for ch in 0..3 {
+                    c[ch] += wt * col[ch] as f64;
+                }
+            }
+            warp[i] = [c[0].round() as u8, c[1].round() as u8, c[2].round() as u8, 255];
+        }
+    }
+    let mut renderer = ViewRenderer::new();
+    let out = renderer.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+    let got = colors(&out.frame);
+    let vs_warp = mask_psnr(&got, &warp, &wmask);
+    let vs_truth = mask_psnr(&got, &truth.frame.color, &wmask);
+    let oracle_vs_truth = mask_psnr(&oracle_img, &truth.frame.color, &wmask);
+    println!("rotation: vs homography warp {vs_warp:.2} dB, vs truth {vs_truth:.2} dB (oracle {oracle_vs_truth:.2} dB)");
+    assert!(vs_warp > 40.0, "render vs K R K^-1 warp: {vs_warp:.2} dB");
+    assert!(vs_truth > oracle_vs_truth - 0.5);
+}
+
+/// A box standing in front of a wall: self-occlusion inside one layer.
+fn box_scene() -> Scene {
+    Scene::default()
+        .with(wall(5.0), 0, BUSY)
+        .with(Shape::Box { min: DVec3::new(-0.5, -0.4, 2.6), max: DVec3::new(0.4, 0.5, 3.4) }, 0, BOX)
+}
+
+#[derive(Debug, PartialEq)]
+enum Placement {
+    Before,
+    Inside,
+    After,
+}
+
+fn placement(p: f64, n: u32) -> Placement {
+    if p < 0.0 {
+        Placement::Before
+    } else if p > n as f64 {
+        Placement::After
+    } else {
+        Placement::Inside
+    }
+}
+
+#[test]
+fn painter_order_and_zbuffer_agree_for_all_nine_epipole_placements() {
+    let (w, h, f) = (128u32, 96u32, 110.0);
+    let scene = box_scene();
+    let rc = at(f, w, h, DVec3::ZERO);
+    let (reference, ref_surface) = scene.reference(&rc, w, h);
+    let mut seen = Vec::new();
+    for front in [true, false] {
+        for (ix, ex) in [-1.0f64, 0.0, 1.0].iter().enumerate() {
+            for (iy, ey) in [-1.0f64, 0.0, 1.0].iter().enumerate() {
+                // Virtual centre at depth +-dz; its projection lands left/inside/right of the
+                // image (and above/inside/below) as (ex, ey) are -1/0/+1.
+                let dz: f64 = if front { 0.35 } else { -0.35 };
+                let lateral = |e: f64, half: f64| if e == 0.0 { 0.1 * dz.abs() } else { e * 2.5 * half / f * dz.abs() };
+                let c = DVec3::new(lateral(*ex, w as f64 / 2.0), lateral(*ey, h as f64 / 2.0) * 0.8, dz);
+                // Keep the box in view: look at it.
+                let pose = Pose::look_at(c, DVec3::new(0.0, 0.0, 3.0), DVec3::Y).unwrap();
+                let vc = camera(f, w, h, pose);
+                let map = TransferMap::new(&rc, &vc).unwrap();
+                let e = map.epipole();
+                assert_eq!(e.z > 0.0, front);
+                let px = placement(e.x / e.z, w);
+                let py = placement(e.y / e.z, h);
+                let want = [Placement::Before, Placement::Inside, Placement::After];
+                // Behind the reference the projection flips: the epipole is on the other side.
+                let (wx, wy) = if front { (ix, iy) } else { (2 - ix, 2 - iy) };
+                assert_eq!((&px, &py), (&want[wx], &want[wy]), "front {front} c {c}");
+                seen.push((front, wx, wy));
+
+                let (_, visible, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+                let mut a = ViewRenderer::new();
+                let mut b = ViewRenderer::new();
+                let za = a.render(&[&reference], &vc, w, h, &settings(TransferOrder::ZBuffer)).unwrap();
+                let pb = b.render(&[&reference], &vc, w, h, &settings(TransferOrder::OcclusionCompatible)).unwrap();
+                // Same coverage (the set of pixels some sample lands on does not depend on order).
+                let same_holes = (0..za.frame.len()).all(|i| za.holes.kind(i) == pb.holes.kind(i));
+                assert!(same_holes, "hole maps differ, front {front} e ({px:?}, {py:?})");
+                let ca = colors(&za.frame);
+                let cb = colors(&pb.frame);
+                let agree = psnr(&ca, &cb, None).unwrap();
+                // Both show the right surface where the reference sees what the view sees.
+                let covered: Vec<bool> = (0..ca.len()).map(|i| za.frame.is_covered(i) && visible[i]).collect();
+                let wrong_layer_depth = (0..ca.len())
+                    .filter(|&i| covered[i] && (pb.frame.depth[i] - truth.frame.depth[i]).abs() > 0.05 * truth.frame.depth[i])
+                    .count();
+                if wrong_layer_depth > 20 {
+                    for i in (0..ca.len()).filter(|&i| covered[i] && (pb.frame.depth[i] - truth.frame.depth[i]).abs() > 0.05 * truth.frame.depth[i]).take(30) {
+                        let n = [i - 1, i + 1, i - w as usize, i + w as usize].map(|j| pb.frame.depth[j]);
+                        println!("   {},{} got {} truth {} nb {:?}", i % w as usize, i / w as usize, pb.frame.depth[i], truth.frame.depth[i], n);
+                    }
+                }
+                println!(
+                    "front {front:5} epipole ({px:?}, {py:?}): z-buffer vs painter {agree:.1} dB, painter depth wrong at {wrong_layer_depth} px"
+                );
+                assert!(agree > 40.0, "z-buffer and painter differ: {agree:.1} dB");
+                assert!(wrong_layer_depth < ca.len() / 500, "{wrong_layer_depth} pixels show the wrong surface");
+            }
+        }
+    }
+    seen.sort();
+    seen.dedup();
+    assert_eq!(seen.len(), 18);
+}
+
+/// A plane tilted about the vertical axis (30 degrees), with the smooth texture.
+fn tilted_plane() -> Scene {
+    tilted_plane_with(SMOOTH)
+}
+
+fn tilted_plane_with(texture: Texture) -> Scene {
+    let n = DVec3::new(0.5, 0.0, 0.75f64.sqrt());
+    Scene::default().with(Shape::Plane { n, d: 4.0 * n.z }, 0, texture)
+}
+
+#[test]
+fn ewa_leaves_no_hole_under_pure_magnification_and_keeps_covered_pixels() {
+    let (w, h, f) = (120u32, 90u32, 100.0);
+    for scene in [Scene::default().with(wall(4.0), 0, SMOOTH), tilted_plane()] {
+        let rc = at(f, w, h, DVec3::ZERO);
+        let (reference, _) = scene.reference(&rc, w, h);
+        for zoom in [2.0, 2.5, 3.0, 4.0] {
+            // Zoom in by the focal length (same centre), and by moving toward the plane.
+            let dolly = DVec3::new(0.0, 0.0, 4.0 * (1.0 - 1.0 / zoom));
+            for (name, vc) in [("focal", at(f * zoom, w, h, DVec3::ZERO)), ("dolly", at(f, w, h, dolly))] {
+                let truth = scene.render(&vc, w, h);
+                let mut r = ViewRenderer::new();
+                let off = RenderSettings { intralayer_fill: false, ..RenderSettings::default() };
+                let unfilled = r.render(&[&reference], &vc, w, h, &off).unwrap();
+                let (before, holes) = (unfilled.frame.clone(), unfilled.holes.counts());
+                assert!(holes.intralayer as f64 > 0.4 * before.len() as f64 * (1.0 - 1.0 / (zoom * zoom)), "{name} x{zoom}: {holes:?}");
+                assert_eq!(holes.interlayer, 0);
+                let out = r.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+                let uncovered = out.frame.len() - out.frame.covered_count();
+                assert_eq!(uncovered, 0, "{name} x{zoom}: {uncovered} holes left, {:?}", out.stats);
+                for i in 0..before.len() {
+                    if before.is_covered(i) {
+                        assert_eq!(out.frame.color[i], before.color[i], "covered pixel {i} changed");
+                        assert_eq!(out.frame.depth[i], before.depth[i]);
+                    }
+                }
+                let filled_db = psnr(&colors(&out.frame), &truth.frame.color, None).unwrap();
+                let unfilled_db = psnr(&colors(&before), &truth.frame.color, None).unwrap();
+                println!("x{zoom} {name}: filled {filled_db:.2} dB, unfilled {unfilled_db:.2} dB, {:?}", out.stats);
+                assert!(filled_db > 28.0 && filled_db > unfilled_db + 10.0);
+            }
+        }
+    }
+}
+
+#[test]
+fn one_pixel_cracks_are_filled() {
+    // A slight magnification leaves isolated cracks.
+    let (w, h, f) = (160u32, 120u32, 140.0);
+    let scene = tilted_plane();
+    let rc = at(f, w, h, DVec3::ZERO);
+    let (reference, _) = scene.reference(&rc, w, h);
+    let vc = at(f * 1.06, w, h, DVec3::new(0.0, 0.0, 0.05));
+    let mut r = ViewRenderer::new();
+    let out = r.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+    // Cracks: a few percent of the pixels, every one next to a covered pixel.
+    let cracks: Vec<u32> = out.holes.pixels_of_kind(HoleKind::Intralayer).collect();
+    assert!(cracks.len() > out.frame.len() / 50, "{:?}", out.stats);
+    assert!(cracks.iter().all(|&p| out.holes.anchor(p as usize).is_some_and(|(_, d)| d == 1)));
+    assert_eq!(out.remaining(HoleKind::Intralayer), 0);
+    assert_eq!(out.stats.unfilled, 0);
+}
+
+#[test]
+fn quality_is_within_half_a_db_of_the_bilinear_oracle() {
+    let (w, h, f) = (320u32, 240u32, 280.0);
+    // Texture periods of about 24 and 8 pixels.
+    for period in [0.35, 0.12] {
+    let scene = tilted_plane_with(Texture { period, ..SMOOTH });
+    let rc = at(f, w, h, DVec3::ZERO);
+    let (reference, ref_surface) = scene.reference(&rc, w, h);
+    // A realistic small motion: 2-3 % of the depth, one degree of rotation.
+    let motions = [
+        (DVec3::new(0.08, -0.04, 0.1), DVec3::new(0.2, 1.0, 0.0), 0.017),
+        (DVec3::new(-0.1, 0.05, -0.08), DVec3::new(1.0, 0.3, 0.2), -0.015),
+        (DVec3::new(0.0, 0.1, 0.15), DVec3::new(0.0, 0.2, 1.0), 0.02),
+    ];
+    for (t, axis, angle) in motions {
+        let pose = Pose::from_center(bevy_layered_ibr::camera::rotation(axis, angle), t);
+        let vc = camera(f, w, h, pose);
+        let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+        let mut r = ViewRenderer::new();
+        let out = r.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+        let got = colors(&out.frame);
+        let ours = mask_psnr(&got, &truth.frame.color, &mask);
+        let best = mask_psnr(&oracle_img, &truth.frame.color, &mask);
+        let filled = out.stats.filled;
+        let nearest = {
+            let s = RenderSettings { resample: Resample::Nearest, ..RenderSettings::default() };
+            let out = ViewRenderer::new().render(&[&reference], &vc, w, h, &s).unwrap().frame.clone();
+            mask_psnr(&colors(&out), &truth.frame.color, &mask)
+        };
+        let visible = mask.iter().filter(|&&m| m).count();
+        println!(
+            "period {period} motion {t}: ours {ours:.2} dB, oracle {best:.2} dB, nearest-pixel {nearest:.2} dB on {visible} px ({filled} holes filled)"
+        );
+        assert!(visible > (w * h) as usize * 3 / 4);
+        assert!(ours > best - 0.5, "{ours:.2} dB vs oracle {best:.2} dB");
+        assert!(ours > nearest + 3.0);
+    }
+    }
+}
+
+#[test]
+fn filling_beats_not_filling_against_the_exact_render() {
+    let (w, h, f) = (160u32, 120u32, 140.0);
+    let scene = box_scene();
+    let rc = at(f, w, h, DVec3::ZERO);
+    let (reference, ref_surface) = scene.reference(&rc, w, h);
+    let pose = Pose::look_at(DVec3::new(0.25, -0.1, 0.5), DVec3::new(0.0, 0.0, 3.0), DVec3::Y).unwrap();
+    let vc = camera(f * 1.1, w, h, pose);
+    let (_, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+    let mut r = ViewRenderer::new();
+    let out = r.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+    assert!(out.stats.holes.intralayer > 100, "{:?}", out.stats);
+    let filled = colors(&out.frame);
+    let unfilled: Vec<[u8; 4]> = out.unfilled_rgba8([0, 0, 0, 255]).chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
+    let all: Vec<bool> = (0..filled.len()).map(|i| truth.frame.is_covered(i)).collect();
+    for (name, m) in [("commonly visible", &mask), ("all", &all)] {
+        let a = mask_psnr(&filled, &truth.frame.color, m);
+        let b = mask_psnr(&unfilled, &truth.frame.color, m);
+        println!("{name}: filled {a:.2} dB, unfilled {b:.2} dB ({:?})", out.stats);
+        assert!(a > b + 3.0, "{name}: filled {a:.2} dB, unfilled {b:.2} dB");
+    }
+}
+
+fn calibrated_triple() -> (Intrinsics, Camera, Camera, Camera) {
+    let k = Intrinsics { focal: 300.0, aspect: 1.02, skew: 0.4, principal: DVec2::new(82.0, 61.0) };
+    let c1 = Camera::new(k, Pose::IDENTITY);
+    // Second reference: the pair's baseline; third: the virtual camera moved from it.
+    let c2 = Camera::new(k, Pose::new(bevy_layered_ibr::camera::rotation(DVec3::new(0.1, 1.0, 0.0), 0.05), DVec3::new(-0.3, 0.02, 0.01)));
+    let motion = Pose::new(bevy_layered_ibr::camera::rotation(DVec3::new(1.0, 0.2, -0.3), 0.04), DVec3::new(0.1, -0.05, 0.08));
+    let c3 = Camera::new(k, motion.compose(&c2.pose));
+    (k, c1, c2, c3)
+}
+
+#[test]
+fn tensor_map_equals_the_calibrated_map() {
+    let (k, c1, c2, c3) = calibrated_triple();
+    let km = k.matrix();
+    let kinv = k.inverse_matrix();
+    let a = km * c2.pose.rotation * kinv;
+    let a4 = km * c2.pose.translation;
+    // The paper's route: the <1,2,2> seed, updated for the motion from view 2 (Avidan-Shashua).
+    let motion = c2.relative_pose(&c3);
+    let g = Trifocal::seed(a, a4).avidan_shashua(&a, &(km * motion.rotation * kinv), &(km * motion.translation));
+    let direct = TransferMap::new(&c1, &c3).unwrap();
+    // The tensor is known up to scale: a negative one must give the same map.
+    for scale in [1.0, -0.37] {
+        let tm = TransferMap::from_tensor(&g.scaled(scale), &a, &a4).unwrap();
+        for &(x, y, z) in &[(10.5, 20.5, 3.0), (150.0, 7.0, 9.0), (80.0, 60.0, 1.5), (3.0, 110.0, 25.0)] {
+            let p = DVec2::new(x, y);
+            let (pd, dd) = direct.apply(p, 1.0 / z).unwrap();
+            let (pt, dt) = tm.apply(p, 1.0 / z).unwrap();
+            assert!((pd - pt).length() < 1e-6, "scale {scale}: {pd} vs {pt}");
+            assert!((dt / dd - scale.abs()).abs() < 1e-6, "depth {dd} vs {dt}");
+        }
+    }
+}
+
+#[test]
+fn scalar_contraction_path_agrees_with_the_fast_kernel() {
+    let (k, c1, c2, c3) = calibrated_triple();
+    let km = k.matrix();
+    let kinv = k.inverse_matrix();
+    let a = km * c2.pose.rotation * kinv;
+    let a4 = km * c2.pose.translation;
+    let g = Trifocal::from_cameras((a, a4), (km * c3.pose.rotation * kinv, km * c3.pose.translation)).normalized();
+    let map = TransferMap::from_tensor(&g, &a, &a4).unwrap();
+    let (w, h) = (164u32, 122u32);
+    let scene = box_scene();
+    let (reference, _) = scene.reference(&c1, w, h);
+    let mut row = Vec::new();
+    let mut worst = 0.0f64;
+    let mut count = 0;
+    for y in 0..h {
+        let base = (y * w) as usize;
+        let depth = &reference.frame.depth[base..base + w as usize];
+        map.transfer_row(y, depth, &mut row);
+        for x in 0..w {
+            let z = depth[x as usize] as f64;
+            let p = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
+            // rho from the correspondence the pair would give, as the image-pair layer does.
+            let x2 = c2.project(c1.back_project(p, z)).unwrap();
+            let rho = projective_depth(&a, &a4, p, x2).unwrap();
+            assert!((rho - 1.0 / z).abs() < 1e-9 / z);
+            let slow = transfer_by_contraction(&g, &a, &a4, p, rho).unwrap();
+            let exact = c3.project(c1.back_project(p, z)).unwrap();
+            assert!((slow - exact).length() < 1e-6);
+            let (fast, _) = row[x as usize].unwrap();
+            worst = worst.max((fast.as_dvec2() - slow).length());
+            count += 1;
+        }
+    }
+    println!("fast f32 kernel vs explicit contraction over {count} pixels: worst {worst:.2e} px");
+    assert!(worst < 1e-3);
+}
+
+#[test]
+fn bad_input_is_an_error() {
+    let (w, h) = (32u32, 24u32);
+    let scene = Scene::default().with(wall(3.0), 0, SMOOTH);
+    let rc = at(40.0, w, h, DVec3::ZERO);
+    let (reference, _) = scene.reference(&rc, w, h);
+    let mut r = ViewRenderer::new();
+    let s = RenderSettings::default();
+    // A virtual camera with NaN in its pose or intrinsics.
+    let mut bad = at(40.0, w, h, DVec3::new(0.1, 0.0, 0.0));
+    bad.pose.translation.y = f64::NAN;
+    let e = r.render(&[&reference], &bad, w, h, &s).unwrap_err();
+    assert!(matches!(e, IbrError::NonFinite(_)), "{e}");
+    assert!(e.to_string().contains("virtual camera"), "{e}");
+    let mut bad = rc;
+    bad.intrinsics.focal = f64::INFINITY;
+    assert!(r.render(&[&reference], &bad, w, h, &s).is_err());
+    assert!(TransferMap::new(&rc, &bad).is_err());
+    assert!(TransferMap::from_projective(DMat3::IDENTITY, DVec3::new(f64::NAN, 0.0, 0.0)).is_err());
+    // A reference with a NaN (or negative) depth is refused when it is built.
+    for d in [f32::NAN, -1.0, f32::INFINITY] {
+        let mut frame = reference.frame.clone();
+        frame.depth[37] = d;
+        let e = ReferenceView::new(rc, frame).unwrap_err();
+        assert!(matches!(e, IbrError::NonFinite(_)), "{e}");
+    }
+    // Target sizes.
+    for (tw, th) in [(0, 24), (32, 0), (100_000, 10)] {
+        assert!(matches!(r.render(&[&reference], &rc, tw, th, &s), Err(IbrError::Invalid(_))));
+    }
+    // Settings out of range.
+    let mut s2 = s;
+    s2.ewa.max_radius = 0;
+    assert!(r.render(&[&reference], &rc, w, h, &s2).is_err());
+    let mut s3 = s;
+    s3.merge_margin = f32::NAN;
+    assert!(r.render(&[&reference], &rc, w, h, &s3).is_err());
+    // A reference whose depth was corrupted after it was built is skipped, not a panic.
+    let mut corrupt = reference.clone();
+    corrupt.frame.depth.iter_mut().step_by(3).for_each(|d| *d = f32::NAN);
+    let out = r.render(&[&corrupt], &rc, w, h, &s).unwrap();
+    assert!(out.stats.covered > 0);
+    // Nothing to render from: every pixel is an exterior hole.
+    let out = r.render(&[], &rc, w, h, &s).unwrap();
+    assert_eq!(out.stats.holes.exterior, (w * h) as usize);
+}
