@@ -167,7 +167,18 @@ fn run(args: &Args) -> Result<(), Failure> {
             args.frames.1.map_or(String::new(), |b| b.to_string())
         )));
     }
-    let layers = scene.build_layers()?;
+    // The background fixes the reference frame: without it nothing renders. Any other layer
+    // that fails is reported and left out.
+    let mut layers = vec![scene.build_layer(0)?];
+    for i in 1..scene.layers.len() {
+        match scene.build_layer(i) {
+            Ok(l) => layers.push(l),
+            Err(e) => eprintln!(
+                "render: skipping layer {i} ({:?}): {e}",
+                scene.layers[i].name
+            ),
+        }
+    }
     let mut views: Vec<ReferenceView> = Vec::new();
     for layer in &layers {
         views.extend(layer.placed_views()?);
