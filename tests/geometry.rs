@@ -1007,6 +1007,70 @@ fn rectified_pair_has_no_focal_length() {
     assert!(r3.is_err());
 }
 
+#[test]
+fn tensor_degeneracies_are_errors() {
+    let a = DMat3::from_cols(
+        DVec3::new(1.0, 0.02, 1e-4),
+        DVec3::new(-0.01, 1.0, 0.0),
+        DVec3::new(5.0, -3.0, 1.0),
+    );
+    let a4 = DVec3::new(400.0, 20.0, 0.1);
+    // Camera 3 whose principal plane is x = 5 in camera 1's frame.
+    let b = DMat3::from_cols(
+        DVec3::new(1.0, 0.0, 1.0),
+        DVec3::new(0.0, 1.0, 0.0),
+        DVec3::new(0.0, 0.0, 0.0),
+    );
+    let b4 = DVec3::new(0.0, 0.0, -5.0);
+    let t = Trifocal::from_cameras((a, a4), (b, b4));
+    let f12 = skew(a4) * a;
+    let proj = |m: &DMat3, m4: DVec3, x: DVec3| {
+        let h = *m * x + m4;
+        DVec2::new(h.x / h.z, h.y / h.z)
+    };
+    // A point on that plane transfers to infinity in image 3.
+    let x = DVec3::new(5.0, 1.0, 10.0);
+    let (x1, x2) = (DVec2::new(0.5, 0.1), proj(&a, a4, x));
+    let r = t.transfer(x1, x2, &f12);
+    assert!(matches!(r, Err(IbrError::Degenerate(_))), "{r:?}");
+    // x1 at the epipole of image 1 has no epipolar line.
+    let e1 = -(a.inverse() * a4);
+    let at_epipole = DVec2::new(e1.x / e1.z, e1.y / e1.z);
+    assert!(matches!(
+        t.transfer(at_epipole, x2, &f12),
+        Err(IbrError::Degenerate(_))
+    ));
+    assert!(projective_depth(&a, &a4, at_epipole, x2).is_none());
+    // x2 at the epipole of image 2: the projective depth is undefined.
+    let e2 = DVec2::new(a4.x / a4.z, a4.y / a4.z);
+    assert!(projective_depth(&a, &a4, x1, e2).is_none());
+    assert!(projective_depth(&a, &a4, DVec2::new(f64::NAN, 0.0), x2).is_none());
+    assert!(matches!(
+        t.transfer(DVec2::new(f64::NAN, 0.0), x2, &f12),
+        Err(IbrError::NonFinite(_))
+    ));
+    // A zero a4 does not determine the third camera.
+    assert!(matches!(
+        t.third_camera(&a, &DVec3::ZERO),
+        Err(IbrError::Degenerate(_))
+    ));
+    // Seven triplets on one line do not determine a tensor.
+    let line: Vec<Triplet> = (0..9)
+        .map(|i| {
+            let s = i as f64;
+            (
+                DVec2::new(s, 2.0 * s),
+                DVec2::new(3.0 * s, s + 1.0),
+                DVec2::new(s, 5.0 - s),
+            )
+        })
+        .collect();
+    assert!(matches!(
+        Trifocal::from_triplets(&line),
+        Err(IbrError::Degenerate(_))
+    ));
+}
+
 // ---------------------------------------------------------------------------------------------
 // Property tests: tensor transfer against direct projection
 

@@ -11,10 +11,14 @@
 //! image then lies on the epipolar line of the other's, and every focal length gives a valid
 //! essential matrix. Close to such configurations the estimates are very sensitive to noise in
 //! `F`: on the Leuven pair of OpenCV's samples (strong forward motion) Bougnoux's formula on a
-//! good 8-point `F` gives about 680 and 400 px for a true 651. The closed forms reject the
-//! degenerate case itself ([`MIN_PRINCIPAL_OFFSET_PX`]) and impossible results (`f^2 <= 0`), but
-//! cannot measure the noise; [`refine_focal`] sees the matches and returns an error when the
-//! reprojection error does not pin the focal length down.
+//! good 8-point `F` gives about 680 and 400 px for a calibrated 651, the Kruppa form 639. The
+//! closed forms reject the degenerate case itself ([`MIN_PRINCIPAL_OFFSET_PX`]) and impossible
+//! results (`f^2 <= 0`), but cannot measure the noise; [`refine_focal`] sees the matches,
+//! reports a standard deviation and returns an error when the reprojection error does not pin
+//! the focal length down. That standard deviation covers matching noise only: on Leuven the
+//! refinement settles at 620 +- 3 px, the rest of the gap to 651 being what a real lens
+//! (distortion) and its calibration add. With synthetic matches at 0.5 px noise it is about 2 %
+//! for a 45-degree field of view and 12-degree vergence, and agrees with the observed spread.
 
 use glam::{DMat3, DVec2, DVec3};
 
@@ -238,7 +242,8 @@ pub struct FocalFit {
     /// `pose` and `focal`, in pixels.
     pub reprojection_rms: f64,
     /// Estimated standard deviation of `focal` (pixels), from the curvature of the error profile
-    /// and the residual noise (taken as at least [`NOISE_FLOOR_PX`]).
+    /// and the residual noise (taken as at least 0.1 px, so that exact matches do not look
+    /// infinitely precise).
     pub uncertainty: f64,
     /// The relative pose of camera 2 (`X2 = R X1 + t`, `|t| = 1`) at `focal`.
     pub pose: Pose,

@@ -198,11 +198,21 @@ impl Trifocal {
             return Err(IbrError::NonFinite(format!("transfer of ({x1}) -> ({x2})")));
         }
         let l_epi = *f12 * x1.extend(1.0);
-        let line = perpendicular_line(l_epi, x2).ok_or_else(|| {
+        let no_line = || {
             IbrError::Degenerate(format!(
                 "({x1}) is the epipole of image 1: no epipolar line"
             ))
-        })?;
+        };
+        let f_norm = f12
+            .to_cols_array()
+            .iter()
+            .map(|v| v * v)
+            .sum::<f64>()
+            .sqrt();
+        if l_epi.truncate().length() <= 1e-12 * f_norm * x1.extend(1.0).length() {
+            return Err(no_line());
+        }
+        let line = perpendicular_line(l_epi, x2).ok_or_else(no_line)?;
         let h = self.transfer_with_line(x1, line);
         let scale = h.length();
         if !(h.z.abs() > 1e-12 * scale) {
