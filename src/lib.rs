@@ -34,6 +34,10 @@
 //! assert!((x.x - 9.0).abs() < 1e-9);
 //! ```
 #![warn(missing_docs)]
+// Pixel loops index several parallel buffers by one index; iterator chains would hide that.
+#![allow(clippy::needless_range_loop)]
+// `!(x > 0.0)` is deliberate throughout: it is true for NaN, which must be rejected too.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod camera;
 pub mod environment;
@@ -50,5 +54,5 @@ pub mod prelude {
     pub use crate::camera::{Camera, Intrinsics, Pose};
     pub use crate::error::{IbrError, Result};
     pub use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
-    // TransferMap joins the prelude once render::transfer lands.
+    pub use crate::render::transfer::TransferMap;
 }

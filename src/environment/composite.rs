@@ -64,13 +64,27 @@ pub struct LayerDrawing {
     pub frame: Frame,
     /// Where the drawing covers anything.
     pub bounds: Option<PixelRect>,
+    /// Nearest and farthest depth of the covered pixels.
+    pub depth_range: Option<(f32, f32)>,
 }
 
 impl LayerDrawing {
     /// Wraps a drawing, computing its bounds.
     pub fn new(frame: Frame) -> Self {
         let bounds = PixelRect::of_covered(&frame);
-        LayerDrawing { frame, bounds }
+        let depth_range = frame
+            .depth
+            .iter()
+            .zip(&frame.layer)
+            .filter(|&(_, &l)| l != NO_LAYER)
+            .fold(None, |r: Option<(f32, f32)>, (&d, _)| {
+                Some(r.map_or((d, d), |(lo, hi)| (lo.min(d), hi.max(d))))
+            });
+        LayerDrawing {
+            frame,
+            bounds,
+            depth_range,
+        }
     }
 }
 

@@ -1,10 +1,280 @@
 //! A new environment composed of independent layers (paper: "Compositing for multi-layered IBR").
 //!
-//! The first layer is the background and fixes the two reference viewpoints. Every layer is drawn
-//! into both of them, and the drawings are merged by depth into the cached composite pair; novel
-//! views are transferred from that pair and their holes filled by type.
+//! The first layer is the background and fixes the reference viewpoints (two for an image pair,
+//! one for a single image with depth). Every layer is drawn into each of them; the drawings are
+//! merged by depth into the [`CachedComposite`], and novel views are transferred from it with
+//! their holes filled by type ([`EnvironmentRenderer`]).
+//!
+//! Changes are cheap where the paper says they should be: [`Environment::set_placement`] marks one
+//! layer dirty, and [`Environment::update`] redraws only dirty layers before re-merging. A layer
+//! that fails (an empty mask, a pose behind the cameras, a NaN) keeps its error and is left out;
+//! the others still render.
 
 pub mod composite;
+pub mod interlayer;
 pub mod placement;
+mod source;
+mod view;
 
+use std::sync::Arc;
+
+pub use composite::{CachedComposite, LayerDrawing, PixelRect};
 pub use placement::Placement;
+pub use source::LayerSource;
+pub use view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings, ViewStats};
+
+use crate::camera::Camera;
+use crate::error::{IbrError, Result};
+use crate::render::frame::{LayerId, ReferenceView};
+
+/// One layer of the environment.
+#[derive(Debug)]
+struct LayerSlot {
+    name: String,
+    source: LayerSource,
+    placement: Placement,
+    dirty: bool,
+    /// The placed source views (layer frame moved into the environment), for the direct method
+    /// and for interlayer filling.
+    placed: Vec<ReferenceView>,
+    /// The layer drawn into each reference viewpoint.
+    drawings: Vec<LayerDrawing>,
+    error: Option<Arc<IbrError>>,
+    draws: u64,
+}
+
+/// What [`Environment::update`] did.
+#[derive(Debug, Default)]
+pub struct UpdateReport {
+    /// Layers that were redrawn into the reference viewpoints.
+    pub redrawn: Vec<LayerId>,
+    /// Layers that failed, with why (they are left out of the composite until changed).
+    pub failed: Vec<(LayerId, Arc<IbrError>)>,
+    /// Whether the composite was re-merged.
+    pub merged: bool,
+}
+
+/// Layers, their placements, and the cached composite of them.
+#[derive(Debug)]
+pub struct Environment {
+    layers: Vec<Option<LayerSlot>>,
+    cameras: Vec<Camera>,
+    size: (u32, u32),
+    composite: CachedComposite,
+    needs_merge: bool,
+    drawer: source::Drawer,
+}
+
+impl Environment {
+    /// An environment whose background (layer 0) is `background`. Its reference views fix the
+    /// reference viewpoints: they must all have the same size.
+    pub fn new(name: impl Into<String>, background: LayerSource) -> Result<Self> {
+        let views = background.background_views()?;
+        let first = &views[0];
+        let size = (first.frame.width(), first.frame.height());
+        for v in &views[1..] {
+            if (v.frame.width(), v.frame.height()) != size {
+                return Err(IbrError::SizeMismatch {
+                    what: "background's second reference view".into(),
+                    got_w: v.frame.width(),
+                    got_h: v.frame.height(),
+                    want_w: size.0,
+                    want_h: size.1,
+                });
+            }
+        }
+        let cameras = views.iter().map(|v| v.camera).collect();
+        let mut env = Environment {
+            layers: vec![],
+            cameras,
+            size,
+            composite: CachedComposite::default(),
+            needs_merge: true,
+            drawer: source::Drawer::default(),
+        };
+        env.layers.push(Some(LayerSlot::new(name.into(), background, Placement::IDENTITY)));
+        Ok(env)
+    }
+
+    /// Adds a layer and returns its id; it is drawn at the next [`Environment::update`].
+    pub fn add_layer(&mut self, name: impl Into<String>, source: LayerSource, placement: Placement) -> Result<LayerId> {
+        let id = self.layers.iter().skip(1).position(Option::is_none).map(|i| i + 1).unwrap_or(self.layers.len());
+        if id >= crate::render::frame::NO_LAYER as usize {
+            return Err(IbrError::Invalid("too many layers".into()));
+        }
+        let slot = LayerSlot::new(name.into(), source, placement);
+        if id == self.layers.len() {
+            self.layers.push(Some(slot));
+        } else {
+            self.layers[id] = Some(slot);
+        }
+        Ok(id as LayerId)
+    }
+
+    /// Removes a layer (not the background).
+    pub fn remove_layer(&mut self, id: LayerId) -> Result<()> {
+        if id == 0 {
+            return Err(IbrError::Invalid("the background layer cannot be removed".into()));
+        }
+        self.slot_mut(id)?;
+        self.layers[id as usize] = None;
+        self.needs_merge = true;
+        Ok(())
+    }
+
+    /// Moves, turns or scales a layer; only it is redrawn at the next update. The background's
+    /// placement is fixed (it defines the frame) and cannot be changed.
+    pub fn set_placement(&mut self, id: LayerId, placement: Placement) -> Result<()> {
+        if id == 0 && placement != Placement::IDENTITY {
+            return Err(IbrError::Invalid("the background defines the frame and cannot be moved".into()));
+        }
+        let slot = self.slot_mut(id)?;
+        if slot.placement != placement {
+            slot.placement = placement;
+            slot.dirty = true;
+        }
+        Ok(())
+    }
+
+    /// Replaces a layer's source (a new frame of a video, a reloaded file); only it is redrawn.
+    /// Replacing the background's source must keep its reference cameras and size.
+    pub fn set_source(&mut self, id: LayerId, source: LayerSource) -> Result<()> {
+        if id == 0 {
+            let views = source.background_views()?;
+            let same_size = views.iter().all(|v| (v.frame.width(), v.frame.height()) == self.size);
+            if views.len() != self.cameras.len() || !same_size {
+                return Err(IbrError::Invalid(
+                    "a new background source must have the same reference views and size".into(),
+                ));
+            }
+            self.cameras = views.iter().map(|v| v.camera).collect();
+        }
+        let slot = self.slot_mut(id)?;
+        slot.source = source;
+        slot.dirty = true;
+        Ok(())
+    }
+
+    /// Redraws the dirty layers into the reference viewpoints and re-merges the composite if
+    /// anything changed. A failing layer is reported and left out; the others are unaffected.
+    pub fn update(&mut self) -> UpdateReport {
+        let mut report = UpdateReport::default();
+        let background = self.layers.first().and_then(|s| s.as_ref()).and_then(|s| s.placed.first().cloned());
+        for id in 0..self.layers.len() {
+            let Some(slot) = self.layers[id].as_mut() else { continue };
+            if !slot.dirty {
+                continue;
+            }
+            slot.dirty = false;
+            slot.draws += 1;
+            let bg = if id == 0 { None } else { background.as_ref() };
+            match self.drawer.draw(id as LayerId, &slot.source, &slot.placement, bg, &self.cameras, self.size) {
+                Ok((placed, drawings)) => {
+                    slot.placed = placed;
+                    slot.drawings = drawings;
+                    slot.error = None;
+                    report.redrawn.push(id as LayerId);
+                }
+                Err(e) => {
+                    let e = Arc::new(e);
+                    slot.placed.clear();
+                    slot.drawings.clear();
+                    slot.error = Some(e.clone());
+                    report.failed.push((id as LayerId, e));
+                }
+            }
+            self.needs_merge = true;
+        }
+        if self.needs_merge {
+            let drawings: Vec<Option<&[LayerDrawing]>> = self
+                .layers
+                .iter()
+                .map(|s| s.as_ref().filter(|s| !s.drawings.is_empty()).map(|s| s.drawings.as_slice()))
+                .collect();
+            match self.composite.merge(&self.cameras, self.size, &drawings) {
+                Ok(()) => {
+                    self.needs_merge = false;
+                    report.merged = true;
+                }
+                Err(e) => report.failed.push((0, Arc::new(e))),
+            }
+        }
+        report
+    }
+
+    /// The cached composite (valid after the first [`Environment::update`]).
+    pub fn composite(&self) -> &CachedComposite {
+        &self.composite
+    }
+
+    /// The background's reference cameras.
+    pub fn reference_cameras(&self) -> &[Camera] {
+        &self.cameras
+    }
+
+    /// Size of the reference views.
+    pub fn reference_size(&self) -> (u32, u32) {
+        self.size
+    }
+
+    /// Ids of the layers present (including failed ones).
+    pub fn layer_ids(&self) -> Vec<LayerId> {
+        (0..self.layers.len()).filter(|&i| self.layers[i].is_some()).map(|i| i as LayerId).collect()
+    }
+
+    /// A layer's name.
+    pub fn layer_name(&self, id: LayerId) -> Option<&str> {
+        self.slot(id).map(|s| s.name.as_str())
+    }
+
+    /// A layer's placement.
+    pub fn placement(&self, id: LayerId) -> Option<Placement> {
+        self.slot(id).map(|s| s.placement)
+    }
+
+    /// Why a layer failed at its last draw, if it did.
+    pub fn layer_error(&self, id: LayerId) -> Option<&IbrError> {
+        self.slot(id).and_then(|s| s.error.as_deref())
+    }
+
+    /// How many times a layer has been drawn into the reference viewpoints.
+    pub fn draw_count(&self, id: LayerId) -> u64 {
+        self.slot(id).map_or(0, |s| s.draws)
+    }
+
+    /// A layer's drawings into the reference viewpoints (empty when absent or failed).
+    pub fn drawings(&self, id: LayerId) -> &[LayerDrawing] {
+        self.slot(id).map_or(&[], |s| s.drawings.as_slice())
+    }
+
+    /// A layer's source views placed in the environment (empty when absent or failed).
+    pub fn placed_views(&self, id: LayerId) -> &[ReferenceView] {
+        self.slot(id).map_or(&[], |s| s.placed.as_slice())
+    }
+
+    fn slot(&self, id: LayerId) -> Option<&LayerSlot> {
+        self.layers.get(id as usize).and_then(Option::as_ref)
+    }
+
+    fn slot_mut(&mut self, id: LayerId) -> Result<&mut LayerSlot> {
+        self.layers
+            .get_mut(id as usize)
+            .and_then(Option::as_mut)
+            .ok_or_else(|| IbrError::Invalid(format!("no layer with id {id}")))
+    }
+}
+
+impl LayerSlot {
+    fn new(name: String, source: LayerSource, placement: Placement) -> Self {
+        LayerSlot {
+            name,
+            source,
+            placement,
+            dirty: true,
+            placed: vec![],
+            drawings: vec![],
+            error: None,
+            draws: 0,
+        }
+    }
+}
