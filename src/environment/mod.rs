@@ -92,13 +92,28 @@ impl Environment {
             needs_merge: true,
             drawer: source::Drawer::default(),
         };
-        env.layers.push(Some(LayerSlot::new(name.into(), background, Placement::IDENTITY)));
+        env.layers.push(Some(LayerSlot::new(
+            name.into(),
+            background,
+            Placement::IDENTITY,
+        )));
         Ok(env)
     }
 
     /// Adds a layer and returns its id; it is drawn at the next [`Environment::update`].
-    pub fn add_layer(&mut self, name: impl Into<String>, source: LayerSource, placement: Placement) -> Result<LayerId> {
-        let id = self.layers.iter().skip(1).position(Option::is_none).map(|i| i + 1).unwrap_or(self.layers.len());
+    pub fn add_layer(
+        &mut self,
+        name: impl Into<String>,
+        source: LayerSource,
+        placement: Placement,
+    ) -> Result<LayerId> {
+        let id = self
+            .layers
+            .iter()
+            .skip(1)
+            .position(Option::is_none)
+            .map(|i| i + 1)
+            .unwrap_or(self.layers.len());
         if id >= crate::render::frame::NO_LAYER as usize {
             return Err(IbrError::Invalid("too many layers".into()));
         }
@@ -114,7 +129,9 @@ impl Environment {
     /// Removes a layer (not the background).
     pub fn remove_layer(&mut self, id: LayerId) -> Result<()> {
         if id == 0 {
-            return Err(IbrError::Invalid("the background layer cannot be removed".into()));
+            return Err(IbrError::Invalid(
+                "the background layer cannot be removed".into(),
+            ));
         }
         self.slot_mut(id)?;
         self.layers[id as usize] = None;
@@ -126,7 +143,9 @@ impl Environment {
     /// placement is fixed (it defines the frame) and cannot be changed.
     pub fn set_placement(&mut self, id: LayerId, placement: Placement) -> Result<()> {
         if id == 0 && placement != Placement::IDENTITY {
-            return Err(IbrError::Invalid("the background defines the frame and cannot be moved".into()));
+            return Err(IbrError::Invalid(
+                "the background defines the frame and cannot be moved".into(),
+            ));
         }
         let slot = self.slot_mut(id)?;
         if slot.placement != placement {
@@ -141,7 +160,9 @@ impl Environment {
     pub fn set_source(&mut self, id: LayerId, source: LayerSource) -> Result<()> {
         if id == 0 {
             let views = source.background_views()?;
-            let same_size = views.iter().all(|v| (v.frame.width(), v.frame.height()) == self.size);
+            let same_size = views
+                .iter()
+                .all(|v| (v.frame.width(), v.frame.height()) == self.size);
             if views.len() != self.cameras.len() || !same_size {
                 return Err(IbrError::Invalid(
                     "a new background source must have the same reference views and size".into(),
@@ -159,16 +180,29 @@ impl Environment {
     /// anything changed. A failing layer is reported and left out; the others are unaffected.
     pub fn update(&mut self) -> UpdateReport {
         let mut report = UpdateReport::default();
-        let background = self.layers.first().and_then(|s| s.as_ref()).and_then(|s| s.placed.first().cloned());
+        let background = self
+            .layers
+            .first()
+            .and_then(|s| s.as_ref())
+            .and_then(|s| s.placed.first().cloned());
         for id in 0..self.layers.len() {
-            let Some(slot) = self.layers[id].as_mut() else { continue };
+            let Some(slot) = self.layers[id].as_mut() else {
+                continue;
+            };
             if !slot.dirty {
                 continue;
             }
             slot.dirty = false;
             slot.draws += 1;
             let bg = if id == 0 { None } else { background.as_ref() };
-            match self.drawer.draw(id as LayerId, &slot.source, &slot.placement, bg, &self.cameras, self.size) {
+            match self.drawer.draw(
+                id as LayerId,
+                &slot.source,
+                &slot.placement,
+                bg,
+                &self.cameras,
+                self.size,
+            ) {
                 Ok((placed, drawings)) => {
                     slot.placed = placed;
                     slot.drawings = drawings;
@@ -189,7 +223,11 @@ impl Environment {
             let drawings: Vec<Option<&[LayerDrawing]>> = self
                 .layers
                 .iter()
-                .map(|s| s.as_ref().filter(|s| !s.drawings.is_empty()).map(|s| s.drawings.as_slice()))
+                .map(|s| {
+                    s.as_ref()
+                        .filter(|s| !s.drawings.is_empty())
+                        .map(|s| s.drawings.as_slice())
+                })
                 .collect();
             match self.composite.merge(&self.cameras, self.size, &drawings) {
                 Ok(()) => {
@@ -219,7 +257,10 @@ impl Environment {
 
     /// Ids of the layers present (including failed ones).
     pub fn layer_ids(&self) -> Vec<LayerId> {
-        (0..self.layers.len()).filter(|&i| self.layers[i].is_some()).map(|i| i as LayerId).collect()
+        (0..self.layers.len())
+            .filter(|&i| self.layers[i].is_some())
+            .map(|i| i as LayerId)
+            .collect()
     }
 
     /// A layer's name.
