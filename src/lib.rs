@@ -46,6 +46,9 @@ pub mod geometry;
 pub mod io;
 pub mod layer;
 pub mod metrics;
+pub mod plugin;
+pub mod raster;
+pub mod registration;
 pub mod render;
 pub mod scene;
 

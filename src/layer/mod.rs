@@ -9,4 +9,6 @@
 pub mod correspondence;
 pub mod cutout;
 pub mod depth;
+pub mod model;
 pub mod splat;
+pub mod video;
