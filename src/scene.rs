@@ -45,11 +45,16 @@ use std::path::{Path, PathBuf};
 use glam::{DMat3, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
+use std::sync::Arc;
+
 use crate::camera::{Camera, Intrinsics, Pose};
-use crate::environment::Placement;
+use crate::environment::{
+    Environment, InterlayerFill, LayerSource, Placement, RenderMethod, ViewSettings,
+};
 use crate::error::{IbrError, Result, ensure_finite};
 use crate::io::{MapEncoding, load_color};
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, PairSettings};
+use crate::layer::cutout::{CutOut, DepthProfile};
 use crate::layer::depth::{DepthKind, DepthLayer};
 use crate::layer::splat::MeshSettings;
 use crate::render::frame::{LayerId, NO_LAYER, ReferenceView, check_size};
@@ -86,6 +91,25 @@ pub struct LayerDescription {
     /// own pose must be the identity).
     #[serde(default)]
     pub pose: LayerPose,
+    /// The point of the layer, in its own frame, that the pose's rotation and scale keep in
+    /// place (default the layer origin, its first camera's centre). For a cut-out,
+    /// `(0, 0, depth)` turns and scales it about its middle.
+    #[serde(default)]
+    pub pivot: Option<[f64; 3]>,
+}
+
+impl LayerDescription {
+    /// The layer's placement: [`LayerPose::to_placement`] about [`LayerDescription::pivot`].
+    pub fn placement(&self) -> Result<Placement> {
+        let mut p = self.pose.to_placement()?;
+        if let Some(pivot) = self.pivot {
+            ensure_finite("layer pivot", &pivot)?;
+            let c = DVec3::from_array(pivot);
+            // X = s R (X_l - c) + c + t.
+            p.translation += c - p.scale * (p.rotation * c);
+        }
+        Ok(p)
+    }
 }
 
 /// The kinds of layer a scene can hold.
@@ -123,6 +147,40 @@ pub enum LayerSourceDescription {
         #[serde(default)]
         settings: PairSettings,
     },
+    /// A masked image with a depth profile.
+    CutOut(CutOutDescription),
+}
+
+/// A cut-out layer: one image, a mask and a depth profile (see [`CutOut`]).
+///
+/// The mask is the image's alpha channel, or a separate file: its alpha channel where that is
+/// not opaque everywhere, else its grey level; pixels at or above `alpha_threshold` belong to
+/// the cut-out. The cut-out is seen by its own camera at the layer origin with focal length
+/// `focal` (default: the background's) and the principal point at the image centre: at the
+/// identity pose it sits at `depth` in front of the background's first camera, over the middle
+/// of its view, at its native pixel size.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CutOutDescription {
+    /// The image (PNG or JPEG; RGBA for an alpha mask).
+    pub image: PathBuf,
+    /// A separate mask file of the image's size.
+    #[serde(default)]
+    pub mask: Option<PathBuf>,
+    /// How the depth varies over the mask (default flat).
+    #[serde(default)]
+    pub profile: DepthProfile,
+    /// Base depth: the flat depth, the bump's rim, the mean under the background's relief.
+    pub depth: f64,
+    /// Relief: the bump's height, or the factor on the background's depth variation.
+    #[serde(default)]
+    pub depth_scale: f64,
+    /// Focal length in pixels of the cut-out's camera (default: the background's).
+    #[serde(default)]
+    pub focal: Option<f64>,
+    /// Mask level from which a pixel belongs to the cut-out (default 128).
+    #[serde(default = "default_alpha_threshold")]
+    pub alpha_threshold: u8,
 }
 
 /// A depth or disparity map file.
@@ -286,6 +344,12 @@ pub struct OutputSettings {
     /// The renderer's settings.
     #[serde(default)]
     pub render: RenderSettings,
+    /// Cached composite (default) or direct layer-by-layer rendering.
+    #[serde(default)]
+    pub method: RenderMethod,
+    /// How interlayer holes are filled (default forward mapping).
+    #[serde(default)]
+    pub interlayer: InterlayerFill,
 }
 
 impl Default for OutputSettings {
@@ -293,8 +357,51 @@ impl Default for OutputSettings {
         OutputSettings {
             background: black(),
             render: RenderSettings::default(),
+            method: RenderMethod::default(),
+            interlayer: InterlayerFill::default(),
         }
     }
+}
+
+impl OutputSettings {
+    /// The environment view settings these output settings describe.
+    pub fn view_settings(&self) -> ViewSettings {
+        ViewSettings {
+            method: self.method,
+            render: self.render,
+            interlayer: self.interlayer,
+            ..ViewSettings::default()
+        }
+    }
+}
+
+/// A layer of a scene that could not be built or drawn.
+#[derive(Clone, Debug)]
+pub struct LayerFailure {
+    /// Its index in the scene.
+    pub index: usize,
+    /// Its name in the scene.
+    pub name: String,
+    /// Why.
+    pub error: Arc<IbrError>,
+}
+
+impl std::fmt::Display for LayerFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "layer {} ({:?}): {}", self.index, self.name, self.error)
+    }
+}
+
+/// An [`Environment`] built from a scene, with the layers that failed.
+#[derive(Debug)]
+pub struct SceneEnvironment {
+    /// The environment, updated once: its composite is ready to render.
+    pub environment: Environment,
+    /// `layer_ids[i]`: the environment's id of scene layer `i` (`None` if it could not be
+    /// loaded). A layer that loaded but failed to draw keeps its id and its error.
+    pub layer_ids: Vec<Option<LayerId>>,
+    /// The layers that failed to load or to draw, in scene order.
+    pub failures: Vec<LayerFailure>,
 }
 
 /// A layer turned into reference views.
@@ -337,6 +444,9 @@ fn zero_u16() -> Option<u16> {
 }
 fn black() -> [u8; 4] {
     [0, 0, 0, 255]
+}
+fn default_alpha_threshold() -> u8 {
+    128
 }
 
 /// `Rz(rz) Ry(ry) Rx(rx)` from `(rx, ry, rz)` in degrees.
@@ -538,7 +648,7 @@ impl SceneDescription {
         Ok(())
     }
 
-    fn validate_layer(&self, _i: usize, layer: &LayerDescription) -> Result<()> {
+    fn validate_layer(&self, i: usize, layer: &LayerDescription) -> Result<()> {
         layer.pose.to_placement()?;
         match &layer.source {
             LayerSourceDescription::DepthImage {
@@ -591,6 +701,35 @@ impl SceneDescription {
                     ));
                 }
             }
+            LayerSourceDescription::CutOut(c) => {
+                ensure_finite("cut-out depth / depth_scale", &[c.depth, c.depth_scale])?;
+                if !(c.depth > 0.0) {
+                    return Err(IbrError::Invalid(format!(
+                        "cut-out depth must be positive, got {}",
+                        c.depth
+                    )));
+                }
+                if let Some(f) = c.focal {
+                    ensure_finite("cut-out focal", &[f])?;
+                    if !(f > 0.0) {
+                        return Err(IbrError::Invalid(format!(
+                            "cut-out focal length must be positive, got {f}"
+                        )));
+                    }
+                } else if i == 0 {
+                    return Err(IbrError::Invalid(
+                        "a cut-out background needs its focal length".into(),
+                    ));
+                }
+                if i == 0 && c.profile == DepthProfile::Background {
+                    return Err(IbrError::Invalid(
+                        "the background cannot take its depth from the background".into(),
+                    ));
+                }
+            }
+        }
+        if let Some(p) = layer.pivot {
+            ensure_finite("layer pivot", &p)?;
         }
         Ok(())
     }
@@ -699,12 +838,164 @@ impl SceneDescription {
                 )?;
                 pair.reference_views(id)?.into()
             }
+            LayerSourceDescription::CutOut(_) => {
+                let cutout = self.load_cutout(index)?;
+                let background = if cutout.profile == DepthProfile::Background {
+                    self.build_layer(0)?.views.into_iter().next()
+                } else {
+                    None
+                };
+                vec![cutout.reference_view(id, background.as_ref())?]
+            }
         };
         Ok(BuiltLayer {
             name: layer.name.clone(),
             id,
             views,
-            placement: layer.pose.to_placement()?,
+            placement: layer.placement()?,
+        })
+    }
+
+    /// The focal length of the background's first reference camera, as the scene gives it.
+    pub fn background_focal(&self) -> Option<f64> {
+        match &self.layers.first()?.source {
+            LayerSourceDescription::DepthImage { intrinsics, .. } => Some(intrinsics.focal),
+            LayerSourceDescription::ImagePair { intrinsics1, .. } => Some(intrinsics1.focal),
+            LayerSourceDescription::CutOut(c) => c.focal,
+        }
+    }
+
+    /// Reads a cut-out layer's image (and mask) into a [`CutOut`].
+    pub fn load_cutout(&self, index: usize) -> Result<CutOut> {
+        let layer = self
+            .layers
+            .get(index)
+            .ok_or_else(|| self.error(format!("no layer {index}")))?;
+        let LayerSourceDescription::CutOut(c) = &layer.source else {
+            return Err(self.layer_error(index, IbrError::Invalid("not a cut-out layer".into())));
+        };
+        let focal = c.focal.or(self.background_focal()).ok_or_else(|| {
+            self.layer_error(
+                index,
+                IbrError::Invalid("the cut-out needs a focal length".into()),
+            )
+        })?;
+        let image_path = self.resolve(&c.image);
+        let mut image = load_color(&image_path)?;
+        if let Some(mask_path) = &c.mask {
+            let mask_path = self.resolve(mask_path);
+            let mask = load_color(&mask_path)?;
+            if (mask.width, mask.height) != (image.width, image.height) {
+                return Err(IbrError::SizeMismatch {
+                    what: format!("cut-out mask {}", mask_path.display()),
+                    got_w: mask.width,
+                    got_h: mask.height,
+                    want_w: image.width,
+                    want_h: image.height,
+                });
+            }
+            // The mask's alpha if it has one, else its grey level.
+            let has_alpha = mask.pixels.iter().any(|p| p[3] != 255);
+            for (px, m) in image.pixels.iter_mut().zip(&mask.pixels) {
+                px[3] = if has_alpha {
+                    m[3]
+                } else {
+                    ((54 * m[0] as u32 + 183 * m[1] as u32 + 19 * m[2] as u32) >> 8) as u8
+                };
+            }
+        }
+        let mut cutout = CutOut {
+            width: image.width,
+            height: image.height,
+            pixels: image.pixels,
+            profile: c.profile,
+            depth: c.depth,
+            depth_scale: c.depth_scale,
+            focal,
+            alpha_threshold: c.alpha_threshold,
+        };
+        cutout.validate().map_err(|e| {
+            let what = c.mask.as_ref().unwrap_or(&c.image);
+            IbrError::bad_file(self.resolve(what), e.to_string())
+        })?;
+        // Straight colour outside the mask is never shown; clear it so that files compare by
+        // what they show.
+        let threshold = cutout.alpha_threshold;
+        cutout
+            .pixels
+            .iter_mut()
+            .filter(|p| p[3] < threshold)
+            .for_each(|p| *p = [0; 4]);
+        Ok(cutout)
+    }
+
+    /// The environment source of layer `index`: its reference views (depth image, image pair)
+    /// or its cut-out, in the layer's own frame (the environment places it).
+    pub fn layer_source(&self, index: usize) -> Result<LayerSource> {
+        let layer = self
+            .layers
+            .get(index)
+            .ok_or_else(|| self.error(format!("no layer {index}")))?;
+        match &layer.source {
+            LayerSourceDescription::CutOut(_) => {
+                self.validate_layer(index, layer)
+                    .map_err(|e| self.layer_error(index, e))?;
+                Ok(LayerSource::CutOut(Arc::new(self.load_cutout(index)?)))
+            }
+            _ => Ok(LayerSource::views(self.build_layer(index)?.views)),
+        }
+    }
+
+    /// Builds the scene's [`Environment`] and draws it once. The background must build (it
+    /// fixes the reference viewpoints); every other layer that cannot be loaded, or that loads
+    /// but cannot be drawn (an empty mask, a pose behind the cameras), is reported by name in
+    /// [`SceneEnvironment::failures`] and the rest is built.
+    pub fn build_environment(&self) -> Result<SceneEnvironment> {
+        let first = self
+            .layers
+            .first()
+            .ok_or_else(|| self.error("the scene has no layers"))?;
+        let background = self.layer_source(0)?;
+        let mut environment =
+            Environment::new(first.name.clone(), background).map_err(|e| self.layer_error(0, e))?;
+        let mut layer_ids = vec![Some(0)];
+        let mut failures = vec![];
+        let fail = |index: usize, error: IbrError| LayerFailure {
+            index,
+            name: self.layers[index].name.clone(),
+            error: Arc::new(error),
+        };
+        for (index, layer) in self.layers.iter().enumerate().skip(1) {
+            let added = self.layer_source(index).and_then(|source| {
+                environment.add_layer(layer.name.clone(), source, layer.placement()?)
+            });
+            match added {
+                Ok(id) => layer_ids.push(Some(id)),
+                Err(e) => {
+                    layer_ids.push(None);
+                    failures.push(fail(index, e));
+                }
+            }
+        }
+        let report = environment.update();
+        for (id, error) in report.failed {
+            let Some(index) = layer_ids.iter().position(|&l| l == Some(id)) else {
+                continue;
+            };
+            if index == 0 {
+                return Err(self.error(format!("layer 0 ({:?}): {error}", first.name)));
+            }
+            failures.push(LayerFailure {
+                index,
+                name: self.layers[index].name.clone(),
+                error,
+            });
+        }
+        failures.sort_by_key(|f| f.index);
+        Ok(SceneEnvironment {
+            environment,
+            layer_ids,
+            failures,
         })
     }
 

@@ -58,20 +58,38 @@ impl PixelRect {
 }
 
 /// One layer drawn into one reference viewpoint of the background.
+///
+/// A layer usually covers a small part of the reference view, so its drawing is kept only over
+/// the rectangle it was drawn in: `frame` holds the pixels from reference pixel `origin` on
+/// (`frame.width() x frame.height()` of them). A drawing made over the whole reference view has
+/// origin `(0, 0)` and the reference's size.
 #[derive(Clone, Debug)]
 pub struct LayerDrawing {
-    /// The layer's pixels as the reference camera sees them (only this layer's id is covered).
+    /// The layer's pixels as the reference camera sees them, over the drawn rectangle (only this
+    /// layer's id is covered).
     pub frame: Frame,
-    /// Where the drawing covers anything.
+    /// Where the bounds are measured from: the reference pixel of `frame`'s pixel `(0, 0)`.
+    pub origin: (u32, u32),
+    /// Where the drawing covers anything, in reference pixels.
     pub bounds: Option<PixelRect>,
     /// Nearest and farthest depth of the covered pixels.
     pub depth_range: Option<(f32, f32)>,
 }
 
 impl LayerDrawing {
-    /// Wraps a drawing, computing its bounds.
+    /// Wraps a drawing over the whole reference view, computing its bounds.
     pub fn new(frame: Frame) -> Self {
-        let bounds = PixelRect::of_covered(&frame);
+        LayerDrawing::with_origin(frame, (0, 0))
+    }
+
+    /// Wraps a drawing of the rectangle that starts at reference pixel `origin`.
+    pub fn with_origin(frame: Frame, origin: (u32, u32)) -> Self {
+        let bounds = PixelRect::of_covered(&frame).map(|r| PixelRect {
+            x0: r.x0 + origin.0,
+            y0: r.y0 + origin.1,
+            x1: r.x1 + origin.0,
+            y1: r.y1 + origin.1,
+        });
         let depth_range = frame
             .depth
             .iter()
@@ -82,9 +100,31 @@ impl LayerDrawing {
             });
         LayerDrawing {
             frame,
+            origin,
             bounds,
             depth_range,
         }
+    }
+
+    /// The index into `frame`'s buffers of reference pixel `(x, y)`, or `None` outside the drawn
+    /// rectangle.
+    #[inline]
+    pub fn local_index(&self, x: u32, y: u32) -> Option<usize> {
+        let (lx, ly) = (x.checked_sub(self.origin.0)?, y.checked_sub(self.origin.1)?);
+        (lx < self.frame.width() && ly < self.frame.height())
+            .then(|| ly as usize * self.frame.width() as usize + lx as usize)
+    }
+
+    /// Whether the drawing covers reference pixel `(x, y)`.
+    #[inline]
+    pub fn covers(&self, x: u32, y: u32) -> bool {
+        self.local_index(x, y)
+            .is_some_and(|i| self.frame.layer[i] != NO_LAYER)
+    }
+
+    /// Whether the drawing spans the whole `w x h` reference view.
+    fn is_full(&self, w: u32, h: u32) -> bool {
+        self.origin == (0, 0) && self.frame.width() == w && self.frame.height() == h
     }
 }
 
@@ -93,8 +133,9 @@ impl LayerDrawing {
 pub struct CachedComposite {
     /// The merged reference views, one per background reference viewpoint.
     pub views: Vec<ReferenceView>,
-    /// `unexposed[layer][reference]`: indices (into that reference's pixels) of the layer's drawn
-    /// pixels that the composite does not show. Empty for layers not drawn.
+    /// `unexposed[layer][reference]`: indices (into that reference's pixels, row-major and
+    /// increasing) of the layer's drawn pixels that the composite does not show. Empty for
+    /// layers not drawn.
     pub unexposed: Vec<Vec<Vec<u32>>>,
     /// Number of merges so far.
     pub merges: u64,
@@ -105,7 +146,9 @@ impl CachedComposite {
     ///
     /// `drawings[layer]` is `None` for an absent or failed layer, else one drawing per reference
     /// camera (in the order of `cameras`). Nearer depth wins; on equal depth the lower layer id
-    /// wins so the result does not depend on iteration order.
+    /// wins so the result does not depend on iteration order. A first drawing that spans the
+    /// whole view (the background's own reference view) is copied wholesale; every other
+    /// drawing is visited only over its bounds.
     pub fn merge(
         &mut self,
         cameras: &[crate::camera::Camera],
@@ -121,33 +164,47 @@ impl CachedComposite {
                 frame: Frame::new(w, h)?,
             });
         }
+        let wu = w as usize;
         for (k, view) in self.views.iter_mut().enumerate() {
             view.camera = cameras[k];
             if view.frame.width() != w || view.frame.height() != h {
                 view.frame.resize(w, h)?;
-            } else {
-                view.frame.clear();
             }
             let out = &mut view.frame;
-            for d in drawings.iter().flatten() {
-                let Some(drawing) = d.get(k) else { continue };
+            let mut rest = drawings.iter().enumerate();
+            match drawings.first().and_then(|d| d.and_then(|d| d.get(k))) {
+                Some(first) if first.is_full(w, h) => {
+                    out.color.copy_from_slice(&first.frame.color);
+                    out.depth.copy_from_slice(&first.frame.depth);
+                    out.layer.copy_from_slice(&first.frame.layer);
+                    rest.next();
+                }
+                _ => out.clear(),
+            }
+            for (_, d) in rest {
+                let Some(drawing) = d.and_then(|d| d.get(k)) else {
+                    continue;
+                };
                 let Some(b) = drawing.bounds else { continue };
                 let src = &drawing.frame;
-                for y in b.y0..b.y1 {
-                    let row = y as usize * w as usize;
-                    for i in row + b.x0 as usize..row + b.x1 as usize {
-                        let l = src.layer[i];
+                let sw = src.width() as usize;
+                let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
+                let (x0, x1) = (b.x0 as usize, (b.x1 as usize).min(wu));
+                for y in b.y0 as usize..(b.y1 as usize).min(h as usize) {
+                    let row = y * wu;
+                    let srow = (y - oy) * sw;
+                    for x in x0..x1 {
+                        let (i, s) = (row + x, srow + x - ox);
+                        let l = src.layer[s];
                         if l == NO_LAYER {
                             continue;
                         }
                         let o = out.layer[i];
-                        let nearer = o == NO_LAYER
-                            || src.depth[i] < out.depth[i]
-                            || (src.depth[i] == out.depth[i] && l < o);
-                        if nearer {
+                        let (ds, dd) = (src.depth[s], out.depth[i]);
+                        if o == NO_LAYER || ds < dd || (ds == dd && l < o) {
                             out.layer[i] = l;
-                            out.depth[i] = src.depth[i];
-                            out.color[i] = src.color[i];
+                            out.depth[i] = ds;
+                            out.color[i] = src.color[s];
                         }
                     }
                 }
@@ -155,20 +212,27 @@ impl CachedComposite {
         }
         // What each layer's drawing has that the composite does not show.
         self.unexposed.resize_with(drawings.len(), Vec::new);
+        self.unexposed.truncate(drawings.len());
         for (layer, d) in drawings.iter().enumerate() {
             let lists = &mut self.unexposed[layer];
             lists.resize_with(cameras.len(), Vec::new);
+            lists.truncate(cameras.len());
             lists.iter_mut().for_each(Vec::clear);
             let Some(d) = d else { continue };
             for (k, drawing) in d.iter().enumerate().take(cameras.len()) {
                 let Some(b) = drawing.bounds else { continue };
-                let comp = &self.views[k].frame;
-                for y in b.y0..b.y1 {
-                    let row = y as usize * w as usize;
-                    for i in row + b.x0 as usize..row + b.x1 as usize {
-                        let l = drawing.frame.layer[i];
-                        if l != NO_LAYER && comp.layer[i] != l {
-                            lists[k].push(i as u32);
+                let comp = &self.views[k].frame.layer;
+                let src = &drawing.frame;
+                let sw = src.width() as usize;
+                let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
+                let list = &mut lists[k];
+                for y in b.y0 as usize..(b.y1 as usize).min(h as usize) {
+                    let row = y * wu;
+                    let srow = (y - oy) * sw;
+                    for x in b.x0 as usize..(b.x1 as usize).min(wu) {
+                        let l = src.layer[srow + x - ox];
+                        if l != NO_LAYER && comp[row + x] != l {
+                            list.push((row + x) as u32);
                         }
                     }
                 }
@@ -176,6 +240,16 @@ impl CachedComposite {
         }
         self.merges += 1;
         Ok(())
+    }
+
+    /// Whether layer `layer`'s drawing into reference `k` covers reference pixel `i` and the
+    /// composite does not show it there.
+    #[inline]
+    pub fn is_unexposed(&self, k: usize, i: usize, layer: LayerId) -> bool {
+        self.views
+            .get(k)
+            .and_then(|v| v.frame.layer.get(i))
+            .is_some_and(|&l| l != layer)
     }
 
     /// The layer ids present in the composite's first view.

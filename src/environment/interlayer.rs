@@ -17,11 +17,11 @@
 use glam::{DVec2, DVec3};
 
 use crate::camera::Camera;
-use crate::error::Result;
+use crate::error::{IbrError, Result};
 use crate::render::frame::{Frame, LayerId, NO_LAYER};
 use crate::render::transfer::TransferMap;
 
-use super::composite::{CachedComposite, LayerDrawing};
+use super::composite::{CachedComposite, LayerDrawing, PixelRect};
 
 /// Largest footprint (in view pixels, per axis) one forward-mapped sample may cover: larger
 /// stretches are depth discontinuities within the layer, not surface.
@@ -41,11 +41,67 @@ pub struct InterlayerStats {
 /// Reusable buffers for interlayer filling.
 #[derive(Clone, Debug, Default)]
 pub struct InterlayerScratch {
-    best: Vec<f32>,
+    best: Vec<Candidate>,
 }
 
-/// Forward mapping. `hole[i]` marks the interlayer hole pixels of `frame`; those that a layer
-/// covers get that layer's colour, depth and id (nearest wins).
+/// A layer sample competing for a hole pixel. Both methods keep the least by
+/// `(depth, reference, layer, pixel)`, so that on exact data they pick the same sample even among
+/// samples at equal depth.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Candidate {
+    depth: f32,
+    reference: u16,
+    layer: LayerId,
+    pixel: u32,
+}
+
+impl Candidate {
+    const NONE: Candidate = Candidate {
+        depth: f32::INFINITY,
+        reference: u16::MAX,
+        layer: NO_LAYER,
+        pixel: u32::MAX,
+    };
+
+    #[inline]
+    fn beats(&self, other: &Candidate) -> bool {
+        (self.depth, self.reference, self.layer, self.pixel)
+            < (other.depth, other.reference, other.layer, other.pixel)
+    }
+}
+
+/// The view pixels a layer sample covers: the sample lands at `p` and spans half the distance
+/// to where its right and lower neighbours of the same layer land (at least half a pixel).
+/// Returns the depth in the view and the covered pixel rectangle `[x0, x1) x [y0, y1)`, not
+/// clipped to the view.
+#[inline]
+fn footprint(map: &TransferMap, d: &LayerDrawing, x: u32, y: u32) -> Option<(f32, [i64; 4])> {
+    let (p, z) = transfer_pixel(map, d, x, y)?;
+    let mut half = DVec2::splat(0.5);
+    for (nx, ny) in [(x + 1, y), (x, y + 1)] {
+        if let Some((q, _)) = transfer_pixel(map, d, nx, ny) {
+            let dq = (q - p).abs();
+            if dq.x < MAX_FOOTPRINT && dq.y < MAX_FOOTPRINT {
+                half = half.max(dq * 0.5 + DVec2::splat(0.05));
+            }
+        }
+    }
+    Some((
+        z as f32,
+        [
+            (p.x - half.x).round() as i64,
+            (p.x + half.x).round() as i64,
+            (p.y - half.y).round() as i64,
+            (p.y + half.y).round() as i64,
+        ],
+    ))
+}
+
+/// Forward mapping. `hole[i]` marks the interlayer hole pixels of `frame`; those that a layer's
+/// unexposed sample covers get that sample's colour, depth and layer (nearest wins).
+///
+/// `drawings[layer]` are the layer's drawings into the composite's reference views (empty for
+/// an absent layer), as [`Environment::drawings`](super::Environment::drawings) gives them.
 pub fn fill_forward(
     frame: &mut Frame,
     hole: &[bool],
@@ -54,6 +110,7 @@ pub fn fill_forward(
     drawings: &[&[LayerDrawing]],
     scratch: &mut InterlayerScratch,
 ) -> Result<InterlayerStats> {
+    check_mask(frame, hole)?;
     let mut stats = InterlayerStats {
         hole_pixels: hole.iter().filter(|&&h| h).count(),
         ..Default::default()
@@ -62,55 +119,40 @@ pub fn fill_forward(
         return Ok(stats);
     }
     scratch.best.clear();
-    scratch.best.resize(frame.len(), f32::INFINITY);
+    scratch.best.resize(frame.len(), Candidate::NONE);
     let (fw, fh) = (frame.width() as i64, frame.height() as i64);
     for (k, reference) in composite.views.iter().enumerate() {
         let map = TransferMap::new(&reference.camera, camera)?;
-        let rw = reference.frame.width() as usize;
+        let rw = reference.frame.width();
         for (layer, lists) in composite.unexposed.iter().enumerate() {
             let (Some(list), Some(drawing)) =
                 (lists.get(k), drawings.get(layer).and_then(|d| d.get(k)))
             else {
                 continue;
             };
-            let src = &drawing.frame;
             for &idx in list {
-                let i = idx as usize;
-                let (x, y) = (i % rw, i / rw);
+                let (x, y) = (idx % rw, idx / rw);
                 stats.work += 1;
-                let Some((p, z)) = transfer_pixel(&map, src, x, y) else {
+                let Some((z, [x0, x1, y0, y1])) = footprint(&map, drawing, x, y) else {
                     continue;
                 };
-                // The footprint: where the right and lower neighbours of the same layer land.
-                let mut half = DVec2::splat(0.5);
-                for (dx, dy) in [(1usize, 0usize), (0, 1)] {
-                    let (nx, ny) = (x + dx, y + dy);
-                    if nx >= rw || ny >= src.height() as usize {
-                        continue;
-                    }
-                    if src.layer[ny * rw + nx] != src.layer[i] {
-                        continue;
-                    }
-                    if let Some((q, _)) = transfer_pixel(&map, src, nx, ny) {
-                        let d = (q - p).abs();
-                        if d.x < MAX_FOOTPRINT && d.y < MAX_FOOTPRINT {
-                            half = half.max(d * 0.5 + DVec2::splat(0.05));
-                        }
-                    }
-                }
-                let x0 = ((p.x - half.x).round() as i64).max(0);
-                let x1 = ((p.x + half.x).round() as i64).min(fw);
-                let y0 = ((p.y - half.y).round() as i64).max(0);
-                let y1 = ((p.y + half.y).round() as i64).min(fh);
-                let zf = z as f32;
-                for ty in y0..y1 {
-                    for tx in x0..x1 {
+                let Some(s) = drawing.local_index(x, y) else {
+                    continue;
+                };
+                let cand = Candidate {
+                    depth: z,
+                    reference: k as u16,
+                    layer: drawing.frame.layer[s],
+                    pixel: idx,
+                };
+                for ty in y0.max(0)..y1.min(fh) {
+                    for tx in x0.max(0)..x1.min(fw) {
                         let t = (ty * fw + tx) as usize;
-                        if hole[t] && zf < scratch.best[t] {
-                            scratch.best[t] = zf;
-                            frame.color[t] = src.color[i];
-                            frame.depth[t] = zf;
-                            frame.layer[t] = src.layer[i];
+                        if hole[t] && cand.beats(&scratch.best[t]) {
+                            scratch.best[t] = cand;
+                            frame.color[t] = drawing.frame.color[s];
+                            frame.depth[t] = z;
+                            frame.layer[t] = cand.layer;
                         }
                     }
                 }
@@ -126,8 +168,12 @@ pub fn fill_forward(
 }
 
 /// Inverse mapping. For each interlayer hole pixel, walk its epipolar line in every reference
-/// view over each layer's depth range and keep the frontmost layer pixel that transfers within
-/// `tolerance` pixels of it.
+/// view over each layer's depth range, test the layer's unexposed samples beside the line, and
+/// keep the frontmost whose footprint (as [`fill_forward`] spreads it) covers the pixel.
+///
+/// `tolerance` (view pixels, at least 0.5) widens every footprint's half extent to at least
+/// that much: 0.5 is the forward method's own footprint, larger values accept samples that land
+/// a little off (inexact geometry).
 pub fn fill_inverse(
     frame: &mut Frame,
     hole: &[bool],
@@ -136,6 +182,12 @@ pub fn fill_inverse(
     drawings: &[&[LayerDrawing]],
     tolerance: f64,
 ) -> Result<InterlayerStats> {
+    check_mask(frame, hole)?;
+    if !(tolerance.is_finite() && tolerance >= 0.0) {
+        return Err(IbrError::Invalid(format!(
+            "inverse mapping tolerance {tolerance} must be finite and not negative"
+        )));
+    }
     let mut stats = InterlayerStats {
         hole_pixels: hole.iter().filter(|&&h| h).count(),
         ..Default::default()
@@ -152,15 +204,20 @@ pub fn fill_inverse(
         })
         .collect::<Result<_>>()?;
     let fw = frame.width() as usize;
-    let tol2 = tolerance * tolerance;
+    let widen = (tolerance - 0.5).max(0.0);
     for t in 0..frame.len() {
         if !hole[t] {
             continue;
         }
-        let p = DVec2::new((t % fw) as f64 + 0.5, (t / fw) as f64 + 0.5);
-        // (depth in the view, colour, layer, match error)
-        let mut best: Option<(f64, [u8; 4], LayerId, f64)> = None;
+        let (tx, ty) = ((t % fw) as i64, (t / fw) as i64);
+        let p = DVec2::new(tx as f64 + 0.5, ty as f64 + 0.5);
+        let mut best = Candidate::NONE;
+        let mut color = [0u8; 4];
         for (k, (map, b_inv)) in maps.iter().enumerate() {
+            let Some(comp) = composite.views.get(k) else {
+                continue;
+            };
+            let rw = comp.frame.width();
             // Reference points that land on p: x(rho) ~ B^-1 p - rho B^-1 b4.
             let at_infinity = *b_inv * p.extend(1.0);
             let toward_centre = *b_inv * map.b4();
@@ -172,77 +229,145 @@ pub fn fill_inverse(
                 else {
                     continue;
                 };
-                let src = &drawing.frame;
-                let point = |rho: f64| -> Option<DVec2> {
-                    let h: DVec3 = at_infinity - rho * toward_centre;
-                    (h.z > 0.0).then(|| DVec2::new(h.x / h.z, h.y / h.z))
-                };
-                // The segment of the line that this layer's depths can reach.
-                let (Some(a), Some(b)) = (point(1.0 / zmax as f64), point(1.0 / zmin as f64))
-                else {
+                let Some((a, b)) = epipolar_segment(
+                    at_infinity,
+                    toward_centre,
+                    1.0 / zmax as f64,
+                    1.0 / zmin as f64,
+                ) else {
                     continue;
                 };
-                let Some((a, b)) = clip_segment(a, b, bounds) else {
+                // One pixel more at both ends: samples at the ends of the depth range may land
+                // within their footprint of p from just beyond them.
+                let dir = (b - a).normalize_or_zero();
+                let Some((a, b)) = clip_segment(a - dir, b + dir, bounds) else {
                     continue;
                 };
                 let steps = ((b - a).abs().max_element().ceil() as usize).max(1);
-                let rw = src.width() as usize;
+                let mut last = (i64::MIN, i64::MIN);
                 for s in 0..=steps {
                     let q = a + (b - a) * (s as f64 / steps as f64);
-                    // Test the pixel the line passes through and its neighbours across the line,
-                    // since the line is only known to pixel precision.
                     let (qx, qy) = (q.x.floor() as i64, q.y.floor() as i64);
-                    for (ox, oy) in [(0i64, 0i64), (1, 0), (-1, 0), (0, 1), (0, -1)] {
-                        let (x, y) = (qx + ox, qy + oy);
-                        if x < bounds.x0 as i64
-                            || y < bounds.y0 as i64
-                            || x >= bounds.x1 as i64
-                            || y >= bounds.y1 as i64
-                        {
-                            continue;
-                        }
-                        let i = y as usize * rw + x as usize;
-                        if src.layer[i] == NO_LAYER {
-                            continue;
-                        }
-                        stats.work += 1;
-                        let Some((landed, z)) = transfer_pixel(map, src, x as usize, y as usize)
-                        else {
-                            continue;
-                        };
-                        let err = (landed - p).length_squared();
-                        if err <= tol2
-                            && best.is_none_or(|(bz, _, _, be)| {
-                                z < bz - 1e-6 * bz || (z <= bz && err < be)
-                            })
-                        {
-                            best = Some((z, src.color[i], src.layer[i], err));
+                    if (qx, qy) == last {
+                        continue;
+                    }
+                    last = (qx, qy);
+                    // The line is only known to pixel precision: test its pixel and the ring
+                    // around it.
+                    for oy in -1..=1i64 {
+                        for ox in -1..=1i64 {
+                            let (x, y) = (qx + ox, qy + oy);
+                            if x < bounds.x0 as i64
+                                || y < bounds.y0 as i64
+                                || x >= bounds.x1 as i64
+                                || y >= bounds.y1 as i64
+                            {
+                                continue;
+                            }
+                            let (x, y) = (x as u32, y as u32);
+                            let Some(s) = drawing.local_index(x, y) else {
+                                continue;
+                            };
+                            let l = drawing.frame.layer[s];
+                            let i = y as usize * rw as usize + x as usize;
+                            if l == NO_LAYER || !composite.is_unexposed(k, i, l) {
+                                continue;
+                            }
+                            stats.work += 1;
+                            let Some((z, [x0, x1, y0, y1])) = footprint(map, drawing, x, y) else {
+                                continue;
+                            };
+                            let inside = if widen > 0.0 {
+                                let c = DVec2::new((x0 + x1) as f64 * 0.5, (y0 + y1) as f64 * 0.5);
+                                let h = DVec2::new(
+                                    (x1 - x0) as f64 * 0.5 + widen,
+                                    (y1 - y0) as f64 * 0.5 + widen,
+                                );
+                                (p - c).abs().cmple(h).all()
+                            } else {
+                                tx >= x0 && tx < x1 && ty >= y0 && ty < y1
+                            };
+                            let cand = Candidate {
+                                depth: z,
+                                reference: k as u16,
+                                layer: l,
+                                pixel: i as u32,
+                            };
+                            if inside && cand.beats(&best) {
+                                best = cand;
+                                color = drawing.frame.color[s];
+                            }
                         }
                     }
                 }
             }
         }
-        if let Some((z, c, l, _)) = best {
-            frame.color[t] = c;
-            frame.depth[t] = z as f32;
-            frame.layer[t] = l;
+        if best.layer != NO_LAYER {
+            frame.color[t] = color;
+            frame.depth[t] = best.depth;
+            frame.layer[t] = best.layer;
             stats.filled += 1;
         }
     }
     Ok(stats)
 }
 
-fn transfer_pixel(map: &TransferMap, src: &Frame, x: usize, y: usize) -> Option<(DVec2, f64)> {
-    let i = y * src.width() as usize + x;
-    let d = src.depth[i] as f64;
-    if src.layer[i] == NO_LAYER || !(d > 0.0) {
+fn check_mask(frame: &Frame, hole: &[bool]) -> Result<()> {
+    if hole.len() != frame.len() {
+        return Err(IbrError::Invalid(format!(
+            "interlayer hole mask has {} entries for a frame of {} pixels",
+            hole.len(),
+            frame.len()
+        )));
+    }
+    Ok(())
+}
+
+/// The reference points `h(rho) = at_infinity - rho toward_centre` for `rho` in
+/// `[rho0, rho1]` that are in front of the reference (third coordinate positive), as the image
+/// segment between its ends.
+fn epipolar_segment(
+    at_infinity: DVec3,
+    toward_centre: DVec3,
+    rho0: f64,
+    rho1: f64,
+) -> Option<(DVec2, DVec2)> {
+    let (mut r0, mut r1) = (rho0.min(rho1), rho0.max(rho1));
+    let (a, c) = (at_infinity.z, toward_centre.z);
+    // h.z = a - rho c > 0, with a small margin so that the ends stay finite.
+    let eps = 1e-9 * (a.abs() + c.abs() * r1.abs()).max(1e-300);
+    if c > 0.0 {
+        r1 = r1.min((a - eps) / c);
+    } else if c < 0.0 {
+        r0 = r0.max((a - eps) / c);
+    } else if !(a > 0.0) {
         return None;
     }
-    map.apply(DVec2::new(x as f64 + 0.5, y as f64 + 0.5), 1.0 / d)
+    if !(r0 <= r1) {
+        return None;
+    }
+    let point = |rho: f64| {
+        let h = at_infinity - rho * toward_centre;
+        DVec2::new(h.x / h.z, h.y / h.z)
+    };
+    let (p, q) = (point(r0), point(r1));
+    (p.is_finite() && q.is_finite()).then_some((p, q))
+}
+
+/// A drawing's sample at reference pixel `(x, y)`: where it lands in the view and its depth
+/// there.
+#[inline]
+fn transfer_pixel(map: &TransferMap, d: &LayerDrawing, x: u32, y: u32) -> Option<(DVec2, f64)> {
+    let i = d.local_index(x, y)?;
+    let z = d.frame.depth[i] as f64;
+    if d.frame.layer[i] == NO_LAYER || !(z > 0.0) {
+        return None;
+    }
+    map.apply(DVec2::new(x as f64 + 0.5, y as f64 + 0.5), 1.0 / z)
 }
 
 /// Clips the segment `a`-`b` to a pixel rectangle (Liang–Barsky), or `None` if it misses.
-fn clip_segment(a: DVec2, b: DVec2, r: super::composite::PixelRect) -> Option<(DVec2, DVec2)> {
+fn clip_segment(a: DVec2, b: DVec2, r: PixelRect) -> Option<(DVec2, DVec2)> {
     let d = b - a;
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
     let lo = DVec2::new(r.x0 as f64, r.y0 as f64);

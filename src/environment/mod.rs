@@ -178,45 +178,48 @@ impl Environment {
 
     /// Redraws the dirty layers into the reference viewpoints and re-merges the composite if
     /// anything changed. A failing layer is reported and left out; the others are unaffected.
+    ///
+    /// The background is drawn first; when it changes, the layers whose depth profile follows
+    /// the background ([`DepthProfile::Background`](crate::layer::cutout::DepthProfile)) are
+    /// redrawn with it.
     pub fn update(&mut self) -> UpdateReport {
         let mut report = UpdateReport::default();
-        let background = self
-            .layers
-            .first()
-            .and_then(|s| s.as_ref())
-            .and_then(|s| s.placed.first().cloned());
-        for id in 0..self.layers.len() {
-            let Some(slot) = self.layers[id].as_mut() else {
-                continue;
-            };
-            if !slot.dirty {
-                continue;
-            }
-            slot.dirty = false;
-            slot.draws += 1;
-            let bg = if id == 0 { None } else { background.as_ref() };
-            match self.drawer.draw(
-                id as LayerId,
-                &slot.source,
-                &slot.placement,
+        if self.layers.is_empty() {
+            return report;
+        }
+        let (first, rest) = self.layers.split_at_mut(1);
+        if let Some(bg) = first[0].as_mut().filter(|s| s.dirty) {
+            Self::redraw(
+                &mut self.drawer,
+                0,
                 bg,
+                None,
                 &self.cameras,
                 self.size,
-            ) {
-                Ok((placed, drawings)) => {
-                    slot.placed = placed;
-                    slot.drawings = drawings;
-                    slot.error = None;
-                    report.redrawn.push(id as LayerId);
-                }
-                Err(e) => {
-                    let e = Arc::new(e);
-                    slot.placed.clear();
-                    slot.drawings.clear();
-                    slot.error = Some(e.clone());
-                    report.failed.push((id as LayerId, e));
+                &mut report,
+            );
+            self.needs_merge = true;
+            for slot in rest.iter_mut().flatten() {
+                if slot.source.follows_background() {
+                    slot.dirty = true;
                 }
             }
+        }
+        let background = first[0].as_ref().and_then(|s| s.placed.first());
+        for (k, slot) in rest.iter_mut().enumerate() {
+            let Some(slot) = slot.as_mut().filter(|s| s.dirty) else {
+                continue;
+            };
+            let id = (k + 1) as LayerId;
+            Self::redraw(
+                &mut self.drawer,
+                id,
+                slot,
+                background,
+                &self.cameras,
+                self.size,
+                &mut report,
+            );
             self.needs_merge = true;
         }
         if self.needs_merge {
@@ -238,6 +241,34 @@ impl Environment {
             }
         }
         report
+    }
+
+    fn redraw(
+        drawer: &mut source::Drawer,
+        id: LayerId,
+        slot: &mut LayerSlot,
+        background: Option<&ReferenceView>,
+        cameras: &[Camera],
+        size: (u32, u32),
+        report: &mut UpdateReport,
+    ) {
+        slot.dirty = false;
+        slot.draws += 1;
+        match drawer.draw(id, &slot.source, &slot.placement, background, cameras, size) {
+            Ok((placed, drawings)) => {
+                slot.placed = placed;
+                slot.drawings = drawings;
+                slot.error = None;
+                report.redrawn.push(id);
+            }
+            Err(e) => {
+                let e = Arc::new(e);
+                slot.placed.clear();
+                slot.drawings.clear();
+                slot.error = Some(e.clone());
+                report.failed.push((id, e));
+            }
+        }
     }
 
     /// The cached composite (valid after the first [`Environment::update`]).

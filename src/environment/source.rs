@@ -2,13 +2,17 @@
 
 use std::sync::Arc;
 
-use crate::camera::Camera;
+use glam::DVec2;
+
+use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result};
 use crate::layer::cutout::CutOut;
 use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+use crate::render::holes::HoleMap;
+use crate::render::transfer::{TransferMap, TransferOrder};
 use crate::render::view::{RenderSettings, ViewRenderer};
 
-use super::composite::LayerDrawing;
+use super::composite::{LayerDrawing, PixelRect};
 use super::placement::Placement;
 
 /// The source of a layer: the data its reference index selected.
@@ -28,6 +32,12 @@ impl LayerSource {
     /// A source from reference views.
     pub fn views(views: Vec<ReferenceView>) -> Self {
         LayerSource::Views(views.into())
+    }
+
+    /// Whether the layer's depth depends on the background's (a cut-out with the
+    /// [`DepthProfile::Background`](crate::layer::cutout::DepthProfile::Background) profile).
+    pub(crate) fn follows_background(&self) -> bool {
+        matches!(self, LayerSource::CutOut(c) if c.profile == crate::layer::cutout::DepthProfile::Background)
     }
 
     /// The reference views of a background layer: they are the environment's reference
@@ -78,9 +88,21 @@ pub(crate) struct Drawer {
     renderer: ViewRenderer,
 }
 
+/// Extra reference pixels drawn around a layer's projected samples, beyond their spacing: the
+/// EWA fill may reach a little past the last sample centres.
+const DRAW_MARGIN: f64 = 2.0;
+
+/// Largest sample spacing (reference pixels) taken into the drawn rectangle's margin; wider gaps
+/// are depth discontinuities, not surface.
+const MAX_SPACING: f64 = 16.0;
+
 impl Drawer {
-    /// Places the layer and draws it into every reference camera. Returns the placed views and
-    /// one drawing per camera.
+    /// Places the layer and draws it into every reference camera. Returns the placed views (in
+    /// world coordinates, as the reference cameras are) and one drawing per camera.
+    ///
+    /// `frame` is the pose of the environment frame, the background's first reference camera:
+    /// placements are relative to it.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn draw(
         &mut self,
         id: LayerId,
@@ -92,39 +114,158 @@ impl Drawer {
     ) -> Result<(Vec<ReferenceView>, Vec<LayerDrawing>)> {
         placement.validate()?;
         let own = source.own_views(id, background)?;
-        let placed = own
-            .iter()
-            .map(|v| placement.place_view(v))
-            .collect::<Result<Vec<_>>>()?;
         if id == 0 {
             // The background's views are the reference views: no resampling.
-            let drawings = placed
+            let drawings = own
                 .iter()
                 .map(|v| LayerDrawing::new(v.frame.clone()))
                 .collect();
-            return Ok((placed, drawings));
+            return Ok((own, drawings));
         }
+        let frame_pose = cameras.first().map_or(Pose::IDENTITY, |c| c.pose);
+        let placed = own
+            .iter()
+            .map(|v| {
+                let mut p = placement.place_view(v)?;
+                p.camera.pose = p.camera.pose.compose(&frame_pose);
+                Ok(p)
+            })
+            .collect::<Result<Vec<_>>>()?;
         ensure_in_front(&placed, cameras)?;
         let refs: Vec<&ReferenceView> = placed.iter().collect();
-        let settings = RenderSettings::default();
+        let settings = RenderSettings {
+            order: TransferOrder::ZBuffer,
+            ..RenderSettings::default()
+        };
         let mut drawings = Vec::with_capacity(cameras.len());
         for camera in cameras {
-            let out = self
-                .renderer
-                .render(&refs, camera, size.0, size.1, &settings)?;
-            drawings.push(LayerDrawing::new(out.frame.clone()));
+            let Some(rect) = drawn_rect(&placed, camera, size)? else {
+                // Outside this reference's field of view: an empty drawing.
+                drawings.push(LayerDrawing::new(Frame::new(1, 1)?));
+                continue;
+            };
+            let mut crop = *camera;
+            crop.intrinsics.principal -= DVec2::new(rect.x0 as f64, rect.y0 as f64);
+            let (cw, ch) = (rect.x1 - rect.x0, rect.y1 - rect.y0);
+            self.renderer.render(&refs, &crop, cw, ch, &settings)?;
+            let out = self.renderer.output_mut();
+            keep_filled_inside(&mut out.frame, &out.holes, &crop, &placed);
+            drawings.push(LayerDrawing::with_origin(
+                out.frame.clone(),
+                (rect.x0, rect.y0),
+            ));
         }
         Ok((placed, drawings))
     }
 }
 
-/// Fails when no covered pixel of the placed layer lies in front of the first reference camera:
-/// the user has put the layer behind the viewer.
+/// The rectangle of a reference view (`camera`, `size`) that the placed layer can cover: the
+/// projections of its samples, widened by their spacing and [`DRAW_MARGIN`], clipped to the
+/// view. `None` when nothing lands in it.
+fn drawn_rect(
+    placed: &[ReferenceView],
+    camera: &Camera,
+    size: (u32, u32),
+) -> Result<Option<PixelRect>> {
+    let (mut lo, mut hi) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));
+    let mut spacing = 0.0f64;
+    let mut above: Vec<Option<DVec2>> = Vec::new();
+    let mut row: Vec<Option<DVec2>> = Vec::new();
+    for v in placed {
+        let map = TransferMap::new(&v.camera, camera)?;
+        let f = &v.frame;
+        let w = f.width() as usize;
+        above.clear();
+        above.resize(w, None);
+        for y in 0..f.height() as usize {
+            row.clear();
+            for x in 0..w {
+                let i = y * w + x;
+                let d = f.depth[i] as f64;
+                let p = if f.layer[i] != NO_LAYER && d > 0.0 {
+                    map.apply(DVec2::new(x as f64 + 0.5, y as f64 + 0.5), 1.0 / d)
+                        .map(|(p, _)| p)
+                } else {
+                    None
+                };
+                if let Some(p) = p {
+                    lo = lo.min(p);
+                    hi = hi.max(p);
+                    for q in [row.last().copied().flatten(), above[x]]
+                        .into_iter()
+                        .flatten()
+                    {
+                        let s = (p - q).abs().max_element();
+                        if s < MAX_SPACING {
+                            spacing = spacing.max(s);
+                        }
+                    }
+                }
+                row.push(p);
+            }
+            std::mem::swap(&mut above, &mut row);
+        }
+    }
+    if !(lo.x <= hi.x && lo.y <= hi.y) {
+        return Ok(None);
+    }
+    let m = spacing.ceil() + DRAW_MARGIN;
+    let (w, h) = (size.0 as f64, size.1 as f64);
+    let x0 = (lo.x - m).floor().clamp(0.0, w);
+    let y0 = (lo.y - m).floor().clamp(0.0, h);
+    let x1 = (hi.x + m).ceil().clamp(0.0, w);
+    let y1 = (hi.y + m).ceil().clamp(0.0, h);
+    if !(x1 > x0 && y1 > y0) {
+        return Ok(None);
+    }
+    Ok(Some(PixelRect {
+        x0: x0 as u32,
+        y0: y0 as u32,
+        x1: x1 as u32,
+        y1: y1 as u32,
+    }))
+}
+
+/// Uncovers the hole pixels the intralayer fill covered whose preimage lies outside the layer:
+/// a drawing must not grow the layer's mask. (The fill extends a surface into gaps it finds
+/// around it; in a drawing of one layer the gap between two arms of a cut-out, or the hole in a
+/// ring, is no surface.) A filled pixel is kept when the nearest source pixel its centre comes
+/// back to, at its filled depth, is covered in one of the layer's views.
+fn keep_filled_inside(
+    frame: &mut Frame,
+    holes: &HoleMap,
+    camera: &Camera,
+    placed: &[ReferenceView],
+) {
+    let w = frame.width() as usize;
+    for i in 0..frame.len() {
+        if holes.kind(i).is_none() || frame.layer[i] == NO_LAYER {
+            continue;
+        }
+        let px = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+        let world = camera.back_project(px, frame.depth[i] as f64);
+        let inside = placed.iter().any(|v| {
+            let Some(q) = v.camera.project(world) else {
+                return false;
+            };
+            let (qx, qy) = (q.x.floor(), q.y.floor());
+            qx >= 0.0
+                && qy >= 0.0
+                && qx < v.frame.width() as f64
+                && qy < v.frame.height() as f64
+                && v.frame.is_covered(v.frame.index(qx as u32, qy as u32))
+        });
+        if !inside {
+            frame.layer[i] = NO_LAYER;
+            frame.color[i] = [0; 4];
+            frame.depth[i] = 0.0;
+        }
+    }
+}
+
+/// Fails when no covered pixel of the placed layer lies in front of any reference camera: the
+/// user has put the layer behind the viewer.
 fn ensure_in_front(placed: &[ReferenceView], cameras: &[Camera]) -> Result<()> {
-    let Some(reference) = cameras.first() else {
-        return Ok(());
-    };
-    let mut any = false;
     for v in placed {
         let f: &Frame = &v.frame;
         let w = f.width() as usize;
@@ -133,22 +274,14 @@ fn ensure_in_front(placed: &[ReferenceView], cameras: &[Camera]) -> Result<()> {
             if f.layer[i] == NO_LAYER {
                 continue;
             }
-            let px = glam::DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            let px = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
             let world = v.camera.back_project(px, f.depth[i] as f64);
-            if reference.depth_of(world) > 0.0 {
-                any = true;
-                break;
+            if cameras.iter().any(|c| c.depth_of(world) > 0.0) {
+                return Ok(());
             }
         }
-        if any {
-            break;
-        }
     }
-    if any {
-        Ok(())
-    } else {
-        Err(IbrError::Degenerate(
-            "the layer is entirely behind the reference cameras".into(),
-        ))
-    }
+    Err(IbrError::Degenerate(
+        "the layer is entirely behind the reference cameras".into(),
+    ))
 }

@@ -1,0 +1,1127 @@
+//! The multi-layer environment against an exact ray-caster.
+//!
+//! The scenes are textured planes at known depths: a background plane (layer 0, seen by one or
+//! two reference cameras) and planar cut-out layers placed in front of it. Each layer's texture
+//! lives in one colour channel only (background red, first cut-out green, second blue), so a
+//! pixel that blends two layers shows two channels and is caught. The ray-caster below computes
+//! the true view from any camera; it shares nothing with the code under test but the camera
+//! model.
+
+use std::sync::Arc;
+
+use bevy_layered_ibr::environment::{
+    Environment, EnvironmentRenderer, InterlayerFill, LayerSource, Placement, RenderMethod,
+    ViewSettings,
+};
+use bevy_layered_ibr::layer::cutout::{CutOut, DepthProfile};
+use bevy_layered_ibr::metrics::psnr;
+use bevy_layered_ibr::prelude::*;
+use bevy_layered_ibr::render::holes::HoleKind;
+use glam::{DMat3, DQuat, DVec2, DVec3};
+
+// ---------------------------------------------------------------------------------------------
+// The scene and its ray-caster.
+
+/// A smooth texture in one channel: `128 + 90 sin(a) cos(b)`-like, of period `period` in
+/// whatever coordinates it is evaluated at.
+#[derive(Clone, Copy, Debug)]
+struct Texture {
+    channel: usize,
+    period: f64,
+}
+
+impl Texture {
+    fn color(&self, u: f64, v: f64) -> [u8; 4] {
+        let w = std::f64::consts::TAU / self.period;
+        let s = (w * u).sin() * (0.8 * w * v + 0.4).cos() + 0.3 * (0.6 * w * (u + v)).sin();
+        let mut c = [0u8, 0, 0, 255];
+        c[self.channel] = (128.0 + 90.0 * s).round().clamp(1.0, 255.0) as u8;
+        c
+    }
+}
+
+/// The background: the plane `Z = z0 + slope * X` (world), textured in world `(X, Y)`, and
+/// optionally a raised fronto-parallel rectangle of the same layer (a step inside one layer).
+#[derive(Clone, Copy, Debug)]
+struct Background {
+    z0: f64,
+    slope: f64,
+    texture: Texture,
+    /// `(x0, y0, x1, y1, z)`: a rectangle of the background layer nearer than the plane.
+    step: Option<(f64, f64, f64, f64, f64)>,
+}
+
+/// A flat cut-out: a `w x h` image with an elliptic or square mask, at `depth` in its own
+/// camera (focal `focal`, principal point at the image centre), placed by `placement`.
+#[derive(Clone, Copy, Debug)]
+struct Card {
+    w: u32,
+    h: u32,
+    round: bool,
+    depth: f64,
+    focal: f64,
+    texture: Texture,
+    placement: Placement,
+}
+
+impl Card {
+    fn inside(&self, u: f64, v: f64) -> bool {
+        let (iu, iv) = (u.floor(), v.floor());
+        if iu < 0.0 || iv < 0.0 || iu >= self.w as f64 || iv >= self.h as f64 {
+            return false;
+        }
+        // The mask is decided per pixel, at its centre.
+        let (cu, cv) = (iu + 0.5, iv + 0.5);
+        if self.round {
+            let (a, b) = (self.w as f64 / 2.0 - 0.5, self.h as f64 / 2.0 - 0.5);
+            let (x, y) = (
+                (cu - self.w as f64 / 2.0) / a,
+                (cv - self.h as f64 / 2.0) / b,
+            );
+            x * x + y * y <= 1.0
+        } else {
+            cu >= 2.0 && cv >= 2.0 && cu <= self.w as f64 - 2.0 && cv <= self.h as f64 - 2.0
+        }
+    }
+
+    fn cutout(&self) -> CutOut {
+        let mut px = Vec::with_capacity((self.w * self.h) as usize);
+        for j in 0..self.h {
+            for i in 0..self.w {
+                let (u, v) = (i as f64 + 0.5, j as f64 + 0.5);
+                let mut c = self.texture.color(u, v);
+                c[3] = if self.inside(u, v) { 255 } else { 0 };
+                if c[3] == 0 {
+                    // What is outside the mask must never show: make it loud.
+                    c = [255, 255, 255, 0];
+                }
+                px.push(c);
+            }
+        }
+        CutOut::new(self.w, self.h, px, self.depth, self.focal).unwrap()
+    }
+
+    /// Where a world ray `o + s d` meets the card: `(s, u, v)`.
+    fn hit(&self, o: DVec3, d: DVec3) -> Option<(f64, f64, f64)> {
+        let p = &self.placement;
+        let rt = p.rotation.transpose();
+        let ol = rt * (o - p.translation) / p.scale;
+        let dl = rt * d / p.scale;
+        if dl.z.abs() < 1e-12 {
+            return None;
+        }
+        let s = (self.depth - ol.z) / dl.z;
+        if !(s > 1e-9) {
+            return None;
+        }
+        let x = ol + dl * s;
+        let u = self.focal * x.x / x.z + self.w as f64 / 2.0;
+        let v = self.focal * x.y / x.z + self.h as f64 / 2.0;
+        self.inside(u, v).then_some((s, u, v))
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Scene {
+    background: Background,
+    cards: Vec<Card>,
+}
+
+/// A ray-cast view: colour, camera depth and layer per pixel.
+struct Truth {
+    frame: Frame,
+}
+
+impl Scene {
+    /// Ray-casts the layers `layers` (0 = background, `k` = card `k - 1`) from `camera`.
+    fn cast(&self, camera: &Camera, w: u32, h: u32, layers: &[LayerId]) -> Truth {
+        let mut frame = Frame::new(w, h).unwrap();
+        let o = camera.center();
+        let kinv = camera.intrinsics.inverse_matrix();
+        let rt = camera.pose.rotation.transpose();
+        for y in 0..h {
+            for x in 0..w {
+                let d = rt * (kinv * DVec3::new(x as f64 + 0.5, y as f64 + 0.5, 1.0));
+                let mut best: Option<(f64, [u8; 4], LayerId)> = None;
+                let mut offer = |s: f64, c: [u8; 4], l: LayerId| {
+                    if best.is_none_or(|b| s < b.0) {
+                        best = Some((s, c, l));
+                    }
+                };
+                if layers.contains(&0) {
+                    let b = &self.background;
+                    // n . X = z0 with n = (-slope, 0, 1).
+                    let n = DVec3::new(-b.slope, 0.0, 1.0);
+                    let s = (b.z0 - n.dot(o)) / n.dot(d);
+                    if s > 0.0 {
+                        let p = o + d * s;
+                        offer(s, b.texture.color(p.x, p.y), 0);
+                    }
+                    if let Some((x0, y0, x1, y1, z)) = b.step {
+                        let s = (z - o.z) / d.z;
+                        let p = o + d * s;
+                        if s > 0.0 && p.x >= x0 && p.x < x1 && p.y >= y0 && p.y < y1 {
+                            offer(s, b.texture.color(p.x, p.y), 0);
+                        }
+                    }
+                }
+                for (k, card) in self.cards.iter().enumerate() {
+                    let id = k as LayerId + 1;
+                    if !layers.contains(&id) {
+                        continue;
+                    }
+                    if let Some((s, u, v)) = card.hit(o, d) {
+                        offer(s, card.texture.color(u, v), id);
+                    }
+                }
+                if let Some((s, c, l)) = best {
+                    let i = frame.index(x, y);
+                    frame.color[i] = c;
+                    frame.depth[i] = camera.depth_of(o + d * s) as f32;
+                    frame.layer[i] = l;
+                }
+            }
+        }
+        Truth { frame }
+    }
+
+    fn all_layers(&self) -> Vec<LayerId> {
+        (0..=self.cards.len() as LayerId).collect()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The standard scene.
+
+const W: u32 = 160;
+const H: u32 = 120;
+const F: f64 = 150.0;
+
+fn intrinsics() -> Intrinsics {
+    Intrinsics::new(F, DVec2::new(W as f64 / 2.0, H as f64 / 2.0))
+}
+
+fn camera_at(center: DVec3, rotation: DMat3) -> Camera {
+    Camera::new(intrinsics(), Pose::from_center(rotation, center))
+}
+
+/// Reference cameras: the origin and half a unit to the right.
+fn reference_cameras() -> [Camera; 2] {
+    [
+        camera_at(DVec3::ZERO, DMat3::IDENTITY),
+        camera_at(DVec3::new(0.5, 0.0, 0.0), DMat3::IDENTITY),
+    ]
+}
+
+fn red() -> Texture {
+    Texture {
+        channel: 0,
+        period: 1.1,
+    }
+}
+fn green() -> Texture {
+    Texture {
+        channel: 1,
+        period: 13.0,
+    }
+}
+fn blue() -> Texture {
+    Texture {
+        channel: 2,
+        period: 11.0,
+    }
+}
+
+/// A slanted background at depth ~10, a round green card at depth 5 and a square blue card
+/// turned 20 degrees at depth ~8 that the green one partly hides in the first reference.
+fn standard_scene() -> Scene {
+    Scene {
+        background: Background {
+            z0: 10.0,
+            slope: 0.05,
+            texture: red(),
+            step: None,
+        },
+        cards: vec![
+            Card {
+                w: 48,
+                h: 40,
+                round: true,
+                depth: 5.0,
+                focal: F,
+                texture: green(),
+                placement: Placement::new(DQuat::IDENTITY, DVec3::new(-0.3, 0.1, 0.0), 1.0),
+            },
+            Card {
+                w: 40,
+                h: 40,
+                round: false,
+                depth: 8.0,
+                focal: F,
+                texture: blue(),
+                // Turned about its own centre (0, 0, 8), which goes to (0.64, -0.64, 8): pixel
+                // (92, 48) of the first reference.
+                placement: about_centre(
+                    DQuat::from_rotation_y(20f64.to_radians()),
+                    8.0,
+                    DVec3::new(0.64, -0.64, 8.0),
+                ),
+            },
+        ],
+    }
+}
+
+/// The placement that turns a card at `depth` by `rotation` about its centre and puts that centre
+/// at `centre`.
+fn about_centre(rotation: DQuat, depth: f64, centre: DVec3) -> Placement {
+    let c = DVec3::new(0.0, 0.0, depth);
+    Placement::new(rotation, centre - rotation * c, 1.0)
+}
+
+/// The background layer's reference views, ray-cast from `cameras`.
+fn background_source(scene: &Scene, cameras: &[Camera]) -> LayerSource {
+    let views = cameras
+        .iter()
+        .map(|c| ReferenceView::new(*c, scene.cast(c, W, H, &[0]).frame).unwrap())
+        .collect();
+    LayerSource::views(views)
+}
+
+fn build(scene: &Scene, cameras: &[Camera]) -> Environment {
+    let mut env = Environment::new("background", background_source(scene, cameras)).unwrap();
+    for (k, card) in scene.cards.iter().enumerate() {
+        let id = env
+            .add_layer(
+                format!("card {k}"),
+                LayerSource::CutOut(Arc::new(card.cutout())),
+                card.placement,
+            )
+            .unwrap();
+        assert_eq!(id as usize, k + 1);
+    }
+    let report = env.update();
+    assert!(report.failed.is_empty(), "{:?}", report.failed);
+    env
+}
+
+/// The novel camera: up (image y is down), a little right and forward, turned a little. It sees
+/// the background above the cards that both references (side by side) see hidden.
+fn novel_camera() -> Camera {
+    camera_at(
+        DVec3::new(0.1, -0.55, -0.25),
+        DMat3::from_rotation_y(1.5f64.to_radians()) * DMat3::from_rotation_x(-1.0f64.to_radians()),
+    )
+}
+
+/// Pixels whose 3x3 neighbourhood shows one layer in `truth` (away from silhouettes, where a
+/// pixel's coverage is decided to within a pixel).
+fn interior(truth: &Frame) -> Vec<bool> {
+    let (w, h) = (truth.width() as i64, truth.height() as i64);
+    (0..truth.len())
+        .map(|i| {
+            let (x, y) = (i as i64 % w, i as i64 / w);
+            let l = truth.layer[i];
+            l != NO_LAYER
+                && (-1..=1).all(|dy| {
+                    (-1..=1).all(|dx| {
+                        let (qx, qy) = (x + dx, y + dy);
+                        qx < 0
+                            || qy < 0
+                            || qx >= w
+                            || qy >= h
+                            || truth.layer[(qy * w + qx) as usize] == l
+                    })
+                })
+        })
+        .collect()
+}
+
+/// Whether the point `truth` shows at pixel `i` of `camera` is inside some reference view.
+fn seen_by_references(truth: &Frame, camera: &Camera, i: usize, refs: &[Camera]) -> bool {
+    let w = truth.width() as usize;
+    let px = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+    let p = camera.back_project(px, truth.depth[i] as f64);
+    refs.iter().any(|c| {
+        c.project(p).is_some_and(|q| {
+            q.x >= 1.0 && q.y >= 1.0 && q.x < W as f64 - 1.0 && q.y < H as f64 - 1.0
+        })
+    })
+}
+
+fn settings(method: RenderMethod, interlayer: InterlayerFill) -> ViewSettings {
+    ViewSettings {
+        method,
+        interlayer,
+        ..ViewSettings::default()
+    }
+}
+
+fn and(a: &[bool], b: &[bool]) -> Vec<bool> {
+    a.iter().zip(b).map(|(x, y)| *x && *y).collect()
+}
+
+fn count(m: &[bool]) -> usize {
+    m.iter().filter(|&&b| b).count()
+}
+
+/// The colour of a frame with uncovered pixels black.
+fn colors(f: &Frame) -> Vec<[u8; 4]> {
+    (0..f.len())
+        .map(|i| {
+            if f.is_covered(i) {
+                f.color[i]
+            } else {
+                [0, 0, 0, 255]
+            }
+        })
+        .collect()
+}
+
+/// With `IBR_TEST_DUMP=dir`, writes a picture for a person to look at.
+fn dump(name: &str, w: u32, h: u32, rgba: &[u8]) {
+    if let Some(dir) = std::env::var_os("IBR_TEST_DUMP") {
+        let path = std::path::Path::new(&dir).join(format!("{name}.png"));
+        bevy_layered_ibr::io::write_png_rgba_bytes(&path, w, h, rgba).unwrap();
+    }
+}
+
+fn dump_frame(name: &str, f: &Frame) {
+    dump(name, f.width(), f.height(), &f.to_rgba8([0, 0, 0, 255]));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Quality against the truth.
+
+#[test]
+fn the_filled_view_beats_the_unfilled_one_and_matches_the_ray_caster() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let env = build(&scene, &refs);
+    let cam = novel_camera();
+    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let mut r = EnvironmentRenderer::new();
+    let view = r
+        .render(
+            &env,
+            &cam,
+            W,
+            H,
+            &settings(RenderMethod::Cached, InterlayerFill::Forward),
+        )
+        .unwrap();
+    let stats = r.stats();
+    assert!(
+        stats.render.holes.interlayer > 100,
+        "the camera path must open interlayer holes: {stats:?}"
+    );
+    let view = r.output();
+    let unfilled: Vec<[u8; 4]> = view
+        .unfilled_rgba8([0, 0, 0, 255])
+        .chunks_exact(4)
+        .map(|c| [c[0], c[1], c[2], c[3]])
+        .collect();
+    let filled = colors(&view.frame);
+    // Judge where the truth is a surface some reference saw, away from silhouettes.
+    let seen: Vec<bool> = (0..truth.len())
+        .map(|i| truth.is_covered(i) && seen_by_references(&truth, &cam, i, &refs))
+        .collect();
+    let mask = and(&seen, &interior(&truth));
+    let p_unfilled = psnr(&unfilled, &truth.color, Some(&mask)).unwrap();
+    let p_filled = psnr(&filled, &truth.color, Some(&mask)).unwrap();
+    eprintln!("PSNR unfilled {p_unfilled:.2} dB, filled {p_filled:.2} dB, {stats:?}");
+    assert!(p_filled > p_unfilled + 6.0, "{p_filled} vs {p_unfilled}");
+    assert!(p_filled > 32.0, "filled PSNR {p_filled}");
+    // Every judged pixel is covered after filling, and by the layer the truth shows.
+    let wrong = (0..truth.len())
+        .filter(|&i| mask[i] && view.frame.layer[i] != truth.layer[i])
+        .count();
+    assert!(
+        wrong * 200 < count(&mask),
+        "{wrong} of {} pixels show the wrong layer",
+        count(&mask)
+    );
+}
+
+#[test]
+fn the_interlayer_fill_restores_the_disoccluded_texture_of_the_right_layer() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let env = build(&scene, &refs);
+    let cam = novel_camera();
+    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let inner = interior(&truth);
+    for method in [InterlayerFill::Forward, InterlayerFill::Inverse] {
+        let mut r = EnvironmentRenderer::new();
+        let s = ViewSettings {
+            extend_unseen: false,
+            ..settings(RenderMethod::Cached, method)
+        };
+        let view = r.render(&env, &cam, W, H, &s).unwrap();
+        let holes: Vec<bool> = (0..truth.len())
+            .map(|i| view.holes.kind(i) == Some(HoleKind::Interlayer))
+            .collect();
+        let region = and(&holes, &inner);
+        let n = count(&region);
+        dump(
+            &format!("disocclusion_holes_{method:?}"),
+            W,
+            H,
+            &view.holes.to_rgba(&view.frame),
+        );
+        dump_frame(&format!("disocclusion_filled_{method:?}"), &view.frame);
+        dump_frame("disocclusion_truth", &truth);
+        // The disocclusions show the background and, above the green card, the blue one.
+        let of = |l: LayerId| {
+            (0..truth.len())
+                .filter(|&i| region[i] && truth.layer[i] == l)
+                .count()
+        };
+        assert!(
+            of(0) > 150,
+            "{method:?}: {} background pixels disoccluded",
+            of(0)
+        );
+        assert!(
+            of(2) > 20,
+            "{method:?}: {} blue-card pixels disoccluded",
+            of(2)
+        );
+        let right = (0..truth.len())
+            .filter(|&i| region[i] && view.frame.layer[i] == truth.layer[i])
+            .count();
+        let p = psnr(&colors(&view.frame), &truth.color, Some(&region)).unwrap();
+        // The same region with the interlayer fill off: black.
+        let off = {
+            let mut r = EnvironmentRenderer::new();
+            let v = r
+                .render(
+                    &env,
+                    &cam,
+                    W,
+                    H,
+                    &ViewSettings {
+                        extend_unseen: false,
+                        ..settings(RenderMethod::Cached, InterlayerFill::Off)
+                    },
+                )
+                .unwrap();
+            psnr(&colors(&v.frame), &truth.color, Some(&region)).unwrap()
+        };
+        eprintln!(
+            "{method:?}: {n} disoccluded pixels, {right} of the right layer, PSNR {p:.2} dB (off: {off:.2} dB)"
+        );
+        assert!(
+            right * 100 >= n * 98,
+            "{method:?}: {right} of {n} from the right layer"
+        );
+        assert!(p > 30.0, "{method:?}: PSNR on the disocclusions {p}");
+        assert!(p > off + 15.0);
+    }
+}
+
+#[test]
+fn forward_and_inverse_mapping_agree_on_exact_data() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let env = build(&scene, &refs);
+    for cam in [
+        novel_camera(),
+        camera_at(DVec3::new(-0.3, 0.3, 0.2), DMat3::from_rotation_z(0.02)),
+    ] {
+        let render = |fill| {
+            let mut r = EnvironmentRenderer::new();
+            let s = ViewSettings {
+                extend_unseen: false,
+                inverse_tolerance: 0.5,
+                ..settings(RenderMethod::Cached, fill)
+            };
+            r.render(&env, &cam, W, H, &s).unwrap();
+            (
+                r.output().frame.clone(),
+                r.stats(),
+                r.output().holes.clone(),
+            )
+        };
+        let (fwd, sf, holes) = render(InterlayerFill::Forward);
+        let (inv, si, _) = render(InterlayerFill::Inverse);
+        assert!(sf.interlayer.hole_pixels > 50);
+        assert_eq!(sf.interlayer.hole_pixels, si.interlayer.hole_pixels);
+        let mut both = 0;
+        let mut differ = 0;
+        let mut max_diff = 0i32;
+        for i in 0..fwd.len() {
+            if holes.kind(i) != Some(HoleKind::Interlayer) {
+                assert_eq!(
+                    fwd.color[i], inv.color[i],
+                    "pixel {i} is no interlayer hole"
+                );
+                continue;
+            }
+            match (fwd.is_covered(i), inv.is_covered(i)) {
+                (true, true) => {
+                    both += 1;
+                    assert_eq!(fwd.layer[i], inv.layer[i], "pixel {i}");
+                    let d = (0..3)
+                        .map(|c| (fwd.color[i][c] as i32 - inv.color[i][c] as i32).abs())
+                        .max()
+                        .unwrap();
+                    max_diff = max_diff.max(d);
+                }
+                (false, false) => {}
+                _ => differ += 1,
+            }
+        }
+        eprintln!(
+            "forward filled {}, inverse filled {}, both {both}, only one {differ}, max colour difference {max_diff}",
+            sf.interlayer.filled, si.interlayer.filled
+        );
+        assert!(both > 50);
+        assert!(
+            differ * 100 <= both,
+            "{differ} pixels filled by one method only"
+        );
+        assert!(max_diff <= 2, "colours differ by {max_diff}");
+    }
+}
+
+#[test]
+fn no_interlayer_pixel_is_a_blend_of_two_layers() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let env = build(&scene, &refs);
+    let cam = novel_camera();
+    for method in [InterlayerFill::Forward, InterlayerFill::Inverse] {
+        let mut r = EnvironmentRenderer::new();
+        let view = r
+            .render(&env, &cam, W, H, &settings(RenderMethod::Cached, method))
+            .unwrap();
+        let stats = r.stats();
+        let view = r.output();
+        // Every colour a layer's drawings hold.
+        let palette: Vec<std::collections::HashSet<[u8; 4]>> = (0..3)
+            .map(|l| {
+                env.drawings(l)
+                    .iter()
+                    .flat_map(|d| {
+                        (0..d.frame.len())
+                            .filter(|&i| d.frame.is_covered(i))
+                            .map(|i| d.frame.color[i])
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut checked = 0;
+        for c in view.holes.components() {
+            if c.kind != HoleKind::Interlayer {
+                continue;
+            }
+            let border = view.holes.border_layers(c);
+            assert!(border.len() >= 2);
+            for &p in view.holes.component_pixels(c) {
+                let i = p as usize;
+                if !view.frame.is_covered(i) {
+                    continue;
+                }
+                let l = view.frame.layer[i];
+                let col = view.frame.color[i];
+                assert!(
+                    border.contains(&l),
+                    "{method:?}: pixel {i} from layer {l}, border {border:?}"
+                );
+                // One channel only, the layer's own...
+                for ch in 0..3 {
+                    assert_eq!(
+                        col[ch] == 0,
+                        ch != l as usize,
+                        "{method:?}: pixel {i} = {col:?}"
+                    );
+                }
+                // ...and exactly a colour of that layer's drawings.
+                assert!(palette[l as usize].contains(&col), "{method:?}: pixel {i}");
+                checked += 1;
+            }
+        }
+        eprintln!("{method:?}: {checked} interlayer pixels checked, {stats:?}");
+        assert!(checked > 100);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Classification.
+
+#[test]
+fn holes_are_classified_by_the_layers_around_them() {
+    // A single reference; the background has a raised rectangle (a step inside layer 0), and a
+    // card floats in front. The camera moves up and turns left, so the view sees: the background
+    // disoccluded below the step (bordered by layer 0 only: intralayer), the background
+    // disoccluded above the card (bordered by the card and the background: interlayer), and,
+    // on the left, what the reference never saw (exterior).
+    let scene = Scene {
+        background: Background {
+            z0: 10.0,
+            slope: 0.0,
+            texture: red(),
+            step: Some((0.8, -1.8, 2.6, -0.8, 8.0)),
+        },
+        cards: vec![Card {
+            w: 40,
+            h: 30,
+            round: false,
+            depth: 5.0,
+            focal: F,
+            texture: green(),
+            placement: Placement::new(DQuat::IDENTITY, DVec3::new(-0.5, 0.6, 0.0), 1.0),
+        }],
+    };
+    let refs = [reference_cameras()[0]];
+    let env = build(&scene, &refs);
+    let cam = camera_at(
+        DVec3::new(0.0, -0.6, 0.0),
+        DMat3::from_rotation_y(-6f64.to_radians()),
+    );
+    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let mut r = EnvironmentRenderer::new();
+    let view = r
+        .render(
+            &env,
+            &cam,
+            W,
+            H,
+            &settings(RenderMethod::Cached, InterlayerFill::Forward),
+        )
+        .unwrap();
+    let comp = &env.composite().views[0];
+    // What each pixel should be: a hole where the true surface is hidden or outside the
+    // reference, of a kind given by where the truth lies.
+    let (mut expect, mut agree) = ([0usize; 3], [0usize; 3]);
+    let w = W as usize;
+    let inner = interior(&truth);
+    for i in 0..truth.len() {
+        let px = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+        let p = cam.back_project(px, truth.depth[i] as f64);
+        let q = refs[0].project(p).unwrap();
+        let kind = if q.x < -8.0 {
+            // Far outside the reference.
+            HoleKind::Exterior
+        } else if q.x < 1.0 || q.y < 1.0 || q.x >= W as f64 - 1.0 || q.y >= H as f64 - 1.0 {
+            continue;
+        } else {
+            let j = comp.frame.index(q.x as u32, q.y as u32);
+            let visible = (comp.frame.depth[j] as f64 - refs[0].depth_of(p)).abs() < 0.05;
+            if visible || !inner[i] {
+                continue;
+            }
+            // Hidden in the reference: behind the card or behind the step?
+            let hidden_by = comp.frame.layer[j];
+            if hidden_by == 1 {
+                HoleKind::Interlayer
+            } else {
+                HoleKind::Intralayer
+            }
+        };
+        let k = kind as usize;
+        expect[k] += 1;
+        if view.holes.kind(i) == Some(kind) {
+            agree[k] += 1;
+        }
+    }
+    eprintln!("expected (intra, inter, exterior) {expect:?}, classified so {agree:?}");
+    for k in 0..3 {
+        assert!(
+            expect[k] > 40,
+            "the scene must make holes of kind {k}: {expect:?}"
+        );
+        assert!(
+            agree[k] * 10 >= expect[k] * 9,
+            "kind {k}: {} of {} classified so",
+            agree[k],
+            expect[k]
+        );
+    }
+    // And the components know their borders.
+    for c in view.holes.components() {
+        let border = view.holes.border_layers(c);
+        match c.kind {
+            HoleKind::Intralayer => assert_eq!(border.len(), 1),
+            HoleKind::Interlayer => assert!(border.len() >= 2 && border.contains(&1)),
+            HoleKind::Exterior => {}
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Cached composite against direct layer-by-layer.
+
+#[test]
+fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
+    // Every layer is seen by the reference camera itself, and the view moves sideways by a
+    // whole number of pixels at every layer's depth (f = 100, depths 10, 5 and 4, a step of
+    // 0.2: shifts of 2, 4 and 5 pixels). Then drawing into the composite is a copy, and both
+    // methods take every visible pixel from the same source pixel.
+    let k = Intrinsics::new(100.0, DVec2::new(W as f64 / 2.0, H as f64 / 2.0));
+    let reference = Camera::new(k, Pose::IDENTITY);
+    let scene = Scene {
+        background: Background {
+            z0: 10.0,
+            slope: 0.0,
+            texture: red(),
+            step: None,
+        },
+        cards: vec![
+            Card {
+                w: 36,
+                h: 30,
+                round: true,
+                depth: 5.0,
+                focal: 100.0,
+                texture: green(),
+                placement: Placement::new(DQuat::IDENTITY, DVec3::new(-0.4, 0.2, 0.0), 1.0),
+            },
+            Card {
+                w: 30,
+                h: 30,
+                round: false,
+                depth: 4.0,
+                focal: 100.0,
+                texture: blue(),
+                placement: Placement::new(DQuat::IDENTITY, DVec3::new(0.2, -0.1, 0.0), 1.0),
+            },
+        ],
+    };
+    let view_of = |layer: LayerId| {
+        let f = scene.cast(&reference, W, H, &[layer]).frame;
+        LayerSource::views(vec![ReferenceView::new(reference, f).unwrap()])
+    };
+    let mut env = Environment::new("background", view_of(0)).unwrap();
+    env.add_layer("green", view_of(1), Placement::IDENTITY)
+        .unwrap();
+    env.add_layer("blue", view_of(2), Placement::IDENTITY)
+        .unwrap();
+    assert!(env.update().failed.is_empty());
+    // The drawings are exact copies of the layers' own views.
+    for l in 1..3 {
+        let d = &env.drawings(l)[0];
+        let own = &env.placed_views(l)[0].frame;
+        for y in 0..H {
+            for x in 0..W {
+                let i = own.index(x, y);
+                assert_eq!(d.covers(x, y), own.is_covered(i));
+                if let Some(s) = d.local_index(x, y).filter(|_| own.is_covered(i)) {
+                    assert_eq!(d.frame.color[s], own.color[i]);
+                }
+            }
+        }
+    }
+    for (center, fill) in [
+        (DVec3::new(0.2, 0.0, 0.0), InterlayerFill::Forward),
+        (DVec3::new(-0.2, 0.2, 0.0), InterlayerFill::Forward),
+        (DVec3::new(-0.2, 0.2, 0.0), InterlayerFill::Inverse),
+    ] {
+        let cam = Camera::new(k, Pose::from_center(DMat3::IDENTITY, center));
+        let mut cached = EnvironmentRenderer::new();
+        let s = ViewSettings {
+            inverse_tolerance: 0.5,
+            ..settings(RenderMethod::Cached, fill)
+        };
+        cached.render(&env, &cam, W, H, &s).unwrap();
+        let mut direct = EnvironmentRenderer::new();
+        direct
+            .render(&env, &cam, W, H, &settings(RenderMethod::Direct, fill))
+            .unwrap();
+        let (a, b) = (&cached.output().frame, &direct.output().frame);
+        assert!(
+            cached.stats().interlayer.filled > 50,
+            "{:?}",
+            cached.stats()
+        );
+        let differ = (0..a.len())
+            .filter(|&i| a.layer[i] != b.layer[i] || (a.is_covered(i) && a.color[i] != b.color[i]))
+            .count();
+        let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+        let judged: Vec<bool> = (0..truth.len()).map(|i| a.is_covered(i)).collect();
+        let p = psnr(
+            &colors(a),
+            &truth.color,
+            Some(&and(&judged, &interior(&truth))),
+        )
+        .unwrap();
+        eprintln!(
+            "{center} {fill:?}: {differ} pixels differ between cached and direct; cached PSNR {p:.1} dB"
+        );
+        assert_eq!(differ, 0, "cached and direct differ at {differ} pixels");
+        assert!(p > 45.0, "PSNR against the truth {p}");
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Changes: one layer moves, one is removed.
+
+/// The parts of two environments' composites that must agree.
+fn assert_same_composite(a: &Environment, b: &Environment) {
+    let (ca, cb) = (a.composite(), b.composite());
+    assert_eq!(ca.views.len(), cb.views.len());
+    for (va, vb) in ca.views.iter().zip(&cb.views) {
+        assert!(va.frame == vb.frame, "composite views differ");
+    }
+    for l in 0..ca.unexposed.len().max(cb.unexposed.len()) {
+        let la = ca.unexposed.get(l).cloned().unwrap_or_default();
+        let lb = cb.unexposed.get(l).cloned().unwrap_or_default();
+        let nonempty =
+            |v: Vec<Vec<u32>>| v.into_iter().filter(|x| !x.is_empty()).collect::<Vec<_>>();
+        assert_eq!(nonempty(la), nonempty(lb), "unexposed pixels of layer {l}");
+    }
+}
+
+#[test]
+fn moving_one_layer_redraws_only_that_layer() {
+    let mut scene = standard_scene();
+    let refs = reference_cameras();
+    let mut env = build(&scene, &refs);
+    assert_eq!([0, 1, 2].map(|l| env.draw_count(l)), [1, 1, 1]);
+    let before: Vec<Vec<Frame>> = (0..3)
+        .map(|l| env.drawings(l).iter().map(|d| d.frame.clone()).collect())
+        .collect();
+    let merges = env.composite().merges;
+    // Nothing changed: nothing is redrawn or merged.
+    let report = env.update();
+    assert!(report.redrawn.is_empty() && !report.merged);
+    // The same placement again is no change either.
+    env.set_placement(1, scene.cards[0].placement).unwrap();
+    assert!(env.update().redrawn.is_empty());
+
+    let moved = Placement::new(
+        DQuat::from_rotation_z(0.2),
+        DVec3::new(-0.1, 0.25, -0.5),
+        1.2,
+    );
+    env.set_placement(1, moved).unwrap();
+    let report = env.update();
+    assert_eq!(report.redrawn, vec![1]);
+    assert!(report.merged);
+    assert_eq!(env.composite().merges, merges + 1);
+    assert_eq!([0, 1, 2].map(|l| env.draw_count(l)), [1, 2, 1]);
+    for l in [0, 2] {
+        let now: Vec<Frame> = env.drawings(l).iter().map(|d| d.frame.clone()).collect();
+        assert!(now == before[l as usize], "layer {l}'s drawings changed");
+    }
+    assert!(env.drawings(1)[0].frame != before[1][0]);
+    // The merged result is what a fresh environment with the layer there gives.
+    scene.cards[0].placement = moved;
+    assert_same_composite(&env, &build(&scene, &refs));
+}
+
+#[test]
+fn a_removed_layer_leaves_the_composite_and_its_id_is_reused() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let mut env = build(&scene, &refs);
+    let shown = env.composite().exposed_layers();
+    assert_eq!(shown, vec![0, 1, 2]);
+    env.remove_layer(1).unwrap();
+    let report = env.update();
+    assert!(report.merged && report.redrawn.is_empty());
+    assert_eq!(env.layer_ids(), vec![0, 2]);
+    assert_eq!(env.composite().exposed_layers(), vec![0, 2]);
+    assert!(env.drawings(1).is_empty());
+    // The same as an environment that never had it (layer ids 0 and 2 on both sides).
+    let mut without = Environment::new("background", background_source(&scene, &refs)).unwrap();
+    without
+        .add_layer(
+            "placeholder",
+            LayerSource::CutOut(Arc::new(scene.cards[0].cutout())),
+            scene.cards[0].placement,
+        )
+        .unwrap();
+    without
+        .add_layer(
+            "card 1",
+            LayerSource::CutOut(Arc::new(scene.cards[1].cutout())),
+            scene.cards[1].placement,
+        )
+        .unwrap();
+    without.remove_layer(1).unwrap();
+    without.update();
+    assert_same_composite(&env, &without);
+    assert!(env.remove_layer(0).is_err());
+    assert!(env.remove_layer(1).is_err(), "already removed");
+    // A new layer takes the free id.
+    let id = env
+        .add_layer(
+            "again",
+            LayerSource::CutOut(Arc::new(scene.cards[0].cutout())),
+            scene.cards[0].placement,
+        )
+        .unwrap();
+    assert_eq!(id, 1);
+    env.update();
+    assert_same_composite(&env, &build(&scene, &refs));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bad input.
+
+#[test]
+fn a_bad_layer_is_reported_and_the_rest_renders() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let good = build(&scene, &refs);
+    let cam = novel_camera();
+    let mut r = EnvironmentRenderer::new();
+    let expected = r
+        .render(&good, &cam, W, H, &ViewSettings::default())
+        .unwrap()
+        .frame
+        .clone();
+
+    let card = scene.cards[0];
+    let mut empty = card.cutout();
+    empty.pixels.iter_mut().for_each(|p| p[3] = 0);
+    let behind = Placement::new(DQuat::IDENTITY, DVec3::new(0.0, 0.0, -20.0), 1.0);
+    let mut nan_rotation = card.placement;
+    nan_rotation.rotation.x_axis.y = f64::NAN;
+    let mut nan_translation = card.placement;
+    nan_translation.translation.z = f64::NAN;
+    let scaled = |s: f64| Placement {
+        scale: s,
+        ..card.placement
+    };
+    let bad: Vec<(&str, CutOut, Placement)> = vec![
+        ("empty mask", empty, card.placement),
+        ("behind the cameras", card.cutout(), behind),
+        ("scale 0", card.cutout(), scaled(0.0)),
+        ("negative scale", card.cutout(), scaled(-1.0)),
+        ("NaN rotation", card.cutout(), nan_rotation),
+        ("NaN translation", card.cutout(), nan_translation),
+    ];
+    let mut env = build(&scene, &refs);
+    let mut ids = vec![];
+    for (name, c, p) in &bad {
+        ids.push(
+            env.add_layer(*name, LayerSource::CutOut(Arc::new(c.clone())), *p)
+                .unwrap(),
+        );
+    }
+    let report = env.update();
+    let failed: Vec<LayerId> = report.failed.iter().map(|(l, _)| *l).collect();
+    assert_eq!(failed, ids);
+    assert!(report.merged);
+    for (id, (name, _, _)) in ids.iter().zip(&bad) {
+        let e = env
+            .layer_error(*id)
+            .unwrap_or_else(|| panic!("{name}: no error"));
+        eprintln!("{name}: {e}");
+        assert!(env.drawings(*id).is_empty());
+        let msg = e.to_string();
+        let ok = match *name {
+            "empty mask" => msg.contains("mask"),
+            "behind the cameras" => msg.contains("behind"),
+            "scale 0" | "negative scale" => msg.contains("scale"),
+            _ => matches!(e, IbrError::NonFinite(_)),
+        };
+        assert!(ok, "{name}: unclear error {msg}");
+    }
+    // The good layers render exactly as without the bad ones.
+    assert!(env.layer_error(1).is_none() && env.layer_error(2).is_none());
+    let got = r
+        .render(&env, &cam, W, H, &ViewSettings::default())
+        .unwrap();
+    assert!(got.frame == expected);
+    // A bad layer that is fixed comes back; a good one made bad leaves.
+    let elsewhere = Placement::new(DQuat::IDENTITY, DVec3::new(0.0, -0.5, -1.0), 1.0);
+    env.set_placement(ids[2], elsewhere).unwrap();
+    env.set_placement(2, scaled(-2.0)).unwrap();
+    let report = env.update();
+    assert_eq!(report.redrawn, vec![ids[2]]);
+    assert_eq!(
+        report.failed.iter().map(|(l, _)| *l).collect::<Vec<_>>(),
+        vec![2]
+    );
+    assert!(env.composite().exposed_layers().contains(&ids[2]));
+    assert!(!env.composite().exposed_layers().contains(&2));
+    // The background cannot be moved, and unknown ids are errors.
+    assert!(env.set_placement(0, card.placement).is_err());
+    assert!(env.set_placement(99, card.placement).is_err());
+}
+
+#[test]
+fn a_bad_background_is_an_error() {
+    let cam = reference_cameras()[0];
+    assert!(Environment::new("none", LayerSource::views(vec![])).is_err());
+    let a = ReferenceView::new(cam, Frame::new(W, H).unwrap()).unwrap();
+    let b = ReferenceView::new(cam, Frame::new(W / 2, H).unwrap()).unwrap();
+    assert!(matches!(
+        Environment::new("sizes", LayerSource::views(vec![a.clone(), b])),
+        Err(IbrError::SizeMismatch { .. })
+    ));
+    assert!(Environment::new("three", LayerSource::views(vec![a.clone(), a.clone(), a])).is_err());
+}
+
+// ---------------------------------------------------------------------------------------------
+// Depth profiles in the environment.
+
+#[test]
+fn profiles_shape_the_drawn_depth() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let mut env = build(&scene, &refs);
+    let card = scene.cards[0];
+    // A bump: nearer in the middle than at the rim, by the depth scale.
+    let mut bump = card.cutout();
+    bump.profile = DepthProfile::Bump;
+    bump.depth_scale = 1.0;
+    let at_centre = Placement::new(DQuat::IDENTITY, DVec3::new(0.0, 0.0, -1.0), 1.0);
+    let b = env
+        .add_layer("bump", LayerSource::CutOut(Arc::new(bump)), at_centre)
+        .unwrap();
+    // The background's relief (slope 0.05 in X) under a card at depth 3.
+    let mut follow = card.cutout();
+    follow.profile = DepthProfile::Background;
+    follow.depth = 3.0;
+    follow.depth_scale = 1.0;
+    let f = env
+        .add_layer(
+            "follows",
+            LayerSource::CutOut(Arc::new(follow)),
+            Placement::IDENTITY,
+        )
+        .unwrap();
+    let report = env.update();
+    assert!(report.failed.is_empty(), "{:?}", report.failed);
+    let d = &env.drawings(b)[0];
+    let (cx, cy) = ((W / 2) as u32, (H / 2) as u32);
+    let mid = d.frame.depth[d.local_index(cx, cy).unwrap()];
+    // The bump is drawn at 5 - 1 = 4 with its middle 1 nearer: 3.
+    assert!((mid - 3.0).abs() < 0.05, "bump middle at {mid}");
+    let rim_x = (0..W).rev().find(|&x| d.covers(x, cy)).unwrap();
+    let rim = d.frame.depth[d.local_index(rim_x, cy).unwrap()];
+    assert!(rim > 3.5 && rim <= 4.0, "bump rim at {rim}");
+    // The follower's depth slope along x is the background's: d Z / d X = 0.05 per unit, and
+    // at depth ~3 one pixel is 3 / 150 units of X on the background at ~10... it copies the
+    // background's depth at the same pixel: 10 / (1 - 0.05 (x - cx) / F) there.
+    let d = &env.drawings(f)[0];
+    let bg = &env.placed_views(0)[0].frame;
+    let (x0, x1) = (cx - 15, cx + 15);
+    let slope_card = d.frame.depth[d.local_index(x1, cy).unwrap()]
+        - d.frame.depth[d.local_index(x0, cy).unwrap()];
+    let slope_bg = bg.depth[bg.index(x1, cy)] - bg.depth[bg.index(x0, cy)];
+    assert!(slope_bg > 0.1);
+    assert!(
+        (slope_card - slope_bg).abs() < 0.01 * slope_bg + 1e-3,
+        "{slope_card} vs {slope_bg}"
+    );
+    // Changing the background redraws the follower too.
+    let other = Scene {
+        background: Background {
+            slope: -0.05,
+            ..scene.background
+        },
+        ..scene.clone()
+    };
+    env.set_source(0, background_source(&other, &refs)).unwrap();
+    let report = env.update();
+    assert_eq!(report.redrawn, vec![0, f]);
+    let d = &env.drawings(f)[0];
+    let slope = d.frame.depth[d.local_index(x1, cy).unwrap()]
+        - d.frame.depth[d.local_index(x0, cy).unwrap()];
+    assert!(slope < -0.09, "follower did not follow: {slope}");
+}
