@@ -1,1 +1,153 @@
-//! (being written)
+//! The Bevy plugin: layers as entities, a change-driven cached composite, and views rendered
+//! every frame into dynamic images.
+//!
+//! ```text
+//! layer entities                       IbrEnvironment (resource)
+//!   IbrLayer + Transform        ─sync─▶   Environment: one slot per layer, placement, source
+//!   + ReferenceIndex (+ Background)        │ only changed layers are redrawn
+//!                                          ▼ RebuildComposite (only when something changed)
+//!                                        cached composite
+//! view entities                            │ every frame, every view
+//!   IbrView + Transform         ◀─render─  transfer, classify, fill (rows over ComputeTaskPool)
+//!   IbrViewImage (Handle<Image>) ◀─write─  bytes copied into the existing image
+//! ```
+//!
+//! Everything runs in [`PostUpdate`] by default (see [`LayeredIbrPlugin::schedule`]) in the
+//! chained sets [`IbrSystems::SyncLayers`], [`IbrSystems::RebuildComposite`] and
+//! [`IbrSystems::RenderViews`], so game systems in `Update` that move layers or views are seen in
+//! the same frame. Errors stay in the ECS: a layer that fails gets a [`LayerError`] component and a
+//! log line, a view that fails keeps its error in [`IbrViewOutput::error`] and shows its
+//! background colour; the other layers and views keep rendering.
+//!
+//! The plugin needs Bevy's `AssetPlugin` and `Assets<Image>` (`ImagePlugin`); it works headless
+//! with `MinimalPlugins`:
+//!
+//! ```no_run
+//! use bevy::prelude::*;
+//! use bevy_layered_ibr::plugin::*;
+//!
+//! App::new()
+//!     .add_plugins((MinimalPlugins, AssetPlugin::default(), bevy::image::ImagePlugin::default()))
+//!     .add_plugins(LayeredIbrPlugin::default())
+//!     .add_systems(Startup, |mut commands: Commands, server: Res<AssetServer>| {
+//!         commands.spawn(IbrScene(server.load("motorcycle.ron")));
+//!     })
+//!     .run();
+//! ```
+
+mod components;
+mod convert;
+mod layers;
+mod scene_asset;
+mod stats;
+mod views;
+
+use std::path::PathBuf;
+
+use bevy::app::{App, Plugin, PostUpdate};
+use bevy::ecs::schedule::{InternedScheduleLabel, IntoScheduleConfigs, ScheduleLabel, SystemSet};
+
+pub use components::{
+    Background, IbrLayer, IbrLayerId, IbrSource, IbrView, IbrViewImage, IbrViewOutput, LayerError,
+    ReferenceIndex, SourceProvider, ViewOverlay,
+};
+pub use convert::{
+    camera_pose_from_transform, placement_from_transform, transform_from_camera_pose,
+    transform_from_placement,
+};
+pub use layers::{IbrEnvironment, IbrLayersPlugin};
+pub use scene_asset::{
+    IbrScene, IbrSceneAsset, IbrSceneLoader, IbrScenePlugin, IbrSceneSpawned, SceneLayer,
+};
+pub use stats::{FrameStats, IbrStats, IbrStatsPlugin, RebuildStats, ViewFrameStats};
+pub use views::{IbrViewsPlugin, VIEW_IMAGE_FORMAT, new_view_image};
+
+/// The plugin's system sets, in the order they run (chained) in [`LayeredIbrPlugin::schedule`].
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum IbrSystems {
+    /// Scene layers are spawned, and added, changed and removed layer entities are handed to the
+    /// environment. Runs only when a layer changed (or an asset a layer waits for did).
+    SyncLayers,
+    /// The changed layers are redrawn into the background's reference views and the composite
+    /// merged again. Runs only when something changed.
+    RebuildComposite,
+    /// Every active view is rendered and written into its image.
+    RenderViews,
+}
+
+/// Multi-layered image-based rendering for Bevy. Adds [`IbrLayersPlugin`], [`IbrViewsPlugin`],
+/// [`IbrStatsPlugin`] and [`IbrScenePlugin`] with these settings.
+#[derive(Clone, Debug)]
+pub struct LayeredIbrPlugin {
+    /// Where the systems run (default [`PostUpdate`]).
+    pub schedule: InternedScheduleLabel,
+    /// Register the scene asset and its loader (needs `AssetPlugin`).
+    pub scene_loader: bool,
+    /// Filesystem directory of the default asset source (what `AssetPlugin::file_path` points
+    /// at), used only for scene layer kinds the loader cannot read through the asset reader.
+    /// Default: Bevy's default asset folder.
+    pub asset_root: Option<PathBuf>,
+}
+
+impl Default for LayeredIbrPlugin {
+    fn default() -> Self {
+        LayeredIbrPlugin {
+            schedule: PostUpdate.intern(),
+            scene_loader: true,
+            asset_root: None,
+        }
+    }
+}
+
+impl LayeredIbrPlugin {
+    /// The plugin with its systems in `schedule`.
+    pub fn in_schedule(schedule: impl ScheduleLabel) -> Self {
+        LayeredIbrPlugin {
+            schedule: schedule.intern(),
+            ..Default::default()
+        }
+    }
+}
+
+impl Plugin for LayeredIbrPlugin {
+    fn build(&self, app: &mut App) {
+        let schedule = self.schedule;
+        app.configure_sets(
+            schedule,
+            (
+                IbrSystems::SyncLayers,
+                IbrSystems::RebuildComposite,
+                IbrSystems::RenderViews,
+            )
+                .chain(),
+        );
+        app.add_plugins((
+            IbrStatsPlugin { schedule },
+            IbrLayersPlugin { schedule },
+            IbrViewsPlugin { schedule },
+        ));
+        if self.scene_loader {
+            app.add_plugins(IbrScenePlugin {
+                schedule,
+                asset_root: self.asset_root.clone().or_else(default_asset_root),
+            });
+        } else {
+            // The layer systems read scene assets; keep the asset type registered.
+            bevy::asset::AssetApp::init_asset::<IbrSceneAsset>(app);
+        }
+    }
+}
+
+/// Bevy's default asset folder (`assets` under `BEVY_ASSET_ROOT`, `CARGO_MANIFEST_DIR` or the
+/// executable's directory).
+fn default_asset_root() -> Option<PathBuf> {
+    let base = std::env::var_os("BEVY_ASSET_ROOT")
+        .or_else(|| std::env::var_os("CARGO_MANIFEST_DIR"))
+        .map(PathBuf::from)
+        .or_else(|| {
+            std::env::current_exe()
+                .ok()
+                .and_then(|p| p.parent().map(PathBuf::from))
+        })?;
+    Some(base.join("assets"))
+}

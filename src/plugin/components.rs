@@ -1,0 +1,218 @@
+//! The components a user puts on layer and view entities, and the ones the plugin adds.
+
+use std::fmt;
+use std::sync::Arc;
+
+use bevy::asset::Handle;
+use bevy::ecs::component::Component;
+use bevy::image::Image;
+use bevy::transform::components::Transform;
+
+use crate::camera::{Camera, Intrinsics};
+use crate::environment::{EnvironmentRenderer, LayerSource, ViewSettings, ViewStats};
+use crate::error::{IbrError, Result};
+use crate::render::frame::LayerId;
+use crate::render::view::RenderedView;
+
+use super::convert::camera_pose_from_transform;
+use super::scene_asset::IbrSceneAsset;
+
+/// Sources that hold several items (the frames of a video, the poses of a model) and hand out
+/// the one a [`ReferenceIndex`] selects, possibly decoding it on demand.
+pub trait SourceProvider: Send + Sync + fmt::Debug + 'static {
+    /// How many items there are; indices `0..count()` are valid.
+    fn count(&self) -> usize;
+    /// Item `index` as a layer source.
+    fn source(&self, index: usize) -> Result<LayerSource>;
+}
+
+/// Where a layer's pixels come from.
+#[derive(Clone, Debug)]
+pub enum IbrSource {
+    /// One source (an image pair, a depth image, a cut-out); only reference index 0 exists.
+    Single(LayerSource),
+    /// Several sources, one per reference index (for example the frames of a video).
+    Indexed(Arc<[LayerSource]>),
+    /// Sources produced on demand by user code.
+    Provider(Arc<dyn SourceProvider>),
+    /// Layer `layer` of a scene asset; the layer waits (without an error) while the asset loads.
+    Scene {
+        /// The scene.
+        scene: Handle<IbrSceneAsset>,
+        /// Index of the layer in the scene (0 is its background).
+        layer: usize,
+    },
+}
+
+impl From<LayerSource> for IbrSource {
+    fn from(source: LayerSource) -> Self {
+        IbrSource::Single(source)
+    }
+}
+
+/// A layer of the environment: a source, placed by the entity's [`Transform`] and selected by its
+/// [`ReferenceIndex`].
+///
+/// The `Transform` is the layer's pose relative to the background, in Bevy's axes (y up, -Z
+/// forward) of the background's first reference camera: the identity leaves the layer where its
+/// own cameras say it is; translation, rotation and a *uniform* scale move it. It is read as a
+/// local transform (a parent's transform does not apply), and the background's own `Transform` is
+/// ignored: the background defines the frame.
+///
+/// Changing the component (its source or name), the `Transform` or the `ReferenceIndex` redraws
+/// this layer, and only it, into the cached composite.
+#[derive(Component, Clone, Debug)]
+#[require(Transform, ReferenceIndex)]
+pub struct IbrLayer {
+    /// A name for messages.
+    pub name: String,
+    /// Where its pixels come from.
+    pub source: IbrSource,
+}
+
+impl IbrLayer {
+    /// A layer with one source.
+    pub fn new(name: impl Into<String>, source: impl Into<IbrSource>) -> Self {
+        IbrLayer {
+            name: name.into(),
+            source: source.into(),
+        }
+    }
+
+    /// A layer whose [`ReferenceIndex`] selects one of `sources`.
+    pub fn indexed(name: impl Into<String>, sources: Vec<LayerSource>) -> Self {
+        IbrLayer::new(name, IbrSource::Indexed(sources.into()))
+    }
+
+    /// A layer whose sources come from `provider`.
+    pub fn provided(name: impl Into<String>, provider: Arc<dyn SourceProvider>) -> Self {
+        IbrLayer::new(name, IbrSource::Provider(provider))
+    }
+
+    /// Layer `layer` of a scene asset.
+    pub fn from_scene(name: impl Into<String>, scene: Handle<IbrSceneAsset>, layer: usize) -> Self {
+        IbrLayer::new(name, IbrSource::Scene { scene, layer })
+    }
+}
+
+/// Which item of the layer's source is shown: the frame of a video, the pose of a model, the
+/// image of a sequence. 0 for single sources.
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct ReferenceIndex(pub usize);
+
+/// Marks the background layer: its reference views are the environment's reference viewpoints.
+/// Exactly one [`IbrLayer`] entity carries it; the others are drawn into its views.
+#[derive(Component, Clone, Copy, Debug, Default)]
+pub struct Background;
+
+/// Why a layer is not rendered: its source failed to load or draw, its `Transform` is not a
+/// similarity, its reference index is out of range, or a second [`Background`] was found.
+/// The plugin inserts it (and logs the error) and removes it once the layer draws again.
+#[derive(Component, Clone, Debug)]
+pub struct LayerError(pub Arc<IbrError>);
+
+impl fmt::Display for LayerError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+/// The id the environment gave a layer (what a [`Frame`](crate::render::frame::Frame)'s
+/// `layer` buffer holds for its pixels). Inserted by the plugin while the layer is part of the
+/// environment.
+#[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct IbrLayerId(pub LayerId);
+
+/// What a view writes into its image.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ViewOverlay {
+    /// The rendered colour; uncovered pixels take [`IbrView::background`].
+    #[default]
+    Off,
+    /// The holes the transfer left, in their kind's colour
+    /// ([`HoleKind::color`](crate::render::holes::HoleKind::color)), over a dimmed grey of the
+    /// covered pixels.
+    Holes,
+}
+
+/// A virtual camera onto the environment, rendered every frame into its [`IbrViewImage`].
+///
+/// Its pose is the entity's [`Transform`], in the same frame as the layers': relative to the
+/// background's first reference camera, in Bevy's axes. The identity `Transform` therefore
+/// looks exactly like the background's first reference view; the transform's scale is ignored.
+#[derive(Component, Clone, Debug, PartialEq)]
+#[require(Transform, IbrViewImage, IbrViewOutput)]
+pub struct IbrView {
+    /// Calibration for an image of `width x height`.
+    pub intrinsics: Intrinsics,
+    /// Output width in pixels.
+    pub width: u32,
+    /// Output height in pixels.
+    pub height: u32,
+    /// Method, transfer order and hole filling.
+    pub settings: ViewSettings,
+    /// Colour of pixels nothing covers (straight RGBA8, sRGB).
+    pub background: [u8; 4],
+    /// Colour or hole picture.
+    pub overlay: ViewOverlay,
+    /// When false the view is not rendered and its image keeps its last contents.
+    pub active: bool,
+}
+
+impl IbrView {
+    /// A view of `width x height` with calibration `intrinsics` and default settings.
+    pub fn new(intrinsics: Intrinsics, width: u32, height: u32) -> Self {
+        IbrView {
+            intrinsics,
+            width,
+            height,
+            settings: ViewSettings::default(),
+            background: [0, 0, 0, 255],
+            overlay: ViewOverlay::Off,
+            active: true,
+        }
+    }
+
+    /// The same view with other settings.
+    pub fn with_settings(mut self, settings: ViewSettings) -> Self {
+        self.settings = settings;
+        self
+    }
+
+    /// The vision camera this view renders from when its entity has `transform`.
+    pub fn camera(&self, transform: &Transform) -> Result<Camera> {
+        let camera = Camera::new(self.intrinsics, camera_pose_from_transform(transform)?);
+        camera.validate()?;
+        Ok(camera)
+    }
+}
+
+/// The image a view writes every frame (RGBA8 sRGB, the view's size). Left at its default (Bevy's
+/// placeholder handle, which is never written), the plugin creates an image at the first render;
+/// a handle given by the user is written into (and resized to the view when its size or format
+/// differs). Each view needs its own image.
+#[derive(Component, Clone, Debug, Default, PartialEq)]
+pub struct IbrViewImage(pub Handle<Image>);
+
+/// What a view's last render did, and its renderer (its buffers are reused from frame to frame).
+#[derive(Component, Debug, Default)]
+pub struct IbrViewOutput {
+    pub(crate) renderer: EnvironmentRenderer,
+    pub(crate) rendered: bool,
+    /// Pixel counts of the last render (holes by kind, filled pixels).
+    pub stats: ViewStats,
+    /// Transfer and fill time of the last render.
+    pub render_time: std::time::Duration,
+    /// Time spent writing the last render into the image.
+    pub upload_time: std::time::Duration,
+    /// Why the last render failed (the image then shows the background colour).
+    pub error: Option<Arc<IbrError>>,
+}
+
+impl IbrViewOutput {
+    /// The last successful render (frame, holes before filling, counts); `None` before the first
+    /// one and after a failure.
+    pub fn rendered(&self) -> Option<&RenderedView> {
+        self.rendered.then(|| self.renderer.output())
+    }
+}

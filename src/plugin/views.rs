@@ -1,0 +1,184 @@
+//! Every frame, every active view: transfer the composite, fill the holes, write the image.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use bevy::app::{App, Plugin};
+use bevy::asset::{AssetId, Assets, RenderAssetUsages};
+use bevy::ecs::prelude::*;
+use bevy::ecs::schedule::InternedScheduleLabel;
+use bevy::image::Image;
+use bevy::log::{error, warn};
+use bevy::transform::components::Transform;
+use wgpu_types::{Extent3d, TextureDimension, TextureFormat};
+
+use crate::error::{IbrError, Result};
+
+use super::IbrSystems;
+use super::components::{IbrView, IbrViewImage, IbrViewOutput, ViewOverlay};
+use super::layers::IbrEnvironment;
+use super::stats::{IbrStats, ViewFrameStats};
+
+/// Renders every [`IbrView`] into its image ([`IbrSystems::RenderViews`]).
+pub struct IbrViewsPlugin {
+    /// The schedule the systems run in.
+    pub schedule: InternedScheduleLabel,
+}
+
+impl Plugin for IbrViewsPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<IbrStats>().add_systems(
+            self.schedule,
+            render_views
+                .run_if(any_with_component::<IbrView>)
+                .in_set(IbrSystems::RenderViews),
+        );
+    }
+}
+
+/// The texture format of view images: the colour is straight sRGB RGBA8.
+pub const VIEW_IMAGE_FORMAT: TextureFormat = TextureFormat::Rgba8UnormSrgb;
+
+/// A blank view image of `width x height` filled with `color`, usable by the renderer
+/// (`MAIN_WORLD | RENDER_WORLD`, so its bytes stay in the main world and are written in place).
+pub fn new_view_image(width: u32, height: u32, color: [u8; 4]) -> Image {
+    Image::new_fill(
+        Extent3d {
+            width: width.max(1),
+            height: height.max(1),
+            depth_or_array_layers: 1,
+        },
+        TextureDimension::D2,
+        &color,
+        VIEW_IMAGE_FORMAT,
+        RenderAssetUsages::MAIN_WORLD | RenderAssetUsages::RENDER_WORLD,
+    )
+}
+
+fn render_views(
+    state: Res<IbrEnvironment>,
+    mut views: Query<(
+        Entity,
+        &IbrView,
+        &Transform,
+        &mut IbrViewImage,
+        &mut IbrViewOutput,
+    )>,
+    mut images: ResMut<Assets<Image>>,
+    mut stats: ResMut<IbrStats>,
+) {
+    for (entity, view, transform, mut image, mut output) in &mut views {
+        if !view.active {
+            continue;
+        }
+        let output = &mut *output;
+        let start = Instant::now();
+        let result = render_one(&state, view, transform, output);
+        let render = start.elapsed();
+
+        let start = Instant::now();
+        let written = write_image(&mut images, &mut image, view, output, result.is_ok());
+        let upload = start.elapsed();
+
+        let ok = result.is_ok();
+        match result {
+            Ok(()) => {
+                output.error = None;
+                output.stats = output.renderer.stats();
+            }
+            Err(e) => {
+                let message = e.to_string();
+                if output.error.as_ref().map(|e| e.to_string()) != Some(message.clone()) {
+                    error!("bevy_layered_ibr: view {entity}: {message}");
+                }
+                output.error = Some(Arc::new(e));
+                output.stats = Default::default();
+            }
+        }
+        if let Err(e) = written {
+            warn!("bevy_layered_ibr: view {entity}: {e}");
+        }
+        output.rendered = ok;
+        output.render_time = render;
+        output.upload_time = upload;
+        stats.record_view(ViewFrameStats {
+            entity,
+            render,
+            upload,
+            stats: output.stats,
+            ok,
+        });
+    }
+}
+
+fn render_one(
+    state: &IbrEnvironment,
+    view: &IbrView,
+    transform: &Transform,
+    output: &mut IbrViewOutput,
+) -> Result<()> {
+    let env = state.environment().ok_or_else(|| {
+        IbrError::Invalid("no environment: no background layer has loaded".into())
+    })?;
+    let camera = view.camera(transform)?;
+    output
+        .renderer
+        .render(env, &camera, view.width, view.height, &view.settings)?;
+    Ok(())
+}
+
+/// Writes the view's last render (or its background colour after a failure) into its image, in
+/// place. The image is (re)created only when it is missing or has another size or format.
+fn write_image(
+    images: &mut Assets<Image>,
+    handle: &mut IbrViewImage,
+    view: &IbrView,
+    output: &IbrViewOutput,
+    rendered: bool,
+) -> Result<()> {
+    let (w, h) = (view.width, view.height);
+    let bytes = w as usize * h as usize * 4;
+    // The default handle is Bevy's shared placeholder image (white, used by sprites without a
+    // texture): never write into it, give the view its own image instead.
+    if handle.0.id() == AssetId::default() {
+        handle.0 = images.add(new_view_image(w, h, view.background));
+    }
+    let usable = images.get(&handle.0).is_some_and(|img| {
+        img.width() == w
+            && img.height() == h
+            && img.texture_descriptor.format == VIEW_IMAGE_FORMAT
+            && img.data.as_ref().is_some_and(|d| d.len() == bytes)
+    });
+    if !usable {
+        let fresh = new_view_image(w, h, view.background);
+        if let Some(mut img) = images.get_mut(&handle.0) {
+            // Keep the user's handle (and sampler) so whatever shows it keeps showing it.
+            let sampler = img.sampler.clone();
+            *img = fresh;
+            img.sampler = sampler;
+        } else {
+            handle.0 = images.add(fresh);
+        }
+    }
+    let Some(mut img) = images.get_mut(&handle.0) else {
+        return Err(IbrError::Invalid("the view image vanished".into()));
+    };
+    let Some(data) = img.data.as_mut() else {
+        return Err(IbrError::Invalid("the view image has no CPU data".into()));
+    };
+    let out = data.as_mut_slice();
+    if !rendered {
+        for px in out.chunks_exact_mut(4) {
+            px.copy_from_slice(&view.background);
+        }
+        return Ok(());
+    }
+    let r = output.renderer.output();
+    match view.overlay {
+        ViewOverlay::Off => r.frame.write_rgba8(out, view.background),
+        ViewOverlay::Holes => {
+            r.holes.write_rgba(&r.frame, out);
+            Ok(())
+        }
+    }
+}

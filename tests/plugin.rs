@@ -1,0 +1,896 @@
+//! The plugin's systems under `MinimalPlugins`, no window: change-driven rebuilds, pixels against
+//! the library's own headless render, error isolation, several views, scene assets.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use bevy::asset::AssetPlugin;
+use bevy::image::ImagePlugin;
+use bevy::prelude::*;
+use bevy_layered_ibr::camera::{Camera as IbrCamera, Intrinsics, Pose};
+use bevy_layered_ibr::environment::{
+    Environment, EnvironmentRenderer, InterlayerFill, LayerSource, Placement, RenderMethod,
+    ViewSettings,
+};
+use bevy_layered_ibr::plugin::*;
+use bevy_layered_ibr::render::frame::{Frame, NO_LAYER, ReferenceView};
+use bevy_layered_ibr::scene::SceneDescription;
+use glam::{DMat3, DVec2, DVec3};
+
+const W: u32 = 96;
+const H: u32 = 64;
+
+fn k() -> Intrinsics {
+    Intrinsics::new(80.0, DVec2::new(W as f64 / 2.0, H as f64 / 2.0))
+}
+
+/// A textured colour as a function of a world point (so every view of a surface agrees).
+fn texture(p: DVec3, seed: f64) -> [u8; 4] {
+    let c = |a: f64| (127.5 + 127.0 * a.sin()).round() as u8;
+    [
+        c(9.0 * p.x + seed),
+        c(11.0 * p.y + 2.0 * seed),
+        c(5.0 * (p.x + p.y) + 3.0 * seed),
+        255,
+    ]
+}
+
+/// The fronto-parallel plane z = `depth` seen by `camera` (which looks along +z, no rotation).
+fn plane_view(camera: IbrCamera, depth: f64, seed: f64) -> ReferenceView {
+    let mut f = Frame::new(W, H).unwrap();
+    let c = camera.center();
+    for y in 0..H {
+        for x in 0..W {
+            let i = f.index(x, y);
+            let z = depth - c.z;
+            let world = camera.back_project(DVec2::new(x as f64 + 0.5, y as f64 + 0.5), z);
+            f.color[i] = texture(world, seed);
+            f.depth[i] = z as f32;
+            f.layer[i] = 0;
+        }
+    }
+    ReferenceView::new(camera, f).unwrap()
+}
+
+/// The background: a plane at depth 5 seen from the origin and from 0.2 to the right.
+fn background() -> LayerSource {
+    let right = IbrCamera::new(k(), Pose::new(DMat3::IDENTITY, DVec3::new(-0.2, 0.0, 0.0)));
+    LayerSource::views(vec![
+        plane_view(IbrCamera::new(k(), Pose::IDENTITY), 5.0, 0.0),
+        plane_view(right, 5.0, 0.0),
+    ])
+}
+
+/// A square card at depth `depth` in front of the middle of the view, in its own frame.
+fn card(depth: f64, seed: f64) -> LayerSource {
+    let camera = IbrCamera::new(k(), Pose::IDENTITY);
+    let mut f = Frame::new(W, H).unwrap();
+    for y in 20..44 {
+        for x in 36..60 {
+            let i = f.index(x, y);
+            let world = camera.back_project(DVec2::new(x as f64 + 0.5, y as f64 + 0.5), depth);
+            f.color[i] = texture(world, seed);
+            f.depth[i] = depth as f32;
+            f.layer[i] = 0;
+        }
+    }
+    LayerSource::views(vec![ReferenceView::new(camera, f).unwrap()])
+}
+
+fn app() -> App {
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin::default(),
+        ImagePlugin::default(),
+    ))
+    .add_plugins(LayeredIbrPlugin::default());
+    app.update();
+    app
+}
+
+fn view_settings() -> ViewSettings {
+    ViewSettings::default()
+}
+
+fn spawn_view(app: &mut App, transform: Transform) -> Entity {
+    let view = IbrView::new(k(), W, H).with_settings(view_settings());
+    app.world_mut().spawn((view, transform)).id()
+}
+
+fn image_bytes(app: &App, view: Entity) -> Vec<u8> {
+    let handle = &app.world().get::<IbrViewImage>(view).unwrap().0;
+    let images = app.world().resource::<Assets<Image>>();
+    images.get(handle).unwrap().data.clone().unwrap()
+}
+
+/// The library's own render of `env` from `camera`, as the plugin writes it.
+fn headless(env: &mut Environment, camera: &IbrCamera, settings: &ViewSettings) -> Vec<u8> {
+    env.update();
+    let mut r = EnvironmentRenderer::new();
+    let out = r.render(env, camera, W, H, settings).unwrap();
+    out.frame.to_rgba8([0, 0, 0, 255])
+}
+
+fn ibr_env(app: &App) -> &IbrEnvironment {
+    app.world().resource::<IbrEnvironment>()
+}
+
+fn stats(app: &App) -> &IbrStats {
+    app.world().resource::<IbrStats>()
+}
+
+fn draws(app: &App, layer: Entity) -> u64 {
+    let state = ibr_env(app);
+    let id = state.layer_id(layer).expect("layer is in the environment");
+    state.environment().unwrap().draw_count(id)
+}
+
+fn differing_pixels(a: &[u8], b: &[u8]) -> usize {
+    assert_eq!(a.len(), b.len());
+    a.chunks_exact(4)
+        .zip(b.chunks_exact(4))
+        .filter(|(p, q)| p != q)
+        .count()
+}
+
+#[test]
+fn composite_is_rebuilt_only_for_changed_layers() {
+    let mut app = app();
+    let bg = app
+        .world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background))
+        .id();
+    let front = app
+        .world_mut()
+        .spawn((IbrLayer::new("card", card(2.5, 1.0)), Transform::IDENTITY))
+        .id();
+    let side = app
+        .world_mut()
+        .spawn((
+            IbrLayer::new("side card", card(3.0, 2.0)),
+            Transform::from_xyz(-0.6, 0.3, 0.0),
+        ))
+        .id();
+    app.update();
+    assert_eq!(stats(&app).composite_rebuilds, 1);
+    assert_eq!(
+        (draws(&app, bg), draws(&app, front), draws(&app, side)),
+        (1, 1, 1)
+    );
+
+    // Nothing changed: no redraw, no merge.
+    for _ in 0..3 {
+        app.update();
+    }
+    assert_eq!(stats(&app).composite_rebuilds, 1);
+    assert_eq!(stats(&app).layer_draws, 3);
+
+    // Written but equal: change detection fires, the placement is the same, nothing is drawn.
+    app.world_mut()
+        .get_mut::<Transform>(front)
+        .unwrap()
+        .set_changed();
+    app.update();
+    assert_eq!(stats(&app).composite_rebuilds, 1);
+    assert_eq!(draws(&app, front), 1);
+
+    // One layer moves: only it is redrawn.
+    app.world_mut()
+        .get_mut::<Transform>(front)
+        .unwrap()
+        .translation
+        .x = 0.25;
+    app.update();
+    assert_eq!(stats(&app).composite_rebuilds, 2);
+    assert_eq!(stats(&app).last_rebuild.redrawn, 1);
+    assert_eq!(
+        (draws(&app, bg), draws(&app, front), draws(&app, side)),
+        (1, 2, 1)
+    );
+
+    // A layer is added: only it is drawn.
+    let third = app
+        .world_mut()
+        .spawn((
+            IbrLayer::new("third", card(4.0, 3.0)),
+            Transform::from_xyz(0.5, -0.4, 0.0),
+        ))
+        .id();
+    app.update();
+    assert_eq!(stats(&app).composite_rebuilds, 3);
+    assert_eq!(draws(&app, third), 1);
+    assert_eq!(
+        (draws(&app, bg), draws(&app, front), draws(&app, side)),
+        (1, 2, 1)
+    );
+
+    // A layer is removed: the composite is merged again without redrawing anyone.
+    let side_id = ibr_env(&app).layer_id(side).unwrap();
+    app.world_mut().despawn(side);
+    app.update();
+    assert_eq!(stats(&app).composite_rebuilds, 4);
+    assert_eq!(stats(&app).last_rebuild.redrawn, 0);
+    let env = ibr_env(&app).environment().unwrap();
+    assert!(!env.layer_ids().contains(&side_id));
+    assert!(
+        env.composite()
+            .views
+            .iter()
+            .all(|v| !v.frame.layer.contains(&side_id))
+    );
+    assert_eq!(
+        (draws(&app, bg), draws(&app, front), draws(&app, third)),
+        (1, 2, 1)
+    );
+    // Removal is seen once: later frames do nothing.
+    app.update();
+    app.update();
+    assert_eq!(stats(&app).composite_rebuilds, 4);
+
+    // Removing the component (not the entity) removes the layer too.
+    app.world_mut().entity_mut(third).remove::<IbrLayer>();
+    app.update();
+    assert_eq!(stats(&app).composite_rebuilds, 5);
+    assert!(app.world().get::<IbrLayerId>(third).is_none());
+    assert_eq!(ibr_env(&app).environment().unwrap().layer_ids().len(), 2);
+}
+
+#[test]
+fn view_pixels_equal_the_headless_render() {
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    // Bevy axes: right 0.25, up 0.125, toward the viewer 0.5 (dyadic: exact in f32).
+    let card_transform = Transform::from_xyz(0.25, 0.125, 0.5);
+    let card_e = app
+        .world_mut()
+        .spawn((IbrLayer::new("card", card(2.5, 1.0)), card_transform))
+        .id();
+    // The view: right 0.0625, up 0.03125, forward 0.25.
+    let view = spawn_view(&mut app, Transform::from_xyz(0.0625, 0.03125, -0.25));
+    app.update();
+
+    // The same scene built with the library alone, in vision axes (y down, z forward).
+    let mut env = Environment::new("plane", background()).unwrap();
+    env.add_layer(
+        "card",
+        card(2.5, 1.0),
+        Placement {
+            translation: DVec3::new(0.25, -0.125, -0.5),
+            ..Placement::IDENTITY
+        },
+    )
+    .unwrap();
+    let camera = IbrCamera::new(
+        k(),
+        Pose::from_center(DMat3::IDENTITY, DVec3::new(0.0625, -0.03125, 0.25)),
+    );
+    let want = headless(&mut env, &camera, &view_settings());
+    let got = image_bytes(&app, view);
+    assert_eq!(differing_pixels(&got, &want), 0);
+    // The render really shows both layers and moved: the card covers pixels, the view is not
+    // the reference image.
+    let out = app.world().get::<IbrViewOutput>(view).unwrap();
+    let frame = &out.rendered().unwrap().frame;
+    let card_id = app.world().get::<IbrLayerId>(card_e).unwrap().0;
+    assert_eq!(ibr_env(&app).entity(card_id), Some(card_e));
+    assert!(frame.layer.iter().filter(|&&l| l == card_id).count() > 300);
+    assert!(out.error.is_none());
+
+    // Every frame is rendered again; a moved view changes the image in place.
+    let handle = app.world().get::<IbrViewImage>(view).unwrap().0.clone();
+    app.world_mut()
+        .get_mut::<Transform>(view)
+        .unwrap()
+        .translation
+        .x = -0.125;
+    app.update();
+    let camera = IbrCamera::new(
+        k(),
+        Pose::from_center(DMat3::IDENTITY, DVec3::new(-0.125, -0.03125, 0.25)),
+    );
+    let want = headless(&mut env, &camera, &view_settings());
+    assert_eq!(app.world().get::<IbrViewImage>(view).unwrap().0, handle);
+    assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);
+    assert_eq!(stats(&app).frame.views, 1);
+}
+
+#[test]
+fn rotated_and_scaled_layers_match_the_library() {
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    let t = Transform {
+        translation: Vec3::new(0.1, -0.05, 0.3),
+        rotation: Quat::from_rotation_y(0.2) * Quat::from_rotation_x(-0.1),
+        scale: Vec3::splat(1.2),
+    };
+    app.world_mut()
+        .spawn((IbrLayer::new("card", card(2.5, 1.0)), t));
+    let view_t = Transform::from_xyz(0.05, 0.0, 0.0).with_rotation(Quat::from_rotation_y(0.03));
+    let view = spawn_view(&mut app, view_t);
+    app.update();
+
+    // The axis change is a half turn about x: a Bevy turn about +y is a vision turn about +y by
+    // the opposite angle, a turn about +x stays as it is; the translation flips y and z.
+    let rotation = DMat3::from_rotation_y(-0.2) * DMat3::from_rotation_x(-0.1);
+    let mut env = Environment::new("plane", background()).unwrap();
+    env.add_layer(
+        "card",
+        card(2.5, 1.0),
+        Placement {
+            rotation,
+            translation: DVec3::new(0.1, 0.05, -0.3),
+            scale: 1.2,
+        },
+    )
+    .unwrap();
+    let camera = IbrCamera::new(
+        k(),
+        Pose::from_center(DMat3::from_rotation_y(-0.03), DVec3::new(0.05, 0.0, 0.0)),
+    );
+    let want = headless(&mut env, &camera, &view_settings());
+    let got = image_bytes(&app, view);
+    // f32 transforms against f64 rotations: a handful of edge pixels may round differently.
+    let n = differing_pixels(&got, &want);
+    assert!(n <= 6, "{n} pixels differ");
+}
+
+#[test]
+fn reference_index_selects_the_source() {
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    let frames = vec![card(2.5, 1.0), card(2.0, 5.0), card(3.5, 9.0)];
+    let layer = app
+        .world_mut()
+        .spawn((
+            IbrLayer::indexed("video", frames.clone()),
+            ReferenceIndex(0),
+        ))
+        .id();
+    let view = spawn_view(&mut app, Transform::from_xyz(0.0625, 0.0, 0.0));
+    app.update();
+    let camera = IbrCamera::new(
+        k(),
+        Pose::from_center(DMat3::IDENTITY, DVec3::new(0.0625, 0.0, 0.0)),
+    );
+    let render_with = |i: usize| {
+        let mut env = Environment::new("plane", background()).unwrap();
+        env.add_layer("video", frames[i].clone(), Placement::IDENTITY)
+            .unwrap();
+        headless(&mut env, &camera, &view_settings())
+    };
+    assert_eq!(
+        differing_pixels(&image_bytes(&app, view), &render_with(0)),
+        0
+    );
+
+    app.world_mut().get_mut::<ReferenceIndex>(layer).unwrap().0 = 2;
+    app.update();
+    assert_eq!(draws(&app, layer), 2);
+    assert_eq!(stats(&app).last_rebuild.redrawn, 1);
+    assert_eq!(
+        differing_pixels(&image_bytes(&app, view), &render_with(2)),
+        0
+    );
+
+    // Out of range: the layer fails and drops out, the rest renders; back in range it returns.
+    app.world_mut().get_mut::<ReferenceIndex>(layer).unwrap().0 = 3;
+    app.update();
+    assert!(app.world().get::<LayerError>(layer).is_some());
+    let mut bg_only = Environment::new("plane", background()).unwrap();
+    let want = headless(&mut bg_only, &camera, &view_settings());
+    assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);
+    app.world_mut().get_mut::<ReferenceIndex>(layer).unwrap().0 = 1;
+    app.update();
+    assert!(app.world().get::<LayerError>(layer).is_none());
+    assert_eq!(
+        differing_pixels(&image_bytes(&app, view), &render_with(1)),
+        0
+    );
+}
+
+#[test]
+fn a_failing_layer_gets_an_error_and_the_others_render() {
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    let good = app
+        .world_mut()
+        .spawn((IbrLayer::new("card", card(2.5, 1.0)), Transform::IDENTITY))
+        .id();
+    // Behind the reference cameras: drawing it fails inside the environment.
+    let behind = app
+        .world_mut()
+        .spawn((
+            IbrLayer::new("behind", card(2.0, 4.0)),
+            Transform::from_xyz(0.0, 0.0, 10.0),
+        ))
+        .id();
+    // Not a similarity: rejected before it reaches the environment.
+    let squashed = app
+        .world_mut()
+        .spawn((
+            IbrLayer::new("squashed", card(3.0, 6.0)),
+            Transform::from_scale(Vec3::new(1.0, 0.5, 1.0)),
+        ))
+        .id();
+    // NaN pose.
+    let nan = app
+        .world_mut()
+        .spawn((
+            IbrLayer::new("nan", card(3.0, 7.0)),
+            Transform::from_xyz(f32::NAN, 0.0, 0.0),
+        ))
+        .id();
+    // A source with no view at all.
+    let empty = app
+        .world_mut()
+        .spawn(IbrLayer::new("empty", LayerSource::views(vec![])))
+        .id();
+    let view = spawn_view(&mut app, Transform::IDENTITY);
+    app.update();
+    for e in [behind, squashed, nan, empty] {
+        assert!(
+            app.world().get::<LayerError>(e).is_some(),
+            "{e} has no error"
+        );
+    }
+    assert!(app.world().get::<LayerError>(good).is_none());
+    let e = app.world().get::<LayerError>(behind).unwrap().to_string();
+    assert!(e.contains("behind"), "{e}");
+    assert!(
+        app.world()
+            .get::<LayerError>(squashed)
+            .unwrap()
+            .to_string()
+            .contains("uniform")
+    );
+
+    let mut env = Environment::new("plane", background()).unwrap();
+    env.add_layer("card", card(2.5, 1.0), Placement::IDENTITY)
+        .unwrap();
+    let camera = IbrCamera::new(k(), Pose::IDENTITY);
+    let want = headless(&mut env, &camera, &view_settings());
+    assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);
+
+    // Repaired layers lose their error and are drawn.
+    app.world_mut()
+        .get_mut::<Transform>(behind)
+        .unwrap()
+        .translation = Vec3::new(-0.5, 0.0, 1.0);
+    *app.world_mut().get_mut::<Transform>(squashed).unwrap() = Transform::from_xyz(0.5, 0.4, 0.0);
+    app.update();
+    assert!(app.world().get::<LayerError>(behind).is_none());
+    assert!(app.world().get::<LayerError>(squashed).is_none());
+    assert!(app.world().get::<LayerError>(nan).is_some());
+    assert_eq!(draws(&app, behind), 2);
+    assert_eq!(draws(&app, squashed), 1);
+}
+
+#[test]
+fn background_problems_do_not_panic() {
+    let mut app = app();
+    let view = spawn_view(&mut app, Transform::IDENTITY);
+    // Layers but no background: the view shows its background colour and reports why.
+    let card_e = app
+        .world_mut()
+        .spawn(IbrLayer::new("card", card(2.5, 1.0)))
+        .id();
+    app.update();
+    let bytes = image_bytes(&app, view);
+    assert!(bytes.chunks_exact(4).all(|p| p == [0, 0, 0, 255]));
+    assert!(
+        app.world()
+            .get::<IbrViewOutput>(view)
+            .unwrap()
+            .error
+            .is_some()
+    );
+
+    // A background arrives: everything is drawn.
+    let bg = app
+        .world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background))
+        .id();
+    app.update();
+    assert!(
+        app.world()
+            .get::<IbrViewOutput>(view)
+            .unwrap()
+            .error
+            .is_none()
+    );
+    assert_eq!(draws(&app, card_e), 1);
+
+    // A second background is refused; the first stays.
+    let second = app
+        .world_mut()
+        .spawn((IbrLayer::new("plane 2", background()), Background))
+        .id();
+    app.update();
+    assert!(app.world().get::<LayerError>(second).is_some());
+    assert_eq!(ibr_env(&app).background(), Some(bg));
+    // When it loses the marker it becomes an ordinary layer.
+    app.world_mut().entity_mut(second).remove::<Background>();
+    app.update();
+    assert!(app.world().get::<LayerError>(second).is_none());
+    assert!(ibr_env(&app).layer_id(second).is_some());
+
+    // A background whose source is bad: error on it, views show their background colour.
+    app.world_mut().get_mut::<IbrLayer>(bg).unwrap().source =
+        IbrSource::Single(LayerSource::views(vec![]));
+    // `second` must not take over while `bg` still carries the marker.
+    app.update();
+    assert!(app.world().get::<LayerError>(bg).is_some());
+    assert!(ibr_env(&app).environment().is_none());
+    let bytes = image_bytes(&app, view);
+    assert!(bytes.chunks_exact(4).all(|p| p == [0, 0, 0, 255]));
+
+    // Despawning the background: the layers wait; a new one brings them back.
+    app.world_mut().despawn(bg);
+    app.update();
+    assert!(ibr_env(&app).environment().is_none());
+    app.world_mut().entity_mut(second).insert(Background);
+    app.update();
+    assert_eq!(ibr_env(&app).background(), Some(second));
+    assert_eq!(draws(&app, card_e), 1);
+    assert!(
+        app.world()
+            .get::<IbrViewOutput>(view)
+            .unwrap()
+            .error
+            .is_none()
+    );
+}
+
+#[test]
+fn two_views_render_at_once() {
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    app.world_mut()
+        .spawn((IbrLayer::new("card", card(2.5, 1.0)), Transform::IDENTITY));
+    // A stereo pair 6.25 cm apart; the right one fills interlayer holes by inverse mapping and
+    // the left one by the direct method.
+    let left = spawn_view(&mut app, Transform::from_xyz(-0.03125, 0.0, 0.0));
+    let right = app
+        .world_mut()
+        .spawn((
+            IbrView::new(k(), W, H).with_settings(ViewSettings {
+                interlayer: InterlayerFill::Inverse,
+                ..view_settings()
+            }),
+            Transform::from_xyz(0.03125, 0.0, 0.0),
+        ))
+        .id();
+    let direct = app
+        .world_mut()
+        .spawn((
+            IbrView::new(k(), W, H).with_settings(ViewSettings {
+                method: RenderMethod::Direct,
+                ..view_settings()
+            }),
+            Transform::from_xyz(-0.03125, 0.0, 0.0),
+        ))
+        .id();
+    app.update();
+
+    let mut env = Environment::new("plane", background()).unwrap();
+    env.add_layer("card", card(2.5, 1.0), Placement::IDENTITY)
+        .unwrap();
+    let cam = |x: f64| {
+        IbrCamera::new(
+            k(),
+            Pose::from_center(DMat3::IDENTITY, DVec3::new(x, 0.0, 0.0)),
+        )
+    };
+    let s = |v: Entity| app.world().get::<IbrView>(v).unwrap().settings;
+    let want_left = headless(&mut env, &cam(-0.03125), &s(left));
+    let want_right = headless(&mut env, &cam(0.03125), &s(right));
+    let want_direct = headless(&mut env, &cam(-0.03125), &s(direct));
+    assert_eq!(differing_pixels(&image_bytes(&app, left), &want_left), 0);
+    assert_eq!(differing_pixels(&image_bytes(&app, right), &want_right), 0);
+    assert_eq!(
+        differing_pixels(&image_bytes(&app, direct), &want_direct),
+        0
+    );
+    assert!(differing_pixels(&want_left, &want_right) > 100);
+    let handles: Vec<_> = [left, right, direct]
+        .iter()
+        .map(|&v| app.world().get::<IbrViewImage>(v).unwrap().0.clone())
+        .collect();
+    assert!(handles[0] != handles[1] && handles[1] != handles[2] && handles[0] != handles[2]);
+    // Bevy's placeholder image (what the default handle shows) is left alone.
+    let placeholder = app
+        .world()
+        .resource::<Assets<Image>>()
+        .get(&Handle::default());
+    assert!(placeholder.is_none_or(|img| img.width() == 1));
+    let st = stats(&app);
+    assert_eq!(st.frame.views, 3);
+    assert_eq!(st.views.len(), 3);
+    assert!(st.views.iter().all(|v| v.ok));
+}
+
+#[test]
+fn hole_overlay_paints_hole_kinds() {
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    app.world_mut()
+        .spawn((IbrLayer::new("card", card(1.5, 1.0)), Transform::IDENTITY));
+    // Far to the side: the card uncovers the plane (interlayer holes) and the view sees past the
+    // references' border (exterior holes).
+    let view = app
+        .world_mut()
+        .spawn((
+            IbrView {
+                overlay: ViewOverlay::Holes,
+                ..IbrView::new(k(), W, H)
+            },
+            Transform::from_xyz(-0.4, 0.0, 0.0),
+        ))
+        .id();
+    app.update();
+    let out = app.world().get::<IbrViewOutput>(view).unwrap();
+    let r = out.rendered().unwrap();
+    let want = r.holes.to_rgba(&r.frame);
+    assert_eq!(image_bytes(&app, view), want);
+    let holes = stats(&app).frame.holes;
+    assert!(holes.exterior > 0 && holes.interlayer > 0, "{holes:?}");
+    assert_eq!(holes, out.stats.render.holes);
+}
+
+#[test]
+fn user_images_are_written_in_place_and_resized() {
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    let handle = app
+        .world_mut()
+        .resource_mut::<Assets<Image>>()
+        .add(new_view_image(8, 8, [1, 2, 3, 4]));
+    let view = app
+        .world_mut()
+        .spawn((
+            IbrView::new(k(), W, H),
+            Transform::IDENTITY,
+            IbrViewImage(handle.clone()),
+        ))
+        .id();
+    app.update();
+    assert_eq!(app.world().get::<IbrViewImage>(view).unwrap().0, handle);
+    let images = app.world().resource::<Assets<Image>>();
+    let img = images.get(&handle).unwrap();
+    assert_eq!((img.width(), img.height()), (W, H));
+    let ptr = img.data.as_ref().unwrap().as_ptr();
+    // The identity view is the background's first reference view.
+    let mut env = Environment::new("plane", background()).unwrap();
+    let want = headless(
+        &mut env,
+        &IbrCamera::new(k(), Pose::IDENTITY),
+        &view_settings(),
+    );
+    assert_eq!(differing_pixels(img.data.as_ref().unwrap(), &want), 0);
+    // Later frames write into the same buffer.
+    app.world_mut()
+        .get_mut::<Transform>(view)
+        .unwrap()
+        .translation
+        .y = 0.01;
+    app.update();
+    let images = app.world().resource::<Assets<Image>>();
+    assert_eq!(
+        images.get(&handle).unwrap().data.as_ref().unwrap().as_ptr(),
+        ptr
+    );
+}
+
+#[test]
+fn providers_and_inactive_views() {
+    #[derive(Debug)]
+    struct Depths;
+    impl SourceProvider for Depths {
+        fn count(&self) -> usize {
+            4
+        }
+        fn source(&self, index: usize) -> bevy_layered_ibr::error::Result<LayerSource> {
+            if index == 3 {
+                return Err(bevy_layered_ibr::error::IbrError::Invalid(
+                    "frame 3 is corrupt".into(),
+                ));
+            }
+            Ok(card(2.0 + index as f64, index as f64))
+        }
+    }
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    let layer = app
+        .world_mut()
+        .spawn((
+            IbrLayer::provided("provided", Arc::new(Depths)),
+            ReferenceIndex(1),
+        ))
+        .id();
+    let view = spawn_view(&mut app, Transform::IDENTITY);
+    app.update();
+    let mut env = Environment::new("plane", background()).unwrap();
+    env.add_layer("provided", card(3.0, 1.0), Placement::IDENTITY)
+        .unwrap();
+    let want = headless(
+        &mut env,
+        &IbrCamera::new(k(), Pose::IDENTITY),
+        &view_settings(),
+    );
+    assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);
+    app.world_mut().get_mut::<ReferenceIndex>(layer).unwrap().0 = 3;
+    app.update();
+    let e = app.world().get::<LayerError>(layer).unwrap().to_string();
+    assert!(e.contains("corrupt"), "{e}");
+
+    // An inactive view keeps its last image and is not counted.
+    app.world_mut().get_mut::<IbrView>(view).unwrap().active = false;
+    let before = image_bytes(&app, view);
+    app.world_mut()
+        .get_mut::<Transform>(view)
+        .unwrap()
+        .translation
+        .x = 0.3;
+    app.update();
+    assert_eq!(image_bytes(&app, view), before);
+    assert_eq!(stats(&app).frame.views, 0);
+}
+
+/// Loads a scene asset headless, waiting (bounded) for the asset task pool.
+fn load_scene(app: &mut App, path: &str) -> (Entity, Handle<IbrSceneAsset>) {
+    let handle: Handle<IbrSceneAsset> = app.world().resource::<AssetServer>().load(path.to_owned());
+    let scene = app.world_mut().spawn(IbrScene(handle.clone())).id();
+    for _ in 0..2000 {
+        app.update();
+        if app.world().get::<IbrSceneSpawned>(scene).is_some() {
+            app.update();
+            return (scene, handle);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    panic!("the scene {path} did not load in 20 s");
+}
+
+fn scene_app() -> App {
+    let mut app = App::new();
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin {
+            file_path: root.into(),
+            ..Default::default()
+        },
+        ImagePlugin::default(),
+    ))
+    .add_plugins(LayeredIbrPlugin::default());
+    app.update();
+    app
+}
+
+#[test]
+fn scene_asset_renders_like_the_scene_file() {
+    let mut app = scene_app();
+    let (scene, handle) = load_scene(&mut app, "motorcycle.ron");
+    let asset = app
+        .world()
+        .resource::<Assets<IbrSceneAsset>>()
+        .get(&handle)
+        .unwrap();
+    let (view, transform) = asset.view(Some((320, 240)), 30).unwrap();
+    let camera = asset.camera(Some((320, 240)), 30).unwrap();
+    let settings = view.settings;
+    let v = app.world_mut().spawn((view, transform)).id();
+    app.update();
+    let children = app.world().get::<Children>(scene).unwrap().len();
+    assert_eq!(children, 1);
+
+    // The same scene read from its file with the library alone.
+    let desc = SceneDescription::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/motorcycle.ron"
+    ))
+    .unwrap();
+    let layers = desc.build_layers().unwrap();
+    let mut env = Environment::new(
+        layers[0].name.clone(),
+        LayerSource::views(layers[0].views.clone()),
+    )
+    .unwrap();
+    for l in &layers[1..] {
+        env.add_layer(
+            l.name.clone(),
+            LayerSource::views(l.views.clone()),
+            l.placement,
+        )
+        .unwrap();
+    }
+    env.update();
+    let mut r = EnvironmentRenderer::new();
+    let out = r.render(&env, &camera, 320, 240, &settings).unwrap();
+    let want = out.frame.to_rgba8(desc.output_settings().background);
+    let got = image_bytes(&app, v);
+    assert_eq!(differing_pixels(&got, &want), 0);
+    // It is a real picture: most pixels covered, not one colour.
+    let covered = out.frame.layer.iter().filter(|&&l| l != NO_LAYER).count();
+    assert!(covered > 320 * 240 * 9 / 10);
+}
+
+#[test]
+fn a_scene_with_a_missing_file_keeps_its_other_layers() {
+    let dir = std::env::temp_dir().join(format!("ibr-plugin-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/motorcycle");
+    let text = format!(
+        r#"(
+    layers: [
+        (
+            name: "motorcycle",
+            source: DepthImage(
+                color: "{assets}/left.png",
+                depth: (path: "{assets}/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086)),
+                intrinsics: (focal: 994.978, principal: (311.193, 254.877)),
+            ),
+        ),
+        (
+            name: "ghost",
+            source: DepthImage(
+                color: "does_not_exist.png",
+                depth: (path: "neither.pfm"),
+                intrinsics: (focal: 500.0, principal: (10.0, 10.0)),
+            ),
+            pose: (translation: (0.0, 0.0, -0.5)),
+        ),
+    ],
+    camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
+)"#
+    );
+    std::fs::write(dir.join("broken.ibr.ron"), text).unwrap();
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin {
+            file_path: dir.to_string_lossy().into_owned(),
+            ..Default::default()
+        },
+        ImagePlugin::default(),
+    ))
+    .add_plugins(LayeredIbrPlugin::default());
+    app.update();
+    let (scene, handle) = load_scene(&mut app, "broken.ibr.ron");
+    let (view, transform) = app
+        .world()
+        .resource::<Assets<IbrSceneAsset>>()
+        .get(&handle)
+        .unwrap()
+        .view(Some((160, 120)), 0)
+        .unwrap();
+    let v = app.world_mut().spawn((view, transform)).id();
+    app.update();
+    app.update();
+    let children: Vec<Entity> = app.world().get::<Children>(scene).unwrap().to_vec();
+    assert_eq!(children.len(), 2);
+    assert!(app.world().get::<LayerError>(children[0]).is_none());
+    let e = app
+        .world()
+        .get::<LayerError>(children[1])
+        .unwrap()
+        .to_string();
+    assert!(e.contains("does_not_exist.png"), "{e}");
+    let out = app.world().get::<IbrViewOutput>(v).unwrap();
+    assert!(out.error.is_none());
+    assert!(out.rendered().unwrap().frame.covered_count() > 160 * 120 / 2);
+    // Despawning the scene removes its layers.
+    app.world_mut().despawn(scene);
+    app.update();
+    assert!(ibr_env(&app).environment().is_none());
+    let _ = std::fs::remove_dir_all(&dir);
+}
