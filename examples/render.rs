@@ -2,16 +2,18 @@
 //!
 //! ```sh
 //! cargo run --release --example render -- [SCENE] [--out DIR] [--frames A..B] [--size WxH]
+//!     [--method cached|direct] [--interlayer forward|inverse|off] [--order mcmillan|zbuffer]
 //! ```
 //!
+//! The scene's layers are placed in one [`Environment`]: the first is the background, whose
+//! reference views are the cached composite's viewpoints; every other layer is drawn into them.
 //! For every frame of the scene's camera path (or of `--frames`), writes `DIR/frame_NNNN.png`
-//! (the rendered view after intralayer hole filling; holes that remain show the scene's
-//! background colour) and `DIR/holes_NNNN.png` (the holes the transfer left, before any
-//! filling: intralayer yellow, interlayer magenta, exterior blue, covered pixels grey).
-//! Progress goes to stderr. With no SCENE it renders `assets/motorcycle.ron`.
+//! (the rendered view, holes filled by type; what remains shows the scene's background colour)
+//! and `DIR/holes_NNNN.png` (the holes the transfer left, before any filling: intralayer yellow,
+//! interlayer magenta, exterior blue, covered pixels grey). Progress goes to stderr. With no
+//! SCENE it renders `assets/motorcycle.ron`.
 //!
-//! Every layer's reference views, placed by the layer's pose, are transferred into the view and
-//! merged by depth (the direct method).
+//! A layer other than the background that cannot be loaded or drawn is reported and left out.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -19,19 +21,29 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use bevy_layered_ibr::camera::Camera;
+use bevy_layered_ibr::environment::{
+    Environment, EnvironmentRenderer, InterlayerFill, RenderMethod,
+};
 use bevy_layered_ibr::io::write_png_rgba_bytes;
-use bevy_layered_ibr::render::frame::{MAX_DIMENSION, ReferenceView};
+use bevy_layered_ibr::render::frame::MAX_DIMENSION;
 use bevy_layered_ibr::render::holes::HoleKind;
-use bevy_layered_ibr::render::view::ViewRenderer;
+use bevy_layered_ibr::render::transfer::TransferOrder;
 use bevy_layered_ibr::scene::SceneDescription;
 
 const USAGE: &str = "\
 usage: render [SCENE] [--out DIR] [--frames A..B] [--size WxH]
+              [--method cached|direct] [--interlayer forward|inverse|off] [--order mcmillan|zbuffer]
 
   SCENE          RON scene file (default: assets/motorcycle.ron of this crate)
   --out DIR      output directory (default: out)
   --frames A..B  frames A (inclusive) to B (exclusive) of the camera path; also A, A.., ..B
   --size WxH     output size in pixels (default: the scene's)
+  --method M     cached: transfer the cached composite and fill holes by type (default);
+                 direct: transfer every layer on its own and merge by depth
+  --interlayer I how interlayer holes are filled: forward mapping of the layers' hidden pixels,
+                 inverse mapping by epipolar search, or off (default: the scene's, else forward)
+  --order O      visibility order of the transfer: mcmillan (McMillan-Bishop painter order) or
+                 zbuffer (default: the scene's, else zbuffer)
   -h, --help     this text";
 
 /// The parsed command line.
@@ -40,6 +52,20 @@ struct Args {
     out: PathBuf,
     frames: (Option<u32>, Option<u32>),
     size: Option<(u32, u32)>,
+    method: Option<RenderMethod>,
+    interlayer: Option<InterlayerFill>,
+    order: Option<TransferOrder>,
+}
+
+fn parse_choice<T: Copy>(flag: &str, s: &str, choices: &[(&str, T)]) -> Result<T, String> {
+    choices
+        .iter()
+        .find(|(name, _)| *name == s)
+        .map(|&(_, v)| v)
+        .ok_or_else(|| {
+            let names: Vec<&str> = choices.iter().map(|(n, _)| *n).collect();
+            format!("{flag}: expected one of {}, got {s:?}", names.join(", "))
+        })
 }
 
 fn parse_frames(s: &str) -> Result<(Option<u32>, Option<u32>), String> {
@@ -91,6 +117,7 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
     let mut out = PathBuf::from("out");
     let mut frames = (None, None);
     let mut size = None;
+    let (mut method, mut interlayer, mut order) = (None, None, None);
     while let Some(a) = it.next() {
         let mut value = |name: &str| it.next().ok_or_else(|| format!("{name} needs a value"));
         match a.as_str() {
@@ -98,6 +125,37 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
             "--out" => out = PathBuf::from(value("--out")?),
             "--frames" => frames = parse_frames(&value("--frames")?)?,
             "--size" => size = Some(parse_size(&value("--size")?)?),
+            "--method" => {
+                method = Some(parse_choice(
+                    "--method",
+                    &value("--method")?,
+                    &[
+                        ("cached", RenderMethod::Cached),
+                        ("direct", RenderMethod::Direct),
+                    ],
+                )?)
+            }
+            "--interlayer" => {
+                interlayer = Some(parse_choice(
+                    "--interlayer",
+                    &value("--interlayer")?,
+                    &[
+                        ("forward", InterlayerFill::Forward),
+                        ("inverse", InterlayerFill::Inverse),
+                        ("off", InterlayerFill::Off),
+                    ],
+                )?)
+            }
+            "--order" => {
+                order = Some(parse_choice(
+                    "--order",
+                    &value("--order")?,
+                    &[
+                        ("mcmillan", TransferOrder::OcclusionCompatible),
+                        ("zbuffer", TransferOrder::ZBuffer),
+                    ],
+                )?)
+            }
             s if s.starts_with('-') => return Err(format!("unknown option {s}")),
             s => {
                 if scene.replace(PathBuf::from(s)).is_some() {
@@ -113,6 +171,9 @@ fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, Stri
         out,
         frames,
         size,
+        method,
+        interlayer,
+        order,
     }))
 }
 
@@ -169,52 +230,59 @@ fn run(args: &Args) -> Result<(), Failure> {
     }
     // The background fixes the reference frame: without it nothing renders. Any other layer
     // that fails is reported and left out.
-    let mut layers = vec![scene.build_layer(0)?];
-    for i in 1..scene.layers.len() {
-        match scene.build_layer(i) {
-            Ok(l) => layers.push(l),
-            Err(e) => eprintln!(
-                "render: skipping layer {i} ({:?}): {e}",
-                scene.layers[i].name
-            ),
-        }
+    let built = scene.build_environment()?;
+    for f in &built.failures {
+        eprintln!("render: skipping {f}");
     }
-    let mut views: Vec<ReferenceView> = Vec::new();
-    for layer in &layers {
-        views.extend(layer.placed_views()?);
-    }
-    let background = views
-        .first()
-        .ok_or("the background layer has no reference view")?;
-    let bg_camera = background.camera;
-    let bg_size = (background.frame.width(), background.frame.height());
+    let env: &Environment = &built.environment;
+    let bg_camera = env.reference_cameras()[0];
+    let bg_size = env.reference_size();
     let (width, height) = scene.camera_path.output_size(bg_size, args.size);
     let intrinsics =
         scene
             .camera_path
             .intrinsics_for((width, height), &bg_camera.intrinsics, bg_size);
-    let refs: Vec<&ReferenceView> = views.iter().collect();
     let output = scene.output_settings();
+    let mut settings = output.view_settings();
+    if let Some(m) = args.method {
+        settings.method = m;
+    }
+    if let Some(i) = args.interlayer {
+        settings.interlayer = i;
+    }
+    if let Some(o) = args.order {
+        settings.render.order = o;
+    }
     eprintln!(
-        "scene {}: {} layer(s), {} reference view(s), frames {first}..{end} of {count} at {width}x{height} \
-         (loaded in {:.0} ms)",
+        "scene {}: {} of {} layer(s) drawn into {} reference view(s) of {}x{}, frames {first}..{end} of {count} \
+         at {width}x{height}, {:?} method, interlayer {:?}, order {:?} (loaded in {:.0} ms)",
         args.scene.display(),
-        layers.len(),
-        views.len(),
+        env.layer_ids()
+            .iter()
+            .filter(|&&l| env.layer_error(l).is_none())
+            .count(),
+        scene.layers.len(),
+        env.reference_cameras().len(),
+        bg_size.0,
+        bg_size.1,
+        settings.method,
+        settings.interlayer,
+        settings.render.order,
         t0.elapsed().as_secs_f64() * 1e3
     );
     std::fs::create_dir_all(&args.out)
         .map_err(|e| format!("cannot create output directory {}: {e}", args.out.display()))?;
 
-    let mut renderer = ViewRenderer::new();
+    let mut renderer = EnvironmentRenderer::new();
     let (mut render_total, mut write_total) = (0.0f64, 0.0f64);
     for f in first..end {
         // Path poses are relative to the background's first reference camera.
         let pose = scene.camera_path.pose_at(f).compose(&bg_camera.pose);
         let camera = Camera::new(intrinsics, pose);
         let t = Instant::now();
-        let view = renderer.render(&refs, &camera, width, height, &output.render)?;
+        renderer.render(env, &camera, width, height, &settings)?;
         let render_s = t.elapsed().as_secs_f64();
+        let view = renderer.output();
         let t = Instant::now();
         let frame_png = args.out.join(format!("frame_{f:04}.png"));
         write_png_rgba_bytes(
@@ -228,18 +296,21 @@ fn run(args: &Args) -> Result<(), Failure> {
         let write_s = t.elapsed().as_secs_f64();
         render_total += render_s;
         write_total += write_s;
-        let s = view.stats;
+        let s = renderer.stats();
         eprintln!(
             "frame {}/{} (#{f}): render {:.1} ms, write {:.1} ms; holes intralayer {} (filled {}), \
-             interlayer {}, exterior {}",
+             interlayer {} ({} cracks, {} filled, {} extended), exterior {}",
             f - first + 1,
             end - first,
             render_s * 1e3,
             write_s * 1e3,
-            s.holes.pixels(HoleKind::Intralayer),
-            s.filled + s.extrapolated,
-            s.holes.pixels(HoleKind::Interlayer),
-            s.holes.pixels(HoleKind::Exterior),
+            s.render.holes.pixels(HoleKind::Intralayer),
+            s.render.filled + s.render.extrapolated,
+            s.render.holes.pixels(HoleKind::Interlayer),
+            s.cracks,
+            s.interlayer.filled,
+            s.extended,
+            s.render.holes.pixels(HoleKind::Exterior),
         );
     }
     let n = (end - first) as f64;

@@ -590,11 +590,21 @@ fn no_interlayer_pixel_is_a_blend_of_two_layers() {
     let refs = reference_cameras();
     let env = build(&scene, &refs);
     let cam = novel_camera();
-    for method in [InterlayerFill::Forward, InterlayerFill::Inverse] {
+    // With every fill on, and with only the interlayer fill (whose samples are then exactly
+    // the layers' drawn pixels: the crack fill and the extension average within one layer).
+    for (method, exact) in [
+        (InterlayerFill::Forward, false),
+        (InterlayerFill::Inverse, false),
+        (InterlayerFill::Forward, true),
+        (InterlayerFill::Inverse, true),
+    ] {
         let mut r = EnvironmentRenderer::new();
-        let view = r
-            .render(&env, &cam, W, H, &settings(RenderMethod::Cached, method))
-            .unwrap();
+        let s = ViewSettings {
+            fill_cracks: !exact,
+            extend_unseen: !exact,
+            ..settings(RenderMethod::Cached, method)
+        };
+        let view = r.render(&env, &cam, W, H, &s).unwrap();
         let stats = r.stats();
         let view = r.output();
         // Every colour a layer's drawings hold.
@@ -637,11 +647,13 @@ fn no_interlayer_pixel_is_a_blend_of_two_layers() {
                     );
                 }
                 // ...and exactly a colour of that layer's drawings.
-                assert!(palette[l as usize].contains(&col), "{method:?}: pixel {i}");
+                if exact {
+                    assert!(palette[l as usize].contains(&col), "{method:?}: pixel {i}");
+                }
                 checked += 1;
             }
         }
-        eprintln!("{method:?}: {checked} interlayer pixels checked, {stats:?}");
+        eprintln!("{method:?} (exact {exact}): {checked} interlayer pixels checked, {stats:?}");
         assert!(checked > 100);
     }
 }
@@ -1124,4 +1136,65 @@ fn profiles_shape_the_drawn_depth() {
     let slope = d.frame.depth[d.local_index(x1, cy).unwrap()]
         - d.frame.depth[d.local_index(x0, cy).unwrap()];
     assert!(slope < -0.09, "follower did not follow: {slope}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Magnification cracks.
+
+#[test]
+fn a_magnified_layer_shows_no_farther_layer_through_its_cracks() {
+    // A card at depth 3 and a camera 0.6 closer: the card grows by a quarter, its samples spread
+    // and leave cracks that run to its silhouette, where they join the holes around it. The
+    // background's hidden pixels behind the card must not show through.
+    let scene = Scene {
+        background: Background {
+            z0: 10.0,
+            slope: 0.0,
+            texture: red(),
+            step: None,
+        },
+        cards: vec![Card {
+            w: 50,
+            h: 40,
+            round: false,
+            depth: 3.0,
+            focal: F,
+            texture: green(),
+            placement: Placement::IDENTITY,
+        }],
+    };
+    let refs = reference_cameras();
+    let env = build(&scene, &refs);
+    let cam = camera_at(DVec3::new(0.1, -0.05, 0.6), DMat3::IDENTITY);
+    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let card: Vec<bool> = interior(&truth)
+        .iter()
+        .zip(&truth.layer)
+        .map(|(&i, &l)| i && l == 1)
+        .collect();
+    for cracks in [true, false] {
+        let mut r = EnvironmentRenderer::new();
+        let s = ViewSettings {
+            fill_cracks: cracks,
+            ..ViewSettings::default()
+        };
+        let view = r.render(&env, &cam, W, H, &s).unwrap();
+        let wrong = (0..truth.len())
+            .filter(|&i| card[i] && view.frame.layer[i] != 1)
+            .count();
+        let p = psnr(&colors(&view.frame), &truth.color, Some(&card)).unwrap();
+        eprintln!(
+            "crack fill {cracks}: {wrong} of {} card pixels show another layer, PSNR {p:.1} dB, {:?}",
+            count(&card),
+            r.stats()
+        );
+        if cracks {
+            assert!(r.stats().render.holes.interlayer > 0);
+            assert_eq!(wrong, 0);
+            assert!(p > 30.0, "card PSNR {p}");
+        } else {
+            // The scene does exercise it: without, the background shows through.
+            assert!(wrong > 100);
+        }
+    }
 }

@@ -38,10 +38,25 @@ pub struct InterlayerStats {
     pub work: usize,
 }
 
+/// A hole pixel that is already covered when the fill starts (an estimate: a crack filled
+/// across from the surface around it) is replaced only by a sample nearer than its depth times
+/// `1 + CEILING_MARGIN`: a sample behind that surface is hidden by it.
+pub const CEILING_MARGIN: f32 = 0.05;
+
 /// Reusable buffers for interlayer filling.
 #[derive(Clone, Debug, Default)]
 pub struct InterlayerScratch {
     best: Vec<Candidate>,
+}
+
+/// The depth a sample must be nearer than to fill hole pixel `t`.
+#[inline]
+fn ceiling(frame: &Frame, t: usize) -> f32 {
+    if frame.layer[t] == NO_LAYER {
+        f32::INFINITY
+    } else {
+        frame.depth[t] * (1.0 + CEILING_MARGIN)
+    }
 }
 
 /// A layer sample competing for a hole pixel. Both methods keep the least by
@@ -98,7 +113,8 @@ fn footprint(map: &TransferMap, d: &LayerDrawing, x: u32, y: u32) -> Option<(f32
 }
 
 /// Forward mapping. `hole[i]` marks the interlayer hole pixels of `frame`; those that a layer's
-/// unexposed sample covers get that sample's colour, depth and layer (nearest wins).
+/// unexposed sample covers get that sample's colour, depth and layer (nearest wins). A hole
+/// pixel already covered keeps its sample unless a nearer one arrives (see [`CEILING_MARGIN`]).
 ///
 /// `drawings[layer]` are the layer's drawings into the composite's reference views (empty for
 /// an absent layer), as [`Environment::drawings`](super::Environment::drawings) gives them.
@@ -119,7 +135,10 @@ pub fn fill_forward(
         return Ok(stats);
     }
     scratch.best.clear();
-    scratch.best.resize(frame.len(), Candidate::NONE);
+    scratch.best.extend((0..frame.len()).map(|t| Candidate {
+        depth: if hole[t] { ceiling(frame, t) } else { 0.0 },
+        ..Candidate::NONE
+    }));
     let (fw, fh) = (frame.width() as i64, frame.height() as i64);
     for (k, reference) in composite.views.iter().enumerate() {
         let map = TransferMap::new(&reference.camera, camera)?;
@@ -161,8 +180,8 @@ pub fn fill_forward(
     }
     stats.filled = hole
         .iter()
-        .zip(&frame.layer)
-        .filter(|&(&h, &l)| h && l != NO_LAYER)
+        .zip(&scratch.best)
+        .filter(|&(&h, b)| h && b.layer != NO_LAYER)
         .count();
     Ok(stats)
 }
@@ -211,7 +230,10 @@ pub fn fill_inverse(
         }
         let (tx, ty) = ((t % fw) as i64, (t / fw) as i64);
         let p = DVec2::new(tx as f64 + 0.5, ty as f64 + 0.5);
-        let mut best = Candidate::NONE;
+        let mut best = Candidate {
+            depth: ceiling(frame, t),
+            ..Candidate::NONE
+        };
         let mut color = [0u8; 4];
         for (k, (map, b_inv)) in maps.iter().enumerate() {
             let Some(comp) = composite.views.get(k) else {

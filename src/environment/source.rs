@@ -58,15 +58,25 @@ impl LayerSource {
         }
     }
 
-    /// The source's views in its own frame, with every covered pixel tagged `id`.
+    /// The source's views in its own frame, with every covered pixel tagged `id`. `placed`
+    /// turns a layer-frame camera into the world camera that sees the placed layer (for a
+    /// cut-out that follows the background beneath it), with the placement's scale.
     fn own_views(
         &self,
         id: LayerId,
         background: Option<&ReferenceView>,
+        placed: Option<(&dyn Fn(&Camera) -> Camera, f64)>,
     ) -> Result<Vec<ReferenceView>> {
         let mut views = match self {
             LayerSource::Views(v) => v.to_vec(),
-            LayerSource::CutOut(c) => vec![c.reference_view(id, background)?],
+            LayerSource::CutOut(c) => {
+                let camera = placed.map(|(f, s)| (f(&c.camera()), s));
+                vec![c.reference_view_placed(
+                    id,
+                    background,
+                    camera.as_ref().map(|(c, s)| (c, *s)),
+                )?]
+            }
         };
         if views.is_empty() {
             return Err(IbrError::Invalid("layer has no reference view".into()));
@@ -113,7 +123,17 @@ impl Drawer {
         size: (u32, u32),
     ) -> Result<(Vec<ReferenceView>, Vec<LayerDrawing>)> {
         placement.validate()?;
-        let own = source.own_views(id, background)?;
+        let frame_pose = cameras.first().map_or(Pose::IDENTITY, |c| c.pose);
+        let to_world = |c: &Camera| {
+            let mut p = placement.place_camera(c);
+            p.pose = p.pose.compose(&frame_pose);
+            p
+        };
+        let own = if id == 0 {
+            source.own_views(id, None, None)?
+        } else {
+            source.own_views(id, background, Some((&to_world, placement.scale)))?
+        };
         if id == 0 {
             // The background's views are the reference views: no resampling.
             let drawings = own
@@ -122,7 +142,6 @@ impl Drawer {
                 .collect();
             return Ok((own, drawings));
         }
-        let frame_pose = cameras.first().map_or(Pose::IDENTITY, |c| c.pose);
         let placed = own
             .iter()
             .map(|v| {

@@ -1,9 +1,24 @@
 //! Novel views of an environment: from the cached composite with holes filled by type, or by the
 //! direct layer-by-layer method.
+//!
+//! One view, in order:
+//! 1. forward transfer of the references (the composite pair, or every layer's own views),
+//!    hole classification, and EWA fill of the intralayer holes ([`ViewRenderer`]);
+//! 2. the interlayer hole pixels that are only magnification cracks of one surface (that
+//!    surface, one layer at continuous depth, on both sides within two pixels) get an estimate
+//!    across the crack: long cracks join holes of every kind into one component that touches
+//!    several layers, and without the estimate the hidden samples of a farther layer would show
+//!    through the cracks of a nearer one;
+//! 3. cached method: the interlayer fill (forward or inverse mapping) from the layers' hidden
+//!    pixels; a sample replaces a crack estimate only when it is not behind it;
+//! 4. the interlayer pixels no layer saw are extended from the farther layer around them.
+//!
+//! No step mixes two layers in one pixel: steps 2 and 4 average pixels of one layer only, step 3
+//! copies one sample.
 
 use crate::camera::Camera;
 use crate::error::Result;
-use crate::render::frame::{LayerId, NO_LAYER, ReferenceView};
+use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::render::holes::HoleKind;
 use crate::render::view::{RenderSettings, RenderStats, RenderedView, ViewRenderer};
 
@@ -47,8 +62,11 @@ pub struct ViewSettings {
     /// method.
     pub inverse_tolerance: f64,
     /// Fill interlayer hole pixels that no layer sees (unseen from every reference viewpoint)
-    /// from the farther layer that borders them, by extending its nearest pixel. Never a blend.
+    /// from the farther layer that borders them, by extending it inward. Never a blend.
     pub extend_unseen: bool,
+    /// Fill the interlayer hole pixels that are magnification cracks of one surface (that
+    /// surface on both sides within two pixels) across the crack, before the interlayer fill.
+    pub fill_cracks: bool,
 }
 
 impl Default for ViewSettings {
@@ -59,6 +77,7 @@ impl Default for ViewSettings {
             interlayer: InterlayerFill::Forward,
             inverse_tolerance: 0.75,
             extend_unseen: true,
+            fill_cracks: true,
         }
     }
 }
@@ -72,6 +91,10 @@ pub struct ViewStats {
     pub interlayer: InterlayerStats,
     /// Interlayer pixels filled by extending the farther bordering layer.
     pub extended: usize,
+    /// Interlayer hole pixels that were magnification cracks of one surface (one layer, at
+    /// continuous depth, on both sides within two pixels), filled across the crack from that
+    /// surface before the interlayer fill.
+    pub cracks: usize,
 }
 
 /// Renders views of an [`Environment`], reusing its buffers from frame to frame.
@@ -80,6 +103,8 @@ pub struct EnvironmentRenderer {
     view: ViewRenderer,
     scratch: InterlayerScratch,
     mask: Vec<bool>,
+    cracks: Vec<(u32, [u8; 4], f32, LayerId)>,
+    cracks_filled: usize,
     stats: ViewStats,
 }
 
@@ -109,18 +134,21 @@ impl EnvironmentRenderer {
                     .collect();
                 self.view
                     .render(&refs, camera, width, height, &settings.render)?;
+                self.interlayer_mask(settings);
             }
             RenderMethod::Cached => {
                 let refs: Vec<&ReferenceView> = env.composite().views.iter().collect();
                 self.view
                     .render(&refs, camera, width, height, &settings.render)?;
+                self.interlayer_mask(settings);
                 self.fill_interlayer(env, camera, settings)?;
             }
         }
         let out = self.view.output_mut();
         self.stats.render = out.stats;
+        self.stats.cracks = self.cracks_filled;
         if settings.extend_unseen {
-            self.stats.extended = extend_unseen(out);
+            self.stats.extended = extend_unseen(out, settings.render.depth_tolerance);
         }
         Ok(self.view.output())
     }
@@ -135,23 +163,41 @@ impl EnvironmentRenderer {
         self.view.output()
     }
 
+    /// Marks the interlayer hole pixels still empty, and fills those that are cracks of one
+    /// surface (when enabled). Crack pixels stay in the mask: the interlayer fill may still
+    /// replace them with a hidden sample that is not behind the surface around the crack.
+    fn interlayer_mask(&mut self, settings: &ViewSettings) {
+        let out = self.view.output_mut();
+        self.mask.clear();
+        self.mask.extend((0..out.frame.len()).map(|i| {
+            out.holes.kind(i) == Some(HoleKind::Interlayer) && out.frame.layer[i] == NO_LAYER
+        }));
+        // A long crack of a magnified surface links holes of every kind into one component
+        // that touches several layers; its pixels are no disocclusion: the surface around them
+        // continues through. Taking them out first keeps the other layers' hidden samples from
+        // showing through the cracks of a nearer one.
+        self.cracks_filled = if settings.fill_cracks {
+            fill_cracks(
+                &mut out.frame,
+                &self.mask,
+                settings.render.depth_tolerance,
+                &mut self.cracks,
+            )
+        } else {
+            0
+        };
+    }
+
     fn fill_interlayer(
         &mut self,
         env: &Environment,
         camera: &Camera,
         settings: &ViewSettings,
     ) -> Result<()> {
-        if settings.interlayer == InterlayerFill::Off {
+        if settings.interlayer == InterlayerFill::Off || !self.mask.contains(&true) {
             return Ok(());
         }
         let out = self.view.output_mut();
-        self.mask.clear();
-        self.mask.extend((0..out.frame.len()).map(|i| {
-            out.holes.kind(i) == Some(HoleKind::Interlayer) && out.frame.layer[i] == NO_LAYER
-        }));
-        if !self.mask.contains(&true) {
-            return Ok(());
-        }
         let ids = env.layer_ids();
         let max = ids.iter().copied().max().unwrap_or(0) as usize;
         let drawings: Vec<&[LayerDrawing]> =
@@ -179,23 +225,124 @@ impl EnvironmentRenderer {
     }
 }
 
-/// Interlayer hole pixels still empty take the colour of their anchor, the farthest covered
-/// pixel their hole search reached first: the layer behind is extended, nothing is blended.
-fn extend_unseen(out: &mut RenderedView) -> usize {
-    let mut n = 0;
-    for i in 0..out.frame.len() {
-        if out.frame.layer[i] != NO_LAYER || out.holes.kind(i) != Some(HoleKind::Interlayer) {
+/// The directions a crack is looked across: along the row, the column and both diagonals.
+const ACROSS: [(i64, i64); 4] = [(1, 0), (0, 1), (1, 1), (1, -1)];
+
+/// Fills the pixels of `mask` that lie in a crack of one surface: along some direction the
+/// nearest covered pixels on both sides, within two pixels, belong to one layer at continuous
+/// depth (relative difference at most `tolerance`). The pixel is interpolated linearly between
+/// them along the shortest such direction. Decisions are taken on the frame as it was; returns
+/// the number of pixels filled.
+fn fill_cracks(
+    frame: &mut Frame,
+    mask: &[bool],
+    tolerance: f32,
+    fills: &mut Vec<(u32, [u8; 4], f32, LayerId)>,
+) -> usize {
+    let (w, h) = (frame.width() as i64, frame.height() as i64);
+    fills.clear();
+    let covered_at = |x: i64, y: i64| -> Option<usize> {
+        let i = (y * w + x) as usize;
+        (x >= 0 && y >= 0 && x < w && y < h && frame.layer[i] != NO_LAYER).then_some(i)
+    };
+    for t in 0..mask.len() {
+        if !mask[t] {
             continue;
         }
+        let (x, y) = (t as i64 % w, t as i64 / w);
+        let mut best: Option<(i64, u32, [u8; 4], f32, LayerId)> = None;
+        for (dx, dy) in ACROSS {
+            let side = |sign: i64| {
+                (1..=2i64)
+                    .find_map(|k| covered_at(x + sign * k * dx, y + sign * k * dy).map(|i| (k, i)))
+            };
+            let (Some((ka, a)), Some((kb, b))) = (side(-1), side(1)) else {
+                continue;
+            };
+            let (la, lb) = (frame.layer[a], frame.layer[b]);
+            let (za, zb) = (frame.depth[a], frame.depth[b]);
+            if la != lb || (za - zb).abs() > tolerance * za.max(zb) {
+                continue;
+            }
+            let span = ka + kb;
+            if best.is_some_and(|b| b.0 <= span) {
+                continue;
+            }
+            // Linear between the two sides: the nearer side weighs more.
+            let wa = kb as f32 / span as f32;
+            let (ca, cb) = (frame.color[a], frame.color[b]);
+            let mut c = [0u8; 4];
+            for ch in 0..4 {
+                c[ch] = (ca[ch] as f32 * wa + cb[ch] as f32 * (1.0 - wa)).round() as u8;
+            }
+            best = Some((span, t as u32, c, za * wa + zb * (1.0 - wa), la));
+        }
+        if let Some((_, t, c, z, l)) = best {
+            fills.push((t, c, z, l));
+        }
+    }
+    for &(t, c, z, l) in fills.iter() {
+        let t = t as usize;
+        frame.color[t] = c;
+        frame.depth[t] = z;
+        frame.layer[t] = l;
+    }
+    fills.len()
+}
+
+/// Interlayer hole pixels still empty (no layer saw what they show) are filled from the farther
+/// layer that borders them: each takes the mean of the covered pixels around it (radius 2) of
+/// its anchor's layer and surface (depth within `tolerance` of the anchor's), nearest to the
+/// hole's rim first, so that the fill grows inward from that layer alone. Nothing is blended
+/// across layers.
+fn extend_unseen(out: &mut RenderedView, tolerance: f32) -> usize {
+    let mut todo: Vec<(u16, u32)> = (0..out.frame.len())
+        .filter(|&i| {
+            out.frame.layer[i] == NO_LAYER && out.holes.kind(i) == Some(HoleKind::Interlayer)
+        })
+        .filter_map(|i| out.holes.anchor(i).map(|(_, d)| (d, i as u32)))
+        .collect();
+    todo.sort_unstable();
+    let f = &mut out.frame;
+    let (w, h) = (f.width() as i64, f.height() as i64);
+    let mut n = 0;
+    for (_, i) in todo {
+        let i = i as usize;
         let Some((a, _)) = out.holes.anchor(i) else {
             continue;
         };
-        if out.frame.layer[a] == NO_LAYER {
+        if f.layer[a] == NO_LAYER {
             continue;
         }
-        out.frame.color[i] = out.frame.color[a];
-        out.frame.depth[i] = out.frame.depth[a];
-        out.frame.layer[i] = out.frame.layer[a];
+        let (la, za) = (f.layer[a], f.depth[a]);
+        let (x, y) = (i as i64 % w, i as i64 / w);
+        let (mut acc, mut wsum, mut zsum) = ([0.0f32; 4], 0.0f32, 0.0f32);
+        for dy in -2..=2i64 {
+            for dx in -2..=2i64 {
+                let (qx, qy) = (x + dx, y + dy);
+                if qx < 0 || qy < 0 || qx >= w || qy >= h {
+                    continue;
+                }
+                let q = (qy * w + qx) as usize;
+                if f.layer[q] != la || (f.depth[q] - za).abs() > tolerance * za {
+                    continue;
+                }
+                let wt = 1.0 / (dx * dx + dy * dy) as f32;
+                for ch in 0..4 {
+                    acc[ch] += wt * f.color[q][ch] as f32;
+                }
+                wsum += wt;
+                zsum += wt * f.depth[q];
+            }
+        }
+        if wsum > 0.0 {
+            f.color[i] = acc.map(|v| (v / wsum).round() as u8);
+            f.depth[i] = zsum / wsum;
+        } else {
+            f.color[i] = f.color[a];
+            f.depth[i] = za;
+        }
+        f.layer[i] = la;
         n += 1;
     }
     n

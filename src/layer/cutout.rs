@@ -114,15 +114,30 @@ impl CutOut {
     }
 
     /// The cut-out as a reference view of layer `layer`. `background` is the background's first
-    /// reference view, needed by [`DepthProfile::Background`] (ignored otherwise).
+    /// reference view, needed by [`DepthProfile::Background`] (ignored otherwise), which then
+    /// samples the background beneath the cut-out as it sits at the identity placement (its
+    /// camera at the background camera's centre); see [`CutOut::reference_view_placed`].
     pub fn reference_view(
         &self,
         layer: LayerId,
         background: Option<&ReferenceView>,
     ) -> Result<ReferenceView> {
+        self.reference_view_placed(layer, background, None)
+    }
+
+    /// [`CutOut::reference_view`] for a cut-out whose camera, once the layer is placed, is
+    /// `placed` (world coordinates, depths scaled by `scale`): the
+    /// [`DepthProfile::Background`] profile then follows the background beneath the cut-out
+    /// where it is placed. The returned view is still in the cut-out's own frame.
+    pub fn reference_view_placed(
+        &self,
+        layer: LayerId,
+        background: Option<&ReferenceView>,
+        placed: Option<(&Camera, f64)>,
+    ) -> Result<ReferenceView> {
         self.validate()?;
         let mut frame = Frame::new(self.width, self.height)?;
-        let depth = self.depth_map(background)?;
+        let depth = self.depth_map(background, placed)?;
         for i in 0..frame.len() {
             if self.inside(i) && depth[i] > 0.0 {
                 let p = self.pixels[i];
@@ -140,7 +155,11 @@ impl CutOut {
     }
 
     /// Depth per pixel (0 outside the mask).
-    fn depth_map(&self, background: Option<&ReferenceView>) -> Result<Vec<f32>> {
+    fn depth_map(
+        &self,
+        background: Option<&ReferenceView>,
+        placed: Option<(&Camera, f64)>,
+    ) -> Result<Vec<f32>> {
         let n = self.pixels.len();
         let mut out = vec![0.0f32; n];
         match self.profile {
@@ -170,19 +189,25 @@ impl CutOut {
                         "a cut-out with the Background profile needs the background layer".into(),
                     )
                 })?;
-                self.background_depth(bg, &mut out)?;
+                self.background_depth(bg, placed, &mut out)?;
             }
         }
         Ok(out)
     }
 
-    /// Samples the background's depth under the cut-out (the cut-out centred on the background's
-    /// principal point, as at the identity placement) and maps its variation about its mean onto
-    /// the cut-out's base depth.
-    fn background_depth(&self, bg: &ReferenceView, out: &mut [f32]) -> Result<()> {
+    /// Samples the background's depth under the cut-out and maps its variation about its mean
+    /// onto the cut-out's base depth. Each cut-out pixel at the base depth is projected into the
+    /// background's view: from `placed` (the cut-out's placed camera and the placement's scale),
+    /// else from the cut-out's own camera put at the background camera's centre.
+    fn background_depth(
+        &self,
+        bg: &ReferenceView,
+        placed: Option<(&Camera, f64)>,
+        out: &mut [f32],
+    ) -> Result<()> {
         let (bw, bh) = (bg.frame.width() as i64, bg.frame.height() as i64);
-        let c_bg = bg.camera.intrinsics.principal;
-        let offset = c_bg - DVec2::new(self.width as f64 * 0.5, self.height as f64 * 0.5);
+        let own = Camera::new(self.camera().intrinsics, bg.camera.pose);
+        let (camera, scale) = placed.unwrap_or((&own, 1.0));
         let w = self.width as usize;
         let mut samples = vec![f32::NAN; out.len()];
         let (mut sum, mut count) = (0.0f64, 0usize);
@@ -190,9 +215,13 @@ impl CutOut {
             if !self.inside(i) {
                 continue;
             }
-            let bx = ((i % w) as f64 + 0.5 + offset.x).floor() as i64;
-            let by = ((i / w) as f64 + 0.5 + offset.y).floor() as i64;
-            if bx < 0 || by < 0 || bx >= bw || by >= bh {
+            let px = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            let world = camera.back_project(px, self.depth * scale);
+            let Some(q) = bg.camera.project(world) else {
+                continue;
+            };
+            let (bx, by) = (q.x.floor(), q.y.floor());
+            if !(bx >= 0.0 && by >= 0.0 && bx < bw as f64 && by < bh as f64) {
                 continue;
             }
             let j = by as usize * bw as usize + bx as usize;
@@ -216,7 +245,9 @@ impl CutOut {
                 } else {
                     samples[i] as f64 - mean
                 };
-                *o = (self.depth + self.depth_scale * rel) as f32;
+                // The background's variation is in its units; the cut-out's depths are divided
+                // by the placement's scale when it is placed.
+                *o = (self.depth + self.depth_scale * rel / scale) as f32;
             }
         }
         Ok(())
