@@ -3,7 +3,13 @@
 use crate::error::{IbrError, Result};
 
 fn mismatch(what: &str, got: usize, want: usize) -> IbrError {
-    IbrError::SizeMismatch { what: what.into(), got_w: got as u32, got_h: 1, want_w: want as u32, want_h: 1 }
+    IbrError::SizeMismatch {
+        what: what.into(),
+        got_w: got as u32,
+        got_h: 1,
+        want_w: want as u32,
+        want_h: 1,
+    }
 }
 
 /// Peak signal-to-noise ratio (dB) over the RGB channels of two equal-size RGBA8 images, on the
@@ -53,7 +59,9 @@ pub fn psnr(a: &[[u8; 4]], b: &[[u8; 4]], mask: Option<&[bool]>) -> Result<f64> 
 pub fn ssim(a: &[[u8; 4]], b: &[[u8; 4]], width: u32, height: u32) -> Result<f64> {
     let (w, h) = (width as usize, height as usize);
     if w == 0 || h == 0 {
-        return Err(IbrError::Invalid(format!("SSIM of a {width}x{height} image")));
+        return Err(IbrError::Invalid(format!(
+            "SSIM of a {width}x{height} image"
+        )));
     }
     let n = w * h;
     for (what, img) in [("first image", a), ("second image", b)] {
@@ -172,7 +180,17 @@ mod tests {
         let s = ssim(&a, &b, w as u32, h as u32).unwrap();
         assert!(s < 0.2, "{s}");
         // A constant offset changes only the luminance term: still high.
-        let c: Vec<[u8; 4]> = a.iter().map(|p| [p[0].saturating_add(5), p[1].saturating_add(5), p[2].saturating_add(5), 255]).collect();
+        let c: Vec<[u8; 4]> = a
+            .iter()
+            .map(|p| {
+                [
+                    p[0].saturating_add(5),
+                    p[1].saturating_add(5),
+                    p[2].saturating_add(5),
+                    255,
+                ]
+            })
+            .collect();
         let sc = ssim(&a, &c, w as u32, h as u32).unwrap();
         assert!(sc > 0.9 && sc < 1.0, "{sc}");
         assert!(ssim(&a, &b[1..], w as u32, h as u32).is_err());

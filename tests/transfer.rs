@@ -6,14 +6,17 @@ use bevy_layered_ibr::geometry::trifocal::{Trifocal, projective_depth};
 use bevy_layered_ibr::metrics::psnr;
 use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::render::holes::HoleKind;
+use bevy_layered_ibr::render::transfer::TransferMap;
 use bevy_layered_ibr::render::transfer::{Resample, TransferOrder, transfer_by_contraction};
 use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
-use bevy_layered_ibr::render::transfer::TransferMap;
 use glam::{DMat3, DVec2, DVec3};
 use ibr_scenes::*;
 
 fn settings(order: TransferOrder) -> RenderSettings {
-    RenderSettings { order, ..RenderSettings::default() }
+    RenderSettings {
+        order,
+        ..RenderSettings::default()
+    }
 }
 
 fn mask_psnr(a: &[[u8; 4]], b: &[[u8; 4]], mask: &[bool]) -> f64 {
@@ -53,14 +56,19 @@ fn translation_shifts_a_fronto_parallel_plane_by_f_t_over_z() {
     // uncovered band on the right and bottom is exterior.
     for order in [TransferOrder::ZBuffer, TransferOrder::OcclusionCompatible] {
         let mut r = ViewRenderer::new();
-        let out = r.render(&[&reference], &vc, w, h, &settings(order)).unwrap();
+        let out = r
+            .render(&[&reference], &vc, w, h, &settings(order))
+            .unwrap();
         for y in 0..h {
             for x in 0..w {
                 let i = (y * w + x) as usize;
                 if x + 6 < w && y + 5 < h {
                     let j = ((y + 5) * w + x + 6) as usize;
-                    assert_eq!(out.frame.color[i], reference.frame.color[j], "{order:?} pixel {x},{y}");
-                    assert_eq!(out.frame.depth[i], z as f32);
+                    assert_eq!(
+                        out.frame.color[i], reference.frame.color[j],
+                        "{order:?} pixel {x},{y}"
+                    );
+                    assert!((out.frame.depth[i] - z as f32).abs() < 1e-4);
                 } else {
                     assert_eq!(out.holes.kind(i), Some(HoleKind::Exterior), "{x},{y}");
                 }
@@ -73,9 +81,16 @@ fn translation_shifts_a_fronto_parallel_plane_by_f_t_over_z() {
 fn rotation_about_the_centre_is_the_homography_k_r_k_inverse() {
     let (w, h, f) = (160u32, 120u32, 150.0);
     // Several depths: with no parallax they must not matter.
-    let scene = Scene::default()
-        .with(wall(6.0), 0, SMOOTH)
-        .with(Shape::Rect { center: DVec3::new(-0.4, 0.1, 3.0), u: DVec3::X, v: DVec3::Y, half: DVec2::new(0.5, 0.4) }, 0, SMOOTH);
+    let scene = Scene::default().with(wall(6.0), 0, SMOOTH).with(
+        Shape::Rect {
+            center: DVec3::new(-0.4, 0.1, 3.0),
+            u: DVec3::X,
+            v: DVec3::Y,
+            half: DVec2::new(0.5, 0.4),
+        },
+        0,
+        SMOOTH,
+    );
     let k = Intrinsics::new(f, DVec2::new(w as f64 / 2.0, h as f64 / 2.0));
     let rc = Camera::new(k, Pose::IDENTITY);
     let (reference, ref_surface) = scene.reference(&rc, w, h);
@@ -83,10 +98,16 @@ fn rotation_about_the_centre_is_the_homography_k_r_k_inverse() {
     let vc = Camera::new(k, Pose::new(r, DVec3::ZERO));
     let map = TransferMap::new(&rc, &vc).unwrap();
     let hom = k.matrix() * r * k.inverse_matrix();
-    let err = (map.b() - hom).to_cols_array().iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let err = (map.b() - hom)
+        .to_cols_array()
+        .iter()
+        .fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(err < 1e-9, "B differs from K R K^-1 by {err}");
     assert!(map.b4().length() < 1e-12);
-    assert!(map.epipole().length() < 1e-12, "coincident centres have no epipole");
+    assert!(
+        map.epipole().length() < 1e-12,
+        "coincident centres have no epipole"
+    );
     for &(x, y) in &[(3.5, 7.5), (80.0, 60.0), (150.5, 110.5)] {
         let hp = hom * DVec3::new(x, y, 1.0);
         let want = DVec2::new(hp.x / hp.z, hp.y / hp.z);
@@ -114,31 +135,50 @@ fn rotation_about_the_centre_is_the_homography_k_r_k_inverse() {
             let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
             let (ax, ay) = (fx - x0 as f64, fy - y0 as f64);
             let mut c = [0.0; 3];
-            for (dx, dy, wt) in [(0, 0, (1.0 - ax) * (1.0 - ay)), (1, 0, ax * (1.0 - ay)), (0, 1, (1.0 - ax) * ay), (1, 1, ax * ay)] {
+            for (dx, dy, wt) in [
+                (0, 0, (1.0 - ax) * (1.0 - ay)),
+                (1, 0, ax * (1.0 - ay)),
+                (0, 1, (1.0 - ax) * ay),
+                (1, 1, ax * ay),
+            ] {
                 let col = rf.color[(y0 + dy) * w as usize + x0 + dx];
                 for ch in 0..3 {
                     c[ch] += wt * col[ch] as f64;
                 }
             }
-            warp[i] = [c[0].round() as u8, c[1].round() as u8, c[2].round() as u8, 255];
+            warp[i] = [
+                c[0].round() as u8,
+                c[1].round() as u8,
+                c[2].round() as u8,
+                255,
+            ];
         }
     }
     let mut renderer = ViewRenderer::new();
-    let out = renderer.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+    let out = renderer
+        .render(&[&reference], &vc, w, h, &RenderSettings::default())
+        .unwrap();
     let got = colors(&out.frame);
     let vs_warp = mask_psnr(&got, &warp, &wmask);
     let vs_truth = mask_psnr(&got, &truth.frame.color, &wmask);
     let oracle_vs_truth = mask_psnr(&oracle_img, &truth.frame.color, &wmask);
-    println!("rotation: vs homography warp {vs_warp:.2} dB, vs truth {vs_truth:.2} dB (oracle {oracle_vs_truth:.2} dB)");
+    println!(
+        "rotation: vs homography warp {vs_warp:.2} dB, vs truth {vs_truth:.2} dB (oracle {oracle_vs_truth:.2} dB)"
+    );
     assert!(vs_warp > 40.0, "render vs K R K^-1 warp: {vs_warp:.2} dB");
     assert!(vs_truth > oracle_vs_truth - 0.5);
 }
 
 /// A box standing in front of a wall: self-occlusion inside one layer.
 fn box_scene() -> Scene {
-    Scene::default()
-        .with(wall(5.0), 0, BUSY)
-        .with(Shape::Box { min: DVec3::new(-0.5, -0.4, 2.6), max: DVec3::new(0.4, 0.5, 3.4) }, 0, BOX)
+    Scene::default().with(wall(5.0), 0, BUSY).with(
+        Shape::Box {
+            min: DVec3::new(-0.5, -0.4, 2.6),
+            max: DVec3::new(0.4, 0.5, 3.4),
+        },
+        0,
+        BOX,
+    )
 }
 
 #[derive(Debug, PartialEq)]
@@ -171,8 +211,18 @@ fn painter_order_and_zbuffer_agree_for_all_nine_epipole_placements() {
                 // Virtual centre at depth +-dz; its projection lands left/inside/right of the
                 // image (and above/inside/below) as (ex, ey) are -1/0/+1.
                 let dz: f64 = if front { 0.35 } else { -0.35 };
-                let lateral = |e: f64, half: f64| if e == 0.0 { 0.1 * dz.abs() } else { e * 2.5 * half / f * dz.abs() };
-                let c = DVec3::new(lateral(*ex, w as f64 / 2.0), lateral(*ey, h as f64 / 2.0) * 0.8, dz);
+                let lateral = |e: f64, half: f64| {
+                    if e == 0.0 {
+                        0.1 * dz.abs()
+                    } else {
+                        e * 2.5 * half / f * dz.abs()
+                    }
+                };
+                let c = DVec3::new(
+                    lateral(*ex, w as f64 / 2.0),
+                    lateral(*ey, h as f64 / 2.0) * 0.8,
+                    dz,
+                );
                 // Keep the box in view: look at it.
                 let pose = Pose::look_at(c, DVec3::new(0.0, 0.0, 3.0), DVec3::Y).unwrap();
                 let vc = camera(f, w, h, pose);
@@ -190,30 +240,67 @@ fn painter_order_and_zbuffer_agree_for_all_nine_epipole_placements() {
                 let (_, visible, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
                 let mut a = ViewRenderer::new();
                 let mut b = ViewRenderer::new();
-                let za = a.render(&[&reference], &vc, w, h, &settings(TransferOrder::ZBuffer)).unwrap();
-                let pb = b.render(&[&reference], &vc, w, h, &settings(TransferOrder::OcclusionCompatible)).unwrap();
+                let za = a
+                    .render(&[&reference], &vc, w, h, &settings(TransferOrder::ZBuffer))
+                    .unwrap();
+                let pb = b
+                    .render(
+                        &[&reference],
+                        &vc,
+                        w,
+                        h,
+                        &settings(TransferOrder::OcclusionCompatible),
+                    )
+                    .unwrap();
                 // Same coverage (the set of pixels some sample lands on does not depend on order).
                 let same_holes = (0..za.frame.len()).all(|i| za.holes.kind(i) == pb.holes.kind(i));
-                assert!(same_holes, "hole maps differ, front {front} e ({px:?}, {py:?})");
+                assert!(
+                    same_holes,
+                    "hole maps differ, front {front} e ({px:?}, {py:?})"
+                );
                 let ca = colors(&za.frame);
                 let cb = colors(&pb.frame);
                 let agree = psnr(&ca, &cb, None).unwrap();
                 // Both show the right surface where the reference sees what the view sees.
-                let covered: Vec<bool> = (0..ca.len()).map(|i| za.frame.is_covered(i) && visible[i]).collect();
+                let covered: Vec<bool> = (0..ca.len())
+                    .map(|i| za.frame.is_covered(i) && visible[i])
+                    .collect();
                 let wrong_layer_depth = (0..ca.len())
-                    .filter(|&i| covered[i] && (pb.frame.depth[i] - truth.frame.depth[i]).abs() > 0.05 * truth.frame.depth[i])
+                    .filter(|&i| {
+                        covered[i]
+                            && (pb.frame.depth[i] - truth.frame.depth[i]).abs()
+                                > 0.05 * truth.frame.depth[i]
+                    })
                     .count();
                 if wrong_layer_depth > 20 {
-                    for i in (0..ca.len()).filter(|&i| covered[i] && (pb.frame.depth[i] - truth.frame.depth[i]).abs() > 0.05 * truth.frame.depth[i]).take(30) {
-                        let n = [i - 1, i + 1, i - w as usize, i + w as usize].map(|j| pb.frame.depth[j]);
-                        println!("   {},{} got {} truth {} nb {:?}", i % w as usize, i / w as usize, pb.frame.depth[i], truth.frame.depth[i], n);
+                    for i in (0..ca.len())
+                        .filter(|&i| {
+                            covered[i]
+                                && (pb.frame.depth[i] - truth.frame.depth[i]).abs()
+                                    > 0.05 * truth.frame.depth[i]
+                        })
+                        .take(30)
+                    {
+                        let n = [i - 1, i + 1, i - w as usize, i + w as usize]
+                            .map(|j| pb.frame.depth[j]);
+                        println!(
+                            "   {},{} got {} truth {} nb {:?}",
+                            i % w as usize,
+                            i / w as usize,
+                            pb.frame.depth[i],
+                            truth.frame.depth[i],
+                            n
+                        );
                     }
                 }
                 println!(
                     "front {front:5} epipole ({px:?}, {py:?}): z-buffer vs painter {agree:.1} dB, painter depth wrong at {wrong_layer_depth} px"
                 );
                 assert!(agree > 40.0, "z-buffer and painter differ: {agree:.1} dB");
-                assert!(wrong_layer_depth < ca.len() / 500, "{wrong_layer_depth} pixels show the wrong surface");
+                assert!(
+                    wrong_layer_depth < ca.len() / 500,
+                    "{wrong_layer_depth} pixels show the wrong surface"
+                );
             }
         }
     }
@@ -241,26 +328,48 @@ fn ewa_leaves_no_hole_under_pure_magnification_and_keeps_covered_pixels() {
         for zoom in [2.0, 2.5, 3.0, 4.0] {
             // Zoom in by the focal length (same centre), and by moving toward the plane.
             let dolly = DVec3::new(0.0, 0.0, 4.0 * (1.0 - 1.0 / zoom));
-            for (name, vc) in [("focal", at(f * zoom, w, h, DVec3::ZERO)), ("dolly", at(f, w, h, dolly))] {
+            for (name, vc) in [
+                ("focal", at(f * zoom, w, h, DVec3::ZERO)),
+                ("dolly", at(f, w, h, dolly)),
+            ] {
                 let truth = scene.render(&vc, w, h);
                 let mut r = ViewRenderer::new();
-                let off = RenderSettings { intralayer_fill: false, ..RenderSettings::default() };
+                let off = RenderSettings {
+                    intralayer_fill: false,
+                    ..RenderSettings::default()
+                };
                 let unfilled = r.render(&[&reference], &vc, w, h, &off).unwrap();
                 let (before, holes) = (unfilled.frame.clone(), unfilled.holes.counts());
-                assert!(holes.intralayer as f64 > 0.4 * before.len() as f64 * (1.0 - 1.0 / (zoom * zoom)), "{name} x{zoom}: {holes:?}");
+                assert!(
+                    holes.intralayer as f64
+                        > 0.4 * before.len() as f64 * (1.0 - 1.0 / (zoom * zoom)),
+                    "{name} x{zoom}: {holes:?}"
+                );
                 assert_eq!(holes.interlayer, 0);
-                let out = r.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+                let out = r
+                    .render(&[&reference], &vc, w, h, &RenderSettings::default())
+                    .unwrap();
                 let uncovered = out.frame.len() - out.frame.covered_count();
-                assert_eq!(uncovered, 0, "{name} x{zoom}: {uncovered} holes left, {:?}", out.stats);
+                assert_eq!(
+                    uncovered, 0,
+                    "{name} x{zoom}: {uncovered} holes left, {:?}",
+                    out.stats
+                );
                 for i in 0..before.len() {
                     if before.is_covered(i) {
-                        assert_eq!(out.frame.color[i], before.color[i], "covered pixel {i} changed");
+                        assert_eq!(
+                            out.frame.color[i], before.color[i],
+                            "covered pixel {i} changed"
+                        );
                         assert_eq!(out.frame.depth[i], before.depth[i]);
                     }
                 }
                 let filled_db = psnr(&colors(&out.frame), &truth.frame.color, None).unwrap();
                 let unfilled_db = psnr(&colors(&before), &truth.frame.color, None).unwrap();
-                println!("x{zoom} {name}: filled {filled_db:.2} dB, unfilled {unfilled_db:.2} dB, {:?}", out.stats);
+                println!(
+                    "x{zoom} {name}: filled {filled_db:.2} dB, unfilled {unfilled_db:.2} dB, {:?}",
+                    out.stats
+                );
                 assert!(filled_db > 28.0 && filled_db > unfilled_db + 10.0);
             }
         }
@@ -276,11 +385,17 @@ fn one_pixel_cracks_are_filled() {
     let (reference, _) = scene.reference(&rc, w, h);
     let vc = at(f * 1.06, w, h, DVec3::new(0.0, 0.0, 0.05));
     let mut r = ViewRenderer::new();
-    let out = r.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+    let out = r
+        .render(&[&reference], &vc, w, h, &RenderSettings::default())
+        .unwrap();
     // Cracks: a few percent of the pixels, every one next to a covered pixel.
     let cracks: Vec<u32> = out.holes.pixels_of_kind(HoleKind::Intralayer).collect();
     assert!(cracks.len() > out.frame.len() / 50, "{:?}", out.stats);
-    assert!(cracks.iter().all(|&p| out.holes.anchor(p as usize).is_some_and(|(_, d)| d == 1)));
+    assert!(
+        cracks
+            .iter()
+            .all(|&p| out.holes.anchor(p as usize).is_some_and(|(_, d)| d == 1))
+    );
     assert_eq!(out.remaining(HoleKind::Intralayer), 0);
     assert_eq!(out.stats.unfilled, 0);
 }
@@ -290,38 +405,55 @@ fn quality_is_within_half_a_db_of_the_bilinear_oracle() {
     let (w, h, f) = (320u32, 240u32, 280.0);
     // Texture periods of about 24 and 8 pixels.
     for period in [0.35, 0.12] {
-    let scene = tilted_plane_with(Texture { period, ..SMOOTH });
-    let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, ref_surface) = scene.reference(&rc, w, h);
-    // A realistic small motion: 2-3 % of the depth, one degree of rotation.
-    let motions = [
-        (DVec3::new(0.08, -0.04, 0.1), DVec3::new(0.2, 1.0, 0.0), 0.017),
-        (DVec3::new(-0.1, 0.05, -0.08), DVec3::new(1.0, 0.3, 0.2), -0.015),
-        (DVec3::new(0.0, 0.1, 0.15), DVec3::new(0.0, 0.2, 1.0), 0.02),
-    ];
-    for (t, axis, angle) in motions {
-        let pose = Pose::from_center(bevy_layered_ibr::camera::rotation(axis, angle), t);
-        let vc = camera(f, w, h, pose);
-        let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
-        let mut r = ViewRenderer::new();
-        let out = r.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
-        let got = colors(&out.frame);
-        let ours = mask_psnr(&got, &truth.frame.color, &mask);
-        let best = mask_psnr(&oracle_img, &truth.frame.color, &mask);
-        let filled = out.stats.filled;
-        let nearest = {
-            let s = RenderSettings { resample: Resample::Nearest, ..RenderSettings::default() };
-            let out = ViewRenderer::new().render(&[&reference], &vc, w, h, &s).unwrap().frame.clone();
-            mask_psnr(&colors(&out), &truth.frame.color, &mask)
-        };
-        let visible = mask.iter().filter(|&&m| m).count();
-        println!(
-            "period {period} motion {t}: ours {ours:.2} dB, oracle {best:.2} dB, nearest-pixel {nearest:.2} dB on {visible} px ({filled} holes filled)"
-        );
-        assert!(visible > (w * h) as usize * 3 / 4);
-        assert!(ours > best - 0.5, "{ours:.2} dB vs oracle {best:.2} dB");
-        assert!(ours > nearest + 3.0);
-    }
+        let scene = tilted_plane_with(Texture { period, ..SMOOTH });
+        let rc = at(f, w, h, DVec3::ZERO);
+        let (reference, ref_surface) = scene.reference(&rc, w, h);
+        // A realistic small motion: 2-3 % of the depth, one degree of rotation.
+        let motions = [
+            (
+                DVec3::new(0.08, -0.04, 0.1),
+                DVec3::new(0.2, 1.0, 0.0),
+                0.017,
+            ),
+            (
+                DVec3::new(-0.1, 0.05, -0.08),
+                DVec3::new(1.0, 0.3, 0.2),
+                -0.015,
+            ),
+            (DVec3::new(0.0, 0.1, 0.15), DVec3::new(0.0, 0.2, 1.0), 0.02),
+        ];
+        for (t, axis, angle) in motions {
+            let pose = Pose::from_center(bevy_layered_ibr::camera::rotation(axis, angle), t);
+            let vc = camera(f, w, h, pose);
+            let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+            let mut r = ViewRenderer::new();
+            let out = r
+                .render(&[&reference], &vc, w, h, &RenderSettings::default())
+                .unwrap();
+            let got = colors(&out.frame);
+            let ours = mask_psnr(&got, &truth.frame.color, &mask);
+            let best = mask_psnr(&oracle_img, &truth.frame.color, &mask);
+            let filled = out.stats.filled;
+            let nearest = {
+                let s = RenderSettings {
+                    resample: Resample::Nearest,
+                    ..RenderSettings::default()
+                };
+                let out = ViewRenderer::new()
+                    .render(&[&reference], &vc, w, h, &s)
+                    .unwrap()
+                    .frame
+                    .clone();
+                mask_psnr(&colors(&out), &truth.frame.color, &mask)
+            };
+            let visible = mask.iter().filter(|&&m| m).count();
+            println!(
+                "period {period} motion {t}: ours {ours:.2} dB, oracle {best:.2} dB, nearest-pixel {nearest:.2} dB on {visible} px ({filled} holes filled)"
+            );
+            assert!(visible > (w * h) as usize * 3 / 4);
+            assert!(ours > best - 0.5, "{ours:.2} dB vs oracle {best:.2} dB");
+            assert!(ours > nearest + 3.0);
+        }
     }
 }
 
@@ -331,29 +463,59 @@ fn filling_beats_not_filling_against_the_exact_render() {
     let scene = box_scene();
     let rc = at(f, w, h, DVec3::ZERO);
     let (reference, ref_surface) = scene.reference(&rc, w, h);
-    let pose = Pose::look_at(DVec3::new(0.25, -0.1, 0.5), DVec3::new(0.0, 0.0, 3.0), DVec3::Y).unwrap();
+    let pose = Pose::look_at(
+        DVec3::new(0.25, -0.1, 0.5),
+        DVec3::new(0.0, 0.0, 3.0),
+        DVec3::Y,
+    )
+    .unwrap();
     let vc = camera(f * 1.1, w, h, pose);
     let (_, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
     let mut r = ViewRenderer::new();
-    let out = r.render(&[&reference], &vc, w, h, &RenderSettings::default()).unwrap();
+    let out = r
+        .render(&[&reference], &vc, w, h, &RenderSettings::default())
+        .unwrap();
     assert!(out.stats.holes.intralayer > 100, "{:?}", out.stats);
     let filled = colors(&out.frame);
-    let unfilled: Vec<[u8; 4]> = out.unfilled_rgba8([0, 0, 0, 255]).chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
-    let all: Vec<bool> = (0..filled.len()).map(|i| truth.frame.is_covered(i)).collect();
+    let unfilled: Vec<[u8; 4]> = out
+        .unfilled_rgba8([0, 0, 0, 255])
+        .chunks_exact(4)
+        .map(|c| [c[0], c[1], c[2], c[3]])
+        .collect();
+    let all: Vec<bool> = (0..filled.len())
+        .map(|i| truth.frame.is_covered(i))
+        .collect();
     for (name, m) in [("commonly visible", &mask), ("all", &all)] {
         let a = mask_psnr(&filled, &truth.frame.color, m);
         let b = mask_psnr(&unfilled, &truth.frame.color, m);
-        println!("{name}: filled {a:.2} dB, unfilled {b:.2} dB ({:?})", out.stats);
+        println!(
+            "{name}: filled {a:.2} dB, unfilled {b:.2} dB ({:?})",
+            out.stats
+        );
         assert!(a > b + 3.0, "{name}: filled {a:.2} dB, unfilled {b:.2} dB");
     }
 }
 
 fn calibrated_triple() -> (Intrinsics, Camera, Camera, Camera) {
-    let k = Intrinsics { focal: 300.0, aspect: 1.02, skew: 0.4, principal: DVec2::new(82.0, 61.0) };
+    let k = Intrinsics {
+        focal: 300.0,
+        aspect: 1.02,
+        skew: 0.4,
+        principal: DVec2::new(82.0, 61.0),
+    };
     let c1 = Camera::new(k, Pose::IDENTITY);
     // Second reference: the pair's baseline; third: the virtual camera moved from it.
-    let c2 = Camera::new(k, Pose::new(bevy_layered_ibr::camera::rotation(DVec3::new(0.1, 1.0, 0.0), 0.05), DVec3::new(-0.3, 0.02, 0.01)));
-    let motion = Pose::new(bevy_layered_ibr::camera::rotation(DVec3::new(1.0, 0.2, -0.3), 0.04), DVec3::new(0.1, -0.05, 0.08));
+    let c2 = Camera::new(
+        k,
+        Pose::new(
+            bevy_layered_ibr::camera::rotation(DVec3::new(0.1, 1.0, 0.0), 0.05),
+            DVec3::new(-0.3, 0.02, 0.01),
+        ),
+    );
+    let motion = Pose::new(
+        bevy_layered_ibr::camera::rotation(DVec3::new(1.0, 0.2, -0.3), 0.04),
+        DVec3::new(0.1, -0.05, 0.08),
+    );
     let c3 = Camera::new(k, motion.compose(&c2.pose));
     (k, c1, c2, c3)
 }
@@ -367,12 +529,21 @@ fn tensor_map_equals_the_calibrated_map() {
     let a4 = km * c2.pose.translation;
     // The paper's route: the <1,2,2> seed, updated for the motion from view 2 (Avidan-Shashua).
     let motion = c2.relative_pose(&c3);
-    let g = Trifocal::seed(a, a4).avidan_shashua(&a, &(km * motion.rotation * kinv), &(km * motion.translation));
+    let g = Trifocal::seed(a, a4).avidan_shashua(
+        &a,
+        &(km * motion.rotation * kinv),
+        &(km * motion.translation),
+    );
     let direct = TransferMap::new(&c1, &c3).unwrap();
     // The tensor is known up to scale: a negative one must give the same map.
     for scale in [1.0, -0.37] {
         let tm = TransferMap::from_tensor(&g.scaled(scale), &a, &a4).unwrap();
-        for &(x, y, z) in &[(10.5, 20.5, 3.0), (150.0, 7.0, 9.0), (80.0, 60.0, 1.5), (3.0, 110.0, 25.0)] {
+        for &(x, y, z) in &[
+            (10.5, 20.5, 3.0),
+            (150.0, 7.0, 9.0),
+            (80.0, 60.0, 1.5),
+            (3.0, 110.0, 25.0),
+        ] {
             let p = DVec2::new(x, y);
             let (pd, dd) = direct.apply(p, 1.0 / z).unwrap();
             let (pt, dt) = tm.apply(p, 1.0 / z).unwrap();
@@ -389,7 +560,11 @@ fn scalar_contraction_path_agrees_with_the_fast_kernel() {
     let kinv = k.inverse_matrix();
     let a = km * c2.pose.rotation * kinv;
     let a4 = km * c2.pose.translation;
-    let g = Trifocal::from_cameras((a, a4), (km * c3.pose.rotation * kinv, km * c3.pose.translation)).normalized();
+    let g = Trifocal::from_cameras(
+        (a, a4),
+        (km * c3.pose.rotation * kinv, km * c3.pose.translation),
+    )
+    .normalized();
     let map = TransferMap::from_tensor(&g, &a, &a4).unwrap();
     let (w, h) = (164u32, 122u32);
     let scene = box_scene();
@@ -448,7 +623,10 @@ fn bad_input_is_an_error() {
     }
     // Target sizes.
     for (tw, th) in [(0, 24), (32, 0), (100_000, 10)] {
-        assert!(matches!(r.render(&[&reference], &rc, tw, th, &s), Err(IbrError::Invalid(_))));
+        assert!(matches!(
+            r.render(&[&reference], &rc, tw, th, &s),
+            Err(IbrError::Invalid(_))
+        ));
     }
     // Settings out of range.
     let mut s2 = s;
@@ -459,7 +637,12 @@ fn bad_input_is_an_error() {
     assert!(r.render(&[&reference], &rc, w, h, &s3).is_err());
     // A reference whose depth was corrupted after it was built is skipped, not a panic.
     let mut corrupt = reference.clone();
-    corrupt.frame.depth.iter_mut().step_by(3).for_each(|d| *d = f32::NAN);
+    corrupt
+        .frame
+        .depth
+        .iter_mut()
+        .step_by(3)
+        .for_each(|d| *d = f32::NAN);
     let out = r.render(&[&corrupt], &rc, w, h, &s).unwrap();
     assert!(out.stats.covered > 0);
     // Nothing to render from: every pixel is an exterior hole.

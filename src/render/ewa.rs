@@ -49,7 +49,9 @@ use glam::{Mat3, Vec2, Vec3};
 use crate::error::{IbrError, Result};
 use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::render::holes::{HoleKind, HoleMap};
-use crate::render::transfer::{ForwardTransfer, TransferMap, task_count, task_pool};
+use crate::render::transfer::{
+    ForwardTransfer, TransferMap, ceil_i32, floor_i32, task_count, task_pool,
+};
 
 /// Parameters of the EWA fill.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -91,20 +93,33 @@ impl EwaSettings {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(IbrError::Invalid(format!("EWA setting {name} = {v} must be positive")))
+                Err(IbrError::Invalid(format!(
+                    "EWA setting {name} = {v} must be positive"
+                )))
             }
         };
         pos("reconstruction_variance", self.reconstruction_variance)?;
         pos("lowpass_variance", self.lowpass_variance)?;
         if !(self.cutoff > 0.0 && self.cutoff <= 8.0) {
-            return Err(IbrError::Invalid(format!("EWA cutoff {} is outside (0, 8]", self.cutoff)));
+            return Err(IbrError::Invalid(format!(
+                "EWA cutoff {} is outside (0, 8]",
+                self.cutoff
+            )));
         }
         if !(1..=64).contains(&self.max_radius) {
-            return Err(IbrError::Invalid(format!("EWA max_radius {} is outside 1..=64", self.max_radius)));
+            return Err(IbrError::Invalid(format!(
+                "EWA max_radius {} is outside 1..=64",
+                self.max_radius
+            )));
         }
-        for (name, v) in [("depth_tolerance", self.depth_tolerance), ("min_support", self.min_support)] {
+        for (name, v) in [
+            ("depth_tolerance", self.depth_tolerance),
+            ("min_support", self.min_support),
+        ] {
             if !(v.is_finite() && (0.0..1.0).contains(&v)) {
-                return Err(IbrError::Invalid(format!("EWA setting {name} = {v} is outside [0, 1)")));
+                return Err(IbrError::Invalid(format!(
+                    "EWA setting {name} = {v} is outside [0, 1)"
+                )));
             }
         }
         Ok(())
@@ -196,12 +211,17 @@ impl EwaFill {
             });
         }
         let n = frame.len();
-        if transfer.source().len() != n || transfer.reference().len() != n || frame.layer.len() != n {
-            return Err(IbrError::Invalid("EWA fill: transfer buffers do not match the frame".into()));
+        if transfer.source().len() != n || transfer.reference().len() != n || frame.layer.len() != n
+        {
+            return Err(IbrError::Invalid(
+                "EWA fill: transfer buffers do not match the frame".into(),
+            ));
         }
         if self.lut.len() != LUT_SIZE || self.lut_cutoff != settings.cutoff {
             let c2 = settings.cutoff * settings.cutoff;
-            self.lut = (0..LUT_SIZE).map(|k| (-0.5 * (k as f32 + 0.5) * c2 / LUT_SIZE as f32).exp()).collect();
+            self.lut = (0..LUT_SIZE)
+                .map(|k| (-0.5 * (k as f32 + 0.5) * c2 / LUT_SIZE as f32).exp())
+                .collect();
             self.lut_cutoff = settings.cutoff;
         }
         let pixels = holes.hole_pixels();
@@ -244,8 +264,11 @@ impl EwaFill {
                     } else {
                         stats.extrapolated += 1;
                     }
-                    if let (Some(c), Some(d), Some(l)) = (frame.color.get_mut(p), frame.depth.get_mut(p), frame.layer.get_mut(p))
-                    {
+                    if let (Some(c), Some(d), Some(l)) = (
+                        frame.color.get_mut(p),
+                        frame.depth.get_mut(p),
+                        frame.layer.get_mut(p),
+                    ) {
                         *c = o.color;
                         *d = o.depth;
                         *l = o.layer;
@@ -261,20 +284,31 @@ impl EwaFill {
 
 impl Ctx<'_> {
     fn fill_pixel(&self, p: usize) -> Fill {
-        let skip = Fill { how: SKIPPED, ..Fill::default() };
+        let skip = Fill {
+            how: SKIPPED,
+            ..Fill::default()
+        };
         let none = Fill::default();
         if self.holes.kind(p) != Some(HoleKind::Intralayer) {
             return skip;
         }
-        let Some((a, dist)) = self.holes.anchor(p) else { return none };
+        let Some((a, dist)) = self.holes.anchor(p) else {
+            return none;
+        };
         if dist as u32 > self.s.max_radius {
             return none;
         }
-        let (Some(&r), Some(&s), Some(&layer)) = (self.reference.get(a), self.source.get(a), self.frame.layer.get(a))
+        let (Some(&r), Some(&s), Some(&layer)) = (
+            self.reference.get(a),
+            self.source.get(a),
+            self.frame.layer.get(a),
+        ) else {
+            return none;
+        };
+        let (Some(view), Some(map)) = (self.views.get(r as usize), self.maps.get(r as usize))
         else {
             return none;
         };
-        let (Some(view), Some(map)) = (self.views.get(r as usize), self.maps.get(r as usize)) else { return none };
         let w = self.frame.width() as usize;
         let x = Vec2::new((p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
         match self.from_reference(view, map, s as usize, layer, x) {
@@ -298,7 +332,9 @@ impl Ctx<'_> {
         let f = &view.frame;
         let rw = f.width() as usize;
         let rh = f.height() as usize;
-        let (Some(&ds), true) = (f.depth.get(s), s < rw * rh) else { return Err(false) };
+        let (Some(&ds), true) = (f.depth.get(s), s < rw * rh) else {
+            return Err(false);
+        };
         let (sx, sy) = (s % rw, s / rw);
         let tol = self.s.depth_tolerance;
         let rho_s = 1.0 / ds;
@@ -314,8 +350,14 @@ impl Ctx<'_> {
             (None, Some(h)) => h - rho_s,
             (None, None) => 0.0,
         };
-        let gx = grad((sx > 0).then(|| rho_at(s - 1)).flatten(), (sx + 1 < rw).then(|| rho_at(s + 1)).flatten());
-        let gy = grad((sy > 0).then(|| rho_at(s - rw)).flatten(), (sy + 1 < rh).then(|| rho_at(s + rw)).flatten());
+        let gx = grad(
+            (sx > 0).then(|| rho_at(s - 1)).flatten(),
+            (sx + 1 < rw).then(|| rho_at(s + 1)).flatten(),
+        );
+        let gy = grad(
+            (sy > 0).then(|| rho_at(s - rw)).flatten(),
+            (sy + 1 < rh).then(|| rho_at(s + rw)).flatten(),
+        );
         let (xs, ys) = (sx as f32 + 0.5, sy as f32 + 0.5);
         let n = Vec3::new(gx, gy, rho_s - gx * xs - gy * ys);
         let k = map.kernel();
@@ -358,12 +400,17 @@ impl Ctx<'_> {
         let cap = self.s.max_radius as f32;
         let rx = (c * vxx.sqrt()).min(cap);
         let ry = (c * vyy.sqrt()).min(cap);
-        let i0 = (u.x - 0.5 - rx).ceil().max(0.0);
-        let i1 = (u.x - 0.5 + rx).floor().min(rw as f32 - 1.0);
-        let j0 = (u.y - 0.5 - ry).ceil().max(0.0);
-        let j1 = (u.y - 0.5 + ry).floor().min(rh as f32 - 1.0);
-        if !(i0 <= i1 && j0 <= j1) {
+        // Far outside the reference (or NaN): no taps.
+        let limit = (rw.max(rh) as f32) * 4.0 + 64.0;
+        if !(u.x.abs() < limit && u.y.abs() < limit) {
             return Err(false);
+        }
+        let i0 = ceil_i32(u.x - 0.5 - rx).max(0);
+        let i1 = floor_i32(u.x - 0.5 + rx).min(rw as i32 - 1);
+        let j0 = ceil_i32(u.y - 0.5 - ry).max(0);
+        let j1 = floor_i32(u.y - 0.5 + ry).min(rh as i32 - 1);
+        if !(i0 <= i1 && j0 <= j1) {
+            return Err(u.x >= 0.0 && u.y >= 0.0 && u.x <= rw as f32 && u.y <= rh as f32);
         }
         let (i0, i1, j0, j1) = (i0 as usize, i1 as usize, j0 as usize, j1 as usize);
         let c2 = c * c;
@@ -380,14 +427,20 @@ impl Ctx<'_> {
                     continue;
                 }
                 let t = row + i;
-                let (Some(&l), Some(&d), Some(col)) = (f.layer.get(t), f.depth.get(t), f.color.get(t)) else {
+                let (Some(&l), Some(&d), Some(col)) =
+                    (f.layer.get(t), f.depth.get(t), f.color.get(t))
+                else {
                     continue;
                 };
                 let rho_plane = n.x * (i as f32 + 0.5) + rho_row;
                 if l != layer || !((d * rho_plane - 1.0).abs() <= tol) {
                     continue;
                 }
-                let wt = self.lut.get((q * self.lut_scale) as usize).copied().unwrap_or(0.0);
+                let wt = self
+                    .lut
+                    .get((q * self.lut_scale) as usize)
+                    .copied()
+                    .unwrap_or(0.0);
                 for ch in 0..4 {
                     acc[ch] += wt * col[ch] as f32;
                 }
@@ -442,13 +495,21 @@ impl Ctx<'_> {
         for y in y0..=y1 {
             for x in x0..=x1 {
                 let i = y * w + x;
-                let (Some(&l), Some(&d), Some(c)) = (f.layer.get(i), f.depth.get(i), f.color.get(i)) else { continue };
+                let (Some(&l), Some(&d), Some(c)) =
+                    (f.layer.get(i), f.depth.get(i), f.color.get(i))
+                else {
+                    continue;
+                };
                 if l != layer || l == NO_LAYER || d < zmin || self.holes.kind(i).is_some() {
                     continue;
                 }
                 let (dx, dy) = (x as f32 - px as f32, y as f32 - py as f32);
                 let q = ((dx * dx + dy * dy) / sigma2).min(c2 * 0.999);
-                let wt = self.lut.get((q * self.lut_scale) as usize).copied().unwrap_or(0.0);
+                let wt = self
+                    .lut
+                    .get((q * self.lut_scale) as usize)
+                    .copied()
+                    .unwrap_or(0.0);
                 for ch in 0..4 {
                     acc[ch] += wt * c[ch] as f32;
                 }

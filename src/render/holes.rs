@@ -312,12 +312,22 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
         }
     }
 
-    const STEPS: [(isize, isize); 8] = [(-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (1, -1), (-1, 1), (1, 1)];
+    const STEPS: [(isize, isize); 8] = [
+        (-1, 0),
+        (1, 0),
+        (0, -1),
+        (0, 1),
+        (-1, -1),
+        (1, -1),
+        (-1, 1),
+        (1, 1),
+    ];
     let neighbours = move |p: usize| {
         let (x, y) = ((p % w) as isize, (p / w) as isize);
         STEPS.iter().filter_map(move |&(dx, dy)| {
             let (qx, qy) = (x + dx, y + dy);
-            (qx >= 0 && qy >= 0 && (qx as usize) < w && (qy as usize) < h).then(|| qy as usize * w + qx as usize)
+            (qx >= 0 && qy >= 0 && (qx as usize) < w && (qy as usize) < h)
+                .then(|| qy as usize * w + qx as usize)
         })
     };
 
@@ -359,7 +369,9 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     let margin = map.exterior_margin;
     let deep = |d: u16| d == 0 || d > margin;
     map.frontier.clear();
-    let border = (0..w).flat_map(|x| [x, (h - 1) * w + x]).chain((0..h).flat_map(|y| [y * w, y * w + w - 1]));
+    let border = (0..w)
+        .flat_map(|x| [x, (h - 1) * w + x])
+        .chain((0..h).flat_map(|y| [y * w, y * w + w - 1]));
     for p in border {
         if map.label[p] == UNSEEN && deep(map.distance[p]) {
             map.label[p] = EXTERIOR_UNSEEN;

@@ -106,10 +106,11 @@ impl Kernel {
     /// `B (0, y, 1)`: the start of a reference row whose pixel centres have ordinate `y`.
     #[inline(always)]
     pub(crate) fn row_start(&self, y: f32) -> Vec3 {
+        // Plain multiply-adds: `mul_add` is a library call unless the target has FMA.
         Vec3::new(
-            self.c1.x.mul_add(y, self.c2.x),
-            self.c1.y.mul_add(y, self.c2.y),
-            self.c1.z.mul_add(y, self.c2.z),
+            self.c1.x * y + self.c2.x,
+            self.c1.y * y + self.c2.y,
+            self.c1.z * y + self.c2.z,
         )
     }
 
@@ -117,13 +118,13 @@ impl Kernel {
     /// coordinate is the target depth (for metric maps).
     #[inline(always)]
     pub(crate) fn point(&self, row: Vec3, x: f32, depth: f32) -> Vec3 {
-        let ax = self.c0.x.mul_add(x, row.x);
-        let ay = self.c0.y.mul_add(x, row.y);
-        let az = self.c0.z.mul_add(x, row.z);
+        let ax = self.c0.x * x + row.x;
+        let ay = self.c0.y * x + row.y;
+        let az = self.c0.z * x + row.z;
         Vec3::new(
-            ax.mul_add(depth, self.b4.x),
-            ay.mul_add(depth, self.b4.y),
-            az.mul_add(depth, self.b4.z),
+            ax * depth + self.b4.x,
+            ay * depth + self.b4.y,
+            az * depth + self.b4.z,
         )
     }
 }
@@ -273,7 +274,13 @@ fn context(what: &str, e: IbrError) -> IbrError {
 /// to its epipolar line `a4 x (A x)`, the well-conditioned choice (the epipolar line itself gives
 /// 0). Returns the target pixel, or `None` where the contraction is degenerate (`x` at the
 /// epipole, or a result at infinity).
-pub fn transfer_by_contraction(g: &Trifocal, a: &DMat3, a4: &DVec3, pixel: DVec2, rho: f64) -> Option<DVec2> {
+pub fn transfer_by_contraction(
+    g: &Trifocal,
+    a: &DMat3,
+    a4: &DVec3,
+    pixel: DVec2,
+    rho: f64,
+) -> Option<DVec2> {
     let ax = *a * pixel.extend(1.0);
     let x2 = ax + rho * *a4;
     if !(x2.z.abs() > 1e-300) {
@@ -362,6 +369,9 @@ impl TransferSettings {
 
 const EMPTY: u64 = u64::MAX;
 
+/// Most visibility slots per target pixel (one per splat task).
+const MAX_SLOTS: usize = 4;
+
 /// The largest number of references one [`ForwardTransfer::run`] merges.
 pub const MAX_REFERENCES: usize = u16::MAX as usize;
 
@@ -377,6 +387,8 @@ pub struct ForwardTransfer {
     reference: Vec<u16>,
     maps: Vec<TransferMap>,
     flags: Vec<bool>,
+    scratch: Vec<RowScratch>,
+    splat_scratch: Vec<SplatScratch>,
 }
 
 impl ForwardTransfer {
@@ -397,7 +409,11 @@ impl ForwardTransfer {
     ) -> Result<()> {
         settings.validate()?;
         if views.len() != maps.len() {
-            return Err(IbrError::Invalid(format!("{} reference views and {} transfer maps", views.len(), maps.len())));
+            return Err(IbrError::Invalid(format!(
+                "{} reference views and {} transfer maps",
+                views.len(),
+                maps.len()
+            )));
         }
         let sources = views;
         if sources.len() > MAX_REFERENCES {
@@ -423,9 +439,13 @@ impl ForwardTransfer {
                 "target frame buffers do not match its size".into(),
             ));
         }
-        if self.vis.len() != n {
+        let slots = task_pool().thread_num().clamp(1, MAX_SLOTS);
+        if self.vis.len() != n * slots {
             self.vis.clear();
-            self.vis.resize_with(n, || AtomicU64::new(EMPTY));
+            self.vis.resize_with(n * slots, || AtomicU64::new(EMPTY));
+        }
+        if self.splat_scratch.len() < slots {
+            self.splat_scratch.resize_with(slots, SplatScratch::default);
         }
         self.source.resize(n, 0);
         self.reference.resize(n, 0);
@@ -441,10 +461,22 @@ impl ForwardTransfer {
                 height: frame.height(),
             };
             match settings.order {
-                TransferOrder::ZBuffer => splat_zbuffer(view, map.kernel(), target, &self.vis),
-                TransferOrder::OcclusionCompatible => {
-                    splat_painter(view, map, target, &mut self.vis)
-                }
+                TransferOrder::ZBuffer => splat_zbuffer(
+                    view,
+                    map.kernel(),
+                    target,
+                    &self.vis,
+                    slots,
+                    &mut self.splat_scratch,
+                ),
+                TransferOrder::OcclusionCompatible => splat_painter(
+                    view,
+                    map,
+                    target,
+                    &mut self.vis,
+                    slots,
+                    &mut self.splat_scratch[0],
+                ),
             }
             let job = Resolve {
                 view,
@@ -454,7 +486,14 @@ impl ForwardTransfer {
                 first: r == 0,
                 settings: *settings,
             };
-            job.run(frame, &mut self.vis, &mut self.source, &mut self.reference);
+            job.run(
+                frame,
+                slots,
+                &mut self.vis,
+                &mut self.source,
+                &mut self.reference,
+                &mut self.scratch,
+            );
         }
         if settings.see_through_margin > 0.0 {
             self.remove_see_through(frame, settings.see_through_margin);
@@ -469,26 +508,40 @@ impl ForwardTransfer {
         let w = frame.width() as usize;
         let h = frame.height() as usize;
         let n = w * h;
+        if frame.depth.len() != n || frame.layer.len() != n {
+            return;
+        }
         self.flags.clear();
         self.flags.resize(n, false);
-        let rows = h;
-        let tasks = task_count(rows);
-        let per = rows.div_ceil(tasks);
+        let tasks = task_count(h);
+        let per = h.div_ceil(tasks);
         let (depth, layer) = (&frame.depth, &frame.layer);
         let keep = 1.0 - margin;
         task_pool().scope(|scope| {
             for (band, flags) in self.flags.chunks_mut(per * w).enumerate() {
                 scope.spawn(async move {
-                    let y0 = band * per;
-                    for (k, flag) in flags.iter_mut().enumerate() {
-                        let i = y0 * w + k;
-                        *flag = see_through(depth, layer, w, h, i, keep);
+                    for (r, flags) in flags.chunks_exact_mut(w).enumerate() {
+                        let y = band * per + r;
+                        let interior_row = y >= 2 && y + 2 < h;
+                        for (x, flag) in flags.iter_mut().enumerate() {
+                            let i = y * w + x;
+                            *flag = if interior_row && x >= 2 && x + 2 < w {
+                                see_through_interior(depth, layer, w, i, keep)
+                            } else {
+                                see_through(depth, layer, w, h, i, keep)
+                            };
+                        }
                     }
                 });
             }
         });
-        for (i, &f) in self.flags.iter().enumerate() {
-            if f && let (Some(l), Some(c), Some(d)) = (frame.layer.get_mut(i), frame.color.get_mut(i), frame.depth.get_mut(i)) {
+        for ((&f, l), (c, d)) in self
+            .flags
+            .iter()
+            .zip(frame.layer.iter_mut())
+            .zip(frame.color.iter_mut().zip(frame.depth.iter_mut()))
+        {
+            if f {
                 *l = NO_LAYER;
                 *c = [0; 4];
                 *d = 0.0;
@@ -530,53 +583,134 @@ pub(crate) fn task_count(rows: usize) -> usize {
     (task_pool().thread_num().max(1) * 4).clamp(1, rows.max(1))
 }
 
-/// The target pixel and packed key of one reference pixel, or `None`.
+/// Bits of the column in a packed source position (`y << SOURCE_X_BITS | x`).
+const SOURCE_X_BITS: u32 = 14;
+const _: () = assert!(crate::render::frame::MAX_DIMENSION <= 1 << SOURCE_X_BITS);
+/// Bits of each coordinate of the sub-pixel landing offset.
+const SUBPIXEL_BITS: u32 = 6;
+const SUBPIXEL: f32 = (1 << SUBPIXEL_BITS) as f32;
+
+/// The visibility key of a sample: from the high bits down, the target depth (the upper 24
+/// bits of its `f32` pattern: positive floats order like their bits, and 15 mantissa bits are a
+/// relative 3e-5), the packed source position (28 bits) and the sample's landing point inside
+/// the target pixel (6 bits a coordinate), which the resolve needs and so does not recompute.
 #[inline(always)]
-fn splat_key(k: &Kernel, row: Vec3, x: u32, d: f32, index: u32, t: Target) -> Option<(usize, u64)> {
-    if !valid_depth(d) {
-        return None;
-    }
-    let h = k.point(row, x as f32 + 0.5, d);
-    if !(h.z > 0.0) {
-        return None;
-    }
-    let inv = 1.0 / h.z;
-    let tx = h.x * inv;
-    let ty = h.y * inv;
-    // Written so that NaN fails the test.
-    if !(tx >= 0.0 && ty >= 0.0 && tx < t.width as f32 && ty < t.height as f32) {
-        return None;
-    }
-    let ti = ty as usize * t.width as usize + tx as usize;
-    Some((ti, ((h.z.to_bits() as u64) << 32) | index as u64))
+fn pack_key(z: f32, src: u32, fx: f32, fy: f32) -> u64 {
+    // Rounded, so that the pixel centre (0.5) is exact; the last step is 63/64.
+    let q = |v: f32| ((v * SUBPIXEL + 0.5) as u32).min((1 << SUBPIXEL_BITS) - 1);
+    let low = ((src as u64) << 12) | ((q(fx) << SUBPIXEL_BITS) | q(fy)) as u64;
+    ((z.to_bits() as u64 >> 8) << 40) | low
 }
 
-fn splat_zbuffer(view: &ReferenceView, k: &Kernel, t: Target, vis: &[AtomicU64]) {
+/// `(depth, source x, source y, landing offset in the pixel)` of a key.
+#[inline(always)]
+fn unpack_key(key: u64) -> (f32, u32, u32, glam::Vec2) {
+    let z = f32::from_bits(((key >> 40) as u32) << 8);
+    let src = (key >> 12) as u32 & ((1 << 28) - 1);
+    let mask = (1 << SUBPIXEL_BITS) - 1;
+    let fx = ((key >> SUBPIXEL_BITS) & mask) as f32;
+    let fy = (key & mask) as f32;
+    let off = glam::Vec2::new(fx / SUBPIXEL, fy / SUBPIXEL);
+    (
+        z,
+        src & ((1 << SOURCE_X_BITS) - 1),
+        src >> SOURCE_X_BITS,
+        off,
+    )
+}
+
+/// The target pixels and keys of one reference row: `ti[x]` is the target pixel index of
+/// pixel `x` (`u32::MAX` when it has no valid depth or does not land in the target) and
+/// `key[x]` its visibility key. Branch-free over the row, so that it vectorises.
+fn row_keys(
+    k: &Kernel,
+    y: u32,
+    depth: &[f32],
+    layer: &[LayerId],
+    t: Target,
+    ti: &mut [u32],
+    key: &mut [u64],
+) {
+    let row = k.row_start(y as f32 + 0.5);
+    let (tw, th) = (t.width as f32, t.height as f32);
+    let n = depth.len().min(layer.len()).min(ti.len()).min(key.len());
+    let (depth, layer, ti, key) = (&depth[..n], &layer[..n], &mut ti[..n], &mut key[..n]);
+    let src_row = y << SOURCE_X_BITS;
+    for x in 0..n {
+        let d = depth[x];
+        let h = k.point(row, x as f32 + 0.5, d);
+        let inv = 1.0 / h.z;
+        let tx = h.x * inv;
+        let ty = h.y * inv;
+        // Written so that NaN fails every test.
+        let ok = layer[x] != NO_LAYER
+            && d > 0.0
+            && d < f32::INFINITY
+            && h.z > 0.0
+            && tx >= 0.0
+            && ty >= 0.0
+            && tx < tw
+            && ty < th;
+        let (ix, iy) = (tx as u32, ty as u32);
+        ti[x] = if ok { iy * t.width + ix } else { u32::MAX };
+        key[x] = pack_key(h.z, x as u32 | src_row, tx - ix as f32, ty - iy as f32);
+    }
+}
+
+/// Per-task row buffers of the splat.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct SplatScratch {
+    ti: Vec<u32>,
+    key: Vec<u64>,
+}
+
+impl SplatScratch {
+    fn resize(&mut self, w: usize) {
+        self.ti.resize(w, u32::MAX);
+        self.key.resize(w, EMPTY);
+    }
+}
+
+/// The z-buffer splat. Each task takes a band of reference rows and owns one slot of every
+/// target pixel (`vis[pixel * slots + task]`): it keeps the smallest key that lands there, with
+/// plain loads and stores (no read-modify-write, no lock), and the resolve takes the smallest
+/// slot. Deterministic, whatever the thread timing.
+fn splat_zbuffer(
+    view: &ReferenceView,
+    k: &Kernel,
+    t: Target,
+    vis: &[AtomicU64],
+    slots: usize,
+    scratch: &mut [SplatScratch],
+) {
     let f = &view.frame;
     let w = f.width() as usize;
     let rows = f.height() as usize;
-    let tasks = task_count(rows);
+    let tasks = slots.min(scratch.len()).max(1);
     let per = rows.div_ceil(tasks);
     let k = *k;
     task_pool().scope(|scope| {
-        for y0 in (0..rows).step_by(per) {
-            let y1 = (y0 + per).min(rows);
+        let bands = f
+            .depth
+            .chunks(per * w)
+            .zip(f.layer.chunks(per * w))
+            .zip(scratch.iter_mut());
+        for (task, ((depth, layer), s)) in bands.enumerate() {
             scope.spawn(async move {
-                for y in y0..y1 {
-                    let row = k.row_start(y as f32 + 0.5);
-                    let base = y * w;
-                    let depth = &f.depth[base..base + w];
-                    let layer = &f.layer[base..base + w];
-                    for (x, (&d, &l)) in depth.iter().zip(layer).enumerate() {
-                        if l == NO_LAYER {
+                s.resize(w);
+                for (r, (depth, layer)) in
+                    depth.chunks_exact(w).zip(layer.chunks_exact(w)).enumerate()
+                {
+                    let y = (task * per + r) as u32;
+                    row_keys(&k, y, depth, layer, t, &mut s.ti, &mut s.key);
+                    for (&ti, &key) in s.ti.iter().zip(&s.key) {
+                        if ti == u32::MAX {
                             continue;
                         }
-                        if let Some((ti, key)) =
-                            splat_key(&k, row, x as u32, d, (base + x) as u32, t)
-                            && let Some(slot) = vis.get(ti)
+                        if let Some(slot) = vis.get(ti as usize * slots + task)
                             && key < slot.load(Ordering::Relaxed)
                         {
-                            slot.fetch_min(key, Ordering::Relaxed);
+                            slot.store(key, Ordering::Relaxed);
                         }
                     }
                 }
@@ -589,7 +723,9 @@ fn splat_zbuffer(view: &ReferenceView, k: &Kernel, t: Target, vis: &[AtomicU64])
 /// layer (depth below `keep` times its own) along a row, column or diagonal.
 #[inline]
 fn see_through(depth: &[f32], layer: &[LayerId], w: usize, h: usize, i: usize, keep: f32) -> bool {
-    let (Some(&z), Some(&l)) = (depth.get(i), layer.get(i)) else { return false };
+    let (Some(&z), Some(&l)) = (depth.get(i), layer.get(i)) else {
+        return false;
+    };
     if l == NO_LAYER {
         return false;
     }
@@ -606,9 +742,55 @@ fn see_through(depth: &[f32], layer: &[LayerId], w: usize, h: usize, i: usize, k
         (lq != NO_LAYER && *depth.get(q)? < limit).then_some(lq)
     };
     for (dx, dy) in [(1isize, 0isize), (0, 1), (1, 1), (1, -1)] {
-        let Some(a) = nearer(-dx, -dy).or_else(|| nearer(-2 * dx, -2 * dy)) else { continue };
-        let Some(b) = nearer(dx, dy).or_else(|| nearer(2 * dx, 2 * dy)) else { continue };
+        let Some(a) = nearer(-dx, -dy).or_else(|| nearer(-2 * dx, -2 * dy)) else {
+            continue;
+        };
+        let Some(b) = nearer(dx, dy).or_else(|| nearer(2 * dx, 2 * dy)) else {
+            continue;
+        };
         if a == b {
+            return true;
+        }
+    }
+    false
+}
+
+/// [`see_through`] for a pixel at least two pixels from every border: no coordinate checks,
+/// and a quick exit when no 8-neighbour is nearer (the common case).
+#[inline(always)]
+fn see_through_interior(depth: &[f32], layer: &[LayerId], w: usize, i: usize, keep: f32) -> bool {
+    let (Some(&z), Some(&l)) = (depth.get(i), layer.get(i)) else {
+        return false;
+    };
+    if l == NO_LAYER {
+        return false;
+    }
+    let limit = z * keep;
+    let near = |j: usize| matches!((layer.get(j), depth.get(j)), (Some(&lj), Some(&dj)) if lj != NO_LAYER && dj < limit);
+    let any = near(i - 1)
+        | near(i + 1)
+        | near(i - w)
+        | near(i + w)
+        | near(i - w - 1)
+        | near(i - w + 1)
+        | near(i + w - 1)
+        | near(i + w + 1);
+    if !any {
+        return false;
+    }
+    let side = |a: usize, b: usize| -> Option<LayerId> {
+        if near(a) {
+            layer.get(a).copied()
+        } else if near(b) {
+            layer.get(b).copied()
+        } else {
+            None
+        }
+    };
+    for d in [1, w, w + 1, w - 1] {
+        if let (Some(a), Some(b)) = (side(i - d, i - 2 * d), side(i + d, i + 2 * d))
+            && a == b
+        {
             return true;
         }
     }
@@ -710,24 +892,34 @@ fn painter_sheets(w: u32, h: u32, e: DVec3) -> Vec<(Span, Span)> {
     sheets
 }
 
-fn splat_painter(view: &ReferenceView, map: &TransferMap, t: Target, vis: &mut [AtomicU64]) {
+fn splat_painter(
+    view: &ReferenceView,
+    map: &TransferMap,
+    t: Target,
+    vis: &mut [AtomicU64],
+    slots: usize,
+    s: &mut SplatScratch,
+) {
     let f = &view.frame;
     let w = f.width();
     let k = map.kernel();
+    s.resize(w as usize);
     for (rows, cols) in painter_sheets(w, f.height(), map.epipole()) {
         for y in rows.iter() {
-            let row = k.row_start(y as f32 + 0.5);
             let base = y as usize * w as usize;
+            let (Some(depth), Some(layer)) = (
+                f.depth.get(base..base + w as usize),
+                f.layer.get(base..base + w as usize),
+            ) else {
+                continue;
+            };
+            row_keys(k, y, depth, layer, t, &mut s.ti, &mut s.key);
             for x in cols.iter() {
-                let i = base + x as usize;
-                let (Some(&d), Some(&l)) = (f.depth.get(i), f.layer.get(i)) else {
+                let (Some(&ti), Some(&key)) = (s.ti.get(x as usize), s.key.get(x as usize)) else {
                     continue;
                 };
-                if l == NO_LAYER {
-                    continue;
-                }
-                if let Some((ti, key)) = splat_key(k, row, x, d, i as u32, t)
-                    && let Some(slot) = vis.get_mut(ti)
+                if ti != u32::MAX
+                    && let Some(slot) = vis.get_mut(ti as usize * slots)
                 {
                     *slot.get_mut() = key;
                 }
@@ -746,212 +938,299 @@ struct Resolve<'a> {
     settings: TransferSettings,
 }
 
+/// Per-task row buffers of the resolve, as a structure of arrays so that the arithmetic pass
+/// vectorises.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct RowScratch {
+    live: Vec<bool>,
+    src: Vec<u32>,
+    z: Vec<f32>,
+    sd: Vec<f32>,
+    sl: Vec<LayerId>,
+    sc: Vec<[u8; 4]>,
+    sx: Vec<f32>,
+    sy: Vec<f32>,
+    mx: Vec<f32>,
+    my: Vec<f32>,
+    x0: Vec<i32>,
+    y0: Vec<i32>,
+    wx: Vec<u32>,
+    wy: Vec<u32>,
+}
+
+impl RowScratch {
+    fn resize(&mut self, w: usize) {
+        self.live.resize(w, false);
+        self.src.resize(w, 0);
+        self.z.resize(w, 0.0);
+        self.sd.resize(w, 0.0);
+        self.sl.resize(w, NO_LAYER);
+        self.sc.resize(w, [0; 4]);
+        for v in [&mut self.sx, &mut self.sy, &mut self.mx, &mut self.my] {
+            v.resize(w, 0.0);
+        }
+        self.x0.resize(w, 0);
+        self.y0.resize(w, 0);
+        self.wx.resize(w, 0);
+        self.wy.resize(w, 0);
+    }
+}
+
 impl Resolve<'_> {
     fn run(
         &self,
         frame: &mut Frame,
+        slots: usize,
         vis: &mut [AtomicU64],
         source: &mut [u32],
         reference: &mut [u16],
+        scratch: &mut Vec<RowScratch>,
     ) {
         let w = self.target.width as usize;
         let rows = self.target.height as usize;
         let tasks = task_count(rows);
         let per_rows = rows.div_ceil(tasks);
         let chunk = per_rows * w;
+        if scratch.len() < tasks {
+            scratch.resize_with(tasks, RowScratch::default);
+        }
         task_pool().scope(|scope| {
             let parts = frame
                 .color
                 .chunks_mut(chunk)
                 .zip(frame.depth.chunks_mut(chunk))
                 .zip(frame.layer.chunks_mut(chunk))
-                .zip(vis.chunks_mut(chunk))
+                .zip(vis.chunks_mut(chunk * slots))
                 .zip(source.chunks_mut(chunk))
-                .zip(reference.chunks_mut(chunk));
-            for (band, (((((color, depth), layer), vis), source), reference)) in parts.enumerate() {
+                .zip(reference.chunks_mut(chunk))
+                .zip(scratch.iter_mut());
+            for (band, ((((((color, depth), layer), vis), source), reference), scratch)) in
+                parts.enumerate()
+            {
                 let y0 = band * per_rows;
                 scope.spawn(async move {
-                    self.band(y0, color, depth, layer, vis, source, reference);
+                    scratch.resize(w);
+                    let rows = color
+                        .chunks_exact_mut(w)
+                        .zip(depth.chunks_exact_mut(w))
+                        .zip(layer.chunks_exact_mut(w))
+                        .zip(vis.chunks_exact_mut(w * slots))
+                        .zip(source.chunks_exact_mut(w))
+                        .zip(reference.chunks_exact_mut(w));
+                    for (r, (((((color, depth), layer), vis), source), reference)) in
+                        rows.enumerate()
+                    {
+                        let out = RowOut {
+                            color,
+                            depth,
+                            layer,
+                            source,
+                            reference,
+                        };
+                        self.row(y0 + r, slots, vis, out, scratch);
+                    }
                 });
             }
         });
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn band(
+    /// One target row: decode the winners (scalar gathers), carry every pixel centre back into
+    /// the reference (branch-free arithmetic over the row), then sample (scalar gathers).
+    fn row(
         &self,
-        y0: usize,
-        color: &mut [[u8; 4]],
-        depth: &mut [f32],
-        layer: &mut [LayerId],
+        y: usize,
+        slots: usize,
         vis: &mut [AtomicU64],
-        source: &mut [u32],
-        reference: &mut [u16],
+        out: RowOut<'_>,
+        s: &mut RowScratch,
     ) {
-        let w = self.target.width as usize;
-        let margin = 1.0 - self.settings.merge_margin;
-        let sampler = Sampler::new(self.view, self.settings.depth_tolerance);
-        for (i, slot) in vis.iter_mut().enumerate() {
-            let key = *slot.get_mut();
-            if key == EMPTY {
-                if self.first {
-                    color[i] = [0; 4];
-                    depth[i] = 0.0;
-                    layer[i] = NO_LAYER;
-                }
-                continue;
+        let f = &self.view.frame;
+        let rw = f.width() as usize;
+        let n = f.depth.len().min(f.layer.len()).min(f.color.len());
+        let keep = 1.0 - self.settings.merge_margin;
+        let py = y as f32 + 0.5;
+        let first = self.first;
+
+        // 1. Decode.
+        for (x, cell) in vis.chunks_exact_mut(slots.max(1)).enumerate() {
+            let mut key = EMPTY;
+            for slot in cell.iter_mut() {
+                key = key.min(*slot.get_mut());
+                *slot.get_mut() = EMPTY;
             }
-            *slot.get_mut() = EMPTY;
-            let s = key as u32;
-            let z = f32::from_bits((key >> 32) as u32);
-            if !self.first && layer[i] != NO_LAYER && !(z < depth[i] * margin) {
-                continue;
+            let px = x as f32 + 0.5;
+            let mut live = key != EMPTY && n > 0;
+            let (z, sx, sy, off) = unpack_key(key);
+            if live && !first && out.layer[x] != NO_LAYER && !(z < out.depth[x] * keep) {
+                live = false;
             }
-            let Some(sample) = sampler.get(s) else {
-                continue;
-            };
-            let c = match self.settings.resample {
-                Resample::Nearest => sample.color,
-                Resample::Bilinear => {
-                    let p = glam::Vec2::new((i % w) as f32 + 0.5, (y0 + i / w) as f32 + 0.5);
-                    let u = self.preimage(&sample, p);
-                    match sampler.bilinear(&sample, u) {
-                        Some(c) => c,
-                        None => {
-                            if self.first {
-                                color[i] = [0; 4];
-                                depth[i] = 0.0;
-                                layer[i] = NO_LAYER;
-                            }
-                            continue;
-                        }
-                    }
-                }
-            };
-            color[i] = c;
-            depth[i] = z;
-            layer[i] = sample.layer;
-            source[i] = s;
-            reference[i] = self.reference;
+            let i = (sy as usize * rw + sx as usize).min(n.saturating_sub(1));
+            s.live[x] = live;
+            if live {
+                s.src[x] = i as u32;
+                s.z[x] = z;
+                s.sd[x] = f.depth[i];
+                s.sl[x] = f.layer[i];
+                s.sc[x] = f.color[i];
+                s.sx[x] = sx as f32 + 0.5;
+                s.sy[x] = sy as f32 + 0.5;
+                s.mx[x] = x as f32 + off.x;
+                s.my[x] = py - 0.5 + off.y;
+            } else {
+                // Harmless values for the arithmetic pass.
+                s.z[x] = 1.0;
+                s.sd[x] = 1.0;
+                s.sx[x] = px;
+                s.sy[x] = py;
+                s.mx[x] = px;
+                s.my[x] = py;
+            }
         }
-    }
 
-    /// The reference position whose transfer lands on target point `p`, from the winner's exact
-    /// landing point and the transfer's Jacobian there (at the winner's depth: the inverse-depth
-    /// gradient adds a term of the order of the parallax times the surface slope, negligible over
-    /// the sub-pixel distance corrected here).
-    #[inline(always)]
-    fn preimage(&self, s: &Sample, p: glam::Vec2) -> glam::Vec2 {
-        let k = &self.kernel;
-        let row = k.row_start(s.pos.y);
-        let h = k.point(row, s.pos.x, s.depth);
-        let inv = 1.0 / h.z;
-        let m = glam::Vec2::new(h.x * inv, h.y * inv);
-        // d(h / h_z)/dx with h = Z (B x) + b4 and Z held fixed: Z (c - m c_z) / h_z.
-        let sc = s.depth * inv;
-        let j00 = (k.c0.x - m.x * k.c0.z) * sc;
-        let j10 = (k.c0.y - m.y * k.c0.z) * sc;
-        let j01 = (k.c1.x - m.x * k.c1.z) * sc;
-        let j11 = (k.c1.y - m.y * k.c1.z) * sc;
-        let det = j00 * j11 - j01 * j10;
-        if !(det.abs() > 1e-8) {
-            return s.pos;
-        }
-        let d = p - m;
-        let du = ((j11 * d.x - j01 * d.y) / det).clamp(-1.0, 1.0);
-        let dv = ((j00 * d.y - j10 * d.x) / det).clamp(-1.0, 1.0);
-        s.pos + glam::Vec2::new(du, dv)
-    }
-}
-
-/// One reference pixel, looked up for resampling.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Sample {
-    pub(crate) pos: glam::Vec2,
-    pub(crate) depth: f32,
-    pub(crate) layer: LayerId,
-    pub(crate) color: [u8; 4],
-}
-
-/// Reads reference pixels for resampling, restricted to one surface.
-pub(crate) struct Sampler<'a> {
-    frame: &'a Frame,
-    w: usize,
-    h: usize,
-    tolerance: f32,
-}
-
-impl<'a> Sampler<'a> {
-    pub(crate) fn new(view: &'a ReferenceView, tolerance: f32) -> Self {
-        let f = &view.frame;
-        Sampler {
-            frame: f,
-            w: f.width() as usize,
-            h: f.height() as usize,
-            tolerance,
-        }
-    }
-
-    #[inline(always)]
-    pub(crate) fn get(&self, s: u32) -> Option<Sample> {
-        let s = s as usize;
-        let f = self.frame;
-        let (&depth, &layer, &color) = (f.depth.get(s)?, f.layer.get(s)?, f.color.get(s)?);
-        let pos = glam::Vec2::new((s % self.w) as f32 + 0.5, (s / self.w) as f32 + 0.5);
-        Some(Sample {
-            pos,
-            depth,
-            layer,
-            color,
-        })
-    }
-
-    /// Bilinear colour at reference point `u` from the taps that are on `s`'s surface, or `None`
-    /// when the reference pixel nearest to `u` is not on it: then the target pixel's centre is
-    /// beyond the surface's silhouette, and the surface does not cover it.
-    #[inline(always)]
-    pub(crate) fn bilinear(&self, s: &Sample, u: glam::Vec2) -> Option<[u8; 4]> {
-        let fx = u.x - 0.5;
-        let fy = u.y - 0.5;
-        let x0 = fx.floor();
-        let y0 = fy.floor();
-        let ax = fx - x0;
-        let ay = fy - y0;
-        let (x0, y0) = (x0 as isize, y0 as isize);
-        let tol = self.tolerance * s.depth;
-        let f = self.frame;
-        let nearest = (ax >= 0.5, ay >= 0.5);
-        let mut acc = [0.0f32; 4];
-        let mut wsum = 0.0f32;
-        for (dy, wy) in [(0isize, 1.0 - ay), (1, ay)] {
-            for (dx, wx) in [(0isize, 1.0 - ax), (1, ax)] {
-                let is_nearest = (dx == 1) == nearest.0 && (dy == 1) == nearest.1;
-                let (x, y) = (x0 + dx, y0 + dy);
-                let on_surface = x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h && {
-                    let i = y as usize * self.w + x as usize;
-                    match (f.layer.get(i), f.depth.get(i), f.color.get(i)) {
-                        (Some(&l), Some(&d), Some(c)) if l == s.layer && (d - s.depth).abs() <= tol => {
-                            let wt = wx * wy;
-                            for k in 0..4 {
-                                acc[k] += wt * c[k] as f32;
-                            }
-                            wsum += wt;
-                            true
-                        }
-                        _ => false,
-                    }
+        if self.settings.resample == Resample::Bilinear {
+            // 2. The preimage of each pixel centre, `u = x_s + J^-1 (p - m)`, with the Jacobian
+            // of the transfer at the sample's landing point `m` and depth (d(h / h_z)/dx with
+            // h = Z (B x) + b4 and Z held fixed is (Z / h_z) (c - m c_z), h_z the target depth;
+            // the inverse-depth gradient adds a term of the order of the parallax times the
+            // surface slope, negligible over the sub-pixel distance corrected here); then the
+            // bilinear cell and weights (1/256) of `u`.
+            let k = &self.kernel;
+            let (c0, c1) = (k.c0, k.c1);
+            let w = s.live.len();
+            let (sx, sy, mx, my, z, sd) = (
+                &s.sx[..w],
+                &s.sy[..w],
+                &s.mx[..w],
+                &s.my[..w],
+                &s.z[..w],
+                &s.sd[..w],
+            );
+            let (x0s, y0s, wxs, wys) = (
+                &mut s.x0[..w],
+                &mut s.y0[..w],
+                &mut s.wx[..w],
+                &mut s.wy[..w],
+            );
+            for x in 0..w {
+                let (mx, my) = (mx[x], my[x]);
+                let j00 = c0.x - mx * c0.z;
+                let j10 = c0.y - my * c0.z;
+                let j01 = c1.x - mx * c1.z;
+                let j11 = c1.y - my * c1.z;
+                let det = (j00 * j11 - j01 * j10) * sd[x];
+                let scale = if det.abs() > 1e-8 * z[x] {
+                    z[x] / det
+                } else {
+                    0.0
                 };
-                if is_nearest && !on_surface {
-                    return None;
-                }
+                let dx = (x as f32 + 0.5) - mx;
+                let dy = py - my;
+                let du = ((j11 * dx - j01 * dy) * scale).clamp(-1.0, 1.0);
+                let dv = ((j00 * dy - j10 * dx) * scale).clamp(-1.0, 1.0);
+                let fx = sx[x] + du - 0.5;
+                let fy = sy[x] + dv - 0.5;
+                let x0 = floor_i32(fx);
+                let y0 = floor_i32(fy);
+                x0s[x] = x0;
+                y0s[x] = y0;
+                wxs[x] = ((fx - x0 as f32) * 256.0) as i32 as u32 & 0x1ff;
+                wys[x] = ((fy - y0 as f32) * 256.0) as i32 as u32 & 0x1ff;
             }
         }
-        if !(wsum > 1e-6) {
-            return Some(s.color);
+
+        // 3. Sample and write.
+        let bilinear = self.settings.resample == Resample::Bilinear;
+        let tol = self.settings.depth_tolerance;
+        let (rw_i, rh_i) = (rw as i32, f.height() as i32);
+        for x in 0..s.live.len() {
+            if !s.live[x] {
+                if first {
+                    out.color[x] = [0; 4];
+                    out.depth[x] = 0.0;
+                    out.layer[x] = NO_LAYER;
+                }
+                continue;
+            }
+            let (sl, sdep) = (s.sl[x], s.sd[x]);
+            let c = if bilinear {
+                let (x0, y0, wx, wy) = (s.x0[x], s.y0[x], s.wx[x].min(256), s.wy[x].min(256));
+                let (in_x0, in_x1) = (x0 >= 0 && x0 < rw_i, x0 + 1 >= 0 && x0 + 1 < rw_i);
+                let (in_y0, in_y1) = (y0 >= 0 && y0 < rh_i, y0 + 1 >= 0 && y0 + 1 < rh_i);
+                let cx0 = x0.clamp(0, rw_i - 1) as usize;
+                let cx1 = (x0 + 1).clamp(0, rw_i - 1) as usize;
+                let cy0 = y0.clamp(0, rh_i - 1) as usize * rw;
+                let cy1 = (y0 + 1).clamp(0, rh_i - 1) as usize * rw;
+                let taps = [
+                    (cy0 + cx0, in_x0 & in_y0, (256 - wx) * (256 - wy)),
+                    (cy0 + cx1, in_x1 & in_y0, wx * (256 - wy)),
+                    (cy1 + cx0, in_x0 & in_y1, (256 - wx) * wy),
+                    (cy1 + cx1, in_x1 & in_y1, wx * wy),
+                ];
+                let nearest = (wx >= 128) as usize + 2 * (wy >= 128) as usize;
+                let tol = tol * sdep;
+                let (mut lo, mut hi, mut total, mut valid) = (0u64, 0u64, 0u32, 0u32);
+                for (k, &(t, inside, wt)) in taps.iter().enumerate() {
+                    let t = t.min(n - 1);
+                    let ok = inside & (f.layer[t] == sl) & ((f.depth[t] - sdep).abs() <= tol);
+                    let wt = if ok { wt } else { 0 };
+                    valid |= (ok as u32) << k;
+                    let c = u32::from_le_bytes(f.color[t]) as u64;
+                    lo += wt as u64 * ((c & 0xff) | ((c & 0xff_0000) << 16));
+                    hi += wt as u64 * (((c >> 8) & 0xff) | ((c & 0xff00_0000) << 8));
+                    total += wt;
+                }
+                if valid & (1 << nearest) == 0 {
+                    // The pixel centre is beyond the surface's silhouette.
+                    if first {
+                        out.color[x] = [0; 4];
+                        out.depth[x] = 0.0;
+                        out.layer[x] = NO_LAYER;
+                    }
+                    continue;
+                }
+                let lane = |v: u64, sh: u32| (v >> sh) & 0xffff_ffff;
+                if total == 65536 {
+                    let r = |v: u64, sh: u32| ((lane(v, sh) + 32768) >> 16) as u8;
+                    [r(lo, 0), r(hi, 0), r(lo, 32), r(hi, 32)]
+                } else {
+                    let t = total.max(1) as u64;
+                    let r = |v: u64, sh: u32| ((lane(v, sh) + (t >> 1)) / t).min(255) as u8;
+                    [r(lo, 0), r(hi, 0), r(lo, 32), r(hi, 32)]
+                }
+            } else {
+                s.sc[x]
+            };
+            out.color[x] = c;
+            out.depth[x] = s.z[x];
+            out.layer[x] = sl;
+            out.source[x] = s.src[x];
+            out.reference[x] = self.reference;
         }
-        let inv = 1.0 / wsum;
-        Some(acc.map(|v| (v * inv + 0.5).clamp(0.0, 255.0) as u8))
     }
+}
+
+/// One target row of the outputs.
+struct RowOut<'a> {
+    color: &'a mut [[u8; 4]],
+    depth: &'a mut [f32],
+    layer: &'a mut [LayerId],
+    source: &'a mut [u32],
+    reference: &'a mut [u16],
+}
+
+/// `floor(x)` as an integer, for `|x|` well inside the `i32` range (no library call on targets
+/// without SSE4.1).
+#[inline(always)]
+pub(crate) fn floor_i32(x: f32) -> i32 {
+    let i = x as i32;
+    i - ((i as f32) > x) as i32
+}
+
+/// `ceil(x)` as an integer (see [`floor_i32`]).
+#[inline(always)]
+pub(crate) fn ceil_i32(x: f32) -> i32 {
+    let i = x as i32;
+    i + ((i as f32) < x) as i32
 }
 
 #[cfg(test)]

@@ -31,7 +31,9 @@ use crate::error::{IbrError, Result};
 use crate::render::ewa::{EwaFill, EwaSettings, FillStats};
 use crate::render::frame::{Frame, ReferenceView, check_size};
 use crate::render::holes::{DEFAULT_EXTERIOR_MARGIN, HoleCounts, HoleKind, HoleMap, classify};
-use crate::render::transfer::{ForwardTransfer, Resample, TransferMap, TransferOrder, TransferSettings};
+use crate::render::transfer::{
+    ForwardTransfer, Resample, TransferMap, TransferOrder, TransferSettings,
+};
 
 /// Parameters of one view's render.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -136,7 +138,10 @@ impl RenderedView {
 
     /// Pixels of a hole kind that are still uncovered.
     pub fn remaining(&self, kind: HoleKind) -> usize {
-        self.holes.pixels_of_kind(kind).filter(|&p| !self.frame.is_covered(p as usize)).count()
+        self.holes
+            .pixels_of_kind(kind)
+            .filter(|&p| !self.frame.is_covered(p as usize))
+            .count()
     }
 }
 
@@ -160,7 +165,12 @@ impl ViewRenderer {
         // Replaced by the first render's size.
         let frame = Frame::new(1, 1).expect("1x1 is a valid frame size");
         ViewRenderer {
-            out: RenderedView { frame, holes: HoleMap::new(), stats: RenderStats::default(), transfer: ForwardTransfer::new() },
+            out: RenderedView {
+                frame,
+                holes: HoleMap::new(),
+                stats: RenderStats::default(),
+                transfer: ForwardTransfer::new(),
+            },
             ewa: EwaFill::new(),
             sources: Vec::new(),
         }
@@ -238,12 +248,19 @@ impl ViewRenderer {
         if out.frame.width() != width || out.frame.height() != height {
             out.frame.resize(width, height)?;
         }
-        out.transfer.run(&mut out.frame, references, maps, &transfer_settings)?;
+        out.transfer
+            .run(&mut out.frame, references, maps, &transfer_settings)?;
         out.holes.set_exterior_margin(settings.exterior_margin);
         classify(&out.frame, &mut out.holes);
         let counts = out.holes.counts();
         let fill = if settings.intralayer_fill && counts.intralayer > 0 {
-            self.ewa.fill(&mut out.frame, &out.holes, &out.transfer, references, &settings.ewa)?
+            self.ewa.fill(
+                &mut out.frame,
+                &out.holes,
+                &out.transfer,
+                references,
+                &settings.ewa,
+            )?
         } else {
             FillStats::default()
         };

@@ -26,7 +26,9 @@ impl Texture {
         let v = [a, b, c];
         let mut out = [0u8; 4];
         for ch in 0..3 {
-            out[ch] = (self.base[ch] + self.amplitude * v[ch]).round().clamp(0.0, 255.0) as u8;
+            out[ch] = (self.base[ch] + self.amplitude * v[ch])
+                .round()
+                .clamp(0.0, 255.0) as u8;
         }
         out[3] = 255;
         out
@@ -40,7 +42,12 @@ pub enum Shape {
     /// An axis-aligned box.
     Box { min: DVec3, max: DVec3 },
     /// A rectangle: centre, two orthonormal in-plane axes and half sizes.
-    Rect { center: DVec3, u: DVec3, v: DVec3, half: DVec2 },
+    Rect {
+        center: DVec3,
+        u: DVec3,
+        v: DVec3,
+        half: DVec2,
+    },
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -66,7 +73,11 @@ pub struct Render {
 
 impl Scene {
     pub fn with(mut self, shape: Shape, layer: LayerId, texture: Texture) -> Self {
-        self.surfaces.push(Surface { shape, layer, texture });
+        self.surfaces.push(Surface {
+            shape,
+            layer,
+            texture,
+        });
         self
     }
 
@@ -147,7 +158,11 @@ impl Scene {
                 }
             }
         }
-        Render { frame, surface, point }
+        Render {
+            frame,
+            surface,
+            point,
+        }
     }
 
     pub fn reference(&self, camera: &Camera, w: u32, h: u32) -> (ReferenceView, Vec<usize>) {
@@ -179,7 +194,9 @@ pub fn oracle(
             continue;
         }
         let p = truth.point[i];
-        let Some(q) = reference.camera.project(p) else { continue };
+        let Some(q) = reference.camera.project(p) else {
+            continue;
+        };
         let (fx, fy) = (q.x - 0.5, q.y - 0.5);
         if fx < 0.0 || fy < 0.0 || fx >= (rw - 1) as f64 || fy >= (rh - 1) as f64 {
             continue;
@@ -195,7 +212,12 @@ pub fn oracle(
         if !visible {
             continue;
         }
-        let wts = [(1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay];
+        let wts = [
+            (1.0 - ax) * (1.0 - ay),
+            ax * (1.0 - ay),
+            (1.0 - ax) * ay,
+            ax * ay,
+        ];
         let mut c = [0.0f64; 4];
         for (&(x, y), wt) in taps.iter().zip(wts) {
             let col = rf.color[y * rw + x];
@@ -211,12 +233,20 @@ pub fn oracle(
 
 /// A frame's colours with uncovered pixels black.
 pub fn colors(frame: &Frame) -> Vec<[u8; 4]> {
-    frame.color.iter().zip(&frame.layer).map(|(&c, &l)| if l == NO_LAYER { [0, 0, 0, 255] } else { c }).collect()
+    frame
+        .color
+        .iter()
+        .zip(&frame.layer)
+        .map(|(&c, &l)| if l == NO_LAYER { [0, 0, 0, 255] } else { c })
+        .collect()
 }
 
 /// A camera of `w x h` with focal `f` and the principal point at the centre, at `pose`.
 pub fn camera(f: f64, w: u32, h: u32, pose: Pose) -> Camera {
-    Camera::new(Intrinsics::new(f, DVec2::new(w as f64 / 2.0, h as f64 / 2.0)), pose)
+    Camera::new(
+        Intrinsics::new(f, DVec2::new(w as f64 / 2.0, h as f64 / 2.0)),
+        pose,
+    )
 }
 
 /// A camera at `center` with the world's axes (looking along +Z).
@@ -224,9 +254,21 @@ pub fn at(f: f64, w: u32, h: u32, center: DVec3) -> Camera {
     camera(f, w, h, Pose::from_center(glam::DMat3::IDENTITY, center))
 }
 
-pub const SMOOTH: Texture = Texture { base: [128.0, 120.0, 110.0], amplitude: 90.0, period: 0.35 };
-pub const BUSY: Texture = Texture { base: [90.0, 140.0, 200.0], amplitude: 60.0, period: 0.15 };
-pub const BOX: Texture = Texture { base: [220.0, 90.0, 40.0], amplitude: 35.0, period: 0.06 };
+pub const SMOOTH: Texture = Texture {
+    base: [128.0, 120.0, 110.0],
+    amplitude: 90.0,
+    period: 0.35,
+};
+pub const BUSY: Texture = Texture {
+    base: [90.0, 140.0, 200.0],
+    amplitude: 60.0,
+    period: 0.15,
+};
+pub const BOX: Texture = Texture {
+    base: [220.0, 90.0, 40.0],
+    amplitude: 35.0,
+    period: 0.06,
+};
 
 /// A textured wall at depth `z` facing the camera.
 pub fn wall(z: f64) -> Shape {
