@@ -597,7 +597,8 @@ fn two_views_render_at_once() {
         differing_pixels(&image_bytes(&app, direct), &want_direct),
         0
     );
-    assert!(differing_pixels(&want_left, &want_right) > 100);
+    // The two eyes see different pictures (the plane shifts by 1 px, the card by 2).
+    assert!(differing_pixels(&want_left, &want_right) > (W * H) as usize / 2);
     let handles: Vec<_> = [left, right, direct]
         .iter()
         .map(|&v| app.world().get::<IbrViewImage>(v).unwrap().0.clone())
@@ -776,52 +777,70 @@ fn scene_app() -> App {
     app
 }
 
-#[test]
-fn scene_asset_renders_like_the_scene_file() {
+/// A scene loaded as an asset and spawned renders exactly what the library builds from the file.
+fn scene_matches_the_library(file: &str, size: (u32, u32), frame: u32) {
     let mut app = scene_app();
-    let (scene, handle) = load_scene(&mut app, "motorcycle.ron");
+    let (scene, handle) = load_scene(&mut app, file);
     let asset = app
         .world()
         .resource::<Assets<IbrSceneAsset>>()
         .get(&handle)
         .unwrap();
-    let (view, transform) = asset.view(Some((320, 240)), 30).unwrap();
-    let camera = asset.camera(Some((320, 240)), 30).unwrap();
+    let (view, transform) = asset.view(Some(size), frame).unwrap();
+    let camera = asset.camera(Some(size), frame).unwrap();
     let settings = view.settings;
     let v = app.world_mut().spawn((view, transform)).id();
     app.update();
-    let children = app.world().get::<Children>(scene).unwrap().len();
-    assert_eq!(children, 1);
 
-    // The same scene read from its file with the library alone.
-    let desc = SceneDescription::load(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/assets/motorcycle.ron"
-    ))
-    .unwrap();
-    let layers = desc.build_layers().unwrap();
-    let mut env = Environment::new(
-        layers[0].name.clone(),
-        LayerSource::views(layers[0].views.clone()),
-    )
-    .unwrap();
-    for l in &layers[1..] {
-        env.add_layer(
-            l.name.clone(),
-            LayerSource::views(l.views.clone()),
-            l.placement,
-        )
-        .unwrap();
+    // Loading and spawning drew every layer once, in one rebuild.
+    let n = asset_layers(&app, &handle);
+    assert_eq!(stats(&app).composite_rebuilds, 1);
+    assert_eq!(stats(&app).layer_draws, n as u64);
+
+    let path = format!("{}/assets/{file}", env!("CARGO_MANIFEST_DIR"));
+    let desc = SceneDescription::load(&path).unwrap();
+    let built = desc.build_environment().unwrap();
+    let children: Vec<Entity> = app.world().get::<Children>(scene).unwrap().to_vec();
+    assert_eq!(children.len(), desc.layers.len());
+    for (i, &child) in children.iter().enumerate() {
+        let failed = built.failures.iter().any(|f| f.index == i);
+        assert_eq!(
+            app.world().get::<LayerError>(child).is_some(),
+            failed,
+            "layer {i}"
+        );
+        assert_eq!(
+            ibr_env(&app).layer_id(child),
+            built.layer_ids[i],
+            "layer {i}"
+        );
     }
-    env.update();
     let mut r = EnvironmentRenderer::new();
-    let out = r.render(&env, &camera, 320, 240, &settings).unwrap();
+    let out = r
+        .render(&built.environment, &camera, size.0, size.1, &settings)
+        .unwrap();
     let want = out.frame.to_rgba8(desc.output_settings().background);
-    let got = image_bytes(&app, v);
-    assert_eq!(differing_pixels(&got, &want), 0);
-    // It is a real picture: most pixels covered, not one colour.
+    // Layer poses pass through f32 `Transform`s: a few silhouette pixels may round the other way.
+    let n = differing_pixels(&image_bytes(&app, v), &want);
+    assert!(n <= (size.0 * size.1) as usize / 2000, "{n} pixels differ");
+    // A real picture: most pixels covered.
     let covered = out.frame.layer.iter().filter(|&&l| l != NO_LAYER).count();
-    assert!(covered > 320 * 240 * 9 / 10);
+    assert!(covered > (size.0 * size.1) as usize * 9 / 10);
+}
+
+fn asset_layers(app: &App, handle: &Handle<IbrSceneAsset>) -> usize {
+    let assets = app.world().resource::<Assets<IbrSceneAsset>>();
+    assets.get(handle).unwrap().layers.len()
+}
+
+#[test]
+fn motorcycle_scene_asset_renders_like_the_scene_file() {
+    scene_matches_the_library("motorcycle.ron", (320, 240), 30);
+}
+
+#[test]
+fn multilayer_scene_asset_renders_like_the_scene_file() {
+    scene_matches_the_library("multilayer.ron", (400, 300), 13);
 }
 
 #[test]

@@ -175,11 +175,12 @@ pub(crate) fn sync_layers(
     let changed_scenes: Vec<AssetId<IbrSceneAsset>> = scene_events
         .read()
         .filter_map(|e| match e {
-            AssetEvent::Added { id }
-            | AssetEvent::Modified { id }
-            | AssetEvent::LoadedWithDependencies { id }
-            | AssetEvent::Removed { id } => Some(*id),
-            AssetEvent::Unused { .. } => None,
+            // A reloaded or edited scene redraws its layers. A scene that arrives is picked up
+            // by the layers waiting for it (they are pending), so arrival events are not changes.
+            AssetEvent::Modified { id } | AssetEvent::Removed { id } => Some(*id),
+            AssetEvent::Added { .. }
+            | AssetEvent::LoadedWithDependencies { .. }
+            | AssetEvent::Unused { .. } => None,
         })
         .collect();
     let resolver = Resolver {
@@ -212,13 +213,20 @@ pub(crate) fn sync_layers(
             backgrounds.push(entity);
         }
     }
-    // New layers take ids in spawn order, so that a scene spawned in order gets the ids of its
-    // description.
-    rows.sort_by_key(|r| r.entity);
+    // New layers take ids in a stable order: a scene's layers in the order of its description
+    // (so they get the ids the library gives them), then the others by entity.
+    rows.sort_by_key(|r| {
+        let scene_index = match &r.layer.source {
+            IbrSource::Scene { layer, .. } => *layer,
+            _ => usize::MAX,
+        };
+        (scene_index, r.entity)
+    });
     backgrounds.sort();
 
     // Layers that are gone.
-    let present: Vec<Entity> = rows.iter().map(|r| r.entity).collect();
+    let mut present: Vec<Entity> = rows.iter().map(|r| r.entity).collect();
+    present.sort_unstable();
     let gone: Vec<Entity> = state
         .tracked
         .keys()

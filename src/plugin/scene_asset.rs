@@ -20,12 +20,14 @@ use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
 use bevy::log::error;
 use bevy::reflect::TypePath;
+use bevy::transform::components::Transform;
 
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::environment::{LayerSource, Placement, ViewSettings};
 use crate::error::{IbrError, Result};
 use crate::io::{ColorImage, MapEncoding, decode_color, decode_pfm, decode_scalar_map};
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
+use crate::layer::cutout::CutOut;
 use crate::layer::depth::{DepthKind, DepthLayer};
 use crate::render::frame::LayerId;
 use crate::scene::{LayerSourceDescription, SceneDescription};
@@ -101,11 +103,7 @@ impl IbrSceneAsset {
 
     /// A view as the scene describes it: its output size (or `size`), the camera path's
     /// intrinsics, the output settings, and the `Transform` of the path's frame `frame`.
-    pub fn view(
-        &self,
-        size: Option<(u32, u32)>,
-        frame: u32,
-    ) -> Option<(IbrView, bevy::transform::components::Transform)> {
+    pub fn view(&self, size: Option<(u32, u32)>, frame: u32) -> Option<(IbrView, Transform)> {
         let (bg_size, bg_k) = self.background_view()?;
         let path = &self.description.camera_path;
         let size = path.output_size(bg_size, size);
@@ -161,7 +159,7 @@ impl AssetLoader for IbrSceneLoader {
         let mut layers = Vec::with_capacity(description.layers.len());
         for i in 0..description.layers.len() {
             let layer = &description.layers[i];
-            let placement = layer.pose.to_placement().unwrap_or_default();
+            let placement = layer.placement().unwrap_or_default();
             let source = build_layer(
                 &description,
                 i,
@@ -247,8 +245,6 @@ async fn build_layer(
 ) -> Result<LayerSource> {
     let id = index as LayerId;
     let layer = &scene.layers[index];
-    // Kinds added to the scene format later than this loader are built from the filesystem.
-    #[allow(unreachable_patterns)]
     let views = match &layer.source {
         LayerSourceDescription::DepthImage {
             color,
@@ -325,21 +321,72 @@ async fn build_layer(
             )?;
             pair.reference_views(id)?.into()
         }
+        LayerSourceDescription::CutOut(c) => {
+            let focal = c
+                .focal
+                .or(scene.background_focal())
+                .ok_or_else(|| IbrError::Invalid("the cut-out needs a focal length".into()))?;
+            let (mut image, image_path) = read_color(ctx, scene_path, &c.image).await?;
+            let mut shown = image_path;
+            if let Some(mask) = &c.mask {
+                let (mask, mask_path) = read_color(ctx, scene_path, mask).await?;
+                size_check(
+                    &mask_path,
+                    &shown,
+                    (mask.width, mask.height),
+                    (image.width, image.height),
+                )?;
+                // The mask's alpha if it has one, else its grey level (as the scene builder).
+                let has_alpha = mask.pixels.iter().any(|p| p[3] != 255);
+                for (px, m) in image.pixels.iter_mut().zip(&mask.pixels) {
+                    px[3] = if has_alpha {
+                        m[3]
+                    } else {
+                        ((54 * m[0] as u32 + 183 * m[1] as u32 + 19 * m[2] as u32) >> 8) as u8
+                    };
+                }
+                shown = mask_path;
+            }
+            let mut cutout = CutOut {
+                width: image.width,
+                height: image.height,
+                pixels: image.pixels,
+                profile: c.profile,
+                depth: c.depth,
+                depth_scale: c.depth_scale,
+                focal,
+                alpha_threshold: c.alpha_threshold,
+            };
+            cutout
+                .validate()
+                .map_err(|e| IbrError::bad_file(&shown, e.to_string()))?;
+            let threshold = cutout.alpha_threshold;
+            cutout
+                .pixels
+                .iter_mut()
+                .filter(|p| p[3] < threshold)
+                .for_each(|p| *p = [0; 4]);
+            return Ok(LayerSource::CutOut(Arc::new(cutout)));
+        }
+        // Kinds added to the scene format later than this loader are built from the filesystem
+        // (still on the asset task pool).
+        #[allow(unreachable_patterns)]
         _ => {
             let mut on_disk = scene.clone();
             let root = asset_root.map(Path::to_path_buf).unwrap_or_default();
             on_disk.base_dir = root.join(&scene.base_dir);
-            return on_disk
-                .build_layer(index)
-                .map(|built| LayerSource::views(built.views));
+            return on_disk.layer_source(index);
         }
     };
     Ok(LayerSource::views(views))
 }
 
 /// Spawns a loaded scene's layers as children of this entity: one [`IbrLayer`] per scene layer,
-/// its `Transform` from the scene's pose, the first one the [`Background`].
+/// its `Transform` from the scene's pose, the first one the [`Background`]. Layer poses are read
+/// as local transforms: this entity's own `Transform` does not move them. Despawning it removes
+/// the layers; editing or reloading the asset redraws them.
 #[derive(Component, Clone, Debug, Default)]
+#[require(Transform)]
 pub struct IbrScene(pub Handle<IbrSceneAsset>);
 
 /// Inserted on an [`IbrScene`] entity once its layers are spawned (or its asset failed).
