@@ -1,1 +1,1210 @@
-//! (being written)
+//! 3-D model layers from glTF 2.0 (paper: "the third and final type of input layer is a
+//! conventional computer graphics model").
+//!
+//! The paper's reference index for a 3-D layer is "the reference pose at which the 3-D model will
+//! be rendered using conventional 3-D graphics"; the rendered model is then "processed in exactly
+//! the same manner as the other still-image-based and video-based layers". Here [`Model`] is
+//! rendered by the crate's own rasterizer ([`crate::raster`]) into colour, camera-space depth and
+//! layer id for any camera, so it can be drawn straight into each reference camera of the
+//! background (no resampling of a resampled image) and, for interlayer holes, "at those pixels
+//! only" ([`ModelRenderer::render_masked`]).
+//!
+//! # What is read
+//! `.gltf` (JSON, with external `.bin` and image files or `data:` URIs) and `.glb` (binary)
+//! files: every mesh of the default scene (or of the first scene) with its node transforms;
+//! triangle lists, strips and fans (points and lines are skipped); `POSITION`, `NORMAL`,
+//! `TEXCOORD_n` and `COLOR_0`, sparse accessors included; the metallic-roughness material's base
+//! colour factor and base colour texture (PNG or JPEG, with its sampler's wrap modes and
+//! magnification filter), alpha mode and cutoff, and `doubleSided`. Everything else (PBR
+//! lighting terms, texture transforms, skins, morph targets, animations, cameras) is ignored.
+//! Primitives without normals get flat normals, as the specification asks; a zero normal is
+//! replaced by the area-weighted normal of the faces around its vertex.
+//!
+//! Buffers, accessors and indices are read by this module with every offset, stride and index
+//! checked, so a malformed file is an [`IbrError::BadFile`] naming the file and the part that
+//! is wrong (a node cycle, an index out of range, a truncated buffer, a non-finite position),
+//! never a panic.
+//!
+//! # Axes
+//! glTF is y up with -Z forward, like Bevy. The model is converted once at load into the vision
+//! axes of [`crate::camera`] (`BEVY_TO_VISION`, y down, +Z forward): a model loaded here and
+//! placed with [`Placement::IDENTITY`] sits in the environment as a Bevy scene would show it to a
+//! Bevy camera whose frame is the background's first reference camera.
+//!
+//! # Shading
+//! A fixed directional light in the environment frame ([`Shading`]), evaluated per vertex as
+//! `ambient + diffuse * max(n . l, 0)` (two-sided materials use `|n . l|`). Lambertian shading is
+//! view independent, which is what lets a rendered reference view be transferred to another
+//! viewpoint and still match the model rendered there directly.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use glam::{DMat3, DMat4, DVec3, Mat3, Vec2, Vec3, Vec4};
+
+use crate::camera::{BEVY_TO_VISION, Camera};
+use crate::environment::placement::Placement;
+use crate::error::{IbrError, Result};
+use crate::io::decode_color;
+use crate::raster::{
+    AlphaMode, CullMode, DrawCall, Filter, RasterSettings, RasterStats, RasterVertex, Rasterizer,
+    Texture, Wrap, srgb_to_linear,
+};
+use crate::render::frame::{Frame, LayerId, ReferenceView};
+
+/// The fixed light a model is shaded with.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Shading {
+    /// Direction toward the light, in the environment frame (vision axes: y down, +Z forward);
+    /// need not be unit length.
+    pub light: DVec3,
+    /// Light that reaches every surface.
+    pub ambient: f32,
+    /// Strength of the directional light.
+    pub diffuse: f32,
+}
+
+impl Default for Shading {
+    fn default() -> Self {
+        // From above, a little to the left, from the viewer's side of the scene.
+        Shading {
+            light: DVec3::new(-0.35, -0.8, -0.5),
+            ambient: 0.3,
+            diffuse: 0.7,
+        }
+    }
+}
+
+/// A material as the rasterizer uses it.
+#[derive(Clone, Debug, PartialEq)]
+struct MaterialData {
+    base_color: Vec4,
+    /// Index into [`Model::textures`] and the texture-coordinate set it reads.
+    texture: Option<(usize, u32)>,
+    double_sided: bool,
+    alpha: AlphaMode,
+}
+
+impl Default for MaterialData {
+    fn default() -> Self {
+        // glTF's default material: white, single sided, opaque.
+        MaterialData {
+            base_color: Vec4::ONE,
+            texture: None,
+            double_sided: false,
+            alpha: AlphaMode::Opaque,
+        }
+    }
+}
+
+/// One drawable primitive with its node transform baked in, in the model frame (vision axes).
+#[derive(Clone, Debug, PartialEq)]
+struct Primitive {
+    positions: Vec<Vec3>,
+    normals: Vec<Vec3>,
+    /// Empty when the material has no texture (or the primitive lacks the coordinates).
+    uvs: Vec<Vec2>,
+    /// Linear RGBA; empty means white.
+    colors: Vec<Vec4>,
+    indices: Vec<u32>,
+    material: usize,
+}
+
+/// A glTF model ready to render.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Model {
+    source: PathBuf,
+    primitives: Vec<Primitive>,
+    materials: Vec<MaterialData>,
+    textures: Vec<Texture>,
+    warnings: Vec<String>,
+    /// The light it is shaded with.
+    pub shading: Shading,
+}
+
+impl Model {
+    /// Reads a `.gltf` or `.glb` file (recognised by content); external buffers and images are
+    /// resolved relative to its folder.
+    pub fn load(path: impl AsRef<Path>) -> Result<Model> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|e| IbrError::io(path, e))?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Model::from_slice(&bytes, &base, path)
+    }
+
+    /// Parses glTF or GLB bytes; relative URIs are resolved against `base_dir`, and `source`
+    /// names the model in errors.
+    pub fn from_slice(bytes: &[u8], base_dir: &Path, source: &Path) -> Result<Model> {
+        let gltf = gltf::Gltf::from_slice(bytes)
+            .map_err(|e| IbrError::bad_file(source, format!("not a valid glTF 2.0 file: {e}")))?;
+        let mut loader = Loader {
+            base_dir,
+            source,
+            buffers: Vec::new(),
+            materials: Vec::new(),
+            material_map: HashMap::new(),
+            textures: Vec::new(),
+            texture_map: HashMap::new(),
+            warnings: Vec::new(),
+        };
+        loader.load_buffers(&gltf.document, gltf.blob.as_deref())?;
+        loader.load(&gltf.document)
+    }
+
+    /// The file the model was read from.
+    pub fn source(&self) -> &Path {
+        &self.source
+    }
+
+    /// Number of vertices over all drawn primitives (node instances counted separately).
+    pub fn vertex_count(&self) -> usize {
+        self.primitives.iter().map(|p| p.positions.len()).sum()
+    }
+
+    /// Number of triangles over all drawn primitives.
+    pub fn triangle_count(&self) -> usize {
+        self.primitives.iter().map(|p| p.indices.len() / 3).sum()
+    }
+
+    /// Number of drawn primitives (a mesh used by two nodes counts twice).
+    pub fn primitive_count(&self) -> usize {
+        self.primitives.len()
+    }
+
+    /// Number of base-colour textures decoded.
+    pub fn texture_count(&self) -> usize {
+        self.textures.len()
+    }
+
+    /// What was read but could not be used as the file asked (a texture whose coordinates are
+    /// missing, skipped point or line primitives, ...).
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// The axis-aligned bounds of the model in its own frame (vision axes), `(min, max)`.
+    pub fn bounds(&self) -> (DVec3, DVec3) {
+        let mut lo = Vec3::splat(f32::INFINITY);
+        let mut hi = Vec3::splat(f32::NEG_INFINITY);
+        for p in self.primitives.iter().flat_map(|p| &p.positions) {
+            lo = lo.min(*p);
+            hi = hi.max(*p);
+        }
+        (lo.as_dvec3(), hi.as_dvec3())
+    }
+
+    /// Centre and radius of a sphere around the model (the centre of its bounds).
+    pub fn bounding_sphere(&self) -> (DVec3, f64) {
+        let (lo, hi) = self.bounds();
+        let c = 0.5 * (lo + hi);
+        let r = self
+            .primitives
+            .iter()
+            .flat_map(|p| &p.positions)
+            .map(|p| (p.as_dvec3() - c).length())
+            .fold(0.0, f64::max);
+        (c, r)
+    }
+
+    /// Renders the model placed by `placement` into a cleared `width x height` frame seen by
+    /// `camera`, every covered pixel tagged `layer`.
+    pub fn render(
+        &self,
+        camera: &Camera,
+        placement: &Placement,
+        width: u32,
+        height: u32,
+        layer: LayerId,
+        out: &mut Frame,
+    ) -> Result<RasterStats> {
+        ModelRenderer::new().render(self, camera, placement, width, height, layer, out)
+    }
+
+    /// Renders into `out` at the pixels where `mask` is set only, depth-tested against what
+    /// `out` holds there (uncovered pixels are infinitely far). For filling interlayer holes.
+    pub fn render_masked(
+        &self,
+        camera: &Camera,
+        placement: &Placement,
+        layer: LayerId,
+        mask: &[bool],
+        out: &mut Frame,
+    ) -> Result<RasterStats> {
+        ModelRenderer::new().render_masked(self, camera, placement, layer, mask, out)
+    }
+
+    /// The model rendered by `camera` as a reference view (the paper's 3-D layer at its
+    /// reference pose).
+    pub fn reference_view(
+        &self,
+        camera: &Camera,
+        placement: &Placement,
+        width: u32,
+        height: u32,
+        layer: LayerId,
+    ) -> Result<ReferenceView> {
+        let mut frame = Frame::new(width, height)?;
+        self.render(camera, placement, width, height, layer, &mut frame)?;
+        ReferenceView::new(*camera, frame)
+    }
+}
+
+/// Renders models, reusing its vertex and rasterizer buffers from call to call.
+#[derive(Debug, Default)]
+pub struct ModelRenderer {
+    rasterizer: Rasterizer,
+    vertices: Vec<RasterVertex>,
+    /// Rasterizer parameters (near plane).
+    pub settings: RasterSettings,
+}
+
+impl ModelRenderer {
+    /// A renderer with empty buffers and default settings.
+    pub fn new() -> Self {
+        ModelRenderer::default()
+    }
+
+    /// See [`Model::render`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn render(
+        &mut self,
+        model: &Model,
+        camera: &Camera,
+        placement: &Placement,
+        width: u32,
+        height: u32,
+        layer: LayerId,
+        out: &mut Frame,
+    ) -> Result<RasterStats> {
+        if out.width() != width || out.height() != height {
+            out.resize(width, height)?;
+        } else {
+            out.clear();
+        }
+        self.draw(model, camera, placement, layer, None, out)
+    }
+
+    /// See [`Model::render_masked`].
+    pub fn render_masked(
+        &mut self,
+        model: &Model,
+        camera: &Camera,
+        placement: &Placement,
+        layer: LayerId,
+        mask: &[bool],
+        out: &mut Frame,
+    ) -> Result<RasterStats> {
+        self.draw(model, camera, placement, layer, Some(mask), out)
+    }
+
+    /// Draws the model into `out` without clearing it (depth-tested against its content), at
+    /// the masked pixels only when a mask is given.
+    pub fn draw(
+        &mut self,
+        model: &Model,
+        camera: &Camera,
+        placement: &Placement,
+        layer: LayerId,
+        mask: Option<&[bool]>,
+        out: &mut Frame,
+    ) -> Result<RasterStats> {
+        camera.validate()?;
+        placement.validate()?;
+        // Model -> camera: X_c = R_c (s R_p X + t_p) + t_c.
+        let rc = camera.pose.rotation;
+        let m = (rc * placement.rotation * placement.scale).as_mat3();
+        let t = (rc * placement.translation + camera.pose.translation).as_vec3();
+        let normal_to_world = placement.rotation.as_mat3();
+        let light = placement_light(&model.shading);
+        self.vertices.clear();
+        let mut ranges = Vec::with_capacity(model.primitives.len());
+        for p in &model.primitives {
+            let start = self.vertices.len();
+            let material = model.materials.get(p.material).cloned().unwrap_or_default();
+            shade_vertices(
+                p,
+                &material,
+                &m,
+                t,
+                &normal_to_world,
+                light,
+                &model.shading,
+                &mut self.vertices,
+            );
+            ranges.push((start, self.vertices.len(), material));
+        }
+        let calls: Vec<DrawCall<'_>> = model
+            .primitives
+            .iter()
+            .zip(&ranges)
+            .map(|(p, (s, e, material))| DrawCall {
+                vertices: &self.vertices[*s..*e],
+                indices: &p.indices,
+                texture: material
+                    .texture
+                    .filter(|_| !p.uvs.is_empty())
+                    .and_then(|(t, _)| model.textures.get(t)),
+                cull: if material.double_sided {
+                    CullMode::None
+                } else {
+                    CullMode::Back
+                },
+                alpha: material.alpha,
+            })
+            .collect();
+        self.rasterizer
+            .draw(out, &camera.intrinsics, &calls, layer, mask, &self.settings)
+    }
+}
+
+fn placement_light(shading: &Shading) -> Vec3 {
+    shading.light.normalize_or(DVec3::NEG_Y).as_vec3()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn shade_vertices(
+    p: &Primitive,
+    material: &MaterialData,
+    m: &Mat3,
+    t: Vec3,
+    normal_to_world: &Mat3,
+    light: Vec3,
+    shading: &Shading,
+    out: &mut Vec<RasterVertex>,
+) {
+    for (i, pos) in p.positions.iter().enumerate() {
+        let n = *normal_to_world * p.normals.get(i).copied().unwrap_or(Vec3::ZERO);
+        let ndl = n.dot(light);
+        let lambert = if material.double_sided {
+            ndl.abs()
+        } else {
+            ndl.max(0.0)
+        };
+        let shade = shading.ambient + shading.diffuse * lambert;
+        let vc = p.colors.get(i).copied().unwrap_or(Vec4::ONE);
+        let c = material.base_color * vc;
+        out.push(RasterVertex {
+            position: *m * *pos + t,
+            uv: p.uvs.get(i).copied().unwrap_or(Vec2::ZERO),
+            color: Vec4::new(c.x * shade, c.y * shade, c.z * shade, c.w),
+        });
+    }
+}
+
+/// Reads one glTF document into a [`Model`].
+struct Loader<'a> {
+    base_dir: &'a Path,
+    source: &'a Path,
+    buffers: Vec<Vec<u8>>,
+    materials: Vec<MaterialData>,
+    /// glTF material index (None: the default material) -> index in `materials`.
+    material_map: HashMap<Option<usize>, usize>,
+    textures: Vec<Texture>,
+    /// glTF texture index -> index in `textures`.
+    texture_map: HashMap<usize, usize>,
+    warnings: Vec<String>,
+}
+
+impl Loader<'_> {
+    fn bad(&self, reason: impl Into<String>) -> IbrError {
+        IbrError::bad_file(self.source, reason)
+    }
+
+    fn load(mut self, doc: &gltf::Document) -> Result<Model> {
+        let roots = root_nodes(doc);
+        let mut primitives = Vec::new();
+        // Explicit stack (no recursion: a deep chain of nodes must not overflow the stack) and a
+        // visit mark: in a valid file every node has at most one parent, so a second visit
+        // means a cycle or a shared child.
+        let node_count = doc.nodes().len();
+        let mut visited = vec![false; node_count];
+        let mut stack: Vec<(usize, DMat4)> = roots
+            .into_iter()
+            .rev()
+            .map(|n| (n, DMat4::IDENTITY))
+            .collect();
+        while let Some((index, parent)) = stack.pop() {
+            let Some(node) = doc.nodes().nth(index) else {
+                return Err(self.bad(format!("node {index} does not exist")));
+            };
+            if std::mem::replace(&mut visited[index], true) {
+                return Err(self.bad(format!(
+                    "node {index}{} is reached twice: the node hierarchy has a cycle or a node with two parents",
+                    name_suffix(node.name())
+                )));
+            }
+            let local =
+                DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from)));
+            let world = parent * local;
+            if !world.is_finite() {
+                return Err(self.bad(format!(
+                    "node {index}{}: non-finite transform",
+                    name_suffix(node.name())
+                )));
+            }
+            if let Some(mesh) = node.mesh() {
+                self.load_mesh(&mesh, &world, &mut primitives)?;
+            }
+            let children: Vec<usize> = node.children().map(|c| c.index()).collect();
+            for c in children.into_iter().rev() {
+                stack.push((c, world));
+            }
+        }
+        if primitives.iter().all(|p: &Primitive| p.indices.is_empty()) {
+            return Err(self.bad("the scene has no triangles to draw"));
+        }
+        Ok(Model {
+            source: self.source.to_path_buf(),
+            primitives,
+            materials: self.materials,
+            textures: self.textures,
+            warnings: self.warnings,
+            shading: Shading::default(),
+        })
+    }
+
+    fn load_buffers(&mut self, doc: &gltf::Document, blob: Option<&[u8]>) -> Result<()> {
+        let mut buffers = Vec::new();
+        for buffer in doc.buffers() {
+            let i = buffer.index();
+            let data = match buffer.source() {
+                gltf::buffer::Source::Bin => blob.map(<[u8]>::to_vec).ok_or_else(|| {
+                    self.bad(format!(
+                        "buffer {i} refers to the GLB binary chunk, which is missing"
+                    ))
+                })?,
+                gltf::buffer::Source::Uri(uri) => self.read_uri(uri, &format!("buffer {i}"))?,
+            };
+            if data.len() < buffer.length() {
+                return Err(self.bad(format!(
+                    "buffer {i} has {} bytes but declares {}",
+                    data.len(),
+                    buffer.length()
+                )));
+            }
+            buffers.push(data);
+        }
+        self.buffers = buffers;
+        Ok(())
+    }
+
+    /// The bytes of a `data:` URI or of a file relative to the model.
+    fn read_uri(&self, uri: &str, what: &str) -> Result<Vec<u8>> {
+        if let Some(rest) = uri.strip_prefix("data:") {
+            let Some((header, payload)) = rest.split_once(',') else {
+                return Err(self.bad(format!("{what}: data URI without a comma")));
+            };
+            return if header.ends_with(";base64") {
+                decode_base64(payload)
+                    .map_err(|e| self.bad(format!("{what}: bad base64 data: {e}")))
+            } else {
+                percent_decode(payload).map_err(|e| self.bad(format!("{what}: {e}")))
+            };
+        }
+        if uri.contains("://") {
+            return Err(self.bad(format!(
+                "{what}: unsupported URI {uri:?} (only relative paths and data: URIs)"
+            )));
+        }
+        let decoded = percent_decode(uri).map_err(|e| self.bad(format!("{what}: {e}")))?;
+        let rel = String::from_utf8(decoded)
+            .map_err(|_| self.bad(format!("{what}: URI {uri:?} is not UTF-8 once decoded")))?;
+        let path = self.base_dir.join(rel);
+        std::fs::read(&path).map_err(|e| IbrError::io(path, e))
+    }
+
+    fn load_mesh(
+        &mut self,
+        mesh: &gltf::Mesh<'_>,
+        world: &DMat4,
+        out: &mut Vec<Primitive>,
+    ) -> Result<()> {
+        let m3 = DMat3::from_mat4(*world);
+        let det = m3.determinant();
+        if !(det.abs() > 1e-300) {
+            // A node scaled to zero hides its mesh.
+            return Ok(());
+        }
+        // Positions go through the node transform, then into vision axes; normals through the
+        // inverse transpose.
+        let s = BEVY_TO_VISION;
+        let pos_m = DMat4::from_mat3(s) * *world;
+        let normal_m = s * m3.inverse().transpose();
+        let mirrored = det < 0.0;
+        for (pi, prim) in mesh.primitives().enumerate() {
+            let what = format!(
+                "mesh {}{} primitive {pi}",
+                mesh.index(),
+                name_suffix(mesh.name())
+            );
+            let mode = prim.mode();
+            use gltf::mesh::Mode;
+            if !matches!(
+                mode,
+                Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+            ) {
+                self.warnings
+                    .push(format!("{what}: {mode:?} primitives are not drawn"));
+                continue;
+            }
+            let Some(pos_acc) = prim.get(&gltf::Semantic::Positions) else {
+                self.warnings
+                    .push(format!("{what}: no POSITION attribute, skipped"));
+                continue;
+            };
+            let raw_pos = self.read_floats(&pos_acc, 3, false, &format!("{what} POSITION"))?;
+            let n = raw_pos.len() / 3;
+            let mut positions = Vec::with_capacity(n);
+            for (k, c) in raw_pos.chunks_exact(3).enumerate() {
+                if !c.iter().all(|v| v.is_finite()) {
+                    return Err(IbrError::NonFinite(format!(
+                        "{}: {what} POSITION {k} is ({}, {}, {})",
+                        self.source.display(),
+                        c[0],
+                        c[1],
+                        c[2]
+                    )));
+                }
+                let p = pos_m.transform_point3(DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64));
+                positions.push(p.as_vec3());
+            }
+            let order: Vec<u32> = match prim.indices() {
+                Some(acc) => self.read_indices(&acc, &format!("{what} indices"))?,
+                None => (0..n as u32).collect(),
+            };
+            if let Some(&bad) = order.iter().find(|&&i| i as usize >= n) {
+                return Err(self.bad(format!("{what}: index {bad} out of range ({n} vertices)")));
+            }
+            let mut indices = match triangles(mode, &order) {
+                Ok(t) => t,
+                Err(e) => return Err(self.bad(format!("{what}: {e}"))),
+            };
+            if mirrored {
+                for t in indices.chunks_exact_mut(3) {
+                    t.swap(1, 2);
+                }
+            }
+            let material = self.material(&prim.material())?;
+            let mat = self.materials.get(material).cloned().unwrap_or_default();
+            let uvs = match mat.texture {
+                Some((_, set)) => match prim.get(&gltf::Semantic::TexCoords(set)) {
+                    Some(acc) => {
+                        let uv =
+                            self.read_floats(&acc, 2, true, &format!("{what} TEXCOORD_{set}"))?;
+                        if uv.len() / 2 != n {
+                            return Err(self.bad(format!(
+                                "{what}: TEXCOORD_{set} has {} entries for {n} vertices",
+                                uv.len() / 2
+                            )));
+                        }
+                        uv.chunks_exact(2).map(|c| Vec2::new(c[0], c[1])).collect()
+                    }
+                    None => {
+                        self.warnings.push(format!(
+                            "{what}: the material's texture reads TEXCOORD_{set}, which the primitive lacks; drawn untextured"
+                        ));
+                        Vec::new()
+                    }
+                },
+                None => Vec::new(),
+            };
+            let colors = match prim.get(&gltf::Semantic::Colors(0)) {
+                Some(acc) => {
+                    let dims = match acc.dimensions() {
+                        gltf::accessor::Dimensions::Vec3 => 3,
+                        gltf::accessor::Dimensions::Vec4 => 4,
+                        d => {
+                            return Err(self
+                                .bad(format!("{what}: COLOR_0 must be VEC3 or VEC4, not {d:?}")));
+                        }
+                    };
+                    let c = self.read_floats(&acc, dims, true, &format!("{what} COLOR_0"))?;
+                    if c.len() / dims != n {
+                        return Err(self.bad(format!(
+                            "{what}: COLOR_0 has {} entries for {n} vertices",
+                            c.len() / dims
+                        )));
+                    }
+                    c.chunks_exact(dims)
+                        .map(|c| Vec4::new(c[0], c[1], c[2], if dims == 4 { c[3] } else { 1.0 }))
+                        .collect()
+                }
+                None => Vec::new(),
+            };
+            let normals = match prim.get(&gltf::Semantic::Normals) {
+                Some(acc) => {
+                    let raw = self.read_floats(&acc, 3, false, &format!("{what} NORMAL"))?;
+                    if raw.len() / 3 != n {
+                        return Err(self.bad(format!(
+                            "{what}: NORMAL has {} entries for {n} vertices",
+                            raw.len() / 3
+                        )));
+                    }
+                    Some(
+                        raw.chunks_exact(3)
+                            .map(|c| {
+                                (normal_m * DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64))
+                                    .normalize_or_zero()
+                                    .as_vec3()
+                            })
+                            .collect::<Vec<_>>(),
+                    )
+                }
+                None => None,
+            };
+            let mut p = Primitive {
+                positions,
+                normals: Vec::new(),
+                uvs,
+                colors,
+                indices,
+                material,
+            };
+            match normals {
+                Some(normals) => {
+                    p.normals = normals;
+                    repair_normals(&mut p);
+                }
+                None => flatten(&mut p),
+            }
+            out.push(p);
+        }
+        Ok(())
+    }
+
+    /// The index (in `self.materials`) of a glTF material, converting it on first use.
+    fn material(&mut self, m: &gltf::Material<'_>) -> Result<usize> {
+        if let Some(&i) = self.material_map.get(&m.index()) {
+            return Ok(i);
+        }
+        let pbr = m.pbr_metallic_roughness();
+        let f = pbr.base_color_factor();
+        let what = match m.index() {
+            Some(i) => format!("material {i}{}", name_suffix(m.name())),
+            None => "default material".to_string(),
+        };
+        if !f.iter().all(|v| v.is_finite()) {
+            return Err(IbrError::NonFinite(format!(
+                "{}: {what} base colour factor",
+                self.source.display()
+            )));
+        }
+        let texture = match pbr.base_color_texture() {
+            Some(info) => Some((self.texture(&info.texture(), &what)?, info.tex_coord())),
+            None => None,
+        };
+        let alpha = match m.alpha_mode() {
+            gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
+            gltf::material::AlphaMode::Mask => AlphaMode::Mask {
+                cutoff: m.alpha_cutoff().unwrap_or(0.5),
+            },
+            gltf::material::AlphaMode::Blend => AlphaMode::Blend,
+        };
+        let data = MaterialData {
+            base_color: Vec4::from_array(f),
+            texture,
+            double_sided: m.double_sided(),
+            alpha,
+        };
+        self.materials.push(data);
+        let i = self.materials.len() - 1;
+        self.material_map.insert(m.index(), i);
+        Ok(i)
+    }
+
+    fn texture(&mut self, t: &gltf::Texture<'_>, what: &str) -> Result<usize> {
+        if let Some(&i) = self.texture_map.get(&t.index()) {
+            return Ok(i);
+        }
+        let image = t.source();
+        let label = format!("{what} base colour texture (image {})", image.index());
+        let (bytes, name) = match image.source() {
+            gltf::image::Source::View { view, .. } => {
+                let data = self.view_bytes(&view, &label)?;
+                (
+                    data.to_vec(),
+                    self.source
+                        .with_extension(format!("glb#image{}", image.index())),
+                )
+            }
+            gltf::image::Source::Uri { uri, .. } => {
+                let name = if uri.starts_with("data:") {
+                    PathBuf::from(format!("{}#image{}", self.source.display(), image.index()))
+                } else {
+                    self.base_dir.join(uri)
+                };
+                (self.read_uri(uri, &label)?, name)
+            }
+        };
+        let img = decode_color(&bytes, &name)?;
+        let sampler = t.sampler();
+        let wrap = |w: gltf::texture::WrappingMode| match w {
+            gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
+            gltf::texture::WrappingMode::MirroredRepeat => Wrap::MirroredRepeat,
+            gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+        };
+        let filter = match sampler.mag_filter() {
+            Some(gltf::texture::MagFilter::Nearest) => Filter::Nearest,
+            _ => Filter::Linear,
+        };
+        let tex = Texture::from_srgba8(img.width, img.height, &img.pixels)?.with_sampler(
+            wrap(sampler.wrap_s()),
+            wrap(sampler.wrap_t()),
+            filter,
+        );
+        self.textures.push(tex);
+        let i = self.textures.len() - 1;
+        self.texture_map.insert(t.index(), i);
+        Ok(i)
+    }
+
+    /// The bytes of a buffer view, bounds-checked.
+    fn view_bytes(&self, view: &gltf::buffer::View<'_>, what: &str) -> Result<&[u8]> {
+        let b = view.buffer().index();
+        let data = self
+            .buffers
+            .get(b)
+            .ok_or_else(|| self.bad(format!("{what}: buffer {b} does not exist")))?;
+        view.offset()
+            .checked_add(view.length())
+            .and_then(|end| data.get(view.offset()..end))
+            .ok_or_else(|| {
+                self.bad(format!(
+                    "{what}: buffer view {} ({} bytes at {}) runs past the end of buffer {b} ({} bytes)",
+                    view.index(),
+                    view.length(),
+                    view.offset(),
+                    data.len()
+                ))
+            })
+    }
+
+    /// Reads a float accessor of `dims` components per element. Integer components are
+    /// normalised when `normalized_ints` (texture coordinates and colours); otherwise only
+    /// 32-bit floats are accepted.
+    fn read_floats(
+        &self,
+        acc: &gltf::Accessor<'_>,
+        dims: usize,
+        normalized_ints: bool,
+        what: &str,
+    ) -> Result<Vec<f32>> {
+        use gltf::accessor::DataType;
+        let got = dims_of(acc.dimensions());
+        if got != Some(dims) {
+            return Err(self.bad(format!(
+                "{what}: accessor {} is {:?}, expected {dims} components",
+                acc.index(),
+                acc.dimensions()
+            )));
+        }
+        let ty = acc.data_type();
+        if !normalized_ints && ty != DataType::F32 {
+            return Err(self.bad(format!(
+                "{what}: accessor {} has {ty:?} components; only 32-bit floats are supported here",
+                acc.index()
+            )));
+        }
+        if ty == DataType::U32 {
+            return Err(self.bad(format!(
+                "{what}: accessor {} has U32 components",
+                acc.index()
+            )));
+        }
+        let raw = self.read_components(acc, dims, what)?;
+        Ok(raw
+            .chunks_exact(component_size(ty))
+            .map(|c| component_value(ty, c))
+            .collect())
+    }
+
+    /// Reads a scalar index accessor (U8, U16 or U32).
+    fn read_indices(&self, acc: &gltf::Accessor<'_>, what: &str) -> Result<Vec<u32>> {
+        use gltf::accessor::DataType;
+        if dims_of(acc.dimensions()) != Some(1) {
+            return Err(self.bad(format!("{what}: accessor {} is not SCALAR", acc.index())));
+        }
+        let ty = acc.data_type();
+        if !matches!(ty, DataType::U8 | DataType::U16 | DataType::U32) {
+            return Err(self.bad(format!(
+                "{what}: accessor {} has {ty:?} components; indices must be unsigned",
+                acc.index()
+            )));
+        }
+        let raw = self.read_components(acc, 1, what)?;
+        Ok(raw
+            .chunks_exact(component_size(ty))
+            .map(|c| match c {
+                [a] => *a as u32,
+                [a, b] => u16::from_le_bytes([*a, *b]) as u32,
+                [a, b, c, d] => u32::from_le_bytes([*a, *b, *c, *d]),
+                _ => 0,
+            })
+            .collect())
+    }
+
+    /// The packed little-endian bytes of every element of an accessor (sparse substitution
+    /// applied), `count * dims * component size` bytes.
+    fn read_components(
+        &self,
+        acc: &gltf::Accessor<'_>,
+        dims: usize,
+        what: &str,
+    ) -> Result<Vec<u8>> {
+        let ty = acc.data_type();
+        let elem = dims * component_size(ty);
+        let count = acc.count();
+        let total = count
+            .checked_mul(elem)
+            .ok_or_else(|| self.bad(format!("{what}: accessor {} is too large", acc.index())))?;
+        let mut out = match acc.view() {
+            Some(view) => {
+                let data = self.view_bytes(&view, what)?;
+                let stride = view.stride().unwrap_or(elem);
+                if stride < elem {
+                    return Err(self.bad(format!(
+                        "{what}: byte stride {stride} is smaller than an element ({elem} bytes)"
+                    )));
+                }
+                let need = if count == 0 {
+                    Some(0)
+                } else {
+                    (count - 1)
+                        .checked_mul(stride)
+                        .and_then(|v| v.checked_add(elem))
+                        .and_then(|v| v.checked_add(acc.offset()))
+                };
+                match need {
+                    Some(need) if need <= data.len() => {}
+                    _ => {
+                        return Err(self.bad(format!(
+                            "{what}: accessor {} ({count} elements of {elem} bytes, stride {stride}, offset {}) runs past the end of its buffer view ({} bytes)",
+                            acc.index(),
+                            acc.offset(),
+                            data.len()
+                        )));
+                    }
+                }
+                let mut out = Vec::with_capacity(total);
+                for k in 0..count {
+                    let s = acc.offset() + k * stride;
+                    out.extend_from_slice(&data[s..s + elem]);
+                }
+                out
+            }
+            // No buffer view: the elements start as zeros (sparse values may replace some).
+            None => {
+                if total
+                    > self
+                        .buffers
+                        .iter()
+                        .map(Vec::len)
+                        .sum::<usize>()
+                        .max(1 << 20)
+                        * 4
+                    && acc.sparse().is_none()
+                {
+                    return Err(self.bad(format!(
+                        "{what}: accessor {} without data claims {count} elements",
+                        acc.index()
+                    )));
+                }
+                vec![0u8; total]
+            }
+        };
+        if let Some(sparse) = acc.sparse() {
+            self.apply_sparse(&sparse, elem, count, &mut out, what)?;
+        }
+        Ok(out)
+    }
+
+    fn apply_sparse(
+        &self,
+        sparse: &gltf::accessor::sparse::Sparse<'_>,
+        elem: usize,
+        count: usize,
+        out: &mut [u8],
+        what: &str,
+    ) -> Result<()> {
+        use gltf::accessor::sparse::IndexType;
+        let n = sparse.count();
+        let idx = sparse.indices();
+        let isize = match idx.index_type() {
+            IndexType::U8 => 1,
+            IndexType::U16 => 2,
+            IndexType::U32 => 4,
+        };
+        let idx_bytes = self.view_bytes(&idx.view(), what)?;
+        let idx_data = n
+            .checked_mul(isize)
+            .and_then(|len| idx.offset().checked_add(len).map(|end| (idx.offset(), end)))
+            .and_then(|(s, e)| idx_bytes.get(s..e))
+            .ok_or_else(|| {
+                self.bad(format!("{what}: sparse indices run past their buffer view"))
+            })?;
+        let values = sparse.values();
+        let val_bytes = self.view_bytes(&values.view(), what)?;
+        let val_data = n
+            .checked_mul(elem)
+            .and_then(|len| {
+                values
+                    .offset()
+                    .checked_add(len)
+                    .map(|end| (values.offset(), end))
+            })
+            .and_then(|(s, e)| val_bytes.get(s..e))
+            .ok_or_else(|| self.bad(format!("{what}: sparse values run past their buffer view")))?;
+        for (k, (ib, vb)) in idx_data
+            .chunks_exact(isize)
+            .zip(val_data.chunks_exact(elem))
+            .enumerate()
+        {
+            let i = match ib {
+                [a] => *a as usize,
+                [a, b] => u16::from_le_bytes([*a, *b]) as usize,
+                [a, b, c, d] => u32::from_le_bytes([*a, *b, *c, *d]) as usize,
+                _ => usize::MAX,
+            };
+            if i >= count {
+                return Err(self.bad(format!(
+                    "{what}: sparse entry {k} targets element {i} of {count}"
+                )));
+            }
+            out[i * elem..(i + 1) * elem].copy_from_slice(vb);
+        }
+        Ok(())
+    }
+}
+
+/// The root nodes of the default scene, of the first scene if none is marked default, or (a
+/// file without scenes) every node that is nobody's child.
+fn root_nodes(doc: &gltf::Document) -> Vec<usize> {
+    if let Some(scene) = doc.default_scene().or_else(|| doc.scenes().next()) {
+        return scene.nodes().map(|n| n.index()).collect();
+    }
+    let mut is_child = vec![false; doc.nodes().len()];
+    for n in doc.nodes() {
+        for c in n.children() {
+            if let Some(flag) = is_child.get_mut(c.index()) {
+                *flag = true;
+            }
+        }
+    }
+    (0..is_child.len()).filter(|&i| !is_child[i]).collect()
+}
+
+fn name_suffix(name: Option<&str>) -> String {
+    name.map(|n| format!(" ({n:?})")).unwrap_or_default()
+}
+
+fn dims_of(d: gltf::accessor::Dimensions) -> Option<usize> {
+    use gltf::accessor::Dimensions;
+    match d {
+        Dimensions::Scalar => Some(1),
+        Dimensions::Vec2 => Some(2),
+        Dimensions::Vec3 => Some(3),
+        Dimensions::Vec4 => Some(4),
+        _ => None,
+    }
+}
+
+fn component_size(ty: gltf::accessor::DataType) -> usize {
+    use gltf::accessor::DataType;
+    match ty {
+        DataType::I8 | DataType::U8 => 1,
+        DataType::I16 | DataType::U16 => 2,
+        DataType::U32 | DataType::F32 => 4,
+    }
+}
+
+/// A float or normalised integer component (glTF's normalisation rules).
+fn component_value(ty: gltf::accessor::DataType, c: &[u8]) -> f32 {
+    use gltf::accessor::DataType;
+    match (ty, c) {
+        (DataType::F32, [a, b, c, d]) => f32::from_le_bytes([*a, *b, *c, *d]),
+        (DataType::U8, [a]) => *a as f32 / 255.0,
+        (DataType::I8, [a]) => (*a as i8 as f32 / 127.0).max(-1.0),
+        (DataType::U16, [a, b]) => u16::from_le_bytes([*a, *b]) as f32 / 65535.0,
+        (DataType::I16, [a, b]) => (i16::from_le_bytes([*a, *b]) as f32 / 32767.0).max(-1.0),
+        _ => 0.0,
+    }
+}
+
+/// Triangle list from a triangle list, strip or fan's vertex order.
+fn triangles(mode: gltf::mesh::Mode, order: &[u32]) -> std::result::Result<Vec<u32>, String> {
+    use gltf::mesh::Mode;
+    let n = order.len();
+    let mut out = Vec::new();
+    match mode {
+        Mode::Triangles => {
+            if !n.is_multiple_of(3) {
+                return Err(format!("{n} vertices is not a whole number of triangles"));
+            }
+            out.extend_from_slice(order);
+        }
+        Mode::TriangleStrip => {
+            for i in 0..n.saturating_sub(2) {
+                // Every other triangle of a strip is reversed to keep one winding.
+                if i.is_multiple_of(2) {
+                    out.extend_from_slice(&[order[i], order[i + 1], order[i + 2]]);
+                } else {
+                    out.extend_from_slice(&[order[i + 1], order[i], order[i + 2]]);
+                }
+            }
+        }
+        Mode::TriangleFan => {
+            for i in 1..n.saturating_sub(1) {
+                out.extend_from_slice(&[order[0], order[i], order[i + 1]]);
+            }
+        }
+        other => return Err(format!("{other:?} is not a triangle mode")),
+    }
+    Ok(out)
+}
+
+/// Replaces zero normals by the area-weighted normal of the faces around the vertex.
+fn repair_normals(p: &mut Primitive) {
+    if p.normals.iter().all(|n| *n != Vec3::ZERO) {
+        return;
+    }
+    let mut acc = vec![Vec3::ZERO; p.positions.len()];
+    for t in p.indices.chunks_exact(3) {
+        let [a, b, c] = [t[0] as usize, t[1] as usize, t[2] as usize];
+        let (Some(pa), Some(pb), Some(pc)) =
+            (p.positions.get(a), p.positions.get(b), p.positions.get(c))
+        else {
+            continue;
+        };
+        let n = (*pb - *pa).cross(*pc - *pa);
+        for v in [a, b, c] {
+            if let Some(x) = acc.get_mut(v) {
+                *x += n;
+            }
+        }
+    }
+    for (n, a) in p.normals.iter_mut().zip(acc) {
+        if *n == Vec3::ZERO {
+            *n = a.normalize_or_zero();
+        }
+    }
+}
+
+/// Gives every triangle its own three vertices with the face normal (glTF: a primitive without
+/// normals is flat shaded).
+fn flatten(p: &mut Primitive) {
+    let mut positions = Vec::with_capacity(p.indices.len());
+    let mut normals = Vec::with_capacity(p.indices.len());
+    let mut uvs = Vec::new();
+    let mut colors = Vec::new();
+    for t in p.indices.chunks_exact(3) {
+        let v: Vec<usize> = t.iter().map(|&i| i as usize).collect();
+        let pos: Vec<Vec3> = v
+            .iter()
+            .map(|&i| p.positions.get(i).copied().unwrap_or_default())
+            .collect();
+        let n = (pos[1] - pos[0]).cross(pos[2] - pos[0]).normalize_or_zero();
+        for (k, &i) in v.iter().enumerate() {
+            positions.push(pos[k]);
+            normals.push(n);
+            if !p.uvs.is_empty() {
+                uvs.push(p.uvs.get(i).copied().unwrap_or_default());
+            }
+            if !p.colors.is_empty() {
+                colors.push(p.colors.get(i).copied().unwrap_or(Vec4::ONE));
+            }
+        }
+    }
+    p.indices = (0..positions.len() as u32).collect();
+    p.positions = positions;
+    p.normals = normals;
+    p.uvs = uvs;
+    p.colors = colors;
+}
+
+/// Standard base64 (RFC 4648, `+` and `/`), padding optional, whitespace ignored.
+fn decode_base64(s: &str) -> std::result::Result<Vec<u8>, String> {
+    let mut out = Vec::with_capacity(s.len() / 4 * 3);
+    let mut acc = 0u32;
+    let mut bits = 0;
+    for (i, ch) in s.bytes().enumerate() {
+        let v = match ch {
+            b'A'..=b'Z' => ch - b'A',
+            b'a'..=b'z' => ch - b'a' + 26,
+            b'0'..=b'9' => ch - b'0' + 52,
+            b'+' | b'-' => 62,
+            b'/' | b'_' => 63,
+            b'=' => break,
+            b' ' | b'\n' | b'\r' | b'\t' => continue,
+            _ => return Err(format!("character {:?} at {i}", ch as char)),
+        };
+        acc = (acc << 6) | v as u32;
+        bits += 6;
+        if bits >= 8 {
+            bits -= 8;
+            out.push((acc >> bits) as u8);
+            acc &= (1 << bits) - 1;
+        }
+    }
+    Ok(out)
+}
+
+/// Decodes `%XX` escapes.
+fn percent_decode(s: &str) -> std::result::Result<Vec<u8>, String> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' {
+            let hex = b
+                .get(i + 1..i + 3)
+                .and_then(|h| std::str::from_utf8(h).ok())
+                .and_then(|h| u8::from_str_radix(h, 16).ok())
+                .ok_or_else(|| format!("bad percent escape at {i} in {s:?}"))?;
+            out.push(hex);
+            i += 3;
+        } else {
+            out.push(b[i]);
+            i += 1;
+        }
+    }
+    Ok(out)
+}
+
+/// The linear value of an sRGB8 channel (for colours given as bytes, e.g. by converters).
+pub fn srgb8_to_linear(v: u8) -> f32 {
+    srgb_to_linear(v as f32 / 255.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_decodes_known_strings() {
+        assert_eq!(decode_base64("aGVsbG8=").unwrap(), b"hello");
+        assert_eq!(decode_base64("aGVsbG8").unwrap(), b"hello");
+        assert_eq!(decode_base64("AAECAw==").unwrap(), vec![0, 1, 2, 3]);
+        assert!(decode_base64("a*b").is_err());
+    }
+
+    #[test]
+    fn percent_escapes_decode_and_bad_ones_fail() {
+        assert_eq!(percent_decode("a%20b").unwrap(), b"a b");
+        assert!(percent_decode("a%2").is_err());
+        assert!(percent_decode("a%zz").is_err());
+    }
+
+    #[test]
+    fn strips_and_fans_become_lists_with_one_winding() {
+        use gltf::mesh::Mode;
+        assert_eq!(
+            triangles(Mode::TriangleStrip, &[0, 1, 2, 3]).unwrap(),
+            vec![0, 1, 2, 2, 1, 3]
+        );
+        assert_eq!(
+            triangles(Mode::TriangleFan, &[0, 1, 2, 3]).unwrap(),
+            vec![0, 1, 2, 0, 2, 3]
+        );
+        assert!(triangles(Mode::Triangles, &[0, 1]).is_err());
+    }
+}
