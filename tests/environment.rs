@@ -111,7 +111,7 @@ impl Card {
             return None;
         }
         let s = (self.depth - ol.z) / dl.z;
-        if !(s > 1e-9) {
+        if s.is_nan() || s <= 1e-9 {
             return None;
         }
         let x = ol + dl * s;
@@ -400,15 +400,14 @@ fn the_filled_view_beats_the_unfilled_one_and_matches_the_ray_caster() {
     let cam = novel_camera();
     let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
     let mut r = EnvironmentRenderer::new();
-    let view = r
-        .render(
-            &env,
-            &cam,
-            W,
-            H,
-            &settings(RenderMethod::Cached, InterlayerFill::Forward),
-        )
-        .unwrap();
+    r.render(
+        &env,
+        &cam,
+        W,
+        H,
+        &settings(RenderMethod::Cached, InterlayerFill::Forward),
+    )
+    .unwrap();
     let stats = r.stats();
     assert!(
         stats.render.holes.interlayer > 100,
@@ -604,7 +603,7 @@ fn no_interlayer_pixel_is_a_blend_of_two_layers() {
             extend_unseen: !exact,
             ..settings(RenderMethod::Cached, method)
         };
-        let view = r.render(&env, &cam, W, H, &s).unwrap();
+        r.render(&env, &cam, W, H, &s).unwrap();
         let stats = r.stats();
         let view = r.output();
         // Every colour a layer's drawings hold.
@@ -708,7 +707,7 @@ fn holes_are_classified_by_the_layers_around_them() {
     let (mut expect, mut agree) = ([0usize; 3], [0usize; 3]);
     let w = W as usize;
     let inner = interior(&truth);
-    for i in 0..truth.len() {
+    for (i, &interior_pixel) in inner.iter().enumerate() {
         let px = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
         let p = cam.back_project(px, truth.depth[i] as f64);
         let q = refs[0].project(p).unwrap();
@@ -720,7 +719,7 @@ fn holes_are_classified_by_the_layers_around_them() {
         } else {
             let j = comp.frame.index(q.x as u32, q.y as u32);
             let visible = (comp.frame.depth[j] as f64 - refs[0].depth_of(p)).abs() < 0.05;
-            if visible || !inner[i] {
+            if visible || !interior_pixel {
                 continue;
             }
             // Hidden in the reference: behind the card or behind the step?
@@ -1100,7 +1099,7 @@ fn profiles_shape_the_drawn_depth() {
     let report = env.update();
     assert!(report.failed.is_empty(), "{:?}", report.failed);
     let d = &env.drawings(b)[0];
-    let (cx, cy) = ((W / 2) as u32, (H / 2) as u32);
+    let (cx, cy) = (W / 2, H / 2);
     let mid = d.frame.depth[d.local_index(cx, cy).unwrap()];
     // The bump is drawn at 5 - 1 = 4 with its middle 1 nearer: 3.
     assert!((mid - 3.0).abs() < 0.05, "bump middle at {mid}");
@@ -1196,5 +1195,235 @@ fn a_magnified_layer_shows_no_farther_layer_through_its_cracks() {
             // The scene does exercise it: without, the background shows through.
             assert!(wrong > 100);
         }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Scenes.
+
+mod scenes {
+    use super::*;
+    use bevy_layered_ibr::io::{load_color, write_png_rgba};
+    use bevy_layered_ibr::scene::SceneDescription;
+    use std::path::{Path, PathBuf};
+
+    fn assets() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
+    }
+
+    /// A scene with the Motorcycle background and the given layers (RON), read relative to
+    /// `assets/`.
+    fn scene(layers: &str) -> SceneDescription {
+        let text = format!(
+            r#"(
+    layers: [
+        (
+            name: "motorcycle",
+            source: DepthImage(
+                color: "motorcycle/left.png",
+                depth: (path: "motorcycle/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086)),
+                intrinsics: (focal: 994.978, principal: (311.193, 254.877)),
+                second_view: (color: "motorcycle/right.png"),
+            ),
+        ),
+        {layers}
+    ],
+    camera_path: (keyframes: [(position: (0.0, -0.05, 0.0))]),
+)"#
+        );
+        SceneDescription::parse(&text, "test.ron", assets()).unwrap()
+    }
+
+    #[test]
+    fn a_scene_builds_its_environment_and_names_the_layers_that_fail() {
+        let dir = std::env::temp_dir().join(format!("ibr-env-scene-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // Masks for the 52x50 coin_00: a grey disc, and an empty one.
+        let (w, h) = (52u32, 50u32);
+        let disc: Vec<[u8; 4]> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64 - 25.5, (i / w) as f64 - 24.5);
+                let v = if x * x + y * y < 15.0 * 15.0 { 255 } else { 0 };
+                [v, v, v, 255]
+            })
+            .collect();
+        write_png_rgba(dir.join("disc.png"), w, h, &disc).unwrap();
+        write_png_rgba(
+            dir.join("empty.png"),
+            w,
+            h,
+            &vec![[0, 0, 0, 255]; (w * h) as usize],
+        )
+        .unwrap();
+        let d = dir.display();
+        let s = scene(&format!(
+            r#"
+        (name: "logo", source: CutOut((image: "cutouts/logo.png", depth: 3.0, focal: 2000.0)),
+         pose: (translation: (0.5, -0.2, 0.0), rotation_deg: (0.0, 30.0, 0.0)), pivot: (0.0, 0.0, 3.0)),
+        (name: "missing", source: CutOut((image: "cutouts/nothing_here.png", depth: 2.0))),
+        (name: "masked coin", source: CutOut((image: "cutouts/coin_00.png", mask: "{d}/disc.png", depth: 2.0))),
+        (name: "empty mask", source: CutOut((image: "cutouts/coin_00.png", mask: "{d}/empty.png", depth: 2.0))),
+        (name: "wrong mask size", source: CutOut((image: "cutouts/coin_02.png", mask: "{d}/disc.png", depth: 2.0))),
+        (name: "behind", source: CutOut((image: "cutouts/coin_03.png", depth: 2.0)), pose: (translation: (0.0, 0.0, -5.0))),
+        (name: "bump", source: CutOut((image: "cutouts/coin_04.png", profile: Bump, depth: 2.0, depth_scale: 0.05)),
+         pose: (translation: (-0.3, 0.3, 0.0))),
+"#
+        ));
+        let built = s.build_environment().unwrap();
+        let failed: Vec<(&str, String)> = built
+            .failures
+            .iter()
+            .map(|f| (f.name.as_str(), f.to_string()))
+            .collect();
+        for f in &failed {
+            eprintln!("{}", f.1);
+        }
+        let names: Vec<&str> = failed.iter().map(|f| f.0).collect();
+        assert_eq!(
+            names,
+            ["missing", "empty mask", "wrong mask size", "behind"]
+        );
+        assert!(failed[0].1.contains("nothing_here.png"), "{}", failed[0].1);
+        assert!(failed[1].1.contains("empty.png") && failed[1].1.contains("mask is empty"));
+        assert!(failed[2].1.contains("disc.png"));
+        assert!(failed[3].1.contains("behind"));
+        // Every message names the layer.
+        for (name, msg) in &failed {
+            assert!(msg.contains(name), "{msg}");
+        }
+        let env = &built.environment;
+        // Loaded layers keep ids; the missing ones have none.
+        assert_eq!(built.layer_ids[2], None);
+        assert_eq!(built.layer_ids[4], None);
+        assert_eq!(built.layer_ids[5], None);
+        let behind = built.layer_ids[6].unwrap();
+        assert!(env.layer_error(behind).is_some());
+        let shown = env.composite().exposed_layers();
+        for i in [0, 1, 3, 7] {
+            assert!(
+                shown.contains(&built.layer_ids[i].unwrap()),
+                "layer {i} not shown"
+            );
+        }
+        // The separate mask decides coverage: the coin covers its disc (within resampling at
+        // the edge: the cut-out's centre falls between background pixels).
+        let coin = built.layer_ids[3].unwrap();
+        let covered = env.drawings(coin)[0].frame.covered_count() as f64;
+        let disc_area = std::f64::consts::PI * 15.0 * 15.0;
+        assert!(
+            (covered - disc_area).abs() < 0.08 * disc_area,
+            "{covered} vs {disc_area}"
+        );
+        // Its focal length is the background's: at the identity pose it has its native size.
+        let b = env.drawings(coin)[0].bounds.unwrap();
+        assert!((b.x1 - b.x0).abs_diff(30) <= 2, "{b:?}");
+        // The pivot: the logo turned about its middle stays centred where its translation puts
+        // it, (0.5, -0.2, 3) -> pixel (477, 189).
+        let logo = env.drawings(built.layer_ids[1].unwrap())[0].bounds.unwrap();
+        let (cx, cy) = (
+            (logo.x0 + logo.x1) as f64 / 2.0,
+            (logo.y0 + logo.y1) as f64 / 2.0,
+        );
+        assert!(
+            (cx - 477.0).abs() < 3.0 && (cy - 188.6).abs() < 3.0,
+            "{logo:?}"
+        );
+        // It renders.
+        let mut r = EnvironmentRenderer::new();
+        let bg = env.reference_cameras()[0];
+        let cam = Camera::new(bg.intrinsics, s.camera_path.pose_at(0).compose(&bg.pose));
+        r.render(env, &cam, 741, 500, &s.output_settings().view_settings())
+            .unwrap();
+        assert!(r.stats().render.covered > 300_000);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_cut_out_background_needs_a_focal_length_and_a_bad_one_is_named() {
+        let text = |focal: &str| {
+            format!(
+                r#"(layers: [(name: "card", source: CutOut((image: "cutouts/logo.png", depth: 2.0{focal})))],
+                    camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]))"#
+            )
+        };
+        let e = SceneDescription::parse(&text(""), "t.ron", assets()).unwrap_err();
+        assert!(e.to_string().contains("focal"), "{e}");
+        let e = SceneDescription::parse(&text(", focal: -3.0"), "t.ron", assets()).unwrap_err();
+        assert!(
+            e.to_string().contains("card") && e.to_string().contains("-3"),
+            "{e}"
+        );
+        let e = SceneDescription::parse(
+            &text(", focal: 300.0, profile: Background"),
+            "t.ron",
+            assets(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("background"), "{e}");
+        // A cut-out is a valid background: one reference view.
+        let s = SceneDescription::parse(&text(", focal: 300.0"), "t.ron", assets()).unwrap();
+        let built = s.build_environment().unwrap();
+        assert_eq!(built.environment.reference_cameras().len(), 1);
+        assert_eq!(built.environment.reference_size(), (245, 244));
+    }
+
+    #[test]
+    fn the_bundled_multilayer_scenes_build_and_open_every_kind_of_hole() {
+        for (file, layers, frame) in [
+            ("multilayer.ron", 6, 6),
+            ("twelve_layers.ron", 12, 10),
+            ("motorcycle.ron", 1, 6),
+        ] {
+            let s = SceneDescription::load(assets().join(file)).unwrap();
+            let built = s.build_environment().unwrap();
+            assert!(built.failures.is_empty(), "{file}: {:?}", built.failures);
+            let env = &built.environment;
+            assert_eq!(env.layer_ids().len(), layers, "{file}");
+            // Every layer shows somewhere in the composite.
+            let shown: Vec<LayerId> = env
+                .composite()
+                .views
+                .iter()
+                .flat_map(|v| v.frame.layer.iter().copied())
+                .filter(|&l| l != NO_LAYER)
+                .collect::<std::collections::BTreeSet<_>>()
+                .into_iter()
+                .collect();
+            assert_eq!(shown, env.layer_ids(), "{file}");
+            let bg = env.reference_cameras()[0];
+            let cam = Camera::new(
+                bg.intrinsics,
+                s.camera_path.pose_at(frame).compose(&bg.pose),
+            );
+            let mut r = EnvironmentRenderer::new();
+            let (w, h) = env.reference_size();
+            let view = r
+                .render(env, &cam, w, h, &s.output_settings().view_settings())
+                .unwrap();
+            let c = view.stats.holes;
+            eprintln!("{file} frame {frame}: {:?}, {:?}", c, r.stats().interlayer);
+            assert!(c.intralayer > 1000 && c.exterior > 1000, "{file}: {c:?}");
+            if layers > 1 {
+                assert!(c.interlayer > 1000, "{file}: {c:?}");
+                assert!(r.stats().interlayer.filled > 500, "{file}: {:?}", r.stats());
+            }
+        }
+    }
+
+    #[test]
+    fn a_loaded_cut_out_reads_its_alpha() {
+        let s = scene(
+            r#"(name: "chelsea", source: CutOut((image: "cutouts/chelsea_face.png", depth: 2.0)))"#,
+        );
+        let c = s.load_cutout(1).unwrap();
+        let img = load_color(assets().join("cutouts/chelsea_face.png")).unwrap();
+        assert_eq!(
+            (c.width, c.height, c.focal),
+            (img.width, img.height, 994.978)
+        );
+        let inside = (0..img.pixels.len()).filter(|&i| c.inside(i)).count();
+        let alpha = img.pixels.iter().filter(|p| p[3] >= 128).count();
+        assert_eq!(inside, alpha);
+        assert!(inside > 1000 && inside < img.pixels.len());
     }
 }

@@ -134,11 +134,16 @@ pub fn fill_forward(
     if stats.hole_pixels == 0 {
         return Ok(stats);
     }
-    scratch.best.clear();
-    scratch.best.extend((0..frame.len()).map(|t| Candidate {
-        depth: if hole[t] { ceiling(frame, t) } else { 0.0 },
-        ..Candidate::NONE
-    }));
+    // Only hole entries are read; the others keep whatever an earlier call left.
+    scratch.best.resize(frame.len(), Candidate::NONE);
+    for (t, b) in scratch.best.iter_mut().enumerate() {
+        if hole[t] {
+            *b = Candidate {
+                depth: ceiling(frame, t),
+                ..Candidate::NONE
+            };
+        }
+    }
     let (fw, fh) = (frame.width() as i64, frame.height() as i64);
     for (k, reference) in composite.views.iter().enumerate() {
         let map = TransferMap::new(&reference.camera, camera)?;

@@ -65,7 +65,7 @@ impl LayerSource {
         &self,
         id: LayerId,
         background: Option<&ReferenceView>,
-        placed: Option<(&dyn Fn(&Camera) -> Camera, f64)>,
+        placed: Option<(&PlaceCamera, f64)>,
     ) -> Result<Vec<ReferenceView>> {
         let mut views = match self {
             LayerSource::Views(v) => v.to_vec(),
@@ -91,6 +91,9 @@ impl LayerSource {
         Ok(views)
     }
 }
+
+/// Turns a camera of a layer's own frame into the world camera that sees the placed layer.
+type PlaceCamera<'a> = dyn Fn(&Camera) -> Camera + 'a;
 
 /// Draws layers into the reference viewpoints, reusing one renderer's buffers.
 #[derive(Debug, Default)]

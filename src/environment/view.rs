@@ -20,6 +20,7 @@ use crate::camera::Camera;
 use crate::error::Result;
 use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::render::holes::HoleKind;
+use crate::render::transfer::{task_count, task_pool};
 use crate::render::view::{RenderSettings, RenderStats, RenderedView, ViewRenderer};
 
 use super::Environment;
@@ -103,7 +104,7 @@ pub struct EnvironmentRenderer {
     view: ViewRenderer,
     scratch: InterlayerScratch,
     mask: Vec<bool>,
-    cracks: Vec<(u32, [u8; 4], f32, LayerId)>,
+    cracks: Vec<CrackFill>,
     cracks_filled: usize,
     stats: ViewStats,
 }
@@ -225,61 +226,45 @@ impl EnvironmentRenderer {
     }
 }
 
+/// A crack pixel's estimate: pixel index, colour, depth, layer.
+type CrackFill = (u32, [u8; 4], f32, LayerId);
+
 /// The directions a crack is looked across: along the row, the column and both diagonals.
 const ACROSS: [(i64, i64); 4] = [(1, 0), (0, 1), (1, 1), (1, -1)];
 
 /// Fills the pixels of `mask` that lie in a crack of one surface: along some direction the
 /// nearest covered pixels on both sides, within two pixels, belong to one layer at continuous
 /// depth (relative difference at most `tolerance`). The pixel is interpolated linearly between
-/// them along the shortest such direction. Decisions are taken on the frame as it was; returns
-/// the number of pixels filled.
+/// them along the shortest such direction. Decisions are taken on the frame as it was (rows
+/// are examined in parallel on the compute task pool); returns the number of pixels filled.
 fn fill_cracks(
     frame: &mut Frame,
     mask: &[bool],
     tolerance: f32,
-    fills: &mut Vec<(u32, [u8; 4], f32, LayerId)>,
+    fills: &mut Vec<CrackFill>,
 ) -> usize {
-    let (w, h) = (frame.width() as i64, frame.height() as i64);
     fills.clear();
-    let covered_at = |x: i64, y: i64| -> Option<usize> {
-        let i = (y * w + x) as usize;
-        (x >= 0 && y >= 0 && x < w && y < h && frame.layer[i] != NO_LAYER).then_some(i)
-    };
-    for t in 0..mask.len() {
-        if !mask[t] {
-            continue;
+    let (w, h) = (frame.width() as usize, frame.height() as usize);
+    let tasks = task_count(h);
+    let per = h.div_ceil(tasks).max(1);
+    let f: &Frame = frame;
+    let bands: Vec<Vec<CrackFill>> = task_pool().scope(|scope| {
+        for (band, rows) in mask.chunks(per * w).enumerate() {
+            scope.spawn(async move {
+                let mut out = Vec::new();
+                let y0 = band * per;
+                for (k, _) in rows.iter().enumerate().filter(|(_, m)| **m) {
+                    let t = y0 * w + k;
+                    if let Some(fill) = crack_estimate(f, t, tolerance) {
+                        out.push(fill);
+                    }
+                }
+                out
+            });
         }
-        let (x, y) = (t as i64 % w, t as i64 / w);
-        let mut best: Option<(i64, u32, [u8; 4], f32, LayerId)> = None;
-        for (dx, dy) in ACROSS {
-            let side = |sign: i64| {
-                (1..=2i64)
-                    .find_map(|k| covered_at(x + sign * k * dx, y + sign * k * dy).map(|i| (k, i)))
-            };
-            let (Some((ka, a)), Some((kb, b))) = (side(-1), side(1)) else {
-                continue;
-            };
-            let (la, lb) = (frame.layer[a], frame.layer[b]);
-            let (za, zb) = (frame.depth[a], frame.depth[b]);
-            if la != lb || (za - zb).abs() > tolerance * za.max(zb) {
-                continue;
-            }
-            let span = ka + kb;
-            if best.is_some_and(|b| b.0 <= span) {
-                continue;
-            }
-            // Linear between the two sides: the nearer side weighs more.
-            let wa = kb as f32 / span as f32;
-            let (ca, cb) = (frame.color[a], frame.color[b]);
-            let mut c = [0u8; 4];
-            for ch in 0..4 {
-                c[ch] = (ca[ch] as f32 * wa + cb[ch] as f32 * (1.0 - wa)).round() as u8;
-            }
-            best = Some((span, t as u32, c, za * wa + zb * (1.0 - wa), la));
-        }
-        if let Some((_, t, c, z, l)) = best {
-            fills.push((t, c, z, l));
-        }
+    });
+    for band in bands {
+        fills.extend(band);
     }
     for &(t, c, z, l) in fills.iter() {
         let t = t as usize;
@@ -290,8 +275,62 @@ fn fill_cracks(
     fills.len()
 }
 
+/// The estimate across a crack at uncovered pixel `t`, if it is one (see [`fill_cracks`]).
+#[inline]
+fn crack_estimate(f: &Frame, t: usize, tolerance: f32) -> Option<CrackFill> {
+    let (w, h) = (f.width() as i64, f.height() as i64);
+    let (x, y) = (t as i64 % w, t as i64 / w);
+    // The first covered pixel at distance 1 or 2 along (dx, dy).
+    let side = |dx: i64, dy: i64| -> Option<(i64, usize)> {
+        for k in 1..=2 {
+            let (qx, qy) = (x + k * dx, y + k * dy);
+            if qx < 0 || qy < 0 || qx >= w || qy >= h {
+                return None;
+            }
+            let q = (qy * w + qx) as usize;
+            if f.layer[q] != NO_LAYER {
+                return Some((k, q));
+            }
+        }
+        None
+    };
+    let mut best: Option<(i64, usize, usize, i64)> = None;
+    for (dx, dy) in ACROSS {
+        let Some((ka, a)) = side(-dx, -dy) else {
+            continue;
+        };
+        let Some((kb, b)) = side(dx, dy) else {
+            continue;
+        };
+        let (za, zb) = (f.depth[a], f.depth[b]);
+        if f.layer[a] != f.layer[b] || (za - zb).abs() > tolerance * za.max(zb) {
+            continue;
+        }
+        let span = ka + kb;
+        if best.is_none_or(|b| span < b.0) {
+            best = Some((span, a, b, kb));
+        }
+        if span == 2 {
+            break;
+        }
+    }
+    let (span, a, b, kb) = best?;
+    // Linear between the two sides: the nearer side weighs more.
+    let wa = kb as f32 / span as f32;
+    let (ca, cb) = (f.color[a], f.color[b]);
+    let c =
+        std::array::from_fn(|ch| (ca[ch] as f32 * wa + cb[ch] as f32 * (1.0 - wa)).round() as u8);
+    Some((
+        t as u32,
+        c,
+        f.depth[a] * wa + f.depth[b] * (1.0 - wa),
+        f.layer[a],
+    ))
+}
+
 /// Interlayer hole pixels still empty (no layer saw what they show) are filled from the farther
-/// layer that borders them: each takes the mean of the covered pixels around it (radius 2) of
+/// layer that borders them: each takes the mean of the covered pixels around it (the ring at
+/// distance 1, or 2 when that ring has none) of
 /// its anchor's layer and surface (depth within `tolerance` of the anchor's), nearest to the
 /// hole's rim first, so that the fill grows inward from that layer alone. Nothing is blended
 /// across layers.
@@ -317,22 +356,28 @@ fn extend_unseen(out: &mut RenderedView, tolerance: f32) -> usize {
         let (la, za) = (f.layer[a], f.depth[a]);
         let (x, y) = (i as i64 % w, i as i64 / w);
         let (mut acc, mut wsum, mut zsum) = ([0.0f32; 4], 0.0f32, 0.0f32);
-        for dy in -2..=2i64 {
-            for dx in -2..=2i64 {
-                let (qx, qy) = (x + dx, y + dy);
-                if qx < 0 || qy < 0 || qx >= w || qy >= h {
-                    continue;
+        // The ring at distance 1, or 2 when that has nothing of the layer.
+        for r in 1..=2i64 {
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (qx, qy) = (x + dx, y + dy);
+                    if dx.abs().max(dy.abs()) != r || qx < 0 || qy < 0 || qx >= w || qy >= h {
+                        continue;
+                    }
+                    let q = (qy * w + qx) as usize;
+                    if f.layer[q] != la || (f.depth[q] - za).abs() > tolerance * za {
+                        continue;
+                    }
+                    let wt = 1.0 / (dx * dx + dy * dy) as f32;
+                    for ch in 0..4 {
+                        acc[ch] += wt * f.color[q][ch] as f32;
+                    }
+                    wsum += wt;
+                    zsum += wt * f.depth[q];
                 }
-                let q = (qy * w + qx) as usize;
-                if f.layer[q] != la || (f.depth[q] - za).abs() > tolerance * za {
-                    continue;
-                }
-                let wt = 1.0 / (dx * dx + dy * dy) as f32;
-                for ch in 0..4 {
-                    acc[ch] += wt * f.color[q][ch] as f32;
-                }
-                wsum += wt;
-                zsum += wt * f.depth[q];
+            }
+            if wsum > 0.0 {
+                break;
             }
         }
         if wsum > 0.0 {
