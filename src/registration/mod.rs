@@ -1,1 +1,263 @@
-//! (being written)
+//! Image layers from two photographs with no ground truth: the paper's steps 1(a) to 1(c).
+//!
+//! 1. *Register* the images by hierarchical spline-based registration (Szeliski & Coughlan
+//!    1994, [`flow`]): a dense motion field in both directions, coarse to fine, with a robust
+//!    data term, a per-pixel confidence and a left-right consistency check that marks occluded
+//!    or unreliable pixels.
+//! 2. *Recover the epipolar geometry and the focal length* ([`pair`]): RANSAC + normalized
+//!    8-point on confident samples of the flow, checks that refuse geometry the matches do not
+//!    determine, the focal length by Kruppa's equations refined on the reprojection error (or a
+//!    clear [`FocalEstimate::NotRecoverable`] for rectified and near-parallel pairs), the
+//!    relative pose.
+//! 3. Optionally *register again along the epipolar lines* ([`epipolar`]): one unknown per
+//!    pixel instead of two, so no match drifts off its line.
+//! 4. The trilinear tensor of the pair ([`PairGeometry::tensor`]) and the
+//!    [`CorrespondenceMap`] the correspondence layer turns into depth
+//!    ([`PairRegistration::layer`]); unreliable pixels are holes (`None`).
+//!
+//! [`register_pair`] runs it all on two images; [`cache::register_files`] does it for two files
+//! and keeps the result next to them, keyed by the bytes of both images and the settings, so
+//! that a second run loads it at once.
+//!
+//! ```no_run
+//! use bevy_layered_ibr::io::load_color;
+//! use bevy_layered_ibr::registration::{RegistrationSettings, register_pair};
+//!
+//! let a = load_color("assets/motorcycle/left.png").unwrap();
+//! let b = load_color("assets/motorcycle/right.png").unwrap();
+//! let r = register_pair(&a, &b, &RegistrationSettings::default()).unwrap();
+//! println!("F = {:?}, focal: {:?}", r.geometry.fundamental, r.geometry.focal);
+//! let layer = r.layer(a, b, &Default::default()).unwrap();
+//! # let _ = layer;
+//! ```
+
+pub mod cache;
+pub mod epipolar;
+pub mod evaluate;
+pub mod flow;
+pub mod image;
+pub mod pair;
+pub mod solve;
+pub mod spline;
+pub mod undistort;
+
+use std::time::Instant;
+
+use glam::DVec2;
+use serde::{Deserialize, Serialize};
+
+pub use cache::{CacheStatus, register_files};
+pub use flow::{FlowField, FlowSettings, LevelTiming};
+pub use pair::{FocalEstimate, GeometrySettings, PairGeometry};
+pub use solve::Robust;
+
+use crate::camera::{Camera, Pose};
+use crate::error::{IbrError, Result};
+use crate::geometry::fundamental_from_relative_pose;
+use crate::io::ColorImage;
+use crate::layer::correspondence::{CorrespondenceLayer, CorrespondenceMap, PairSettings};
+use image::Gray;
+
+/// Smallest side of an image the registration accepts, pixels.
+pub const MIN_SIZE: u32 = 32;
+
+/// Everything the registration of a pair can be told.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RegistrationSettings {
+    /// The dense registration.
+    pub flow: FlowSettings,
+    /// The geometry recovered from it.
+    pub geometry: GeometrySettings,
+}
+
+impl RegistrationSettings {
+    /// Fails with [`IbrError::Invalid`] naming the first parameter out of range.
+    pub fn validate(&self) -> Result<()> {
+        self.flow.validate()?;
+        self.geometry.validate()
+    }
+}
+
+/// Dense flow in both directions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlowRegistration {
+    /// Image 1 to image 2.
+    pub forward: FlowField,
+    /// Image 2 to image 1.
+    pub backward: FlowField,
+    /// Time and work per pass and pyramid level, coarsest first.
+    pub timings: Vec<LevelTiming>,
+}
+
+/// The registration of an image pair and the geometry recovered from it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PairRegistration {
+    /// Dense flow (after the epipolar pass when it ran) in both directions.
+    pub flow: FlowRegistration,
+    /// Epipolar geometry, focal length and pose.
+    pub geometry: PairGeometry,
+    /// Per pixel of image 1, its match in image 2 where the flow is reliable, else `None`.
+    pub correspondence: CorrespondenceMap,
+    /// Wall time of the whole registration, seconds.
+    pub seconds: f64,
+}
+
+impl PairRegistration {
+    /// Camera 1 at the origin and camera 2 at the recovered pose (baseline of unit length).
+    pub fn cameras(&self) -> (Camera, Camera) {
+        (
+            Camera::new(self.geometry.intrinsics1, Pose::IDENTITY),
+            Camera::new(self.geometry.intrinsics2, self.geometry.pose),
+        )
+    }
+
+    /// The correspondence layer of the pair (depth of image 1 from the matches and the
+    /// recovered cameras), ready for [`CorrespondenceLayer::reference_views`].
+    pub fn layer(
+        &self,
+        image1: ColorImage,
+        image2: ColorImage,
+        settings: &PairSettings,
+    ) -> Result<CorrespondenceLayer> {
+        let (c1, c2) = self.cameras();
+        CorrespondenceLayer::new(image1, image2, &self.correspondence, c1, c2, settings)
+    }
+
+    /// The horizontal disparity of each pixel of image 1 (`x1 - x2`, Middlebury's sign), `NaN`
+    /// where the match is unreliable.
+    pub fn disparity(&self) -> Vec<f32> {
+        let f = &self.flow.forward;
+        f.flow
+            .iter()
+            .zip(&f.valid)
+            .map(|(u, v)| if *v { -u[0] } else { f32::NAN })
+            .collect()
+    }
+}
+
+fn check_images(a: &ColorImage, b: &ColorImage) -> Result<()> {
+    if (a.width, a.height) != (b.width, b.height) {
+        return Err(IbrError::SizeMismatch {
+            what: "image 2 of the registered pair (both photos must have one size: the focal \
+                   length is recovered for one camera)"
+                .into(),
+            got_w: b.width,
+            got_h: b.height,
+            want_w: a.width,
+            want_h: a.height,
+        });
+    }
+    if a.width.min(a.height) < MIN_SIZE {
+        return Err(IbrError::Invalid(format!(
+            "images of {}x{} are too small to register (at least {MIN_SIZE} px a side)",
+            a.width, a.height
+        )));
+    }
+    Ok(())
+}
+
+/// Registers two images with free 2-D motion in both directions (no epipolar geometry).
+///
+/// Errors: [`IbrError::SizeMismatch`] for images of different sizes, [`IbrError::Invalid`] for
+/// images under [`MIN_SIZE`] or bad settings.
+pub fn register_flow(a: &ColorImage, b: &ColorImage, s: &FlowSettings) -> Result<FlowRegistration> {
+    s.validate()?;
+    check_images(a, b)?;
+    let pyr = flow::Pyramids::new(&Gray::from_color(a), &Gray::from_color(b), s);
+    let grids = flow::register_flows(&pyr, s);
+    let (forward, backward) = flow::fields(&pyr, &grids.forward, &grids.backward, s);
+    Ok(FlowRegistration {
+        forward,
+        backward,
+        timings: grids.timings,
+    })
+}
+
+/// The correspondence map of a flow field: `x2 = x1 + flow` where valid.
+pub fn correspondence_map(f: &FlowField) -> Result<CorrespondenceMap> {
+    let w = f.width;
+    let targets = f
+        .flow
+        .iter()
+        .zip(&f.valid)
+        .enumerate()
+        .map(|(i, (u, v))| {
+            v.then(|| {
+                DVec2::new(
+                    (i % w) as f64 + 0.5 + u[0] as f64,
+                    (i / w) as f64 + 0.5 + u[1] as f64,
+                )
+            })
+        })
+        .collect();
+    CorrespondenceMap::new(f.width as u32, f.height as u32, targets)
+}
+
+/// Registers an image pair and recovers its geometry: steps 1 to 4 of the module docs.
+///
+/// Errors: [`IbrError::SizeMismatch`] (different sizes), [`IbrError::Invalid`] (too small, bad
+/// settings), [`IbrError::Degenerate`] when the pair does not determine an epipolar geometry
+/// (textureless, identical, non-overlapping images, a plane or a pure rotation, too few
+/// consistent matches); the message says which.
+pub fn register_pair(
+    image1: &ColorImage,
+    image2: &ColorImage,
+    settings: &RegistrationSettings,
+) -> Result<PairRegistration> {
+    settings.validate()?;
+    check_images(image1, image2)?;
+    let start = Instant::now();
+    let fs = &settings.flow;
+    let gs = &settings.geometry;
+    let pyr = flow::Pyramids::new(&Gray::from_color(image1), &Gray::from_color(image2), fs);
+    let grids = flow::register_flows(&pyr, fs);
+    let (mut forward, mut backward) = flow::fields(&pyr, &grids.forward, &grids.backward, fs);
+    let mut timings = grids.timings;
+    let (f, inliers, st) = pair::fundamental_from_flow(&forward, gs)?;
+    let (e1, e2) = crate::geometry::epipoles(&f)?;
+    let size = (image1.width, image1.height);
+    let (focal, k1, k2, pose) = pair::calibrate(&f, &inliers, size, size, gs)?;
+    // The cameras' own F (the pose is the Euclidean fit to the matches): matches constrained to
+    // its lines are exactly consistent with the cameras the correspondence layer uses.
+    let f_cam = fundamental_from_relative_pose(&k1.matrix(), &k2.matrix(), &pose)?;
+    if gs.epipolar_pass {
+        let (a, b, t) = epipolar::refine_along_lines(
+            &pyr,
+            &f_cam,
+            &forward,
+            &backward,
+            gs.epipolar_levels,
+            gs.search_radius,
+            fs,
+        );
+        forward = a;
+        backward = b;
+        timings.extend(t);
+    }
+    let correspondence = correspondence_map(&forward)?;
+    Ok(PairRegistration {
+        flow: FlowRegistration {
+            forward,
+            backward,
+            timings,
+        },
+        geometry: PairGeometry {
+            fundamental: f,
+            camera_fundamental: f_cam,
+            samples: st[0] as usize,
+            inliers: st[1] as usize,
+            sampson_rms: st[2],
+            homography_share: st[3],
+            split_half_px: st[4],
+            epipole1: e1,
+            epipole2: e2,
+            focal,
+            intrinsics1: k1,
+            intrinsics2: k2,
+            pose,
+        },
+        correspondence,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,464 @@
+//! Registration of real and synthetic image pairs: dense flow against ground truth, `F`, focal
+//! length and pose against known calibrations, refusal of pairs that do not determine a
+//! geometry, and the cache.
+//!
+//! Thresholds are the values measured when the tests were written plus a small margin (see the
+//! README's registration section for the numbers).
+
+use std::path::{Path, PathBuf};
+
+use bevy_layered_ibr::error::IbrError;
+use bevy_layered_ibr::geometry::Match;
+use bevy_layered_ibr::io::{ColorImage, MapEncoding, load_color, load_pfm_map};
+use bevy_layered_ibr::layer::correspondence::{
+    CorrespondenceLayer, CorrespondenceMap, PairSettings,
+};
+use bevy_layered_ibr::metrics::psnr;
+use bevy_layered_ibr::prelude::{Camera, Intrinsics, Pose};
+use bevy_layered_ibr::registration::evaluate::{
+    ReferenceCalibration, disparity_errors, occluded_from_disparity, rotation_angle_deg,
+    translation_angle_deg,
+};
+use bevy_layered_ibr::registration::undistort::undistort;
+use bevy_layered_ibr::registration::{
+    CacheStatus, FocalEstimate, PairRegistration, RegistrationSettings, register_files,
+    register_pair,
+};
+use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+use glam::{DMat3, DVec2, DVec3};
+
+fn asset(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets").join(p)
+}
+
+/// A band-limited texture: a sum of sinusoids with fixed pseudo-random directions and phases.
+fn texture(x: f64, y: f64) -> f64 {
+    let mut s = 0.0;
+    let mut seed = 12345u64;
+    let mut next = || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for k in 0..14 {
+        let freq = 0.06 + 0.5 * next();
+        let ang = std::f64::consts::TAU * next();
+        let ph = std::f64::consts::TAU * next();
+        let amp = 30.0 / (1.0 + 0.3 * k as f64);
+        s += amp * (freq * (ang.cos() * x + ang.sin() * y) + ph).sin();
+    }
+    (128.0 + s).clamp(0.0, 255.0)
+}
+
+fn grey_image(w: u32, h: u32, f: impl Fn(f64, f64) -> f64) -> ColorImage {
+    let px = (0..w * h)
+        .map(|i| {
+            let v = f((i % w) as f64 + 0.5, (i / w) as f64 + 0.5).round() as u8;
+            [v, v, v, 255]
+        })
+        .collect();
+    ColorImage::new(w, h, px).unwrap()
+}
+
+/// The horizontal shift of the synthetic right image: the right image at `(x, y)` shows the
+/// texture at `x + shift(x, y)`.
+fn shift(x: f64, y: f64) -> f64 {
+    7.0 + 3.0 * (x / 37.0).sin() + 0.01 * y
+}
+
+/// A rectified synthetic pair and, per left pixel, its true match's x.
+fn synthetic_pair(w: u32, h: u32) -> (ColorImage, ColorImage, Vec<f64>) {
+    let left = grey_image(w, h, texture);
+    let right = grey_image(w, h, |x, y| texture(x + shift(x, y), y));
+    // Left x1 shows texture(x1); right x2 shows texture(x2 + shift(x2)): x2 + shift(x2) = x1.
+    let truth = (0..w * h)
+        .map(|i| {
+            let (x1, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            let mut x2 = x1 - 7.0;
+            for _ in 0..50 {
+                x2 = x1 - shift(x2, y);
+            }
+            x2
+        })
+        .collect();
+    (left, right, truth)
+}
+
+#[test]
+fn synthetic_rectified_pair_is_registered_to_a_tenth_of_a_pixel() {
+    let (w, h) = (256, 192);
+    let (a, b, truth) = synthetic_pair(w, h);
+    let r = register_pair(&a, &b, &RegistrationSettings::default()).unwrap();
+    let f = &r.flow.forward;
+    let (mut n, mut sum, mut sum_y, mut worst) = (0usize, 0.0, 0.0, 0.0f64);
+    for (i, (u, x2)) in f.flow.iter().zip(&truth).enumerate() {
+        if !f.valid[i] {
+            continue;
+        }
+        let x1 = (i % w as usize) as f64 + 0.5;
+        let e = (x1 + u[0] as f64 - x2).abs();
+        n += 1;
+        sum += e;
+        sum_y += (u[1] as f64).abs();
+        worst = worst.max(e);
+    }
+    let coverage = n as f64 / f.flow.len() as f64;
+    let (mae, mae_y) = (sum / n as f64, sum_y / n as f64);
+    println!(
+        "synthetic: coverage {coverage:.3}, mae {mae:.4} px, |dy| {mae_y:.4} px, worst {worst:.3}"
+    );
+    // Measured: coverage 0.96, mae 0.050 px, |dy| 0.007 px.
+    assert!(coverage > 0.85, "coverage {coverage}");
+    assert!(mae < 0.1, "mean error {mae}");
+    assert!(mae_y < 0.05, "vertical error {mae_y}");
+    // A rectified pair: the focal length is not determined, and the pose is a sideways move.
+    let g = &r.geometry;
+    assert!(
+        matches!(g.focal, FocalEstimate::NotRecoverable { .. }),
+        "{:?}",
+        g.focal
+    );
+    assert!(
+        g.epipole1.z.abs() < 1e-3 && g.epipole2.z.abs() < 1e-3,
+        "{g:?}"
+    );
+    // Image 2 is the scene seen from the right (content moves left): t along -x.
+    let t_err = translation_angle_deg(g.pose.translation, DVec3::new(-1.0, 0.0, 0.0));
+    assert!(t_err < 2.0, "translation {:?}", g.pose.translation);
+    assert!(rotation_angle_deg(&g.pose.rotation, &DMat3::IDENTITY) < 0.5);
+}
+
+#[test]
+fn epipolar_pass_puts_every_match_on_the_cameras_epipolar_line() {
+    let (a, b, _) = synthetic_pair(200, 150);
+    let r = register_pair(&a, &b, &RegistrationSettings::default()).unwrap();
+    let f = r.geometry.camera_fundamental;
+    let mut worst = 0.0f64;
+    for (i, t) in r.correspondence.targets.iter().enumerate() {
+        let Some(x2) = t else { continue };
+        let x1 = DVec3::new((i % 200) as f64 + 0.5, (i / 200) as f64 + 0.5, 1.0);
+        let l = f * x1;
+        worst = worst.max(l.dot(x2.extend(1.0)).abs() / (l.x * l.x + l.y * l.y).sqrt());
+    }
+    assert!(worst < 1e-3, "a match is {worst} px off its epipolar line");
+    // So the correspondence layer, which checks matches against the cameras, keeps them all.
+    let layer = r.layer(a, b, &PairSettings::default()).unwrap();
+    assert_eq!(layer.stats.off_epipolar, 0);
+    assert_eq!(
+        layer.stats.used + layer.stats.behind,
+        r.correspondence.valid_count()
+    );
+}
+
+/// The Motorcycle calibration (assets/ATTRIBUTION.md).
+fn motorcycle_cameras() -> (Camera, Camera) {
+    let p = DVec2::new(311.193, 254.877);
+    let k1 = Intrinsics::new(994.978, p);
+    let k2 = Intrinsics::new(994.978, p + DVec2::new(31.086, 0.0));
+    let pose = Pose::new(DMat3::IDENTITY, DVec3::new(-0.193001, 0.0, 0.0));
+    (Camera::new(k1, Pose::IDENTITY), Camera::new(k2, pose))
+}
+
+/// PSNR of view 1 transferred into camera 2 against image 2, on the covered pixels.
+fn right_view_psnr(layer: &CorrespondenceLayer, right: &ColorImage) -> (f64, f64) {
+    let view = layer.first_view(0).unwrap();
+    let mut renderer = ViewRenderer::new();
+    let out = renderer
+        .render(
+            &[&view],
+            &layer.camera2,
+            right.width,
+            right.height,
+            &RenderSettings::default(),
+        )
+        .unwrap();
+    let mask: Vec<bool> = (0..out.frame.len())
+        .map(|i| out.frame.is_covered(i))
+        .collect();
+    let share = mask.iter().filter(|m| **m).count() as f64 / mask.len() as f64;
+    (
+        psnr(&out.frame.color, &right.pixels, Some(&mask)).unwrap(),
+        share,
+    )
+}
+
+#[test]
+fn motorcycle_disparity_and_view_synthesis_against_ground_truth() {
+    let left = load_color(asset("motorcycle/left.png")).unwrap();
+    let right = load_color(asset("motorcycle/right.png")).unwrap();
+    let gt = load_pfm_map(asset("motorcycle/disp_left.pfm"), &MapEncoding::default()).unwrap();
+    let r = register_pair(&left, &right, &RegistrationSettings::default()).unwrap();
+    let f = &r.flow.forward;
+    let all = disparity_errors(f, &gt, false, None).unwrap();
+    let visible: Vec<bool> = occluded_from_disparity(&gt).iter().map(|o| !o).collect();
+    let vis = disparity_errors(f, &gt, false, Some(&visible)).unwrap();
+    let kept = disparity_errors(f, &gt, true, None).unwrap();
+    println!("all {all:?}\nnon-occluded {vis:?}\nreliable {kept:?}");
+    // Measured: all mae 2.42, >1 22.0 %, >2 16.8 %; non-occluded mae 1.30, >1 16.0 %,
+    // >2 10.8 %; reliable 78.0 % of the ground truth with mae 0.78, >1 9.4 %, >2 5.7 %.
+    assert!(
+        all.mean_abs < 2.9 && all.bad1 < 0.245 && all.bad2 < 0.19,
+        "{all:?}"
+    );
+    assert!(
+        vis.mean_abs < 1.7 && vis.bad1 < 0.185 && vis.bad2 < 0.13,
+        "{vis:?}"
+    );
+    assert!(kept.coverage > 0.74 && kept.mean_abs < 0.95, "{kept:?}");
+    assert!(kept.bad1 < 0.11 && kept.bad2 < 0.07, "{kept:?}");
+    // The left-right check drops most occluded pixels: measured 27 % of them kept.
+    let occluded: Vec<bool> = visible.iter().map(|v| !v).collect();
+    let occ = disparity_errors(f, &gt, true, Some(&occluded)).unwrap();
+    println!("occluded pixels kept: {:.3}", occ.coverage);
+    assert!(occ.coverage < 0.35, "{occ:?}");
+    // The pair is rectified: F's epipoles are at infinity along x and the focal length is
+    // reported as not recoverable rather than guessed.
+    let g = &r.geometry;
+    assert!(
+        matches!(&g.focal, FocalEstimate::NotRecoverable { reason, .. } if reason.contains("infinity")),
+        "{:?}",
+        g.focal
+    );
+    for e in [g.epipole1, g.epipole2] {
+        assert!(e.z.abs() < 1e-3 && e.y.abs() < 0.02, "epipole {e:?}");
+    }
+    // Camera 2 one baseline to the right: measured 0.34 degrees off, rotation 0.04 degrees.
+    let t_err = translation_angle_deg(g.pose.translation, DVec3::new(-1.0, 0.0, 0.0));
+    assert!(t_err < 1.0, "translation {:?}", g.pose.translation);
+    assert!(rotation_angle_deg(&g.pose.rotation, &DMat3::IDENTITY) < 0.3);
+    // View synthesis of the right image from the left one: recovered correspondence and
+    // cameras against the ground-truth disparity and calibration. Measured 22.96 dB (94.9 %
+    // covered) against 23.16 dB (96.3 %).
+    let settings = PairSettings::default();
+    let recovered = r.layer(left.clone(), right.clone(), &settings).unwrap();
+    let (c1, c2) = motorcycle_cameras();
+    let truth = CorrespondenceLayer::new(
+        left.clone(),
+        right.clone(),
+        &CorrespondenceMap::from_disparity(&gt),
+        c1,
+        c2,
+        &settings,
+    )
+    .unwrap();
+    let (pr, cr) = right_view_psnr(&recovered, &right);
+    let (pt, ct) = right_view_psnr(&truth, &right);
+    println!("synthesis: recovered {pr:.2} dB ({cr:.3}), truth {pt:.2} dB ({ct:.3})");
+    assert!(pr > pt - 0.6, "recovered {pr} dB vs ground truth {pt} dB");
+    assert!(cr > 0.90, "covered {cr}");
+}
+
+/// The numbers of an RFC-8259 array of numbers nested in a JSON file, by key (JSON arrays of
+/// numbers are valid RON).
+fn json_array<T: serde::de::DeserializeOwned>(text: &str, key: &str) -> T {
+    let start = text.find(&format!("\"{key}\"")).unwrap();
+    let open = start + text[start..].find('[').unwrap();
+    let mut depth = 0;
+    let mut end = open;
+    for (k, c) in text[open..].char_indices() {
+        match c {
+            '[' => depth += 1,
+            ']' => {
+                depth -= 1;
+                if depth == 0 {
+                    end = open + k + 1;
+                    break;
+                }
+            }
+            _ => {}
+        }
+    }
+    ron::from_str(&text[open..end]).unwrap()
+}
+
+/// OpenCV's RANSAC inliers among the SIFT matches of the Leuven pair (tests/data).
+fn leuven_sift_inliers() -> Vec<Match> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fundamental_leuven.json");
+    let text = std::fs::read_to_string(path).unwrap();
+    let m: Vec<Vec<f64>> = json_array(&text, "matches_x1y1x2y2");
+    let mask: Vec<u8> = json_array(&text, "ransac_inlier_mask_1px");
+    m.iter()
+        .zip(&mask)
+        .filter(|(v, k)| **k == 1 && v.len() == 4)
+        .map(|(v, _)| (DVec2::new(v[0], v[1]), DVec2::new(v[2], v[3])))
+        .collect()
+}
+
+/// Symmetric epipolar distance of a match, pixels.
+fn epipolar_distance(f: &DMat3, m: &Match) -> f64 {
+    let (x1, x2) = (m.0.extend(1.0), m.1.extend(1.0));
+    let (l2, l1) = (*f * x1, f.transpose() * x2);
+    let e = x2.dot(l2).abs();
+    0.5 * (e / (l2.x * l2.x + l2.y * l2.y).sqrt() + e / (l1.x * l1.x + l1.y * l1.y).sqrt())
+}
+
+#[test]
+fn leuven_focal_length_pose_and_f_against_the_calibration() {
+    let a = load_color(asset("opencv/leuvenA.jpg")).unwrap();
+    let b = load_color(asset("opencv/leuvenB.jpg")).unwrap();
+    let cal = ReferenceCalibration::load(asset("opencv/leuven_calibration.ron")).unwrap();
+    let r = register_pair(&a, &b, &RegistrationSettings::default()).unwrap();
+    let g = &r.geometry;
+    let FocalEstimate::Recovered {
+        focal, uncertainty, ..
+    } = g.focal
+    else {
+        panic!("focal length not recovered: {:?}", g.focal);
+    };
+    let rel = focal / cal.intrinsics1.focal - 1.0;
+    println!(
+        "focal {focal:.1} +- {uncertainty:.1} ({:+.1} %)",
+        100.0 * rel
+    );
+    // Measured 615.9 +- 1.1 px against 651.4 (-5.5 %); OpenCV's SIFT matches give about 620
+    // (src/geometry/focal.rs): the gap is the lens, not the matching.
+    assert!(rel.abs() < 0.07, "focal {focal}");
+    let reference = cal.pose.unwrap();
+    let rot = rotation_angle_deg(&g.pose.rotation, &reference.rotation);
+    let tra = translation_angle_deg(g.pose.translation, reference.translation);
+    println!("rotation error {rot:.2} deg, translation error {tra:.2} deg");
+    // Measured 1.73 and 1.12 degrees (the rotation itself is 23.4 degrees).
+    assert!(rot < 2.5 && tra < 2.0, "rotation {rot}, translation {tra}");
+    // F against matches it never saw: OpenCV's 198 SIFT inliers. Measured median 0.144 px.
+    let sift = leuven_sift_inliers();
+    let mut d: Vec<f64> = sift
+        .iter()
+        .map(|m| epipolar_distance(&g.fundamental, m))
+        .collect();
+    d.sort_by(f64::total_cmp);
+    let median = d[d.len() / 2];
+    println!(
+        "SIFT inliers ({}): median epipolar distance {median:.3} px",
+        d.len()
+    );
+    assert!(median < 0.3, "median {median}");
+}
+
+#[test]
+fn chessboard_stereo_pair_is_refused_not_misregistered() {
+    // Our registration does not get this pair right (a repetitive chessboard over weakly
+    // textured walls, ~110 px of disparity on a 640 px image): the matches do not fit one
+    // stable F, and the registration must say so instead of returning a wrong pose.
+    let cal = ReferenceCalibration::load(asset("opencv/chessboard_calibration.ron")).unwrap();
+    let a = load_color(asset("opencv/left01.jpg")).unwrap();
+    let b = load_color(asset("opencv/right01.jpg")).unwrap();
+    let ua = undistort(&a, &cal.intrinsics1, &cal.distortion1).unwrap();
+    let ub = undistort(&b, &cal.intrinsics2, &cal.distortion2).unwrap();
+    match register_pair(&ua, &ub, &RegistrationSettings::default()) {
+        Err(IbrError::Degenerate(m)) => {
+            println!("refused: {m}");
+            assert!(m.contains("stable") || m.contains("agree"), "{m}");
+        }
+        Ok(r) => {
+            // Should it ever register, it must then be right.
+            let p = cal.pose.unwrap();
+            let t = translation_angle_deg(r.geometry.pose.translation, p.translation);
+            assert!(
+                t < 10.0,
+                "wrong geometry returned: translation off by {t} degrees"
+            );
+        }
+        Err(e) => panic!("unexpected error {e}"),
+    }
+}
+
+fn degenerate(r: Result<PairRegistration, IbrError>) -> String {
+    match r {
+        Err(IbrError::Degenerate(m)) => m,
+        Err(e) => panic!("expected Degenerate, got {e}"),
+        Ok(r) => panic!("expected an error, got a geometry {:?}", r.geometry),
+    }
+}
+
+#[test]
+fn bad_inputs_give_clear_errors() {
+    let s = RegistrationSettings::default();
+    let (a, b, _) = synthetic_pair(160, 120);
+    // Different sizes.
+    let small = grey_image(150, 120, texture);
+    match register_pair(&a, &small, &s) {
+        Err(IbrError::SizeMismatch { got_w, want_w, .. }) => {
+            assert_eq!((got_w, want_w), (150, 160))
+        }
+        other => panic!("{other:?}"),
+    }
+    // Too small to register.
+    let tiny = grey_image(20, 20, texture);
+    assert!(matches!(
+        register_pair(&tiny, &tiny, &s),
+        Err(IbrError::Invalid(_))
+    ));
+    // Identical images: no parallax.
+    let m = degenerate(register_pair(&a, &a, &s));
+    assert!(m.contains("barely differ"), "{m}");
+    // Textureless: nothing to match.
+    let flat = grey_image(160, 120, |_, _| 120.0);
+    let m = degenerate(register_pair(&flat, &flat, &s));
+    assert!(m.contains("reliable matches"), "{m}");
+    let ramp = grey_image(160, 120, |x, y| 60.0 + 0.5 * x + 0.3 * y);
+    let ramp2 = grey_image(160, 120, |x, y| 60.0 + 0.5 * (x + 4.0) + 0.3 * y);
+    let m = degenerate(register_pair(&ramp, &ramp2, &s));
+    assert!(m.contains("reliable matches"), "{m}");
+    // A whole image shifted: one homography explains everything, F is not determined.
+    let moved = grey_image(160, 120, |x, y| texture(x + 5.0, y + 2.0));
+    let m = degenerate(register_pair(&a, &moved, &s));
+    assert!(m.contains("homography") || m.contains("determine"), "{m}");
+    // Unrelated images.
+    let other = grey_image(160, 120, |x, y| texture(1.7 * y + 300.0, 0.6 * x - 80.0));
+    let m = degenerate(register_pair(&a, &other, &s));
+    println!("unrelated: {m}");
+    // Bad settings.
+    let mut bad = RegistrationSettings::default();
+    bad.flow.spacing = 0;
+    assert!(matches!(
+        register_pair(&a, &b, &bad),
+        Err(IbrError::Invalid(_))
+    ));
+    bad = RegistrationSettings::default();
+    bad.flow.sigma = f32::NAN;
+    assert!(matches!(
+        register_pair(&a, &b, &bad),
+        Err(IbrError::Invalid(_))
+    ));
+}
+
+#[test]
+fn cache_keeps_the_result_beside_the_inputs() {
+    let dir = std::env::temp_dir().join(format!("ibr-registration-cache-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (a, b, _) = synthetic_pair(160, 120);
+    let (p1, p2) = (dir.join("one.png"), dir.join("two.png"));
+    bevy_layered_ibr::io::write_png_rgba(&p1, a.width, a.height, &a.pixels).unwrap();
+    bevy_layered_ibr::io::write_png_rgba(&p2, b.width, b.height, &b.pixels).unwrap();
+    let s = RegistrationSettings::default();
+    let (_, _, first, status) = register_files(&p1, &p2, &s).unwrap();
+    let CacheStatus::Written(entry) = status else {
+        panic!("{status:?}")
+    };
+    assert!(
+        entry.starts_with(dir.join(".ibr-cache")),
+        "{}",
+        entry.display()
+    );
+    let (i1, _, second, status) = register_files(&p1, &p2, &s).unwrap();
+    assert_eq!(status, CacheStatus::Loaded(entry.clone()));
+    assert_eq!(i1, a);
+    assert_eq!(first, second);
+    // Other settings: another entry.
+    let mut t = s.clone();
+    t.flow.lambda *= 2.0;
+    let (_, _, _, status) = register_files(&p1, &p2, &t).unwrap();
+    assert!(
+        matches!(&status, CacheStatus::Written(e) if *e != entry),
+        "{status:?}"
+    );
+    // A damaged entry is recomputed, not trusted.
+    let bytes = std::fs::read(&entry).unwrap();
+    std::fs::write(&entry, &bytes[..bytes.len() / 2]).unwrap();
+    let (_, _, third, status) = register_files(&p1, &p2, &s).unwrap();
+    assert_eq!(status, CacheStatus::Written(entry.clone()));
+    assert_eq!(third.geometry, first.geometry);
+    let _ = std::fs::remove_dir_all(&dir);
+}
