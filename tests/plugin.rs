@@ -913,3 +913,96 @@ fn a_scene_with_a_missing_file_keeps_its_other_layers() {
     assert!(ibr_env(&app).environment().is_none());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn image_assets_become_cut_out_layers() {
+    use bevy::image::{CompressedImageFormats, ImageLoader};
+    use bevy_layered_ibr::io::load_color;
+    use bevy_layered_ibr::layer::cutout::CutOut;
+
+    let mut app = scene_app();
+    app.register_asset_loader(ImageLoader::new(CompressedImageFormats::empty()));
+    let (_, scene) = load_scene(&mut app, "motorcycle.ron");
+    let logo: Handle<Image> = app
+        .world()
+        .resource::<AssetServer>()
+        .load("cutouts/logo.png");
+    let layer = app
+        .world_mut()
+        .spawn((
+            IbrLayer::from_image("logo", ImageCutOut::new(logo.clone(), 3.0)),
+            Transform::from_xyz(0.25, 0.0, 0.0),
+        ))
+        .id();
+    let (view, transform) = app
+        .world()
+        .resource::<Assets<IbrSceneAsset>>()
+        .get(&scene)
+        .unwrap()
+        .view(Some((320, 240)), 0)
+        .unwrap();
+    let settings = view.settings;
+    let camera = view.camera(&transform).unwrap();
+    let v = app.world_mut().spawn((view, transform)).id();
+    // The image loads on the asset pool: the layer waits without an error, then appears.
+    for _ in 0..2000 {
+        app.update();
+        if ibr_env(&app).layer_id(layer).is_some() {
+            break;
+        }
+        assert!(app.world().get::<LayerError>(layer).is_none());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    app.update();
+    assert!(app.world().get::<LayerError>(layer).is_none());
+
+    // The library with the same picture read from the file.
+    let desc = SceneDescription::load(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/motorcycle.ron"
+    ))
+    .unwrap();
+    let mut built = desc.build_environment().unwrap();
+    let img = load_color(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/cutouts/logo.png"
+    ))
+    .unwrap();
+    let focal = built.environment.reference_cameras()[0].intrinsics.focal;
+    let mut cutout = CutOut::new(img.width, img.height, img.pixels, 3.0, focal).unwrap();
+    cutout
+        .pixels
+        .iter_mut()
+        .filter(|p| p[3] < 128)
+        .for_each(|p| *p = [0; 4]);
+    let id = built
+        .environment
+        .add_layer(
+            "logo",
+            LayerSource::CutOut(Arc::new(cutout)),
+            Placement {
+                translation: DVec3::new(0.25, 0.0, 0.0),
+                ..Placement::IDENTITY
+            },
+        )
+        .unwrap();
+    built.environment.update();
+    let mut r = EnvironmentRenderer::new();
+    let out = r
+        .render(&built.environment, &camera, 320, 240, &settings)
+        .unwrap();
+    assert!(out.frame.layer.iter().filter(|&&l| l == id).count() > 500);
+    let want = out.frame.to_rgba8(desc.output_settings().background);
+    assert_eq!(differing_pixels(&image_bytes(&app, v), &want), 0);
+
+    // A handle to an image nobody loads is an error, not an endless wait.
+    let orphan = app
+        .world_mut()
+        .spawn(IbrLayer::from_image(
+            "orphan",
+            ImageCutOut::new(Handle::default(), 3.0),
+        ))
+        .id();
+    app.update();
+    assert!(app.world().get::<LayerError>(orphan).is_some());
+}

@@ -1,5 +1,6 @@
-//! The live viewer in a real window (Xvfb with Mesa's software Vulkan): its screenshot must show
-//! what the library renders headless for the same view.
+//! The examples in a real window (Xvfb with Mesa's software Vulkan): the viewer's screenshot must
+//! show what the library renders headless for the same view, and the game example must show the
+//! view in its UI panel.
 //!
 //! Needs `xvfb-run` (Debian: xvfb xauth mesa-vulkan-drivers libvulkan1 and the X client
 //! libraries; `.ci/run` installs them) or a running X server (`DISPLAY`). Without either the test
@@ -27,15 +28,15 @@ fn manifest() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// Builds the viewer example (a no-op when it is fresh) and returns its path.
-fn viewer_binary() -> PathBuf {
+/// Builds an example (a no-op when it is fresh) and returns its path.
+fn example_binary(name: &str) -> PathBuf {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let status = Command::new(cargo)
-        .args(["build", "--release", "--example", "viewer"])
+        .args(["build", "--release", "--example", name])
         .current_dir(manifest())
         .status()
         .expect("cargo runs");
-    assert!(status.success(), "building the viewer failed");
+    assert!(status.success(), "building the {name} example failed");
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| manifest().join("target"));
@@ -47,8 +48,8 @@ fn viewer_binary() -> PathBuf {
     let exe = target
         .join("release")
         .join("examples")
-        .join(format!("viewer{}", std::env::consts::EXE_SUFFIX));
-    assert!(exe.is_file(), "no viewer binary at {}", exe.display());
+        .join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
+    assert!(exe.is_file(), "no {name} binary at {}", exe.display());
     exe
 }
 
@@ -88,54 +89,42 @@ fn headless_rgb(scene: &Path) -> Vec<u8> {
         .collect()
 }
 
-#[test]
-fn viewer_screenshot_matches_the_headless_render() {
+/// Whether a window can be opened; `false` (after saying why) when the test must be skipped.
+fn window_available(test: &str) -> Option<bool> {
     let xvfb = on_path("xvfb-run");
     if !xvfb && std::env::var_os("DISPLAY").is_none() {
         let ci = std::env::var("CI").is_ok_and(|v| v == "true");
         assert!(
             !ci,
-            "CI must run the window test: install xvfb xauth mesa-vulkan-drivers libvulkan1"
+            "CI must run the window tests: install xvfb xauth mesa-vulkan-drivers libvulkan1"
         );
         eprintln!(
-            "SKIPPED viewer_screenshot_matches_the_headless_render: no xvfb-run and no DISPLAY \
+            "SKIPPED {test}: no xvfb-run and no DISPLAY \
              (install xvfb xauth mesa-vulkan-drivers libvulkan1 to run it)"
         );
-        return;
+        return None;
     }
-    let exe = viewer_binary();
-    let scene = scene_path();
-    let dir = std::env::temp_dir().join(format!("ibr-viewer-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let shot = dir.join("shot.png");
+    Some(xvfb)
+}
+
+/// Runs an example binary in a window (under Xvfb when `xvfb`), waiting at most 180 s; returns
+/// its output, failing the test if it fails.
+fn run_in_window(exe: &Path, args: &[String], xvfb: bool, dir: &Path) -> String {
     let runtime = dir.join("xdg");
     std::fs::create_dir_all(&runtime).unwrap();
-
-    let viewer_args: Vec<String> = vec![
-        scene.to_string_lossy().into_owned(),
-        "--size".into(),
-        format!("{}x{}", SIZE.0, SIZE.1),
-        "--frame".into(),
-        PATH_FRAME.to_string(),
-        "--no-hud".into(),
-        "--screenshot".into(),
-        shot.to_string_lossy().into_owned(),
-        "--exit-after".into(),
-        "5".into(),
-    ];
     let mut cmd = if xvfb {
         let mut c = Command::new("xvfb-run");
-        c.args(["-a", "-s", "-screen 0 1280x720x24"]).arg(&exe);
+        c.args(["-a", "-s", "-screen 0 1280x720x24"]).arg(exe);
         c
     } else {
-        Command::new(&exe)
+        Command::new(exe)
     };
-    cmd.args(&viewer_args)
+    cmd.args(args)
         .env("WGPU_BACKEND", "vulkan")
         .env("XDG_RUNTIME_DIR", &runtime)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
-    let mut child = cmd.spawn().expect("the viewer starts");
+    let mut child = cmd.spawn().expect("the example starts");
     let start = Instant::now();
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
@@ -145,7 +134,8 @@ fn viewer_screenshot_matches_the_headless_render() {
             let _ = child.kill();
             let out = child.wait_with_output().unwrap();
             panic!(
-                "the viewer did not exit within 180 s:\n{}",
+                "{} did not exit within 180 s:\n{}",
+                exe.display(),
                 String::from_utf8_lossy(&out.stderr)
             );
         }
@@ -157,7 +147,47 @@ fn viewer_screenshot_matches_the_headless_render() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(status.success(), "the viewer failed ({status}):\n{log}");
+    assert!(
+        status.success(),
+        "{} failed ({status}):\n{log}",
+        exe.display()
+    );
+    log
+}
+
+/// Standard deviation of the luma of packed RGB pixels.
+fn std_dev(rgb: &[u8]) -> f64 {
+    let luma: Vec<f64> = rgb
+        .chunks_exact(3)
+        .map(|p| 0.2126 * p[0] as f64 + 0.7152 * p[1] as f64 + 0.0722 * p[2] as f64)
+        .collect();
+    let mean = luma.iter().sum::<f64>() / luma.len() as f64;
+    (luma.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / luma.len() as f64).sqrt()
+}
+
+#[test]
+fn viewer_screenshot_matches_the_headless_render() {
+    let Some(xvfb) = window_available("viewer_screenshot_matches_the_headless_render") else {
+        return;
+    };
+    let exe = example_binary("viewer");
+    let scene = scene_path();
+    let dir = std::env::temp_dir().join(format!("ibr-viewer-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let shot = dir.join("shot.png");
+    let args: Vec<String> = vec![
+        scene.to_string_lossy().into_owned(),
+        "--size".into(),
+        format!("{}x{}", SIZE.0, SIZE.1),
+        "--frame".into(),
+        PATH_FRAME.to_string(),
+        "--no-hud".into(),
+        "--screenshot".into(),
+        shot.to_string_lossy().into_owned(),
+        "--exit-after".into(),
+        "5".into(),
+    ];
+    let log = run_in_window(&exe, &args, xvfb, &dir);
     assert!(shot.is_file(), "no screenshot:\n{log}");
 
     let img = image::open(&shot).unwrap().to_rgb8();
@@ -166,13 +196,8 @@ fn viewer_screenshot_matches_the_headless_render() {
     let want = headless_rgb(&scene);
 
     // Not blank: a real picture with contrast.
-    let mean = got.iter().map(|&v| v as f64).sum::<f64>() / got.len() as f64;
-    let var = got.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / got.len() as f64;
-    assert!(
-        var.sqrt() > 20.0,
-        "the screenshot is nearly uniform (std {})",
-        var.sqrt()
-    );
+    let sd = std_dev(&got);
+    assert!(sd > 20.0, "the screenshot is nearly uniform (std {sd})");
     // Close to the library's render: the display path only rounds (sRGB texture to an sRGB
     // surface), and layer poses pass through f32 transforms.
     let rgba =
@@ -193,6 +218,49 @@ fn viewer_screenshot_matches_the_headless_render() {
         fraction > 0.995,
         "only {:.2}% of pixels agree",
         fraction * 100.0
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn embed_example_shows_the_view_in_its_panel() {
+    let Some(xvfb) = window_available("embed_example_shows_the_view_in_its_panel") else {
+        return;
+    };
+    let exe = example_binary("embed");
+    let dir = std::env::temp_dir().join(format!("ibr-embed-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let shot = dir.join("embed.png");
+    let args = vec![
+        "--exit-after".to_string(),
+        "10".into(),
+        "--screenshot".into(),
+        shot.to_string_lossy().into_owned(),
+    ];
+    let log = run_in_window(&exe, &args, xvfb, &dir);
+    let img = image::open(&shot)
+        .unwrap_or_else(|e| panic!("no screenshot ({e}):\n{log}"))
+        .to_rgb8();
+    // The panel (top right) shows a photograph; the game area below it is the flat clear colour
+    // with two sprites.
+    let (w, h) = img.dimensions();
+    assert_eq!((w, h), (1000, 600), "the window has another size");
+    let crop = |x0: u32, y0: u32, x1: u32, y1: u32| -> Vec<u8> {
+        (y0..y1)
+            .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+            .flat_map(|(x, y)| img.get_pixel(x, y).0)
+            .collect()
+    };
+    let panel = crop(w - 370, 60, w - 30, 280);
+    let sky = crop(50, 100, 400, 300);
+    assert!(std_dev(&panel) > 25.0, "the IBR panel is blank:\n{log}");
+    assert!(
+        std_dev(&sky) < 2.0,
+        "the game area is not the clear colour (std {}, {}x{} screenshot at {})",
+        std_dev(&sky),
+        img.width(),
+        img.height(),
+        shot.display()
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

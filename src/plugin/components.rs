@@ -7,10 +7,12 @@ use bevy::asset::Handle;
 use bevy::ecs::component::Component;
 use bevy::image::Image;
 use bevy::transform::components::Transform;
+use wgpu_types::TextureFormat;
 
 use crate::camera::{Camera, Intrinsics};
 use crate::environment::{EnvironmentRenderer, LayerSource, ViewSettings, ViewStats};
 use crate::error::{IbrError, Result};
+use crate::layer::cutout::{CutOut, DepthProfile};
 use crate::render::frame::LayerId;
 use crate::render::view::RenderedView;
 
@@ -42,6 +44,93 @@ pub enum IbrSource {
         /// Index of the layer in the scene (0 is its background).
         layer: usize,
     },
+    /// A cut-out made of a Bevy image asset (its alpha is the mask); the layer waits while the
+    /// image loads. The image is read once, when it arrives or when this component changes.
+    Image(ImageCutOut),
+}
+
+/// A cut-out layer from an image asset: see [`CutOut`] for the meaning of the numbers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImageCutOut {
+    /// The image (RGBA8, straight alpha).
+    pub image: Handle<Image>,
+    /// Base depth along the cut-out camera's axis.
+    pub depth: f64,
+    /// Focal length of the cut-out's camera in pixels (`None`: the background's).
+    pub focal: Option<f64>,
+    /// How the depth varies over the mask.
+    pub profile: DepthProfile,
+    /// Relief of the profile.
+    pub depth_scale: f64,
+    /// Alpha from which a pixel belongs to the cut-out.
+    pub alpha_threshold: u8,
+}
+
+impl ImageCutOut {
+    /// A flat cut-out of `image` at `depth`, seen with the background's focal length.
+    pub fn new(image: Handle<Image>, depth: f64) -> Self {
+        ImageCutOut {
+            image,
+            depth,
+            focal: None,
+            profile: DepthProfile::Flat,
+            depth_scale: 0.0,
+            alpha_threshold: 128,
+        }
+    }
+
+    /// The cut-out of `image` (the loaded asset) with these settings; `background_focal` stands
+    /// in for a missing [`ImageCutOut::focal`].
+    pub fn cutout(&self, image: &Image, background_focal: Option<f64>) -> Result<CutOut> {
+        let focal = self.focal.or(background_focal).ok_or_else(|| {
+            IbrError::Invalid("the image cut-out needs a focal length (no background yet)".into())
+        })?;
+        let format = image.texture_descriptor.format;
+        if !matches!(
+            format,
+            TextureFormat::Rgba8UnormSrgb | TextureFormat::Rgba8Unorm
+        ) {
+            return Err(IbrError::Invalid(format!(
+                "the image cut-out needs an RGBA8 image, this one is {format:?}"
+            )));
+        }
+        let (w, h) = (image.width(), image.height());
+        let data = image
+            .data
+            .as_deref()
+            .ok_or_else(|| IbrError::Invalid("the image has no CPU data".into()))?;
+        if data.len() != w as usize * h as usize * 4 {
+            return Err(IbrError::Invalid(format!(
+                "the image has {} bytes, {w}x{h} RGBA8 needs {}",
+                data.len(),
+                w as usize * h as usize * 4
+            )));
+        }
+        let threshold = self.alpha_threshold;
+        let pixels = data
+            .chunks_exact(4)
+            // Colour outside the mask is never shown.
+            .map(|p| {
+                if p[3] < threshold {
+                    [0; 4]
+                } else {
+                    [p[0], p[1], p[2], p[3]]
+                }
+            })
+            .collect();
+        let cutout = CutOut {
+            width: w,
+            height: h,
+            pixels,
+            profile: self.profile,
+            depth: self.depth,
+            depth_scale: self.depth_scale,
+            focal,
+            alpha_threshold: threshold,
+        };
+        cutout.validate()?;
+        Ok(cutout)
+    }
 }
 
 impl From<LayerSource> for IbrSource {
@@ -87,6 +176,11 @@ impl IbrLayer {
     /// A layer whose sources come from `provider`.
     pub fn provided(name: impl Into<String>, provider: Arc<dyn SourceProvider>) -> Self {
         IbrLayer::new(name, IbrSource::Provider(provider))
+    }
+
+    /// A cut-out layer made of an image asset.
+    pub fn from_image(name: impl Into<String>, cutout: ImageCutOut) -> Self {
+        IbrLayer::new(name, IbrSource::Image(cutout))
     }
 
     /// Layer `layer` of a scene asset.

@@ -6,9 +6,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use bevy::app::{App, Plugin};
-use bevy::asset::{AssetEvent, AssetId, AssetServer, Assets, LoadState};
+use bevy::asset::{AssetEvent, AssetId, AssetServer, Assets, LoadState, UntypedAssetId};
 use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
+use bevy::image::Image;
 use bevy::log::{error, warn};
 use bevy::transform::components::Transform;
 
@@ -19,7 +20,7 @@ use crate::render::frame::LayerId;
 use super::IbrSystems;
 use super::components::{Background, IbrLayer, IbrLayerId, IbrSource, LayerError, ReferenceIndex};
 use super::convert::placement_from_transform;
-use super::scene_asset::IbrSceneAsset;
+use super::scene_asset::{IbrScene, IbrSceneAsset, IbrSceneSpawned};
 use super::stats::IbrStats;
 
 /// Keeps the [`IbrEnvironment`] in step with the layer entities
@@ -168,6 +169,8 @@ pub(crate) fn sync_layers(
         Has<Background>,
     )>,
     scenes: Res<Assets<IbrSceneAsset>>,
+    loading_scenes: Query<(), (With<IbrScene>, Without<IbrSceneSpawned>)>,
+    images: Option<Res<Assets<Image>>>,
     asset_server: Option<Res<AssetServer>>,
     mut scene_events: MessageReader<AssetEvent<IbrSceneAsset>>,
 ) {
@@ -183,9 +186,11 @@ pub(crate) fn sync_layers(
             | AssetEvent::Unused { .. } => None,
         })
         .collect();
-    let resolver = Resolver {
+    let mut resolver = Resolver {
         scenes: &scenes,
+        images: images.as_deref(),
         server: asset_server.as_deref(),
+        background_focal: None,
     };
 
     let mut rows: Vec<Row> = Vec::new();
@@ -278,7 +283,8 @@ pub(crate) fn sync_layers(
         state.dirty = true;
     }
     let Some(background) = background else {
-        if !state.warned_no_background && !rows.is_empty() {
+        // Layers spawned before their scene's background has loaded are expected to wait.
+        if !state.warned_no_background && !rows.is_empty() && loading_scenes.is_empty() {
             warn!("bevy_layered_ibr: no IbrLayer has the Background marker; nothing is rendered");
             state.warned_no_background = true;
         }
@@ -338,6 +344,11 @@ pub(crate) fn sync_layers(
         }
     }
 
+    resolver.background_focal = state
+        .env
+        .as_ref()
+        .and_then(|e| e.reference_cameras().first())
+        .map(|c| c.intrinsics.focal);
     let mut pending = state.tracked.get(&background).is_some_and(|t| t.pending);
     for row in rows.iter().filter(|r| r.entity != background) {
         if backgrounds.contains(&row.entity) {
@@ -450,7 +461,9 @@ fn set_shared_error(commands: &mut Commands, entity: Entity, t: &mut Tracked, e:
 /// Looks a layer's source up: in the component, in a provider, or in a loaded scene asset.
 struct Resolver<'a> {
     scenes: &'a Assets<IbrSceneAsset>,
+    images: Option<&'a Assets<Image>>,
     server: Option<&'a AssetServer>,
+    background_focal: Option<f64>,
 }
 
 impl Resolver<'_> {
@@ -496,19 +509,33 @@ impl Resolver<'_> {
                         Err(e) => Err(IbrError::Invalid(format!("{e}"))),
                     };
                 }
-                match self.server.map(|s| s.load_state(scene.id())) {
-                    Some(LoadState::Failed(e)) => Err(IbrError::Invalid(format!(
-                        "the scene asset failed to load: {e}"
-                    ))),
-                    // A handle nobody loads (and no server) would wait forever: say so.
-                    None | Some(LoadState::NotLoaded) if scene.path().is_none() => {
-                        Err(IbrError::Invalid(
-                            "the layer's scene handle refers to no loaded or loading asset".into(),
-                        ))
-                    }
-                    _ => Ok(Resolved::Pending),
-                }
+                self.waiting(scene.id().untyped(), scene.path().is_some(), "scene")
             }
+            IbrSource::Image(c) if c.image.id() == AssetId::default() => Err(IbrError::Invalid(
+                "the image cut-out has the default (placeholder) image handle".into(),
+            )),
+            IbrSource::Image(c) => match self.images.and_then(|a| a.get(&c.image)) {
+                Some(image) => Ok(Resolved::Ready(LayerSource::CutOut(Arc::new(
+                    c.cutout(image, self.background_focal)?,
+                )))),
+                None => self.waiting(c.image.id().untyped(), c.image.path().is_some(), "image"),
+            },
+        }
+    }
+}
+
+impl Resolver<'_> {
+    /// A source asset that is not there: still loading (wait), failed, or never loaded.
+    fn waiting(&self, id: UntypedAssetId, has_path: bool, what: &str) -> Result<Resolved> {
+        match self.server.map(|s| s.load_state(id)) {
+            Some(LoadState::Failed(e)) => Err(IbrError::Invalid(format!(
+                "the {what} asset failed to load: {e}"
+            ))),
+            // A handle nobody loads (and no server) would wait forever: say so.
+            None | Some(LoadState::NotLoaded) if !has_path => Err(IbrError::Invalid(format!(
+                "the layer's {what} handle refers to no loaded or loading asset"
+            ))),
+            _ => Ok(Resolved::Pending),
         }
     }
 }

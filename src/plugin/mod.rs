@@ -48,8 +48,8 @@ use bevy::app::{App, Plugin, PostUpdate};
 use bevy::ecs::schedule::{InternedScheduleLabel, IntoScheduleConfigs, ScheduleLabel, SystemSet};
 
 pub use components::{
-    Background, IbrLayer, IbrLayerId, IbrSource, IbrView, IbrViewImage, IbrViewOutput, LayerError,
-    ReferenceIndex, SourceProvider, ViewOverlay,
+    Background, IbrLayer, IbrLayerId, IbrSource, IbrView, IbrViewImage, IbrViewOutput, ImageCutOut,
+    LayerError, ReferenceIndex, SourceProvider, ViewOverlay,
 };
 pub use convert::{
     camera_pose_from_transform, placement_from_transform, transform_from_camera_pose,
