@@ -1427,3 +1427,146 @@ mod scenes {
         assert!(inside > 1000 && inside < img.pixels.len());
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// 3-D model layers.
+
+mod models {
+    use super::*;
+    use bevy_layered_ibr::layer::model::Model;
+
+    fn box_model() -> Arc<Model> {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/BoxTextured.glb");
+        Arc::new(Model::load(path).unwrap())
+    }
+
+    #[test]
+    fn a_model_is_rasterized_into_the_references_and_into_the_holes_it_opens() {
+        let model = box_model();
+        let (lo, hi) = model.bounds();
+        eprintln!("box bounds {lo} .. {hi}");
+        let scene = Scene {
+            background: Background {
+                z0: 10.0,
+                slope: 0.0,
+                texture: red(),
+                step: None,
+            },
+            cards: vec![],
+        };
+        let refs = reference_cameras();
+        let mut env = Environment::new("background", background_source(&scene, &refs)).unwrap();
+        // A unit box 5 units away, turned so that the view sees a face the references do not.
+        let placement = Placement::new(
+            DQuat::from_rotation_y(0.5) * DQuat::from_rotation_x(0.4),
+            DVec3::new(0.2, 0.0, 5.0),
+            1.2,
+        );
+        let id = env.add_model("box", model.clone(), placement).unwrap();
+        assert!(env.update().failed.is_empty());
+        // The drawing is the model rendered straight into the reference camera.
+        for (k, cam) in refs.iter().enumerate() {
+            let mut direct = Frame::new(W, H).unwrap();
+            model
+                .render(
+                    cam,
+                    &env.world_placement(id).unwrap(),
+                    W,
+                    H,
+                    id,
+                    &mut direct,
+                )
+                .unwrap();
+            assert!(direct.covered_count() > 500);
+            let d = &env.drawings(id)[k];
+            for y in 0..H {
+                for x in 0..W {
+                    let i = direct.index(x, y);
+                    assert_eq!(d.covers(x, y), direct.is_covered(i), "ref {k} ({x}, {y})");
+                    if let Some(s) = d.local_index(x, y).filter(|_| direct.is_covered(i)) {
+                        // The crop moves the principal point: the rasterizer's arithmetic rounds a
+                        // little differently.
+                        let (a, b) = (d.frame.color[s], direct.color[i]);
+                        assert!((0..3).all(|c| a[c].abs_diff(b[c]) <= 2), "{a:?} vs {b:?}");
+                        assert!((d.frame.depth[s] - direct.depth[i]).abs() < 1e-4);
+                    }
+                }
+            }
+        }
+        // A view from above and the side: the background disoccluded behind the box comes from
+        // its hidden pixels, the box's newly seen face is rasterized there.
+        let cam = camera_at(
+            DVec3::new(-0.6, -0.6, 0.0),
+            DMat3::from_rotation_y(-4f64.to_radians()),
+        );
+        let mut r = EnvironmentRenderer::new();
+        r.render(&env, &cam, W, H, &ViewSettings::default())
+            .unwrap();
+        let stats = r.stats();
+        let view = r.output();
+        eprintln!("{stats:?}");
+        assert!(stats.model_fragments > 20, "{stats:?}");
+        let mut truth_box = Frame::new(W, H).unwrap();
+        model
+            .render(
+                &cam,
+                &env.world_placement(id).unwrap(),
+                W,
+                H,
+                id,
+                &mut truth_box,
+            )
+            .unwrap();
+        let truth = scene.cast(&cam, W, H, &[0]).frame;
+        // The true view: the box where it is, else the background.
+        let mut want = truth.clone();
+        for i in 0..want.len() {
+            if truth_box.is_covered(i) {
+                want.color[i] = truth_box.color[i];
+                want.layer[i] = id;
+            }
+        }
+        let judged: Vec<bool> = and(
+            &interior(&want),
+            &(0..want.len())
+                .map(|i| seen_by_references(&truth, &cam, i, &refs))
+                .collect::<Vec<_>>(),
+        );
+        let wrong = (0..want.len())
+            .filter(|&i| judged[i] && view.frame.layer[i] != want.layer[i])
+            .count();
+        let p = psnr(&colors(&view.frame), &want.color, Some(&judged)).unwrap();
+        eprintln!(
+            "model view: {wrong} of {} pixels of the wrong layer, PSNR {p:.1} dB",
+            count(&judged)
+        );
+        assert!(wrong * 100 < count(&judged), "{wrong}");
+        assert!(p > 28.0, "PSNR {p}");
+        // Moving the model redraws only it; behind the cameras it is an error.
+        env.set_placement(
+            id,
+            Placement {
+                translation: DVec3::new(-0.5, 0.2, 6.0),
+                ..placement
+            },
+        )
+        .unwrap();
+        let report = env.update();
+        assert_eq!(report.redrawn, vec![id]);
+        assert_eq!(env.draw_count(0), 1);
+        env.set_placement(
+            id,
+            Placement {
+                translation: DVec3::new(0.0, 0.0, -10.0),
+                ..placement
+            },
+        )
+        .unwrap();
+        let report = env.update();
+        assert_eq!(report.failed.len(), 1);
+        assert!(report.failed[0].1.to_string().contains("behind"));
+        assert_eq!(env.composite().exposed_layers(), vec![0]);
+        assert!(env.set_model(0, model).is_err());
+    }
+}

@@ -20,18 +20,20 @@ use std::sync::Arc;
 
 pub use composite::{CachedComposite, LayerDrawing, PixelRect};
 pub use placement::Placement;
+use source::Content;
 pub use source::LayerSource;
 pub use view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings, ViewStats};
 
-use crate::camera::Camera;
+use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result};
+use crate::layer::model::Model;
 use crate::render::frame::{LayerId, ReferenceView};
 
 /// One layer of the environment.
 #[derive(Debug)]
 struct LayerSlot {
     name: String,
-    source: LayerSource,
+    source: Content,
     placement: Placement,
     dirty: bool,
     /// The placed source views (layer frame moved into the environment), for the direct method
@@ -94,7 +96,7 @@ impl Environment {
         };
         env.layers.push(Some(LayerSlot::new(
             name.into(),
-            background,
+            Content::Source(background),
             Placement::IDENTITY,
         )));
         Ok(env)
@@ -117,7 +119,7 @@ impl Environment {
         if id >= crate::render::frame::NO_LAYER as usize {
             return Err(IbrError::Invalid("too many layers".into()));
         }
-        let slot = LayerSlot::new(name.into(), source, placement);
+        let slot = LayerSlot::new(name.into(), Content::Source(source), placement);
         if id == self.layers.len() {
             self.layers.push(Some(slot));
         } else {
@@ -171,9 +173,61 @@ impl Environment {
             self.cameras = views.iter().map(|v| v.camera).collect();
         }
         let slot = self.slot_mut(id)?;
-        slot.source = source;
+        slot.source = Content::Source(source);
         slot.dirty = true;
         Ok(())
+    }
+
+    /// Adds a 3-D model layer and returns its id. A model is rasterized straight into each
+    /// reference camera (no resampling of an image), and into the pixels of a view's
+    /// interlayer holes that it covers. `placement` puts the model's frame (its own vision axes,
+    /// see [`crate::layer::model`]) in the environment, like any layer's.
+    pub fn add_model(
+        &mut self,
+        name: impl Into<String>,
+        model: Arc<Model>,
+        placement: Placement,
+    ) -> Result<LayerId> {
+        let id = self.add_layer(name, LayerSource::views(vec![]), placement)?;
+        self.slot_mut(id)?.source = Content::Model(model);
+        Ok(id)
+    }
+
+    /// Replaces a layer's source with a 3-D model (see [`Environment::add_model`]); only it is
+    /// redrawn. The background cannot be a model.
+    pub fn set_model(&mut self, id: LayerId, model: Arc<Model>) -> Result<()> {
+        if id == 0 {
+            return Err(IbrError::Invalid(
+                "the background must be made of reference views, not a 3-D model".into(),
+            ));
+        }
+        let slot = self.slot_mut(id)?;
+        slot.source = Content::Model(model);
+        slot.dirty = true;
+        Ok(())
+    }
+
+    /// The model of a 3-D model layer.
+    pub fn model(&self, id: LayerId) -> Option<&Arc<Model>> {
+        match self.slot(id).map(|s| &s.source) {
+            Some(Content::Model(m)) => Some(m),
+            _ => None,
+        }
+    }
+
+    /// The source of a layer made of views or a cut-out (`None` for a model or an absent id).
+    pub fn source(&self, id: LayerId) -> Option<&LayerSource> {
+        match self.slot(id).map(|s| &s.source) {
+            Some(Content::Source(s)) => Some(s),
+            _ => None,
+        }
+    }
+
+    /// A layer's placement as it maps the layer into the world of the reference cameras (the
+    /// placement is relative to the background's first camera; this composes the two).
+    pub fn world_placement(&self, id: LayerId) -> Option<Placement> {
+        let frame = self.cameras.first().map_or(Pose::IDENTITY, |c| c.pose);
+        self.placement(id).map(|p| source::in_world(&p, &frame))
     }
 
     /// Redraws the dirty layers into the reference viewpoints and re-merges the composite if
@@ -337,7 +391,7 @@ impl Environment {
 }
 
 impl LayerSlot {
-    fn new(name: String, source: LayerSource, placement: Placement) -> Self {
+    fn new(name: String, source: Content, placement: Placement) -> Self {
         LayerSlot {
             name,
             source,

@@ -2,11 +2,13 @@
 
 use std::sync::Arc;
 
-use glam::DVec2;
+use glam::{DVec2, DVec3};
 
 use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result};
 use crate::layer::cutout::CutOut;
+use crate::layer::model::{Model, ModelRenderer};
+use crate::layer::video::VideoClip;
 use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::render::holes::HoleMap;
 use crate::render::transfer::{TransferMap, TransferOrder};
@@ -32,6 +34,13 @@ impl LayerSource {
     /// A source from reference views.
     pub fn views(views: Vec<ReferenceView>) -> Self {
         LayerSource::Views(views.into())
+    }
+
+    /// Frame `index` of a matted video clip (its reference index): that frame's reference views,
+    /// shared with the clip's cache. Stepping a video layer is
+    /// [`Environment::set_source`](super::Environment::set_source) with the next frame's source.
+    pub fn video(clip: &VideoClip, index: usize) -> Result<Self> {
+        Ok(LayerSource::Views(clip.frame(index)?))
     }
 
     /// Whether the layer's depth depends on the background's (a cut-out with the
@@ -92,6 +101,30 @@ impl LayerSource {
     }
 }
 
+/// What a layer is: a source of views (or a cut-out), or a 3-D model drawn by rasterization.
+#[derive(Clone, Debug)]
+pub(crate) enum Content {
+    Source(LayerSource),
+    Model(Arc<Model>),
+}
+
+impl Content {
+    pub(crate) fn follows_background(&self) -> bool {
+        matches!(self, Content::Source(s) if s.follows_background())
+    }
+}
+
+/// `placement` (relative to the environment frame, whose world-to-frame pose is `frame`) as the
+/// map from the layer into the world.
+pub(crate) fn in_world(placement: &Placement, frame: &Pose) -> Placement {
+    let inv = frame.inverse();
+    Placement {
+        rotation: inv.rotation * placement.rotation,
+        translation: inv.transform_point(placement.translation),
+        scale: placement.scale,
+    }
+}
+
 /// Turns a camera of a layer's own frame into the world camera that sees the placed layer.
 type PlaceCamera<'a> = dyn Fn(&Camera) -> Camera + 'a;
 
@@ -99,6 +132,7 @@ type PlaceCamera<'a> = dyn Fn(&Camera) -> Camera + 'a;
 #[derive(Debug, Default)]
 pub(crate) struct Drawer {
     renderer: ViewRenderer,
+    models: ModelRenderer,
 }
 
 /// Extra reference pixels drawn around a layer's projected samples, beyond their spacing: the
@@ -117,6 +151,108 @@ impl Drawer {
     /// placements are relative to it.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn draw(
+        &mut self,
+        id: LayerId,
+        content: &Content,
+        placement: &Placement,
+        background: Option<&ReferenceView>,
+        cameras: &[Camera],
+        size: (u32, u32),
+    ) -> Result<(Vec<ReferenceView>, Vec<LayerDrawing>)> {
+        match content {
+            Content::Source(s) => self.draw_source(id, s, placement, background, cameras, size),
+            Content::Model(m) => self.draw_model(id, m, placement, cameras, size),
+        }
+    }
+
+    /// Rasterizes a model into every reference camera, over the rectangle its bounds project
+    /// to. The placed views are those drawings with their (cropped) cameras.
+    fn draw_model(
+        &mut self,
+        id: LayerId,
+        model: &Model,
+        placement: &Placement,
+        cameras: &[Camera],
+        size: (u32, u32),
+    ) -> Result<(Vec<ReferenceView>, Vec<LayerDrawing>)> {
+        placement.validate()?;
+        let frame_pose = cameras.first().map_or(Pose::IDENTITY, |c| c.pose);
+        let world = in_world(placement, &frame_pose);
+        let (lo, hi) = model.bounds();
+        if !(lo.is_finite() && hi.is_finite()) {
+            return Err(IbrError::Invalid(format!(
+                "the model {} has nothing to draw",
+                model.source().display()
+            )));
+        }
+        let corners: Vec<DVec3> = (0..8)
+            .map(|k| {
+                let c = DVec3::new(
+                    if k & 1 == 0 { lo.x } else { hi.x },
+                    if k & 2 == 0 { lo.y } else { hi.y },
+                    if k & 4 == 0 { lo.z } else { hi.z },
+                );
+                world.transform_point(c)
+            })
+            .collect();
+        if !corners
+            .iter()
+            .any(|&c| cameras.iter().any(|cam| cam.depth_of(c) > 0.0))
+        {
+            return Err(IbrError::Degenerate(
+                "the model is entirely behind the reference cameras".into(),
+            ));
+        }
+        let (w, h) = (size.0 as f64, size.1 as f64);
+        let mut placed = Vec::with_capacity(cameras.len());
+        let mut drawings = Vec::with_capacity(cameras.len());
+        for camera in cameras {
+            let near = self.models.settings.near as f64;
+            let projected: Option<Vec<DVec2>> = corners
+                .iter()
+                .map(|&c| {
+                    (camera.depth_of(c) > near)
+                        .then(|| camera.project(c))
+                        .flatten()
+                })
+                .collect();
+            // A box that reaches behind the camera may cover anything.
+            let (x0, y0, x1, y1) = match projected {
+                Some(p) => {
+                    let lo = p.iter().fold(DVec2::splat(f64::INFINITY), |a, &b| a.min(b));
+                    let hi = p
+                        .iter()
+                        .fold(DVec2::splat(f64::NEG_INFINITY), |a, &b| a.max(b));
+                    (
+                        (lo.x - 1.0).floor().clamp(0.0, w),
+                        (lo.y - 1.0).floor().clamp(0.0, h),
+                        (hi.x + 1.0).ceil().clamp(0.0, w),
+                        (hi.y + 1.0).ceil().clamp(0.0, h),
+                    )
+                }
+                None => (0.0, 0.0, w, h),
+            };
+            if !(x1 > x0 && y1 > y0) {
+                drawings.push(LayerDrawing::new(Frame::new(1, 1)?));
+                continue;
+            }
+            let mut crop = *camera;
+            crop.intrinsics.principal -= DVec2::new(x0, y0);
+            let (cw, ch) = ((x1 - x0) as u32, (y1 - y0) as u32);
+            let mut frame = Frame::new(cw, ch)?;
+            self.models
+                .render(model, &crop, &world, cw, ch, id, &mut frame)?;
+            let drawing = LayerDrawing::with_origin(frame, (x0 as u32, y0 as u32));
+            if drawing.bounds.is_some() {
+                placed.push(ReferenceView::new(crop, drawing.frame.clone())?);
+            }
+            drawings.push(drawing);
+        }
+        Ok((placed, drawings))
+    }
+
+    /// Places a source's views and draws them into every reference camera.
+    fn draw_source(
         &mut self,
         id: LayerId,
         source: &LayerSource,

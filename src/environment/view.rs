@@ -10,7 +10,8 @@
 //!    several layers, and without the estimate the hidden samples of a farther layer would show
 //!    through the cracks of a nearer one;
 //! 3. cached method: the interlayer fill (forward or inverse mapping) from the layers' hidden
-//!    pixels; a sample replaces a crack estimate only when it is not behind it;
+//!    pixels; a sample replaces a crack estimate only when it is not behind it; 3-D model
+//!    layers are then rasterized at the interlayer hole pixels (depth-tested);
 //! 4. the interlayer pixels no layer saw are extended from the farther layer around them.
 //!
 //! No step mixes two layers in one pixel: steps 2 and 4 average pixels of one layer only, step 3
@@ -18,6 +19,7 @@
 
 use crate::camera::Camera;
 use crate::error::Result;
+use crate::layer::model::ModelRenderer;
 use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::render::holes::HoleKind;
 use crate::render::transfer::{task_count, task_pool};
@@ -96,6 +98,8 @@ pub struct ViewStats {
     /// continuous depth, on both sides within two pixels), filled across the crack from that
     /// surface before the interlayer fill.
     pub cracks: usize,
+    /// Interlayer hole pixels drawn by rasterizing 3-D model layers there (cached method).
+    pub model_fragments: usize,
 }
 
 /// Renders views of an [`Environment`], reusing its buffers from frame to frame.
@@ -106,6 +110,7 @@ pub struct EnvironmentRenderer {
     mask: Vec<bool>,
     cracks: Vec<CrackFill>,
     cracks_filled: usize,
+    models: ModelRenderer,
     stats: ViewStats,
 }
 
@@ -222,6 +227,25 @@ impl EnvironmentRenderer {
             )?,
             InterlayerFill::Off => InterlayerStats::default(),
         };
+        // A model needs no hidden samples: it is rasterized at the hole pixels themselves,
+        // depth-tested against what the fill put there.
+        for id in ids {
+            let (Some(model), Some(placement)) = (env.model(id), env.world_placement(id)) else {
+                continue;
+            };
+            if env.layer_error(id).is_some() {
+                continue;
+            }
+            let stats = self.models.render_masked(
+                model,
+                camera,
+                &placement,
+                id,
+                &self.mask,
+                &mut out.frame,
+            )?;
+            self.stats.model_fragments += stats.fragments;
+        }
         Ok(())
     }
 }
