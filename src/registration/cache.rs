@@ -16,7 +16,8 @@ use serde::{Deserialize, Serialize};
 use super::flow::{FlowField, LevelTiming};
 use super::pair::PairGeometry;
 use super::{
-    FlowRegistration, PairRegistration, RegistrationSettings, correspondence_map, register_pair,
+    FlowRegistration, PairRegistration, Progress, RegistrationSettings, Stage, correspondence_map,
+    register_pair_with_progress,
 };
 use crate::error::{IbrError, Result};
 use crate::io::{ColorImage, decode_color};
@@ -202,6 +203,17 @@ pub fn register_files(
     path2: impl AsRef<Path>,
     settings: &RegistrationSettings,
 ) -> Result<(ColorImage, ColorImage, PairRegistration, CacheStatus)> {
+    register_files_with_progress(path1, path2, settings, &|_| ())
+}
+
+/// [`register_files`] reporting progress like [`register_pair_with_progress`] (a cache hit
+/// reports [`Stage::Done`] at once).
+pub fn register_files_with_progress(
+    path1: impl AsRef<Path>,
+    path2: impl AsRef<Path>,
+    settings: &RegistrationSettings,
+    progress: &dyn Fn(Progress),
+) -> Result<(ColorImage, ColorImage, PairRegistration, CacheStatus)> {
     let (p1, p2) = (path1.as_ref(), path2.as_ref());
     settings.validate()?;
     let (b1, b2) = (read(p1)?, read(p2)?);
@@ -214,27 +226,32 @@ pub fn register_files(
         && (reg.flow.forward.width, reg.flow.forward.height)
             == (img1.width as usize, img1.height as usize)
     {
+        progress(Progress {
+            stage: Stage::Done,
+            fraction: 1.0,
+        });
         return Ok((img1, img2, reg, CacheStatus::Loaded(entry)));
     }
-    let reg = register_pair(&img1, &img2, settings).map_err(|e| match e {
-        IbrError::SizeMismatch {
-            got_w,
-            got_h,
-            want_w,
-            want_h,
-            ..
-        } => IbrError::SizeMismatch {
-            what: format!("{} (registered with {})", p2.display(), p1.display()),
-            got_w,
-            got_h,
-            want_w,
-            want_h,
-        },
-        IbrError::Degenerate(m) => {
-            IbrError::Degenerate(format!("{} and {}: {m}", p1.display(), p2.display()))
-        }
-        other => other,
-    })?;
+    let reg =
+        register_pair_with_progress(&img1, &img2, settings, progress).map_err(|e| match e {
+            IbrError::SizeMismatch {
+                got_w,
+                got_h,
+                want_w,
+                want_h,
+                ..
+            } => IbrError::SizeMismatch {
+                what: format!("{} (registered with {})", p2.display(), p1.display()),
+                got_w,
+                got_h,
+                want_w,
+                want_h,
+            },
+            IbrError::Degenerate(m) => {
+                IbrError::Degenerate(format!("{} and {}: {m}", p1.display(), p2.display()))
+            }
+            other => other,
+        })?;
     let status = match encode(&reg, key) {
         Ok(bytes) => match write_entry(&entry, &bytes) {
             Ok(()) => CacheStatus::Written(entry),

@@ -277,16 +277,17 @@ fn line_texture(c: &Channel, lines: &Lines, r: usize) -> Vec<f32> {
 }
 
 /// Runs the constrained pass in both directions (`f` maps image 1 to lines in image 2; the
-/// backward direction uses `F^T`) on the finest `levels` levels, starting from the free fields;
-/// returns the new fields and the per-level timings.
+/// backward direction uses `F^T`) on the finest `levels = (count, search_radius)` levels
+/// (with the discrete search of that radius at each), starting from the free fields; returns
+/// the new fields and the per-level timings.
 pub(crate) fn refine_along_lines(
     pyr: &Pyramids,
     f: &DMat3,
     forward: &FlowField,
     backward: &FlowField,
-    levels: usize,
-    search_radius: usize,
+    (levels, search_radius): (usize, usize),
     s: &FlowSettings,
+    on_level: &dyn Fn(usize),
 ) -> (FlowField, FlowField, Vec<LevelTiming>) {
     let top = levels.clamp(1, pyr.levels()) - 1;
     let ft = f.transpose();
@@ -334,6 +335,7 @@ pub(crate) fn refine_along_lines(
         });
         grids = Some((g1, g2));
         last_lines = Some((l1, l2));
+        on_level(level);
     }
     let (Some((g1, g2)), Some((l1, l2))) = (grids, last_lines) else {
         return (forward.clone(), backward.clone(), timings);

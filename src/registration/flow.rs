@@ -73,8 +73,8 @@ impl Default for FlowSettings {
             lambda: 20.0,
             smooth_robust: Robust::Charbonnier,
             smooth_sigma: 0.5,
-            iterations: 12,
-            cg_iterations: 60,
+            iterations: 8,
+            cg_iterations: 25,
             highpass_sigma: 6.0,
             highpass_remove: 0.9,
             initial_search: true,
@@ -354,7 +354,11 @@ pub(crate) struct FlowGrids {
 }
 
 /// Coarse-to-fine free-motion registration in both directions.
-pub(crate) fn register_flows(pyr: &Pyramids, s: &FlowSettings) -> FlowGrids {
+pub(crate) fn register_flows(
+    pyr: &Pyramids,
+    s: &FlowSettings,
+    on_level: &dyn Fn(usize),
+) -> FlowGrids {
     let levels = pyr.levels();
     let solve = s.solve();
     let mut timings = Vec::new();
@@ -394,6 +398,7 @@ pub(crate) fn register_flows(pyr: &Pyramids, s: &FlowSettings) -> FlowGrids {
             cost_per_pixel: sf.final_cost / sf.valid_pixels.max(1) as f64,
         });
         grids = Some((fwd, bwd));
+        on_level(level);
     }
     let (forward, backward) = grids.unwrap_or_else(|| {
         (

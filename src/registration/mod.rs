@@ -46,7 +46,7 @@ use std::time::Instant;
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
-pub use cache::{CacheStatus, register_files};
+pub use cache::{CacheStatus, register_files, register_files_with_progress};
 pub use flow::{FlowField, FlowSettings, LevelTiming};
 pub use pair::{FocalEstimate, GeometrySettings, PairGeometry};
 pub use solve::Robust;
@@ -165,7 +165,7 @@ pub fn register_flow(a: &ColorImage, b: &ColorImage, s: &FlowSettings) -> Result
     s.validate()?;
     check_images(a, b)?;
     let pyr = flow::Pyramids::new(&Gray::from_color(a), &Gray::from_color(b), s);
-    let grids = flow::register_flows(&pyr, s);
+    let grids = flow::register_flows(&pyr, s, &|_| ());
     let (forward, backward) = flow::fields(&pyr, &grids.forward, &grids.backward, s);
     Ok(FlowRegistration {
         forward,
@@ -205,13 +205,77 @@ pub fn register_pair(
     image2: &ColorImage,
     settings: &RegistrationSettings,
 ) -> Result<PairRegistration> {
+    register_pair_with_progress(image1, image2, settings, &|_| ())
+}
+
+/// Where a registration is, for [`register_pair_with_progress`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Stage {
+    /// A pyramid level of the free-motion pass is done (0 is full resolution).
+    Free {
+        /// The level.
+        level: usize,
+    },
+    /// `F`, focal length and pose are known.
+    Geometry,
+    /// A level of the pass along the epipolar lines is done.
+    Epipolar {
+        /// The level.
+        level: usize,
+    },
+    /// Finished.
+    Done,
+}
+
+/// A progress report: the stage just finished and the estimated share of the work done.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Progress {
+    /// What was just finished.
+    pub stage: Stage,
+    /// Estimated share of the whole registration done, `0..=1` (by pixel counts of the levels).
+    pub fraction: f32,
+}
+
+/// The share of a pass's work that levels `level..` (coarser ones included) represent, from
+/// pixel counts (each level has a quarter of the pixels of the one below).
+fn level_share(level: usize, levels: usize) -> f32 {
+    let w = |l: usize| 0.25f32.powi(l as i32);
+    let total: f32 = (0..levels).map(w).sum();
+    (level..levels).map(w).sum::<f32>() / total.max(1e-6)
+}
+
+/// [`register_pair`], calling `progress` on the calling thread after every pyramid level and
+/// stage (for a progress bar of a background task).
+pub fn register_pair_with_progress(
+    image1: &ColorImage,
+    image2: &ColorImage,
+    settings: &RegistrationSettings,
+    progress: &dyn Fn(Progress),
+) -> Result<PairRegistration> {
     settings.validate()?;
     check_images(image1, image2)?;
     let start = Instant::now();
     let fs = &settings.flow;
     let gs = &settings.geometry;
     let pyr = flow::Pyramids::new(&Gray::from_color(image1), &Gray::from_color(image2), fs);
-    let grids = flow::register_flows(&pyr, fs);
+    let levels = pyr.levels();
+    let epi_levels = if settings.geometry.epipolar_pass {
+        settings.geometry.epipolar_levels.clamp(1, levels)
+    } else {
+        0
+    };
+    // Free pass, geometry and epipolar pass weighted by their rough cost.
+    let (w_free, w_geo) = if epi_levels > 0 {
+        (0.45, 0.05)
+    } else {
+        (0.9, 0.1)
+    };
+    let grids = flow::register_flows(&pyr, fs, &|level| {
+        progress(Progress {
+            stage: Stage::Free { level },
+            fraction: w_free * level_share(level, levels),
+        })
+    });
     let (mut forward, mut backward) = flow::fields(&pyr, &grids.forward, &grids.backward, fs);
     let mut timings = grids.timings;
     let (f, inliers, st) = pair::fundamental_from_flow(&forward, gs)?;
@@ -221,21 +285,34 @@ pub fn register_pair(
     // The cameras' own F (the pose is the Euclidean fit to the matches): matches constrained to
     // its lines are exactly consistent with the cameras the correspondence layer uses.
     let f_cam = fundamental_from_relative_pose(&k1.matrix(), &k2.matrix(), &pose)?;
+    progress(Progress {
+        stage: Stage::Geometry,
+        fraction: w_free + w_geo,
+    });
     if gs.epipolar_pass {
         let (a, b, t) = epipolar::refine_along_lines(
             &pyr,
             &f_cam,
             &forward,
             &backward,
-            gs.epipolar_levels,
-            gs.search_radius,
+            (gs.epipolar_levels, gs.search_radius),
             fs,
+            &|level| {
+                progress(Progress {
+                    stage: Stage::Epipolar { level },
+                    fraction: w_free + w_geo + 0.5 * level_share(level, epi_levels),
+                })
+            },
         );
         forward = a;
         backward = b;
         timings.extend(t);
     }
     let correspondence = correspondence_map(&forward)?;
+    progress(Progress {
+        stage: Stage::Done,
+        fraction: 1.0,
+    });
     Ok(PairRegistration {
         flow: FlowRegistration {
             forward,
