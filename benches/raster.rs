@@ -1,1 +1,112 @@
-fn main() {}
+//! 3-D and video layers: rasterizing a glTF model into the background's reference views, and
+//! the cost of switching a video layer's frame.
+//!
+//! `cargo bench --bench raster` measures
+//! - `raster/engine_2_views_1280x720`: Khronos' 2CylinderEngine (121 496 triangles, 84 657
+//!   vertices once node instances are baked) drawn into two 1280x720 reference cameras, the
+//!   work of redrawing a moved 3-D layer into the cached composite (vertex shading, setup,
+//!   binning, banded rasterization);
+//! - `raster/engine_masked_1280x720`: the same model drawn at 5 % of the pixels of one view
+//!   (interlayer hole filling "at those pixels only");
+//! - `raster/caffeine_2_views_1280x720`: the ball-and-stick molecule (20 288 triangles);
+//! - `video/decode_frame_160x120` (a cache miss: PNG colour + 16-bit PNG depth read and turned
+//!   into a reference view) and `video/cached_frame` (a hit), for the bundled spinning-box clip.
+
+use std::hint::black_box;
+use std::path::Path;
+
+use bevy_layered_ibr::environment::Placement;
+use bevy_layered_ibr::layer::model::{Model, ModelRenderer};
+use bevy_layered_ibr::layer::video::VideoClip;
+use bevy_layered_ibr::prelude::*;
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use glam::{DMat3, DQuat, DVec3};
+
+fn asset(rel: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("assets")
+        .join(rel)
+}
+
+/// Two reference cameras 10 cm apart framing the model placed 2.5 radii in front of them.
+fn setup(model: &Model, w: u32, h: u32) -> (Placement, [Camera; 2]) {
+    let (centre, radius) = model.bounding_sphere();
+    let s = 1.0 / radius;
+    let rotation = DMat3::from_quat(DQuat::from_euler(glam::EulerRot::YXZ, 0.7, 0.4, 0.0));
+    let placement = Placement {
+        rotation,
+        translation: DVec3::new(0.0, 0.0, 2.5) - s * (rotation * centre),
+        scale: s,
+    };
+    let k = Intrinsics::from_fov(0.9, w, h);
+    let cams = [
+        Camera::new(k, Pose::IDENTITY),
+        Camera::new(k, Pose::new(DMat3::IDENTITY, DVec3::new(-0.1, 0.0, 0.0))),
+    ];
+    (placement, cams)
+}
+
+fn bench(c: &mut Criterion) {
+    let (w, h) = (1280u32, 720u32);
+    let mut group = c.benchmark_group("raster");
+    group.sample_size(20);
+    for (name, file) in [
+        ("engine", "models/2CylinderEngine.glb"),
+        ("caffeine", "models/caffeine.glb"),
+    ] {
+        let model = Model::load(asset(file)).expect("bundled model");
+        let (placement, cams) = setup(&model, w, h);
+        let mut renderer = ModelRenderer::new();
+        let mut frames = [Frame::new(w, h).unwrap(), Frame::new(w, h).unwrap()];
+        group.throughput(Throughput::Elements(2 * model.triangle_count() as u64));
+        group.bench_function(format!("{name}_2_views_1280x720"), |b| {
+            b.iter(|| {
+                for (cam, frame) in cams.iter().zip(frames.iter_mut()) {
+                    renderer
+                        .render(&model, cam, &placement, w, h, 1, frame)
+                        .unwrap();
+                }
+                black_box(&frames);
+            })
+        });
+        if name == "engine" {
+            // Scattered 8x8 blocks over 5 % of the view, like interlayer holes.
+            let mask: Vec<bool> = (0..(w * h) as usize)
+                .map(|i| {
+                    let (bx, by) = (i % w as usize / 8, i / w as usize / 8);
+                    (bx * 7 + by * 13) % 20 == 0
+                })
+                .collect();
+            let mut frame = Frame::new(w, h).unwrap();
+            group.throughput(Throughput::Elements(model.triangle_count() as u64));
+            group.bench_function("engine_masked_1280x720", |b| {
+                b.iter(|| {
+                    frame.clear();
+                    renderer
+                        .render_masked(&model, &cams[0], &placement, 1, &mask, &mut frame)
+                        .unwrap();
+                    black_box(&frame);
+                })
+            });
+        }
+    }
+    group.finish();
+
+    let clip = VideoClip::load(asset("video/spinning_box/clip.ron")).expect("bundled clip");
+    let mut group = c.benchmark_group("video");
+    let mut i = 0;
+    group.bench_function("decode_frame_160x120", |b| {
+        b.iter(|| {
+            i = (i + 1) % clip.frame_count();
+            black_box(clip.decode_frame(i).unwrap());
+        })
+    });
+    clip.frame(3).unwrap();
+    group.bench_function("cached_frame", |b| {
+        b.iter(|| black_box(clip.frame(3).unwrap()))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -516,13 +516,150 @@ fn ceil_div(a: i64, b: i64) -> i64 {
     if a.rem_euclid(b) != 0 { q + 1 } else { q }
 }
 
+/// Triangles per setup task.
+const SETUP_CHUNK: usize = 4096;
+/// Vertices per projection task.
+const PROJECT_CHUNK: usize = 8192;
+
+/// A vertex projected once per draw: its outcode and, when it is inside every clipping plane,
+/// its snapped position and the values interpolated across triangles (1/Z, attributes / Z).
+#[derive(Clone, Copy, Debug, Default)]
+struct Projected {
+    code: u8,
+    x: i64,
+    y: i64,
+    q: [f64; ATTRS],
+}
+
+impl Projected {
+    fn new(proj: &Projector, p: Vec3, a: [f32; 6]) -> Self {
+        let (x, y) = proj.snap(p);
+        let iz = 1.0 / p.z as f64;
+        let mut q = [iz; ATTRS];
+        for (o, a) in q[1..].iter_mut().zip(a) {
+            *o = a as f64 * iz;
+        }
+        Projected { code: 0, x, y, q }
+    }
+}
+
+/// Triangles `start..end` of one draw call.
+#[derive(Clone, Copy, Debug)]
+struct Range {
+    call: usize,
+    start: usize,
+    end: usize,
+}
+
+/// Everything one draw shares between its tasks.
+#[derive(Clone, Copy, Debug)]
+struct Geometry {
+    planes: ClipPlanes,
+    proj: Projector,
+    bounds: Bounds,
+    bands: usize,
+    rows: usize,
+}
+
+/// One setup task: its triangles, set up and binned by band in submission order.
+#[derive(Debug, Default)]
+struct SetupChunk {
+    ranges: Vec<Range>,
+    tris: Vec<SetupTri>,
+    bins: Vec<Vec<u32>>,
+    stats: RasterStats,
+    poly: Vec<ClipVertex>,
+    tmp: Vec<ClipVertex>,
+}
+
+impl SetupChunk {
+    fn run(&mut self, calls: &[DrawCall<'_>], projected: &[Vec<Projected>], g: &Geometry) {
+        self.tris.clear();
+        self.stats = RasterStats::default();
+        self.bins.resize_with(g.bands, Vec::new);
+        for b in &mut self.bins {
+            b.clear();
+        }
+        let ranges = std::mem::take(&mut self.ranges);
+        for r in &ranges {
+            let (Some(call), Some(pv)) = (calls.get(r.call), projected.get(r.call)) else {
+                continue;
+            };
+            for t in r.start..r.end {
+                if let Some(tri) = call.indices.get(3 * t..3 * t + 3) {
+                    self.triangle(call, pv, [tri[0], tri[1], tri[2]], r.call as u32, g);
+                }
+            }
+        }
+        self.ranges = ranges;
+    }
+
+    fn triangle(
+        &mut self,
+        call: &DrawCall<'_>,
+        pv: &[Projected],
+        idx: [u32; 3],
+        c: u32,
+        g: &Geometry,
+    ) {
+        self.stats.triangles += 1;
+        // Indices were checked against the vertex count before the draw started.
+        let v = idx.map(|i| &call.vertices[i as usize]);
+        let (p0, p1, p2) = (v[0].position, v[1].position, v[2].position);
+        if call.cull == CullMode::Back {
+            // The camera is at the origin: a front face's normal points toward it.
+            let facing = p0.dot((p1 - p0).cross(p2 - p0));
+            if !(facing < 0.0) {
+                self.stats.culled += 1;
+                return;
+            }
+        }
+        let pr = idx.map(|i| &pv[i as usize]);
+        let codes = [pr[0].code, pr[1].code, pr[2].code];
+        if codes[0] & codes[1] & codes[2] != 0
+            || !(p0.is_finite() && p1.is_finite() && p2.is_finite())
+        {
+            self.stats.rejected += 1;
+            return;
+        }
+        let any = codes[0] | codes[1] | codes[2];
+        if any == 0 {
+            self.push(setup_triangle([pr[0], pr[1], pr[2]], g.bounds, c), g);
+            return;
+        }
+        self.stats.clipped += 1;
+        self.poly.clear();
+        self.poly
+            .extend(v.iter().map(|v| ClipVertex::from_vertex(v)));
+        clip_polygon(&g.planes, any, &mut self.poly, &mut self.tmp);
+        for i in 1..self.poly.len().saturating_sub(1) {
+            let t = [self.poly[0], self.poly[i], self.poly[i + 1]]
+                .map(|v| Projected::new(&g.proj, v.p, v.a));
+            self.push(setup_triangle([&t[0], &t[1], &t[2]], g.bounds, c), g);
+        }
+    }
+
+    fn push(&mut self, s: Setup, g: &Geometry) {
+        match s {
+            Setup::Ready(tri) => {
+                let index = self.tris.len() as u32;
+                let (b0, b1) = (tri.y0 as usize / g.rows, tri.y1 as usize / g.rows);
+                for bin in self.bins.iter_mut().take(b1 + 1).skip(b0) {
+                    bin.push(index);
+                }
+                self.tris.push(tri);
+            }
+            Setup::Degenerate => self.stats.degenerate += 1,
+            Setup::Empty => {}
+        }
+    }
+}
+
 /// Triangle setup and band rasterization, reusing its buffers from draw to draw.
 #[derive(Debug, Default)]
 pub struct Rasterizer {
-    tris: Vec<SetupTri>,
-    bins: Vec<Vec<u32>>,
-    poly: Vec<ClipVertex>,
-    tmp: Vec<ClipVertex>,
+    projected: Vec<Vec<Projected>>,
+    chunks: Vec<SetupChunk>,
 }
 
 impl Rasterizer {
@@ -600,108 +737,140 @@ impl Rasterizer {
                 y1: h - 1,
             },
         };
-        let mut stats = self.setup(calls, intrinsics, w, h, bounds, settings.near);
-        stats.fragments = self.raster(frame, calls, layer, mask);
+        let pool = ComputeTaskPool::get_or_init(TaskPool::default);
+        let threads = pool.thread_num().max(1);
+        let triangles: usize = calls.iter().map(|c| c.indices.len() / 3).sum();
+        // Several bands per thread balance uneven triangle density; a band of at least 8 rows
+        // keeps the cost of walking each band's triangle lists small.
+        let bands = if threads == 1 || triangles < 64 {
+            1
+        } else {
+            (threads * 4).min((h as usize).div_ceil(8)).max(1)
+        };
+        let g = Geometry {
+            planes: ClipPlanes::new(intrinsics, w, h, settings.near),
+            proj: Projector::new(intrinsics, w, h),
+            bounds,
+            bands,
+            rows: (h as usize).div_ceil(bands),
+        };
+        self.project(pool, calls, &g);
+        self.setup(pool, calls, &g);
+        let mut stats = RasterStats::default();
+        for c in &self.chunks {
+            stats += c.stats;
+        }
+        stats.fragments = self.raster(pool, frame, calls, layer, mask, &g);
         Ok(stats)
     }
 
-    fn setup(
-        &mut self,
-        calls: &[DrawCall<'_>],
-        k: &Intrinsics,
-        w: u32,
-        h: u32,
-        bounds: Bounds,
-        near: f32,
-    ) -> RasterStats {
-        let planes = ClipPlanes::new(k, w, h, near);
-        let proj = Projector::new(k, w, h);
-        let mut stats = RasterStats::default();
-        self.tris.clear();
-        let mut poly = std::mem::take(&mut self.poly);
-        let mut tmp = std::mem::take(&mut self.tmp);
-        for (c, call) in calls.iter().enumerate() {
-            for tri in call.indices.chunks_exact(3) {
-                stats.triangles += 1;
-                let v = [
-                    &call.vertices[tri[0] as usize],
-                    &call.vertices[tri[1] as usize],
-                    &call.vertices[tri[2] as usize],
-                ];
-                let (p0, p1, p2) = (v[0].position, v[1].position, v[2].position);
-                if call.cull == CullMode::Back {
-                    // The camera is at the origin: a front face's normal points toward it.
-                    let facing = p0.dot((p1 - p0).cross(p2 - p0));
-                    if !(facing < 0.0) {
-                        stats.culled += 1;
-                        continue;
+    /// Projects every vertex once (shared vertices are not projected per triangle).
+    fn project(&mut self, pool: &TaskPool, calls: &[DrawCall<'_>], g: &Geometry) {
+        self.projected.resize_with(calls.len(), Vec::new);
+        let total: usize = calls.iter().map(|c| c.vertices.len()).sum();
+        let project = |out: &mut [Projected], vertices: &[RasterVertex]| {
+            for (o, v) in out.iter_mut().zip(vertices) {
+                let code = g.planes.outcode(v.position);
+                *o = if code == 0 {
+                    Projected::new(&g.proj, v.position, ClipVertex::from_vertex(v).a)
+                } else {
+                    Projected {
+                        code,
+                        ..Projected::default()
                     }
-                }
-                let codes = [planes.outcode(p0), planes.outcode(p1), planes.outcode(p2)];
-                if codes[0] & codes[1] & codes[2] != 0
-                    || !(p0.is_finite() && p1.is_finite() && p2.is_finite())
+                };
+            }
+        };
+        for (out, call) in self.projected.iter_mut().zip(calls) {
+            out.clear();
+            out.resize(call.vertices.len(), Projected::default());
+        }
+        if total <= PROJECT_CHUNK || pool.thread_num() <= 1 {
+            for (out, call) in self.projected.iter_mut().zip(calls) {
+                project(out, call.vertices);
+            }
+            return;
+        }
+        let project = &project;
+        pool.scope(|scope| {
+            for (out, call) in self.projected.iter_mut().zip(calls) {
+                for (o, v) in out
+                    .chunks_mut(PROJECT_CHUNK)
+                    .zip(call.vertices.chunks(PROJECT_CHUNK))
                 {
-                    stats.rejected += 1;
-                    continue;
-                }
-                poly.clear();
-                poly.extend(v.iter().map(|v| ClipVertex::from_vertex(v)));
-                let any = codes[0] | codes[1] | codes[2];
-                if any != 0 {
-                    stats.clipped += 1;
-                    clip_polygon(&planes, any, &mut poly, &mut tmp);
-                }
-                for i in 1..poly.len().saturating_sub(1) {
-                    let t = [poly[0], poly[i], poly[i + 1]];
-                    match setup_triangle(&t, &proj, bounds, c as u32) {
-                        Setup::Ready(s) => self.tris.push(s),
-                        Setup::Degenerate => stats.degenerate += 1,
-                        Setup::Empty => {}
-                    }
+                    scope.spawn(async move { project(o, v) });
                 }
             }
+        });
+    }
+
+    /// Sets up and bins the triangles, in chunks of about [`SETUP_CHUNK`] in parallel.
+    fn setup(&mut self, pool: &TaskPool, calls: &[DrawCall<'_>], g: &Geometry) {
+        let mut used = 0;
+        let mut filled = SETUP_CHUNK;
+        for (c, call) in calls.iter().enumerate() {
+            let n = call.indices.len() / 3;
+            let mut start = 0;
+            while start < n {
+                if filled == SETUP_CHUNK {
+                    if self.chunks.len() == used {
+                        self.chunks.push(SetupChunk::default());
+                    }
+                    self.chunks[used].ranges.clear();
+                    used += 1;
+                    filled = 0;
+                }
+                let end = n.min(start + SETUP_CHUNK - filled);
+                self.chunks[used - 1].ranges.push(Range {
+                    call: c,
+                    start,
+                    end,
+                });
+                filled += end - start;
+                start = end;
+            }
         }
-        self.poly = poly;
-        self.tmp = tmp;
-        stats
+        // Chunks beyond `used` keep their buffers but are emptied.
+        for c in &mut self.chunks[used..] {
+            c.ranges.clear();
+            c.tris.clear();
+            c.stats = RasterStats::default();
+            for b in &mut c.bins {
+                b.clear();
+            }
+        }
+        let projected = &self.projected;
+        if used <= 1 || pool.thread_num() <= 1 {
+            for c in &mut self.chunks[..used] {
+                c.run(calls, projected, g);
+            }
+            return;
+        }
+        pool.scope(|scope| {
+            for c in &mut self.chunks[..used] {
+                scope.spawn(async move { c.run(calls, projected, g) });
+            }
+        });
     }
 
     fn raster(
         &mut self,
+        pool: &TaskPool,
         frame: &mut Frame,
         calls: &[DrawCall<'_>],
         layer: LayerId,
         mask: Option<&[bool]>,
+        g: &Geometry,
     ) -> usize {
-        if self.tris.is_empty() {
+        let chunks = &self.chunks;
+        if chunks.iter().all(|c| c.tris.is_empty()) {
             return 0;
         }
-        let (w, h) = (frame.width() as usize, frame.height() as usize);
-        let pool = ComputeTaskPool::get_or_init(TaskPool::default);
-        let threads = pool.thread_num().max(1);
-        // Several bands per thread balance uneven triangle density; a band of at least 8 rows
-        // keeps the per-band setup (re-walking its triangles) small.
-        let bands = if threads == 1 || self.tris.len() < 64 {
-            1
-        } else {
-            (threads * 4).min(h.div_ceil(8)).max(1)
-        };
-        let rows = h.div_ceil(bands);
-        self.bins.resize_with(bands, Vec::new);
-        for bin in &mut self.bins {
-            bin.clear();
-        }
-        for (t, tri) in self.tris.iter().enumerate() {
-            let (b0, b1) = (tri.y0 as usize / rows, tri.y1 as usize / rows);
-            for bin in &mut self.bins[b0..=b1.min(bands - 1)] {
-                bin.push(t as u32);
-            }
-        }
-        let tris = &self.tris;
+        let w = frame.width() as usize;
         let lut = srgb_encode_table();
-        let band_len = rows * w;
-        if bands == 1 {
+        if g.bands == 1 {
             let band = Band {
+                index: 0,
                 y0: 0,
                 width: w,
                 color: &mut frame.color,
@@ -709,9 +878,9 @@ impl Rasterizer {
                 layer: &mut frame.layer,
                 mask,
             };
-            return band.run(tris, &self.bins[0], calls, layer, lut);
+            return band.run(chunks, calls, layer, lut);
         }
-        let mut total = 0;
+        let band_len = g.rows * w;
         let counts = pool.scope(|scope| {
             for (b, ((color, depth), ids)) in frame
                 .color
@@ -720,32 +889,29 @@ impl Rasterizer {
                 .zip(frame.layer.chunks_mut(band_len))
                 .enumerate()
             {
-                let bin = &self.bins[b];
-                if bin.is_empty() {
+                if chunks
+                    .iter()
+                    .all(|c| c.bins.get(b).is_none_or(|bin| bin.is_empty()))
+                {
                     continue;
                 }
+                let start = b * band_len;
+                // The mask has the frame's length (checked), so the band's part exists.
+                let band_mask = mask.map(|m| m.get(start..start + color.len()).unwrap_or(&[]));
                 let band = Band {
-                    y0: b * rows,
+                    index: b,
+                    y0: b * g.rows,
                     width: w,
                     color,
                     depth,
                     layer: ids,
-                    mask: mask.map(|m| &m[b * band_len..(b * band_len + color_len(w, h, b, rows))]),
+                    mask: band_mask,
                 };
-                scope.spawn(async move { band.run(tris, bin, calls, layer, lut) });
+                scope.spawn(async move { band.run(chunks, calls, layer, lut) });
             }
         });
-        for c in counts {
-            total += c;
-        }
-        total
+        counts.into_iter().sum()
     }
-}
-
-/// Number of pixels in band `b` of `rows` rows of a `w x h` frame.
-fn color_len(w: usize, h: usize, b: usize, rows: usize) -> usize {
-    let y0 = b * rows;
-    (h.min(y0 + rows) - y0) * w
 }
 
 /// The pixel bounds of the set flags of a mask, or `None` if none is set.
@@ -777,22 +943,20 @@ enum Setup {
     Empty,
 }
 
-fn setup_triangle(t: &[ClipVertex; 3], proj: &Projector, bounds: Bounds, call: u32) -> Setup {
-    let mut s = [proj.snap(t[0].p), proj.snap(t[1].p), proj.snap(t[2].p)];
-    let mut order = [0usize, 1, 2];
-    let area = (s[1].0 - s[0].0) * (s[2].1 - s[0].1) - (s[1].1 - s[0].1) * (s[2].0 - s[0].0);
+fn setup_triangle(v: [&Projected; 3], bounds: Bounds, call: u32) -> Setup {
+    let mut v = v;
+    let area = (v[1].x - v[0].x) * (v[2].y - v[0].y) - (v[1].y - v[0].y) * (v[2].x - v[0].x);
     if area == 0 {
         return Setup::Degenerate;
     }
     if area < 0 {
-        s.swap(1, 2);
-        order.swap(1, 2);
+        v.swap(1, 2);
     }
     // Pixel columns whose centre `i * ONE + HALF` lies within the snapped extent.
-    let min_x = s[0].0.min(s[1].0).min(s[2].0);
-    let max_x = s[0].0.max(s[1].0).max(s[2].0);
-    let min_y = s[0].1.min(s[1].1).min(s[2].1);
-    let max_y = s[0].1.max(s[1].1).max(s[2].1);
+    let min_x = v[0].x.min(v[1].x).min(v[2].x);
+    let max_x = v[0].x.max(v[1].x).max(v[2].x);
+    let min_y = v[0].y.min(v[1].y).min(v[2].y);
+    let max_y = v[0].y.max(v[1].y).max(v[2].y);
     let x0 = ceil_div(min_x - HALF, ONE).max(bounds.x0 as i64);
     let x1 = (max_x - HALF).div_euclid(ONE).min(bounds.x1 as i64);
     let y0 = ceil_div(min_y - HALF, ONE).max(bounds.y0 as i64);
@@ -806,45 +970,39 @@ fn setup_triangle(t: &[ClipVertex; 3], proj: &Projector, bounds: Bounds, call: u
         step_y: 0,
     }; 3];
     for (e, edge) in edges.iter_mut().enumerate() {
-        let (a, b) = (s[e], s[(e + 1) % 3]);
-        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+        let (a, b) = (v[e], v[(e + 1) % 3]);
+        let (dx, dy) = (b.x - a.x, b.y - a.y);
         // E(p) = dx (p.y - a.y) - dy (p.x - a.x), positive inside; at pixel (0, 0) p = HALF.
         let bias = if is_top_left(dx, dy) { 0 } else { -1 };
         *edge = Edge {
-            e00: dx * (HALF - a.1) - dy * (HALF - a.0) + bias,
+            e00: dx * (HALF - a.y) - dy * (HALF - a.x) + bias,
             step_x: -dy * ONE,
             step_y: dx * ONE,
         };
     }
-    // Attribute planes through the snapped vertices, in pixel units.
-    let px = |i: usize| (s[i].0 as f64 / ONE as f64, s[i].1 as f64 / ONE as f64);
-    let (q0, q1, q2) = (px(0), px(1), px(2));
-    let (d1x, d1y) = (q1.0 - q0.0, q1.1 - q0.1);
-    let (d2x, d2y) = (q2.0 - q0.0, q2.1 - q0.1);
-    let det = d1x * d2y - d1y * d2x;
-    let values = |v: &ClipVertex| -> [f64; ATTRS] {
-        let iz = 1.0 / v.p.z as f64;
-        let mut out = [iz; ATTRS];
-        for (o, a) in out[1..].iter_mut().zip(v.a) {
-            *o = a as f64 * iz;
-        }
-        out
-    };
-    let (v0, v1, v2) = (
-        values(&t[order[0]]),
-        values(&t[order[1]]),
-        values(&t[order[2]]),
+    // Attribute planes through the snapped vertices, in pixel units; the determinant is the
+    // exact integer area.
+    let unit = ONE as f64;
+    let (q0x, q0y) = (v[0].x as f64 / unit, v[0].y as f64 / unit);
+    let (d1x, d1y) = (
+        (v[1].x - v[0].x) as f64 / unit,
+        (v[1].y - v[0].y) as f64 / unit,
     );
+    let (d2x, d2y) = (
+        (v[2].x - v[0].x) as f64 / unit,
+        (v[2].y - v[0].y) as f64 / unit,
+    );
+    let inv_det = (unit * unit) / area.abs() as f64;
     let mut base = [0f32; ATTRS];
     let mut gx = [0f32; ATTRS];
     let mut gy = [0f32; ATTRS];
     for k in 0..ATTRS {
-        let (a1, a2) = (v1[k] - v0[k], v2[k] - v0[k]);
-        let gxk = (a1 * d2y - a2 * d1y) / det;
-        let gyk = (a2 * d1x - a1 * d2x) / det;
+        let (a1, a2) = (v[1].q[k] - v[0].q[k], v[2].q[k] - v[0].q[k]);
+        let gxk = (a1 * d2y - a2 * d1y) * inv_det;
+        let gyk = (a2 * d1x - a1 * d2x) * inv_det;
         gx[k] = gxk as f32;
         gy[k] = gyk as f32;
-        base[k] = (v0[k] - gxk * q0.0 - gyk * q0.1) as f32;
+        base[k] = (v[0].q[k] - gxk * q0x - gyk * q0y) as f32;
     }
     Setup::Ready(SetupTri {
         edges,
@@ -861,6 +1019,7 @@ fn setup_triangle(t: &[ClipVertex; 3], proj: &Projector, bounds: Bounds, call: u
 
 /// The rows of the frame one task writes.
 struct Band<'a> {
+    index: usize,
     y0: usize,
     width: usize,
     color: &'a mut [[u8; 4]],
@@ -872,13 +1031,13 @@ struct Band<'a> {
 impl Band<'_> {
     fn run(
         self,
-        tris: &[SetupTri],
-        bin: &[u32],
+        chunks: &[SetupChunk],
         calls: &[DrawCall<'_>],
         layer: LayerId,
         lut: &[u8; ENCODE_SIZE],
     ) -> usize {
         let Band {
+            index,
             y0,
             width,
             color,
@@ -889,31 +1048,29 @@ impl Band<'_> {
         let rows = color.len() / width.max(1);
         let band_y1 = y0 + rows; // exclusive
         let mut written = 0;
-        for &t in bin {
-            let Some(tri) = tris.get(t as usize) else {
-                continue;
-            };
+        let in_order = chunks.iter().flat_map(|c| {
+            c.bins
+                .get(index)
+                .into_iter()
+                .flatten()
+                .filter_map(|&t| c.tris.get(t as usize))
+        });
+        for tri in in_order {
             let Some(call) = calls.get(tri.call as usize) else {
                 continue;
             };
             let threshold = call.alpha.threshold();
+            let inv = tri.edges.map(|e| {
+                if e.step_x != 0 {
+                    1.0 / e.step_x as f64
+                } else {
+                    0.0
+                }
+            });
             let ty0 = (tri.y0 as usize).max(y0);
             let ty1 = (tri.y1 as usize + 1).min(band_y1);
             for y in ty0..ty1 {
-                // Columns where all three edge functions are >= 0, solved exactly per edge.
-                let mut lo = tri.x0 as i64;
-                let mut hi = tri.x1 as i64;
-                for e in &tri.edges {
-                    let f = e.e00 + e.step_y * y as i64;
-                    // Need f + step_x * x >= 0.
-                    if e.step_x > 0 {
-                        lo = lo.max(ceil_div(-f, e.step_x));
-                    } else if e.step_x < 0 {
-                        hi = hi.min(f.div_euclid(-e.step_x));
-                    } else if f < 0 {
-                        hi = lo - 1;
-                    }
-                }
+                let (lo, hi) = span(tri, &inv, y as i64);
                 if lo > hi {
                     continue;
                 }
@@ -968,6 +1125,43 @@ impl Band<'_> {
         }
         written
     }
+}
+
+/// The columns of row `y` whose centres all three edge functions put inside (`lo > hi`: none);
+/// `inv` holds `1 / step_x` of each edge. Each edge's bound is estimated in floating point and
+/// then corrected with the exact integer edge function, so the span is exact without integer
+/// divisions (thin triangles have many rows of one or two pixels: the per-row cost matters).
+#[inline]
+fn span(tri: &SetupTri, inv: &[f64; 3], y: i64) -> (i64, i64) {
+    let (mut lo, mut hi) = (tri.x0 as i64, tri.x1 as i64);
+    for (e, &inv) in tri.edges.iter().zip(inv) {
+        let f = e.e00 + e.step_y * y;
+        let inside = |x: i64| f + e.step_x * x >= 0;
+        // Need f + step_x * x >= 0.
+        if e.step_x > 0 {
+            // Truncation is within one of the bound; the loops below make it exact.
+            let mut x = (-f as f64 * inv) as i64;
+            while !inside(x) {
+                x += 1;
+            }
+            while inside(x - 1) {
+                x -= 1;
+            }
+            lo = lo.max(x);
+        } else if e.step_x < 0 {
+            let mut x = (-f as f64 * inv) as i64;
+            while !inside(x) {
+                x -= 1;
+            }
+            while inside(x + 1) {
+                x += 1;
+            }
+            hi = hi.min(x);
+        } else if f < 0 {
+            return (lo, lo - 1);
+        }
+    }
+    (lo, hi)
 }
 
 const ENCODE_SIZE: usize = 4096;

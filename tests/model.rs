@@ -4,6 +4,9 @@
 //! rendered into a reference view and transferred to a new view compared with the model
 //! rendered there directly.
 
+// Pixel loops index several parallel buffers by one index, as in the library.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::{Path, PathBuf};
 
 use bevy_layered_ibr::environment::Placement;

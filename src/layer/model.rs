@@ -316,22 +316,48 @@ impl ModelRenderer {
         let t = (rc * placement.translation + camera.pose.translation).as_vec3();
         let normal_to_world = placement.rotation.as_mat3();
         let light = placement_light(&model.shading);
+        let total: usize = model.primitives.iter().map(|p| p.positions.len()).sum();
         self.vertices.clear();
+        self.vertices.resize(total, RasterVertex::default());
         let mut ranges = Vec::with_capacity(model.primitives.len());
+        let mut start = 0;
         for p in &model.primitives {
-            let start = self.vertices.len();
             let material = model.materials.get(p.material).cloned().unwrap_or_default();
-            shade_vertices(
-                p,
-                &material,
-                &m,
-                t,
-                &normal_to_world,
-                light,
-                &model.shading,
-                &mut self.vertices,
-            );
-            ranges.push((start, self.vertices.len(), material));
+            ranges.push((start, start + p.positions.len(), material));
+            start += p.positions.len();
+        }
+        let shade =
+            |p: &Primitive, first: usize, material: &MaterialData, out: &mut [RasterVertex]| {
+                shade_vertices(
+                    p,
+                    first,
+                    material,
+                    &m,
+                    t,
+                    &normal_to_world,
+                    light,
+                    &model.shading,
+                    out,
+                )
+            };
+        let pool = bevy::tasks::ComputeTaskPool::get_or_init(bevy::tasks::TaskPool::default);
+        if total < 8192 || pool.thread_num() <= 1 {
+            for (p, (s, e, material)) in model.primitives.iter().zip(&ranges) {
+                shade(p, 0, material, &mut self.vertices[*s..*e]);
+            }
+        } else {
+            // One task per primitive, the big ones cut into pieces of a few thousand vertices.
+            let shade = &shade;
+            pool.scope(|scope| {
+                let mut rest: &mut [RasterVertex] = &mut self.vertices;
+                for (p, (s, e, material)) in model.primitives.iter().zip(&ranges) {
+                    let (mine, tail) = std::mem::take(&mut rest).split_at_mut(e - s);
+                    rest = tail;
+                    for (k, piece) in mine.chunks_mut(SHADE_CHUNK).enumerate() {
+                        scope.spawn(async move { shade(p, k * SHADE_CHUNK, material, piece) });
+                    }
+                }
+            });
         }
         let calls: Vec<DrawCall<'_>> = model
             .primitives
@@ -361,18 +387,24 @@ fn placement_light(shading: &Shading) -> Vec3 {
     shading.light.normalize_or(DVec3::NEG_Y).as_vec3()
 }
 
+/// Vertices shaded per task.
+const SHADE_CHUNK: usize = 4096;
+
+/// Shades vertices `first..first + out.len()` of a primitive into `out`.
 #[allow(clippy::too_many_arguments)]
 fn shade_vertices(
     p: &Primitive,
+    first: usize,
     material: &MaterialData,
     m: &Mat3,
     t: Vec3,
     normal_to_world: &Mat3,
     light: Vec3,
     shading: &Shading,
-    out: &mut Vec<RasterVertex>,
+    out: &mut [RasterVertex],
 ) {
-    for (i, pos) in p.positions.iter().enumerate() {
+    let positions = p.positions.get(first..).unwrap_or_default();
+    for ((i, pos), o) in (first..).zip(positions).zip(out.iter_mut()) {
         let n = *normal_to_world * p.normals.get(i).copied().unwrap_or(Vec3::ZERO);
         let ndl = n.dot(light);
         let lambert = if material.double_sided {
@@ -383,11 +415,11 @@ fn shade_vertices(
         let shade = shading.ambient + shading.diffuse * lambert;
         let vc = p.colors.get(i).copied().unwrap_or(Vec4::ONE);
         let c = material.base_color * vc;
-        out.push(RasterVertex {
+        *o = RasterVertex {
             position: *m * *pos + t,
             uv: p.uvs.get(i).copied().unwrap_or(Vec2::ZERO),
             color: Vec4::new(c.x * shade, c.y * shade, c.z * shade, c.w),
-        });
+        };
     }
 }
 
