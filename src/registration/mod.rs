@@ -15,6 +15,23 @@
 //!    [`CorrespondenceMap`] the correspondence layer turns into depth
 //!    ([`PairRegistration::layer`]); unreliable pixels are holes (`None`).
 //!
+//! # Accuracy (measured by `tests/registration.rs`)
+//!
+//! - Motorcycle (Middlebury 2014 via scikit-image, 741x500, rectified): over all ground-truth
+//!   pixels mean absolute disparity error 2.36 px, 21.9 % off by more than 1 px, 16.7 % by more
+//!   than 2 px (non-occluded pixels: 1.23 px, 15.8 %, 10.7 %); the 77.9 % of the pixels marked
+//!   reliable: 0.77 px, 9.3 %, 5.7 %. The right image synthesised from the left one with the
+//!   recovered correspondence and cameras: 22.98 dB PSNR, with the ground truth 23.17 dB. The
+//!   focal length is reported as not recoverable (both epipoles at infinity).
+//! - Leuven (OpenCV sample, calibrated K): focal length 616.3 +- 1.1 px against 651.4 (-5.4 %),
+//!   pose within 1.7 degrees (rotation) and 1.1 degrees (translation direction) of OpenCV's,
+//!   OpenCV's 198 SIFT inliers at a median 0.16 px from the recovered `F`'s epipolar lines.
+//! - OpenCV's chessboard stereo pair: not registered correctly (repetitive pattern, weak
+//!   texture elsewhere); refused with [`IbrError::Degenerate`] instead of a wrong pose.
+//!
+//! Speed: about 3.5 s for the Motorcycle pair on 2 busy cores (`benches/registration.rs`),
+//! 1 s of it the free pass.
+//!
 //! [`register_pair`] runs it all on two images; [`cache::register_files`] does it for two files
 //! and keeps the result next to them, keyed by the bytes of both images and the settings, so
 //! that a second run loads it at once.
