@@ -65,6 +65,16 @@ fn stop_counting() {
 
 #[test]
 fn steady_frames_allocate_no_image_buffers() {
+    steady_frames_of("motorcycle.ron");
+}
+
+/// The multi-layer scene adds the interlayer path (crack estimates, forward fill).
+#[test]
+fn steady_multilayer_frames_allocate_no_image_buffers() {
+    steady_frames_of("multilayer.ron");
+}
+
+fn steady_frames_of(file: &str) {
     let mut app = App::new();
     app.add_plugins((
         MinimalPlugins,
@@ -136,7 +146,7 @@ fn steady_frames_allocate_no_image_buffers() {
     assert_eq!(app.world().resource::<IbrStats>().frame.views, 1);
     let frame_bytes = (W * H) as usize * 4;
     eprintln!(
-        "render+upload of a {W}x{H} view: {} allocations, {} bytes per frame (largest {largest})",
+        "{file}: render+upload of a {W}x{H} view: {} allocations, {} bytes per frame (largest {largest})",
         count / frames,
         bytes / frames
     );
