@@ -8,6 +8,7 @@
 //! them when a novel view disoccludes what they show.
 
 use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+use crate::render::transfer::task_pool;
 
 /// An axis-aligned pixel rectangle, `x0..x1` by `y0..y1` (exclusive ends).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -164,79 +165,40 @@ impl CachedComposite {
                 frame: Frame::new(w, h)?,
             });
         }
-        let wu = w as usize;
         for (k, view) in self.views.iter_mut().enumerate() {
             view.camera = cameras[k];
             if view.frame.width() != w || view.frame.height() != h {
                 view.frame.resize(w, h)?;
             }
-            let out = &mut view.frame;
-            let mut rest = drawings.iter().enumerate();
-            match drawings.first().and_then(|d| d.and_then(|d| d.get(k))) {
-                Some(first) if first.is_full(w, h) => {
-                    out.color.copy_from_slice(&first.frame.color);
-                    out.depth.copy_from_slice(&first.frame.depth);
-                    out.layer.copy_from_slice(&first.frame.layer);
-                    rest.next();
-                }
-                _ => out.clear(),
-            }
-            for (_, d) in rest {
-                let Some(drawing) = d.and_then(|d| d.get(k)) else {
-                    continue;
-                };
-                let Some(b) = drawing.bounds else { continue };
-                let src = &drawing.frame;
-                let sw = src.width() as usize;
-                let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
-                let (x0, x1) = (b.x0 as usize, (b.x1 as usize).min(wu));
-                for y in b.y0 as usize..(b.y1 as usize).min(h as usize) {
-                    let row = y * wu;
-                    let srow = (y - oy) * sw;
-                    for x in x0..x1 {
-                        let (i, s) = (row + x, srow + x - ox);
-                        let l = src.layer[s];
-                        if l == NO_LAYER {
-                            continue;
-                        }
-                        let o = out.layer[i];
-                        let (ds, dd) = (src.depth[s], out.depth[i]);
-                        if o == NO_LAYER || ds < dd || (ds == dd && l < o) {
-                            out.layer[i] = l;
-                            out.depth[i] = ds;
-                            out.color[i] = src.color[s];
-                        }
-                    }
-                }
-            }
         }
-        // What each layer's drawing has that the composite does not show.
         self.unexposed.resize_with(drawings.len(), Vec::new);
         self.unexposed.truncate(drawings.len());
-        for (layer, d) in drawings.iter().enumerate() {
-            let lists = &mut self.unexposed[layer];
-            lists.resize_with(cameras.len(), Vec::new);
-            lists.truncate(cameras.len());
-            lists.iter_mut().for_each(Vec::clear);
-            let Some(d) = d else { continue };
-            for (k, drawing) in d.iter().enumerate().take(cameras.len()) {
-                let Some(b) = drawing.bounds else { continue };
-                let comp = &self.views[k].frame.layer;
-                let src = &drawing.frame;
-                let sw = src.width() as usize;
-                let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
-                let list = &mut lists[k];
-                for y in b.y0 as usize..(b.y1 as usize).min(h as usize) {
-                    let row = y * wu;
-                    let srow = (y - oy) * sw;
-                    for x in b.x0 as usize..(b.x1 as usize).min(wu) {
-                        let l = src.layer[srow + x - ox];
-                        if l != NO_LAYER && comp[row + x] != l {
-                            list.push((row + x) as u32);
-                        }
-                    }
-                }
+        // Per reference, the lists of every layer: the references are merged in parallel.
+        let mut per_view: Vec<Vec<Vec<u32>>> = (0..cameras.len())
+            .map(|k| {
+                self.unexposed
+                    .iter_mut()
+                    .map(|lists| {
+                        lists.resize_with(cameras.len(), Vec::new);
+                        std::mem::take(&mut lists[k])
+                    })
+                    .collect()
+            })
+            .collect();
+        task_pool().scope(|scope| {
+            for (k, (view, lists)) in self.views.iter_mut().zip(&mut per_view).enumerate() {
+                scope.spawn(async move {
+                    merge_view(k, &mut view.frame, drawings, lists);
+                });
             }
+        });
+        for (k, lists) in per_view.into_iter().enumerate() {
+            for (layer, list) in lists.into_iter().enumerate() {
+                self.unexposed[layer][k] = list;
+            }
+        }
+        for lists in &mut self.unexposed {
+            lists.truncate(cameras.len());
         }
         self.merges += 1;
         Ok(())
@@ -264,6 +226,77 @@ impl CachedComposite {
         }
         seen.sort_unstable();
         seen
+    }
+}
+
+/// Merges reference `k` of every drawing into `out` (already sized) and lists, per layer, the
+/// pixels of its drawing that the result does not show.
+fn merge_view(
+    k: usize,
+    out: &mut Frame,
+    drawings: &[Option<&[LayerDrawing]>],
+    unexposed: &mut [Vec<u32>],
+) {
+    let (w, h) = (out.width(), out.height());
+    let (wu, hu) = (w as usize, h as usize);
+    let mut rest = drawings.iter();
+    match drawings.first().and_then(|d| d.and_then(|d| d.get(k))) {
+        Some(first) if first.is_full(w, h) => {
+            out.color.copy_from_slice(&first.frame.color);
+            out.depth.copy_from_slice(&first.frame.depth);
+            out.layer.copy_from_slice(&first.frame.layer);
+            rest.next();
+        }
+        _ => out.clear(),
+    }
+    for d in rest {
+        let Some(drawing) = d.and_then(|d| d.get(k)) else {
+            continue;
+        };
+        let Some(b) = drawing.bounds else { continue };
+        let src = &drawing.frame;
+        let sw = src.width() as usize;
+        let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
+        let (x0, x1) = (b.x0 as usize, (b.x1 as usize).min(wu));
+        for y in b.y0 as usize..(b.y1 as usize).min(hu) {
+            let row = y * wu;
+            let srow = (y - oy) * sw;
+            for x in x0..x1 {
+                let (i, s) = (row + x, srow + x - ox);
+                let l = src.layer[s];
+                if l == NO_LAYER {
+                    continue;
+                }
+                let o = out.layer[i];
+                let (ds, dd) = (src.depth[s], out.depth[i]);
+                if o == NO_LAYER || ds < dd || (ds == dd && l < o) {
+                    out.layer[i] = l;
+                    out.depth[i] = ds;
+                    out.color[i] = src.color[s];
+                }
+            }
+        }
+    }
+    // What each layer's drawing has that the composite does not show.
+    for (list, d) in unexposed.iter_mut().zip(drawings) {
+        list.clear();
+        let Some(drawing) = d.and_then(|d| d.get(k)) else {
+            continue;
+        };
+        let Some(b) = drawing.bounds else { continue };
+        let src = &drawing.frame;
+        let sw = src.width() as usize;
+        let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
+        for y in b.y0 as usize..(b.y1 as usize).min(hu) {
+            let row = y * wu;
+            let srow = (y - oy) * sw;
+            for x in b.x0 as usize..(b.x1 as usize).min(wu) {
+                let l = src.layer[srow + x - ox];
+                if l != NO_LAYER && out.layer[row + x] != l {
+                    list.push((row + x) as u32);
+                }
+            }
+        }
     }
 }
 
