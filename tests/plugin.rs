@@ -1006,3 +1006,36 @@ fn image_assets_become_cut_out_layers() {
     app.update();
     assert!(app.world().get::<LayerError>(orphan).is_some());
 }
+
+#[test]
+fn an_edited_scene_asset_redraws_its_layers() {
+    let mut app = scene_app();
+    let (scene, handle) = load_scene(&mut app, "multilayer.ron");
+    let n = asset_layers(&app, &handle) as u64;
+    app.update();
+    assert_eq!(stats(&app).layer_draws, n);
+    let children: Vec<Entity> = app.world().get::<Children>(scene).unwrap().to_vec();
+    let id1 = ibr_env(&app).layer_id(children[1]).unwrap();
+    let before = ibr_env(&app).environment().unwrap().drawings(id1)[0]
+        .frame
+        .clone();
+    // Replace layer 1's source by layer 2's: only the edited asset's layers are redrawn (all of
+    // them: the plugin does not know which one changed), and layer 1 now shows the other picture.
+    {
+        let mut assets = app.world_mut().resource_mut::<Assets<IbrSceneAsset>>();
+        let mut asset = assets.get_mut(&handle).unwrap();
+        let second = asset.layers[2].source.clone();
+        asset.layers[1].source = second;
+    }
+    // Asset events are sent late in a frame: the layers see them by the next one.
+    app.update();
+    app.update();
+    assert_eq!(stats(&app).layer_draws, 2 * n);
+    assert_eq!(stats(&app).composite_rebuilds, 2);
+    let env = ibr_env(&app).environment().unwrap();
+    let after = env.drawings(id1)[0].frame.clone();
+    assert_ne!(before, after, "layer 1 still shows its old picture");
+    // Nothing more happens without a change.
+    app.update();
+    assert_eq!(stats(&app).layer_draws, 2 * n);
+}
