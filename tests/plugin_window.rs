@@ -107,9 +107,13 @@ fn window_available(test: &str) -> Option<bool> {
     Some(xvfb)
 }
 
+/// One window test at a time: `xvfb-run -a` started twice at once can pick the same display.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Runs an example binary in a window (under Xvfb when `xvfb`), waiting at most 180 s; returns
 /// its output, failing the test if it fails.
 fn run_in_window(exe: &Path, args: &[String], xvfb: bool, dir: &Path) -> String {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let runtime = dir.join("xdg");
     std::fs::create_dir_all(&runtime).unwrap();
     let mut cmd = if xvfb {
