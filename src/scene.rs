@@ -22,6 +22,13 @@
 //!                 second_view: (color: "motorcycle/right.png"),
 //!             ),
 //!         ),
+//!         (
+//!             // A cut-out (alpha mask) 3 m away, turned 20 degrees about its middle.
+//!             name: "logo",
+//!             source: CutOut((image: "cutouts/logo.png", depth: 3.0, focal: 2100.0)),
+//!             pose: (translation: (0.9, -0.3, 0.0), rotation_deg: (0.0, 20.0, 0.0)),
+//!             pivot: (0.0, 0.0, 3.0),
+//!         ),
 //!     ],
 //!     camera_path: (
 //!         keyframes: [
@@ -34,6 +41,11 @@
 //! ```
 //!
 //! `Option` fields may be written without `Some(...)` (RON's `implicit_some` is on).
+//!
+//! [`SceneDescription::build_environment`] turns a scene into an [`Environment`]: the
+//! background must build, every other layer that fails to load or to draw is reported by name
+//! and left out. `output` may choose the [`RenderMethod`] and the [`InterlayerFill`] along with
+//! the renderer's settings.
 //!
 //! Rotations are given in degrees as `(rx, ry, rz)` and mean `R = Rz(rz) Ry(ry) Rx(rx)` about
 //! the environment's axes. For a camera, positive `ry` pans to the right and positive `rx`

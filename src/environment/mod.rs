@@ -5,6 +5,12 @@
 //! merged by depth into the [`CachedComposite`], and novel views are transferred from it with
 //! their holes filled by type ([`EnvironmentRenderer`]).
 //!
+//! Layers are reference views with depth ([`LayerSource::Views`]: a depth image, an image pair,
+//! one frame of a video, [`LayerSource::video`]), cut-outs with a depth profile
+//! ([`LayerSource::CutOut`]), or 3-D models ([`Environment::add_model`]), which are rasterized
+//! straight into every reference camera instead of being resampled from an image. A layer is
+//! drawn into each reference view only over the rectangle it can cover there.
+//!
 //! Changes are cheap where the paper says they should be: [`Environment::set_placement`] marks one
 //! layer dirty, and [`Environment::update`] redraws only dirty layers before re-merging. A layer
 //! that fails (an empty mask, a pose behind the cameras, a NaN) keeps its error and is left out;
