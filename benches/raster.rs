@@ -10,12 +10,16 @@
 //!   (interlayer hole filling "at those pixels only");
 //! - `raster/caffeine_2_views_1280x720`: the ball-and-stick molecule (20 288 triangles);
 //! - `video/decode_frame_160x120` (a cache miss: PNG colour + 16-bit PNG depth read and turned
-//!   into a reference view) and `video/cached_frame` (a hit), for the bundled spinning-box clip.
+//!   into a reference view) and `video/cached_frame` (a hit), for the bundled spinning-box clip;
+//! - `video/composite_rebuild_640x480`: an environment (a 640x480 background with two reference
+//!   views, the clip as a video layer and a second layer) whose video layer moves to the next
+//!   frame: the video layer is redrawn into both reference views and the composite re-merged
+//!   (frames come from the clip's cache, so this is the rebuild alone).
 
 use std::hint::black_box;
 use std::path::Path;
 
-use bevy_layered_ibr::environment::Placement;
+use bevy_layered_ibr::environment::{Environment, LayerSource, Placement};
 use bevy_layered_ibr::layer::model::{Model, ModelRenderer};
 use bevy_layered_ibr::layer::video::VideoClip;
 use bevy_layered_ibr::prelude::*;
@@ -44,6 +48,49 @@ fn setup(model: &Model, w: u32, h: u32) -> (Placement, [Camera; 2]) {
         Camera::new(k, Pose::new(DMat3::IDENTITY, DVec3::new(-0.1, 0.0, 0.0))),
     ];
     (placement, cams)
+}
+
+/// A textured wall seen by two reference cameras 10 cm apart, the clip as layer 1 in front of
+/// it, and a still frame of it as layer 2.
+fn environment(clip: &VideoClip) -> Environment {
+    let (w, h) = (640u32, 480u32);
+    let k = Intrinsics::from_fov(0.9, w, h);
+    let wall = |camera: Camera| {
+        let mut f = Frame::new(w, h).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let i = f.index(x, y);
+                let world =
+                    camera.back_project(glam::DVec2::new(x as f64 + 0.5, y as f64 + 0.5), 1.0);
+                // The wall is the plane Z = 6 of the first camera.
+                let ray = world - camera.center();
+                let hit = camera.center() + ray * ((6.0 - camera.center().z) / ray.z);
+                f.color[i] = [
+                    (128.0 + 100.0 * (hit.x * 3.0).sin()) as u8,
+                    (128.0 + 100.0 * (hit.y * 2.0).cos()) as u8,
+                    90,
+                    255,
+                ];
+                f.depth[i] = camera.depth_of(hit) as f32;
+                f.layer[i] = 0;
+            }
+        }
+        ReferenceView::new(camera, f).unwrap()
+    };
+    let cams = [
+        Camera::new(k, Pose::IDENTITY),
+        Camera::new(k, Pose::new(DMat3::IDENTITY, DVec3::new(-0.1, 0.0, 0.0))),
+    ];
+    let mut env = Environment::new("wall", LayerSource::views(cams.map(wall).to_vec())).unwrap();
+    let front = Placement::new(DQuat::IDENTITY, DVec3::new(-0.5, 0.0, 3.5), 1.0);
+    env.add_layer("video", LayerSource::Views(clip.frame(0).unwrap()), front)
+        .unwrap();
+    let side = Placement::new(DQuat::IDENTITY, DVec3::new(1.0, 0.2, 4.5), 1.0);
+    env.add_layer("still", LayerSource::Views(clip.frame(12).unwrap()), side)
+        .unwrap();
+    let report = env.update();
+    assert!(report.failed.is_empty(), "{:?}", report.failed);
+    env
 }
 
 fn bench(c: &mut Criterion) {
@@ -104,6 +151,20 @@ fn bench(c: &mut Criterion) {
     clip.frame(3).unwrap();
     group.bench_function("cached_frame", |b| {
         b.iter(|| black_box(clip.frame(3).unwrap()))
+    });
+
+    let mut env = environment(&clip);
+    clip.set_cache_capacity(clip.frame_count());
+    let mut frame = 0;
+    group.bench_function("composite_rebuild_640x480", |b| {
+        b.iter(|| {
+            frame = (frame + 1) % clip.frame_count();
+            env.set_source(1, LayerSource::Views(clip.frame(frame).unwrap()))
+                .unwrap();
+            let report = env.update();
+            assert_eq!(report.redrawn, vec![1]);
+            black_box(env.composite());
+        })
     });
     group.finish();
 }

@@ -31,6 +31,11 @@
 //! - **Bands in parallel**: triangles are set up once, binned by the rows they touch, and bands of
 //!   rows are rasterized on Bevy's compute task pool, each band owning its rows of the buffers.
 //!
+//! - **Textures** are sampled with the glTF sampler's wrap modes and magnification filter, and
+//!   minified trilinearly from a mip chain, the level of detail coming from the analytic screen
+//!   derivatives of the perspective-correct texture coordinates (a small or distant textured
+//!   surface would otherwise alias, and its transferred views would disagree with direct renders).
+//!
 //! Colours are linear RGBA in the vertices and textures and written as sRGB8 with alpha 255: a
 //! covered pixel is opaque. Alpha only decides coverage ([`AlphaMode`]).
 //!
@@ -122,15 +127,55 @@ pub enum Filter {
 /// An RGBA texture in linear colour (straight alpha), with its sampler.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Texture {
-    width: u32,
-    height: u32,
-    texels: Vec<Vec4>,
+    /// Level 0 is the image; each next level halves the size (at least 1 texel), averaging 2x2
+    /// texels in linear colour.
+    levels: Vec<Level>,
     /// Wrap mode along u.
     pub wrap_u: Wrap,
     /// Wrap mode along v.
     pub wrap_v: Wrap,
-    /// Filter.
+    /// Magnification filter (and the minification filter when `mipmaps` is off).
     pub filter: Filter,
+    /// Whether minified samples blend the two nearest mip levels (trilinear filtering), which
+    /// keeps distant or small textured surfaces from aliasing. On by default; glTF samplers whose
+    /// minification filter is plain `NEAREST` or `LINEAR` turn it off.
+    pub mipmaps: bool,
+}
+
+/// One mip level.
+#[derive(Clone, Debug, PartialEq)]
+struct Level {
+    width: u32,
+    height: u32,
+    texels: Vec<Vec4>,
+}
+
+impl Level {
+    /// The next smaller level: each texel averages the (up to) 2x2 texels it covers.
+    fn half(&self) -> Level {
+        let (w, h) = ((self.width / 2).max(1), (self.height / 2).max(1));
+        let at = |x: u32, y: u32| {
+            let (x, y) = (x.min(self.width - 1), y.min(self.height - 1));
+            self.texels
+                .get((y * self.width + x) as usize)
+                .copied()
+                .unwrap_or(Vec4::ZERO)
+        };
+        let mut texels = Vec::with_capacity((w * h) as usize);
+        for y in 0..h {
+            for x in 0..w {
+                let (x2, y2) = (2 * x, 2 * y);
+                texels.push(
+                    (at(x2, y2) + at(x2 + 1, y2) + at(x2, y2 + 1) + at(x2 + 1, y2 + 1)) * 0.25,
+                );
+            }
+        }
+        Level {
+            width: w,
+            height: h,
+            texels,
+        }
+    }
 }
 
 impl Texture {
@@ -157,14 +202,30 @@ impl Texture {
                 )
             })
             .collect();
-        Ok(Texture {
+        let mut levels = vec![Level {
             width,
             height,
             texels,
+        }];
+        while let Some(last) = levels.last()
+            && (last.width > 1 || last.height > 1)
+        {
+            let next = last.half();
+            levels.push(next);
+        }
+        Ok(Texture {
+            levels,
             wrap_u: Wrap::Repeat,
             wrap_v: Wrap::Repeat,
             filter: Filter::Linear,
+            mipmaps: true,
         })
+    }
+
+    /// The same texture with mipmapping on or off.
+    pub fn with_mipmaps(mut self, on: bool) -> Self {
+        self.mipmaps = on;
+        self
     }
 
     /// The same texture with another sampler.
@@ -177,46 +238,92 @@ impl Texture {
 
     /// Width in texels.
     pub fn width(&self) -> u32 {
-        self.width
+        self.levels[0].width
     }
 
     /// Height in texels.
     pub fn height(&self) -> u32 {
-        self.height
+        self.levels[0].height
     }
 
-    /// The linear colour of texel `(x, y)` (wrapped like a sample).
+    /// Number of mip levels (1 for a 1x1 texture).
+    pub fn level_count(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// The linear colour of texel `(x, y)` of level 0 (wrapped like a sample).
     pub fn texel(&self, x: i32, y: i32) -> Vec4 {
-        let xi = wrap(x, self.width as i32, self.wrap_u);
-        let yi = wrap(y, self.height as i32, self.wrap_v);
-        self.texels
-            .get(yi as usize * self.width as usize + xi as usize)
+        self.level_texel(0, x, y)
+    }
+
+    fn level_texel(&self, level: usize, x: i32, y: i32) -> Vec4 {
+        let Some(l) = self.levels.get(level) else {
+            return Vec4::ZERO;
+        };
+        let xi = wrap(x, l.width as i32, self.wrap_u);
+        let yi = wrap(y, l.height as i32, self.wrap_v);
+        l.texels
+            .get(yi as usize * l.width as usize + xi as usize)
             .copied()
             .unwrap_or(Vec4::ZERO)
     }
 
-    /// Samples at texture coordinate `uv` (texel `(x, y)` covers `[x, x+1) / width` by
-    /// `[y, y+1) / height`; its centre is at `(x + 0.5) / width`).
+    /// Samples level 0 at texture coordinate `uv` with the magnification filter (texel `(x, y)`
+    /// covers `[x, x+1) / width` by `[y, y+1) / height`; its centre is at `(x + 0.5) / width`).
     pub fn sample(&self, uv: Vec2) -> Vec4 {
-        let x = uv.x * self.width as f32;
-        let y = uv.y * self.height as f32;
-        match self.filter {
+        self.sample_level(0, uv, self.filter)
+    }
+
+    /// Samples with a level of detail `lod = log2(texels per pixel)`: the magnification filter
+    /// at `lod <= 0` (or without mipmaps), otherwise bilinear in the two nearest levels,
+    /// blended.
+    pub fn sample_lod(&self, uv: Vec2, lod: f32) -> Vec4 {
+        if !self.mipmaps || !(lod > 0.0) {
+            return self.sample(uv);
+        }
+        let top = (self.levels.len() - 1) as f32;
+        let lod = lod.min(top);
+        let l0 = lod.floor();
+        let t = lod - l0;
+        let a = self.sample_level(l0 as usize, uv, Filter::Linear);
+        if t <= 0.0 || l0 >= top {
+            return a;
+        }
+        let b = self.sample_level(l0 as usize + 1, uv, Filter::Linear);
+        a + (b - a) * t
+    }
+
+    fn sample_level(&self, level: usize, uv: Vec2, filter: Filter) -> Vec4 {
+        let Some(l) = self.levels.get(level) else {
+            return Vec4::ZERO;
+        };
+        let x = uv.x * l.width as f32;
+        let y = uv.y * l.height as f32;
+        match filter {
             // Float-to-int casts saturate (NaN gives 0), so any coordinate is safe.
-            Filter::Nearest => self.texel(x.floor() as i32, y.floor() as i32),
+            Filter::Nearest => self.level_texel(level, x.floor() as i32, y.floor() as i32),
             Filter::Linear => {
                 let (x, y) = (x - 0.5, y - 0.5);
                 let (fx, fy) = (x.floor(), y.floor());
                 let (tx, ty) = (x - fx, y - fy);
                 let (ix, iy) = (fx as i32, fy as i32);
-                let a = self.texel(ix, iy);
-                let b = self.texel(ix.saturating_add(1), iy);
-                let c = self.texel(ix, iy.saturating_add(1));
-                let d = self.texel(ix.saturating_add(1), iy.saturating_add(1));
+                let a = self.level_texel(level, ix, iy);
+                let b = self.level_texel(level, ix.saturating_add(1), iy);
+                let c = self.level_texel(level, ix, iy.saturating_add(1));
+                let d = self.level_texel(level, ix.saturating_add(1), iy.saturating_add(1));
                 let top = a + (b - a) * tx;
                 let bottom = c + (d - c) * tx;
                 top + (bottom - top) * ty
             }
         }
+    }
+
+    /// The level of detail of a sample whose texture coordinates change by `(du/dx, dv/dx)`
+    /// and `(du/dy, dv/dy)` per pixel: log2 of the longer footprint side, in texels.
+    pub fn lod(&self, dx: Vec2, dy: Vec2) -> f32 {
+        let size = Vec2::new(self.width() as f32, self.height() as f32);
+        let (a, b) = ((dx * size).length_squared(), (dy * size).length_squared());
+        0.5 * a.max(b).max(1e-12).log2()
     }
 }
 
@@ -1105,7 +1212,17 @@ impl Band<'_> {
                     }
                     let mut c = Vec4::new(a[2], a[3], a[4], a[5]);
                     if let Some(tex) = call.texture {
-                        c *= tex.sample(Vec2::new(a[0], a[1]));
+                        let uv = Vec2::new(a[0], a[1]);
+                        c *= if tex.mipmaps {
+                            // u = U / W with U and W affine in the image: du/dx = (dU/dx - u
+                            // dW/dx) / W, and the same for v and y.
+                            let d = |k: usize, g: &[f32; ATTRS]| (g[k] - a[k - 1] * g[0]) * z;
+                            let dx = Vec2::new(d(1, &tri.gx), d(2, &tri.gx));
+                            let dy = Vec2::new(d(1, &tri.gy), d(2, &tri.gy));
+                            tex.sample_lod(uv, tex.lod(dx, dy))
+                        } else {
+                            tex.sample(uv)
+                        };
                     }
                     if let Some(th) = threshold
                         && !(c.w >= th)

@@ -115,11 +115,10 @@ fn texture_lookups_are_perspective_correct() {
     let texels: Vec<[u8; 4]> = (0..tw * th)
         .map(|i| [(i % tw * 16) as u8, (i / tw * 32) as u8, 200, 255])
         .collect();
-    let tex = Texture::from_srgba8(tw, th, &texels).unwrap().with_sampler(
-        Wrap::ClampToEdge,
-        Wrap::ClampToEdge,
-        Filter::Nearest,
-    );
+    let tex = Texture::from_srgba8(tw, th, &texels)
+        .unwrap()
+        .with_sampler(Wrap::ClampToEdge, Wrap::ClampToEdge, Filter::Nearest)
+        .with_mipmaps(false);
     // A floor-like quad receding from Z = 2 to Z = 10: strong perspective.
     let p = |u: f32, v: f32| [-2.0 + 4.0 * u, 1.0, 2.0 + 8.0 * v];
     let verts = [
@@ -169,6 +168,63 @@ fn texture_lookups_are_perspective_correct() {
     }
     assert!(exact > 1000, "{exact} pixels checked");
     assert!(affine_would_differ > 300, "{affine_would_differ}");
+}
+
+/// A one-texel checkerboard shrunk 4x: with mipmaps every pixel is the mean (linear 0.5, sRGB
+/// 188), without them pixels alias to black or white.
+#[test]
+fn minified_textures_are_filtered_by_mip_levels() {
+    let n = 64u32;
+    let texels: Vec<[u8; 4]> = (0..n * n)
+        .map(|i| {
+            if (i % n + i / n).is_multiple_of(2) {
+                [0, 0, 0, 255]
+            } else {
+                [255, 255, 255, 255]
+            }
+        })
+        .collect();
+    let tex = Texture::from_srgba8(n, n, &texels).unwrap();
+    assert_eq!(tex.level_count(), 7);
+    // 16x16 pixels on screen: f = 32, Z = 4, half-width 1 -> 8 px each side.
+    let verts = [
+        vertex([-1.0, -1.0, 4.0], [0.0, 0.0]),
+        vertex([1.0, -1.0, 4.0], [1.0, 0.0]),
+        vertex([1.0, 1.0, 4.0], [1.0, 1.0]),
+        vertex([-1.0, 1.0, 4.0], [0.0, 1.0]),
+    ];
+    let k = Intrinsics::new(32.0, DVec2::new(16.0, 16.0));
+    let render = |tex: &Texture| {
+        let mut frame = Frame::new(32, 32).unwrap();
+        let mut c = call(&verts, &[0, 1, 2, 0, 2, 3]);
+        c.texture = Some(tex);
+        Rasterizer::new()
+            .draw(&mut frame, &k, &[c], 0, None, &RasterSettings::default())
+            .unwrap();
+        frame
+    };
+    let mipped = render(&tex);
+    let aliased = render(
+        &tex.clone()
+            .with_sampler(Wrap::Repeat, Wrap::Repeat, Filter::Nearest)
+            .with_mipmaps(false),
+    );
+    let (mut grey, mut extreme) = (0, 0);
+    for i in 0..mipped.len() {
+        if !mipped.is_covered(i) {
+            continue;
+        }
+        assert!(
+            (mipped.color[i][0] as i32 - 188).abs() <= 3,
+            "{:?}",
+            mipped.color[i]
+        );
+        grey += 1;
+        let a = aliased.color[i][0];
+        extreme += !(40..=215).contains(&a) as usize;
+    }
+    assert_eq!(grey, 256);
+    assert!(extreme > 128, "{extreme} of 256 aliased pixels");
 }
 
 /// A floor triangle reaching behind the camera: it is clipped at the near plane, what remains
@@ -1092,7 +1148,7 @@ fn rendered_reference_views_transfer_like_a_direct_render() {
     // (model, scale, least PSNR with one reference and with two). The molecule's thin bonds
     // and many silhouettes make it the harder case: most of its error is on edge pixels.
     let cases = [
-        ("BoxTextured.glb", 1.0, [29.0, 29.0]),
+        ("BoxTextured.glb", 1.0, [33.0, 33.0]),
         ("caffeine.glb", 0.25, [25.0, 26.0]),
     ];
     let mut renderer = ViewRenderer::new();

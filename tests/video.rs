@@ -134,7 +134,7 @@ fn bundled_frames_transfer_like_the_model_rendered_at_their_pose() {
             shared as f64 > 0.95 * direct.covered_count() as f64,
             "frame {i}"
         );
-        assert!(p > 23.0, "frame {i}: {p:.2} dB");
+        assert!(p > 26.0, "frame {i}: {p:.2} dB");
         // The frame shows the cube turned by its own spin: another frame's pose fits worse.
         let (other, _) = spin_setup(&model, (i + 3) % 24, 24, w, h);
         let mut wrong = Frame::new(w, h).unwrap();

@@ -14,8 +14,9 @@
 //! files: every mesh of the default scene (or of the first scene) with its node transforms;
 //! triangle lists, strips and fans (points and lines are skipped); `POSITION`, `NORMAL`,
 //! `TEXCOORD_n` and `COLOR_0`, sparse accessors included; the metallic-roughness material's base
-//! colour factor and base colour texture (PNG or JPEG, with its sampler's wrap modes and
-//! magnification filter), alpha mode and cutoff, and `doubleSided`. Everything else (PBR
+//! colour factor and base colour texture (PNG or JPEG, with its sampler's wrap modes,
+//! magnification filter and whether minification uses mipmaps), alpha mode and cutoff, and
+//! `doubleSided`. Everything else (PBR
 //! lighting terms, texture transforms, skins, morph targets, animations, cameras) is ignored.
 //! Primitives without normals get flat normals, as the specification asks; a zero normal is
 //! replaced by the area-weighted normal of the faces around its vertex.
@@ -779,11 +780,14 @@ impl Loader<'_> {
             Some(gltf::texture::MagFilter::Nearest) => Filter::Nearest,
             _ => Filter::Linear,
         };
-        let tex = Texture::from_srgba8(img.width, img.height, &img.pixels)?.with_sampler(
-            wrap(sampler.wrap_s()),
-            wrap(sampler.wrap_t()),
-            filter,
+        // Mipmaps unless the sampler asks for plain nearest or linear minification.
+        let mipmaps = !matches!(
+            sampler.min_filter(),
+            Some(gltf::texture::MinFilter::Nearest | gltf::texture::MinFilter::Linear)
         );
+        let tex = Texture::from_srgba8(img.width, img.height, &img.pixels)?
+            .with_sampler(wrap(sampler.wrap_s()), wrap(sampler.wrap_t()), filter)
+            .with_mipmaps(mipmaps);
         self.textures.push(tex);
         let i = self.textures.len() - 1;
         self.texture_map.insert(t.index(), i);
