@@ -53,6 +53,15 @@ use crate::raster::{
 };
 use crate::render::frame::{Frame, LayerId, ReferenceView};
 
+/// Most vertices a model may have once every node's instance of its mesh is baked (about 1 GB
+/// of vertex data): a small file whose nodes instance one big mesh thousands of times must not
+/// exhaust memory.
+pub const MAX_VERTICES: usize = 1 << 24;
+
+/// Most texels of one base-colour texture (kept as linear floats with their mip levels: about
+/// 360 MB at the limit).
+pub const MAX_TEXTURE_TEXELS: usize = 1 << 24;
+
 /// The fixed light a model is shaded with.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Shading {
@@ -147,6 +156,7 @@ impl Model {
             textures: Vec::new(),
             texture_map: HashMap::new(),
             warnings: Vec::new(),
+            baked: 0,
         };
         loader.load_buffers(&gltf.document, gltf.blob.as_deref())?;
         loader.load(&gltf.document)
@@ -436,6 +446,8 @@ struct Loader<'a> {
     /// glTF texture index -> index in `textures`.
     texture_map: HashMap<usize, usize>,
     warnings: Vec<String>,
+    /// Vertices baked so far.
+    baked: usize,
 }
 
 impl Loader<'_> {
@@ -700,6 +712,12 @@ impl Loader<'_> {
                 }
                 None => flatten(&mut p),
             }
+            self.baked += p.positions.len();
+            if self.baked > MAX_VERTICES {
+                return Err(self.bad(format!(
+                    "more than {MAX_VERTICES} vertices once the meshes are instanced by their nodes"
+                )));
+            }
             out.push(p);
         }
         Ok(())
@@ -770,6 +788,15 @@ impl Loader<'_> {
             }
         };
         let img = decode_color(&bytes, &name)?;
+        if img.width as usize * img.height as usize > MAX_TEXTURE_TEXELS {
+            return Err(IbrError::bad_file(
+                &name,
+                format!(
+                    "{label}: a {}x{} texture is larger than the {MAX_TEXTURE_TEXELS} texels a model texture may have (scale it down)",
+                    img.width, img.height
+                ),
+            ));
+        }
         let sampler = t.sampler();
         let wrap = |w: gltf::texture::WrappingMode| match w {
             gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
