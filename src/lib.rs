@@ -55,7 +55,23 @@ pub mod scene;
 /// The types most users need.
 pub mod prelude {
     pub use crate::camera::{Camera, Intrinsics, Pose};
+    pub use crate::environment::{
+        Environment, EnvironmentRenderer, InterlayerFill, LayerSource, Placement, RenderMethod,
+        ViewSettings,
+    };
     pub use crate::error::{IbrError, Result};
+    pub use crate::plugin::{
+        Background, IbrLayer, IbrScene, IbrStats, IbrSystems, IbrView, LayerError,
+        LayeredIbrPlugin, ReferenceIndex,
+    };
     pub use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
-    pub use crate::render::transfer::TransferMap;
+    pub use crate::render::holes::HoleKind;
+    pub use crate::render::transfer::{TransferMap, TransferOrder};
+    pub use crate::render::view::RenderSettings;
+    pub use crate::scene::SceneDescription;
 }
+
+// The README's Rust example is compiled as a doc test so it cannot drift from the API.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;
