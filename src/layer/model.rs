@@ -49,7 +49,7 @@ use crate::error::{IbrError, Result};
 use crate::io::decode_color;
 use crate::raster::{
     AlphaMode, CullMode, DrawCall, Filter, RasterSettings, RasterStats, RasterVertex, Rasterizer,
-    Texture, Wrap, srgb_to_linear,
+    Texture, Wrap,
 };
 use crate::render::frame::{Frame, LayerId, ReferenceView};
 
@@ -1231,11 +1231,6 @@ fn percent_decode(s: &str) -> std::result::Result<Vec<u8>, String> {
         }
     }
     Ok(out)
-}
-
-/// The linear value of an sRGB8 channel (for colours given as bytes, e.g. by converters).
-pub fn srgb8_to_linear(v: u8) -> f32 {
-    srgb_to_linear(v as f32 / 255.0)
 }
 
 #[cfg(test)]
