@@ -61,20 +61,13 @@ fn bench(c: &mut Criterion) {
 
         for (name, order) in [
             ("transfer (z-buffer)", TransferOrder::ZBuffer),
-            ("transfer (z-buffer, nearest)", TransferOrder::ZBuffer),
-            ("transfer (z-buffer, bilinear)", TransferOrder::ZBuffer),
+
             ("transfer (painter)", TransferOrder::OcclusionCompatible),
         ] {
             let mut transfer = ForwardTransfer::new();
             let mut frame = Frame::new(w, h).unwrap();
-            let mut ts = RenderSettings { order, ..settings }.transfer();
-            if name.contains("nearest") {
-                ts.resample = bevy_layered_ibr::render::transfer::Resample::Nearest;
-                ts.see_through_margin = 0.0;
-            }
-            if name.contains("bilinear") {
-                ts.see_through_margin = 0.0;
-            }
+            let ts = RenderSettings { order, ..settings }.transfer();
+
             group.bench_function(name, |b| {
                 b.iter(|| {
                     transfer

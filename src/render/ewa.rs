@@ -44,10 +44,10 @@
 //!
 //! Covered pixels are never changed; only pixels of intralayer holes are written.
 
-use glam::{Mat3, Vec2, Vec3};
+use glam::Vec2;
 
 use crate::error::{IbrError, Result};
-use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+use crate::render::frame::{Frame, LayerId, ReferenceView};
 use crate::render::holes::{HoleKind, HoleMap};
 use crate::render::transfer::{
     ForwardTransfer, TransferMap, ceil_i32, floor_i32, task_count, task_pool,
@@ -138,6 +138,8 @@ pub struct FillStats {
 }
 
 const LUT_SIZE: usize = 512;
+/// The weight of the kernel's centre in the integer table.
+const LUT_ONE: u32 = 4096;
 
 #[derive(Clone, Copy, Debug, Default)]
 struct Fill {
@@ -156,7 +158,7 @@ const SKIPPED: u8 = 3;
 #[derive(Clone, Debug, Default)]
 pub struct EwaFill {
     out: Vec<Fill>,
-    lut: Vec<f32>,
+    lut: Vec<u32>,
     lut_cutoff: f32,
 }
 
@@ -169,7 +171,7 @@ struct Ctx<'a> {
     source: &'a [u32],
     reference: &'a [u16],
     s: EwaSettings,
-    lut: &'a [f32],
+    lut: &'a [u32],
     lut_scale: f32,
     /// Kernel mass inside the cutoff for unit variance: 2 pi (1 - exp(-c^2 / 2)).
     unit_mass: f32,
@@ -220,11 +222,13 @@ impl EwaFill {
         if self.lut.len() != LUT_SIZE || self.lut_cutoff != settings.cutoff {
             let c2 = settings.cutoff * settings.cutoff;
             self.lut = (0..LUT_SIZE)
-                .map(|k| (-0.5 * (k as f32 + 0.5) * c2 / LUT_SIZE as f32).exp())
+                .map(|k| {
+                    ((-0.5 * (k as f32 + 0.5) * c2 / LUT_SIZE as f32).exp() * LUT_ONE as f32) as u32
+                })
                 .collect();
             self.lut_cutoff = settings.cutoff;
         }
-        let pixels = holes.hole_pixels();
+        let pixels = holes.hole_pixels_by_row();
         self.out.clear();
         self.out.resize(pixels.len(), Fill::default());
         let c2 = settings.cutoff * settings.cutoff;
@@ -340,9 +344,9 @@ impl Ctx<'_> {
         let rho_s = 1.0 / ds;
         // Inverse-depth gradient from the neighbours on the same surface (central where both
         // sides are, one-sided otherwise).
-        let rho_at = |i: usize| -> Option<f32> {
-            let d = *f.depth.get(i)?;
-            (*f.layer.get(i)? == layer && (d - ds).abs() <= tol * ds).then(|| 1.0 / d)
+        let rho_at = |ok: bool, i: usize| -> Option<f32> {
+            let (d, l) = (*f.depth.get(i)?, *f.layer.get(i)?);
+            (ok && l == layer && (d - ds).abs() <= tol * ds).then(|| 1.0 / d)
         };
         let grad = |lo: Option<f32>, hi: Option<f32>| match (lo, hi) {
             (Some(l), Some(h)) => 0.5 * (h - l),
@@ -351,42 +355,42 @@ impl Ctx<'_> {
             (None, None) => 0.0,
         };
         let gx = grad(
-            (sx > 0).then(|| rho_at(s - 1)).flatten(),
-            (sx + 1 < rw).then(|| rho_at(s + 1)).flatten(),
+            rho_at(sx > 0, s.wrapping_sub(1)),
+            rho_at(sx + 1 < rw, s + 1),
         );
         let gy = grad(
-            (sy > 0).then(|| rho_at(s - rw)).flatten(),
-            (sy + 1 < rh).then(|| rho_at(s + rw)).flatten(),
+            rho_at(sy > 0, s.wrapping_sub(rw)),
+            rho_at(sy + 1 < rh, s + rw),
         );
-        let (xs, ys) = (sx as f32 + 0.5, sy as f32 + 0.5);
-        let n = Vec3::new(gx, gy, rho_s - gx * xs - gy * ys);
+        // Where the anchor's sample lands, and the transfer's Jacobian there on the local plane
+        // rho(u) = rho_s + g . (u - x_s): with g(u) = B u + rho(u) b4 and m = g_xy / g_z,
+        // dm/du_j = (c_j,xy - m c_j,z + g_j (b4_xy - m b4_z)) / g_z.
         let k = map.kernel();
-        let b4 = k.b4;
-        // H = B + b4 n^T.
-        let hm = Mat3::from_cols(k.c0 + b4 * n.x, k.c1 + b4 * n.y, k.c2 + b4 * n.z);
-        let det = hm.determinant();
-        if !(det.abs() > 1e-20) || !det.is_finite() {
+        let (xs, ys) = (sx as f32 + 0.5, sy as f32 + 0.5);
+        let h = k.point(k.row_start(ys), xs, ds);
+        if !(h.z > 0.0) {
             return Err(false);
         }
-        let hi = hm.inverse();
-        let ut = hi * x.extend(1.0);
-        if !(ut.z.abs() > 1e-12) {
+        let m = Vec2::new(h.x / h.z, h.y / h.z);
+        let gz = h.z * rho_s;
+        let (px, py) = (k.b4.x - m.x * k.b4.z, k.b4.y - m.y * k.b4.z);
+        let j00 = (k.c0.x - m.x * k.c0.z + gx * px) / gz;
+        let j10 = (k.c0.y - m.y * k.c0.z + gx * py) / gz;
+        let j01 = (k.c1.x - m.x * k.c1.z + gy * px) / gz;
+        let j11 = (k.c1.y - m.y * k.c1.z + gy * py) / gz;
+        let det = j00 * j11 - j01 * j10;
+        if !(det.abs() > 1e-12) || !det.is_finite() {
             return Err(false);
         }
-        let u = Vec2::new(ut.x / ut.z, ut.y / ut.z);
-        let rho_u = n.dot(u.extend(1.0));
-        // The preimage must be in front of the reference and of the target (same sign as the
-        // anchor's): otherwise the plane does not reach x.
-        let hz = (hm * u.extend(1.0)).z;
-        if !(rho_u > 0.0) || !(hz > 0.0) {
+        // K = J^-1 (target to reference), and the hole pixel's preimage by the affine map.
+        let (k00, k01, k10, k11) = (j11 / det, -j01 / det, -j10 / det, j00 / det);
+        let d = x - m;
+        let u = Vec2::new(xs + k00 * d.x + k01 * d.y, ys + k10 * d.x + k11 * d.y);
+        let rho_u = rho_s + gx * (u.x - xs) + gy * (u.y - ys);
+        if !(rho_u > 0.0) {
             return Err(false);
         }
-        // du/dx: the derivative of the projective map H^-1 at x.
-        let iz = 1.0 / ut.z;
-        let k00 = (hi.x_axis.x - u.x * hi.x_axis.z) * iz;
-        let k10 = (hi.x_axis.y - u.y * hi.x_axis.z) * iz;
-        let k01 = (hi.y_axis.x - u.x * hi.y_axis.z) * iz;
-        let k11 = (hi.y_axis.y - u.y * hi.y_axis.z) * iz;
+        // Zwicker's resampling kernel in reference coordinates: V_r + K V_h K^T.
         let (vr, vh) = (self.s.reconstruction_variance, self.s.lowpass_variance);
         let vxx = vr + vh * (k00 * k00 + k01 * k01);
         let vxy = vh * (k00 * k10 + k01 * k11);
@@ -395,7 +399,8 @@ impl Ctx<'_> {
         if !(vdet > 0.0) || !vdet.is_finite() {
             return Err(false);
         }
-        let (qxx, qxy, qyy) = (vyy / vdet, -vxy / vdet, vxx / vdet);
+        let inv_vdet = 1.0 / vdet;
+        let (qxx, qxy, qyy) = (vyy * inv_vdet, -vxy * inv_vdet, vxx * inv_vdet);
         let c = self.s.cutoff;
         let cap = self.s.max_radius as f32;
         let rx = (c * vxx.sqrt()).min(cap);
@@ -405,78 +410,92 @@ impl Ctx<'_> {
         if !(u.x.abs() < limit && u.y.abs() < limit) {
             return Err(false);
         }
+        let inside = u.x >= 0.0 && u.y >= 0.0 && u.x <= rw as f32 && u.y <= rh as f32;
         let i0 = ceil_i32(u.x - 0.5 - rx).max(0);
         let i1 = floor_i32(u.x - 0.5 + rx).min(rw as i32 - 1);
         let j0 = ceil_i32(u.y - 0.5 - ry).max(0);
         let j1 = floor_i32(u.y - 0.5 + ry).min(rh as i32 - 1);
         if !(i0 <= i1 && j0 <= j1) {
-            return Err(u.x >= 0.0 && u.y >= 0.0 && u.x <= rw as f32 && u.y <= rh as f32);
+            return Err(inside);
         }
         let (i0, i1, j0, j1) = (i0 as usize, i1 as usize, j0 as usize, j1 as usize);
         let c2 = c * c;
-        let mut acc = [0.0f32; 4];
-        let mut wsum = 0.0f32;
+        // Integer weights, the channels in two 32-bit lanes of a u64 each.
+        let (mut lo, mut hi, mut wsum) = (0u64, 0u64, 0u32);
         for j in j0..=j1 {
             let dy = j as f32 + 0.5 - u.y;
             let row = j * rw;
-            let rho_row = n.y * (j as f32 + 0.5) + n.z;
-            for i in i0..=i1 {
+            let rho_row = rho_s + gy * (j as f32 + 0.5 - ys);
+            let (Some(layers), Some(depths), Some(colors)) = (
+                f.layer.get(row + i0..=row + i1),
+                f.depth.get(row + i0..=row + i1),
+                f.color.get(row + i0..=row + i1),
+            ) else {
+                continue;
+            };
+            for (k, ((&l, &dd), col)) in layers.iter().zip(depths).zip(colors).enumerate() {
+                let i = i0 + k;
                 let dx = i as f32 + 0.5 - u.x;
                 let q = qxx * dx * dx + 2.0 * qxy * dx * dy + qyy * dy * dy;
-                if !(q < c2) {
-                    continue;
-                }
-                let t = row + i;
-                let (Some(&l), Some(&d), Some(col)) =
-                    (f.layer.get(t), f.depth.get(t), f.color.get(t))
-                else {
-                    continue;
-                };
-                let rho_plane = n.x * (i as f32 + 0.5) + rho_row;
-                if l != layer || !((d * rho_plane - 1.0).abs() <= tol) {
+                let rho_plane = rho_row + gx * (i as f32 + 0.5 - xs);
+                if !(q < c2) || l != layer || !((dd * rho_plane - 1.0).abs() <= tol) {
                     continue;
                 }
                 let wt = self
                     .lut
                     .get((q * self.lut_scale) as usize)
                     .copied()
-                    .unwrap_or(0.0);
-                for ch in 0..4 {
-                    acc[ch] += wt * col[ch] as f32;
-                }
+                    .unwrap_or(0);
+                let cc = u32::from_le_bytes(*col) as u64;
+                lo += wt as u64 * ((cc & 0xff) | ((cc & 0xff_0000) << 16));
+                hi += wt as u64 * (((cc >> 8) & 0xff) | ((cc & 0xff00_0000) << 8));
                 wsum += wt;
             }
         }
         let mass = self.unit_mass * vdet.sqrt();
-        if !(wsum >= self.s.min_support * mass) || !(wsum > 0.0) {
-            let inside = u.x >= 0.0 && u.y >= 0.0 && u.x <= rw as f32 && u.y <= rh as f32;
+        if wsum == 0 || (wsum as f32) < self.s.min_support * mass * LUT_ONE as f32 {
             return Err(inside);
         }
-        let inv = 1.0 / wsum;
+        let t = wsum as u64;
+        let r = |v: u64, sh: u32| ((((v >> sh) & 0xffff_ffff) + (t >> 1)) / t).min(255) as u8;
+        // Target depth of the preimage on the local plane: g_z / rho with g = B u + rho b4.
+        let g_z = k.c0.z * u.x + k.c1.z * u.y + k.c2.z + rho_u * k.b4.z;
         Ok(Fill {
-            color: acc.map(|v| (v * inv + 0.5).clamp(0.0, 255.0) as u8),
-            depth: hz / rho_u,
+            color: [r(lo, 0), r(hi, 0), r(lo, 32), r(hi, 32)],
+            depth: g_z / rho_u,
             layer,
             how: FROM_REFERENCE,
         })
     }
 
     /// Fills from the target: the covered pixels of `layer` within the pixel's distance to the
-    /// hole border (plus one), on the farthest surface there, Gaussian-weighted by distance.
+    /// hole border (plus one, at most 4), on the farthest surface there, Gaussian-weighted by
+    /// distance.
     fn from_target(&self, p: usize, layer: LayerId, dist: u16) -> Fill {
         let f = self.frame;
         let w = f.width() as usize;
         let h = f.height() as usize;
-        let r = (dist as usize + 1).min(self.s.max_radius as usize);
+        let r = (dist as usize + 1).min(4).min(self.s.max_radius as usize);
         let (px, py) = (p % w, p / w);
         let (x0, x1) = (px.saturating_sub(r), (px + r).min(w - 1));
         let (y0, y1) = (py.saturating_sub(r), (py + r).min(h - 1));
+        let rows = || {
+            (y0..=y1).filter_map(move |y| {
+                let a = y * w + x0;
+                let b = y * w + x1;
+                Some((
+                    y,
+                    f.layer.get(a..=b)?,
+                    f.depth.get(a..=b)?,
+                    f.color.get(a..=b)?,
+                ))
+            })
+        };
         let mut zmax = 0.0f32;
-        for y in y0..=y1 {
-            for x in x0..=x1 {
-                let i = y * w + x;
-                if f.layer.get(i) == Some(&layer) && self.holes.kind(i).is_none() {
-                    zmax = zmax.max(f.depth.get(i).copied().unwrap_or(0.0));
+        for (_, layers, depths, _) in rows() {
+            for (&l, &d) in layers.iter().zip(depths) {
+                if l == layer {
+                    zmax = zmax.max(d);
                 }
             }
         }
@@ -484,32 +503,20 @@ impl Ctx<'_> {
             return Fill::default();
         }
         let zmin = zmax * (1.0 - self.s.depth_tolerance);
-        let sigma2 = {
-            let s = 0.5 * r as f32 + 0.5;
-            s * s
-        };
-        let c2 = self.s.cutoff * self.s.cutoff;
+        let sigma = 0.5 * r as f32 + 0.5;
+        let scale = self.lut_scale / (sigma * sigma);
+        let qmax = (LUT_SIZE - 1) as f32;
         let mut acc = [0.0f32; 4];
-        let mut dacc = 0.0f32;
-        let mut wsum = 0.0f32;
-        for y in y0..=y1 {
-            for x in x0..=x1 {
-                let i = y * w + x;
-                let (Some(&l), Some(&d), Some(c)) =
-                    (f.layer.get(i), f.depth.get(i), f.color.get(i))
-                else {
-                    continue;
-                };
-                if l != layer || l == NO_LAYER || d < zmin || self.holes.kind(i).is_some() {
+        let (mut dacc, mut wsum) = (0.0f32, 0.0f32);
+        for (y, layers, depths, colors) in rows() {
+            let dy = y as f32 - py as f32;
+            for (k, ((&l, &d), c)) in layers.iter().zip(depths).zip(colors).enumerate() {
+                if l != layer || d < zmin {
                     continue;
                 }
-                let (dx, dy) = (x as f32 - px as f32, y as f32 - py as f32);
-                let q = ((dx * dx + dy * dy) / sigma2).min(c2 * 0.999);
-                let wt = self
-                    .lut
-                    .get((q * self.lut_scale) as usize)
-                    .copied()
-                    .unwrap_or(0.0);
+                let dx = (x0 + k) as f32 - px as f32;
+                let q = ((dx * dx + dy * dy) * scale).min(qmax);
+                let wt = self.lut.get(q as usize).copied().unwrap_or(0) as f32;
                 for ch in 0..4 {
                     acc[ch] += wt * c[ch] as f32;
                 }

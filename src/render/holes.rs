@@ -131,6 +131,7 @@ pub struct HoleMap {
     pixels: Vec<u32>,
     layers: Vec<LayerId>,
     frontier: Vec<u32>,
+    scan: Vec<u32>,
     stamp: Vec<u32>,
     exterior_margin: u16,
     counts: HoleCounts,
@@ -155,6 +156,7 @@ impl HoleMap {
             pixels: Vec::new(),
             layers: Vec::new(),
             frontier: Vec::new(),
+            scan: Vec::new(),
             stamp: Vec::new(),
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
             counts: HoleCounts::default(),
@@ -234,6 +236,11 @@ impl HoleMap {
         &self.pixels
     }
 
+    /// Every hole pixel, in row-major order (the order with the best memory locality).
+    pub fn hole_pixels_by_row(&self) -> &[u32] {
+        &self.scan
+    }
+
     /// The hole pixels of one kind.
     pub fn pixels_of_kind(&self, kind: HoleKind) -> impl Iterator<Item = u32> + '_ {
         self.components
@@ -279,6 +286,48 @@ impl HoleMap {
     }
 }
 
+/// The 8-neighbours of pixel `p` in a `w x h` frame (4-neighbours first), and how many there
+/// are. Interior pixels take the fixed offsets.
+#[inline(always)]
+fn neighbours(p: usize, w: usize, h: usize) -> ([usize; 8], usize) {
+    let (x, y) = (p % w, p / w);
+    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+        return (
+            [
+                p - 1,
+                p + 1,
+                p - w,
+                p + w,
+                p - w - 1,
+                p - w + 1,
+                p + w - 1,
+                p + w + 1,
+            ],
+            8,
+        );
+    }
+    const STEPS: [(isize, isize); 8] = [
+        (-1, 0),
+        (1, 0),
+        (0, -1),
+        (0, 1),
+        (-1, -1),
+        (1, -1),
+        (-1, 1),
+        (1, 1),
+    ];
+    let mut out = [0; 8];
+    let mut k = 0;
+    for (dx, dy) in STEPS {
+        let (qx, qy) = (x as isize + dx, y as isize + dy);
+        if qx >= 0 && qy >= 0 && (qx as usize) < w && (qy as usize) < h {
+            out[k] = qy as usize * w + qx as usize;
+            k += 1;
+        }
+    }
+    (out, k)
+}
+
 /// Finds and classifies the holes of `frame` into `map` (see the module documentation).
 pub fn classify(frame: &Frame, map: &mut HoleMap) {
     let w = frame.width() as usize;
@@ -293,55 +342,40 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     map.pixels.clear();
     map.layers.clear();
     map.frontier.clear();
+    map.scan.clear();
     map.counts = HoleCounts::default();
     if map.stamp.len() != NO_LAYER as usize {
         map.stamp.clear();
         map.stamp.resize(NO_LAYER as usize, u32::MAX);
     }
-    if frame.layer.len() < n || n == 0 {
+    if frame.layer.len() < n || frame.depth.len() < n || n == 0 {
         return;
     }
-    for (i, (label, &l)) in map.label.iter_mut().zip(&frame.layer).enumerate() {
+    for (i, (label, &l)) in map.label.iter_mut().zip(&frame.layer[..n]).enumerate() {
+        *label = if l == NO_LAYER { UNSEEN } else { COVERED };
         if l == NO_LAYER {
-            *label = UNSEEN;
-            if let Some(d) = map.distance.get_mut(i) {
-                *d = 0;
-            }
-        } else {
-            *label = COVERED;
+            map.scan.push(i as u32);
         }
     }
-
-    const STEPS: [(isize, isize); 8] = [
-        (-1, 0),
-        (1, 0),
-        (0, -1),
-        (0, 1),
-        (-1, -1),
-        (1, -1),
-        (-1, 1),
-        (1, 1),
-    ];
-    let neighbours = move |p: usize| {
-        let (x, y) = ((p % w) as isize, (p / w) as isize);
-        STEPS.iter().filter_map(move |&(dx, dy)| {
-            let (qx, qy) = (x + dx, y + dy);
-            (qx >= 0 && qy >= 0 && (qx as usize) < w && (qy as usize) < h)
-                .then(|| qy as usize * w + qx as usize)
-        })
-    };
+    for &p in &map.scan {
+        map.distance[p as usize] = 0;
+    }
 
     // 1. Distance to, and nearest, covered pixel: multi-source breadth-first search from the
-    // hole pixels next to covered ones.
-    for p in 0..n {
-        if map.label[p] != UNSEEN {
-            continue;
+    // hole pixels next to covered ones. Their anchor is their farthest covered neighbour: at a
+    // silhouette a hole shows what is behind.
+    for &p in &map.scan {
+        let p = p as usize;
+        let (nb, k) = neighbours(p, w, h);
+        let mut far: Option<(usize, f32)> = None;
+        for &q in &nb[..k] {
+            if map.label[q] == COVERED {
+                let d = frame.depth[q];
+                if far.is_none_or(|(_, fd)| d > fd) {
+                    far = Some((q, d));
+                }
+            }
         }
-        // The farthest covered neighbour: at a silhouette a hole shows what is behind.
-        let far = neighbours(p)
-            .filter(|&q| map.label[q] == COVERED)
-            .map(|q| (q, frame.depth.get(q).copied().unwrap_or(0.0)))
-            .reduce(|a, b| if b.1 > a.1 { b } else { a });
         if let Some((q, _)) = far {
             map.distance[p] = 1;
             map.anchor[p] = q as u32;
@@ -354,7 +388,8 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
         let p = p as usize;
         let d = map.distance[p].saturating_add(1);
         let a = map.anchor[p];
-        for q in neighbours(p) {
+        let (nb, k) = neighbours(p, w, h);
+        for &q in &nb[..k] {
             if map.label[q] == UNSEEN && map.distance[q] == 0 {
                 map.distance[q] = d;
                 map.anchor[q] = a;
@@ -381,7 +416,8 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     let mut head = 0;
     while let Some(&p) = map.frontier.get(head) {
         head += 1;
-        for q in neighbours(p as usize) {
+        let (nb, k) = neighbours(p as usize, w, h);
+        for &q in &nb[..k] {
             if map.label[q] == UNSEEN && deep(map.distance[q]) {
                 map.label[q] = EXTERIOR_UNSEEN;
                 map.frontier.push(q as u32);
@@ -395,9 +431,9 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
         if ring_start == ring_end {
             break;
         }
-        for k in ring_start..ring_end {
-            let p = map.frontier[k] as usize;
-            for q in neighbours(p) {
+        for r in ring_start..ring_end {
+            let (nb, k) = neighbours(map.frontier[r] as usize, w, h);
+            for &q in &nb[..k] {
                 if map.label[q] == UNSEEN {
                     map.label[q] = EXTERIOR_UNSEEN;
                     map.frontier.push(q as u32);
@@ -409,7 +445,8 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
 
     // 3. Components: 8-connected, exterior and other pixels kept apart.
     let mut counts = HoleCounts::default();
-    for start in 0..n {
+    for s in 0..map.scan.len() {
+        let start = map.scan[s] as usize;
         let class = map.label[start];
         if class != UNSEEN && class != EXTERIOR_UNSEEN {
             continue;
@@ -434,7 +471,8 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
                 0 => u16::MAX,
                 d => d,
             });
-            for q in neighbours(p) {
+            let (nb, k) = neighbours(p, w, h);
+            for &q in &nb[..k] {
                 let lq = map.label[q];
                 if lq == class {
                     map.label[q] = c;

@@ -62,7 +62,7 @@
 //! reference and the source pixel that won it ([`ForwardTransfer::source`],
 //! [`ForwardTransfer::reference`]), which the EWA fill and the interlayer fill use.
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 use glam::{DMat3, DVec2, DVec3, Vec3};
@@ -381,14 +381,17 @@ pub const MAX_REFERENCES: usize = u16::MAX as usize;
 /// unchanged.
 #[derive(Debug, Default)]
 pub struct ForwardTransfer {
-    /// Packed `depth bits << 32 | source index` per target pixel; all [`EMPTY`] between runs.
-    vis: Vec<AtomicU64>,
+    /// `slots` visibility slots per target pixel (see [`Slot`]).
+    vis: Vec<Slot>,
+    /// The epoch of the last pass.
+    epoch: u32,
     source: Vec<u32>,
     reference: Vec<u16>,
     maps: Vec<TransferMap>,
     flags: Vec<bool>,
-    scratch: Vec<RowScratch>,
+    eff: Vec<f32>,
     splat_scratch: Vec<SplatScratch>,
+    cells: Vec<bool>,
 }
 
 impl ForwardTransfer {
@@ -442,7 +445,7 @@ impl ForwardTransfer {
         let slots = task_pool().thread_num().clamp(1, MAX_SLOTS);
         if self.vis.len() != n * slots {
             self.vis.clear();
-            self.vis.resize_with(n * slots, || AtomicU64::new(EMPTY));
+            self.vis.resize_with(n * slots, Slot::default);
         }
         if self.splat_scratch.len() < slots {
             self.splat_scratch.resize_with(slots, SplatScratch::default);
@@ -451,48 +454,58 @@ impl ForwardTransfer {
         self.reference.resize(n, 0);
         self.maps.clear();
         self.maps.extend_from_slice(maps);
-        if sources.is_empty() {
+        if views.is_empty() {
             frame.clear();
             return Ok(());
         }
+        let target = Target {
+            width: frame.width(),
+            height: frame.height(),
+        };
+        let bilinear = settings.resample == Resample::Bilinear;
         for (r, (view, map)) in views.iter().zip(maps).enumerate() {
-            let target = Target {
-                width: frame.width(),
-                height: frame.height(),
+            if bilinear {
+                mark_cells(view, settings.depth_tolerance, &mut self.cells);
+            }
+            // A new epoch for this pass; every NO_EPOCH passes the slots are reset once.
+            self.epoch = (self.epoch + 1) % NO_EPOCH;
+            if self.epoch == 0 {
+                self.vis.iter_mut().for_each(|v| *v = Slot::default());
+            }
+            let job = SplatJob {
+                epoch: self.epoch,
+                frame: &view.frame,
+                kernel: *map.kernel(),
+                target,
+                bilinear,
+                tolerance: settings.depth_tolerance,
+                cells: &self.cells,
             };
             match settings.order {
-                TransferOrder::ZBuffer => splat_zbuffer(
-                    view,
-                    map.kernel(),
-                    target,
-                    &self.vis,
-                    slots,
-                    &mut self.splat_scratch,
-                ),
+                TransferOrder::ZBuffer => {
+                    splat_zbuffer(&job, &self.vis, slots, &mut self.splat_scratch)
+                }
                 TransferOrder::OcclusionCompatible => splat_painter(
-                    view,
-                    map,
-                    target,
+                    &job,
+                    map.epipole(),
                     &mut self.vis,
                     slots,
                     &mut self.splat_scratch[0],
                 ),
             }
-            let job = Resolve {
+            let resolve = Resolve {
                 view,
-                kernel: *map.kernel(),
-                target,
+                epoch: self.epoch,
                 reference: r as u16,
                 first: r == 0,
                 settings: *settings,
             };
-            job.run(
+            resolve.run(
                 frame,
                 slots,
                 &mut self.vis,
                 &mut self.source,
                 &mut self.reference,
-                &mut self.scratch,
             );
         }
         if settings.see_through_margin > 0.0 {
@@ -508,28 +521,58 @@ impl ForwardTransfer {
         let w = frame.width() as usize;
         let h = frame.height() as usize;
         let n = w * h;
-        if frame.depth.len() != n || frame.layer.len() != n {
+        if frame.depth.len() != n || frame.layer.len() != n || w < 3 || h < 3 {
             return;
         }
+        // Depth with uncovered pixels at infinity, so that "some neighbour is nearer" is a
+        // branch-free minimum.
+        self.eff.clear();
+        self.eff.extend(
+            frame
+                .depth
+                .iter()
+                .zip(&frame.layer)
+                .map(|(&d, &l)| if l == NO_LAYER { f32::INFINITY } else { d }),
+        );
         self.flags.clear();
         self.flags.resize(n, false);
         let tasks = task_count(h);
         let per = h.div_ceil(tasks);
-        let (depth, layer) = (&frame.depth, &frame.layer);
+        let (depth, layer, eff) = (&frame.depth, &frame.layer, &self.eff);
         let keep = 1.0 - margin;
         task_pool().scope(|scope| {
             for (band, flags) in self.flags.chunks_mut(per * w).enumerate() {
                 scope.spawn(async move {
                     for (r, flags) in flags.chunks_exact_mut(w).enumerate() {
                         let y = band * per + r;
-                        let interior_row = y >= 2 && y + 2 < h;
-                        for (x, flag) in flags.iter_mut().enumerate() {
-                            let i = y * w + x;
-                            *flag = if interior_row && x >= 2 && x + 2 < w {
-                                see_through_interior(depth, layer, w, i, keep)
-                            } else {
-                                see_through(depth, layer, w, h, i, keep)
-                            };
+                        if y == 0 || y + 1 == h {
+                            for (x, flag) in flags.iter_mut().enumerate() {
+                                *flag = see_through(depth, layer, w, h, y * w + x, keep);
+                            }
+                            continue;
+                        }
+                        let (up, mid, down) = (
+                            &eff[(y - 1) * w..y * w],
+                            &eff[y * w..y * w + w],
+                            &eff[(y + 1) * w..(y + 2) * w],
+                        );
+                        // Candidates: some 8-neighbour nearer by the margin.
+                        for x in 1..w - 1 {
+                            let m = up[x - 1]
+                                .min(up[x])
+                                .min(up[x + 1])
+                                .min(mid[x - 1])
+                                .min(mid[x + 1])
+                                .min(down[x - 1].min(down[x]).min(down[x + 1]));
+                            flags[x] = m < mid[x] * keep;
+                        }
+                        for x in [0, w - 1] {
+                            flags[x] = see_through(depth, layer, w, h, y * w + x, keep);
+                        }
+                        for (x, flag) in flags.iter_mut().enumerate().take(w - 1).skip(1) {
+                            if *flag {
+                                *flag = see_through(depth, layer, w, h, y * w + x, keep);
+                            }
                         }
                     }
                 });
@@ -586,135 +629,365 @@ pub(crate) fn task_count(rows: usize) -> usize {
 /// Bits of the column in a packed source position (`y << SOURCE_X_BITS | x`).
 const SOURCE_X_BITS: u32 = 14;
 const _: () = assert!(crate::render::frame::MAX_DIMENSION <= 1 << SOURCE_X_BITS);
-/// Bits of each coordinate of the sub-pixel landing offset.
-const SUBPIXEL_BITS: u32 = 6;
-const SUBPIXEL: f32 = (1 << SUBPIXEL_BITS) as f32;
 
-/// The visibility key of a sample: from the high bits down, the target depth (the upper 24
-/// bits of its `f32` pattern: positive floats order like their bits, and 15 mantissa bits are a
-/// relative 3e-5), the packed source position (28 bits) and the sample's landing point inside
-/// the target pixel (6 bits a coordinate), which the resolve needs and so does not recompute.
+/// Bits of a visibility key that hold the pass it was written in (see [`Slot`]).
+const EPOCH_BITS: u32 = 4;
+/// The epoch value no pass uses: a slot holding it is empty for every pass.
+const NO_EPOCH: u32 = (1 << EPOCH_BITS) - 1;
+
+/// The visibility key of a sample: the target depth's `f32` bits (positive floats order like
+/// their bits) above the packed source position and the pass's epoch, so that within a pass
+/// the smallest key is the nearest sample, and ties go to the lower source position.
 #[inline(always)]
-fn pack_key(z: f32, src: u32, fx: f32, fy: f32) -> u64 {
-    // Rounded, so that the pixel centre (0.5) is exact; the last step is 63/64.
-    let q = |v: f32| ((v * SUBPIXEL + 0.5) as u32).min((1 << SUBPIXEL_BITS) - 1);
-    let low = ((src as u64) << 12) | ((q(fx) << SUBPIXEL_BITS) | q(fy)) as u64;
-    ((z.to_bits() as u64 >> 8) << 40) | low
+fn pack_key(z: f32, x: u32, y: u32, epoch: u32) -> u64 {
+    ((z.to_bits() as u64) << 32) | (((((y << SOURCE_X_BITS) | x) << EPOCH_BITS) | epoch) as u64)
 }
 
-/// `(depth, source x, source y, landing offset in the pixel)` of a key.
+/// `(depth, source x, source y)` of a key.
 #[inline(always)]
-fn unpack_key(key: u64) -> (f32, u32, u32, glam::Vec2) {
-    let z = f32::from_bits(((key >> 40) as u32) << 8);
-    let src = (key >> 12) as u32 & ((1 << 28) - 1);
-    let mask = (1 << SUBPIXEL_BITS) - 1;
-    let fx = ((key >> SUBPIXEL_BITS) & mask) as f32;
-    let fy = (key & mask) as f32;
-    let off = glam::Vec2::new(fx / SUBPIXEL, fy / SUBPIXEL);
+fn unpack_key(key: u64) -> (f32, u32, u32) {
+    let src = (key as u32) >> EPOCH_BITS;
     (
-        z,
+        f32::from_bits((key >> 32) as u32),
         src & ((1 << SOURCE_X_BITS) - 1),
         src >> SOURCE_X_BITS,
-        off,
     )
 }
 
-/// The target pixels and keys of one reference row: `ti[x]` is the target pixel index of
-/// pixel `x` (`u32::MAX` when it has no valid depth or does not land in the target) and
-/// `key[x]` its visibility key. Branch-free over the row, so that it vectorises.
-fn row_keys(
-    k: &Kernel,
-    y: u32,
-    depth: &[f32],
-    layer: &[LayerId],
-    t: Target,
-    ti: &mut [u32],
-    key: &mut [u64],
-) {
-    let row = k.row_start(y as f32 + 0.5);
-    let (tw, th) = (t.width as f32, t.height as f32);
-    let n = depth.len().min(layer.len()).min(ti.len()).min(key.len());
-    let (depth, layer, ti, key) = (&depth[..n], &layer[..n], &mut ti[..n], &mut key[..n]);
-    let src_row = y << SOURCE_X_BITS;
-    for x in 0..n {
-        let d = depth[x];
-        let h = k.point(row, x as f32 + 0.5, d);
-        let inv = 1.0 / h.z;
-        let tx = h.x * inv;
-        let ty = h.y * inv;
-        // Written so that NaN fails every test.
-        let ok = layer[x] != NO_LAYER
-            && d > 0.0
-            && d < f32::INFINITY
-            && h.z > 0.0
-            && tx >= 0.0
-            && ty >= 0.0
-            && tx < tw
-            && ty < th;
-        let (ix, iy) = (tx as u32, ty as u32);
-        ti[x] = if ok { iy * t.width + ix } else { u32::MAX };
-        key[x] = pack_key(h.z, x as u32 | src_row, tx - ix as f32, ty - iy as f32);
+/// One visibility slot of a target pixel: the key of the sample that holds it (in two halves)
+/// and the colour it gives the pixel; 12 bytes. Written by one splat task only and read by the
+/// resolve after the splat, so the atomics are only there to share the array (relaxed loads and
+/// stores, no read-modify-write). A slot is empty for a pass unless its key carries that pass's
+/// epoch: nothing has to clear the slots between passes (every 15 passes they are reset once).
+#[derive(Debug)]
+struct Slot {
+    hi: AtomicU32,
+    lo: AtomicU32,
+    color: AtomicU32,
+}
+
+impl Default for Slot {
+    fn default() -> Self {
+        Slot {
+            hi: AtomicU32::new(u32::MAX),
+            lo: AtomicU32::new(u32::MAX),
+            color: AtomicU32::new(0),
+        }
     }
 }
 
-/// Per-task row buffers of the splat.
+impl Slot {
+    /// The key, or [`EMPTY`] when it is not from pass `epoch`.
+    #[inline(always)]
+    fn key(&self, epoch: u32) -> u64 {
+        let lo = self.lo.load(Ordering::Relaxed);
+        if lo & NO_EPOCH != epoch {
+            return EMPTY;
+        }
+        ((self.hi.load(Ordering::Relaxed) as u64) << 32) | lo as u64
+    }
+
+    #[inline(always)]
+    fn store(&self, key: u64, color: u32) {
+        self.hi.store((key >> 32) as u32, Ordering::Relaxed);
+        self.lo.store(key as u32, Ordering::Relaxed);
+        self.color.store(color, Ordering::Relaxed);
+    }
+}
+
+/// Per-task row buffers of the splat: where each pixel of a reference row lands (target pixel
+/// index, depth) and, for the bilinear resampling, the reference cell and weights (`wx | wy <<
+/// 16`, in 1/256) of the preimage of that target pixel's centre (structure of arrays, so that
+/// the arithmetic vectorises).
 #[derive(Clone, Debug, Default)]
 pub(crate) struct SplatScratch {
     ti: Vec<u32>,
-    key: Vec<u64>,
+    z: Vec<f32>,
+    x0: Vec<i32>,
+    y0: Vec<i32>,
+    wxy: Vec<u32>,
 }
 
 impl SplatScratch {
     fn resize(&mut self, w: usize) {
         self.ti.resize(w, u32::MAX);
-        self.key.resize(w, EMPTY);
+        self.z.resize(w, 0.0);
+        self.x0.resize(w, 0);
+        self.y0.resize(w, 0);
+        self.wxy.resize(w, 0);
     }
 }
 
-/// The z-buffer splat. Each task takes a band of reference rows and owns one slot of every
-/// target pixel (`vis[pixel * slots + task]`): it keeps the smallest key that lands there, with
-/// plain loads and stores (no read-modify-write, no lock), and the resolve takes the smallest
-/// slot. Deterministic, whatever the thread timing.
-fn splat_zbuffer(
-    view: &ReferenceView,
-    k: &Kernel,
-    t: Target,
-    vis: &[AtomicU64],
-    slots: usize,
-    scratch: &mut [SplatScratch],
-) {
-    let f = &view.frame;
-    let w = f.width() as usize;
-    let rows = f.height() as usize;
+/// `round(v)` for `|v| < 2^22` by the float's own rounding (adding 1.5 * 2^23 leaves the
+/// integer in the mantissa): a bit cast instead of a saturating conversion, so that the row
+/// loops vectorise cheaply. Out of that range the result is meaningless but defined.
+#[inline(always)]
+fn round_small(v: f32) -> i32 {
+    const MAGIC: f32 = 12_582_912.0;
+    ((v + MAGIC).to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32)
+}
+
+/// What the splat of one reference needs to read.
+#[derive(Clone, Copy)]
+struct SplatJob<'a> {
+    frame: &'a Frame,
+    kernel: Kernel,
+    target: Target,
+    bilinear: bool,
+    tolerance: f32,
+    /// [`mark_cells`] of the reference (bilinear only).
+    cells: &'a [bool],
+    /// The pass's epoch (see [`Slot`]).
+    epoch: u32,
+}
+
+impl SplatJob<'_> {
+    /// Transfers reference row `y` into `s` (branch-free over the row, so that it vectorises):
+    /// the target pixel `(ix, iy)` of each pixel (`ix = -1`: no valid depth, or it does not land
+    /// in the target), its target depth, and for bilinear resampling the preimage of that
+    /// target pixel's centre, `u = x + J^-1 (p - m)`, as a reference cell `(x0, y0)` with weights
+    /// `(wx, wy)` in 1/256. `J` is the Jacobian of the transfer at the landing point `m` at the
+    /// pixel's depth: d(h / h_z)/dx with h = Z (B x) + b4 and Z held fixed is
+    /// (Z / h_z) (c - m c_z), h_z the target depth; the inverse-depth gradient adds a term of
+    /// the order of the parallax times the surface slope, negligible over the sub-pixel
+    /// distance corrected here.
+    fn row(&self, y: u32, s: &mut SplatScratch) {
+        let f = self.frame;
+        let w = f.width() as usize;
+        let base = y as usize * w;
+        let (Some(depth), Some(layer)) = (f.depth.get(base..base + w), f.layer.get(base..base + w))
+        else {
+            return;
+        };
+        let k = &self.kernel;
+        let row = k.row_start(y as f32 + 0.5);
+        let (tw, th) = (self.target.width as f32, self.target.height as f32);
+        let twi = self.target.width;
+        let (tis, zs, x0s, y0s, wxys) = (
+            &mut s.ti[..w],
+            &mut s.z[..w],
+            &mut s.x0[..w],
+            &mut s.y0[..w],
+            &mut s.wxy[..w],
+        );
+        let (c0, c1) = (k.c0, k.c1);
+        for x in 0..w {
+            let d = depth[x];
+            let h = k.point(row, x as f32 + 0.5, d);
+            let inv = 1.0 / h.z;
+            let tx = h.x * inv;
+            let ty = h.y * inv;
+            // `&`, not `&&`: no branches. Written so that NaN fails every test.
+            let ok = (layer[x] != NO_LAYER)
+                & (d > 0.0)
+                & (d < f32::INFINITY)
+                & (h.z > 0.0)
+                & (tx >= 0.0)
+                & (ty >= 0.0)
+                & (tx < tw)
+                & (ty < th);
+            // floor(tx) for 0 <= tx < tw (rounding tx - 1/2; exact pixel edges may go either way).
+            let ix = round_small((tx - 0.5).min(tw - 1.0));
+            let iy = round_small((ty - 0.5).min(th - 1.0));
+            tis[x] = if ok {
+                iy as u32 * twi + ix as u32
+            } else {
+                u32::MAX
+            };
+            zs[x] = h.z;
+            let j00 = c0.x - tx * c0.z;
+            let j10 = c0.y - ty * c0.z;
+            let j01 = c1.x - tx * c1.z;
+            let j11 = c1.y - ty * c1.z;
+            let det = (j00 * j11 - j01 * j10) * d;
+            let scale = if det.abs() > 1e-8 * h.z {
+                h.z / det
+            } else {
+                0.0
+            };
+            let dx = ix as f32 + 0.5 - tx;
+            let dy = iy as f32 + 0.5 - ty;
+            let du = ((j11 * dx - j01 * dy) * scale).max(-1.0).min(1.0);
+            let dv = ((j00 * dy - j10 * dx) * scale).max(-1.0).min(1.0);
+            // u = (x + 1/2 + du, y + 1/2 + dv): its cell is (x + floor(du), y + floor(dv)).
+            let fu = (du >= 1.0) as i32 - (du < 0.0) as i32;
+            let fv = (dv >= 1.0) as i32 - (dv < 0.0) as i32;
+            x0s[x] = x as i32 + fu;
+            y0s[x] = y as i32 + fv;
+            let wx = round_small((du - fu as f32) * 256.0) as u32;
+            let wy = round_small((dv - fv as f32) * 256.0) as u32;
+            wxys[x] = wx | (wy << 16);
+        }
+    }
+
+    /// The colour that reference pixel `i` (depth `depth`, layer `layer`) gives the target pixel
+    /// it lands on, from the last [`SplatJob::row`]'s cell `(x0, y0)` and weights `wxy`; `None`
+    /// (bilinear only) where that target pixel's centre lies beyond the surface's silhouette.
+    #[inline(always)]
+    fn color(
+        &self,
+        i: usize,
+        depth: f32,
+        layer: LayerId,
+        x0: i32,
+        y0: i32,
+        wxy: u32,
+    ) -> Option<u32> {
+        let f = self.frame;
+        if !self.bilinear {
+            return f.color.get(i).map(|c| u32::from_le_bytes(*c));
+        }
+        let w = f.width() as usize;
+        let (wx, wy) = (wxy & 0xffff, wxy >> 16);
+        let tol = self.tolerance * depth;
+        let inner =
+            x0 >= 0 && y0 >= 0 && (x0 as usize) + 1 < w && (y0 as usize) + 1 < f.height() as usize;
+        let tl = if inner {
+            y0 as usize * w + x0 as usize
+        } else {
+            0
+        };
+        let fast = inner
+            && self.cells.get(tl) == Some(&true)
+            && f.layer.get(tl) == Some(&layer)
+            && f.depth.get(tl).is_some_and(|&d| (d - depth).abs() <= tol);
+        match (
+            fast,
+            f.color.get(tl..tl + 2),
+            f.color.get(tl + w..tl + w + 2),
+        ) {
+            // The whole cell is on the sample's surface.
+            (true, Some(top), Some(bottom)) => {
+                Some(blend([top[0], top[1], bottom[0], bottom[1]], wx, wy))
+            }
+            _ => bilinear_taps(f, layer, depth, tol, x0, y0, wx, wy),
+        }
+    }
+
+    /// The z-buffer splat of reference rows `rows` into slot `task` of every target pixel.
+    fn zbuffer(
+        &self,
+        rows: std::ops::Range<usize>,
+        vis: &[Slot],
+        slots: usize,
+        task: usize,
+        s: &mut SplatScratch,
+    ) {
+        let f = self.frame;
+        let w = f.width() as usize;
+        s.resize(w);
+        for y in rows {
+            let base = y * w;
+            let (Some(depth), Some(layer)) =
+                (f.depth.get(base..base + w), f.layer.get(base..base + w))
+            else {
+                continue;
+            };
+            self.row(y as u32, s);
+            let (ti, z, x0, y0, wxy) = (&s.ti[..w], &s.z[..w], &s.x0[..w], &s.y0[..w], &s.wxy[..w]);
+            for x in 0..w {
+                if ti[x] == u32::MAX {
+                    continue;
+                }
+                let Some(v) = vis.get(ti[x] as usize * slots + task) else {
+                    continue;
+                };
+                let key = pack_key(z[x], x as u32, y as u32, self.epoch);
+                if key >= v.key(self.epoch) {
+                    continue;
+                }
+                if let Some(color) = self.color(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
+                {
+                    v.store(key, color);
+                }
+            }
+        }
+    }
+}
+
+/// The four bytes of an RGBA8 colour in the four 16-bit lanes of a `u64`.
+#[inline(always)]
+fn spread(c: [u8; 4]) -> u64 {
+    let x = u32::from_le_bytes(c) as u64;
+    let x = (x | (x << 16)) & 0x0000_ffff_0000_ffff;
+    (x | (x << 8)) & 0x00ff_00ff_00ff_00ff
+}
+
+/// Bilinear blend of four RGBA8 colours (top-left, top-right, bottom-left, bottom-right) with
+/// weights `wx`, `wy` in 1/256. Fixed point in 16-bit lanes: the four weights are rounded to
+/// 1/256 and sum to at most 257/256, so that no lane overflows (255 * 257 = 65535).
+#[inline(always)]
+fn blend(c: [[u8; 4]; 4], wx: u32, wy: u32) -> u32 {
+    let (wx, wy) = (wx.min(256) as u64, wy.min(256) as u64);
+    let w00 = ((256 - wx) * (256 - wy) + 128) >> 8;
+    let w10 = (wx * (256 - wy) + 128) >> 8;
+    let w01 = ((256 - wx) * wy + 128) >> 8;
+    let w11 = 256u64.saturating_sub(w00 + w10 + w01);
+    let acc = w00 * spread(c[0]) + w10 * spread(c[1]) + w01 * spread(c[2]) + w11 * spread(c[3]);
+    let r = ((acc + 0x0080_0080_0080_0080) >> 8) & 0x00ff_00ff_00ff_00ff;
+    let r = (r | (r >> 8)) & 0x0000_ffff_0000_ffff;
+    (r | (r >> 16)) as u32
+}
+
+/// The bilinear colour of reference cell `(x0, y0)` (weights `wx`, `wy` in 1/256) from the taps
+/// on the surface of layer `layer` at depth `depth` (within `tol`), renormalised; `None` when
+/// the tap nearest to the point is not on it: the point is then beyond the surface's
+/// silhouette, and the surface does not cover it.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn bilinear_taps(
+    f: &Frame,
+    layer: LayerId,
+    depth: f32,
+    tol: f32,
+    x0: i32,
+    y0: i32,
+    wx: u32,
+    wy: u32,
+) -> Option<u32> {
+    let (rw, rh) = (f.width() as i32, f.height() as i32);
+    let nearest = (wx >= 128) as usize + 2 * (wy >= 128) as usize;
+    let (mut lo, mut hi, mut total) = (0u64, 0u64, 0u32);
+    for k in 0..4 {
+        let (x, y) = (x0 + (k & 1) as i32, y0 + (k >> 1) as i32);
+        let wt =
+            (if k & 1 == 1 { wx } else { 256 - wx }) * (if k >> 1 == 1 { wy } else { 256 - wy });
+        let inside = x >= 0 && y >= 0 && x < rw && y < rh;
+        let t = if inside {
+            y as usize * rw as usize + x as usize
+        } else {
+            usize::MAX
+        };
+        let ok = matches!((f.layer.get(t), f.depth.get(t)), (Some(&l), Some(&d)) if l == layer && (d - depth).abs() <= tol);
+        let color = f.color.get(t);
+        match (ok, color) {
+            (true, Some(c)) => {
+                let c = u32::from_le_bytes(*c) as u64;
+                lo += wt as u64 * ((c & 0xff) | ((c & 0xff_0000) << 16));
+                hi += wt as u64 * (((c >> 8) & 0xff) | ((c & 0xff00_0000) << 8));
+                total += wt;
+            }
+            _ if k == nearest => return None,
+            _ => {}
+        }
+    }
+    let t = total.max(1) as u64;
+    let r = |v: u64, sh: u32| ((((v >> sh) & 0xffff_ffff) + (t >> 1)) / t).min(255) as u32;
+    Some(r(lo, 0) | (r(hi, 0) << 8) | (r(lo, 32) << 16) | (r(hi, 32) << 24))
+}
+
+/// The z-buffer splat: each task takes a band of reference rows and owns one slot of every
+/// target pixel (`vis[pixel * slots + task]`), where it keeps the nearest sample that lands
+/// there and its colour, with plain loads and stores (no read-modify-write, no lock); the
+/// resolve takes the nearest slot. Deterministic, whatever the thread timing.
+fn splat_zbuffer(job: &SplatJob<'_>, vis: &[Slot], slots: usize, scratch: &mut [SplatScratch]) {
+    let rows = job.frame.height() as usize;
     let tasks = slots.min(scratch.len()).max(1);
     let per = rows.div_ceil(tasks);
-    let k = *k;
     task_pool().scope(|scope| {
-        let bands = f
-            .depth
-            .chunks(per * w)
-            .zip(f.layer.chunks(per * w))
-            .zip(scratch.iter_mut());
-        for (task, ((depth, layer), s)) in bands.enumerate() {
-            scope.spawn(async move {
-                s.resize(w);
-                for (r, (depth, layer)) in
-                    depth.chunks_exact(w).zip(layer.chunks_exact(w)).enumerate()
-                {
-                    let y = (task * per + r) as u32;
-                    row_keys(&k, y, depth, layer, t, &mut s.ti, &mut s.key);
-                    for (&ti, &key) in s.ti.iter().zip(&s.key) {
-                        if ti == u32::MAX {
-                            continue;
-                        }
-                        if let Some(slot) = vis.get(ti as usize * slots + task)
-                            && key < slot.load(Ordering::Relaxed)
-                        {
-                            slot.store(key, Ordering::Relaxed);
-                        }
-                    }
-                }
-            });
+        for (task, s) in scratch.iter_mut().take(tasks).enumerate() {
+            let rows = (task * per).min(rows)..((task + 1) * per).min(rows);
+            scope.spawn(async move { job.zbuffer(rows, vis, slots, task, s) });
         }
     });
 }
@@ -749,48 +1022,6 @@ fn see_through(depth: &[f32], layer: &[LayerId], w: usize, h: usize, i: usize, k
             continue;
         };
         if a == b {
-            return true;
-        }
-    }
-    false
-}
-
-/// [`see_through`] for a pixel at least two pixels from every border: no coordinate checks,
-/// and a quick exit when no 8-neighbour is nearer (the common case).
-#[inline(always)]
-fn see_through_interior(depth: &[f32], layer: &[LayerId], w: usize, i: usize, keep: f32) -> bool {
-    let (Some(&z), Some(&l)) = (depth.get(i), layer.get(i)) else {
-        return false;
-    };
-    if l == NO_LAYER {
-        return false;
-    }
-    let limit = z * keep;
-    let near = |j: usize| matches!((layer.get(j), depth.get(j)), (Some(&lj), Some(&dj)) if lj != NO_LAYER && dj < limit);
-    let any = near(i - 1)
-        | near(i + 1)
-        | near(i - w)
-        | near(i + w)
-        | near(i - w - 1)
-        | near(i - w + 1)
-        | near(i + w - 1)
-        | near(i + w + 1);
-    if !any {
-        return false;
-    }
-    let side = |a: usize, b: usize| -> Option<LayerId> {
-        if near(a) {
-            layer.get(a).copied()
-        } else if near(b) {
-            layer.get(b).copied()
-        } else {
-            None
-        }
-    };
-    for d in [1, w, w + 1, w - 1] {
-        if let (Some(a), Some(b)) = (side(i - d, i - 2 * d), side(i + d, i + 2 * d))
-            && a == b
-        {
             return true;
         }
     }
@@ -892,19 +1123,19 @@ fn painter_sheets(w: u32, h: u32, e: DVec3) -> Vec<(Span, Span)> {
     sheets
 }
 
+/// McMillan and Bishop's painter: every sample overwrites slot 0 of its target pixel, in the
+/// occlusion-compatible order.
 fn splat_painter(
-    view: &ReferenceView,
-    map: &TransferMap,
-    t: Target,
-    vis: &mut [AtomicU64],
+    job: &SplatJob<'_>,
+    epipole: DVec3,
+    vis: &mut [Slot],
     slots: usize,
     s: &mut SplatScratch,
 ) {
-    let f = &view.frame;
-    let w = f.width();
-    let k = map.kernel();
+    let f = job.frame;
+    let (w, h) = (f.width(), f.height());
     s.resize(w as usize);
-    for (rows, cols) in painter_sheets(w, f.height(), map.epipole()) {
+    for (rows, cols) in painter_sheets(w, h, epipole) {
         for y in rows.iter() {
             let base = y as usize * w as usize;
             let (Some(depth), Some(layer)) = (
@@ -913,67 +1144,85 @@ fn splat_painter(
             ) else {
                 continue;
             };
-            row_keys(k, y, depth, layer, t, &mut s.ti, &mut s.key);
+            job.row(y, s);
             for x in cols.iter() {
-                let (Some(&ti), Some(&key)) = (s.ti.get(x as usize), s.key.get(x as usize)) else {
+                let x = x as usize;
+                let (Some(&ti), Some(&z), Some(&x0), Some(&y0), Some(&wxy)) = (
+                    s.ti.get(x),
+                    s.z.get(x),
+                    s.x0.get(x),
+                    s.y0.get(x),
+                    s.wxy.get(x),
+                ) else {
                     continue;
                 };
-                if ti != u32::MAX
-                    && let Some(slot) = vis.get_mut(ti as usize * slots)
+                if ti == u32::MAX {
+                    continue;
+                }
+                let (Some(&d), Some(&l)) = (depth.get(x), layer.get(x)) else {
+                    continue;
+                };
+                if let Some(color) = job.color(base + x, d, l, x0, y0, wxy)
+                    && let Some(v) = vis.get_mut(ti as usize * slots)
                 {
-                    *slot.get_mut() = key;
+                    v.store(pack_key(z, x as u32, y, job.epoch), color);
                 }
             }
         }
     }
 }
 
-/// One reference's resolve pass into the target frame.
+/// Marks the bilinear cells of a reference that lie on one surface: `cells[i]` is true when
+/// the 2x2 block with top-left pixel `i` is all one layer with depths within `tolerance` of
+/// each other (relative). The resolve then samples such a cell without testing its taps one by
+/// one. One streaming pass over the reference, in parallel over rows.
+fn mark_cells(view: &ReferenceView, tolerance: f32, cells: &mut Vec<bool>) {
+    let f = &view.frame;
+    let (w, h) = (f.width() as usize, f.height() as usize);
+    let n = w * h;
+    cells.clear();
+    cells.resize(n, false);
+    if f.depth.len() < n || f.layer.len() < n || w < 2 || h < 2 {
+        return;
+    }
+    let tasks = task_count(h - 1);
+    let per = (h - 1).div_ceil(tasks);
+    task_pool().scope(|scope| {
+        for (band, out) in cells[..(h - 1) * w].chunks_mut(per * w).enumerate() {
+            scope.spawn(async move {
+                for (r, out) in out.chunks_exact_mut(w).enumerate() {
+                    let y = band * per + r;
+                    let (d0, d1) = (
+                        &f.depth[y * w..y * w + w],
+                        &f.depth[y * w + w..y * w + 2 * w],
+                    );
+                    let (l0, l1) = (
+                        &f.layer[y * w..y * w + w],
+                        &f.layer[y * w + w..y * w + 2 * w],
+                    );
+                    for x in 0..w - 1 {
+                        let same = (l0[x] == l0[x + 1])
+                            & (l0[x] == l1[x])
+                            & (l0[x] == l1[x + 1])
+                            & (l0[x] != NO_LAYER);
+                        let lo = d0[x].min(d0[x + 1]).min(d1[x].min(d1[x + 1]));
+                        let hi = d0[x].max(d0[x + 1]).max(d1[x].max(d1[x + 1]));
+                        out[x] = same & (hi - lo <= tolerance * lo);
+                    }
+                }
+            });
+        }
+    });
+}
+
+/// One reference's resolve pass into the target frame: per target pixel, the nearest slot.
 struct Resolve<'a> {
     view: &'a ReferenceView,
-    kernel: Kernel,
-    target: Target,
+    /// The pass's epoch (see [`Slot`]).
+    epoch: u32,
     reference: u16,
     first: bool,
     settings: TransferSettings,
-}
-
-/// Per-task row buffers of the resolve, as a structure of arrays so that the arithmetic pass
-/// vectorises.
-#[derive(Clone, Debug, Default)]
-pub(crate) struct RowScratch {
-    live: Vec<bool>,
-    src: Vec<u32>,
-    z: Vec<f32>,
-    sd: Vec<f32>,
-    sl: Vec<LayerId>,
-    sc: Vec<[u8; 4]>,
-    sx: Vec<f32>,
-    sy: Vec<f32>,
-    mx: Vec<f32>,
-    my: Vec<f32>,
-    x0: Vec<i32>,
-    y0: Vec<i32>,
-    wx: Vec<u32>,
-    wy: Vec<u32>,
-}
-
-impl RowScratch {
-    fn resize(&mut self, w: usize) {
-        self.live.resize(w, false);
-        self.src.resize(w, 0);
-        self.z.resize(w, 0.0);
-        self.sd.resize(w, 0.0);
-        self.sl.resize(w, NO_LAYER);
-        self.sc.resize(w, [0; 4]);
-        for v in [&mut self.sx, &mut self.sy, &mut self.mx, &mut self.my] {
-            v.resize(w, 0.0);
-        }
-        self.x0.resize(w, 0);
-        self.y0.resize(w, 0);
-        self.wx.resize(w, 0);
-        self.wy.resize(w, 0);
-    }
 }
 
 impl Resolve<'_> {
@@ -981,19 +1230,15 @@ impl Resolve<'_> {
         &self,
         frame: &mut Frame,
         slots: usize,
-        vis: &mut [AtomicU64],
+        vis: &mut [Slot],
         source: &mut [u32],
         reference: &mut [u16],
-        scratch: &mut Vec<RowScratch>,
     ) {
-        let w = self.target.width as usize;
-        let rows = self.target.height as usize;
+        let w = frame.width() as usize;
+        let rows = frame.height() as usize;
         let tasks = task_count(rows);
-        let per_rows = rows.div_ceil(tasks);
-        let chunk = per_rows * w;
-        if scratch.len() < tasks {
-            scratch.resize_with(tasks, RowScratch::default);
-        }
+        let chunk = rows.div_ceil(tasks) * w;
+        let slots = slots.max(1);
         task_pool().scope(|scope| {
             let parts = frame
                 .color
@@ -1002,214 +1247,66 @@ impl Resolve<'_> {
                 .zip(frame.layer.chunks_mut(chunk))
                 .zip(vis.chunks_mut(chunk * slots))
                 .zip(source.chunks_mut(chunk))
-                .zip(reference.chunks_mut(chunk))
-                .zip(scratch.iter_mut());
-            for (band, ((((((color, depth), layer), vis), source), reference), scratch)) in
-                parts.enumerate()
-            {
-                let y0 = band * per_rows;
+                .zip(reference.chunks_mut(chunk));
+            for (((((color, depth), layer), vis), source), reference) in parts {
                 scope.spawn(async move {
-                    scratch.resize(w);
-                    let rows = color
-                        .chunks_exact_mut(w)
-                        .zip(depth.chunks_exact_mut(w))
-                        .zip(layer.chunks_exact_mut(w))
-                        .zip(vis.chunks_exact_mut(w * slots))
-                        .zip(source.chunks_exact_mut(w))
-                        .zip(reference.chunks_exact_mut(w));
-                    for (r, (((((color, depth), layer), vis), source), reference)) in
-                        rows.enumerate()
-                    {
-                        let out = RowOut {
-                            color,
-                            depth,
-                            layer,
-                            source,
-                            reference,
-                        };
-                        self.row(y0 + r, slots, vis, out, scratch);
-                    }
+                    let out = RowOut {
+                        color,
+                        depth,
+                        layer,
+                        source,
+                        reference,
+                    };
+                    self.pixels(slots, vis, out);
                 });
             }
         });
     }
 
-    /// One target row: decode the winners (scalar gathers), carry every pixel centre back into
-    /// the reference (branch-free arithmetic over the row), then sample (scalar gathers).
-    fn row(
-        &self,
-        y: usize,
-        slots: usize,
-        vis: &mut [AtomicU64],
-        out: RowOut<'_>,
-        s: &mut RowScratch,
-    ) {
+    fn pixels(&self, slots: usize, vis: &mut [Slot], out: RowOut<'_>) {
         let f = &self.view.frame;
         let rw = f.width() as usize;
-        let n = f.depth.len().min(f.layer.len()).min(f.color.len());
         let keep = 1.0 - self.settings.merge_margin;
-        let py = y as f32 + 0.5;
         let first = self.first;
-
-        // 1. Decode.
-        for (x, cell) in vis.chunks_exact_mut(slots.max(1)).enumerate() {
-            let mut key = EMPTY;
-            for slot in cell.iter_mut() {
-                key = key.min(*slot.get_mut());
-                *slot.get_mut() = EMPTY;
-            }
-            let px = x as f32 + 0.5;
-            let mut live = key != EMPTY && n > 0;
-            let (z, sx, sy, off) = unpack_key(key);
-            if live && !first && out.layer[x] != NO_LAYER && !(z < out.depth[x] * keep) {
-                live = false;
-            }
-            let i = (sy as usize * rw + sx as usize).min(n.saturating_sub(1));
-            s.live[x] = live;
-            if live {
-                s.src[x] = i as u32;
-                s.z[x] = z;
-                s.sd[x] = f.depth[i];
-                s.sl[x] = f.layer[i];
-                s.sc[x] = f.color[i];
-                s.sx[x] = sx as f32 + 0.5;
-                s.sy[x] = sy as f32 + 0.5;
-                s.mx[x] = x as f32 + off.x;
-                s.my[x] = py - 0.5 + off.y;
-            } else {
-                // Harmless values for the arithmetic pass.
-                s.z[x] = 1.0;
-                s.sd[x] = 1.0;
-                s.sx[x] = px;
-                s.sy[x] = py;
-                s.mx[x] = px;
-                s.my[x] = py;
-            }
-        }
-
-        if self.settings.resample == Resample::Bilinear {
-            // 2. The preimage of each pixel centre, `u = x_s + J^-1 (p - m)`, with the Jacobian
-            // of the transfer at the sample's landing point `m` and depth (d(h / h_z)/dx with
-            // h = Z (B x) + b4 and Z held fixed is (Z / h_z) (c - m c_z), h_z the target depth;
-            // the inverse-depth gradient adds a term of the order of the parallax times the
-            // surface slope, negligible over the sub-pixel distance corrected here); then the
-            // bilinear cell and weights (1/256) of `u`.
-            let k = &self.kernel;
-            let (c0, c1) = (k.c0, k.c1);
-            let w = s.live.len();
-            let (sx, sy, mx, my, z, sd) = (
-                &s.sx[..w],
-                &s.sy[..w],
-                &s.mx[..w],
-                &s.my[..w],
-                &s.z[..w],
-                &s.sd[..w],
-            );
-            let (x0s, y0s, wxs, wys) = (
-                &mut s.x0[..w],
-                &mut s.y0[..w],
-                &mut s.wx[..w],
-                &mut s.wy[..w],
-            );
-            for x in 0..w {
-                let (mx, my) = (mx[x], my[x]);
-                let j00 = c0.x - mx * c0.z;
-                let j10 = c0.y - my * c0.z;
-                let j01 = c1.x - mx * c1.z;
-                let j11 = c1.y - my * c1.z;
-                let det = (j00 * j11 - j01 * j10) * sd[x];
-                let scale = if det.abs() > 1e-8 * z[x] {
-                    z[x] / det
-                } else {
-                    0.0
-                };
-                let dx = (x as f32 + 0.5) - mx;
-                let dy = py - my;
-                let du = ((j11 * dx - j01 * dy) * scale).clamp(-1.0, 1.0);
-                let dv = ((j00 * dy - j10 * dx) * scale).clamp(-1.0, 1.0);
-                let fx = sx[x] + du - 0.5;
-                let fy = sy[x] + dv - 0.5;
-                let x0 = floor_i32(fx);
-                let y0 = floor_i32(fy);
-                x0s[x] = x0;
-                y0s[x] = y0;
-                wxs[x] = ((fx - x0 as f32) * 256.0) as i32 as u32 & 0x1ff;
-                wys[x] = ((fy - y0 as f32) * 256.0) as i32 as u32 & 0x1ff;
-            }
-        }
-
-        // 3. Sample and write.
-        let bilinear = self.settings.resample == Resample::Bilinear;
-        let tol = self.settings.depth_tolerance;
-        let (rw_i, rh_i) = (rw as i32, f.height() as i32);
-        for x in 0..s.live.len() {
-            if !s.live[x] {
-                if first {
-                    out.color[x] = [0; 4];
-                    out.depth[x] = 0.0;
-                    out.layer[x] = NO_LAYER;
+        let pixels = out
+            .color
+            .iter_mut()
+            .zip(out.depth.iter_mut())
+            .zip(out.layer.iter_mut())
+            .zip(out.source.iter_mut().zip(out.reference.iter_mut()))
+            .zip(vis.chunks_exact_mut(slots));
+        for ((((color, depth), layer), (source, reference)), cell) in pixels {
+            let (mut key, mut col) = (EMPTY, 0u32);
+            for v in cell.iter() {
+                let k = v.key(self.epoch);
+                if k < key {
+                    key = k;
+                    col = v.color.load(Ordering::Relaxed);
                 }
-                continue;
             }
-            let (sl, sdep) = (s.sl[x], s.sd[x]);
-            let c = if bilinear {
-                let (x0, y0, wx, wy) = (s.x0[x], s.y0[x], s.wx[x].min(256), s.wy[x].min(256));
-                let (in_x0, in_x1) = (x0 >= 0 && x0 < rw_i, x0 + 1 >= 0 && x0 + 1 < rw_i);
-                let (in_y0, in_y1) = (y0 >= 0 && y0 < rh_i, y0 + 1 >= 0 && y0 + 1 < rh_i);
-                let cx0 = x0.clamp(0, rw_i - 1) as usize;
-                let cx1 = (x0 + 1).clamp(0, rw_i - 1) as usize;
-                let cy0 = y0.clamp(0, rh_i - 1) as usize * rw;
-                let cy1 = (y0 + 1).clamp(0, rh_i - 1) as usize * rw;
-                let taps = [
-                    (cy0 + cx0, in_x0 & in_y0, (256 - wx) * (256 - wy)),
-                    (cy0 + cx1, in_x1 & in_y0, wx * (256 - wy)),
-                    (cy1 + cx0, in_x0 & in_y1, (256 - wx) * wy),
-                    (cy1 + cx1, in_x1 & in_y1, wx * wy),
-                ];
-                let nearest = (wx >= 128) as usize + 2 * (wy >= 128) as usize;
-                let tol = tol * sdep;
-                let (mut lo, mut hi, mut total, mut valid) = (0u64, 0u64, 0u32, 0u32);
-                for (k, &(t, inside, wt)) in taps.iter().enumerate() {
-                    let t = t.min(n - 1);
-                    let ok = inside & (f.layer[t] == sl) & ((f.depth[t] - sdep).abs() <= tol);
-                    let wt = if ok { wt } else { 0 };
-                    valid |= (ok as u32) << k;
-                    let c = u32::from_le_bytes(f.color[t]) as u64;
-                    lo += wt as u64 * ((c & 0xff) | ((c & 0xff_0000) << 16));
-                    hi += wt as u64 * (((c >> 8) & 0xff) | ((c & 0xff00_0000) << 8));
-                    total += wt;
+            let (z, sx, sy) = unpack_key(key);
+            let i = sy as usize * rw + sx as usize;
+            let won = key != EMPTY && (first || *layer == NO_LAYER || z < *depth * keep);
+            match f.layer.get(i) {
+                Some(&l) if won => {
+                    *color = col.to_le_bytes();
+                    *depth = z;
+                    *layer = l;
+                    *source = i as u32;
+                    *reference = self.reference;
                 }
-                if valid & (1 << nearest) == 0 {
-                    // The pixel centre is beyond the surface's silhouette.
-                    if first {
-                        out.color[x] = [0; 4];
-                        out.depth[x] = 0.0;
-                        out.layer[x] = NO_LAYER;
-                    }
-                    continue;
+                _ if first => {
+                    *color = [0; 4];
+                    *depth = 0.0;
+                    *layer = NO_LAYER;
                 }
-                let lane = |v: u64, sh: u32| (v >> sh) & 0xffff_ffff;
-                if total == 65536 {
-                    let r = |v: u64, sh: u32| ((lane(v, sh) + 32768) >> 16) as u8;
-                    [r(lo, 0), r(hi, 0), r(lo, 32), r(hi, 32)]
-                } else {
-                    let t = total.max(1) as u64;
-                    let r = |v: u64, sh: u32| ((lane(v, sh) + (t >> 1)) / t).min(255) as u8;
-                    [r(lo, 0), r(hi, 0), r(lo, 32), r(hi, 32)]
-                }
-            } else {
-                s.sc[x]
-            };
-            out.color[x] = c;
-            out.depth[x] = s.z[x];
-            out.layer[x] = sl;
-            out.source[x] = s.src[x];
-            out.reference[x] = self.reference;
+                _ => {}
+            }
         }
     }
 }
 
-/// One target row of the outputs.
+/// A band of target rows of the outputs.
 struct RowOut<'a> {
     color: &'a mut [[u8; 4]],
     depth: &'a mut [f32],
