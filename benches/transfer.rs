@@ -61,7 +61,6 @@ fn bench(c: &mut Criterion) {
 
         for (name, order) in [
             ("transfer (z-buffer)", TransferOrder::ZBuffer),
-
             ("transfer (painter)", TransferOrder::OcclusionCompatible),
         ] {
             let mut transfer = ForwardTransfer::new();

@@ -649,3 +649,69 @@ fn bad_input_is_an_error() {
     let out = r.render(&[], &rc, w, h, &s).unwrap();
     assert_eq!(out.stats.holes.exterior, (w * h) as usize);
 }
+
+#[test]
+fn a_second_reference_fills_what_the_first_does_not_see() {
+    // The two references of a pair, left and right of the view: each sees wall the other's box
+    // hides.
+    let (w, h, f) = (160u32, 120u32, 140.0);
+    let scene = box_scene();
+    let left = at(f, w, h, DVec3::new(-0.3, 0.0, 0.0));
+    let right = at(f, w, h, DVec3::new(0.3, 0.0, 0.0));
+    let (a, _) = scene.reference(&left, w, h);
+    let (b, _) = scene.reference(&right, w, h);
+    let view = at(f, w, h, DVec3::new(0.1, -0.05, 0.0));
+    let truth = scene.render(&view, w, h);
+    let s = RenderSettings {
+        intralayer_fill: false,
+        ..RenderSettings::default()
+    };
+    let mut one = ViewRenderer::new();
+    let only_a = one.render(&[&a], &view, w, h, &s).unwrap();
+    let mut two = ViewRenderer::new();
+    let both = two.render(&[&a, &b], &view, w, h, &s).unwrap();
+    let holes_a = only_a.stats.holes.total() - only_a.stats.holes.exterior;
+    let holes_ab = both.stats.holes.total() - both.stats.holes.exterior;
+    println!("holes (not exterior): first reference alone {holes_a}, both {holes_ab}");
+    assert!(
+        holes_a > 200 && holes_ab * 3 < holes_a,
+        "{holes_a} -> {holes_ab}"
+    );
+    // The first reference keeps its pixels unless the second is nearer by the margin.
+    let margin = s.merge_margin;
+    let mut from_b = 0;
+    for i in 0..only_a.frame.len() {
+        let from = both.transfer().reference()[i];
+        if only_a.frame.is_covered(i) {
+            assert!(both.frame.is_covered(i));
+            if from == 0 {
+                assert_eq!(both.frame.color[i], only_a.frame.color[i]);
+            } else {
+                assert!(both.frame.depth[i] < only_a.frame.depth[i] * (1.0 - margin));
+            }
+        } else if both.frame.is_covered(i) {
+            assert_eq!(from, 1);
+            from_b += 1;
+        }
+    }
+    assert!(from_b > 200);
+    let covered: Vec<bool> = (0..truth.frame.len())
+        .map(|i| truth.frame.is_covered(i))
+        .collect();
+    let pa = mask_psnr(&colors(&only_a.frame), &truth.frame.color, &covered);
+    let pab = mask_psnr(&colors(&both.frame), &truth.frame.color, &covered);
+    println!("PSNR vs exact render: first reference {pa:.2} dB, both {pab:.2} dB");
+    assert!(pab > pa + 2.0);
+    // Rendering again reuses the buffers and gives the same image.
+    let again = two
+        .render(&[&a, &b], &view, w, h, &s)
+        .unwrap()
+        .frame
+        .clone();
+    let first = ViewRenderer::new()
+        .render(&[&a, &b], &view, w, h, &s)
+        .unwrap()
+        .frame
+        .clone();
+    assert_eq!(again, first);
+}

@@ -17,20 +17,37 @@
 //!
 //! The kernel multiplies the homogeneous point by the reference depth `Z_ref` (a positive scale,
 //! which leaves the image point unchanged): `h = Z_ref (B x) + b4`. Then `h.z` is the target depth
-//! itself and one reciprocal per pixel gives both coordinates. Along a reference row `B x` is
-//! affine in the column, so the inner loop is three fused multiply-adds for `B x`, three for the
-//! parallax term and one reciprocal: no matrix product per pixel. (The row's start and step are
-//! computed once a row; each pixel evaluates `start + column * step` rather than accumulating
-//! `step`, which costs the same and does not drift.)
+//! itself and one reciprocal gives both coordinates. Along a reference row `B x` is affine in
+//! the column: the row's start and step are computed once a row and each pixel evaluates
+//! `start + column * step` (the incremental form without accumulated rounding), so a pixel costs
+//! six multiply-adds and one reciprocal, no matrix product. A row is transferred as a structure
+//! of arrays with no branches, so the compiler vectorises it.
+//!
+//! # Resampling
+//! With [`Resample::Bilinear`] (the default) each reference sample also carries the colour the
+//! target pixel it lands on should get: that pixel's centre is taken back into the reference by
+//! the local inverse Jacobian of the transfer (exact to first order: `u = x + J^-1 (p - m)`, `m`
+//! the landing point), and the reference is sampled bilinearly at `u`, using only taps of the
+//! sample's layer whose depth is continuous with its own (renormalised weights; cells that lie
+//! wholly on one surface are marked once per reference, so the common case tests one byte).
+//! That removes the half-pixel jitter of nearest-pixel splatting: on a smooth surface the result
+//! is within a fraction of a dB of exact geometry with bilinear resampling. When the tap nearest
+//! to `u` is not on the sample's surface, the pixel centre lies beyond the surface's silhouette
+//! and the sample does not cover the pixel (the hole fill then shows what is behind, instead of
+//! the silhouette growing by up to a pixel). [`Resample::Nearest`] copies the sample's colour.
 //!
 //! # Visibility
 //! Several reference pixels may land on one target pixel. Two orders decide which one shows
 //! ([`TransferOrder`]):
-//! - [`TransferOrder::ZBuffer`]: the nearest wins. Rows are splatted in parallel on Bevy's
-//!   compute task pool into a visibility buffer of packed `u64` keys (`depth bits << 32 |
-//!   source index`) updated with `AtomicU64::fetch_min`; positive `f32` depths order like their
-//!   bit patterns, and ties go to the lower source index, so the result does not depend on thread
-//!   timing.
+//! - [`TransferOrder::ZBuffer`]: the nearest wins. The reference rows are split into one band
+//!   per thread of Bevy's compute task pool, and each band owns one *slot* of every target pixel
+//!   (`slots` per pixel, interleaved): its task keeps there the key of the nearest sample so far
+//!   (`depth bits << 32 | source position`; positive `f32` depths order like their bit patterns)
+//!   and that sample's colour, with plain loads and stores, no read-modify-write and no lock.
+//!   The resolve takes the smallest key among a pixel's slots; ties go to the lower source
+//!   position, so the result does not depend on thread timing. (A single buffer updated with
+//!   `AtomicU64::fetch_min` gives the same keys but cannot keep a colour with its key, and its
+//!   locked operations cost more than the extra slot.)
 //! - [`TransferOrder::OcclusionCompatible`]: McMillan and Bishop's painter order, no depth test:
 //!   the last pixel drawn wins. The projection of the target's centre into the reference, the
 //!   epipole `e = K_r (R_r C_v + t_r)`, splits the reference image along its row and column into
@@ -41,18 +58,14 @@
 //!   the nearer one last. When the centres coincide (pure rotation) `e = 0`: there is no parallax,
 //!   no two pixels of one surface compete in depth order, and any order is right (rows top to
 //!   bottom are used). When `e_w = 0` the epipole is at infinity in the direction `(e_x, e_y)`
-//!   and every pixel is scanned along that direction.
+//!   and every pixel is scanned along that direction. The painter is sequential.
 //!
-//! # Resolve
-//! After the splat every covered target pixel knows which reference pixel won it and that
-//! pixel's exact landing position. With [`Resample::Bilinear`] the target pixel's own centre is
-//! carried back into the reference by the local inverse Jacobian of the transfer, and the
-//! reference is sampled bilinearly there, using only the taps of the same layer whose depth is
-//! continuous with the winner's (renormalised weights). That removes the half-pixel jitter of
-//! nearest-pixel splatting. When the reference pixel nearest to that preimage is not on the
-//! winner's surface, the target pixel's centre lies beyond the surface's silhouette: the pixel
-//! is left uncovered (the hole fill then shows what is behind) instead of fattening the
-//! silhouette by up to a pixel. [`Resample::Nearest`] copies the winner's colour.
+//! Slots are not cleared between passes: each key carries the pass's epoch, and a slot whose key
+//! is from another pass is empty.
+//!
+//! After the splat, far samples seen through one- or two-pixel cracks of a nearer magnified
+//! surface are removed ([`TransferSettings::see_through_margin`]) so that the hole fill completes
+//! the near surface.
 //!
 //! # Several references
 //! [`ForwardTransfer::run`] transfers a list of references into one frame in turn. The first one
@@ -319,6 +332,7 @@ pub enum Resample {
 
 /// Parameters of the forward transfer.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct TransferSettings {
     /// Visibility order.
     pub order: TransferOrder,
@@ -743,14 +757,16 @@ struct SplatJob<'a> {
 
 impl SplatJob<'_> {
     /// Transfers reference row `y` into `s` (branch-free over the row, so that it vectorises):
-    /// the target pixel `(ix, iy)` of each pixel (`ix = -1`: no valid depth, or it does not land
-    /// in the target), its target depth, and for bilinear resampling the preimage of that
-    /// target pixel's centre, `u = x + J^-1 (p - m)`, as a reference cell `(x0, y0)` with weights
-    /// `(wx, wy)` in 1/256. `J` is the Jacobian of the transfer at the landing point `m` at the
+    /// the index of the target pixel each pixel lands in (`u32::MAX`: no valid depth, or it does
+    /// not land in the target), its target depth, and for bilinear resampling the preimage of
+    /// that target pixel's centre, `u = x + J^-1 (p - m)`, as a reference cell `(x0, y0)` with
+    /// weights `(wx, wy)` in 1/256. `J` is the Jacobian of the transfer at the landing point `m` at the
     /// pixel's depth: d(h / h_z)/dx with h = Z (B x) + b4 and Z held fixed is
     /// (Z / h_z) (c - m c_z), h_z the target depth; the inverse-depth gradient adds a term of
     /// the order of the parallax times the surface slope, negligible over the sub-pixel
     /// distance corrected here.
+    // `max(..).min(..)` rather than `clamp`, which is not always inlined in this loop.
+    #[allow(clippy::manual_clamp)]
     fn row(&self, y: u32, s: &mut SplatScratch) {
         let f = self.frame;
         let w = f.width() as usize;

@@ -37,6 +37,7 @@ use crate::render::transfer::{
 
 /// Parameters of one view's render.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct RenderSettings {
     /// Visibility order of the transfer.
     pub order: TransferOrder,
