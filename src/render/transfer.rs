@@ -39,15 +39,16 @@
 //! # Visibility
 //! Several reference pixels may land on one target pixel. Two orders decide which one shows
 //! ([`TransferOrder`]):
-//! - [`TransferOrder::ZBuffer`]: the nearest wins. The reference rows are split into one band
-//!   per thread of Bevy's compute task pool, and each band owns one *slot* of every target pixel
-//!   (`slots` per pixel, interleaved): its task keeps there the key of the nearest sample so far
-//!   (`depth bits << 32 | source position`; positive `f32` depths order like their bit patterns)
-//!   and that sample's colour, with plain loads and stores, no read-modify-write and no lock.
-//!   The resolve takes the smallest key among a pixel's slots; ties go to the lower source
-//!   position, so the result does not depend on thread timing. (A single buffer updated with
-//!   `AtomicU64::fetch_min` gives the same keys but cannot keep a colour with its key, and its
-//!   locked operations cost more than the extra slot.)
+//! - [`TransferOrder::ZBuffer`]: the nearest wins. The target rows are split into one band per
+//!   thread of Bevy's compute task pool, and each band's task owns that band's visibility slots:
+//!   it transfers every reference row that can land in the band (a conservative bound from the
+//!   row's depth range) and keeps, per target pixel, the key of the nearest sample so far
+//!   (`depth bits << 32 | source position`; positive `f32` depths order like their bit
+//!   patterns) with that sample's colour, using plain loads and stores: no read-modify-write and
+//!   no lock. Ties go to the lower source position, so the result does not depend on thread
+//!   timing. (A single buffer updated with `AtomicU64::fetch_min` gives the same keys, but cannot
+//!   keep a colour with its key, and its locked operations cost more than the rows two bands
+//!   both transfer.)
 //! - [`TransferOrder::OcclusionCompatible`]: McMillan and Bishop's painter order, no depth test:
 //!   the last pixel drawn wins. The projection of the target's centre into the reference, the
 //!   epipole `e = K_r (R_r C_v + t_r)`, splits the reference image along its row and column into
@@ -383,8 +384,8 @@ impl TransferSettings {
 
 const EMPTY: u64 = u64::MAX;
 
-/// Most visibility slots per target pixel (one per splat task).
-const MAX_SLOTS: usize = 4;
+/// Most bands (tasks) of the z-buffer splat.
+const MAX_TASKS: usize = 8;
 
 /// The largest number of references one [`ForwardTransfer::run`] merges.
 pub const MAX_REFERENCES: usize = u16::MAX as usize;
@@ -456,13 +457,14 @@ impl ForwardTransfer {
                 "target frame buffers do not match its size".into(),
             ));
         }
-        let slots = task_pool().thread_num().clamp(1, MAX_SLOTS);
-        if self.vis.len() != n * slots {
+        let slots = 1;
+        let tasks = task_pool().thread_num().clamp(1, MAX_TASKS);
+        if self.vis.len() != n {
             self.vis.clear();
-            self.vis.resize_with(n * slots, Slot::default);
+            self.vis.resize_with(n, Slot::default);
         }
-        if self.splat_scratch.len() < slots {
-            self.splat_scratch.resize_with(slots, SplatScratch::default);
+        if self.splat_scratch.len() != tasks {
+            self.splat_scratch.resize_with(tasks, SplatScratch::default);
         }
         self.source.resize(n, 0);
         self.reference.resize(n, 0);
@@ -496,9 +498,7 @@ impl ForwardTransfer {
                 cells: &self.cells,
             };
             match settings.order {
-                TransferOrder::ZBuffer => {
-                    splat_zbuffer(&job, &self.vis, slots, &mut self.splat_scratch)
-                }
+                TransferOrder::ZBuffer => splat_zbuffer(&job, &self.vis, &mut self.splat_scratch),
                 TransferOrder::OcclusionCompatible => splat_painter(
                     &job,
                     map.epipole(),
@@ -540,14 +540,22 @@ impl ForwardTransfer {
         }
         // Depth with uncovered pixels at infinity, so that "some neighbour is nearer" is a
         // branch-free minimum.
-        self.eff.clear();
-        self.eff.extend(
-            frame
-                .depth
-                .iter()
-                .zip(&frame.layer)
-                .map(|(&d, &l)| if l == NO_LAYER { f32::INFINITY } else { d }),
-        );
+        self.eff.resize(n, 0.0);
+        let chunk = n.div_ceil(task_count(h)).max(1);
+        task_pool().scope(|scope| {
+            let parts = self
+                .eff
+                .chunks_mut(chunk)
+                .zip(frame.depth.chunks(chunk))
+                .zip(frame.layer.chunks(chunk));
+            for ((eff, depth), layer) in parts {
+                scope.spawn(async move {
+                    for ((e, &d), &l) in eff.iter_mut().zip(depth).zip(layer) {
+                        *e = if l == NO_LAYER { f32::INFINITY } else { d };
+                    }
+                });
+            }
+        });
         self.flags.clear();
         self.flags.resize(n, false);
         let tasks = task_count(h);
@@ -880,34 +888,63 @@ impl SplatJob<'_> {
         }
     }
 
-    /// The z-buffer splat of reference rows `rows` into slot `task` of every target pixel.
-    fn zbuffer(
-        &self,
-        rows: std::ops::Range<usize>,
-        vis: &[Slot],
-        slots: usize,
-        task: usize,
-        s: &mut SplatScratch,
-    ) {
+    /// Whether any pixel of reference row `y` can land in target rows `lo..hi` (conservative).
+    /// Over the row's columns and the range of its depths the target ordinate is a
+    /// linear-fractional function of `(x * Z, Z)` on a convex region, so its extremes are at the
+    /// four corners; a corner behind the target camera makes the answer yes.
+    fn row_may_land(&self, y: u32, depth: &[f32], layer: &[LayerId], lo: f32, hi: f32) -> bool {
+        let (mut dmin, mut dmax) = (f32::INFINITY, 0.0f32);
+        for (&d, &l) in depth.iter().zip(layer) {
+            let ok = (l != NO_LAYER) & (d > 0.0) & (d < f32::INFINITY);
+            dmin = if ok { dmin.min(d) } else { dmin };
+            dmax = if ok { dmax.max(d) } else { dmax };
+        }
+        if !(dmin <= dmax) {
+            return false;
+        }
+        let k = &self.kernel;
+        let row = k.row_start(y as f32 + 0.5);
+        let (mut ymin, mut ymax) = (f32::INFINITY, f32::NEG_INFINITY);
+        for x in [0.5, depth.len() as f32 - 0.5] {
+            for d in [dmin, dmax] {
+                let h = k.point(row, x, d);
+                if !(h.z > 0.0) {
+                    return true;
+                }
+                let ty = h.y / h.z;
+                ymin = ymin.min(ty);
+                ymax = ymax.max(ty);
+            }
+        }
+        ymax >= lo - 1.0 && ymin <= hi + 1.0
+    }
+
+    /// The z-buffer splat into target rows `band` (which this task owns): every reference row
+    /// that can land there is transferred, and the samples that land in the band are kept.
+    fn zbuffer(&self, band: std::ops::Range<usize>, vis: &[Slot], s: &mut SplatScratch) {
         let f = self.frame;
         let w = f.width() as usize;
+        let tw = self.target.width as usize;
+        let (lo, hi) = (band.start * tw, band.end * tw);
         s.resize(w);
-        for y in rows {
+        for y in 0..f.height() as usize {
             let base = y * w;
             let (Some(depth), Some(layer)) =
                 (f.depth.get(base..base + w), f.layer.get(base..base + w))
             else {
                 continue;
             };
+            if !self.row_may_land(y as u32, depth, layer, band.start as f32, band.end as f32) {
+                continue;
+            }
             self.row(y as u32, s);
             let (ti, z, x0, y0, wxy) = (&s.ti[..w], &s.z[..w], &s.x0[..w], &s.y0[..w], &s.wxy[..w]);
             for x in 0..w {
-                if ti[x] == u32::MAX {
+                let t = ti[x] as usize;
+                if t < lo || t >= hi {
                     continue;
                 }
-                let Some(v) = vis.get(ti[x] as usize * slots + task) else {
-                    continue;
-                };
+                let Some(v) = vis.get(t) else { continue };
                 let key = pack_key(z[x], x as u32, y as u32, self.epoch);
                 if key >= v.key(self.epoch) {
                     continue;
@@ -992,18 +1029,19 @@ fn bilinear_taps(
     Some(r(lo, 0) | (r(hi, 0) << 8) | (r(lo, 32) << 16) | (r(hi, 32) << 24))
 }
 
-/// The z-buffer splat: each task takes a band of reference rows and owns one slot of every
-/// target pixel (`vis[pixel * slots + task]`), where it keeps the nearest sample that lands
-/// there and its colour, with plain loads and stores (no read-modify-write, no lock); the
-/// resolve takes the nearest slot. Deterministic, whatever the thread timing.
-fn splat_zbuffer(job: &SplatJob<'_>, vis: &[Slot], slots: usize, scratch: &mut [SplatScratch]) {
-    let rows = job.frame.height() as usize;
-    let tasks = slots.min(scratch.len()).max(1);
+/// The z-buffer splat: the target rows are split into one band per thread of the pool, and each
+/// task owns its band's slots: it transfers the reference rows that can land there and keeps
+/// the nearest sample of each pixel and its colour, with plain loads and stores (no
+/// read-modify-write, no lock). Deterministic, whatever the thread timing: within a band the
+/// smallest key wins.
+fn splat_zbuffer(job: &SplatJob<'_>, vis: &[Slot], scratch: &mut [SplatScratch]) {
+    let rows = job.target.height as usize;
+    let tasks = scratch.len().clamp(1, rows.max(1));
     let per = rows.div_ceil(tasks);
     task_pool().scope(|scope| {
         for (task, s) in scratch.iter_mut().take(tasks).enumerate() {
-            let rows = (task * per).min(rows)..((task + 1) * per).min(rows);
-            scope.spawn(async move { job.zbuffer(rows, vis, slots, task, s) });
+            let band = (task * per).min(rows)..((task + 1) * per).min(rows);
+            scope.spawn(async move { job.zbuffer(band, vis, s) });
         }
     });
 }
