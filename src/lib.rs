@@ -61,8 +61,9 @@ pub mod prelude {
     };
     pub use crate::error::{IbrError, Result};
     pub use crate::plugin::{
-        Background, IbrLayer, IbrScene, IbrStats, IbrSystems, IbrView, LayerError,
-        LayeredIbrPlugin, ReferenceIndex,
+        Background, IbrEnvironment, IbrLayer, IbrLayerId, IbrScene, IbrSceneAsset, IbrSceneSpawned,
+        IbrSource, IbrStats, IbrSystems, IbrView, IbrViewImage, IbrViewOutput, ImageCutOut,
+        LayerError, LayeredIbrPlugin, ReferenceIndex, SourceProvider, ViewOverlay, new_view_image,
     };
     pub use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
     pub use crate::render::holes::HoleKind;

@@ -70,8 +70,6 @@ fn steady_frames_allocate_no_image_buffers() {
 
 /// The multi-layer scene adds the interlayer path (crack estimates, forward fill).
 #[test]
-#[ignore = "environment::view's crack estimate (fill_cracks) still grows a Vec per band task \
-            every frame (about 18 MB per 1280x720 frame); run with --ignored"]
 fn steady_multilayer_frames_allocate_no_image_buffers() {
     steady_frames_of("multilayer.ron");
 }

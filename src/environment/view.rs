@@ -108,7 +108,8 @@ pub struct EnvironmentRenderer {
     view: ViewRenderer,
     scratch: InterlayerScratch,
     mask: Vec<bool>,
-    cracks: Vec<CrackFill>,
+    cracks: Vec<Vec<CrackFill>>,
+    unseen: Vec<(u16, u32)>,
     cracks_filled: usize,
     models: ModelRenderer,
     stats: ViewStats,
@@ -154,7 +155,8 @@ impl EnvironmentRenderer {
         self.stats.render = out.stats;
         self.stats.cracks = self.cracks_filled;
         if settings.extend_unseen {
-            self.stats.extended = extend_unseen(out, settings.render.depth_tolerance);
+            self.stats.extended =
+                extend_unseen(out, settings.render.depth_tolerance, &mut self.unseen);
         }
         Ok(self.view.output())
     }
@@ -265,17 +267,19 @@ fn fill_cracks(
     frame: &mut Frame,
     mask: &[bool],
     tolerance: f32,
-    fills: &mut Vec<CrackFill>,
+    bands: &mut Vec<Vec<CrackFill>>,
 ) -> usize {
-    fills.clear();
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     let tasks = task_count(h);
     let per = h.div_ceil(tasks).max(1);
+    // One list per band, kept from frame to frame so that their capacity is reused.
+    let band_count = mask.chunks(per * w).len();
+    bands.resize_with(band_count.max(bands.len()), Vec::new);
     let f: &Frame = frame;
-    let bands: Vec<Vec<CrackFill>> = task_pool().scope(|scope| {
-        for (band, rows) in mask.chunks(per * w).enumerate() {
+    task_pool().scope(|scope| {
+        for (band, (rows, out)) in mask.chunks(per * w).zip(bands.iter_mut()).enumerate() {
             scope.spawn(async move {
-                let mut out = Vec::new();
+                out.clear();
                 let y0 = band * per;
                 for (k, _) in rows.iter().enumerate().filter(|(_, m)| **m) {
                     let t = y0 * w + k;
@@ -283,20 +287,20 @@ fn fill_cracks(
                         out.push(fill);
                     }
                 }
-                out
             });
         }
     });
-    for band in bands {
-        fills.extend(band);
+    let mut filled = 0;
+    for band in bands.iter().take(band_count) {
+        for &(t, c, z, l) in band {
+            let t = t as usize;
+            frame.color[t] = c;
+            frame.depth[t] = z;
+            frame.layer[t] = l;
+        }
+        filled += band.len();
     }
-    for &(t, c, z, l) in fills.iter() {
-        let t = t as usize;
-        frame.color[t] = c;
-        frame.depth[t] = z;
-        frame.layer[t] = l;
-    }
-    fills.len()
+    filled
 }
 
 /// The estimate across a crack at uncovered pixel `t`, if it is one (see [`fill_cracks`]).
@@ -358,18 +362,21 @@ fn crack_estimate(f: &Frame, t: usize, tolerance: f32) -> Option<CrackFill> {
 /// its anchor's layer and surface (depth within `tolerance` of the anchor's), nearest to the
 /// hole's rim first, so that the fill grows inward from that layer alone. Nothing is blended
 /// across layers.
-fn extend_unseen(out: &mut RenderedView, tolerance: f32) -> usize {
-    let mut todo: Vec<(u16, u32)> = (0..out.frame.len())
-        .filter(|&i| {
-            out.frame.layer[i] == NO_LAYER && out.holes.kind(i) == Some(HoleKind::Interlayer)
-        })
-        .filter_map(|i| out.holes.anchor(i).map(|(_, d)| (d, i as u32)))
-        .collect();
+fn extend_unseen(out: &mut RenderedView, tolerance: f32, todo: &mut Vec<(u16, u32)>) -> usize {
+    // `todo` is the renderer's, so its capacity is reused from frame to frame.
+    todo.clear();
+    todo.extend(
+        (0..out.frame.len())
+            .filter(|&i| {
+                out.frame.layer[i] == NO_LAYER && out.holes.kind(i) == Some(HoleKind::Interlayer)
+            })
+            .filter_map(|i| out.holes.anchor(i).map(|(_, d)| (d, i as u32))),
+    );
     todo.sort_unstable();
     let f = &mut out.frame;
     let (w, h) = (f.width() as i64, f.height() as i64);
     let mut n = 0;
-    for (_, i) in todo {
+    for &(_, i) in todo.iter() {
         let i = i as usize;
         let Some((a, _)) = out.holes.anchor(i) else {
             continue;
