@@ -68,7 +68,9 @@ use crate::io::{MapEncoding, load_color};
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, PairSettings};
 use crate::layer::cutout::{CutOut, DepthProfile};
 use crate::layer::depth::{DepthKind, DepthLayer};
+use crate::layer::model::Model;
 use crate::layer::splat::MeshSettings;
+use crate::layer::video::{Playback, VideoClip};
 use crate::render::frame::{LayerId, NO_LAYER, ReferenceView, check_size};
 use crate::render::view::RenderSettings;
 
@@ -161,6 +163,59 @@ pub enum LayerSourceDescription {
     },
     /// A masked image with a depth profile.
     CutOut(CutOutDescription),
+    /// A 3-D model (glTF 2.0), rasterized into every reference view; see [`ModelDescription`].
+    Model(ModelDescription),
+    /// A matted video clip, one frame of which is shown; see [`VideoLayerDescription`].
+    Video(VideoLayerDescription),
+}
+
+/// A 3-D model layer: a `.gltf` or `.glb` file read by [`Model::load`].
+///
+/// The model keeps its own units and axes (glTF's y up turned into the vision axes, see
+/// [`crate::layer::model`]): at the identity pose its origin is the background's first camera
+/// centre, so a model is normally placed with `pose.translation` (in front of the camera) and
+/// `pose.scale` (for instance 0.05-0.1 for a molecule in ångström in a scene in metres).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelDescription {
+    /// The glTF file (external buffers and images are resolved next to it).
+    pub path: PathBuf,
+}
+
+/// A video layer: a clip description read by [`VideoClip::load`] (see
+/// [`crate::layer::video`] for its format) and how it plays.
+///
+/// `frame` is the layer's reference index, the frame a still render shows; the Bevy plugin's
+/// `VideoPlayback` starts there and advances it with time when `playing`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VideoLayerDescription {
+    /// The clip's description file (`clip.ron`).
+    pub clip: PathBuf,
+    /// The frame shown (default 0).
+    #[serde(default)]
+    pub frame: usize,
+    /// Whether playback advances the frame with time (default true).
+    #[serde(default = "yes")]
+    pub playing: bool,
+    /// Whether playback wraps at the end (default true).
+    #[serde(default = "yes")]
+    pub looped: bool,
+    /// Speed multiplier of playback (default 1; negative plays backwards).
+    #[serde(default = "one")]
+    pub rate: f64,
+}
+
+impl VideoLayerDescription {
+    /// A [`Playback`] of `clip` as this layer describes it, at the start of its `frame`.
+    pub fn playback(&self, clip: &VideoClip) -> Playback {
+        let mut p = Playback::for_clip(clip);
+        p.seek_frame(self.frame);
+        p.playing = self.playing;
+        p.looped = self.looped;
+        p.rate = self.rate;
+        p
+    }
 }
 
 /// A cut-out layer: one image, a mask and a depth profile (see [`CutOut`]).
@@ -448,6 +503,10 @@ fn default_format() -> CorrespondenceFormat {
 fn one() -> f64 {
     1.0
 }
+fn yes() -> bool {
+    true
+}
+
 fn one_u32() -> u32 {
     1
 }
@@ -739,6 +798,15 @@ impl SceneDescription {
                     ));
                 }
             }
+            LayerSourceDescription::Model(_) if i == 0 => {
+                return Err(IbrError::Invalid(
+                    "the background must be made of reference views, not a 3-D model".into(),
+                ));
+            }
+            LayerSourceDescription::Model(_) => {}
+            LayerSourceDescription::Video(v) => {
+                ensure_finite("video rate", &[v.rate])?;
+            }
         }
         if let Some(p) = layer.pivot {
             ensure_finite("layer pivot", &p)?;
@@ -850,6 +918,31 @@ impl SceneDescription {
                 )?;
                 pair.reference_views(id)?.into()
             }
+            LayerSourceDescription::Model(_) => {
+                return Err(self.layer_error(
+                    index,
+                    IbrError::Invalid(
+                        "a 3-D model layer has no reference views of its own: it is rasterized \
+                         into the environment's (see SceneDescription::layer_source)"
+                            .into(),
+                    ),
+                ));
+            }
+            LayerSourceDescription::Video(v) => {
+                let clip = self.load_video(index)?;
+                let mut views = clip
+                    .frame(v.frame)
+                    .map_err(|e| self.layer_error(index, e))?
+                    .to_vec();
+                for view in &mut views {
+                    view.frame
+                        .layer
+                        .iter_mut()
+                        .filter(|l| **l != NO_LAYER)
+                        .for_each(|l| *l = id);
+                }
+                views
+            }
             LayerSourceDescription::CutOut(_) => {
                 let cutout = self.load_cutout(index)?;
                 let background = if cutout.profile == DepthProfile::Background {
@@ -874,6 +967,7 @@ impl SceneDescription {
             LayerSourceDescription::DepthImage { intrinsics, .. } => Some(intrinsics.focal),
             LayerSourceDescription::ImagePair { intrinsics1, .. } => Some(intrinsics1.focal),
             LayerSourceDescription::CutOut(c) => c.focal,
+            LayerSourceDescription::Model(_) | LayerSourceDescription::Video(_) => None,
         }
     }
 
@@ -954,8 +1048,34 @@ impl SceneDescription {
                     .map_err(|e| self.layer_error(index, e))?;
                 Ok(LayerSource::CutOut(Arc::new(self.load_cutout(index)?)))
             }
+            LayerSourceDescription::Model(m) => {
+                self.validate_layer(index, layer)
+                    .map_err(|e| self.layer_error(index, e))?;
+                let model =
+                    Model::load(self.resolve(&m.path)).map_err(|e| self.layer_error(index, e))?;
+                Ok(LayerSource::Model(Arc::new(model)))
+            }
+            LayerSourceDescription::Video(v) => {
+                let clip = self.load_video(index)?;
+                LayerSource::video(&clip, v.frame).map_err(|e| self.layer_error(index, e))
+            }
             _ => Ok(LayerSource::views(self.build_layer(index)?.views)),
         }
+    }
+
+    /// The clip of video layer `index`, read from its description file (frames are decoded
+    /// when asked for).
+    pub fn load_video(&self, index: usize) -> Result<VideoClip> {
+        let layer = self
+            .layers
+            .get(index)
+            .ok_or_else(|| self.error(format!("no layer {index}")))?;
+        let LayerSourceDescription::Video(v) = &layer.source else {
+            return Err(self.layer_error(index, IbrError::Invalid("not a video layer".into())));
+        };
+        self.validate_layer(index, layer)
+            .map_err(|e| self.layer_error(index, e))?;
+        VideoClip::load(self.resolve(&v.clip)).map_err(|e| self.layer_error(index, e))
     }
 
     /// Builds the scene's [`Environment`] and draws it once. The background must build (it
@@ -978,8 +1098,11 @@ impl SceneDescription {
             error: Arc::new(error),
         };
         for (index, layer) in self.layers.iter().enumerate().skip(1) {
-            let added = self.layer_source(index).and_then(|source| {
-                environment.add_layer(layer.name.clone(), source, layer.placement()?)
+            let added = self.layer_source(index).and_then(|source| match source {
+                LayerSource::Model(model) => {
+                    environment.add_model(layer.name.clone(), model, layer.placement()?)
+                }
+                source => environment.add_layer(layer.name.clone(), source, layer.placement()?),
             });
             match added {
                 Ok(id) => layer_ids.push(Some(id)),

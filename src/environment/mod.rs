@@ -125,7 +125,7 @@ impl Environment {
         if id >= crate::render::frame::NO_LAYER as usize {
             return Err(IbrError::Invalid("too many layers".into()));
         }
-        let slot = LayerSlot::new(name.into(), Content::Source(source), placement);
+        let slot = LayerSlot::new(name.into(), Content::from(source), placement);
         if id == self.layers.len() {
             self.layers.push(Some(slot));
         } else {
@@ -179,7 +179,7 @@ impl Environment {
             self.cameras = views.iter().map(|v| v.camera).collect();
         }
         let slot = self.slot_mut(id)?;
-        slot.source = Content::Source(source);
+        slot.source = Content::from(source);
         slot.dirty = true;
         Ok(())
     }

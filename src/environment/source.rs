@@ -28,6 +28,12 @@ pub enum LayerSource {
     Views(Arc<[ReferenceView]>),
     /// A cut-out image with a depth profile.
     CutOut(Arc<CutOut>),
+    /// A 3-D model, rasterized into each reference camera (see
+    /// [`Environment::add_model`](super::Environment::add_model)). Handed to
+    /// [`Environment::add_layer`](super::Environment::add_layer) or
+    /// [`Environment::set_source`](super::Environment::set_source) it makes a model layer, so
+    /// that code dealing in sources (a scene, the Bevy plugin) can carry models too.
+    Model(Arc<Model>),
 }
 
 impl LayerSource {
@@ -55,6 +61,11 @@ impl LayerSource {
         let views = match self {
             LayerSource::Views(v) => v.to_vec(),
             LayerSource::CutOut(c) => vec![c.reference_view(0, None)?],
+            LayerSource::Model(_) => {
+                return Err(IbrError::Invalid(
+                    "the background must be made of reference views, not a 3-D model".into(),
+                ));
+            }
         };
         match views.len() {
             0 => Err(IbrError::Invalid(
@@ -86,6 +97,12 @@ impl LayerSource {
                     camera.as_ref().map(|(c, s)| (c, *s)),
                 )?]
             }
+            // Model sources become model content when they enter the environment.
+            LayerSource::Model(_) => {
+                return Err(IbrError::Invalid(
+                    "a 3-D model has no reference views of its own".into(),
+                ));
+            }
         };
         if views.is_empty() {
             return Err(IbrError::Invalid("layer has no reference view".into()));
@@ -106,6 +123,15 @@ impl LayerSource {
 pub(crate) enum Content {
     Source(LayerSource),
     Model(Arc<Model>),
+}
+
+impl From<LayerSource> for Content {
+    fn from(source: LayerSource) -> Self {
+        match source {
+            LayerSource::Model(m) => Content::Model(m),
+            s => Content::Source(s),
+        }
+    }
 }
 
 impl Content {

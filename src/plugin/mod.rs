@@ -38,6 +38,7 @@
 mod components;
 mod convert;
 mod layers;
+mod playback;
 mod scene_asset;
 mod stats;
 mod views;
@@ -56,6 +57,7 @@ pub use convert::{
     transform_from_placement,
 };
 pub use layers::{IbrEnvironment, IbrLayersPlugin};
+pub use playback::{VideoFrames, VideoPlayback, VideoPlaybackPlugin};
 pub use scene_asset::{
     IbrScene, IbrSceneAsset, IbrSceneLoader, IbrScenePlugin, IbrSceneSpawned, SceneLayer,
 };

@@ -29,12 +29,15 @@ use crate::io::{ColorImage, MapEncoding, decode_color, decode_pfm, decode_scalar
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
 use crate::layer::cutout::CutOut;
 use crate::layer::depth::{DepthKind, DepthLayer};
+use crate::layer::model::Model;
+use crate::layer::video::{Playback, VideoClip};
 use crate::render::frame::LayerId;
 use crate::scene::{LayerSourceDescription, SceneDescription};
 
 use super::IbrSystems;
 use super::components::{Background, IbrLayer, IbrView, LayerError};
 use super::convert::{transform_from_camera_pose, transform_from_placement};
+use super::playback::{VideoPlayback, VideoPlaybackPlugin};
 
 /// Registers [`IbrSceneAsset`] and its loader, and spawns the layers of [`IbrScene`] entities.
 pub struct IbrScenePlugin {
@@ -47,6 +50,11 @@ pub struct IbrScenePlugin {
 
 impl Plugin for IbrScenePlugin {
     fn build(&self, app: &mut App) {
+        if !app.is_plugin_added::<VideoPlaybackPlugin>() {
+            app.add_plugins(VideoPlaybackPlugin {
+                schedule: self.schedule,
+            });
+        }
         app.init_asset::<IbrSceneAsset>()
             .register_asset_loader(IbrSceneLoader {
                 asset_root: self.asset_root.clone(),
@@ -69,6 +77,9 @@ pub struct SceneLayer {
     pub placement: Placement,
     /// Its reference views, or why they could not be built.
     pub source: std::result::Result<LayerSource, Arc<IbrError>>,
+    /// For a video layer that loaded: its clip and how the scene says it plays. Its entity
+    /// then takes its frames from the clip and gets a [`VideoPlayback`].
+    pub video: Option<(Arc<VideoClip>, Playback)>,
 }
 
 /// A scene description loaded with all its layers built.
@@ -93,6 +104,7 @@ impl IbrSceneAsset {
                 ))
             }
             LayerSource::CutOut(c) => Some(((c.width, c.height), c.camera().intrinsics)),
+            LayerSource::Model(_) => None,
         }
     }
 
@@ -160,15 +172,25 @@ impl AssetLoader for IbrSceneLoader {
         for i in 0..description.layers.len() {
             let layer = &description.layers[i];
             let placement = layer.placement().unwrap_or_default();
-            let source = build_layer(
-                &description,
-                i,
-                &scene_path,
-                self.asset_root.as_deref(),
-                ctx,
-            )
-            .await
-            .map_err(|e| {
+            let mut video = None;
+            let built = match &layer.source {
+                LayerSourceDescription::Video(v) => {
+                    load_video(&description, i, self.asset_root.as_deref()).map(|clip| {
+                        let source = LayerSource::video(&clip, v.frame);
+                        video = Some((clip.clone(), v.playback(&clip)));
+                        source
+                    })
+                }
+                _ => Ok(build_layer(
+                    &description,
+                    i,
+                    &scene_path,
+                    self.asset_root.as_deref(),
+                    ctx,
+                )
+                .await),
+            };
+            let source = built.and_then(|r| r).map_err(|e| {
                 let e = IbrError::Scene {
                     path: shown.clone(),
                     reason: format!("layer {i} ({:?}): {e}", layer.name),
@@ -176,10 +198,14 @@ impl AssetLoader for IbrSceneLoader {
                 error!("bevy_layered_ibr: {e}");
                 Arc::new(e)
             });
+            if source.is_err() {
+                video = None;
+            }
             layers.push(SceneLayer {
                 name: layer.name.clone(),
                 placement,
                 source,
+                video,
             });
         }
         Ok(IbrSceneAsset {
@@ -191,6 +217,25 @@ impl AssetLoader for IbrSceneLoader {
     fn extensions(&self) -> &[&str] {
         &["ibr.ron", "ibr"]
     }
+}
+
+/// The scene as read from the filesystem under `asset_root`, for the layer kinds that are
+/// built from files.
+fn on_disk(scene: &SceneDescription, asset_root: Option<&Path>) -> SceneDescription {
+    let mut on_disk = scene.clone();
+    let root = asset_root.map(Path::to_path_buf).unwrap_or_default();
+    on_disk.base_dir = root.join(&scene.base_dir);
+    on_disk
+}
+
+/// The clip of a video layer. A clip decodes its frames on demand from its folder, so it is
+/// read from the filesystem (on the asset task pool, like the whole loader).
+fn load_video(
+    scene: &SceneDescription,
+    index: usize,
+    asset_root: Option<&Path>,
+) -> Result<Arc<VideoClip>> {
+    on_disk(scene, asset_root).load_video(index).map(Arc::new)
 }
 
 /// Reads a file the scene names, through the asset source of the scene.
@@ -368,14 +413,32 @@ async fn build_layer(
                 .for_each(|p| *p = [0; 4]);
             return Ok(LayerSource::CutOut(Arc::new(cutout)));
         }
-        // Kinds added to the scene format later than this loader are built from the filesystem
-        // (still on the asset task pool).
-        #[allow(unreachable_patterns)]
-        _ => {
-            let mut on_disk = scene.clone();
-            let root = asset_root.map(Path::to_path_buf).unwrap_or_default();
-            on_disk.base_dir = root.join(&scene.base_dir);
-            return on_disk.layer_source(index);
+        LayerSourceDescription::Model(m) => {
+            if index == 0 {
+                return Err(IbrError::Invalid(
+                    "the background must be made of reference views, not a 3-D model".into(),
+                ));
+            }
+            let (bytes, shown) = read(ctx, scene_path, &m.path).await?;
+            // A `.gltf`'s external buffers and images are read next to it on disk (a `.glb` or
+            // a `.gltf` with `data:` URIs needs nothing more).
+            let model_path = on_disk(scene, asset_root).resolve(&m.path);
+            let base = model_path
+                .parent()
+                .map(Path::to_path_buf)
+                .unwrap_or_default();
+            return Ok(LayerSource::Model(Arc::new(Model::from_slice(
+                &bytes, &base, &shown,
+            )?)));
+        }
+        // Video clips are read from disk by the caller (`load_video`).
+        LayerSourceDescription::Video(_) => {
+            let clip = load_video(scene, index, asset_root)?;
+            let frame = match &layer.source {
+                LayerSourceDescription::Video(v) => v.frame,
+                _ => 0,
+            };
+            return LayerSource::video(&clip, frame);
         }
     };
     Ok(LayerSource::views(views))
@@ -407,6 +470,14 @@ fn spawn_scenes(
                     transform_from_placement(&layer.placement),
                     ChildOf(entity),
                 ));
+                if let Some((clip, playback)) = &layer.video {
+                    // Its frames come from the clip, selected by the playback's index.
+                    e.insert(VideoPlayback::layer(
+                        layer.name.clone(),
+                        clip.clone(),
+                        *playback,
+                    ));
+                }
                 if i == 0 {
                     e.insert(Background);
                 }
