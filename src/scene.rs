@@ -29,6 +29,18 @@
 //!             pose: (translation: (0.9, -0.3, 0.0), rotation_deg: (0.0, 20.0, 0.0)),
 //!             pivot: (0.0, 0.0, 3.0),
 //!         ),
+//!         (
+//!             // A glTF model in its own units (here angstrom), 1.7 m away, scaled to metres.
+//!             name: "caffeine",
+//!             source: Model((path: "models/caffeine.glb")),
+//!             pose: (translation: (-0.22, -0.25, 1.7), scale: 0.045),
+//!         ),
+//!         (
+//!             // Frame 3 of a matted clip; the Bevy plugin plays it from there.
+//!             name: "spinning box",
+//!             source: Video((clip: "video/spinning_box/clip.ron", frame: 3, looped: true)),
+//!             pose: (translation: (0.3, -0.25, 1.8), scale: 0.2),
+//!         ),
 //!     ],
 //!     camera_path: (
 //!         keyframes: [

@@ -5,6 +5,12 @@
 //! nothing blocks a frame), decodes them with [`crate::io`]'s byte decoders and builds each
 //! layer's reference views. A layer whose files are missing or bad does not fail the scene: it
 //! is kept as an error, and its entity gets a [`LayerError`] while the others render.
+//!
+//! A 3-D model layer's glTF file is read through the asset source too (a `.gltf`'s external
+//! buffers and images next to it on disk). A video layer's clip decodes its frames on demand
+//! from its folder, so it is opened from the filesystem under the plugin's asset root (still on
+//! the asset task pool); its entity takes its frames from the clip ([`VideoFrames`](super::VideoFrames)) and gets a
+//! [`VideoPlayback`] that plays it as the scene says.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
