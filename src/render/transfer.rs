@@ -405,6 +405,7 @@ pub struct ForwardTransfer {
     maps: Vec<TransferMap>,
     flags: Vec<bool>,
     eff: Vec<f32>,
+    bounds: Vec<[f32; 2]>,
     splat_scratch: Vec<SplatScratch>,
     cells: Vec<bool>,
 }
@@ -488,7 +489,11 @@ impl ForwardTransfer {
             if self.epoch == 0 {
                 self.vis.iter_mut().for_each(|v| *v = Slot::default());
             }
+            if settings.order == TransferOrder::ZBuffer {
+                row_bounds(view, &mut self.bounds);
+            }
             let job = SplatJob {
+                bounds: &self.bounds,
                 epoch: self.epoch,
                 frame: &view.frame,
                 kernel: *map.kernel(),
@@ -761,6 +766,8 @@ struct SplatJob<'a> {
     cells: &'a [bool],
     /// The pass's epoch (see [`Slot`]).
     epoch: u32,
+    /// [`row_bounds`] of the reference (z-buffer only).
+    bounds: &'a [[f32; 2]],
 }
 
 impl SplatJob<'_> {
@@ -892,20 +899,14 @@ impl SplatJob<'_> {
     /// Over the row's columns and the range of its depths the target ordinate is a
     /// linear-fractional function of `(x * Z, Z)` on a convex region, so its extremes are at the
     /// four corners; a corner behind the target camera makes the answer yes.
-    fn row_may_land(&self, y: u32, depth: &[f32], layer: &[LayerId], lo: f32, hi: f32) -> bool {
-        let (mut dmin, mut dmax) = (f32::INFINITY, 0.0f32);
-        for (&d, &l) in depth.iter().zip(layer) {
-            let ok = (l != NO_LAYER) & (d > 0.0) & (d < f32::INFINITY);
-            dmin = if ok { dmin.min(d) } else { dmin };
-            dmax = if ok { dmax.max(d) } else { dmax };
-        }
+    fn row_may_land(&self, y: u32, [dmin, dmax]: [f32; 2], w: usize, lo: f32, hi: f32) -> bool {
         if !(dmin <= dmax) {
             return false;
         }
         let k = &self.kernel;
         let row = k.row_start(y as f32 + 0.5);
         let (mut ymin, mut ymax) = (f32::INFINITY, f32::NEG_INFINITY);
-        for x in [0.5, depth.len() as f32 - 0.5] {
+        for x in [0.5, w as f32 - 0.5] {
             for d in [dmin, dmax] {
                 let h = k.point(row, x, d);
                 if !(h.z > 0.0) {
@@ -934,7 +935,8 @@ impl SplatJob<'_> {
             else {
                 continue;
             };
-            if !self.row_may_land(y as u32, depth, layer, band.start as f32, band.end as f32) {
+            let bounds = self.bounds.get(y).copied().unwrap_or([0.0, f32::INFINITY]);
+            if !self.row_may_land(y as u32, bounds, w, band.start as f32, band.end as f32) {
                 continue;
             }
             self.row(y as u32, s);
@@ -1027,6 +1029,44 @@ fn bilinear_taps(
     let t = total.max(1) as u64;
     let r = |v: u64, sh: u32| ((((v >> sh) & 0xffff_ffff) + (t >> 1)) / t).min(255) as u32;
     Some(r(lo, 0) | (r(hi, 0) << 8) | (r(lo, 32) << 16) | (r(hi, 32) << 24))
+}
+
+/// The smallest and largest valid depth of every row of a reference (`[INF, 0]` for a row with
+/// none), in parallel over rows: the z-buffer's bands use them to skip rows that cannot land in
+/// them.
+fn row_bounds(view: &ReferenceView, bounds: &mut Vec<[f32; 2]>) {
+    let f = &view.frame;
+    let (w, h) = (f.width() as usize, f.height() as usize);
+    bounds.clear();
+    bounds.resize(h, [f32::INFINITY, 0.0]);
+    if w == 0 || f.depth.len() < w * h || f.layer.len() < w * h {
+        return;
+    }
+    let per = h.div_ceil(task_count(h));
+    task_pool().scope(|scope| {
+        for (band, out) in bounds.chunks_mut(per).enumerate() {
+            scope.spawn(async move {
+                for (r, b) in out.iter_mut().enumerate() {
+                    let y = band * per + r;
+                    let (depth, layer) = (&f.depth[y * w..y * w + w], &f.layer[y * w..y * w + w]);
+                    // On the bit patterns (positive floats order like integers, and the
+                    // infinity and NaN patterns are above every finite one), so that it vectorises.
+                    let (mut lo, mut hi) = (i32::MAX, 0i32);
+                    for (&d, &l) in depth.iter().zip(layer) {
+                        let bits = d.to_bits() as i32;
+                        let ok = (l != NO_LAYER) & (bits > 0) & (bits < 0x7f80_0000);
+                        lo = lo.min(if ok { bits } else { i32::MAX });
+                        hi = hi.max(if ok { bits } else { 0 });
+                    }
+                    *b = if lo == i32::MAX {
+                        [f32::INFINITY, 0.0]
+                    } else {
+                        [f32::from_bits(lo as u32), f32::from_bits(hi as u32)]
+                    };
+                }
+            });
+        }
+    });
 }
 
 /// The z-buffer splat: the target rows are split into one band per thread of the pool, and each
