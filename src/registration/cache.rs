@@ -192,12 +192,12 @@ fn write_entry(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     })
 }
 
-/// Reads two image files and registers them ([`register_pair`]), or loads the result of an
+/// Reads two image files and registers them ([`register_pair`](super::register_pair)), or loads the result of an
 /// earlier run with the same image bytes and settings from the cache beside image 1. Returns
 /// both images, the registration and what happened with the cache.
 ///
 /// Errors are those of reading the images ([`IbrError::Io`], [`IbrError::BadFile`]) and of
-/// [`register_pair`]; a cache that cannot be read or written is not an error.
+/// [`register_pair`](super::register_pair); a cache that cannot be read or written is not an error.
 pub fn register_files(
     path1: impl AsRef<Path>,
     path2: impl AsRef<Path>,
