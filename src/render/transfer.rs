@@ -1166,30 +1166,10 @@ fn split_axis(n: u32, p: f64, toward: bool) -> [Span; 2] {
 }
 
 /// The sheets of McMillan and Bishop's order for a `w x h` reference image and epipole `e`, as
-/// (rows, columns) span pairs, each scanned row by row.
-fn painter_sheets(w: u32, h: u32, e: DVec3) -> Vec<(Span, Span)> {
-    let scale = e.length();
-    if !(scale > 0.0) || !e.is_finite() {
-        // Coincident centres: no parallax, any order.
-        return vec![(
-            Span {
-                start: 0,
-                end: h,
-                forward: true,
-            },
-            Span {
-                start: 0,
-                end: w,
-                forward: true,
-            },
-        )];
-    }
-    let en = e / scale;
-    if en.z.abs() < 1e-12 {
-        // Epipole at infinity in direction (e_x, e_y): scan along that direction everywhere.
-        let fx = en.x >= 0.0;
-        let fy = en.y >= 0.0;
-        return vec![(
+/// (rows, columns) span pairs, each scanned row by row (at most four; no allocation).
+fn painter_sheets(w: u32, h: u32, e: DVec3) -> impl Iterator<Item = (Span, Span)> {
+    let all = |fy: bool, fx: bool| {
+        (
             Span {
                 start: 0,
                 end: h,
@@ -1200,21 +1180,44 @@ fn painter_sheets(w: u32, h: u32, e: DVec3) -> Vec<(Span, Span)> {
                 end: w,
                 forward: fx,
             },
-        )];
-    }
-    let toward = en.z > 0.0;
-    let (px, py) = (en.x / en.z, en.y / en.z);
-    let cols = split_axis(w, px, toward);
-    let rows = split_axis(h, py, toward);
-    let mut sheets = Vec::with_capacity(4);
-    for r in rows {
-        for c in cols {
-            if r.start < r.end && c.start < c.end {
-                sheets.push((r, c));
-            }
+        )
+    };
+    let empty = (
+        Span {
+            start: 0,
+            end: 0,
+            forward: true,
+        },
+        Span {
+            start: 0,
+            end: 0,
+            forward: true,
+        },
+    );
+    let mut sheets = [empty; 4];
+    let scale = e.length();
+    if !(scale > 0.0) || !e.is_finite() {
+        // Coincident centres: no parallax, any order.
+        sheets[0] = all(true, true);
+    } else if (e.z / scale).abs() < 1e-12 {
+        // Epipole at infinity in direction (e_x, e_y): scan along that direction everywhere.
+        sheets[0] = all(e.y >= 0.0, e.x >= 0.0);
+    } else {
+        let toward = e.z > 0.0;
+        let (px, py) = (e.x / e.z, e.y / e.z);
+        let cols = split_axis(w, px, toward);
+        let rows = split_axis(h, py, toward);
+        for (k, (r, c)) in rows
+            .iter()
+            .flat_map(|r| cols.iter().map(move |c| (*r, *c)))
+            .enumerate()
+        {
+            sheets[k] = (r, c);
         }
     }
     sheets
+        .into_iter()
+        .filter(|(r, c)| r.start < r.end && c.start < c.end)
 }
 
 /// McMillan and Bishop's painter: every sample overwrites slot 0 of its target pixel, in the
@@ -1447,12 +1450,12 @@ mod tests {
 
     #[test]
     fn sheet_counts_follow_the_epipole_placement() {
-        let count = |ex: f64, ey: f64| painter_sheets(10, 8, DVec3::new(ex, ey, 1.0)).len();
+        let count = |ex: f64, ey: f64| painter_sheets(10, 8, DVec3::new(ex, ey, 1.0)).count();
         assert_eq!(count(5.0, 4.0), 4);
         assert_eq!(count(5.0, -3.0), 2);
         assert_eq!(count(-3.0, 4.0), 2);
         assert_eq!(count(20.0, 20.0), 1);
-        assert_eq!(painter_sheets(10, 8, DVec3::ZERO).len(), 1);
+        assert_eq!(painter_sheets(10, 8, DVec3::ZERO).count(), 1);
     }
 
     #[test]
