@@ -66,7 +66,7 @@
 
 use std::path::{Path, PathBuf};
 
-use glam::{DMat3, DQuat, DVec3};
+use glam::{DMat3, DQuat, DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
 use std::sync::Arc;
@@ -621,6 +621,10 @@ impl CameraPath {
     /// The virtual camera's intrinsics for an output of `size`: the path's intrinsics (given
     /// for the path's size, or for the background's size when the path gives none) or the
     /// background's, scaled to `size`.
+    ///
+    /// The scale is uniform (the smaller of the two axes' ratios) and the image is centred, so
+    /// an output of another aspect ratio shows the same field of view undistorted, with the
+    /// extra width or height beyond the references' view rather than a stretched picture.
     pub fn intrinsics_for(
         &self,
         size: (u32, u32),
@@ -631,7 +635,14 @@ impl CameraPath {
             Some(k) => (k, self.size.map(|[w, h]| (w, h)).unwrap_or(background_size)),
             None => (*background, background_size),
         };
-        k.scaled(size.0 as f64 / bw as f64, size.1 as f64 / bh as f64)
+        let (sx, sy) = (size.0 as f64 / bw as f64, size.1 as f64 / bh as f64);
+        let s = sx.min(sy);
+        let mut scaled = k.scaled(s, s);
+        scaled.principal += DVec2::new(
+            (size.0 as f64 - bw as f64 * s) * 0.5,
+            (size.1 as f64 - bh as f64 * s) * 0.5,
+        );
+        scaled
     }
 }
 

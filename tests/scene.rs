@@ -279,6 +279,12 @@ fn output_intrinsics_default_to_the_background_scaled_to_the_output() {
     assert_eq!(q.output_size((740, 500), None), (200, 100));
     let k = q.intrinsics_for((400, 200), &bg, (740, 500));
     assert_eq!((k.focal, k.principal), (200.0, DVec2::new(200.0, 100.0)));
+    // Another aspect ratio keeps square pixels and centres the references' field of view.
+    let k = p.intrinsics_for((1280, 720), &bg, (740, 500));
+    assert_eq!(k.aspect, 1.0);
+    assert!((k.focal - 1000.0 * 720.0 / 500.0).abs() < 1e-9);
+    let left = (1280.0 - 740.0 * 720.0 / 500.0) / 2.0;
+    assert!((k.principal - DVec2::new(370.0 * 1.44 + left, 360.0)).length() < 1e-9);
 }
 
 #[test]
