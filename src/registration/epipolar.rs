@@ -257,23 +257,7 @@ fn line_texture(c: &Channel, lines: &Lines, r: usize) -> Vec<f32> {
             v * v
         })
         .collect();
-    let mut tmp = vec![0.0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let (x0, x1) = (x.saturating_sub(r), (x + r).min(w - 1));
-            let s: f32 = g[y * w + x0..=y * w + x1].iter().sum();
-            tmp[y * w + x] = s / (x1 - x0 + 1) as f32;
-        }
-    }
-    let mut out = vec![0.0f32; w * h];
-    for y in 0..h {
-        let (y0, y1) = (y.saturating_sub(r), (y + r).min(h - 1));
-        for x in 0..w {
-            let s: f32 = (y0..=y1).map(|yy| tmp[yy * w + x]).sum();
-            out[y * w + x] = s / (y1 - y0 + 1) as f32;
-        }
-    }
-    out
+    super::flow::box_filter(&g, w, h, r)
 }
 
 /// Runs the constrained pass in both directions (`f` maps image 1 to lines in image 2; the

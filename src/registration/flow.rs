@@ -438,7 +438,7 @@ pub(crate) fn texture(c: &Channel, r: usize) -> Vec<f32> {
 }
 
 /// Mean over a `(2 r + 1)^2` box, clipped at the borders.
-fn box_filter(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+pub(crate) fn box_filter(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     let mut tmp = vec![0.0f32; w * h];
     for y in 0..h {
         for x in 0..w {
