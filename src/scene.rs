@@ -65,6 +65,7 @@
 //! and every layer already carries its [`LayerPose`] (identity by default).
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use glam::{DMat3, DQuat, DVec2, DVec3};
 use serde::{Deserialize, Serialize};
@@ -76,13 +77,19 @@ use crate::environment::{
     Environment, InterlayerFill, LayerSource, Placement, RenderMethod, ViewSettings,
 };
 use crate::error::{IbrError, Result, ensure_finite};
-use crate::io::{MapEncoding, load_color};
-use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, PairSettings};
+use crate::io::{MapEncoding, decode_color, decode_pfm, decode_scalar_map};
+use crate::layer::correspondence::{
+    CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap, PairSettings,
+};
 use crate::layer::cutout::{CutOut, DepthProfile};
 use crate::layer::depth::{DepthKind, DepthLayer};
 use crate::layer::model::Model;
 use crate::layer::splat::MeshSettings;
 use crate::layer::video::{Playback, VideoClip};
+use crate::registration::{
+    CacheStatus, FocalEstimate, PairGeometry, Progress, RegistrationSettings,
+    register_files_with_progress,
+};
 use crate::render::frame::{LayerId, NO_LAYER, ReferenceView, check_size};
 use crate::render::view::RenderSettings;
 
@@ -173,12 +180,384 @@ pub enum LayerSourceDescription {
         #[serde(default)]
         settings: PairSettings,
     },
+    /// Two photographs with no ground truth, registered into an image pair layer by
+    /// [`crate::registration`] (dense registration, `F`, focal length, pose); see
+    /// [`PhotographsDescription`].
+    Photographs(PhotographsDescription),
     /// A masked image with a depth profile.
     CutOut(CutOutDescription),
     /// A 3-D model (glTF 2.0), rasterized into every reference view; see [`ModelDescription`].
     Model(ModelDescription),
     /// A matted video clip, one frame of which is shown; see [`VideoLayerDescription`].
     Video(VideoLayerDescription),
+}
+
+/// A layer made of two photographs of a static scene and nothing else: the registration
+/// pipeline ([`register_files_with_progress`]) finds the dense matches, the fundamental matrix,
+/// the focal length (where the pair determines it) and the relative pose, and the layer is the
+/// image pair with that correspondence, like [`LayerSourceDescription::ImagePair`].
+///
+/// The result is cached in a `.ibr-cache` folder beside `image1`, keyed by the bytes of both
+/// images and the settings, so a second build starts at once. Building the layer reports the
+/// registration's accuracy ([`RegistrationReport`], in [`SceneEnvironment::registrations`]).
+///
+/// A reconstruction from two photographs is known only up to scale: the registration puts
+/// camera 2 at unit distance. `baseline` is that distance in scene units (for the Motorcycle
+/// pair 0.193001 m), so depths come out metric. The focal length is recovered unless it is
+/// given: `focal` (square pixels, principal points at the image centres) or `intrinsics1`
+/// (and `intrinsics2`, default the same) for a calibrated pair. A rectified or near-parallel
+/// pair does not determine the focal length; without a hint the registration then assumes a
+/// field of view and says so ([`FocalEstimate::NotRecoverable`]).
+///
+/// ```ron
+/// source: Photographs((
+///     image1: "motorcycle/left.png",
+///     image2: "motorcycle/right.png",
+///     baseline: 0.193001,
+///     intrinsics1: (focal: 994.978, principal: (311.193, 254.877)),
+///     intrinsics2: (focal: 994.978, principal: (342.279, 254.877)),
+/// )),
+/// ```
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhotographsDescription {
+    /// Photograph 1 (PNG or JPEG); its camera is the layer origin.
+    pub image1: PathBuf,
+    /// Photograph 2, of the same size.
+    pub image2: PathBuf,
+    /// Distance between the two camera centres in scene units (default 1: the reconstruction's
+    /// own unit); > 0.
+    #[serde(default = "one")]
+    pub baseline: f64,
+    /// Known focal length of both cameras in pixels (square pixels, no skew, principal points
+    /// at the image centres). Not with `intrinsics1`.
+    #[serde(default)]
+    pub focal: Option<f64>,
+    /// Known calibration of photograph 1.
+    #[serde(default)]
+    pub intrinsics1: Option<Intrinsics>,
+    /// Known calibration of photograph 2 (default: `intrinsics1`); only with `intrinsics1`.
+    #[serde(default)]
+    pub intrinsics2: Option<Intrinsics>,
+    /// The registration's parameters (defaults when absent).
+    #[serde(default)]
+    pub registration: RegistrationSettings,
+    /// How the matches become the layer's depth (epipolar tolerance, mesh).
+    #[serde(default)]
+    pub settings: PairSettings,
+}
+
+impl PhotographsDescription {
+    /// Photographs `image1` and `image2` with the default settings, in the reconstruction's own
+    /// unit (baseline 1) and with the focal length recovered.
+    pub fn new(image1: impl Into<PathBuf>, image2: impl Into<PathBuf>) -> Self {
+        PhotographsDescription {
+            image1: image1.into(),
+            image2: image2.into(),
+            baseline: 1.0,
+            focal: None,
+            intrinsics1: None,
+            intrinsics2: None,
+            registration: RegistrationSettings::default(),
+            settings: PairSettings::default(),
+        }
+    }
+
+    /// Checks the numbers and settings without reading the photographs.
+    pub fn validate(&self) -> Result<()> {
+        ensure_finite("photographs baseline", &[self.baseline])?;
+        if !(self.baseline > 0.0) {
+            return Err(IbrError::Invalid(format!(
+                "the baseline of the photographs must be positive, got {}",
+                self.baseline
+            )));
+        }
+        if let Some(f) = self.focal {
+            ensure_finite("photographs focal", &[f])?;
+            if !(f > 0.0) {
+                return Err(IbrError::Invalid(format!(
+                    "the focal length of the photographs must be positive, got {f}"
+                )));
+            }
+        }
+        let given = [
+            self.focal.is_some(),
+            self.intrinsics1.is_some(),
+            self.registration.geometry.intrinsics.is_some(),
+        ];
+        if given.iter().filter(|g| **g).count() > 1 {
+            return Err(IbrError::Invalid(
+                "give the photographs' calibration once: focal, intrinsics1 or \
+                 registration.geometry.intrinsics"
+                    .into(),
+            ));
+        }
+        if self.intrinsics2.is_some() && self.intrinsics1.is_none() {
+            return Err(IbrError::Invalid(
+                "intrinsics2 of the photographs needs intrinsics1".into(),
+            ));
+        }
+        for k in [&self.intrinsics1, &self.intrinsics2].into_iter().flatten() {
+            k.validate()?;
+        }
+        self.registration.validate()?;
+        self.settings.mesh.validate()?;
+        ensure_finite("epipolar tolerance", &[self.settings.epipolar_tolerance_px])?;
+        if self.settings.epipolar_tolerance_px < 0.0 {
+            return Err(IbrError::Invalid(
+                "epipolar tolerance must not be negative".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The focal length of photograph 1 the description gives, if any.
+    pub fn given_focal(&self) -> Option<f64> {
+        self.focal.or(self.intrinsics1.map(|k| k.focal)).or(self
+            .registration
+            .geometry
+            .intrinsics
+            .map(|k| k[0].focal))
+    }
+
+    /// The settings the registration runs with: [`PhotographsDescription::registration`] with
+    /// the calibration of `focal` or `intrinsics1`/`intrinsics2` as known intrinsics. A `focal`
+    /// needs the photographs' size: it is read from the header of `image1`.
+    pub fn registration_settings(&self) -> Result<RegistrationSettings> {
+        let mut s = self.registration.clone();
+        if let Some(k1) = self.intrinsics1 {
+            s.geometry.intrinsics = Some([k1, self.intrinsics2.unwrap_or(k1)]);
+        } else if let Some(f) = self.focal {
+            let (w, h) = image::image_dimensions(&self.image1).map_err(|e| match e {
+                image::ImageError::IoError(io) => IbrError::io(&self.image1, io),
+                other => IbrError::bad_file(&self.image1, other.to_string()),
+            })?;
+            let k = Intrinsics::new(f, DVec2::new(w as f64 / 2.0, h as f64 / 2.0));
+            s.geometry.intrinsics = Some([k, k]);
+        }
+        Ok(s)
+    }
+
+    /// Registers the photographs (or reads the registration from the cache beside `image1`)
+    /// and builds the layer's two reference views, covered pixels tagged `id`, camera 2 at
+    /// `baseline` from camera 1. `progress` is called on this thread (see
+    /// [`register_files_with_progress`]). The paths are used as they are (resolve them first).
+    ///
+    /// Errors name the photographs: [`IbrError::Io`] or [`IbrError::BadFile`] for a missing or
+    /// bad file, [`IbrError::SizeMismatch`] for photographs of different sizes,
+    /// [`IbrError::Degenerate`] when they do not determine a geometry (textureless, identical,
+    /// too few reliable matches).
+    pub fn register(
+        &self,
+        id: LayerId,
+        progress: &dyn Fn(Progress),
+    ) -> Result<(Vec<ReferenceView>, RegistrationReport)> {
+        let start = Instant::now();
+        self.validate()?;
+        let (p1, p2) = (&self.image1, &self.image2);
+        let both = format!("{} and {}", p1.display(), p2.display());
+        let name_both = |e: IbrError| match e {
+            IbrError::Invalid(m) => IbrError::Invalid(format!("{both}: {m}")),
+            IbrError::NonFinite(m) => IbrError::NonFinite(format!("{m} ({both})")),
+            other => other,
+        };
+        let settings = self.registration_settings()?;
+        let (img1, img2, reg, cache) =
+            register_files_with_progress(p1, p2, &settings, progress).map_err(name_both)?;
+        let size = (img1.width, img1.height);
+        let (c1, c2) = reg.cameras();
+        let c2 = Camera::new(
+            c2.intrinsics,
+            Pose::new(c2.pose.rotation, c2.pose.translation * self.baseline),
+        );
+        let views: Vec<ReferenceView> =
+            CorrespondenceLayer::new(img1, img2, &reg.correspondence, c1, c2, &self.settings)
+                .and_then(|layer| layer.reference_views(id))
+                .map_err(|e| match e {
+                    IbrError::Degenerate(m) => IbrError::Degenerate(format!("{both}: {m}")),
+                    other => name_both(other),
+                })?
+                .into();
+        let f = &reg.flow.forward;
+        let reliable = f.valid.iter().filter(|v| **v).count();
+        let confidence: f64 = f
+            .valid
+            .iter()
+            .zip(&f.confidence)
+            .filter(|(v, _)| **v)
+            .map(|(_, c)| *c as f64)
+            .sum();
+        let report = RegistrationReport {
+            image1: p1.clone(),
+            image2: p2.clone(),
+            size,
+            cache,
+            geometry: reg.geometry.clone(),
+            reliable_share: reliable as f64 / f.valid.len().max(1) as f64,
+            mean_confidence: confidence / reliable.max(1) as f64,
+            baseline: self.baseline,
+            registration_seconds: reg.seconds,
+            build_seconds: start.elapsed().as_secs_f64(),
+        };
+        Ok((views, report))
+    }
+}
+
+/// What the registration of a [`LayerSourceDescription::Photographs`] layer found, and how far
+/// to trust it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RegistrationReport {
+    /// Photograph 1 as read.
+    pub image1: PathBuf,
+    /// Photograph 2 as read.
+    pub image2: PathBuf,
+    /// Their size in pixels.
+    pub size: (u32, u32),
+    /// Whether the registration was read from the cache, or computed and written to it.
+    pub cache: CacheStatus,
+    /// `F`, its inliers and residuals, the focal length (recovered, known or not recoverable)
+    /// and the pose of camera 2 (with a unit baseline: the layer's camera 2 is at `baseline`).
+    pub geometry: PairGeometry,
+    /// Share of photograph 1's pixels with a reliable match: the part of the layer with depth.
+    pub reliable_share: f64,
+    /// Mean confidence (`0..=1`) of the reliable matches.
+    pub mean_confidence: f64,
+    /// The baseline the layer was scaled to, scene units.
+    pub baseline: f64,
+    /// Seconds the registration took when it ran (for a cache hit, the recorded time).
+    pub registration_seconds: f64,
+    /// Seconds this build took: registration or cache read, and the layer's depth.
+    pub build_seconds: f64,
+}
+
+impl RegistrationReport {
+    /// Whether the result came from the cache.
+    pub fn from_cache(&self) -> bool {
+        matches!(self.cache, CacheStatus::Loaded(_))
+    }
+
+    /// The focal length the pair determined; `None` when it was given or is not recoverable.
+    pub fn recovered_focal(&self) -> Option<f64> {
+        self.geometry.focal.recovered()
+    }
+
+    /// Rotation of camera 2 relative to camera 1, degrees.
+    pub fn rotation_deg(&self) -> f64 {
+        let r = self.geometry.pose.rotation;
+        let c = ((r.x_axis.x + r.y_axis.y + r.z_axis.z - 1.0) / 2.0).clamp(-1.0, 1.0);
+        c.acos().to_degrees()
+    }
+
+    /// Camera 2's centre in camera 1's frame, scaled to the baseline.
+    pub fn camera2_center(&self) -> DVec3 {
+        self.geometry.pose.center() * self.baseline
+    }
+}
+
+impl std::fmt::Display for RegistrationReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let g = &self.geometry;
+        let cache = match &self.cache {
+            CacheStatus::Loaded(p) => format!("read from the cache {}", p.display()),
+            CacheStatus::Written(p) => format!("registered, cached in {}", p.display()),
+            CacheStatus::NotWritten(why) => format!("registered, not cached ({why})"),
+        };
+        writeln!(
+            f,
+            "{} + {} ({}x{}): {cache}; registration {:.2} s, this build {:.2} s",
+            self.image1.display(),
+            self.image2.display(),
+            self.size.0,
+            self.size.1,
+            self.registration_seconds,
+            self.build_seconds
+        )?;
+        writeln!(
+            f,
+            "  matches: {:.1} % of the pixels reliable, mean confidence {:.2}",
+            100.0 * self.reliable_share,
+            self.mean_confidence
+        )?;
+        writeln!(
+            f,
+            "  F: {} of {} samples inliers, Sampson RMS {:.3} px, split-half {:.3} px, \
+             one homography explains {:.1} %",
+            g.inliers,
+            g.samples,
+            g.sampson_rms,
+            g.split_half_px,
+            100.0 * g.homography_share
+        )?;
+        let focal = match &g.focal {
+            FocalEstimate::Known { focal } => format!("{focal:.1} px (given)"),
+            FocalEstimate::Recovered {
+                focal,
+                uncertainty,
+                reprojection_rms,
+                ..
+            } => format!(
+                "{focal:.1} +- {uncertainty:.1} px (recovered; reprojection RMS \
+                 {reprojection_rms:.3} px)"
+            ),
+            FocalEstimate::NotRecoverable { reason, assumed } => {
+                format!("not recoverable ({reason}); assumed {assumed:.1} px")
+            }
+        };
+        writeln!(f, "  focal: {focal}")?;
+        let c = self.camera2_center();
+        write!(
+            f,
+            "  pose: camera 2 at ({:.4}, {:.4}, {:.4}) (baseline {}), turned {:.2} deg",
+            c.x,
+            c.y,
+            c.z,
+            self.baseline,
+            self.rotation_deg()
+        )
+    }
+}
+
+/// A scene layer built from photographs, and its registration's report.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerRegistration {
+    /// Its index in the scene.
+    pub index: usize,
+    /// Its name in the scene.
+    pub name: String,
+    /// What the registration found.
+    pub report: RegistrationReport,
+}
+
+/// Where a scene's layers get the files they name.
+///
+/// [`SceneDescription::layer_source_with`] and [`SceneDescription::build_layer_with`] read
+/// colour, depth, disparity, correspondence, mask and model files through
+/// [`SceneFiles::read`] (all of them listed by [`SceneDescription::layer_files`]); what is
+/// opened from the local filesystem (a glTF's external buffers, a video clip and its frames,
+/// photographs to register and their cache) is found through [`SceneFiles::local`].
+/// [`SceneDirectory`] is the filesystem under the scene's directory; the Bevy plugin's asset
+/// loader reads through its asset source.
+pub trait SceneFiles {
+    /// The bytes of `file` (as the scene writes it), and the name errors about it show.
+    fn read(&mut self, scene: &SceneDescription, file: &Path) -> Result<(Vec<u8>, PathBuf)>;
+    /// Where `file` (as the scene writes it) is on the local filesystem.
+    fn local(&self, scene: &SceneDescription, file: &Path) -> PathBuf;
+}
+
+/// The files of a scene on the filesystem, relative to [`SceneDescription::base_dir`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SceneDirectory;
+
+impl SceneFiles for SceneDirectory {
+    fn read(&mut self, scene: &SceneDescription, file: &Path) -> Result<(Vec<u8>, PathBuf)> {
+        let path = scene.resolve(file);
+        let bytes = std::fs::read(&path).map_err(|e| IbrError::io(&path, e))?;
+        Ok((bytes, path))
+    }
+
+    fn local(&self, scene: &SceneDescription, file: &Path) -> PathBuf {
+        scene.resolve(file)
+    }
 }
 
 /// A 3-D model layer: a `.gltf` or `.glb` file read by [`Model::load`].
@@ -481,6 +860,9 @@ pub struct SceneEnvironment {
     pub layer_ids: Vec<Option<LayerId>>,
     /// The layers that failed to load or to draw, in scene order.
     pub failures: Vec<LayerFailure>,
+    /// What the registration of each photographs layer found, in scene order (also for a
+    /// layer that registered but then failed to draw).
+    pub registrations: Vec<LayerRegistration>,
 }
 
 /// A layer turned into reference views.
@@ -795,6 +1177,7 @@ impl SceneDescription {
                     ));
                 }
             }
+            LayerSourceDescription::Photographs(p) => p.validate()?,
             LayerSourceDescription::CutOut(c) => {
                 ensure_finite("cut-out depth / depth_scale", &[c.depth, c.depth_scale])?;
                 if !(c.depth > 0.0) {
@@ -881,82 +1264,73 @@ impl SceneDescription {
         self.output.clone().unwrap_or_default()
     }
 
-    /// Reads layer `index`'s files and builds its reference views.
-    pub fn build_layer(&self, index: usize) -> Result<BuiltLayer> {
-        let layer = self
-            .layers
+    fn layer_at(&self, index: usize) -> Result<&LayerDescription> {
+        self.layers
             .get(index)
-            .ok_or_else(|| self.error(format!("no layer {index}")))?;
-        self.validate_layer(index, layer)
-            .map_err(|e| self.layer_error(index, e))?;
-        let id = index as LayerId;
-        let views = match &layer.source {
+            .ok_or_else(|| self.error(format!("no layer {index}")))
+    }
+
+    /// The files layer `index` reads through [`SceneFiles::read`], as the scene writes them (a
+    /// cut-out that follows the background's depth reads the background's files too). Video
+    /// clips, the files beside a glTF and photographs to register are opened from the local
+    /// filesystem instead ([`SceneFiles::local`]) and are not listed.
+    pub fn layer_files(&self, index: usize) -> Vec<PathBuf> {
+        let Some(layer) = self.layers.get(index) else {
+            return vec![];
+        };
+        match &layer.source {
             LayerSourceDescription::DepthImage {
                 color,
                 depth,
-                intrinsics,
                 second_view,
-                mesh,
+                ..
             } => {
-                let d = DepthLayer::load(
-                    self.resolve(color),
-                    self.resolve(&depth.path),
-                    depth.kind,
-                    &encoding(depth.scale, depth.invalid),
-                    *intrinsics,
-                )?;
-                let mut views = vec![d.reference_view(id)?];
-                if let Some(sv) = second_view {
-                    let color2 = load_color(self.resolve(&sv.color))?;
-                    let cam2 = match &sv.camera {
-                        Some(c) => c.camera(*intrinsics)?,
-                        None => d.rectified_second_camera().ok_or_else(|| {
-                            self.layer_error(
-                                index,
-                                IbrError::Invalid("second_view needs a camera".into()),
-                            )
-                        })?,
-                    };
-                    views.push(d.second_view(&color2, &cam2, id, mesh)?);
-                }
-                views
+                let mut files = vec![color.clone(), depth.path.clone()];
+                files.extend(second_view.iter().map(|sv| sv.color.clone()));
+                files
             }
             LayerSourceDescription::ImagePair {
                 image1,
                 image2,
                 correspondence,
-                intrinsics1,
-                camera2,
-                settings,
-            } => {
-                let pair = CorrespondenceLayer::load(
-                    self.resolve(image1),
-                    self.resolve(image2),
-                    self.resolve(&correspondence.path),
-                    correspondence.format,
-                    &encoding(correspondence.scale, correspondence.invalid),
-                    Camera::new(*intrinsics1, Pose::IDENTITY),
-                    camera2.camera(*intrinsics1)?,
-                    settings,
-                )?;
-                pair.reference_views(id)?.into()
+                ..
+            } => vec![image1.clone(), image2.clone(), correspondence.path.clone()],
+            LayerSourceDescription::CutOut(c) => {
+                let mut files = vec![c.image.clone()];
+                files.extend(c.mask.clone());
+                if c.profile == DepthProfile::Background && index != 0 {
+                    files.extend(self.layer_files(0));
+                }
+                files
             }
-            LayerSourceDescription::Model(_) => {
-                return Err(self.layer_error(
-                    index,
-                    IbrError::Invalid(
-                        "a 3-D model layer has no reference views of its own: it is rasterized \
-                         into the environment's (see SceneDescription::layer_source)"
-                            .into(),
-                    ),
-                ));
-            }
-            LayerSourceDescription::Video(v) => {
-                let clip = self.load_video(index)?;
-                let mut views = clip
-                    .frame(v.frame)
-                    .map_err(|e| self.layer_error(index, e))?
-                    .to_vec();
+            LayerSourceDescription::Model(m) => vec![m.path.clone()],
+            LayerSourceDescription::Photographs(_) | LayerSourceDescription::Video(_) => vec![],
+        }
+    }
+
+    /// Reads layer `index`'s files and builds its reference views.
+    pub fn build_layer(&self, index: usize) -> Result<BuiltLayer> {
+        self.build_layer_with(index, &mut SceneDirectory)
+    }
+
+    /// [`SceneDescription::build_layer`] with the files read through `files`.
+    pub fn build_layer_with(&self, index: usize, files: &mut dyn SceneFiles) -> Result<BuiltLayer> {
+        let layer = self.layer_at(index)?;
+        if let LayerSourceDescription::Model(_) = &layer.source {
+            return Err(self.layer_error(
+                index,
+                IbrError::Invalid(
+                    "a 3-D model layer has no reference views of its own: it is rasterized \
+                     into the environment's (see SceneDescription::layer_source)"
+                        .into(),
+                ),
+            ));
+        }
+        let id = index as LayerId;
+        let views = match self.layer_source_with(index, files)? {
+            LayerSource::Views(views) => {
+                let mut views = views.to_vec();
+                // A video frame's pixels carry the clip's ids.
                 for view in &mut views {
                     view.frame
                         .layer
@@ -966,14 +1340,19 @@ impl SceneDescription {
                 }
                 views
             }
-            LayerSourceDescription::CutOut(_) => {
-                let cutout = self.load_cutout(index)?;
+            LayerSource::CutOut(cutout) => {
                 let background = if cutout.profile == DepthProfile::Background {
-                    self.build_layer(0)?.views.into_iter().next()
+                    self.build_layer_with(0, files)?.views.into_iter().next()
                 } else {
                     None
                 };
                 vec![cutout.reference_view(id, background.as_ref())?]
+            }
+            LayerSource::Model(_) => {
+                return Err(self.layer_error(
+                    index,
+                    IbrError::Invalid("a 3-D model layer has no reference views".into()),
+                ));
             }
         };
         Ok(BuiltLayer {
@@ -989,6 +1368,7 @@ impl SceneDescription {
         match &self.layers.first()?.source {
             LayerSourceDescription::DepthImage { intrinsics, .. } => Some(intrinsics.focal),
             LayerSourceDescription::ImagePair { intrinsics1, .. } => Some(intrinsics1.focal),
+            LayerSourceDescription::Photographs(p) => p.given_focal(),
             LayerSourceDescription::CutOut(c) => c.focal,
             LayerSourceDescription::Model(_) | LayerSourceDescription::Video(_) => None,
         }
@@ -996,24 +1376,33 @@ impl SceneDescription {
 
     /// Reads a cut-out layer's image (and mask) into a [`CutOut`].
     pub fn load_cutout(&self, index: usize) -> Result<CutOut> {
-        let layer = self
-            .layers
-            .get(index)
-            .ok_or_else(|| self.error(format!("no layer {index}")))?;
+        self.load_cutout_with(index, &mut SceneDirectory, self.background_focal())
+    }
+
+    /// [`SceneDescription::load_cutout`] with the files read through `files`, and
+    /// `background_focal` for a cut-out that gives no focal length.
+    pub fn load_cutout_with(
+        &self,
+        index: usize,
+        files: &mut dyn SceneFiles,
+        background_focal: Option<f64>,
+    ) -> Result<CutOut> {
+        let layer = self.layer_at(index)?;
         let LayerSourceDescription::CutOut(c) = &layer.source else {
             return Err(self.layer_error(index, IbrError::Invalid("not a cut-out layer".into())));
         };
-        let focal = c.focal.or(self.background_focal()).ok_or_else(|| {
+        let focal = c.focal.or(background_focal).ok_or_else(|| {
             self.layer_error(
                 index,
                 IbrError::Invalid("the cut-out needs a focal length".into()),
             )
         })?;
-        let image_path = self.resolve(&c.image);
-        let mut image = load_color(&image_path)?;
+        let (bytes, image_path) = files.read(self, &c.image)?;
+        let mut image = decode_color(&bytes, &image_path)?;
+        let mut shown = image_path;
         if let Some(mask_path) = &c.mask {
-            let mask_path = self.resolve(mask_path);
-            let mask = load_color(&mask_path)?;
+            let (bytes, mask_path) = files.read(self, mask_path)?;
+            let mask = decode_color(&bytes, &mask_path)?;
             if (mask.width, mask.height) != (image.width, image.height) {
                 return Err(IbrError::SizeMismatch {
                     what: format!("cut-out mask {}", mask_path.display()),
@@ -1032,6 +1421,7 @@ impl SceneDescription {
                     ((54 * m[0] as u32 + 183 * m[1] as u32 + 19 * m[2] as u32) >> 8) as u8
                 };
             }
+            shown = mask_path;
         }
         let mut cutout = CutOut {
             width: image.width,
@@ -1043,10 +1433,9 @@ impl SceneDescription {
             focal,
             alpha_threshold: c.alpha_threshold,
         };
-        cutout.validate().map_err(|e| {
-            let what = c.mask.as_ref().unwrap_or(&c.image);
-            IbrError::bad_file(self.resolve(what), e.to_string())
-        })?;
+        cutout
+            .validate()
+            .map_err(|e| IbrError::bad_file(&shown, e.to_string()))?;
         // Straight colour outside the mask is never shown; clear it so that files compare by
         // what they show.
         let threshold = cutout.alpha_threshold;
@@ -1058,61 +1447,251 @@ impl SceneDescription {
         Ok(cutout)
     }
 
-    /// The environment source of layer `index`: its reference views (depth image, image pair)
-    /// or its cut-out, in the layer's own frame (the environment places it).
+    /// The environment source of layer `index`: its reference views (depth image, image pair,
+    /// photographs, video frame), its cut-out or its model, in the layer's own frame (the
+    /// environment places it). A photographs layer is registered here (or read from its cache).
     pub fn layer_source(&self, index: usize) -> Result<LayerSource> {
-        let layer = self
-            .layers
-            .get(index)
-            .ok_or_else(|| self.error(format!("no layer {index}")))?;
-        match &layer.source {
-            LayerSourceDescription::CutOut(_) => {
-                self.validate_layer(index, layer)
-                    .map_err(|e| self.layer_error(index, e))?;
-                Ok(LayerSource::CutOut(Arc::new(self.load_cutout(index)?)))
+        self.layer_source_with(index, &mut SceneDirectory)
+    }
+
+    /// [`SceneDescription::layer_source`] with the files read through `files`: the one place
+    /// that turns each kind of layer description into a source, for
+    /// [`SceneDescription::build_environment`] and for the Bevy plugin's asset loader.
+    pub fn layer_source_with(
+        &self,
+        index: usize,
+        files: &mut dyn SceneFiles,
+    ) -> Result<LayerSource> {
+        self.source_with(index, files, self.background_focal(), &|_| ())
+            .map(|(source, _)| source)
+    }
+
+    /// Layer `index`'s photographs as a description whose paths are on the local filesystem
+    /// (where the registration reads them and keeps its cache).
+    pub fn local_photographs(
+        &self,
+        index: usize,
+        files: &dyn SceneFiles,
+    ) -> Result<PhotographsDescription> {
+        let layer = self.layer_at(index)?;
+        let LayerSourceDescription::Photographs(p) = &layer.source else {
+            return Err(
+                self.layer_error(index, IbrError::Invalid("not a photographs layer".into()))
+            );
+        };
+        self.validate_layer(index, layer)
+            .map_err(|e| self.layer_error(index, e))?;
+        let mut local = p.clone();
+        local.image1 = files.local(self, &p.image1);
+        local.image2 = files.local(self, &p.image2);
+        Ok(local)
+    }
+
+    /// Registers photographs layer `index` ([`PhotographsDescription::register`], the cache
+    /// beside its first photograph), reporting progress to `progress`.
+    pub fn register_photographs(
+        &self,
+        index: usize,
+        files: &dyn SceneFiles,
+        progress: &dyn Fn(Progress),
+    ) -> Result<(LayerSource, RegistrationReport)> {
+        let p = self.local_photographs(index, files)?;
+        let (views, report) = p.register(index as LayerId, progress)?;
+        Ok((LayerSource::views(views), report))
+    }
+
+    /// Builds layer `index`'s source, with the report of its registration for a photographs
+    /// layer.
+    fn source_with(
+        &self,
+        index: usize,
+        files: &mut dyn SceneFiles,
+        background_focal: Option<f64>,
+        progress: &dyn Fn(Progress),
+    ) -> Result<(LayerSource, Option<RegistrationReport>)> {
+        let layer = self.layer_at(index)?;
+        self.validate_layer(index, layer)
+            .map_err(|e| self.layer_error(index, e))?;
+        let id = index as LayerId;
+        let source = match &layer.source {
+            LayerSourceDescription::DepthImage {
+                color,
+                depth,
+                intrinsics,
+                second_view,
+                mesh,
+            } => {
+                let (bytes, color_path) = files.read(self, color)?;
+                let color = decode_color(&bytes, &color_path)?;
+                let (bytes, depth_path) = files.read(self, &depth.path)?;
+                let map =
+                    decode_scalar_map(&bytes, &depth_path, &encoding(depth.scale, depth.invalid))?;
+                if (map.width, map.height) != (color.width, color.height) {
+                    return Err(IbrError::SizeMismatch {
+                        what: format!(
+                            "depth map {} (for colour image {})",
+                            depth_path.display(),
+                            color_path.display()
+                        ),
+                        got_w: map.width,
+                        got_h: map.height,
+                        want_w: color.width,
+                        want_h: color.height,
+                    });
+                }
+                let d = match depth.kind {
+                    DepthKind::Depth => {
+                        DepthLayer::new(color, map, Camera::new(*intrinsics, Pose::IDENTITY))?
+                    }
+                    DepthKind::Disparity { baseline, doffs } => {
+                        DepthLayer::from_disparity(color, &map, *intrinsics, baseline, doffs)?
+                    }
+                };
+                let mut views = vec![d.reference_view(id)?];
+                if let Some(sv) = second_view {
+                    let (bytes, path2) = files.read(self, &sv.color)?;
+                    let color2 = decode_color(&bytes, &path2)?;
+                    let cam2 = match &sv.camera {
+                        Some(c) => c.camera(*intrinsics)?,
+                        None => d.rectified_second_camera().ok_or_else(|| {
+                            self.layer_error(
+                                index,
+                                IbrError::Invalid("second_view needs a camera".into()),
+                            )
+                        })?,
+                    };
+                    views.push(d.second_view(&color2, &cam2, id, mesh)?);
+                }
+                LayerSource::views(views)
             }
+            LayerSourceDescription::ImagePair {
+                image1,
+                image2,
+                correspondence,
+                intrinsics1,
+                camera2,
+                settings,
+            } => {
+                let camera1 = Camera::new(*intrinsics1, Pose::IDENTITY);
+                camera1.validate()?;
+                let camera2 = camera2.camera(*intrinsics1)?;
+                let (bytes, p1) = files.read(self, image1)?;
+                let img1 = decode_color(&bytes, &p1)?;
+                let (bytes, p2) = files.read(self, image2)?;
+                let img2 = decode_color(&bytes, &p2)?;
+                let (bytes, pc) = files.read(self, &correspondence.path)?;
+                let map = match correspondence.format {
+                    CorrespondenceFormat::Disparity => {
+                        CorrespondenceMap::from_disparity(&decode_scalar_map(
+                            &bytes,
+                            &pc,
+                            &encoding(correspondence.scale, correspondence.invalid),
+                        )?)
+                    }
+                    CorrespondenceFormat::Flow => {
+                        CorrespondenceMap::from_flow(&decode_pfm(&bytes, &pc)?, &pc)?
+                    }
+                };
+                if (map.width, map.height) != (img1.width, img1.height) {
+                    return Err(IbrError::SizeMismatch {
+                        what: format!(
+                            "correspondence map {} (for image {})",
+                            pc.display(),
+                            p1.display()
+                        ),
+                        got_w: map.width,
+                        got_h: map.height,
+                        want_w: img1.width,
+                        want_h: img1.height,
+                    });
+                }
+                let pair = CorrespondenceLayer::new(img1, img2, &map, camera1, camera2, settings)?;
+                LayerSource::views(pair.reference_views(id)?.into())
+            }
+            LayerSourceDescription::Photographs(_) => {
+                let (source, report) = self.register_photographs(index, files, progress)?;
+                return Ok((source, Some(report)));
+            }
+            LayerSourceDescription::CutOut(_) => LayerSource::CutOut(Arc::new(
+                self.load_cutout_with(index, files, background_focal)?,
+            )),
             LayerSourceDescription::Model(m) => {
-                self.validate_layer(index, layer)
+                let (bytes, shown) = files.read(self, &m.path)?;
+                // A `.gltf`'s external buffers and images are read beside it.
+                let local = files.local(self, &m.path);
+                let base = local.parent().map(Path::to_path_buf).unwrap_or_default();
+                let model = Model::from_slice(&bytes, &base, &shown)
                     .map_err(|e| self.layer_error(index, e))?;
-                let model =
-                    Model::load(self.resolve(&m.path)).map_err(|e| self.layer_error(index, e))?;
-                Ok(LayerSource::Model(Arc::new(model)))
+                LayerSource::Model(Arc::new(model))
             }
             LayerSourceDescription::Video(v) => {
-                let clip = self.load_video(index)?;
-                LayerSource::video(&clip, v.frame).map_err(|e| self.layer_error(index, e))
+                let clip = self.load_video_with(index, files)?;
+                LayerSource::video(&clip, v.frame).map_err(|e| self.layer_error(index, e))?
             }
-            _ => Ok(LayerSource::views(self.build_layer(index)?.views)),
-        }
+        };
+        Ok((source, None))
     }
 
     /// The clip of video layer `index`, read from its description file (frames are decoded
     /// when asked for).
     pub fn load_video(&self, index: usize) -> Result<VideoClip> {
-        let layer = self
-            .layers
-            .get(index)
-            .ok_or_else(|| self.error(format!("no layer {index}")))?;
+        self.load_video_with(index, &SceneDirectory)
+    }
+
+    /// [`SceneDescription::load_video`] with the clip found through `files` (a clip decodes its
+    /// frames from its folder on the local filesystem).
+    pub fn load_video_with(&self, index: usize, files: &dyn SceneFiles) -> Result<VideoClip> {
+        let layer = self.layer_at(index)?;
         let LayerSourceDescription::Video(v) = &layer.source else {
             return Err(self.layer_error(index, IbrError::Invalid("not a video layer".into())));
         };
         self.validate_layer(index, layer)
             .map_err(|e| self.layer_error(index, e))?;
-        VideoClip::load(self.resolve(&v.clip)).map_err(|e| self.layer_error(index, e))
+        VideoClip::load(files.local(self, &v.clip)).map_err(|e| self.layer_error(index, e))
     }
 
     /// Builds the scene's [`Environment`] and draws it once. The background must build (it
     /// fixes the reference viewpoints); every other layer that cannot be loaded, or that loads
-    /// but cannot be drawn (an empty mask, a pose behind the cameras), is reported by name in
-    /// [`SceneEnvironment::failures`] and the rest is built.
+    /// but cannot be drawn (an empty mask, a pose behind the cameras, photographs that do not
+    /// register), is reported by name in [`SceneEnvironment::failures`] and the rest is built.
+    /// Photographs layers are registered (or read from their cache) on this thread; their
+    /// reports are in [`SceneEnvironment::registrations`].
     pub fn build_environment(&self) -> Result<SceneEnvironment> {
+        self.build_environment_with(&mut SceneDirectory, &|_, _| ())
+    }
+
+    /// [`SceneDescription::build_environment`] with the files read through `files`, calling
+    /// `progress(layer index, progress)` while a photographs layer registers.
+    pub fn build_environment_with(
+        &self,
+        files: &mut dyn SceneFiles,
+        progress: &dyn Fn(usize, Progress),
+    ) -> Result<SceneEnvironment> {
         let first = self
             .layers
             .first()
             .ok_or_else(|| self.error("the scene has no layers"))?;
-        let background = self.layer_source(0)?;
+        let mut registrations = vec![];
+        let mut record = |index: usize, report: Option<RegistrationReport>| {
+            if let Some(report) = report {
+                registrations.push(LayerRegistration {
+                    index,
+                    name: self.layers[index].name.clone(),
+                    report,
+                });
+            }
+        };
+        let (background, report) =
+            self.source_with(0, files, self.background_focal(), &|p| progress(0, p))?;
+        record(0, report);
         let mut environment =
             Environment::new(first.name.clone(), background).map_err(|e| self.layer_error(0, e))?;
+        // Cut-outs without a focal length take the background's, also where the scene does not
+        // give it (photographs).
+        let background_focal = environment
+            .reference_cameras()
+            .first()
+            .map(|c| c.intrinsics.focal);
         let mut layer_ids = vec![Some(0)];
         let mut failures = vec![];
         let fail = |index: usize, error: IbrError| LayerFailure {
@@ -1121,12 +1700,19 @@ impl SceneDescription {
             error: Arc::new(error),
         };
         for (index, layer) in self.layers.iter().enumerate().skip(1) {
-            let added = self.layer_source(index).and_then(|source| match source {
-                LayerSource::Model(model) => {
-                    environment.add_model(layer.name.clone(), model, layer.placement()?)
-                }
-                source => environment.add_layer(layer.name.clone(), source, layer.placement()?),
-            });
+            let added = self
+                .source_with(index, files, background_focal, &|p| progress(index, p))
+                .and_then(|(source, report)| {
+                    record(index, report);
+                    match source {
+                        LayerSource::Model(model) => {
+                            environment.add_model(layer.name.clone(), model, layer.placement()?)
+                        }
+                        source => {
+                            environment.add_layer(layer.name.clone(), source, layer.placement()?)
+                        }
+                    }
+                });
             match added {
                 Ok(id) => layer_ids.push(Some(id)),
                 Err(e) => {
@@ -1154,6 +1740,7 @@ impl SceneDescription {
             environment,
             layer_ids,
             failures,
+            registrations,
         })
     }
 

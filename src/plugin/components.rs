@@ -15,6 +15,7 @@ use crate::error::{IbrError, Result};
 use crate::layer::cutout::{CutOut, DepthProfile};
 use crate::render::frame::LayerId;
 use crate::render::view::RenderedView;
+use crate::scene::PhotographsDescription;
 
 use super::convert::camera_pose_from_transform;
 use super::scene_asset::IbrSceneAsset;
@@ -47,6 +48,14 @@ pub enum IbrSource {
     /// A cut-out made of a Bevy image asset (its alpha is the mask); the layer waits while the
     /// image loads. The image is read once, when it arrives or when this component changes.
     Image(ImageCutOut),
+    /// An image pair layer made of two photographs by the registration pipeline, run on Bevy's
+    /// `AsyncComputeTaskPool` (or read from its cache beside `image1`); the entity gets an
+    /// [`IbrRegistration`](super::IbrRegistration) with its progress, the layer waits (without
+    /// an error) until it is done, and a
+    /// [`RegistrationFinished`](super::RegistrationFinished) message says how it ended. Its
+    /// paths are filesystem paths (relative ones to the working directory). Changing the
+    /// description registers again.
+    Photographs(PhotographsDescription),
 }
 
 /// A cut-out layer from an image asset: see [`CutOut`] for the meaning of the numbers.
@@ -181,6 +190,12 @@ impl IbrLayer {
     /// A cut-out layer made of an image asset.
     pub fn from_image(name: impl Into<String>, cutout: ImageCutOut) -> Self {
         IbrLayer::new(name, IbrSource::Image(cutout))
+    }
+
+    /// A layer made of two photographs, registered in the background (see
+    /// [`IbrSource::Photographs`]).
+    pub fn from_photographs(name: impl Into<String>, photographs: PhotographsDescription) -> Self {
+        IbrLayer::new(name, IbrSource::Photographs(photographs))
     }
 
     /// Layer `layer` of a scene asset.

@@ -20,6 +20,7 @@ use crate::render::frame::LayerId;
 use super::IbrSystems;
 use super::components::{Background, IbrLayer, IbrLayerId, IbrSource, LayerError, ReferenceIndex};
 use super::convert::placement_from_transform;
+use super::registration::IbrRegistration;
 use super::scene_asset::{IbrScene, IbrSceneAsset, IbrSceneSpawned};
 use super::stats::IbrStats;
 
@@ -147,6 +148,7 @@ struct Row<'a> {
     layer: &'a IbrLayer,
     transform: &'a Transform,
     index: usize,
+    registration: Option<&'a IbrRegistration>,
     source_changed: bool,
     pose_changed: bool,
 }
@@ -167,6 +169,7 @@ pub(crate) fn sync_layers(
         Ref<Transform>,
         Ref<ReferenceIndex>,
         Has<Background>,
+        Option<Ref<IbrRegistration>>,
     )>,
     scenes: Res<Assets<IbrSceneAsset>>,
     loading_scenes: Query<(), (With<IbrScene>, Without<IbrSceneSpawned>)>,
@@ -195,22 +198,25 @@ pub(crate) fn sync_layers(
 
     let mut rows: Vec<Row> = Vec::new();
     let mut backgrounds: Vec<Entity> = Vec::new();
-    for (entity, layer, transform, index, is_background) in &layers {
+    for (entity, layer, transform, index, is_background, registration) in &layers {
         let is_new = !state.tracked.contains_key(&entity);
         let scene_changed = match &layer.source {
             IbrSource::Scene { scene, .. } => changed_scenes.contains(&scene.id()),
             _ => false,
         };
         let pending = state.tracked.get(&entity).is_some_and(|t| t.pending);
+        let registration_changed = registration.as_ref().is_some_and(|r| r.is_changed());
         rows.push(Row {
             entity,
             layer: layer.into_inner(),
             transform: transform.into_inner(),
             index: index.0,
+            registration: registration.map(|r| r.into_inner()),
             source_changed: is_new
                 || layer.is_changed()
                 || index.is_changed()
                 || scene_changed
+                || registration_changed
                 || pending,
             pose_changed: is_new || transform.is_changed(),
         });
@@ -299,7 +305,7 @@ pub(crate) fn sync_layers(
         let t = state.tracked.entry(background).or_default();
         if row.source_changed || t.retry {
             t.retry = false;
-            match resolver.resolve(row.layer, row.index) {
+            match resolver.resolve(row.layer, row.index, row.registration) {
                 Ok(Resolved::Pending) => t.pending = true,
                 Ok(Resolved::Ready(source)) => {
                     t.pending = false;
@@ -330,7 +336,7 @@ pub(crate) fn sync_layers(
                     t.pending = false;
                     state.env = None;
                     t.id = None;
-                    set_error(&mut commands, background, t, e);
+                    set_shared_error(&mut commands, background, t, e);
                 }
             }
         }
@@ -374,7 +380,7 @@ pub(crate) fn sync_layers(
             }
         };
         let source = if t.id.is_none() || row.source_changed {
-            match resolver.resolve(row.layer, row.index) {
+            match resolver.resolve(row.layer, row.index, row.registration) {
                 Ok(Resolved::Ready(s)) => {
                     t.pending = false;
                     Some(s)
@@ -387,7 +393,7 @@ pub(crate) fn sync_layers(
                 Err(e) => {
                     t.pending = false;
                     remove_from(env, t, &mut state.dirty);
-                    set_error(&mut commands, row.entity, t, e);
+                    set_shared_error(&mut commands, row.entity, t, e);
                     continue;
                 }
             }
@@ -467,7 +473,30 @@ struct Resolver<'a> {
 }
 
 impl Resolver<'_> {
-    fn resolve(&self, layer: &IbrLayer, index: usize) -> Result<Resolved> {
+    /// `registration`: the layer entity's, for a photographs layer.
+    fn resolve(
+        &self,
+        layer: &IbrLayer,
+        index: usize,
+        registration: Option<&IbrRegistration>,
+    ) -> std::result::Result<Resolved, Arc<IbrError>> {
+        if let IbrSource::Photographs(photographs) = &layer.source {
+            if index != 0 {
+                return Err(Arc::new(IbrError::Invalid(format!(
+                    "reference index {index} is out of range: the source has 1 item(s)"
+                ))));
+            }
+            // The registration plugin starts it; until it ends the layer waits.
+            return match registration.and_then(|r| r.outcome(photographs)) {
+                Some(Ok(source)) => Ok(Resolved::Ready(source)),
+                Some(Err(e)) => Err(e),
+                None => Ok(Resolved::Pending),
+            };
+        }
+        self.resolve_source(layer, index).map_err(Arc::new)
+    }
+
+    fn resolve_source(&self, layer: &IbrLayer, index: usize) -> Result<Resolved> {
         let out_of_range = |n: usize| {
             IbrError::Invalid(format!(
                 "reference index {index} is out of range: the source has {n} item(s)"
@@ -520,6 +549,8 @@ impl Resolver<'_> {
                 )))),
                 None => self.waiting(c.image.id().untyped(), c.image.path().is_some(), "image"),
             },
+            // Resolved by `resolve` from the entity's registration.
+            IbrSource::Photographs(_) => Ok(Resolved::Pending),
         }
     }
 }

@@ -39,6 +39,7 @@ mod components;
 mod convert;
 mod layers;
 mod playback;
+mod registration;
 mod scene_asset;
 mod stats;
 mod views;
@@ -58,10 +59,15 @@ pub use convert::{
 };
 pub use layers::{IbrEnvironment, IbrLayersPlugin};
 pub use playback::{VideoFrames, VideoPlayback, VideoPlaybackPlugin};
+pub use registration::{
+    IbrRegistration, IbrRegistrationPlugin, RegistrationFinished, RegistrationStatus,
+};
 pub use scene_asset::{
     IbrScene, IbrSceneAsset, IbrSceneLoader, IbrScenePlugin, IbrSceneSpawned, SceneLayer,
 };
-pub use stats::{FrameStats, IbrStats, IbrStatsPlugin, RebuildStats, ViewFrameStats};
+pub use stats::{
+    FrameStats, IbrStats, IbrStatsPlugin, RebuildStats, RegistrationCounts, ViewFrameStats,
+};
 pub use views::{IbrViewsPlugin, VIEW_IMAGE_FORMAT, new_view_image};
 
 /// The plugin's system sets, in the order they run (chained) in [`LayeredIbrPlugin::schedule`].
@@ -77,8 +83,9 @@ pub enum IbrSystems {
     RenderViews,
 }
 
-/// Multi-layered image-based rendering for Bevy. Adds [`IbrLayersPlugin`], [`IbrViewsPlugin`],
-/// [`IbrStatsPlugin`] and [`IbrScenePlugin`] with these settings.
+/// Multi-layered image-based rendering for Bevy. Adds [`IbrLayersPlugin`],
+/// [`IbrRegistrationPlugin`], [`IbrViewsPlugin`], [`IbrStatsPlugin`] and [`IbrScenePlugin`] with
+/// these settings.
 #[derive(Clone, Debug)]
 pub struct LayeredIbrPlugin {
     /// Where the systems run (default [`PostUpdate`]).
@@ -126,6 +133,7 @@ impl Plugin for LayeredIbrPlugin {
         app.add_plugins((
             IbrStatsPlugin { schedule },
             IbrLayersPlugin { schedule },
+            IbrRegistrationPlugin { schedule },
             IbrViewsPlugin { schedule },
         ));
         if self.scene_loader {

@@ -1,17 +1,21 @@
 //! The crate's RON scene as a Bevy asset, and an [`IbrScene`] component that spawns its layers.
 //!
-//! The loader reads the scene text and every image, depth, disparity or correspondence file it
-//! names through the [`LoadContext`] (so through Bevy's asset sources, on the asset task pool:
-//! nothing blocks a frame), decodes them with [`crate::io`]'s byte decoders and builds each
-//! layer's reference views. A layer whose files are missing or bad does not fail the scene: it
-//! is kept as an error, and its entity gets a [`LayerError`] while the others render.
+//! The loader reads the scene text and every image, depth, disparity, correspondence, mask or
+//! model file a layer names through the [`LoadContext`] (so through Bevy's asset sources, on the
+//! asset task pool: nothing blocks a frame), then builds the layer with the scene's own builder,
+//! [`SceneDescription::layer_source_with`], from those bytes. A layer whose files are missing or
+//! bad does not fail the scene: it is kept as an error, and its entity gets a [`LayerError`]
+//! while the others render.
 //!
-//! A 3-D model layer's glTF file is read through the asset source too (a `.gltf`'s external
-//! buffers and images next to it on disk). A video layer's clip decodes its frames on demand
-//! from its folder, so it is opened from the filesystem under the plugin's asset root (still on
-//! the asset task pool); its entity takes its frames from the clip ([`VideoFrames`](super::VideoFrames)) and gets a
-//! [`VideoPlayback`] that plays it as the scene says.
+//! What the builder opens from the filesystem is found under the plugin's asset root: a
+//! `.gltf`'s external buffers and images, and a video layer's clip, which decodes its frames on
+//! demand from its folder; that entity takes its frames from the clip
+//! ([`VideoFrames`](super::VideoFrames)) and gets a [`VideoPlayback`] that plays it as the scene
+//! says. A photographs layer is not registered by the loader: its entity gets
+//! [`IbrSource::Photographs`] and is registered on the async compute pool
+//! ([`IbrRegistration`](super::IbrRegistration)) while the rest of the scene renders.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -31,17 +35,11 @@ use bevy::transform::components::Transform;
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::environment::{LayerSource, Placement, ViewSettings};
 use crate::error::{IbrError, Result};
-use crate::io::{ColorImage, MapEncoding, decode_color, decode_pfm, decode_scalar_map};
-use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
-use crate::layer::cutout::CutOut;
-use crate::layer::depth::{DepthKind, DepthLayer};
-use crate::layer::model::Model;
 use crate::layer::video::{Playback, VideoClip};
-use crate::render::frame::LayerId;
-use crate::scene::{LayerSourceDescription, SceneDescription};
+use crate::scene::{LayerSourceDescription, PhotographsDescription, SceneDescription, SceneFiles};
 
 use super::IbrSystems;
-use super::components::{Background, IbrLayer, IbrView, LayerError};
+use super::components::{Background, IbrLayer, IbrSource, IbrView, LayerError};
 use super::convert::{transform_from_camera_pose, transform_from_placement};
 use super::playback::{VideoPlayback, VideoPlaybackPlugin};
 
@@ -86,6 +84,11 @@ pub struct SceneLayer {
     /// For a video layer that loaded: its clip and how the scene says it plays. Its entity
     /// then takes its frames from the clip and gets a [`VideoPlayback`].
     pub video: Option<(Arc<VideoClip>, Playback)>,
+    /// For a photographs layer: the photographs, with their paths on the filesystem. The
+    /// loader does not register them (`source` says so); the layer's entity gets
+    /// [`IbrSource::Photographs`] and the plugin registers it in the background
+    /// ([`IbrRegistration`](super::IbrRegistration)).
+    pub photographs: Option<PhotographsDescription>,
 }
 
 /// A scene description loaded with all its layers built.
@@ -178,30 +181,50 @@ impl AssetLoader for IbrSceneLoader {
         for i in 0..description.layers.len() {
             let layer = &description.layers[i];
             let placement = layer.placement().unwrap_or_default();
+            let mut files = AssetFiles {
+                read: HashMap::new(),
+                asset_root: self.asset_root.clone().unwrap_or_default(),
+            };
             let mut video = None;
+            let mut photographs = None;
             let built = match &layer.source {
+                // Registered by the plugin on the async compute pool once the layer is spawned,
+                // so that the scene (and the other layers) do not wait for it.
+                LayerSourceDescription::Photographs(_) => {
+                    description.local_photographs(i, &files).and_then(|p| {
+                        photographs = Some(p);
+                        Err(IbrError::Invalid(
+                            "a photographs layer is registered by the plugin once spawned (see \
+                             SceneLayer::photographs)"
+                                .into(),
+                        ))
+                    })
+                }
                 LayerSourceDescription::Video(v) => {
-                    load_video(&description, i, self.asset_root.as_deref()).map(|clip| {
+                    description.load_video_with(i, &files).and_then(|clip| {
+                        let clip = Arc::new(clip);
                         let source = LayerSource::video(&clip, v.frame);
                         video = Some((clip.clone(), v.playback(&clip)));
                         source
                     })
                 }
-                _ => Ok(build_layer(
-                    &description,
-                    i,
-                    &scene_path,
-                    self.asset_root.as_deref(),
-                    ctx,
-                )
-                .await),
+                _ => match files.read_all(ctx, &scene_path, &description, i).await {
+                    Ok(()) => description.layer_source_with(i, &mut files),
+                    Err(e) => Err(e),
+                },
             };
-            let source = built.and_then(|r| r).map_err(|e| {
-                let e = IbrError::Scene {
-                    path: shown.clone(),
-                    reason: format!("layer {i} ({:?}): {e}", layer.name),
+            let source = built.map_err(|e| {
+                let e = match e {
+                    // Already names the scene and the layer.
+                    e @ IbrError::Scene { .. } => e,
+                    e => IbrError::Scene {
+                        path: shown.clone(),
+                        reason: format!("layer {i} ({:?}): {e}", layer.name),
+                    },
                 };
-                error!("bevy_layered_ibr: {e}");
+                if photographs.is_none() {
+                    error!("bevy_layered_ibr: {e}");
+                }
                 Arc::new(e)
             });
             if source.is_err() {
@@ -212,6 +235,7 @@ impl AssetLoader for IbrSceneLoader {
                 placement,
                 source,
                 video,
+                photographs,
             });
         }
         Ok(IbrSceneAsset {
@@ -225,229 +249,60 @@ impl AssetLoader for IbrSceneLoader {
     }
 }
 
-/// The scene as read from the filesystem under `asset_root`, for the layer kinds that are
-/// built from files.
-fn on_disk(scene: &SceneDescription, asset_root: Option<&Path>) -> SceneDescription {
-    let mut on_disk = scene.clone();
-    let root = asset_root.map(Path::to_path_buf).unwrap_or_default();
-    on_disk.base_dir = root.join(&scene.base_dir);
-    on_disk
+/// A layer's files read through the scene's asset source before the (synchronous) layer
+/// builder of [`SceneDescription::layer_source_with`] runs; what the builder opens from the
+/// filesystem (video clips, a glTF's external buffers, photographs) is under `asset_root`.
+struct AssetFiles {
+    /// By the path the scene writes: the bytes and the asset path errors show.
+    read: HashMap<PathBuf, (Vec<u8>, PathBuf)>,
+    /// Filesystem directory of the default asset source.
+    asset_root: PathBuf,
 }
 
-/// The clip of a video layer. A clip decodes its frames on demand from its folder, so it is
-/// read from the filesystem (on the asset task pool, like the whole loader).
-fn load_video(
-    scene: &SceneDescription,
-    index: usize,
-    asset_root: Option<&Path>,
-) -> Result<Arc<VideoClip>> {
-    on_disk(scene, asset_root).load_video(index).map(Arc::new)
-}
-
-/// Reads a file the scene names, through the asset source of the scene.
-async fn read(
-    ctx: &mut LoadContext<'_>,
-    scene: &AssetPath<'static>,
-    file: &Path,
-) -> Result<(Vec<u8>, PathBuf)> {
-    let path = if file.is_absolute() {
-        AssetPath::from_path_buf(file.to_path_buf())
-    } else {
-        scene.resolve_embed(&AssetPath::from_path(file))
-    };
-    let shown = PathBuf::from(path.to_string());
-    let bytes = ctx
-        .read_asset_bytes(path)
-        .await
-        .map_err(|e| IbrError::bad_file(&shown, format!("cannot read: {e}")))?;
-    Ok((bytes, shown))
-}
-
-async fn read_color(
-    ctx: &mut LoadContext<'_>,
-    scene: &AssetPath<'static>,
-    file: &Path,
-) -> Result<(ColorImage, PathBuf)> {
-    let (bytes, shown) = read(ctx, scene, file).await?;
-    Ok((decode_color(&bytes, &shown)?, shown))
-}
-
-fn size_check(what: &Path, of: &Path, got: (u32, u32), want: (u32, u32)) -> Result<()> {
-    if got == want {
-        return Ok(());
+impl AssetFiles {
+    /// Reads every file layer `index` needs ([`SceneDescription::layer_files`]).
+    async fn read_all(
+        &mut self,
+        ctx: &mut LoadContext<'_>,
+        scene_path: &AssetPath<'static>,
+        scene: &SceneDescription,
+        index: usize,
+    ) -> Result<()> {
+        for file in scene.layer_files(index) {
+            if self.read.contains_key(&file) {
+                continue;
+            }
+            let path = if file.is_absolute() {
+                AssetPath::from_path_buf(file.clone())
+            } else {
+                scene_path.resolve_embed(&AssetPath::from_path(&file))
+            };
+            let shown = PathBuf::from(path.to_string());
+            let bytes = ctx
+                .read_asset_bytes(path)
+                .await
+                .map_err(|e| IbrError::bad_file(&shown, format!("cannot read: {e}")))?;
+            self.read.insert(file, (bytes, shown));
+        }
+        Ok(())
     }
-    Err(IbrError::SizeMismatch {
-        what: format!("{} (for {})", what.display(), of.display()),
-        got_w: got.0,
-        got_h: got.1,
-        want_w: want.0,
-        want_h: want.1,
-    })
 }
 
-/// Builds layer `index`: what [`SceneDescription::build_layer`] does, with the files read
-/// through the asset source.
-async fn build_layer(
-    scene: &SceneDescription,
-    index: usize,
-    scene_path: &AssetPath<'static>,
-    asset_root: Option<&Path>,
-    ctx: &mut LoadContext<'_>,
-) -> Result<LayerSource> {
-    let id = index as LayerId;
-    let layer = &scene.layers[index];
-    let views = match &layer.source {
-        LayerSourceDescription::DepthImage {
-            color,
-            depth,
-            intrinsics,
-            second_view,
-            mesh,
-        } => {
-            let (color, color_path) = read_color(ctx, scene_path, color).await?;
-            let (bytes, depth_path) = read(ctx, scene_path, &depth.path).await?;
-            let encoding = MapEncoding {
-                scale: depth.scale,
-                invalid: depth.invalid,
-            };
-            let map = decode_scalar_map(&bytes, &depth_path, &encoding)?;
-            size_check(
-                &depth_path,
-                &color_path,
-                (map.width, map.height),
-                (color.width, color.height),
-            )?;
-            let d = match depth.kind {
-                DepthKind::Depth => {
-                    DepthLayer::new(color, map, Camera::new(*intrinsics, Pose::IDENTITY))?
-                }
-                DepthKind::Disparity { baseline, doffs } => {
-                    DepthLayer::from_disparity(color, &map, *intrinsics, baseline, doffs)?
-                }
-            };
-            let mut views = vec![d.reference_view(id)?];
-            if let Some(sv) = second_view {
-                let (color2, _) = read_color(ctx, scene_path, &sv.color).await?;
-                let camera2 = match &sv.camera {
-                    Some(c) => c.camera(*intrinsics)?,
-                    None => d
-                        .rectified_second_camera()
-                        .ok_or_else(|| IbrError::Invalid("second_view needs a camera".into()))?,
-                };
-                views.push(d.second_view(&color2, &camera2, id, mesh)?);
-            }
-            views
-        }
-        LayerSourceDescription::ImagePair {
-            image1,
-            image2,
-            correspondence,
-            intrinsics1,
-            camera2,
-            settings,
-        } => {
-            let (img1, p1) = read_color(ctx, scene_path, image1).await?;
-            let (img2, _) = read_color(ctx, scene_path, image2).await?;
-            let (bytes, pc) = read(ctx, scene_path, &correspondence.path).await?;
-            let map = match correspondence.format {
-                CorrespondenceFormat::Disparity => {
-                    let encoding = MapEncoding {
-                        scale: correspondence.scale,
-                        invalid: correspondence.invalid,
-                    };
-                    CorrespondenceMap::from_disparity(&decode_scalar_map(&bytes, &pc, &encoding)?)
-                }
-                CorrespondenceFormat::Flow => {
-                    CorrespondenceMap::from_flow(&decode_pfm(&bytes, &pc)?, &pc)?
-                }
-            };
-            size_check(&pc, &p1, (map.width, map.height), (img1.width, img1.height))?;
-            let pair = CorrespondenceLayer::new(
-                img1,
-                img2,
-                &map,
-                Camera::new(*intrinsics1, Pose::IDENTITY),
-                camera2.camera(*intrinsics1)?,
-                settings,
-            )?;
-            pair.reference_views(id)?.into()
-        }
-        LayerSourceDescription::CutOut(c) => {
-            let focal = c
-                .focal
-                .or(scene.background_focal())
-                .ok_or_else(|| IbrError::Invalid("the cut-out needs a focal length".into()))?;
-            let (mut image, image_path) = read_color(ctx, scene_path, &c.image).await?;
-            let mut shown = image_path;
-            if let Some(mask) = &c.mask {
-                let (mask, mask_path) = read_color(ctx, scene_path, mask).await?;
-                size_check(
-                    &mask_path,
-                    &shown,
-                    (mask.width, mask.height),
-                    (image.width, image.height),
-                )?;
-                // The mask's alpha if it has one, else its grey level (as the scene builder).
-                let has_alpha = mask.pixels.iter().any(|p| p[3] != 255);
-                for (px, m) in image.pixels.iter_mut().zip(&mask.pixels) {
-                    px[3] = if has_alpha {
-                        m[3]
-                    } else {
-                        ((54 * m[0] as u32 + 183 * m[1] as u32 + 19 * m[2] as u32) >> 8) as u8
-                    };
-                }
-                shown = mask_path;
-            }
-            let mut cutout = CutOut {
-                width: image.width,
-                height: image.height,
-                pixels: image.pixels,
-                profile: c.profile,
-                depth: c.depth,
-                depth_scale: c.depth_scale,
-                focal,
-                alpha_threshold: c.alpha_threshold,
-            };
-            cutout
-                .validate()
-                .map_err(|e| IbrError::bad_file(&shown, e.to_string()))?;
-            let threshold = cutout.alpha_threshold;
-            cutout
-                .pixels
-                .iter_mut()
-                .filter(|p| p[3] < threshold)
-                .for_each(|p| *p = [0; 4]);
-            return Ok(LayerSource::CutOut(Arc::new(cutout)));
-        }
-        LayerSourceDescription::Model(m) => {
-            if index == 0 {
-                return Err(IbrError::Invalid(
-                    "the background must be made of reference views, not a 3-D model".into(),
-                ));
-            }
-            let (bytes, shown) = read(ctx, scene_path, &m.path).await?;
-            // A `.gltf`'s external buffers and images are read next to it on disk (a `.glb` or
-            // a `.gltf` with `data:` URIs needs nothing more).
-            let model_path = on_disk(scene, asset_root).resolve(&m.path);
-            let base = model_path
-                .parent()
-                .map(Path::to_path_buf)
-                .unwrap_or_default();
-            return Ok(LayerSource::Model(Arc::new(Model::from_slice(
-                &bytes, &base, &shown,
-            )?)));
-        }
-        // Video clips are read from disk by the caller (`load_video`).
-        LayerSourceDescription::Video(_) => {
-            let clip = load_video(scene, index, asset_root)?;
-            let frame = match &layer.source {
-                LayerSourceDescription::Video(v) => v.frame,
-                _ => 0,
-            };
-            return LayerSource::video(&clip, frame);
-        }
-    };
-    Ok(LayerSource::views(views))
+impl SceneFiles for AssetFiles {
+    fn read(&mut self, _scene: &SceneDescription, file: &Path) -> Result<(Vec<u8>, PathBuf)> {
+        // Every file of the layer was read beforehand; a miss is a layer kind whose files
+        // `layer_files` does not list.
+        self.read.get(file).cloned().ok_or_else(|| {
+            IbrError::Invalid(format!(
+                "{} was not read through the asset source",
+                file.display()
+            ))
+        })
+    }
+
+    fn local(&self, scene: &SceneDescription, file: &Path) -> PathBuf {
+        self.asset_root.join(scene.resolve(file))
+    }
 }
 
 /// Spawns a loaded scene's layers as children of this entity: one [`IbrLayer`] per scene layer,
@@ -471,8 +326,15 @@ fn spawn_scenes(
     for (entity, scene) in &scenes {
         if let Some(asset) = assets.get(&scene.0) {
             for (i, layer) in asset.layers.iter().enumerate() {
+                let source = match &layer.photographs {
+                    Some(p) => IbrSource::Photographs(p.clone()),
+                    None => IbrSource::Scene {
+                        scene: scene.0.clone(),
+                        layer: i,
+                    },
+                };
                 let mut e = commands.spawn((
-                    IbrLayer::from_scene(layer.name.clone(), scene.0.clone(), i),
+                    IbrLayer::new(layer.name.clone(), source),
                     transform_from_placement(&layer.placement),
                     ChildOf(entity),
                 ));

@@ -71,6 +71,19 @@ pub struct FrameStats {
     pub views: usize,
 }
 
+/// Registrations of photographs layers so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RegistrationCounts {
+    /// Registrations started (a changed description starts another).
+    pub started: u64,
+    /// Finished with a layer.
+    pub finished: u64,
+    /// Of the finished ones, read from the cache beside the photographs.
+    pub cache_hits: u64,
+    /// Failed.
+    pub failed: u64,
+}
+
 /// Per-stage timings, hole counts and rebuild counts.
 #[derive(Resource, Clone, Debug, Default)]
 pub struct IbrStats {
@@ -87,6 +100,8 @@ pub struct IbrStats {
     pub frame: FrameStats,
     /// This frame, per view (in the order they were rendered).
     pub views: Vec<ViewFrameStats>,
+    /// Registrations of photographs layers, over the app's life.
+    pub registrations: RegistrationCounts,
 }
 
 impl IbrStats {
