@@ -14,6 +14,10 @@
 //! SCENE it renders `assets/motorcycle.ron`.
 //!
 //! A layer other than the background that cannot be loaded or drawn is reported and left out.
+//! A layer made of two photographs (`Photographs`, e.g. `assets/motorcycle_photos.ron`) is
+//! registered first, or read from its cache beside the photographs, and what the registration
+//! found is printed: the share of reliable matches, `F`'s inliers and residuals, whether the
+//! focal length could be recovered, and the pose.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -25,10 +29,11 @@ use bevy_layered_ibr::environment::{
     Environment, EnvironmentRenderer, InterlayerFill, RenderMethod,
 };
 use bevy_layered_ibr::io::write_png_rgba_bytes;
+use bevy_layered_ibr::registration::{Progress, Stage};
 use bevy_layered_ibr::render::frame::MAX_DIMENSION;
 use bevy_layered_ibr::render::holes::HoleKind;
 use bevy_layered_ibr::render::transfer::TransferOrder;
-use bevy_layered_ibr::scene::SceneDescription;
+use bevy_layered_ibr::scene::{SceneDescription, SceneDirectory};
 
 const USAGE: &str = "\
 usage: render [SCENE] [--out DIR] [--frames A..B] [--size WxH]
@@ -229,8 +234,26 @@ fn run(args: &Args) -> Result<(), Failure> {
         )));
     }
     // The background fixes the reference frame: without it nothing renders. Any other layer
-    // that fails is reported and left out.
-    let built = scene.build_environment()?;
+    // that fails is reported and left out. Photographs layers are registered here (or read
+    // from their cache), with progress on stderr.
+    let progress = |index: usize, p: Progress| {
+        eprint!(
+            "\rregistering layer {index} ({:?}): {:>3.0} % ({:?})          ",
+            scene.layers[index].name,
+            100.0 * p.fraction,
+            p.stage
+        );
+        if p.stage == Stage::Done {
+            eprintln!();
+        }
+    };
+    let built = scene.build_environment_with(&mut SceneDirectory, &progress)?;
+    for r in &built.registrations {
+        eprintln!(
+            "layer {} ({:?}) from photographs: {}",
+            r.index, r.name, r.report
+        );
+    }
     for f in &built.failures {
         eprintln!("render: skipping {f}");
     }
