@@ -93,8 +93,10 @@ pub struct LayeredIbrPlugin {
     /// Register the scene asset and its loader (needs `AssetPlugin`).
     pub scene_loader: bool,
     /// Filesystem directory of the default asset source (what `AssetPlugin::file_path` points
-    /// at), used only for scene layer kinds the loader cannot read through the asset reader.
-    /// Default: Bevy's default asset folder.
+    /// at), for what scene layers open from the filesystem: video clips, a glTF's external
+    /// files, and the photographs of a photographs layer (whose registration cache is written
+    /// beside them). Default: the `file_path` of the app's `AssetPlugin` when it was added
+    /// before this plugin, else Bevy's default asset folder.
     pub asset_root: Option<PathBuf>,
 }
 
@@ -137,9 +139,17 @@ impl Plugin for LayeredIbrPlugin {
             IbrViewsPlugin { schedule },
         ));
         if self.scene_loader {
+            let asset_root = self.asset_root.clone().or_else(|| {
+                // The folder the app's AssetPlugin reads, when it is added first.
+                let file_path = app
+                    .get_added_plugins::<bevy::asset::AssetPlugin>()
+                    .first()
+                    .map(|p| p.file_path.clone());
+                default_asset_root(file_path.as_deref())
+            });
             app.add_plugins(IbrScenePlugin {
                 schedule,
-                asset_root: self.asset_root.clone().or_else(default_asset_root),
+                asset_root,
             });
         } else {
             // The layer systems read scene assets; keep the asset type registered.
@@ -148,9 +158,9 @@ impl Plugin for LayeredIbrPlugin {
     }
 }
 
-/// Bevy's default asset folder (`assets` under `BEVY_ASSET_ROOT`, `CARGO_MANIFEST_DIR` or the
-/// executable's directory).
-fn default_asset_root() -> Option<PathBuf> {
+/// Bevy's asset folder: `file_path` (default `assets`) under `BEVY_ASSET_ROOT`,
+/// `CARGO_MANIFEST_DIR` or the executable's directory, as Bevy's file reader finds it.
+fn default_asset_root(file_path: Option<&str>) -> Option<PathBuf> {
     let base = std::env::var_os("BEVY_ASSET_ROOT")
         .or_else(|| std::env::var_os("CARGO_MANIFEST_DIR"))
         .map(PathBuf::from)
@@ -159,5 +169,5 @@ fn default_asset_root() -> Option<PathBuf> {
                 .ok()
                 .and_then(|p| p.parent().map(PathBuf::from))
         })?;
-    Some(base.join("assets"))
+    Some(base.join(file_path.unwrap_or("assets")))
 }
