@@ -16,13 +16,13 @@ use bevy_layered_ibr::layer::correspondence::{
 use bevy_layered_ibr::metrics::psnr;
 use bevy_layered_ibr::prelude::{Camera, Intrinsics, Pose};
 use bevy_layered_ibr::registration::evaluate::{
-    ReferenceCalibration, disparity_errors, occluded_from_disparity, rotation_angle_deg,
-    translation_angle_deg,
+    ReferenceCalibration, disparity_errors, fundamental_distance, occluded_from_disparity,
+    rotation_angle_deg, translation_angle_deg,
 };
 use bevy_layered_ibr::registration::undistort::undistort;
 use bevy_layered_ibr::registration::{
-    CacheStatus, FocalEstimate, PairRegistration, RegistrationSettings, Stage, register_files,
-    register_pair, register_pair_with_progress,
+    CacheStatus, FocalEstimate, FundamentalSource, PairRegistration, RegistrationSettings, Stage,
+    register_files, register_pair, register_pair_with_progress,
 };
 use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
 use glam::{DMat3, DVec2, DVec3};
@@ -352,32 +352,92 @@ fn leuven_focal_length_pose_and_f_against_the_calibration() {
     assert!(median < 0.3, "median {median}");
 }
 
+/// OpenCV's 54 chessboard corners of the pair, in the undistorted images
+/// (assets/opencv/chessboard_corners01.ron).
+fn chessboard_corners() -> Vec<Match> {
+    let text = std::fs::read_to_string(asset("opencv/chessboard_corners01.ron")).unwrap();
+    let v: Vec<((f64, f64), (f64, f64))> = ron::from_str(&text).unwrap();
+    v.iter()
+        .map(|(a, b)| (DVec2::new(a.0, a.1), DVec2::new(b.0, b.1)))
+        .collect()
+}
+
+/// Median and largest symmetric epipolar distance of matches under `f`.
+fn epipolar_median_max(f: &DMat3, m: &[Match]) -> (f64, f64) {
+    let mut d: Vec<f64> = m.iter().map(|m| epipolar_distance(f, m)).collect();
+    d.sort_by(f64::total_cmp);
+    (d[d.len() / 2], d[d.len() - 1])
+}
+
 #[test]
-fn chessboard_stereo_pair_is_refused_not_misregistered() {
-    // Our registration does not get this pair right (a repetitive chessboard over weakly
-    // textured walls, ~110 px of disparity on a 640 px image): the matches do not fit one
-    // stable F, and the registration must say so instead of returning a wrong pose.
+fn chessboard_stereo_pair_f_and_pose_against_the_calibration() {
+    // A repetitive chessboard over weakly textured walls, ~128 px of disparity on the board
+    // and ~40 px on the wall of a 640 px image: the dense flow alone slides along the pattern
+    // and is refused; the sparse stage's distinctive corner matches find F, seed the flow and
+    // fit F with the flow samples that lie on its lines.
     let cal = ReferenceCalibration::load(asset("opencv/chessboard_calibration.ron")).unwrap();
     let a = load_color(asset("opencv/left01.jpg")).unwrap();
     let b = load_color(asset("opencv/right01.jpg")).unwrap();
     let ua = undistort(&a, &cal.intrinsics1, &cal.distortion1).unwrap();
     let ub = undistort(&b, &cal.intrinsics2, &cal.distortion2).unwrap();
-    match register_pair(&ua, &ub, &RegistrationSettings::default()) {
-        Err(IbrError::Degenerate(m)) => {
-            println!("refused: {m}");
-            assert!(m.contains("stable") || m.contains("agree"), "{m}");
-        }
-        Ok(r) => {
-            // Should it ever register, it must then be right.
-            let p = cal.pose.unwrap();
-            let t = translation_angle_deg(r.geometry.pose.translation, p.translation);
-            assert!(
-                t < 10.0,
-                "wrong geometry returned: translation off by {t} degrees"
-            );
-        }
-        Err(e) => panic!("unexpected error {e}"),
-    }
+    let mut dense_only = RegistrationSettings::default();
+    dense_only.sparse.enabled = false;
+    let m = degenerate(register_pair(&ua, &ub, &dense_only));
+    println!("dense stage alone: {m}");
+    assert!(m.contains("agree") || m.contains("stable"), "{m}");
+
+    let r = register_pair(&ua, &ub, &RegistrationSettings::default()).unwrap();
+    let g = &r.geometry;
+    let sparse = g.sparse.clone().unwrap();
+    println!(
+        "sparse stage: {sparse:?}, F from {:?}",
+        g.fundamental_source
+    );
+    assert_eq!(g.fundamental_source, FundamentalSource::SparseGuided);
+    // F against OpenCV's corners of the board, which the registration never saw, and the
+    // reference calibration's F on the same corners (the calibration's RMS is 1.8 px).
+    let corners = chessboard_corners();
+    let reference = cal.fundamental().unwrap();
+    let (med, max) = epipolar_median_max(&g.fundamental, &corners);
+    let (ref_med, ref_max) = epipolar_median_max(&reference, &corners);
+    let zhang = fundamental_distance(&g.fundamental, &reference, ua.width, ua.height);
+    println!(
+        "corners: recovered F median {med:.3} px, max {max:.3}; reference F median \
+         {ref_med:.3}, max {ref_max:.3}; distance to the reference F {zhang:.2} px"
+    );
+    // Measured: median 0.71 px, max 2.20 (the reference's F: 0.79, 6.89).
+    assert!(med < 1.0 && max < 3.0, "median {med}, max {max}");
+    // Near-parallel rig: the focal length is reported as not recoverable, not guessed.
+    assert!(
+        matches!(&g.focal, FocalEstimate::NotRecoverable { .. }),
+        "{:?}",
+        g.focal
+    );
+
+    // With the calibration's intrinsics, the pose against both reference poses (which differ
+    // from each other by 6.4 degrees in the direction of t: the reference's own uncertainty).
+    let mut known = RegistrationSettings::default();
+    known.geometry.intrinsics = Some([cal.intrinsics1, cal.intrinsics2]);
+    let rk = register_pair(&ua, &ub, &known).unwrap();
+    let pose = rk.geometry.pose;
+    let first = cal.pose.unwrap();
+    let second = cal.other_poses[0].1;
+    let rot = rotation_angle_deg(&pose.rotation, &first.rotation);
+    let tra = translation_angle_deg(pose.translation, first.translation);
+    let rot2 = rotation_angle_deg(&pose.rotation, &second.rotation);
+    let tra2 = translation_angle_deg(pose.translation, second.translation);
+    let between = translation_angle_deg(first.translation, second.translation);
+    println!(
+        "known intrinsics: rotation {rot:.2} / {rot2:.2} deg, translation direction \
+         {tra:.2} / {tra2:.2} deg from the reference / second pose (they differ by \
+         {between:.2}); t = {:?}",
+        pose.translation
+    );
+    // Measured: rotation 1.97 / 2.19 degrees, translation direction 3.40 / 10.13 degrees (the
+    // two references differ by 6.99): they disagree in t_z, the component a near-parallel rig
+    // pins down worst (unit t_z: ours -0.19, the references -0.14 and -0.02).
+    assert!(rot < 2.6 && rot2 < 2.8, "rotation {rot} / {rot2}");
+    assert!(tra < 5.0 && tra2 < 12.0, "translation {tra} / {tra2}");
 }
 
 fn degenerate(r: Result<PairRegistration, IbrError>) -> String {

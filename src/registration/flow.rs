@@ -359,6 +359,35 @@ pub(crate) fn register_flows(
     s: &FlowSettings,
     on_level: &dyn Fn(usize),
 ) -> FlowGrids {
+    register_flows_seeded(pyr, s, None, on_level)
+}
+
+/// A displacement field at full resolution (pixel-centre points to displacements) that starts
+/// the coarsest level instead of the global translation search.
+pub(crate) type Seed<'a> = &'a (dyn Fn(glam::DVec2) -> glam::DVec2 + Sync);
+
+/// The control grid of a level sampled from a full-resolution seed.
+fn seeded_grid(w: usize, h: usize, spacing: usize, level: usize, seed: Seed) -> Grid<2> {
+    let mut g = Grid::zeros(w, h, spacing);
+    let scale = (1u64 << level) as f64;
+    for j in 0..g.ny {
+        for i in 0..g.nx {
+            let p = glam::DVec2::new((i * spacing) as f64 + 0.5, (j * spacing) as f64 + 0.5);
+            let d = seed(p * scale) / scale;
+            g.values[j * g.nx + i] = [d.x as f32, d.y as f32];
+        }
+    }
+    g
+}
+
+/// [`register_flows`] with the coarsest level of each direction started from a seed (the
+/// sparse stage's matches) when one is given.
+pub(crate) fn register_flows_seeded(
+    pyr: &Pyramids,
+    s: &FlowSettings,
+    seed: Option<(Seed, Seed)>,
+    on_level: &dyn Fn(usize),
+) -> FlowGrids {
     let levels = pyr.levels();
     let solve = s.solve();
     let mut timings = Vec::new();
@@ -366,12 +395,16 @@ pub(crate) fn register_flows(
     for level in (0..levels).rev() {
         let start = Instant::now();
         let (c1, c2) = (&pyr.one[level], &pyr.two[level]);
-        let (mut fwd, mut bwd) = match grids.take() {
-            Some((f, b)) => (
+        let (mut fwd, mut bwd) = match (grids.take(), seed) {
+            (Some((f, b)), _) => (
                 f.refined(c1.width(), c1.height(), s.spacing, 2.0),
                 b.refined(c2.width(), c2.height(), s.spacing, 2.0),
             ),
-            None => {
+            (None, Some((a, b))) => (
+                seeded_grid(c1.width(), c1.height(), s.spacing, level, a),
+                seeded_grid(c2.width(), c2.height(), s.spacing, level, b),
+            ),
+            (None, None) => {
                 let mut f = Grid::zeros(c1.width(), c1.height(), s.spacing);
                 let mut b = Grid::zeros(c2.width(), c2.height(), s.spacing);
                 if s.initial_search

@@ -55,6 +55,7 @@ pub mod flow;
 pub mod image;
 pub mod pair;
 pub mod solve;
+pub mod sparse;
 pub mod spline;
 pub mod undistort;
 
@@ -65,8 +66,9 @@ use serde::{Deserialize, Serialize};
 
 pub use cache::{CacheStatus, register_files, register_files_with_progress};
 pub use flow::{FlowField, FlowSettings, LevelTiming};
-pub use pair::{FocalEstimate, GeometrySettings, PairGeometry};
+pub use pair::{FocalEstimate, FundamentalSource, GeometrySettings, PairGeometry};
 pub use solve::Robust;
+pub use sparse::{SparseSettings, SparseStats};
 
 use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result};
@@ -86,13 +88,16 @@ pub struct RegistrationSettings {
     pub flow: FlowSettings,
     /// The geometry recovered from it.
     pub geometry: GeometrySettings,
+    /// The sparse stage (corners and their matches) that seeds the dense registration.
+    pub sparse: SparseSettings,
 }
 
 impl RegistrationSettings {
     /// Fails with [`IbrError::Invalid`] naming the first parameter out of range.
     pub fn validate(&self) -> Result<()> {
         self.flow.validate()?;
-        self.geometry.validate()
+        self.geometry.validate()?;
+        self.sparse.validate()
     }
 }
 
@@ -274,7 +279,16 @@ pub fn register_pair_with_progress(
     let start = Instant::now();
     let fs = &settings.flow;
     let gs = &settings.geometry;
-    let pyr = flow::Pyramids::new(&Gray::from_color(image1), &Gray::from_color(image2), fs);
+    let (g1, g2) = (Gray::from_color(image1), Gray::from_color(image2));
+    // The sparse stage: when it finds a geometry its matches start the dense registration;
+    // when it does not (too few distinct corners) the dense stage runs on its own.
+    let sparse = if settings.sparse.enabled {
+        sparse::sparse_matches(&g1, &g2, &settings.sparse).ok()
+    } else {
+        None
+    };
+    let sparse_back = sparse.as_ref().map(|s| s.reversed());
+    let pyr = flow::Pyramids::new(&g1, &g2, fs);
     let levels = pyr.levels();
     let epi_levels = if settings.geometry.epipolar_pass {
         settings.geometry.epipolar_levels.clamp(1, levels)
@@ -287,7 +301,20 @@ pub fn register_pair_with_progress(
     } else {
         (0.9, 0.1)
     };
-    let grids = flow::register_flows(&pyr, fs, &|level| {
+    let seed_fwd = |p: DVec2| {
+        sparse
+            .as_ref()
+            .map_or(DVec2::ZERO, |m| m.displacement_at(p))
+    };
+    let seed_bwd = |p: DVec2| {
+        sparse_back
+            .as_ref()
+            .map_or(DVec2::ZERO, |m| m.displacement_at(p))
+    };
+    let seeds: Option<(flow::Seed, flow::Seed)> = sparse
+        .as_ref()
+        .map(|_| (&seed_fwd as flow::Seed, &seed_bwd as flow::Seed));
+    let grids = flow::register_flows_seeded(&pyr, fs, seeds, &|level| {
         progress(Progress {
             stage: Stage::Free { level },
             fraction: w_free * level_share(level, levels),
@@ -295,7 +322,8 @@ pub fn register_pair_with_progress(
     });
     let (mut forward, mut backward) = flow::fields(&pyr, &grids.forward, &grids.backward, fs);
     let mut timings = grids.timings;
-    let (f, inliers, st) = pair::fundamental_from_flow(&forward, gs)?;
+    let (f, inliers, st, source) =
+        pair::fundamental_from_flow_and_sparse(&forward, sparse.as_ref(), gs)?;
     let (e1, e2) = crate::geometry::epipoles(&f)?;
     let size = (image1.width, image1.height);
     let (focal, k1, k2, pose) = pair::calibrate(&f, &inliers, size, size, gs)?;
@@ -346,6 +374,8 @@ pub fn register_pair_with_progress(
             split_half_px: st[4],
             epipole1: e1,
             epipole2: e2,
+            sparse: sparse.map(|m| m.stats),
+            fundamental_source: source,
             focal,
             intrinsics1: k1,
             intrinsics2: k2,

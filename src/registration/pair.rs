@@ -199,6 +199,13 @@ pub struct PairGeometry {
     /// Noise alone keeps it near the match noise divided by the square root of the sample
     /// count; matches that do not pin one `F` down make it large.
     pub split_half_px: f64,
+    /// What the sparse stage found, when it ran and found a geometry (its matches then seeded
+    /// the dense registration).
+    #[serde(default)]
+    pub sparse: Option<super::sparse::SparseStats>,
+    /// Where `F` came from.
+    #[serde(default)]
+    pub fundamental_source: FundamentalSource,
     /// Epipole in image 1 (homogeneous, unit length).
     pub epipole1: DVec3,
     /// Epipole in image 2.
@@ -339,7 +346,65 @@ pub fn fundamental_from_flow(
     flow: &FlowField,
     s: &GeometrySettings,
 ) -> Result<(DMat3, Vec<Match>, [f64; 5])> {
-    let matches = sample_matches(flow, s);
+    checked_fundamental(&sample_matches(flow, s), s)
+}
+
+/// Where the pair's `F` came from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FundamentalSource {
+    /// The dense flow's samples (RANSAC on them), confirmed by the sparse matches where the
+    /// sparse stage ran.
+    #[default]
+    Dense,
+    /// The dense flow's samples disagreed with the sparse stage's `F` (or failed its checks):
+    /// `F` was fitted to the sparse inliers together with the flow samples that lie on the
+    /// sparse `F`'s epipolar lines.
+    SparseGuided,
+}
+
+/// The pair's `F` from the dense flow and, when the sparse stage found one, its matches: the
+/// dense estimate when it passes [`fundamental_from_flow`]'s checks and the sparse inliers
+/// agree with it (median Sampson distance within the RANSAC threshold); otherwise `F` fitted to
+/// the sparse inliers plus the flow samples within the threshold of the sparse `F` (flow that
+/// slid along the epipolar lines, as on a repetitive pattern, still lies on them and helps), with
+/// the same checks. Errors as [`fundamental_from_flow`] (the dense error when both fail).
+pub fn fundamental_from_flow_and_sparse(
+    flow: &FlowField,
+    sparse: Option<&super::sparse::SparseMatches>,
+    s: &GeometrySettings,
+) -> Result<(DMat3, Vec<Match>, [f64; 5], FundamentalSource)> {
+    let dense = fundamental_from_flow(flow, s);
+    let Some(sp) = sparse else {
+        return dense.map(|(f, i, st)| (f, i, st, FundamentalSource::Dense));
+    };
+    if let Ok((f, _, _)) = &dense {
+        let mut d: Vec<f64> = sp.inliers.iter().map(|m| sampson_distance(f, m)).collect();
+        d.sort_by(f64::total_cmp);
+        if d.get(d.len() / 2)
+            .is_some_and(|m| *m <= s.ransac_threshold_px)
+        {
+            return dense.map(|(f, i, st)| (f, i, st, FundamentalSource::Dense));
+        }
+    }
+    let mut gated: Vec<Match> = sample_matches(flow, s)
+        .into_iter()
+        .filter(|m| sampson_distance(&sp.fundamental, m) <= s.ransac_threshold_px)
+        .collect();
+    gated.extend_from_slice(&sp.inliers);
+    match checked_fundamental(&gated, s) {
+        Ok((f, i, st)) => Ok((f, i, st, FundamentalSource::SparseGuided)),
+        Err(e) => match dense {
+            Ok(_) => Err(e),
+            Err(d) => Err(d),
+        },
+    }
+}
+
+/// RANSAC `F` of matches with the checks that refuse undetermined geometry.
+fn checked_fundamental(
+    matches: &[Match],
+    s: &GeometrySettings,
+) -> Result<(DMat3, Vec<Match>, [f64; 5])> {
     if matches.len() < s.min_matches {
         return Err(IbrError::Degenerate(format!(
             "only {} reliable matches were found (at least {} needed): the images are \
@@ -359,7 +424,7 @@ pub fn fundamental_from_flow(
         )));
     }
     let fit = fundamental_ransac(
-        &matches,
+        matches,
         &RansacOptions {
             threshold_px: s.ransac_threshold_px,
             confidence: 0.999,
