@@ -28,8 +28,8 @@
 //! target pixel it lands on should get: that pixel's centre is taken back into the reference by
 //! the local inverse Jacobian of the transfer (exact to first order: `u = x + J^-1 (p - m)`, `m`
 //! the landing point), and the reference is sampled bilinearly at `u`, using only taps of the
-//! sample's layer whose depth is continuous with its own (renormalised weights; cells that lie
-//! wholly on one surface are marked once per reference, so the common case tests one byte).
+//! sample's layer whose depth is continuous with its own (renormalised weights; the common
+//! case, a cell wholly on the sample's surface, is tested without branches next to the sample).
 //! That removes the half-pixel jitter of nearest-pixel splatting: on a smooth surface the result
 //! is within a fraction of a dB of exact geometry with bilinear resampling. When the tap nearest
 //! to `u` is not on the sample's surface, the pixel centre lies beyond the surface's silhouette
@@ -61,8 +61,8 @@
 //!   bottom are used). When `e_w = 0` the epipole is at infinity in the direction `(e_x, e_y)`
 //!   and every pixel is scanned along that direction. The painter is sequential.
 //!
-//! Slots are not cleared between passes: each key carries the pass's epoch, and a slot whose key
-//! is from another pass is empty.
+//! The resolve that reads a pass's slots empties them again, so the next pass finds them clear
+//! without a separate clearing pass.
 //!
 //! After the splat, far samples seen through one- or two-pixel cracks of a nearer magnified
 //! surface are removed ([`TransferSettings::see_through_margin`]) so that the hole fill completes
@@ -76,7 +76,7 @@
 //! reference and the source pixel that won it ([`ForwardTransfer::source`],
 //! [`ForwardTransfer::reference`]), which the EWA fill and the interlayer fill use.
 
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 use glam::{DMat3, DVec2, DVec3, Vec3};
@@ -396,18 +396,15 @@ pub const MAX_REFERENCES: usize = u16::MAX as usize;
 /// unchanged.
 #[derive(Debug, Default)]
 pub struct ForwardTransfer {
-    /// `slots` visibility slots per target pixel (see [`Slot`]).
+    /// One visibility slot per target pixel (see [`Slot`]); empty between runs.
     vis: Vec<Slot>,
-    /// The epoch of the last pass.
-    epoch: u32,
     source: Vec<u32>,
     reference: Vec<u16>,
     maps: Vec<TransferMap>,
-    flags: Vec<bool>,
-    eff: Vec<f32>,
+    /// Per band of [`ForwardTransfer::remove_see_through`], its rows and the pixels it uncovers.
+    see_through: Vec<SeeThroughScratch>,
     bounds: Vec<[f32; 2]>,
     splat_scratch: Vec<SplatScratch>,
-    cells: Vec<bool>,
 }
 
 impl ForwardTransfer {
@@ -458,7 +455,6 @@ impl ForwardTransfer {
                 "target frame buffers do not match its size".into(),
             ));
         }
-        let slots = 1;
         let tasks = task_pool().thread_num().clamp(1, MAX_TASKS);
         if self.vis.len() != n {
             self.vis.clear();
@@ -481,51 +477,30 @@ impl ForwardTransfer {
         };
         let bilinear = settings.resample == Resample::Bilinear;
         for (r, (view, map)) in views.iter().zip(maps).enumerate() {
-            if bilinear {
-                mark_cells(view, settings.depth_tolerance, &mut self.cells);
-            }
-            // A new epoch for this pass; every NO_EPOCH passes the slots are reset once.
-            self.epoch = (self.epoch + 1) % NO_EPOCH;
-            if self.epoch == 0 {
-                self.vis.iter_mut().for_each(|v| *v = Slot::default());
-            }
             if settings.order == TransferOrder::ZBuffer {
                 row_bounds(view, &mut self.bounds);
             }
             let job = SplatJob {
                 bounds: &self.bounds,
-                epoch: self.epoch,
                 frame: &view.frame,
                 kernel: *map.kernel(),
                 target,
                 bilinear,
                 tolerance: settings.depth_tolerance,
-                cells: &self.cells,
             };
             match settings.order {
                 TransferOrder::ZBuffer => splat_zbuffer(&job, &self.vis, &mut self.splat_scratch),
-                TransferOrder::OcclusionCompatible => splat_painter(
-                    &job,
-                    map.epipole(),
-                    &mut self.vis,
-                    slots,
-                    &mut self.splat_scratch[0],
-                ),
+                TransferOrder::OcclusionCompatible => {
+                    splat_painter(&job, map.epipole(), &self.vis, &mut self.splat_scratch[0])
+                }
             }
             let resolve = Resolve {
                 view,
-                epoch: self.epoch,
                 reference: r as u16,
                 first: r == 0,
                 settings: *settings,
             };
-            resolve.run(
-                frame,
-                slots,
-                &mut self.vis,
-                &mut self.source,
-                &mut self.reference,
-            );
+            resolve.run(frame, &mut self.vis, &mut self.source, &mut self.reference);
         }
         if settings.see_through_margin > 0.0 {
             self.remove_see_through(frame, settings.see_through_margin);
@@ -535,7 +510,8 @@ impl ForwardTransfer {
 
     /// Uncovers far samples seen through cracks of a nearer surface (see
     /// [`TransferSettings::see_through_margin`]). Decisions are taken on the frame as the
-    /// transfer left it, then applied.
+    /// transfer left it (each band lists its pixels), then applied: one read of the frame and
+    /// a write of the few pixels found.
     fn remove_see_through(&mut self, frame: &mut Frame, margin: f32) {
         let w = frame.width() as usize;
         let h = frame.height() as usize;
@@ -543,75 +519,27 @@ impl ForwardTransfer {
         if frame.depth.len() != n || frame.layer.len() != n || w < 3 || h < 3 {
             return;
         }
-        // Depth with uncovered pixels at infinity, so that "some neighbour is nearer" is a
-        // branch-free minimum.
-        self.eff.resize(n, 0.0);
-        let chunk = n.div_ceil(task_count(h)).max(1);
-        task_pool().scope(|scope| {
-            let parts = self
-                .eff
-                .chunks_mut(chunk)
-                .zip(frame.depth.chunks(chunk))
-                .zip(frame.layer.chunks(chunk));
-            for ((eff, depth), layer) in parts {
-                scope.spawn(async move {
-                    for ((e, &d), &l) in eff.iter_mut().zip(depth).zip(layer) {
-                        *e = if l == NO_LAYER { f32::INFINITY } else { d };
-                    }
-                });
-            }
-        });
-        self.flags.clear();
-        self.flags.resize(n, false);
         let tasks = task_count(h);
         let per = h.div_ceil(tasks);
-        let (depth, layer, eff) = (&frame.depth, &frame.layer, &self.eff);
+        if self.see_through.len() != tasks {
+            self.see_through
+                .resize_with(tasks, SeeThroughScratch::default);
+        }
+        let (depth, layer) = (&frame.depth, &frame.layer);
         let keep = 1.0 - margin;
         task_pool().scope(|scope| {
-            for (band, flags) in self.flags.chunks_mut(per * w).enumerate() {
-                scope.spawn(async move {
-                    for (r, flags) in flags.chunks_exact_mut(w).enumerate() {
-                        let y = band * per + r;
-                        if y == 0 || y + 1 == h {
-                            for (x, flag) in flags.iter_mut().enumerate() {
-                                *flag = see_through(depth, layer, w, h, y * w + x, keep);
-                            }
-                            continue;
-                        }
-                        let (up, mid, down) = (
-                            &eff[(y - 1) * w..y * w],
-                            &eff[y * w..y * w + w],
-                            &eff[(y + 1) * w..(y + 2) * w],
-                        );
-                        // Candidates: some 8-neighbour nearer by the margin.
-                        for x in 1..w - 1 {
-                            let m = up[x - 1]
-                                .min(up[x])
-                                .min(up[x + 1])
-                                .min(mid[x - 1])
-                                .min(mid[x + 1])
-                                .min(down[x - 1].min(down[x]).min(down[x + 1]));
-                            flags[x] = m < mid[x] * keep;
-                        }
-                        for x in [0, w - 1] {
-                            flags[x] = see_through(depth, layer, w, h, y * w + x, keep);
-                        }
-                        for (x, flag) in flags.iter_mut().enumerate().take(w - 1).skip(1) {
-                            if *flag {
-                                *flag = see_through(depth, layer, w, h, y * w + x, keep);
-                            }
-                        }
-                    }
-                });
+            for (band, scratch) in self.see_through.iter_mut().enumerate() {
+                let rows = (band * per).min(h)..((band + 1) * per).min(h);
+                scope.spawn(async move { scratch.band(rows, depth, layer, w, keep) });
             }
         });
-        for ((&f, l), (c, d)) in self
-            .flags
-            .iter()
-            .zip(frame.layer.iter_mut())
-            .zip(frame.color.iter_mut().zip(frame.depth.iter_mut()))
-        {
-            if f {
+        for &i in self.see_through.iter().flat_map(|s| &s.found) {
+            let i = i as usize;
+            if let (Some(l), Some(c), Some(d)) = (
+                frame.layer.get_mut(i),
+                frame.color.get_mut(i),
+                frame.depth.get_mut(i),
+            ) {
                 *l = NO_LAYER;
                 *c = [0; 4];
                 *d = 0.0;
@@ -657,23 +585,18 @@ pub(crate) fn task_count(rows: usize) -> usize {
 const SOURCE_X_BITS: u32 = 14;
 const _: () = assert!(crate::render::frame::MAX_DIMENSION <= 1 << SOURCE_X_BITS);
 
-/// Bits of a visibility key that hold the pass it was written in (see [`Slot`]).
-const EPOCH_BITS: u32 = 4;
-/// The epoch value no pass uses: a slot holding it is empty for every pass.
-const NO_EPOCH: u32 = (1 << EPOCH_BITS) - 1;
-
 /// The visibility key of a sample: the target depth's `f32` bits (positive floats order like
-/// their bits) above the packed source position and the pass's epoch, so that within a pass
-/// the smallest key is the nearest sample, and ties go to the lower source position.
+/// their bits) above the packed source position, so that the smallest key is the nearest
+/// sample, and ties go to the lower source position.
 #[inline(always)]
-fn pack_key(z: f32, x: u32, y: u32, epoch: u32) -> u64 {
-    ((z.to_bits() as u64) << 32) | (((((y << SOURCE_X_BITS) | x) << EPOCH_BITS) | epoch) as u64)
+fn pack_key(z: f32, x: u32, y: u32) -> u64 {
+    ((z.to_bits() as u64) << 32) | ((y << SOURCE_X_BITS) | x) as u64
 }
 
 /// `(depth, source x, source y)` of a key.
 #[inline(always)]
 fn unpack_key(key: u64) -> (f32, u32, u32) {
-    let src = (key as u32) >> EPOCH_BITS;
+    let src = key as u32;
     (
         f32::from_bits((key >> 32) as u32),
         src & ((1 << SOURCE_X_BITS) - 1),
@@ -681,43 +604,35 @@ fn unpack_key(key: u64) -> (f32, u32, u32) {
     )
 }
 
-/// One visibility slot of a target pixel: the key of the sample that holds it (in two halves)
-/// and the colour it gives the pixel; 12 bytes. Written by one splat task only and read by the
-/// resolve after the splat, so the atomics are only there to share the array (relaxed loads and
-/// stores, no read-modify-write). A slot is empty for a pass unless its key carries that pass's
-/// epoch: nothing has to clear the slots between passes (every 15 passes they are reset once).
+/// One visibility slot of a target pixel: the key of the sample that holds it and the colour
+/// it gives the pixel. Written by one splat task only and read by the resolve after the splat,
+/// so the atomics are only there to share the array (relaxed loads and stores, no
+/// read-modify-write). The resolve empties every slot it reads, so a pass starts with all
+/// slots empty.
 #[derive(Debug)]
 struct Slot {
-    hi: AtomicU32,
-    lo: AtomicU32,
+    key: AtomicU64,
     color: AtomicU32,
 }
 
 impl Default for Slot {
     fn default() -> Self {
         Slot {
-            hi: AtomicU32::new(u32::MAX),
-            lo: AtomicU32::new(u32::MAX),
+            key: AtomicU64::new(EMPTY),
             color: AtomicU32::new(0),
         }
     }
 }
 
 impl Slot {
-    /// The key, or [`EMPTY`] when it is not from pass `epoch`.
     #[inline(always)]
-    fn key(&self, epoch: u32) -> u64 {
-        let lo = self.lo.load(Ordering::Relaxed);
-        if lo & NO_EPOCH != epoch {
-            return EMPTY;
-        }
-        ((self.hi.load(Ordering::Relaxed) as u64) << 32) | lo as u64
+    fn key(&self) -> u64 {
+        self.key.load(Ordering::Relaxed)
     }
 
     #[inline(always)]
     fn store(&self, key: u64, color: u32) {
-        self.hi.store((key >> 32) as u32, Ordering::Relaxed);
-        self.lo.store(key as u32, Ordering::Relaxed);
+        self.key.store(key, Ordering::Relaxed);
         self.color.store(color, Ordering::Relaxed);
     }
 }
@@ -762,10 +677,6 @@ struct SplatJob<'a> {
     target: Target,
     bilinear: bool,
     tolerance: f32,
-    /// [`mark_cells`] of the reference (bilinear only).
-    cells: &'a [bool],
-    /// The pass's epoch (see [`Slot`]).
-    epoch: u32,
     /// [`row_bounds`] of the reference (z-buffer only).
     bounds: &'a [[f32; 2]],
 }
@@ -851,48 +762,50 @@ impl SplatJob<'_> {
         }
     }
 
-    /// The colour that reference pixel `i` (depth `depth`, layer `layer`) gives the target pixel
-    /// it lands on, from the last [`SplatJob::row`]'s cell `(x0, y0)` and weights `wxy`; `None`
+    /// The colour that pixel `x` of reference row `y` (depth `depth`, layer `layer`) gives the
+    /// target pixel it lands on, from the last [`SplatJob::row`]'s cell and weights; `None`
     /// (bilinear only) where that target pixel's centre lies beyond the surface's silhouette.
     #[inline(always)]
     fn color(
         &self,
-        i: usize,
+        x: usize,
+        y: usize,
+        s: &SplatScratch,
         depth: f32,
         layer: LayerId,
-        x0: i32,
-        y0: i32,
-        wxy: u32,
     ) -> Option<u32> {
         let f = self.frame;
-        if !self.bilinear {
-            return f.color.get(i).map(|c| u32::from_le_bytes(*c));
-        }
         let w = f.width() as usize;
+        if !self.bilinear {
+            return f.color.get(y * w + x).map(|c| u32::from_le_bytes(*c));
+        }
+        let (x0, y0, wxy) = (*s.x0.get(x)?, *s.y0.get(x)?, *s.wxy.get(x)?);
         let (wx, wy) = (wxy & 0xffff, wxy >> 16);
         let tol = self.tolerance * depth;
         let inner =
             x0 >= 0 && y0 >= 0 && (x0 as usize) + 1 < w && (y0 as usize) + 1 < f.height() as usize;
-        let tl = if inner {
-            y0 as usize * w + x0 as usize
-        } else {
-            0
-        };
-        let fast = inner
-            && self.cells.get(tl) == Some(&true)
-            && f.layer.get(tl) == Some(&layer)
-            && f.depth.get(tl).is_some_and(|&d| (d - depth).abs() <= tol);
-        match (
-            fast,
-            f.color.get(tl..tl + 2),
-            f.color.get(tl + w..tl + w + 2),
-        ) {
-            // The whole cell is on the sample's surface.
-            (true, Some(top), Some(bottom)) => {
-                Some(blend([top[0], top[1], bottom[0], bottom[1]], wx, wy))
+        if inner {
+            let tl = y0 as usize * w + x0 as usize;
+            // The common case: all four taps on the sample's surface, tested without branches
+            // (the cell is next to the sample itself, so these loads hit the cache). One slice
+            // per buffer spans the cell's two rows, so each is bounds-checked once.
+            if let (Some(l), Some(d), Some(c)) = (
+                f.layer.get(tl..tl + w + 2),
+                f.depth.get(tl..tl + w + 2),
+                f.color.get(tl..tl + w + 2),
+            ) {
+                let same =
+                    (l[0] == layer) & (l[1] == layer) & (l[w] == layer) & (l[w + 1] == layer);
+                let near = ((d[0] - depth).abs() <= tol)
+                    & ((d[1] - depth).abs() <= tol)
+                    & ((d[w] - depth).abs() <= tol)
+                    & ((d[w + 1] - depth).abs() <= tol);
+                if same & near {
+                    return Some(blend([c[0], c[1], c[w], c[w + 1]], wx, wy));
+                }
             }
-            _ => bilinear_taps(f, layer, depth, tol, x0, y0, wx, wy),
         }
+        bilinear_taps(f, layer, depth, tol, x0, y0, wx, wy)
     }
 
     /// Whether any pixel of reference row `y` can land in target rows `lo..hi` (conservative).
@@ -927,6 +840,9 @@ impl SplatJob<'_> {
         let w = f.width() as usize;
         let tw = self.target.width as usize;
         let (lo, hi) = (band.start * tw, band.end * tw);
+        let Some(vis) = vis.get(lo..hi) else {
+            return;
+        };
         s.resize(w);
         for y in 0..f.height() as usize {
             let base = y * w;
@@ -940,19 +856,19 @@ impl SplatJob<'_> {
                 continue;
             }
             self.row(y as u32, s);
-            let (ti, z, x0, y0, wxy) = (&s.ti[..w], &s.z[..w], &s.x0[..w], &s.y0[..w], &s.wxy[..w]);
+            let (ti, z) = (&s.ti[..w], &s.z[..w]);
             for x in 0..w {
-                let t = ti[x] as usize;
-                if t < lo || t >= hi {
+                // One unsigned comparison for `lo <= t < hi` (and `u32::MAX`, no landing).
+                let t = (ti[x] as usize).wrapping_sub(lo);
+                if t >= hi - lo {
                     continue;
                 }
                 let Some(v) = vis.get(t) else { continue };
-                let key = pack_key(z[x], x as u32, y as u32, self.epoch);
-                if key >= v.key(self.epoch) {
+                let key = pack_key(z[x], x as u32, y as u32);
+                if key >= v.key() {
                     continue;
                 }
-                if let Some(color) = self.color(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
-                {
+                if let Some(color) = self.color(x, y, s, depth[x], layer[x]) {
                     v.store(key, color);
                 }
             }
@@ -968,16 +884,24 @@ fn spread(c: [u8; 4]) -> u64 {
     (x | (x << 8)) & 0x00ff_00ff_00ff_00ff
 }
 
+/// The four bilinear weights in 1/256 for fractions `wx`, `wy` in 1/256: split by rows
+/// exactly, then each row's weight split by columns rounded to nearest, so each weight is
+/// within half a unit of the exact product and they sum to exactly 256 (the blend of 8-bit
+/// values then stays within 16 bits).
+#[inline(always)]
+fn bilinear_weights(wx: u32, wy: u32) -> [u32; 4] {
+    let (wx, wy) = (wx.min(256), wy.min(256));
+    let (top, bottom) = (256 - wy, wy);
+    let w00 = ((256 - wx) * top + 128) >> 8;
+    let w01 = ((256 - wx) * bottom + 128) >> 8;
+    [w00, top - w00, w01, bottom - w01]
+}
+
 /// Bilinear blend of four RGBA8 colours (top-left, top-right, bottom-left, bottom-right) with
-/// weights `wx`, `wy` in 1/256. Fixed point in 16-bit lanes: the four weights are rounded to
-/// 1/256 and sum to at most 257/256, so that no lane overflows (255 * 257 = 65535).
+/// weights `wx`, `wy` in 1/256, rounded to nearest; fixed point in the 16-bit lanes of a `u64`.
 #[inline(always)]
 fn blend(c: [[u8; 4]; 4], wx: u32, wy: u32) -> u32 {
-    let (wx, wy) = (wx.min(256) as u64, wy.min(256) as u64);
-    let w00 = ((256 - wx) * (256 - wy) + 128) >> 8;
-    let w10 = (wx * (256 - wy) + 128) >> 8;
-    let w01 = ((256 - wx) * wy + 128) >> 8;
-    let w11 = 256u64.saturating_sub(w00 + w10 + w01);
+    let [w00, w10, w01, w11] = bilinear_weights(wx, wy).map(u64::from);
     let acc = w00 * spread(c[0]) + w10 * spread(c[1]) + w01 * spread(c[2]) + w11 * spread(c[3]);
     let r = ((acc + 0x0080_0080_0080_0080) >> 8) & 0x00ff_00ff_00ff_00ff;
     let r = (r | (r >> 8)) & 0x0000_ffff_0000_ffff;
@@ -1084,6 +1008,84 @@ fn splat_zbuffer(job: &SplatJob<'_>, vis: &[Slot], scratch: &mut [SplatScratch])
             scope.spawn(async move { job.zbuffer(band, vis, s) });
         }
     });
+}
+
+/// One band's buffers of the see-through removal.
+#[derive(Debug, Default)]
+struct SeeThroughScratch {
+    /// Three rows of depth with uncovered pixels at infinity (row `r` in slot `r % 3`).
+    eff: Vec<f32>,
+    /// Per column, the nearer of the rows above and below.
+    vmin: Vec<f32>,
+    /// Per column, whether some 8-neighbour is nearer by the margin.
+    candidate: Vec<bool>,
+    /// The pixels to uncover.
+    found: Vec<u32>,
+}
+
+impl SeeThroughScratch {
+    /// Lists the see-through pixels of target rows `rows`: a branch-free screen (some
+    /// 8-neighbour nearer by the margin, which vectorises) and the exact test on the few
+    /// candidates.
+    fn band(
+        &mut self,
+        rows: std::ops::Range<usize>,
+        depth: &[f32],
+        layer: &[LayerId],
+        w: usize,
+        keep: f32,
+    ) {
+        let h = depth.len() / w.max(1);
+        self.found.clear();
+        self.eff.resize(3 * w, 0.0);
+        self.vmin.resize(w, 0.0);
+        self.candidate.resize(w, false);
+        let mut next = 0;
+        for y in rows {
+            if y == 0 || y + 1 == h {
+                self.found.extend(
+                    (y * w..y * w + w)
+                        .filter(|&i| see_through(depth, layer, w, h, i, keep))
+                        .map(|i| i as u32),
+                );
+                continue;
+            }
+            // Rows are filled in increasing order; filling row y + 1 overwrites row y - 2,
+            // which is no longer needed.
+            for r in y - 1..=y + 1 {
+                if next <= r {
+                    let out = &mut self.eff[(r % 3) * w..(r % 3) * w + w];
+                    let (d, l) = (&depth[r * w..r * w + w], &layer[r * w..r * w + w]);
+                    for ((e, &d), &l) in out.iter_mut().zip(d).zip(l) {
+                        *e = if l == NO_LAYER { f32::INFINITY } else { d };
+                    }
+                    next = r + 1;
+                }
+            }
+            let row = |r: usize| &self.eff[(r % 3) * w..(r % 3) * w + w];
+            let (up, mid, down) = (row(y - 1), row(y), row(y + 1));
+            // `fmin`, not `f32::min`: no NaN here, and the plain comparison vectorises.
+            let fmin = |a: f32, b: f32| if a < b { a } else { b };
+            for ((v, &a), &b) in self.vmin.iter_mut().zip(up).zip(down) {
+                *v = fmin(a, b);
+            }
+            let (vmin, cand) = (&self.vmin[..w], &mut self.candidate[..w]);
+            for x in 1..w - 1 {
+                let m = fmin(
+                    fmin(vmin[x - 1], vmin[x]),
+                    fmin(vmin[x + 1], fmin(mid[x - 1], mid[x + 1])),
+                );
+                cand[x] = m < mid[x] * keep;
+            }
+            self.candidate[0] = true;
+            self.candidate[w - 1] = true;
+            for (x, _) in self.candidate.iter().enumerate().filter(|(_, c)| **c) {
+                if see_through(depth, layer, w, h, y * w + x, keep) {
+                    self.found.push((y * w + x) as u32);
+                }
+            }
+        }
+    }
 }
 
 /// Whether covered pixel `i` lies in a gap of at most two pixels between nearer samples of one
@@ -1222,13 +1224,7 @@ fn painter_sheets(w: u32, h: u32, e: DVec3) -> impl Iterator<Item = (Span, Span)
 
 /// McMillan and Bishop's painter: every sample overwrites slot 0 of its target pixel, in the
 /// occlusion-compatible order.
-fn splat_painter(
-    job: &SplatJob<'_>,
-    epipole: DVec3,
-    vis: &mut [Slot],
-    slots: usize,
-    s: &mut SplatScratch,
-) {
+fn splat_painter(job: &SplatJob<'_>, epipole: DVec3, vis: &[Slot], s: &mut SplatScratch) {
     let f = job.frame;
     let (w, h) = (f.width(), f.height());
     s.resize(w as usize);
@@ -1244,105 +1240,45 @@ fn splat_painter(
             job.row(y, s);
             for x in cols.iter() {
                 let x = x as usize;
-                let (Some(&ti), Some(&z), Some(&x0), Some(&y0), Some(&wxy)) = (
-                    s.ti.get(x),
-                    s.z.get(x),
-                    s.x0.get(x),
-                    s.y0.get(x),
-                    s.wxy.get(x),
-                ) else {
+                let (Some(&ti), Some(&z), Some(&d), Some(&l)) =
+                    (s.ti.get(x), s.z.get(x), depth.get(x), layer.get(x))
+                else {
                     continue;
                 };
                 if ti == u32::MAX {
                     continue;
                 }
-                let (Some(&d), Some(&l)) = (depth.get(x), layer.get(x)) else {
-                    continue;
-                };
-                if let Some(color) = job.color(base + x, d, l, x0, y0, wxy)
-                    && let Some(v) = vis.get_mut(ti as usize * slots)
+                if let Some(color) = job.color(x, y as usize, s, d, l)
+                    && let Some(v) = vis.get(ti as usize)
                 {
-                    v.store(pack_key(z, x as u32, y, job.epoch), color);
+                    v.store(pack_key(z, x as u32, y), color);
                 }
             }
         }
     }
 }
 
-/// Marks the bilinear cells of a reference that lie on one surface: `cells[i]` is true when
-/// the 2x2 block with top-left pixel `i` is all one layer with depths within `tolerance` of
-/// each other (relative). The resolve then samples such a cell without testing its taps one by
-/// one. One streaming pass over the reference, in parallel over rows.
-fn mark_cells(view: &ReferenceView, tolerance: f32, cells: &mut Vec<bool>) {
-    let f = &view.frame;
-    let (w, h) = (f.width() as usize, f.height() as usize);
-    let n = w * h;
-    cells.clear();
-    cells.resize(n, false);
-    if f.depth.len() < n || f.layer.len() < n || w < 2 || h < 2 {
-        return;
-    }
-    let tasks = task_count(h - 1);
-    let per = (h - 1).div_ceil(tasks);
-    task_pool().scope(|scope| {
-        for (band, out) in cells[..(h - 1) * w].chunks_mut(per * w).enumerate() {
-            scope.spawn(async move {
-                for (r, out) in out.chunks_exact_mut(w).enumerate() {
-                    let y = band * per + r;
-                    let (d0, d1) = (
-                        &f.depth[y * w..y * w + w],
-                        &f.depth[y * w + w..y * w + 2 * w],
-                    );
-                    let (l0, l1) = (
-                        &f.layer[y * w..y * w + w],
-                        &f.layer[y * w + w..y * w + 2 * w],
-                    );
-                    for x in 0..w - 1 {
-                        let same = (l0[x] == l0[x + 1])
-                            & (l0[x] == l1[x])
-                            & (l0[x] == l1[x + 1])
-                            & (l0[x] != NO_LAYER);
-                        let lo = d0[x].min(d0[x + 1]).min(d1[x].min(d1[x + 1]));
-                        let hi = d0[x].max(d0[x + 1]).max(d1[x].max(d1[x + 1]));
-                        out[x] = same & (hi - lo <= tolerance * lo);
-                    }
-                }
-            });
-        }
-    });
-}
-
 /// One reference's resolve pass into the target frame: per target pixel, the nearest slot.
 struct Resolve<'a> {
     view: &'a ReferenceView,
-    /// The pass's epoch (see [`Slot`]).
-    epoch: u32,
     reference: u16,
     first: bool,
     settings: TransferSettings,
 }
 
 impl Resolve<'_> {
-    fn run(
-        &self,
-        frame: &mut Frame,
-        slots: usize,
-        vis: &mut [Slot],
-        source: &mut [u32],
-        reference: &mut [u16],
-    ) {
+    fn run(&self, frame: &mut Frame, vis: &mut [Slot], source: &mut [u32], reference: &mut [u16]) {
         let w = frame.width() as usize;
         let rows = frame.height() as usize;
         let tasks = task_count(rows);
         let chunk = rows.div_ceil(tasks) * w;
-        let slots = slots.max(1);
         task_pool().scope(|scope| {
             let parts = frame
                 .color
                 .chunks_mut(chunk)
                 .zip(frame.depth.chunks_mut(chunk))
                 .zip(frame.layer.chunks_mut(chunk))
-                .zip(vis.chunks_mut(chunk * slots))
+                .zip(vis.chunks_mut(chunk))
                 .zip(source.chunks_mut(chunk))
                 .zip(reference.chunks_mut(chunk));
             for (((((color, depth), layer), vis), source), reference) in parts {
@@ -1354,13 +1290,14 @@ impl Resolve<'_> {
                         source,
                         reference,
                     };
-                    self.pixels(slots, vis, out);
+                    self.pixels(vis, out);
                 });
             }
         });
     }
 
-    fn pixels(&self, slots: usize, vis: &mut [Slot], out: RowOut<'_>) {
+    /// Takes each slot's sample into the frame and empties the slot for the next pass.
+    fn pixels(&self, vis: &mut [Slot], out: RowOut<'_>) {
         let f = &self.view.frame;
         let rw = f.width() as usize;
         let keep = 1.0 - self.settings.merge_margin;
@@ -1371,22 +1308,15 @@ impl Resolve<'_> {
             .zip(out.depth.iter_mut())
             .zip(out.layer.iter_mut())
             .zip(out.source.iter_mut().zip(out.reference.iter_mut()))
-            .zip(vis.chunks_exact_mut(slots));
-        for ((((color, depth), layer), (source, reference)), cell) in pixels {
-            let (mut key, mut col) = (EMPTY, 0u32);
-            for v in cell.iter() {
-                let k = v.key(self.epoch);
-                if k < key {
-                    key = k;
-                    col = v.color.load(Ordering::Relaxed);
-                }
-            }
+            .zip(vis.iter_mut());
+        for ((((color, depth), layer), (source, reference)), slot) in pixels {
+            let key = std::mem::replace(slot.key.get_mut(), EMPTY);
             let (z, sx, sy) = unpack_key(key);
             let i = sy as usize * rw + sx as usize;
             let won = key != EMPTY && (first || *layer == NO_LAYER || z < *depth * keep);
             match f.layer.get(i) {
                 Some(&l) if won => {
-                    *color = col.to_le_bytes();
+                    *color = slot.color.get_mut().to_le_bytes();
                     *depth = z;
                     *layer = l;
                     *source = i as u32;
@@ -1436,6 +1366,53 @@ mod tests {
             .iter()
             .map(|s| s.iter().collect())
             .collect()
+    }
+
+    #[test]
+    fn blend_is_the_bilinear_interpolation_to_a_level() {
+        // A small linear congruential generator: weight pairs on a grid and random colours,
+        // against the real-valued bilinear interpolation (weights in 1/256, each within half
+        // a unit, plus the final rounding: at most 1.5 levels).
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        for wx in (0..=256).step_by(8) {
+            for wy in (0..=256).step_by(8) {
+                let c = [0; 4].map(|_: u8| next().to_le_bytes());
+                let got = blend(c, wx, wy).to_le_bytes();
+                let (fx, fy) = (wx as f64 / 256.0, wy as f64 / 256.0);
+                for ch in 0..4 {
+                    let v = |k: usize| c[k][ch] as f64;
+                    let want = (1.0 - fx) * (1.0 - fy) * v(0)
+                        + fx * (1.0 - fy) * v(1)
+                        + (1.0 - fx) * fy * v(2)
+                        + fx * fy * v(3);
+                    assert!((got[ch] as f64 - want).abs() <= 1.5, "{c:?} {wx} {wy} {ch}");
+                }
+            }
+        }
+        // The weights sum to exactly 256: white stays white for every fraction (the rounding
+        // used to overflow a lane there).
+        let white = [[255u8; 4]; 4];
+        for wx in 0..=256 {
+            for wy in [0, 1, 85, 128, 171, 255, 256] {
+                assert_eq!(blend(white, wx, wy), u32::MAX, "{wx} {wy}");
+            }
+        }
+        let c = [
+            [10, 20, 30, 40],
+            [50, 60, 70, 80],
+            [90, 100, 110, 120],
+            [130, 140, 150, 160],
+        ];
+        assert_eq!(blend(c, 0, 0), u32::from_le_bytes(c[0]));
+        assert_eq!(blend(c, 256, 0), u32::from_le_bytes(c[1]));
+        assert_eq!(blend(c, 0, 256), u32::from_le_bytes(c[2]));
+        assert_eq!(blend(c, 256, 256), u32::from_le_bytes(c[3]));
     }
 
     #[test]
