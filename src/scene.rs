@@ -183,7 +183,7 @@ pub enum LayerSourceDescription {
     /// Two photographs with no ground truth, registered into an image pair layer by
     /// [`crate::registration`] (dense registration, `F`, focal length, pose); see
     /// [`PhotographsDescription`].
-    Photographs(PhotographsDescription),
+    Photographs(Box<PhotographsDescription>),
     /// A masked image with a depth profile.
     CutOut(CutOutDescription),
     /// A 3-D model (glTF 2.0), rasterized into every reference view; see [`ModelDescription`].
@@ -1481,7 +1481,7 @@ impl SceneDescription {
         };
         self.validate_layer(index, layer)
             .map_err(|e| self.layer_error(index, e))?;
-        let mut local = p.clone();
+        let mut local = (**p).clone();
         local.image1 = files.local(self, &p.image1);
         local.image2 = files.local(self, &p.image2);
         Ok(local)

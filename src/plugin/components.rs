@@ -55,7 +55,7 @@ pub enum IbrSource {
     /// [`RegistrationFinished`](super::RegistrationFinished) message says how it ended. Its
     /// paths are filesystem paths (relative ones to the working directory). Changing the
     /// description registers again.
-    Photographs(PhotographsDescription),
+    Photographs(Box<PhotographsDescription>),
 }
 
 /// A cut-out layer from an image asset: see [`CutOut`] for the meaning of the numbers.
@@ -195,7 +195,7 @@ impl IbrLayer {
     /// A layer made of two photographs, registered in the background (see
     /// [`IbrSource::Photographs`]).
     pub fn from_photographs(name: impl Into<String>, photographs: PhotographsDescription) -> Self {
-        IbrLayer::new(name, IbrSource::Photographs(photographs))
+        IbrLayer::new(name, IbrSource::Photographs(Box::new(photographs)))
     }
 
     /// Layer `layer` of a scene asset.

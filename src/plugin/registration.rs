@@ -219,11 +219,11 @@ fn drive_registrations(
         };
         if registration
             .as_ref()
-            .is_none_or(|r| r.description != *description)
+            .is_none_or(|r| r.description != **description)
         {
             // New, or other photographs: (re)start; the old task is dropped, which cancels it.
             commands.entity(entity).try_insert((
-                IbrRegistration::running(description.clone()),
+                IbrRegistration::running((**description).clone()),
                 start(description),
             ));
             stats.registrations.started += 1;

@@ -327,7 +327,7 @@ fn spawn_scenes(
         if let Some(asset) = assets.get(&scene.0) {
             for (i, layer) in asset.layers.iter().enumerate() {
                 let source = match &layer.photographs {
-                    Some(p) => IbrSource::Photographs(p.clone()),
+                    Some(p) => IbrSource::Photographs(Box::new(p.clone())),
                     None => IbrSource::Scene {
                         scene: scene.0.clone(),
                         layer: i,
