@@ -14,6 +14,10 @@
 //! layer (then WASD/RF move it, arrows turn it, Z/X roll it, +/- or the wheel scale it; Esc goes
 //! back to the camera). O transfer order, I intralayer fill, L interlayer fill
 //! (forward/inverse/off), M cached/direct, H hole overlay, F1 HUD.
+//!
+//! Photographs layers (`assets/motorcycle_photos.ron`) are registered in the background while the
+//! rest renders; the HUD shows their progress (the first run of a pair takes a few seconds, later
+//! ones read the cache beside the photographs).
 
 // Bevy queries with filters read best inline.
 #![allow(clippy::type_complexity)]
@@ -226,6 +230,8 @@ fn setup(
     ));
 }
 
+// A Bevy system: its parameters are what it reads.
+#[allow(clippy::too_many_arguments)]
 fn spawn_view_when_loaded(
     mut commands: Commands,
     mut control: ResMut<Control>,
@@ -233,6 +239,8 @@ fn spawn_view_when_loaded(
     spawned: Query<Option<&LayerError>, With<IbrSceneSpawned>>,
     mut images: ResMut<Assets<Image>>,
     args: Res<Args>,
+    env: Res<IbrEnvironment>,
+    background: Query<&IbrRegistration, With<Background>>,
     mut exit: MessageWriter<AppExit>,
 ) {
     if control.view.is_some() {
@@ -252,8 +260,24 @@ fn spawn_view_when_loaded(
     let Some(asset) = scenes.get(&control.scene) else {
         return;
     };
-    let Some((view, transform)) = asset.view(args.size, args.frame) else {
-        eprintln!("viewer: the scene's background layer did not load");
+    let view = asset.view(args.size, args.frame).or_else(|| {
+        // A photographs background has cameras once it is registered.
+        env.environment()
+            .and_then(|e| asset.view_in(e, args.size, args.frame))
+    });
+    let Some((view, transform)) = view else {
+        let registering = asset
+            .layers
+            .first()
+            .is_some_and(|l| l.photographs.is_some());
+        if let Some(e) = background.iter().find_map(IbrRegistration::error) {
+            eprintln!("viewer: the background did not register: {e}");
+        } else if registering {
+            // Still registering: the HUD shows the progress.
+            return;
+        } else {
+            eprintln!("viewer: the scene's background layer did not load");
+        }
         exit.write(AppExit::error());
         return;
     };
@@ -586,6 +610,7 @@ fn update_hud(
     stats: Res<IbrStats>,
     views: Query<(&IbrView, &IbrViewOutput)>,
     layers: Query<(&IbrLayer, Option<&LayerError>)>,
+    registrations: Query<(&IbrLayer, &IbrRegistration)>,
     mut hud: Query<&mut Text, With<Hud>>,
 ) {
     let dt = time.delta_secs();
@@ -603,7 +628,23 @@ fn update_hud(
     let Ok(mut text) = hud.single_mut() else {
         return;
     };
+    // Photographs layers registering in the background.
+    let registering: String = registrations
+        .iter()
+        .filter(|(_, r)| r.is_running())
+        .map(|(l, r)| {
+            let stage = r.stage.map_or("starting".into(), |s| format!("{s:?}"));
+            format!(
+                "\nregistering \"{}\": {:.0} % ({stage})",
+                l.name,
+                100.0 * r.fraction
+            )
+        })
+        .collect();
     let Some((view, out)) = control.view.and_then(|v| views.get(v).ok()) else {
+        if !registering.is_empty() {
+            text.0 = format!("loading...{registering}");
+        }
         return;
     };
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
@@ -624,7 +665,7 @@ fn update_hud(
          holes: intra {}  inter {}  exterior {}  |  filled {} + {}\n\
          [M] {:?} [O] {:?} [I] fill {} [L] {:?} [H] {:?}\n\
          [Tab] {} {}\n\
-         WASD RF move, arrows turn, Space path, Esc camera, F1 HUD",
+         WASD RF move, arrows turn, Space path, Esc camera, F1 HUD{}",
         control.fps,
         view.width,
         view.height,
@@ -653,6 +694,7 @@ fn update_hud(
         } else {
             String::new()
         },
+        registering,
     );
 }
 

@@ -33,7 +33,7 @@ use bevy::reflect::TypePath;
 use bevy::transform::components::Transform;
 
 use crate::camera::{Camera, Intrinsics, Pose};
-use crate::environment::{LayerSource, Placement, ViewSettings};
+use crate::environment::{Environment, LayerSource, Placement, ViewSettings};
 use crate::error::{IbrError, Result};
 use crate::layer::video::{Playback, VideoClip};
 use crate::scene::{LayerSourceDescription, PhotographsDescription, SceneDescription, SceneFiles};
@@ -124,8 +124,33 @@ impl IbrSceneAsset {
 
     /// A view as the scene describes it: its output size (or `size`), the camera path's
     /// intrinsics, the output settings, and the `Transform` of the path's frame `frame`.
+    /// `None` when the background failed to build, or is a photographs layer (its cameras are
+    /// known once it is registered: then use [`IbrSceneAsset::view_in`]).
     pub fn view(&self, size: Option<(u32, u32)>, frame: u32) -> Option<(IbrView, Transform)> {
         let (bg_size, bg_k) = self.background_view()?;
+        Some(self.view_for(bg_size, bg_k, size, frame))
+    }
+
+    /// [`IbrSceneAsset::view`] with the background's size and calibration taken from
+    /// `environment` (the plugin's [`IbrEnvironment`](super::IbrEnvironment), once its
+    /// background is built), so that it also works for a registered photographs background.
+    pub fn view_in(
+        &self,
+        environment: &Environment,
+        size: Option<(u32, u32)>,
+        frame: u32,
+    ) -> Option<(IbrView, Transform)> {
+        let k = environment.reference_cameras().first()?.intrinsics;
+        Some(self.view_for(environment.reference_size(), k, size, frame))
+    }
+
+    fn view_for(
+        &self,
+        bg_size: (u32, u32),
+        bg_k: Intrinsics,
+        size: Option<(u32, u32)>,
+        frame: u32,
+    ) -> (IbrView, Transform) {
         let path = &self.description.camera_path;
         let size = path.output_size(bg_size, size);
         let k = path.intrinsics_for(size, &bg_k, bg_size);
@@ -135,7 +160,7 @@ impl IbrSceneAsset {
             ..ViewSettings::default()
         });
         view.background = output.background;
-        Some((view, transform_from_camera_pose(&self.path_pose(frame))))
+        (view, transform_from_camera_pose(&self.path_pose(frame)))
     }
 
     /// The camera of [`IbrSceneAsset::view`], for a headless render of the same view.
