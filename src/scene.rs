@@ -30,6 +30,18 @@
 //!             pivot: (0.0, 0.0, 3.0),
 //!         ),
 //!         (
+//!             // The same two photographs registered (no disparity map), made metric by the
+//!             // stereo baseline; moved left and halved in size.
+//!             name: "photos",
+//!             source: Photographs((
+//!                 image1: "motorcycle/left.png",
+//!                 image2: "motorcycle/right.png",
+//!                 baseline: 0.193001,
+//!                 focal: 994.978,
+//!             )),
+//!             pose: (translation: (-0.4, 0.0, 0.0), scale: 0.5),
+//!         ),
+//!         (
 //!             // A glTF model in its own units (here angstrom), 1.7 m away, scaled to metres.
 //!             name: "caffeine",
 //!             source: Model((path: "models/caffeine.glb")),
@@ -57,7 +69,13 @@
 //! [`SceneDescription::build_environment`] turns a scene into an [`Environment`]: the
 //! background must build, every other layer that fails to load or to draw is reported by name
 //! and left out. `output` may choose the [`RenderMethod`] and the [`InterlayerFill`] along with
-//! the renderer's settings.
+//! the renderer's settings. A `Photographs` layer ([`PhotographsDescription`]) is registered
+//! while the environment is built (a few seconds for a 741x500 pair, at once from its cache the
+//! next time) and its accuracy is reported in [`SceneEnvironment::registrations`].
+//!
+//! Every layer kind is built from its description in one place,
+//! [`SceneDescription::layer_source_with`], which reads the files through a [`SceneFiles`]:
+//! [`SceneDirectory`] for files on disk, the Bevy plugin's asset loader for its asset sources.
 //!
 //! Rotations are given in degrees as `(rx, ry, rz)` and mean `R = Rz(rz) Ry(ry) Rx(rx)` about
 //! the environment's axes. For a camera, positive `ry` pans to the right and positive `rx`

@@ -371,3 +371,32 @@ fn a_bad_photographs_layer_leaves_the_rest_of_the_environment() {
     assert!(covered > 1000, "{covered}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_scene_module_docs_example_parses_with_its_photographs_layer() {
+    // The first RON block of the module docs of src/scene.rs is a whole scene.
+    let source = include_str!("../src/scene.rs");
+    let text: String = source
+        .lines()
+        .skip_while(|l| !l.starts_with("//! ```ron"))
+        .skip(1)
+        .take_while(|l| !l.starts_with("//! ```"))
+        .map(|l| {
+            l.trim_start_matches("//!")
+                .trim_start_matches(' ')
+                .to_owned()
+                + "\n"
+        })
+        .collect();
+    let scene = SceneDescription::parse(&text, "scene.rs docs", assets()).unwrap();
+    let photos = scene
+        .layers
+        .iter()
+        .find_map(|l| match &l.source {
+            LayerSourceDescription::Photographs(p) => Some(p),
+            _ => None,
+        })
+        .unwrap();
+    assert_eq!(photos.baseline, 0.193001);
+    assert_eq!(photos.given_focal(), Some(994.978));
+}
