@@ -1287,5 +1287,66 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
     let counts = stats(&again).registrations;
     assert_eq!((counts.finished, counts.cache_hits), (1, 1));
     assert_eq!(differing_pixels(&image_bytes(&again, v2), &got), 0);
+    drop(again);
+
+    // The photographs as the background (registered, here from the cache): the cut-out waits
+    // for it without an error, then the scene renders from the registered cameras.
+    let text = r#"(
+    layers: [
+        (
+            name: "photos",
+            source: Photographs((
+                image1: "motorcycle/left.png",
+                image2: "motorcycle/right.png",
+                baseline: 0.193001,
+                intrinsics1: (focal: 994.978, principal: (311.193, 254.877)),
+                intrinsics2: (focal: 994.978, principal: (342.279, 254.877)),
+            )),
+        ),
+        (name: "logo", source: CutOut((image: "logo.png", depth: 3.0)), pose: (translation: (0.5, -0.25, 0.0))),
+    ],
+    camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
+)"#;
+    std::fs::write(dir.join("photos_background.ibr.ron"), text).unwrap();
+    let mut bg_app = photographs_app(&dir);
+    let (scene3, handle3) = load_scene(&mut bg_app, "photos_background.ibr.ron");
+    let children3: Vec<Entity> = bg_app.world().get::<Children>(scene3).unwrap().to_vec();
+    let asset = bg_app
+        .world()
+        .resource::<Assets<IbrSceneAsset>>()
+        .get(&handle3)
+        .unwrap();
+    assert!(asset.view(Some(size), 0).is_none());
+    for _ in 0..2000 {
+        bg_app.update();
+        assert!(bg_app.world().get::<LayerError>(children3[1]).is_none());
+        if ibr_env(&bg_app).layer_id(children3[1]).is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let env = ibr_env(&bg_app).environment().unwrap();
+    let asset = bg_app
+        .world()
+        .resource::<Assets<IbrSceneAsset>>()
+        .get(&handle3)
+        .unwrap();
+    let (view, transform) = asset.view_in(env, Some(size), 0).unwrap();
+    let camera = view.camera(&transform).unwrap();
+    let settings = view.settings;
+    let v3 = bg_app.world_mut().spawn((view, transform)).id();
+    bg_app.update();
+    let desc = SceneDescription::load(dir.join("photos_background.ibr.ron")).unwrap();
+    let built = desc.build_environment().unwrap();
+    assert!(built.failures.is_empty());
+    assert!(built.registrations[0].report.from_cache());
+    let out = EnvironmentRenderer::new()
+        .render(&built.environment, &camera, size.0, size.1, &settings)
+        .unwrap()
+        .frame
+        .to_rgba8(desc.output_settings().background);
+    let n = differing_pixels(&image_bytes(&bg_app, v3), &out);
+    assert!(n <= (size.0 * size.1) as usize / 2000, "{n} pixels differ");
+    assert_eq!(stats(&bg_app).registrations.cache_hits, 1);
     let _ = std::fs::remove_dir_all(&dir);
 }
