@@ -1,6 +1,6 @@
-//! Registration of the 741x500 Motorcycle pair (issue 6): the whole pipeline (free pass, F,
-//! focal, epipolar pass) and the free dense registration alone, with the time per pass and
-//! pyramid level printed once before the measurements.
+//! Registration of the 741x500 Motorcycle pair (issue 6): the whole pipeline (sparse stage,
+//! free pass, F, focal, epipolar pass) and the free dense registration alone, with the time of
+//! the sparse stage and per pass and pyramid level printed once before the measurements.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -22,7 +22,18 @@ fn registration(c: &mut Criterion) {
     match register_pair(&a, &b, &settings) {
         Ok(r) => {
             println!("register_pair {}x{}: {:.3} s", a.width, a.height, r.seconds);
+            match &r.geometry.sparse {
+                Some(sp) => println!(
+                    "  sparse stage: {} + {} corners, {} matches, {} inliers",
+                    sp.corners[0], sp.corners[1], sp.matches, sp.guided_inliers
+                ),
+                None => println!("  sparse stage: no geometry (the dense stage ran alone)"),
+            }
             for t in &r.flow.timings {
+                if t.pass == 2 {
+                    println!("  sparse   ({}x{}): {:.3} s", t.width, t.height, t.seconds);
+                    continue;
+                }
                 println!(
                     "  {} level {} ({}x{}, {} control points): {:.3} s for both directions",
                     if t.pass == 0 { "free    " } else { "epipolar" },

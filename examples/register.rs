@@ -39,8 +39,8 @@ use bevy_layered_ibr::registration::evaluate::{
 };
 use bevy_layered_ibr::registration::undistort::undistort;
 use bevy_layered_ibr::registration::{
-    CacheStatus, FocalEstimate, PairRegistration, RegistrationSettings, register_files,
-    register_pair,
+    CacheStatus, FocalEstimate, FundamentalSource, PairRegistration, RegistrationSettings,
+    register_files, register_pair,
 };
 use bevy_layered_ibr::render::frame::ReferenceView;
 use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
@@ -224,6 +224,10 @@ fn run(a: &Args) -> Result<(), IbrError> {
 fn report(reg: &PairRegistration) {
     println!("registration: {:.2} s in all", reg.seconds);
     for t in &reg.flow.timings {
+        if t.pass == 2 {
+            println!("  sparse stage: {:.3} s", t.seconds);
+            continue;
+        }
         println!(
             "  {} level {} ({}x{}, {} control points): {:.3} s, {} steps, cost/px {:.2}",
             if t.pass == 0 { "free    " } else { "epipolar" },
@@ -244,8 +248,23 @@ fn report(reg: &PairRegistration) {
         f.valid_count(),
         f.flow.len()
     );
+    match &g.sparse {
+        Some(sp) => println!(
+            "sparse stage: {} + {} corners, {} distinctive matches, {} RANSAC inliers, {} after \
+             guided matching (Sampson RMS {:.3} px)",
+            sp.corners[0], sp.corners[1], sp.matches, sp.inliers, sp.guided_inliers, sp.sampson_rms
+        ),
+        None => println!("sparse stage: no geometry (the dense stage ran alone)"),
+    }
+    let source = match g.fundamental_source {
+        FundamentalSource::Dense => "the dense flow",
+        FundamentalSource::SparseGuided => {
+            "the sparse inliers and the flow samples on their epipolar lines (the dense flow \
+             alone disagreed)"
+        }
+    };
     println!(
-        "F from {} samples, {} inliers, Sampson RMS {:.3} px, homography explains {:.1}%, \
+        "F from {source}: {} samples, {} inliers, Sampson RMS {:.3} px, homography explains {:.1}%, \
          split-half disagreement {:.3} px",
         g.samples,
         g.inliers,

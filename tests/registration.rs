@@ -212,8 +212,8 @@ fn motorcycle_disparity_and_view_synthesis_against_ground_truth() {
     let vis = disparity_errors(f, &gt, false, Some(&visible)).unwrap();
     let kept = disparity_errors(f, &gt, true, None).unwrap();
     println!("all {all:?}\nnon-occluded {vis:?}\nreliable {kept:?}");
-    // Measured: all mae 2.36, >1 21.9 %, >2 16.7 %; non-occluded mae 1.23, >1 15.8 %,
-    // >2 10.7 %; reliable 77.9 % of the ground truth with mae 0.77, >1 9.3 %, >2 5.7 %.
+    // Measured: all mae 2.34, >1 22.0 %, >2 16.9 %; non-occluded mae 1.24, >1 16.0 %,
+    // >2 10.8 %; reliable 78.2 % of the ground truth with mae 0.78, >1 9.4 %, >2 5.7 %.
     assert!(
         all.mean_abs < 2.9 && all.bad1 < 0.245 && all.bad2 < 0.19,
         "{all:?}"
@@ -245,8 +245,8 @@ fn motorcycle_disparity_and_view_synthesis_against_ground_truth() {
     assert!(t_err < 1.0, "translation {:?}", g.pose.translation);
     assert!(rotation_angle_deg(&g.pose.rotation, &DMat3::IDENTITY) < 0.3);
     // View synthesis of the right image from the left one: recovered correspondence and
-    // cameras against the ground-truth disparity and calibration. Measured 22.98 dB (94.9 %
-    // covered) against 23.17 dB (96.3 %).
+    // cameras against the ground-truth disparity and calibration. Measured 23.90 dB (93.2 %
+    // covered) against 23.31 dB (95.9 %).
     let settings = PairSettings::default();
     let recovered = r.layer(left.clone(), right.clone(), &settings).unwrap();
     let (c1, c2) = motorcycle_cameras();
@@ -328,16 +328,16 @@ fn leuven_focal_length_pose_and_f_against_the_calibration() {
         "focal {focal:.1} +- {uncertainty:.1} ({:+.1} %)",
         100.0 * rel
     );
-    // Measured 616.3 +- 1.1 px against 651.4 (-5.4 %); OpenCV's SIFT matches give about 620
+    // Measured 616.0 +- 1.5 px against 651.4 (-5.4 %); OpenCV's SIFT matches give about 620
     // (src/geometry/focal.rs): the gap is the lens, not the matching.
     assert!(rel.abs() < 0.07, "focal {focal}");
     let reference = cal.pose.unwrap();
     let rot = rotation_angle_deg(&g.pose.rotation, &reference.rotation);
     let tra = translation_angle_deg(g.pose.translation, reference.translation);
     println!("rotation error {rot:.2} deg, translation error {tra:.2} deg");
-    // Measured 1.72 and 1.10 degrees (the rotation itself is 23.4 degrees).
+    // Measured 1.71 and 1.12 degrees (the rotation itself is 23.4 degrees).
     assert!(rot < 2.5 && tra < 2.0, "rotation {rot}, translation {tra}");
-    // F against matches it never saw: OpenCV's 198 SIFT inliers. Measured median 0.156 px.
+    // F against matches it never saw: OpenCV's 198 SIFT inliers. Measured median 0.135 px.
     let sift = leuven_sift_inliers();
     let mut d: Vec<f64> = sift
         .iter()

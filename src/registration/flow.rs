@@ -153,7 +153,9 @@ impl FlowSettings {
 /// Time and work of one pyramid level.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LevelTiming {
-    /// Which pass: 0 free 2-D motion, 1 along epipolar lines.
+    /// Which pass: 0 free 2-D motion, 1 along epipolar lines, 2 the sparse stage (one entry at
+    /// level 0, with its corners in image 1 as `control_points`, its inliers as `accepted` and
+    /// their RMS Sampson distance as `cost_per_pixel`).
     pub pass: u8,
     /// Level (0 is full resolution).
     pub level: usize,

@@ -1,13 +1,20 @@
 //! Image layers from two photographs with no ground truth: the paper's steps 1(a) to 1(c).
 //!
+//! 0. *Match distinct corners* ([`sparse`]): Shi–Tomasi corners with sub-pixel refinement,
+//!    normalised cross-correlation with mutual and ratio checks, RANSAC `F`, guided matching.
+//!    These matches reach any distance and ignore repeats of a pattern, which coarse-to-fine
+//!    flow cannot; where they give a geometry they start the dense stage.
 //! 1. *Register* the images by hierarchical spline-based registration (Szeliski & Coughlan
-//!    1994, [`flow`]): a dense motion field in both directions, coarse to fine, with a robust
-//!    data term, a per-pixel confidence and a left-right consistency check that marks occluded
-//!    or unreliable pixels.
+//!    1994, [`flow`]): a dense motion field in both directions, coarse to fine (the coarsest
+//!    level started from the sparse matches, or else from a global translation search), with a
+//!    robust data term, a per-pixel confidence and a left-right consistency check that marks
+//!    occluded or unreliable pixels.
 //! 2. *Recover the epipolar geometry and the focal length* ([`pair`]): RANSAC + normalized
-//!    8-point on confident samples of the flow, checks that refuse geometry the matches do not
-//!    determine, the focal length by Kruppa's equations refined on the reprojection error (or a
-//!    clear [`FocalEstimate::NotRecoverable`] for rectified and near-parallel pairs), the
+//!    8-point on confident samples of the flow, kept when the sparse inliers agree with it;
+//!    otherwise `F` of the sparse inliers together with the flow samples on their epipolar
+//!    lines ([`FundamentalSource`]). Checks refuse geometry the matches do not determine; the
+//!    focal length comes from Kruppa's equations refined on the reprojection error (or a clear
+//!    [`FocalEstimate::NotRecoverable`] for rectified and near-parallel pairs), then the
 //!    relative pose.
 //! 3. Optionally *register again along the epipolar lines* ([`epipolar`]): one unknown per
 //!    pixel instead of two, so no match drifts off its line.
@@ -18,19 +25,25 @@
 //! # Accuracy (measured by `tests/registration.rs`)
 //!
 //! - Motorcycle (Middlebury 2014 via scikit-image, 741x500, rectified): over all ground-truth
-//!   pixels mean absolute disparity error 2.36 px, 21.9 % off by more than 1 px, 16.7 % by more
-//!   than 2 px (non-occluded pixels: 1.23 px, 15.8 %, 10.7 %); the 77.9 % of the pixels marked
-//!   reliable: 0.77 px, 9.3 %, 5.7 %. The right image synthesised from the left one with the
-//!   recovered correspondence and cameras: 22.98 dB PSNR, with the ground truth 23.17 dB. The
+//!   pixels mean absolute disparity error 2.34 px, 22.0 % off by more than 1 px, 16.9 % by more
+//!   than 2 px (non-occluded pixels: 1.24 px, 16.0 %, 10.8 %); the 78.2 % of the pixels marked
+//!   reliable: 0.78 px, 9.4 %, 5.7 %. The right image synthesised from the left one with the
+//!   recovered correspondence and cameras: 23.90 dB PSNR, with the ground truth 23.31 dB. The
 //!   focal length is reported as not recoverable (both epipoles at infinity).
-//! - Leuven (OpenCV sample, calibrated K): focal length 616.3 +- 1.1 px against 651.4 (-5.4 %),
+//! - Leuven (OpenCV sample, calibrated K): focal length 616.0 +- 1.5 px against 651.4 (-5.4 %),
 //!   pose within 1.7 degrees (rotation) and 1.1 degrees (translation direction) of OpenCV's,
-//!   OpenCV's 198 SIFT inliers at a median 0.16 px from the recovered `F`'s epipolar lines.
-//! - OpenCV's chessboard stereo pair: not registered correctly (repetitive pattern, weak
-//!   texture elsewhere); refused with [`IbrError::Degenerate`] instead of a wrong pose.
+//!   OpenCV's 198 SIFT inliers at a median 0.135 px from the recovered `F`'s epipolar lines.
+//! - OpenCV's chessboard stereo pair (left01/right01, undistorted with the sample's
+//!   calibration): the dense stage alone is refused (72 % of its samples agree on one `F`);
+//!   with the sparse stage (136 inliers) `F` puts OpenCV's 54 board corners at a median
+//!   0.71 px (at most 2.2 px) from their epipolar lines, where the reference calibration's own
+//!   `F` gives 0.79 px (6.9 px). With the calibration's intrinsics the pose is within 2.0
+//!   degrees (rotation) and 3.4 degrees (translation direction) of the reference pose, 2.2 and
+//!   10.1 degrees of the second reference (the two differ by 7.0 degrees). The focal length is
+//!   reported as not recoverable (a near-parallel rig).
 //!
-//! Speed: about 3.5 s for the Motorcycle pair on 2 busy cores (`benches/registration.rs`),
-//! 1 s of it the free pass.
+//! Speed: about 3.5 s for the Motorcycle pair on 2 busy cores (`benches/registration.rs`):
+//! 0.34 s sparse stage, 0.86 s free pass, 1.86 s epipolar pass.
 //!
 //! [`register_pair`] runs it all on two images; [`cache::register_files`] does it for two files
 //! and keeps the result next to them, keyed by the bytes of both images and the settings, so
@@ -282,11 +295,22 @@ pub fn register_pair_with_progress(
     let (g1, g2) = (Gray::from_color(image1), Gray::from_color(image2));
     // The sparse stage: when it finds a geometry its matches start the dense registration;
     // when it does not (too few distinct corners) the dense stage runs on its own.
+    let sparse_start = Instant::now();
     let sparse = if settings.sparse.enabled {
         sparse::sparse_matches(&g1, &g2, &settings.sparse).ok()
     } else {
         None
     };
+    let sparse_timing = sparse.as_ref().map(|m| LevelTiming {
+        pass: 2,
+        level: 0,
+        width: g1.width,
+        height: g1.height,
+        control_points: m.stats.corners[0],
+        seconds: sparse_start.elapsed().as_secs_f64(),
+        accepted: m.stats.guided_inliers,
+        cost_per_pixel: m.stats.sampson_rms,
+    });
     let sparse_back = sparse.as_ref().map(|s| s.reversed());
     let pyr = flow::Pyramids::new(&g1, &g2, fs);
     let levels = pyr.levels();
@@ -321,7 +345,8 @@ pub fn register_pair_with_progress(
         })
     });
     let (mut forward, mut backward) = flow::fields(&pyr, &grids.forward, &grids.backward, fs);
-    let mut timings = grids.timings;
+    let mut timings: Vec<LevelTiming> = sparse_timing.into_iter().collect();
+    timings.extend(grids.timings);
     let (f, inliers, st, source) =
         pair::fundamental_from_flow_and_sparse(&forward, sparse.as_ref(), gs)?;
     let (e1, e2) = crate::geometry::epipoles(&f)?;
