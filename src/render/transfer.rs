@@ -487,6 +487,11 @@ impl ForwardTransfer {
                 target,
                 bilinear,
                 tolerance: settings.depth_tolerance,
+                prior: (r > 0).then_some(Prior {
+                    depth: &frame.depth,
+                    layer: &frame.layer,
+                    keep: 1.0 - settings.merge_margin,
+                }),
             };
             match settings.order {
                 TransferOrder::ZBuffer => splat_zbuffer(&job, &self.vis, &mut self.splat_scratch),
@@ -679,6 +684,29 @@ struct SplatJob<'a> {
     tolerance: f32,
     /// [`row_bounds`] of the reference (z-buffer only).
     bounds: &'a [[f32; 2]],
+    /// For a later reference, what the earlier ones left in the target.
+    prior: Option<Prior<'a>>,
+}
+
+/// The target as the earlier references left it: a later reference's sample can only take a
+/// pixel that is empty or farther by the merge margin (the rule of [`Resolve`]), so the splat
+/// skips the others before computing their colour.
+#[derive(Clone, Copy)]
+struct Prior<'a> {
+    depth: &'a [f32],
+    layer: &'a [LayerId],
+    keep: f32,
+}
+
+impl Prior<'_> {
+    /// Whether a sample at target depth `z` can take target pixel `t`.
+    #[inline(always)]
+    fn admits(&self, t: usize, z: f32) -> bool {
+        match (self.layer.get(t), self.depth.get(t)) {
+            (Some(&l), Some(&d)) => l == NO_LAYER || z < d * self.keep,
+            _ => false,
+        }
+    }
 }
 
 impl SplatJob<'_> {
@@ -762,28 +790,29 @@ impl SplatJob<'_> {
         }
     }
 
-    /// The colour that pixel `x` of reference row `y` (depth `depth`, layer `layer`) gives the
-    /// target pixel it lands on, from the last [`SplatJob::row`]'s cell and weights; `None`
+    /// The colour that reference pixel `i` (depth `depth`, layer `layer`) gives the target pixel
+    /// it lands on, from the last [`SplatJob::row`]'s cell `(x0, y0)` and weights `wxy`; `None`
     /// (bilinear only) where that target pixel's centre lies beyond the surface's silhouette.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn color(
         &self,
-        x: usize,
-        y: usize,
-        s: &SplatScratch,
+        i: usize,
         depth: f32,
         layer: LayerId,
+        x0: i32,
+        y0: i32,
+        wxy: u32,
     ) -> Option<u32> {
         let f = self.frame;
         let w = f.width() as usize;
         if !self.bilinear {
-            return f.color.get(y * w + x).map(|c| u32::from_le_bytes(*c));
+            return f.color.get(i).map(|c| u32::from_le_bytes(*c));
         }
-        let (x0, y0, wxy) = (*s.x0.get(x)?, *s.y0.get(x)?, *s.wxy.get(x)?);
         let (wx, wy) = (wxy & 0xffff, wxy >> 16);
         let tol = self.tolerance * depth;
-        let inner =
-            x0 >= 0 && y0 >= 0 && (x0 as usize) + 1 < w && (y0 as usize) + 1 < f.height() as usize;
+        // `0 <= x0 < w - 1` and `0 <= y0 < h - 1` in one comparison each (negative values wrap).
+        let inner = ((x0 as u32) < f.width() - 1) & ((y0 as u32) < f.height() - 1);
         if inner {
             let tl = y0 as usize * w + x0 as usize;
             // The common case: all four taps on the sample's surface, tested without branches
@@ -856,7 +885,7 @@ impl SplatJob<'_> {
                 continue;
             }
             self.row(y as u32, s);
-            let (ti, z) = (&s.ti[..w], &s.z[..w]);
+            let (ti, z, x0, y0, wxy) = (&s.ti[..w], &s.z[..w], &s.x0[..w], &s.y0[..w], &s.wxy[..w]);
             for x in 0..w {
                 // One unsigned comparison for `lo <= t < hi` (and `u32::MAX`, no landing).
                 let t = (ti[x] as usize).wrapping_sub(lo);
@@ -864,24 +893,22 @@ impl SplatJob<'_> {
                     continue;
                 }
                 let Some(v) = vis.get(t) else { continue };
+                if let Some(p) = &self.prior
+                    && !p.admits(t + lo, z[x])
+                {
+                    continue;
+                }
                 let key = pack_key(z[x], x as u32, y as u32);
                 if key >= v.key() {
                     continue;
                 }
-                if let Some(color) = self.color(x, y, s, depth[x], layer[x]) {
+                if let Some(color) = self.color(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
+                {
                     v.store(key, color);
                 }
             }
         }
     }
-}
-
-/// The four bytes of an RGBA8 colour in the four 16-bit lanes of a `u64`.
-#[inline(always)]
-fn spread(c: [u8; 4]) -> u64 {
-    let x = u32::from_le_bytes(c) as u64;
-    let x = (x | (x << 16)) & 0x0000_ffff_0000_ffff;
-    (x | (x << 8)) & 0x00ff_00ff_00ff_00ff
 }
 
 /// The four bilinear weights in 1/256 for fractions `wx`, `wy` in 1/256: split by rows
@@ -898,14 +925,21 @@ fn bilinear_weights(wx: u32, wy: u32) -> [u32; 4] {
 }
 
 /// Bilinear blend of four RGBA8 colours (top-left, top-right, bottom-left, bottom-right) with
-/// weights `wx`, `wy` in 1/256, rounded to nearest; fixed point in the 16-bit lanes of a `u64`.
+/// weights `wx`, `wy` in 1/256, rounded to nearest. Fixed point, two channels at a time in the
+/// 16-bit lanes of a `u32` (red and blue, green and alpha): with weights summing to 256 a lane
+/// holds at most 255 * 256 + 128, so nothing carries into the next.
 #[inline(always)]
 fn blend(c: [[u8; 4]; 4], wx: u32, wy: u32) -> u32 {
-    let [w00, w10, w01, w11] = bilinear_weights(wx, wy).map(u64::from);
-    let acc = w00 * spread(c[0]) + w10 * spread(c[1]) + w01 * spread(c[2]) + w11 * spread(c[3]);
-    let r = ((acc + 0x0080_0080_0080_0080) >> 8) & 0x00ff_00ff_00ff_00ff;
-    let r = (r | (r >> 8)) & 0x0000_ffff_0000_ffff;
-    (r | (r >> 16)) as u32
+    const LANES: u32 = 0x00ff_00ff;
+    let [w00, w10, w01, w11] = bilinear_weights(wx, wy);
+    let p = c.map(u32::from_le_bytes);
+    let rb =
+        w00 * (p[0] & LANES) + w10 * (p[1] & LANES) + w01 * (p[2] & LANES) + w11 * (p[3] & LANES);
+    let ga = w00 * ((p[0] >> 8) & LANES)
+        + w10 * ((p[1] >> 8) & LANES)
+        + w01 * ((p[2] >> 8) & LANES)
+        + w11 * ((p[3] >> 8) & LANES);
+    (((rb + 0x0080_0080) >> 8) & LANES) | ((ga + 0x0080_0080) & !LANES)
 }
 
 /// The bilinear colour of reference cell `(x0, y0)` (weights `wx`, `wy` in 1/256) from the taps
@@ -1240,15 +1274,27 @@ fn splat_painter(job: &SplatJob<'_>, epipole: DVec3, vis: &[Slot], s: &mut Splat
             job.row(y, s);
             for x in cols.iter() {
                 let x = x as usize;
-                let (Some(&ti), Some(&z), Some(&d), Some(&l)) =
-                    (s.ti.get(x), s.z.get(x), depth.get(x), layer.get(x))
-                else {
+                let (Some(&ti), Some(&z), Some(&x0), Some(&y0), Some(&wxy)) = (
+                    s.ti.get(x),
+                    s.z.get(x),
+                    s.x0.get(x),
+                    s.y0.get(x),
+                    s.wxy.get(x),
+                ) else {
                     continue;
                 };
                 if ti == u32::MAX {
                     continue;
                 }
-                if let Some(color) = job.color(x, y as usize, s, d, l)
+                let (Some(&d), Some(&l)) = (depth.get(x), layer.get(x)) else {
+                    continue;
+                };
+                if let Some(p) = &job.prior
+                    && !p.admits(ti as usize, z)
+                {
+                    continue;
+                }
+                if let Some(color) = job.color(base + x, d, l, x0, y0, wxy)
                     && let Some(v) = vis.get(ti as usize)
                 {
                     v.store(pack_key(z, x as u32, y), color);
