@@ -47,8 +47,9 @@ use super::playback::{VideoPlayback, VideoPlaybackPlugin};
 pub struct IbrScenePlugin {
     /// The schedule the systems run in.
     pub schedule: InternedScheduleLabel,
-    /// Filesystem directory of the default asset source, for layer kinds this loader cannot
-    /// read through the asset reader yet (they are built from files on the asset task pool).
+    /// Filesystem directory of the default asset source, for what layers open from the
+    /// filesystem rather than through the asset reader: video clips, a glTF's external files,
+    /// and the photographs of a photographs layer (registered, with the cache beside them).
     pub asset_root: Option<PathBuf>,
 }
 
