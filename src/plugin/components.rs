@@ -54,7 +54,9 @@ pub enum IbrSource {
     /// an error) until it is done, and a
     /// [`RegistrationFinished`](super::RegistrationFinished) message says how it ended. Its
     /// paths are filesystem paths (relative ones to the working directory). Changing the
-    /// description registers again.
+    /// description registers again. The layer takes its environment id when it joins, so it
+    /// may get another id than [`SceneDescription::build_environment`](crate::scene::SceneDescription::build_environment)
+    /// gives it (the picture is the same).
     Photographs(Box<PhotographsDescription>),
 }
 

@@ -19,6 +19,12 @@
 //! log line, a view that fails keeps its error in [`IbrViewOutput::error`] and shows its
 //! background colour; the other layers and views keep rendering.
 //!
+//! A layer made of two photographs ([`IbrSource::Photographs`], or a scene's `Photographs`
+//! layer) is registered on Bevy's `AsyncComputeTaskPool` while everything else renders: its
+//! entity shows the stage and share done in an [`IbrRegistration`], a [`RegistrationFinished`]
+//! message reports the result (or the error, also the layer's [`LayerError`]), and the layer
+//! joins the composite when it is done; [`IbrStats::registrations`] counts them and the cache hits.
+//!
 //! The plugin needs Bevy's `AssetPlugin` and `Assets<Image>` (`ImagePlugin`); it works headless
 //! with `MinimalPlugins`:
 //!
