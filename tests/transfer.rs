@@ -8,7 +8,7 @@ use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::render::holes::HoleKind;
 use bevy_layered_ibr::render::transfer::TransferMap;
 use bevy_layered_ibr::render::transfer::{Resample, TransferOrder, transfer_by_contraction};
-use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::render::view::{MapSource, RenderSettings, ViewRenderer};
 use glam::{DMat3, DVec2, DVec3};
 use ibr_scenes::*;
 
@@ -714,4 +714,101 @@ fn a_second_reference_fills_what_the_first_does_not_see() {
         .frame
         .clone();
     assert_eq!(again, first);
+}
+
+#[test]
+fn the_tensor_map_of_a_pair_equals_the_calibrated_map() {
+    // The per-frame map read from the Avidan–Shashua update of the pair's seed tensor against
+    // the map straight from the cameras, over varied intrinsics and poses.
+    let k1 = Intrinsics::new(150.0, DVec2::new(80.0, 60.0));
+    let mut k2 = Intrinsics::new(160.0, DVec2::new(76.0, 63.0));
+    k2.skew = 0.5;
+    let reference = camera(150.0, 160, 120, Pose::IDENTITY);
+    let reference = Camera::new(k1, reference.pose);
+    let partner = Camera::new(
+        k2,
+        Pose::from_center(
+            bevy_layered_ibr::camera::rotation(DVec3::new(0.1, 1.0, 0.0), 0.04),
+            DVec3::new(0.4, 0.02, -0.05),
+        ),
+    );
+    for (axis, angle, centre, focal) in [
+        (DVec3::Y, 0.05, DVec3::new(0.1, -0.05, 0.2), 140.0),
+        (
+            DVec3::new(1.0, 0.3, 0.2),
+            -0.1,
+            DVec3::new(-0.3, 0.1, -0.4),
+            200.0,
+        ),
+        (DVec3::Z, 0.3, DVec3::new(0.5, 0.4, 0.1), 90.0),
+    ] {
+        let target = Camera::new(
+            Intrinsics::new(focal, DVec2::new(100.0, 70.0)),
+            Pose::from_center(bevy_layered_ibr::camera::rotation(axis, angle), centre),
+        );
+        let calibrated = TransferMap::new(&reference, &target).unwrap();
+        let tensor = TransferMap::by_tensor(&reference, &partner, &target).unwrap();
+        for (x, y, z) in [(10.5, 20.5, 3.0), (150.5, 100.5, 7.5), (80.0, 60.0, 1.5)] {
+            let (p, zc) = calibrated.apply(DVec2::new(x, y), 1.0 / z).unwrap();
+            let (q, zt) = tensor.apply(DVec2::new(x, y), 1.0 / z).unwrap();
+            assert!((p - q).length() < 1e-6, "{p} vs {q}");
+            assert!((zc - zt).abs() < 1e-9 * zc, "depth {zc} vs {zt}");
+        }
+        assert!(
+            (calibrated.epipole() - tensor.epipole()).length()
+                < 1e-6 * calibrated.epipole().length()
+        );
+    }
+    // No baseline: the tensor does not determine the target.
+    let same_centre = Camera::new(
+        k2,
+        Pose::new(
+            bevy_layered_ibr::camera::rotation(DVec3::Y, 0.1),
+            DVec3::ZERO,
+        ),
+    );
+    let target = at(150.0, 160, 120, DVec3::new(0.1, 0.0, 0.0));
+    assert!(matches!(
+        TransferMap::by_tensor(&reference, &same_centre, &target),
+        Err(IbrError::Degenerate(_))
+    ));
+}
+
+#[test]
+fn views_rendered_through_the_tensor_match_the_calibrated_maps() {
+    // The renderer's default transfers a reference pair through its tensor: against the
+    // calibrated maps the two renders agree to rounding (the f32 kernels differ in the last
+    // bits, which may move a pixel's bilinear weight by 1/256 or flip a tie).
+    let (w, h, f) = (160u32, 120u32, 140.0);
+    let scene = box_scene();
+    let left = at(f, w, h, DVec3::new(-0.3, 0.0, 0.0));
+    let right = at(f, w, h, DVec3::new(0.3, 0.0, 0.0));
+    let (a, _) = scene.reference(&left, w, h);
+    let (b, _) = scene.reference(&right, w, h);
+    let view = at(f, w, h, DVec3::new(0.1, -0.05, -0.2));
+    let tensor = RenderSettings::default();
+    assert_eq!(tensor.maps, MapSource::Tensor);
+    let calibrated = RenderSettings {
+        maps: MapSource::Calibrated,
+        ..tensor
+    };
+    let mut r1 = ViewRenderer::new();
+    let by_tensor = r1.render(&[&a, &b], &view, w, h, &tensor).unwrap();
+    let expected = [
+        TransferMap::by_tensor(&left, &right, &view).unwrap(),
+        TransferMap::by_tensor(&right, &left, &view).unwrap(),
+    ];
+    assert_eq!(by_tensor.transfer().maps(), &expected);
+    let mut r2 = ViewRenderer::new();
+    let by_cameras = r2.render(&[&a, &b], &view, w, h, &calibrated).unwrap();
+    let n = by_tensor.frame.len();
+    let same = (0..n)
+        .filter(|&i| by_tensor.frame.color[i] == by_cameras.frame.color[i])
+        .count();
+    let p = psnr(&by_tensor.frame.color, &by_cameras.frame.color, None).unwrap();
+    println!("tensor vs calibrated: {same} of {n} pixels identical, {p:.1} dB");
+    assert!(
+        same as f64 > 0.995 * n as f64 && p > 50.0,
+        "{same}/{n}, {p} dB"
+    );
 }

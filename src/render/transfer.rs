@@ -202,6 +202,38 @@ impl TransferMap {
         TransferMap::from_projective(b * s, b4 * s)
     }
 
+    /// The map of `reference` into `target` through the trilinear tensor, as the paper renders
+    /// a novel view: `partner` is the other view of the reference pair. The pair's `<1, 2, 2>`
+    /// seed ([`Trifocal::seed`] of `P2 = [A | a4] = [K2 R12 K1^-1 | K2 t12]` in the reference's
+    /// pixel frame) is updated for the target by [`Trifocal::avidan_shashua`] with the target's
+    /// motion from the partner (`R' = K_v R_v2 K2^-1`, `t' = K_v t_v2`), and the map is read
+    /// from that tensor ([`TransferMap::from_tensor`]). It equals [`TransferMap::new`] up to
+    /// rounding (tested to 1e-6 px); depths are metric.
+    ///
+    /// Fails like [`TransferMap::new`] for invalid cameras, and with
+    /// [`IbrError::Degenerate`] when the partner shares the reference's centre (no baseline:
+    /// the tensor does not determine the target).
+    pub fn by_tensor(reference: &Camera, partner: &Camera, target: &Camera) -> Result<TransferMap> {
+        reference
+            .validate()
+            .map_err(|e| context("reference camera", e))?;
+        partner
+            .validate()
+            .map_err(|e| context("partner camera", e))?;
+        target.validate().map_err(|e| context("target camera", e))?;
+        let k1_inv = reference.intrinsics.inverse_matrix();
+        let k2 = partner.intrinsics.matrix();
+        let r12 = reference.relative_pose(partner);
+        let a = k2 * r12.rotation * k1_inv;
+        let a4 = k2 * r12.translation;
+        let rv2 = partner.relative_pose(target);
+        let kv = target.intrinsics.matrix();
+        let r_prime = kv * rv2.rotation * partner.intrinsics.inverse_matrix();
+        let t_prime = kv * rv2.translation;
+        let g = Trifocal::seed(a, a4).avidan_shashua(&a, &r_prime, &t_prime);
+        TransferMap::from_tensor(&g, &a, &a4)
+    }
+
     fn build(b: DMat3, b4: DVec3, epipole: DVec3) -> Result<TransferMap> {
         let kernel = Kernel::new(&b, &b4);
         let ok = [kernel.c0, kernel.c1, kernel.c2, kernel.b4]

@@ -55,6 +55,22 @@ pub struct RenderSettings {
     pub see_through_margin: f32,
     /// See [`HoleMap::exterior_margin`].
     pub exterior_margin: u16,
+    /// How [`ViewRenderer::render`] obtains each reference's transfer map.
+    pub maps: MapSource,
+}
+
+/// Where the per-frame transfer maps of [`ViewRenderer::render`] come from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum MapSource {
+    /// The paper's way: the references are taken in consecutive pairs (`0, 1`, `2, 3`, ...; the
+    /// background pair of a composite, or each layer's pair), and each reference's map comes
+    /// from the trilinear tensor of its pair updated for the virtual camera
+    /// ([`TransferMap::by_tensor`]). A reference without a partner (an odd last one) or whose
+    /// partner shares its centre uses [`MapSource::Calibrated`].
+    #[default]
+    Tensor,
+    /// Straight from the calibrated cameras ([`TransferMap::new`]): the same map up to rounding.
+    Calibrated,
 }
 
 impl Default for RenderSettings {
@@ -69,6 +85,7 @@ impl Default for RenderSettings {
             merge_margin: t.merge_margin,
             see_through_margin: t.see_through_margin,
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
+            maps: MapSource::default(),
         }
     }
 }
@@ -178,7 +195,9 @@ impl ViewRenderer {
     }
 
     /// Renders `references` (merged in this order: earlier ones have priority, see
-    /// [`TransferSettings::merge_margin`]) into a `width x height` view from `camera`.
+    /// [`TransferSettings::merge_margin`]) into a `width x height` view from `camera`, each
+    /// reference's map from its pair's trilinear tensor or from the cameras as
+    /// [`RenderSettings::maps`] says.
     ///
     /// Fails for an invalid camera (NaN, not a rotation), a size of 0 or over
     /// [`MAX_DIMENSION`](crate::render::frame::MAX_DIMENSION), or invalid settings.
@@ -198,7 +217,12 @@ impl ViewRenderer {
         let mut maps = std::mem::take(&mut self.sources);
         maps.clear();
         for (i, r) in references.iter().enumerate() {
-            match TransferMap::new(&r.camera, camera) {
+            let partner = references
+                .get(i ^ 1)
+                .filter(|_| settings.maps == MapSource::Tensor);
+            let by_tensor =
+                partner.and_then(|p| TransferMap::by_tensor(&r.camera, &p.camera, camera).ok());
+            match by_tensor.map_or_else(|| TransferMap::new(&r.camera, camera), Ok) {
                 Ok(m) => maps.push(m),
                 Err(e) => {
                     self.sources = maps;
