@@ -590,7 +590,7 @@ fn no_interlayer_pixel_is_a_blend_of_two_layers() {
     let env = build(&scene, &refs);
     let cam = novel_camera();
     // With every fill on, and with only the interlayer fill (whose samples are then exactly
-    // the layers' drawn pixels: the crack fill and the extension average within one layer).
+    // the layers' drawn pixels: the extension averages within one layer).
     for (method, exact) in [
         (InterlayerFill::Forward, false),
         (InterlayerFill::Inverse, false),
@@ -599,7 +599,6 @@ fn no_interlayer_pixel_is_a_blend_of_two_layers() {
     ] {
         let mut r = EnvironmentRenderer::new();
         let s = ViewSettings {
-            fill_cracks: !exact,
             extend_unseen: !exact,
             ..settings(RenderMethod::Cached, method)
         };
@@ -757,6 +756,165 @@ fn holes_are_classified_by_the_layers_around_them() {
             HoleKind::Interlayer => assert!(border.len() >= 2 && border.contains(&1)),
             HoleKind::Exterior => {}
         }
+    }
+}
+
+/// The pixels of a view whose true surface point (from the ray-cast `truth`) no composite
+/// reference exposes while some reference has it in its field of view hidden behind another
+/// layer: the disocclusions between layers, as the exact scene knows them.
+fn disoccluded_between_layers(env: &Environment, truth: &Frame, camera: &Camera) -> Vec<bool> {
+    let w = truth.width() as usize;
+    (0..truth.len())
+        .map(|i| {
+            if !truth.is_covered(i) {
+                return false;
+            }
+            let px = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            let p = camera.back_project(px, truth.depth[i] as f64);
+            let mut hidden_by_other = false;
+            for v in &env.composite().views {
+                let Some(q) = v.camera.project(p) else {
+                    continue;
+                };
+                let (rw, rh) = (v.frame.width() as f64, v.frame.height() as f64);
+                if !(q.x >= 0.0 && q.y >= 0.0 && q.x < rw && q.y < rh) {
+                    continue;
+                }
+                let j = v.frame.index(q.x as u32, q.y as u32);
+                let z = v.camera.depth_of(p);
+                if !v.frame.is_covered(j) || (v.frame.depth[j] as f64 - z).abs() < 0.02 * z {
+                    return false;
+                }
+                hidden_by_other |= v.frame.layer[j] != truth.layer[i];
+            }
+            hidden_by_other
+        })
+        .collect()
+}
+
+/// `mask` grown by `r` pixels (chessboard).
+fn dilate(mask: &[bool], w: usize, r: i64) -> Vec<bool> {
+    let h = (mask.len() / w) as i64;
+    (0..mask.len())
+        .map(|i| {
+            let (x, y) = ((i % w) as i64, (i / w) as i64);
+            (-r..=r).any(|dy| {
+                (-r..=r).any(|dx| {
+                    let (qx, qy) = (x + dx, y + dy);
+                    qx >= 0
+                        && qy >= 0
+                        && qx < w as i64
+                        && qy < h
+                        && mask[(qy * w as i64 + qx) as usize]
+                })
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn interlayer_holes_are_the_true_disocclusions_between_layers() {
+    // The standard scene from the novel camera at the references' scale and magnified 1.7x (the
+    // references' samples spread and leave cracks everywhere, which run into the disocclusions),
+    // and a card magnified 1.25x by moving toward it, and 1.7x by zooming in too.
+    let magnified = Scene {
+        background: Background {
+            z0: 10.0,
+            slope: 0.0,
+            texture: red(),
+            step: None,
+        },
+        cards: vec![Card {
+            w: 50,
+            h: 40,
+            round: false,
+            depth: 3.0,
+            focal: F,
+            texture: green(),
+            placement: Placement::IDENTITY,
+        }],
+    };
+    let zoom = |c: Camera, s: f64| {
+        let k = Intrinsics::new(F * s, DVec2::new(W as f64 * s / 2.0, H as f64 * s / 2.0));
+        (
+            Camera::new(k, c.pose),
+            (W as f64 * s) as u32,
+            (H as f64 * s) as u32,
+        )
+    };
+    let cases = [
+        ("standard 1x", standard_scene(), zoom(novel_camera(), 1.0)),
+        ("standard 1.7x", standard_scene(), zoom(novel_camera(), 1.7)),
+        (
+            "card 1.25x",
+            magnified.clone(),
+            zoom(camera_at(DVec3::new(0.1, -0.05, 0.6), DMat3::IDENTITY), 1.0),
+        ),
+        (
+            "card 1.7x",
+            magnified,
+            zoom(
+                camera_at(DVec3::new(0.1, -0.05, 0.6), DMat3::IDENTITY),
+                1.36,
+            ),
+        ),
+    ];
+    let refs = reference_cameras();
+    for (name, scene, (cam, w, h)) in cases {
+        let env = build(&scene, &refs);
+        let truth = scene.cast(&cam, w, h, &scene.all_layers()).frame;
+        let mut r = EnvironmentRenderer::new();
+        let view = r
+            .render(&env, &cam, w, h, &ViewSettings::default())
+            .unwrap();
+        let truly = disoccluded_between_layers(&env, &truth, &cam);
+        // Where two layers meet in the truth, a seam of holes between them is a hole between
+        // layers too (which of them a pixel there shows is decided to within a pixel).
+        let silhouette: Vec<bool> = interior(&truth)
+            .iter()
+            .zip(&truth.layer)
+            .map(|(&inside, &l)| !inside && l != NO_LAYER)
+            .collect();
+        let near = dilate(
+            &truly
+                .iter()
+                .zip(&silhouette)
+                .map(|(&a, &b)| a || b)
+                .collect::<Vec<_>>(),
+            w as usize,
+            2,
+        );
+        let inter: Vec<bool> = (0..truth.len())
+            .map(|i| view.holes.kind(i) == Some(HoleKind::Interlayer))
+            .collect();
+        let (t, c) = (count(&truly), count(&inter));
+        let found = count(&and(&truly, &inter));
+        let stray = (0..truth.len()).filter(|&i| inter[i] && !near[i]).count();
+        let holes = view.stats.holes;
+        eprintln!(
+            "{name}: {t} pixels truly disoccluded between layers, {c} classified interlayer \
+             ({found} of them truly, {stray} farther than 2 px from any and from the layers' \
+             silhouettes), holes {holes:?}"
+        );
+        // Every disocclusion between layers is found...
+        assert!(found * 100 >= t * 95, "{name}: {found} of {t} found");
+        // ...and little else: the cracks are not (before the cracks were split off, 23895
+        // pixels were interlayer in the standard scene at 1.7x, for 971, and 1058 on the card
+        // at 1.25x, for none).
+        assert!(
+            c <= t * 2 + holes.total() / 20,
+            "{name}: {c} interlayer for {t}"
+        );
+        assert!(
+            stray * 100 <= holes.total(),
+            "{name}: {stray} stray interlayer pixels"
+        );
+        dump(
+            &format!("classes_{name}"),
+            w,
+            h,
+            &view.holes.to_rgba(&view.frame),
+        );
     }
 }
 
@@ -1143,8 +1301,9 @@ fn profiles_shape_the_drawn_depth() {
 #[test]
 fn a_magnified_layer_shows_no_farther_layer_through_its_cracks() {
     // A card at depth 3 and a camera 0.6 closer: the card grows by a quarter, its samples spread
-    // and leave cracks that run to its silhouette, where they join the holes around it. The
-    // background's hidden pixels behind the card must not show through.
+    // and leave cracks that run to its silhouette, where they meet the holes around it. The
+    // cracks are the card's own intralayer holes, so the background's hidden pixels behind the
+    // card must not show through.
     let scene = Scene {
         background: Background {
             z0: 10.0,
@@ -1171,30 +1330,27 @@ fn a_magnified_layer_shows_no_farther_layer_through_its_cracks() {
         .zip(&truth.layer)
         .map(|(&i, &l)| i && l == 1)
         .collect();
-    for cracks in [true, false] {
+    for fill in [InterlayerFill::Forward, InterlayerFill::Inverse] {
         let mut r = EnvironmentRenderer::new();
-        let s = ViewSettings {
-            fill_cracks: cracks,
-            ..ViewSettings::default()
-        };
-        let view = r.render(&env, &cam, W, H, &s).unwrap();
+        r.render(&env, &cam, W, H, &settings(RenderMethod::Cached, fill))
+            .unwrap();
+        let (view, stats) = (r.output(), r.stats());
         let wrong = (0..truth.len())
             .filter(|&i| card[i] && view.frame.layer[i] != 1)
             .count();
         let p = psnr(&colors(&view.frame), &truth.color, Some(&card)).unwrap();
         eprintln!(
-            "crack fill {cracks}: {wrong} of {} card pixels show another layer, PSNR {p:.1} dB, {:?}",
-            count(&card),
-            r.stats()
+            "{fill:?}: {wrong} of {} card pixels show another layer, PSNR {p:.1} dB, {stats:?}",
+            count(&card)
         );
-        if cracks {
-            assert!(r.stats().render.holes.interlayer > 0);
-            assert_eq!(wrong, 0);
-            assert!(p > 30.0, "card PSNR {p}");
-        } else {
-            // The scene does exercise it: without, the background shows through.
-            assert!(wrong > 100);
-        }
+        // The scene does exercise it: the card's cracks reach its silhouette.
+        assert!(stats.cracks > 500, "{stats:?}");
+        let on_card = (0..truth.len())
+            .filter(|&i| card[i] && view.holes.kind(i) == Some(HoleKind::Interlayer))
+            .count();
+        assert_eq!(on_card, 0, "interlayer holes on the card");
+        assert_eq!(wrong, 0);
+        assert!(p > 40.0, "card PSNR {p}");
     }
 }
 

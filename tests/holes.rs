@@ -258,3 +258,48 @@ fn a_disocclusion_between_two_layers_is_interlayer_and_not_blended() {
         "unfilled intralayer pixels away from the edge"
     );
 }
+
+#[test]
+fn a_crack_that_runs_into_a_disocclusion_between_layers_stays_intralayer() {
+    // Layer 1 on the left, layer 2 on the right, a band of holes 3 px wide between them (a
+    // disocclusion between layers), and a one-pixel crack inside layer 1 (row 10) and a
+    // two-pixel one inside layer 2 (rows 4 and 5) that both run into the band.
+    let f = frame(40, 20, |x, y| {
+        let band = (15..18).contains(&x);
+        let crack1 = y == 10 && (3..15).contains(&x);
+        let crack2 = (4..6).contains(&y) && (18..35).contains(&x);
+        (!(band || crack1 || crack2)).then_some(if x < 15 { 1 } else { 2 })
+    });
+    let mut m = HoleMap::new();
+    classify(&f, &mut m);
+    for x in 3..14 {
+        assert_eq!(m.kind_at(x, 10), Some(HoleKind::Intralayer), "({x}, 10)");
+        assert!(m.is_crack(f.index(x, 10)));
+    }
+    for x in 19..35 {
+        for y in 4..6 {
+            assert_eq!(m.kind_at(x, y), Some(HoleKind::Intralayer), "({x}, {y})");
+        }
+    }
+    // The crack pixels next to the band go with it (a disocclusion's narrow end looks like a
+    // crack).
+    assert_eq!(m.kind_at(14, 10), Some(HoleKind::Interlayer));
+    for y in 0..20 {
+        for x in 15..18 {
+            assert_eq!(m.kind_at(x, y), Some(HoleKind::Interlayer), "({x}, {y})");
+        }
+    }
+    let band = m.components()[m.component_of(f.index(16, 0)).unwrap()].clone();
+    assert_eq!(m.border_layers(&band), &[1, 2]);
+    assert_eq!(band.pixel_count, 60 + 1 + 2);
+    let crack = &m.components()[m.component_of(f.index(5, 10)).unwrap()];
+    assert_eq!(m.border_layers(crack), &[1]);
+    assert_eq!(crack.pixel_count, 11);
+    assert_eq!(
+        m.counts().interlayer + m.counts().intralayer,
+        f.len() - f.covered_count()
+    );
+    // A crack pixel's anchor is a neighbour of its layer.
+    let (a, d) = m.anchor(f.index(20, 4)).unwrap();
+    assert_eq!((f.layer[a], d), (2, 1));
+}

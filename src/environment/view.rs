@@ -3,26 +3,24 @@
 //!
 //! One view, in order:
 //! 1. forward transfer of the references (the composite pair, or every layer's own views),
-//!    hole classification, and EWA fill of the intralayer holes ([`ViewRenderer`]);
-//! 2. the interlayer hole pixels that are only magnification cracks of one surface (that
-//!    surface, one layer at continuous depth, on both sides within two pixels) get an estimate
-//!    across the crack: long cracks join holes of every kind into one component that touches
-//!    several layers, and without the estimate the hidden samples of a farther layer would show
-//!    through the cracks of a nearer one;
-//! 3. cached method: the interlayer fill (forward or inverse mapping) from the layers' hidden
-//!    pixels; a sample replaces a crack estimate only when it is not behind it; 3-D model
-//!    layers are then rasterized at the interlayer hole pixels (depth-tested);
-//! 4. the interlayer pixels no layer saw are extended from the farther layer around them.
+//!    hole classification, and EWA fill of the intralayer holes ([`ViewRenderer`]). The
+//!    magnification cracks of a layer are intralayer holes of that layer even where they run
+//!    into a disocclusion between layers (see [`crate::render::holes`]), so the EWA fill closes
+//!    them from that layer and no farther layer's hidden samples show through them;
+//! 2. cached method: the interlayer fill (forward or inverse mapping) from the layers' hidden
+//!    pixels; then 3-D model layers are rasterized at the interlayer hole pixels (depth-tested)
+//!    and at the intralayer hole pixels they border alone (where the rasterized model replaces
+//!    the EWA estimate of its surface);
+//! 3. the interlayer pixels no layer saw are extended from the farther layer around them.
 //!
-//! No step mixes two layers in one pixel: steps 2 and 4 average pixels of one layer only, step 3
+//! No step mixes two layers in one pixel: step 3 averages pixels of one layer only, step 2
 //! copies one sample.
 
 use crate::camera::Camera;
 use crate::error::Result;
 use crate::layer::model::ModelRenderer;
-use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+use crate::render::frame::{LayerId, NO_LAYER, ReferenceView};
 use crate::render::holes::HoleKind;
-use crate::render::transfer::{task_count, task_pool};
 use crate::render::view::{RenderSettings, RenderStats, RenderedView, ViewRenderer};
 
 use super::Environment;
@@ -67,9 +65,6 @@ pub struct ViewSettings {
     /// Fill interlayer hole pixels that no layer sees (unseen from every reference viewpoint)
     /// from the farther layer that borders them, by extending it inward. Never a blend.
     pub extend_unseen: bool,
-    /// Fill the interlayer hole pixels that are magnification cracks of one surface (that
-    /// surface on both sides within two pixels) across the crack, before the interlayer fill.
-    pub fill_cracks: bool,
 }
 
 impl Default for ViewSettings {
@@ -80,7 +75,6 @@ impl Default for ViewSettings {
             interlayer: InterlayerFill::Forward,
             inverse_tolerance: 0.75,
             extend_unseen: true,
-            fill_cracks: true,
         }
     }
 }
@@ -94,11 +88,11 @@ pub struct ViewStats {
     pub interlayer: InterlayerStats,
     /// Interlayer pixels filled by extending the farther bordering layer.
     pub extended: usize,
-    /// Interlayer hole pixels that were magnification cracks of one surface (one layer, at
-    /// continuous depth, on both sides within two pixels), filled across the crack from that
-    /// surface before the interlayer fill.
+    /// Hole pixels that were magnification cracks of one layer (see
+    /// [`HoleMap::crack_count`](crate::render::holes::HoleMap::crack_count)): intralayer, filled
+    /// by EWA from that layer.
     pub cracks: usize,
-    /// Interlayer hole pixels drawn by rasterizing 3-D model layers there (cached method).
+    /// Hole pixels drawn by rasterizing 3-D model layers there (cached method).
     pub model_fragments: usize,
 }
 
@@ -108,9 +102,9 @@ pub struct EnvironmentRenderer {
     view: ViewRenderer,
     scratch: InterlayerScratch,
     mask: Vec<bool>,
-    cracks: Vec<Vec<CrackFill>>,
     unseen: Vec<(u16, u32)>,
-    cracks_filled: usize,
+    /// Depths of the EWA-filled pixels a model may replace, put back where it does not.
+    saved: Vec<(u32, f32)>,
     models: ModelRenderer,
     stats: ViewStats,
 }
@@ -141,19 +135,21 @@ impl EnvironmentRenderer {
                     .collect();
                 self.view
                     .render(&refs, camera, width, height, &settings.render)?;
-                self.interlayer_mask(settings);
             }
             RenderMethod::Cached => {
                 let refs: Vec<&ReferenceView> = env.composite().views.iter().collect();
                 self.view
                     .render(&refs, camera, width, height, &settings.render)?;
-                self.interlayer_mask(settings);
+                self.interlayer_mask();
                 self.fill_interlayer(env, camera, settings)?;
+                if settings.interlayer != InterlayerFill::Off {
+                    self.fill_models(env, camera)?;
+                }
             }
         }
         let out = self.view.output_mut();
         self.stats.render = out.stats;
-        self.stats.cracks = self.cracks_filled;
+        self.stats.cracks = out.holes.crack_count();
         if settings.extend_unseen {
             self.stats.extended =
                 extend_unseen(out, settings.render.depth_tolerance, &mut self.unseen);
@@ -171,29 +167,13 @@ impl EnvironmentRenderer {
         self.view.output()
     }
 
-    /// Marks the interlayer hole pixels still empty, and fills those that are cracks of one
-    /// surface (when enabled). Crack pixels stay in the mask: the interlayer fill may still
-    /// replace them with a hidden sample that is not behind the surface around the crack.
-    fn interlayer_mask(&mut self, settings: &ViewSettings) {
-        let out = self.view.output_mut();
+    /// Marks the interlayer hole pixels (the EWA fill leaves them empty).
+    fn interlayer_mask(&mut self) {
+        let out = self.view.output();
         self.mask.clear();
         self.mask.extend((0..out.frame.len()).map(|i| {
             out.holes.kind(i) == Some(HoleKind::Interlayer) && out.frame.layer[i] == NO_LAYER
         }));
-        // A long crack of a magnified surface links holes of every kind into one component
-        // that touches several layers; its pixels are no disocclusion: the surface around them
-        // continues through. Taking them out first keeps the other layers' hidden samples from
-        // showing through the cracks of a nearer one.
-        self.cracks_filled = if settings.fill_cracks {
-            fill_cracks(
-                &mut out.frame,
-                &self.mask,
-                settings.render.depth_tolerance,
-                &mut self.cracks,
-            )
-        } else {
-            0
-        };
     }
 
     fn fill_interlayer(
@@ -229,15 +209,40 @@ impl EnvironmentRenderer {
             )?,
             InterlayerFill::Off => InterlayerStats::default(),
         };
-        // A model needs no hidden samples: it is rasterized at the hole pixels themselves,
-        // depth-tested against what the fill put there.
-        for id in ids {
-            let (Some(model), Some(placement)) = (env.model(id), env.world_placement(id)) else {
-                continue;
-            };
-            if env.layer_error(id).is_some() {
+        Ok(())
+    }
+
+    /// Rasterizes the 3-D model layers at the interlayer hole pixels, depth-tested against what
+    /// the interlayer fill put there, and at the pixels of the intralayer holes that a model
+    /// layer alone borders, where the model replaces the EWA estimate of its own surface. A
+    /// model needs no hidden samples: it is drawn at the hole pixels themselves.
+    fn fill_models(&mut self, env: &Environment, camera: &Camera) -> Result<()> {
+        let ids = env.layer_ids();
+        let models: Vec<(LayerId, &std::sync::Arc<crate::layer::model::Model>, _)> = ids
+            .iter()
+            .filter(|&&id| env.layer_error(id).is_none())
+            .filter_map(|&id| Some((id, env.model(id)?, env.world_placement(id)?)))
+            .collect();
+        if models.is_empty() {
+            return Ok(());
+        }
+        let out = self.view.output_mut();
+        self.saved.clear();
+        for c in out.holes.components() {
+            let border = out.holes.border_layers(c);
+            if c.kind != HoleKind::Intralayer || !models.iter().any(|m| border == [m.0]) {
                 continue;
             }
+            for &p in out.holes.component_pixels(c) {
+                let i = p as usize;
+                if out.frame.layer[i] != NO_LAYER {
+                    self.saved.push((p, out.frame.depth[i]));
+                    out.frame.depth[i] = f32::INFINITY;
+                }
+                self.mask[i] = true;
+            }
+        }
+        for (id, model, placement) in models {
             let stats = self.models.render_masked(
                 model,
                 camera,
@@ -248,112 +253,14 @@ impl EnvironmentRenderer {
             )?;
             self.stats.model_fragments += stats.fragments;
         }
+        for &(p, z) in &self.saved {
+            let d = &mut out.frame.depth[p as usize];
+            if *d == f32::INFINITY {
+                *d = z;
+            }
+        }
         Ok(())
     }
-}
-
-/// A crack pixel's estimate: pixel index, colour, depth, layer.
-type CrackFill = (u32, [u8; 4], f32, LayerId);
-
-/// The directions a crack is looked across: along the row, the column and both diagonals.
-const ACROSS: [(i64, i64); 4] = [(1, 0), (0, 1), (1, 1), (1, -1)];
-
-/// Fills the pixels of `mask` that lie in a crack of one surface: along some direction the
-/// nearest covered pixels on both sides, within two pixels, belong to one layer at continuous
-/// depth (relative difference at most `tolerance`). The pixel is interpolated linearly between
-/// them along the shortest such direction. Decisions are taken on the frame as it was (rows
-/// are examined in parallel on the compute task pool); returns the number of pixels filled.
-fn fill_cracks(
-    frame: &mut Frame,
-    mask: &[bool],
-    tolerance: f32,
-    bands: &mut Vec<Vec<CrackFill>>,
-) -> usize {
-    let (w, h) = (frame.width() as usize, frame.height() as usize);
-    let tasks = task_count(h);
-    let per = h.div_ceil(tasks).max(1);
-    // One list per band, kept from frame to frame so that their capacity is reused.
-    let band_count = mask.chunks(per * w).len();
-    bands.resize_with(band_count.max(bands.len()), Vec::new);
-    let f: &Frame = frame;
-    task_pool().scope(|scope| {
-        for (band, (rows, out)) in mask.chunks(per * w).zip(bands.iter_mut()).enumerate() {
-            scope.spawn(async move {
-                out.clear();
-                let y0 = band * per;
-                for (k, _) in rows.iter().enumerate().filter(|(_, m)| **m) {
-                    let t = y0 * w + k;
-                    if let Some(fill) = crack_estimate(f, t, tolerance) {
-                        out.push(fill);
-                    }
-                }
-            });
-        }
-    });
-    let mut filled = 0;
-    for band in bands.iter().take(band_count) {
-        for &(t, c, z, l) in band {
-            let t = t as usize;
-            frame.color[t] = c;
-            frame.depth[t] = z;
-            frame.layer[t] = l;
-        }
-        filled += band.len();
-    }
-    filled
-}
-
-/// The estimate across a crack at uncovered pixel `t`, if it is one (see [`fill_cracks`]).
-#[inline]
-fn crack_estimate(f: &Frame, t: usize, tolerance: f32) -> Option<CrackFill> {
-    let (w, h) = (f.width() as i64, f.height() as i64);
-    let (x, y) = (t as i64 % w, t as i64 / w);
-    // The first covered pixel at distance 1 or 2 along (dx, dy).
-    let side = |dx: i64, dy: i64| -> Option<(i64, usize)> {
-        for k in 1..=2 {
-            let (qx, qy) = (x + k * dx, y + k * dy);
-            if qx < 0 || qy < 0 || qx >= w || qy >= h {
-                return None;
-            }
-            let q = (qy * w + qx) as usize;
-            if f.layer[q] != NO_LAYER {
-                return Some((k, q));
-            }
-        }
-        None
-    };
-    let mut best: Option<(i64, usize, usize, i64)> = None;
-    for (dx, dy) in ACROSS {
-        let Some((ka, a)) = side(-dx, -dy) else {
-            continue;
-        };
-        let Some((kb, b)) = side(dx, dy) else {
-            continue;
-        };
-        let (za, zb) = (f.depth[a], f.depth[b]);
-        if f.layer[a] != f.layer[b] || (za - zb).abs() > tolerance * za.max(zb) {
-            continue;
-        }
-        let span = ka + kb;
-        if best.is_none_or(|b| span < b.0) {
-            best = Some((span, a, b, kb));
-        }
-        if span == 2 {
-            break;
-        }
-    }
-    let (span, a, b, kb) = best?;
-    // Linear between the two sides: the nearer side weighs more.
-    let wa = kb as f32 / span as f32;
-    let (ca, cb) = (f.color[a], f.color[b]);
-    let c =
-        std::array::from_fn(|ch| (ca[ch] as f32 * wa + cb[ch] as f32 * (1.0 - wa)).round() as u8);
-    Some((
-        t as u32,
-        c,
-        f.depth[a] * wa + f.depth[b] * (1.0 - wa),
-        f.layer[a],
-    ))
 }
 
 /// Interlayer hole pixels still empty (no layer saw what they show) are filled from the farther

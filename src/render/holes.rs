@@ -1,37 +1,57 @@
 //! Finding and classifying the holes a forward transfer leaves.
 //!
 //! The paper: "Intralayer holes are identified by those that are surrounded by pixels from the
-//! same layer. Interlayer holes are surrounded by pixels from different layers." [`classify`]
-//! finds the 8-connected components of uncovered pixels (breadth-first with an explicit queue:
-//! linear time, no recursion), collects the layer ids of the covered pixels 8-adjacent to each
-//! component, and names the component:
+//! same layer. Interlayer holes are surrounded by pixels from different layers." Read literally
+//! on connected components this fails under magnification: the one- or two-pixel cracks that a
+//! magnified layer's spread samples leave run to its silhouette and join the disocclusion there,
+//! and one component then links the cracks of every layer. [`classify`] therefore names the
+//! hole pixels in two stages:
 //!
-//! - [`HoleKind::Exterior`]: no reference sample surrounds it. These are the hole pixels
-//!   farther than [`HoleMap::exterior_margin`] (chessboard distance) from every covered pixel
-//!   that connect to the frame border through such pixels (the band a view sees beyond the
-//!   references' field of view), together with the rim of at most that margin between them and
-//!   the covered pixels; and every component that no covered pixel borders. A thin gap between
-//!   the last samples and the frame edge (a magnified surface whose sample grid ends a pixel or
-//!   two short of the border) is within the margin and keeps the kind of its border, and a crack
-//!   that runs into the exterior band is cut off where it comes within the margin of the band's
-//!   core, so that the crack is still filled.
-//! - [`HoleKind::Intralayer`]: every covered pixel around it belongs to one layer (magnification
-//!   cracks, or a disocclusion inside one layer): filled by EWA from that layer.
-//! - [`HoleKind::Interlayer`]: two or more layers border it (a disocclusion between layers):
-//!   filled from the original layers, never by blending across them.
+//! 1. **Cracks.** A hole pixel is a *crack pixel of layer `L`* when along its row or its column
+//!    the run of hole pixels through it is at most [`CRACK_WIDTH`] pixels long with a pixel of `L`
+//!    at both ends (the shorter run decides, the row on a tie). The 8-connected sets of crack pixels of one layer are [`HoleKind::Intralayer`]
+//!    components bordered by `L` alone, wherever they lead.
+//! 2. **The rest.** The other hole pixels form 8-connected components, named by the layers
+//!    8-adjacent to them, a neighbouring crack pixel counting as its layer:
+//!    - [`HoleKind::Intralayer`]: one layer borders it (a disocclusion inside one layer);
+//!      filled by EWA from that layer.
+//!    - [`HoleKind::Interlayer`]: two or more layers border it (a disocclusion between layers):
+//!      filled from the original layers, never by blending across them.
 //!
-//! Exterior components keep their border layers too, so a filler that can reach beyond the
-//! references (a 3-D model layer) may still try them.
+//! 3. **Tips.** A crack pixel 8-adjacent to an interlayer component of stage 2 joins it (and the
+//!    components are labelled once more): the narrow end of a disocclusion between layers looks
+//!    like a crack of the layer around it, but belongs to the disocclusion.
 //!
-//! Exterior pixels are found first (from a multi-source breadth-first search of the distance to
-//! the nearest covered pixel), then the components are labelled with exterior and other pixels
-//! kept apart, so every component has one kind. [`classify`] also records for every hole pixel
-//! its nearest covered pixel (its *anchor*) and the distance to it: the EWA fill starts from the
-//! anchor. The anchor of a pixel next to the covered ones is its farthest covered neighbour (at
-//! a silhouette or a disocclusion the hole shows what is behind); the others inherit the anchor
-//! of the pixel the search reached them from.
+//! A crack inside one layer that runs into a disocclusion between layers thus stays intralayer
+//! up to the pixel next to the disocclusion, and the disocclusion is interlayer.
+//!
+//! Before both stages come the [`HoleKind::Exterior`] pixels, where no reference sample
+//! surrounds the hole: the hole pixels farther than [`HoleMap::exterior_margin`] (chessboard
+//! distance) from every covered pixel that connect to the frame border through such pixels (the
+//! band a view sees beyond the references' field of view), together with the rim of at most
+//! that margin between them and the covered pixels; their 8-connected sets are exterior
+//! components, as is every component of the second stage that nothing borders. A thin gap
+//! between the last samples and the frame edge (a magnified surface whose sample grid ends a
+//! pixel or two short of the border) is within the margin and keeps the kind of its border, and
+//! a crack that runs into the exterior band is cut off where it comes within the margin of the
+//! band's core, so that the crack is still filled. Exterior components keep their border layers
+//! too, so a filler that can reach beyond the references (a 3-D model layer) may still try them.
+//!
+//! [`classify`] also records for every hole pixel its nearest covered pixel (its *anchor*) and
+//! the distance to it: the EWA fill starts from the anchor. The anchor of a pixel next to the
+//! covered ones is its farthest covered neighbour (at a silhouette or a disocclusion the hole
+//! shows what is behind), of the crack's layer for a crack pixel; the others inherit the anchor
+//! of the pixel a breadth-first search through the hole reached them from.
+//!
+//! # Cost
+//! The frame is scanned for holes, and every hole pixel next to a covered one examined, in
+//! bands of rows on the compute task pool; only hole pixels are written (the label of the
+//! previous frame's holes is reset, not the whole frame). The breadth-first searches visit only
+//! pixels farther than one from the covered ones, and components are labelled on runs of equal
+//! class along the rows (union-find between the runs of consecutive rows), not pixel by pixel.
 
 use crate::render::frame::{Frame, LayerId, NO_LAYER};
+use crate::render::transfer::{task_count, task_pool};
 
 /// The type of a hole.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -77,6 +97,9 @@ pub struct HoleComponent {
     /// Largest chessboard distance from a covered pixel among its pixels (`u16::MAX` when no
     /// covered pixel can be reached from it).
     pub max_distance: u16,
+    crack: bool,
+    /// The class its pixels had: `OTHER`, `EXTERIOR` or `CRACK + layer`.
+    class: u32,
     pixels: (u32, u32),
     layers: (u32, u32),
 }
@@ -110,12 +133,52 @@ impl HoleCounts {
     }
 }
 
+/// The label of a covered pixel.
 const COVERED: u32 = u32::MAX;
-const UNSEEN: u32 = u32::MAX - 1;
-const EXTERIOR_UNSEEN: u32 = u32::MAX - 2;
+/// Class labels a hole pixel holds until its component is known: component indices stay below
+/// `CRACK` (a frame has at most `MAX_DIMENSION²` = 2^28 pixels).
+const OTHER: u32 = u32::MAX - 1;
+const EXTERIOR: u32 = u32::MAX - 2;
+/// `CRACK + layer`: a crack pixel of that layer.
+const CRACK: u32 = 1 << 31;
+const _: () = assert!(
+    (crate::render::frame::MAX_DIMENSION as u64).pow(2) <= CRACK as u64
+        && CRACK as u64 + NO_LAYER as u64 <= EXTERIOR as u64
+);
+
+/// The longest run of hole pixels (along a row or a column) that counts as a crack
+/// when the same layer ends it on both sides.
+pub const CRACK_WIDTH: u32 = 2;
 
 /// The default [`HoleMap::exterior_margin`].
 pub const DEFAULT_EXTERIOR_MARGIN: u16 = 4;
+
+#[inline(always)]
+fn is_crack(label: u32) -> bool {
+    (CRACK..CRACK + NO_LAYER as u32).contains(&label)
+}
+
+/// A hole pixel not (yet) exterior.
+#[inline(always)]
+fn is_pending(label: u32) -> bool {
+    label == OTHER || is_crack(label)
+}
+
+/// One run of hole pixels of one class along a row: columns `x0..x1` of row `y`.
+#[derive(Clone, Copy, Debug)]
+struct Run {
+    x0: u32,
+    x1: u32,
+    y: u32,
+    class: u32,
+}
+
+/// What one band of rows found: its hole pixels and those next to a covered pixel, row-major.
+#[derive(Clone, Debug, Default)]
+struct Band {
+    holes: Vec<u32>,
+    near: Vec<u32>,
+}
 
 /// The holes of one frame: a component label per pixel, the components with their kinds and
 /// border layers, and per hole pixel its nearest covered pixel. Reuses its buffers from frame to
@@ -133,6 +196,12 @@ pub struct HoleMap {
     frontier: Vec<u32>,
     scan: Vec<u32>,
     stamp: Vec<u32>,
+    bands: Vec<Band>,
+    runs: Vec<Run>,
+    row_first: Vec<u32>,
+    parent: Vec<u32>,
+    order: Vec<u32>,
+    offsets: Vec<u32>,
     exterior_margin: u16,
     counts: HoleCounts,
 }
@@ -158,6 +227,12 @@ impl HoleMap {
             frontier: Vec::new(),
             scan: Vec::new(),
             stamp: Vec::new(),
+            bands: Vec::new(),
+            runs: Vec::new(),
+            row_first: Vec::new(),
+            parent: Vec::new(),
+            order: Vec::new(),
+            offsets: Vec::new(),
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
             counts: HoleCounts::default(),
         }
@@ -195,14 +270,16 @@ impl HoleMap {
     }
 
     /// The component pixel `i` belongs to, or `None` if it is covered (or out of range).
+    #[inline]
     pub fn component_of(&self, i: usize) -> Option<usize> {
         match self.label.get(i) {
-            Some(&l) if l < EXTERIOR_UNSEEN => Some(l as usize),
+            Some(&l) if l < CRACK => Some(l as usize),
             _ => None,
         }
     }
 
     /// The hole kind of pixel `i`, or `None` if it is covered.
+    #[inline]
     pub fn kind(&self, i: usize) -> Option<HoleKind> {
         self.component_of(i)
             .and_then(|c| self.components.get(c))
@@ -217,14 +294,31 @@ impl HoleMap {
         self.kind(y as usize * self.width as usize + x as usize)
     }
 
-    /// The pixel indices of a component (breadth-first order from its first pixel).
+    /// Whether pixel `i` is a crack pixel (see the module documentation): an intralayer hole
+    /// pixel between two pixels of one layer at most [`CRACK_WIDTH`] apart.
+    pub fn is_crack(&self, i: usize) -> bool {
+        self.component_of(i)
+            .and_then(|c| self.components.get(c))
+            .is_some_and(|c| c.crack)
+    }
+
+    /// How many hole pixels are crack pixels.
+    pub fn crack_count(&self) -> usize {
+        self.components
+            .iter()
+            .filter(|c| c.crack)
+            .map(|c| c.pixel_count as usize)
+            .sum()
+    }
+
+    /// The pixel indices of a component, in row-major order.
     pub fn component_pixels(&self, c: &HoleComponent) -> &[u32] {
         self.pixels
             .get(c.pixels.0 as usize..c.pixels.1 as usize)
             .unwrap_or(&[])
     }
 
-    /// The layers bordering a component, sorted.
+    /// The layers bordering a component, sorted (for a set of crack pixels, the crack's layer).
     pub fn border_layers(&self, c: &HoleComponent) -> &[LayerId] {
         self.layers
             .get(c.layers.0 as usize..c.layers.1 as usize)
@@ -252,6 +346,7 @@ impl HoleMap {
     /// For hole pixel `i`, its nearest covered pixel (by breadth-first search through the hole)
     /// and the chessboard distance to it; `None` for covered pixels and for holes no covered
     /// pixel borders.
+    #[inline]
     pub fn anchor(&self, i: usize) -> Option<(usize, u16)> {
         self.component_of(i)?;
         match (self.distance.get(i), self.anchor.get(i)) {
@@ -286,14 +381,38 @@ impl HoleMap {
     }
 }
 
-/// The 8-neighbours of pixel `p` in a `w x h` frame (4-neighbours first), and how many there
-/// are. Interior pixels take the fixed offsets.
-#[inline(always)]
-fn neighbours(p: usize, w: usize, h: usize) -> ([usize; 8], usize) {
-    let (x, y) = (p % w, p / w);
-    if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
-        return (
-            [
+/// A `w x h` pixel grid: pixel index to coordinates without a division.
+#[derive(Clone, Copy, Debug)]
+struct Grid {
+    w: u32,
+    h: u32,
+    /// `floor(2^42 / w) + 1`: `(p * inv) >> 42 = p / w` exactly for `p < 2^28` and
+    /// `w <= 2^14` (the error `p (inv w - 2^42) / (w 2^42)` stays below `1 / w`).
+    inv: u64,
+}
+
+impl Grid {
+    fn new(w: u32, h: u32) -> Self {
+        Grid {
+            w,
+            h,
+            inv: (1u64 << 42) / w.max(1) as u64 + 1,
+        }
+    }
+
+    #[inline(always)]
+    fn xy(&self, p: u32) -> (u32, u32) {
+        let y = ((p as u64 * self.inv) >> 42) as u32;
+        (p - y * self.w, y)
+    }
+
+    /// Calls `f` with each 8-neighbour of pixel `p` (4-neighbours first).
+    #[inline(always)]
+    fn each_neighbour(&self, p: u32, mut f: impl FnMut(usize)) {
+        let (x, y) = self.xy(p);
+        if x > 0 && y > 0 && x + 1 < self.w && y + 1 < self.h {
+            let (p, w) = (p as usize, self.w as usize);
+            for q in [
                 p - 1,
                 p + 1,
                 p - w,
@@ -302,42 +421,362 @@ fn neighbours(p: usize, w: usize, h: usize) -> ([usize; 8], usize) {
                 p - w + 1,
                 p + w - 1,
                 p + w + 1,
-            ],
-            8,
-        );
-    }
-    const STEPS: [(isize, isize); 8] = [
-        (-1, 0),
-        (1, 0),
-        (0, -1),
-        (0, 1),
-        (-1, -1),
-        (1, -1),
-        (-1, 1),
-        (1, 1),
-    ];
-    let mut out = [0; 8];
-    let mut k = 0;
-    for (dx, dy) in STEPS {
-        let (qx, qy) = (x as isize + dx, y as isize + dy);
-        if qx >= 0 && qy >= 0 && (qx as usize) < w && (qy as usize) < h {
-            out[k] = qy as usize * w + qx as usize;
-            k += 1;
+            ] {
+                f(q);
+            }
+        } else {
+            let (nb, k) = self.neighbours(p, x, y);
+            for &q in &nb[..k] {
+                f(q as usize);
+            }
         }
     }
-    (out, k)
+
+    /// The 8-neighbours of pixel `p` at `(x, y)` (4-neighbours first), and how many there are.
+    /// Interior pixels take the fixed offsets.
+    #[inline(always)]
+    fn neighbours(&self, p: u32, x: u32, y: u32) -> ([u32; 8], usize) {
+        let w = self.w;
+        if x > 0 && y > 0 && x + 1 < w && y + 1 < self.h {
+            return (
+                [
+                    p - 1,
+                    p + 1,
+                    p - w,
+                    p + w,
+                    p - w - 1,
+                    p - w + 1,
+                    p + w - 1,
+                    p + w + 1,
+                ],
+                8,
+            );
+        }
+        const STEPS: [(i32, i32); 8] = [
+            (-1, 0),
+            (1, 0),
+            (0, -1),
+            (0, 1),
+            (-1, -1),
+            (1, -1),
+            (-1, 1),
+            (1, 1),
+        ];
+        let mut out = [0; 8];
+        let mut k = 0;
+        for (dx, dy) in STEPS {
+            let (qx, qy) = (x as i32 + dx, y as i32 + dy);
+            if qx >= 0 && qy >= 0 && (qx as u32) < w && (qy as u32) < self.h {
+                out[k] = qy as u32 * w + qx as u32;
+                k += 1;
+            }
+        }
+        (out, k)
+    }
 }
+
+/// The directions a crack is looked across: the row and the column. (Not the diagonals: across
+/// a diagonal every corner of a hole is a short run.)
+const ACROSS: [(i32, i32); 2] = [(1, 0), (0, 1)];
+
+/// The layer whose crack hole pixel `(x, y)` is, if it is one (see the module documentation).
+#[inline]
+fn crack_layer(layer: &[LayerId], g: Grid, x: u32, y: u32) -> Option<LayerId> {
+    // The first covered pixel within CRACK_WIDTH along (dx, dy): its distance and layer.
+    let side = |dx: i32, dy: i32| -> Option<(u32, LayerId)> {
+        for k in 1..=CRACK_WIDTH as i32 {
+            let (qx, qy) = (x as i32 + k * dx, y as i32 + k * dy);
+            if qx < 0 || qy < 0 || qx as u32 >= g.w || qy as u32 >= g.h {
+                return None;
+            }
+            let l = layer[qy as usize * g.w as usize + qx as usize];
+            if l != NO_LAYER {
+                return Some((k as u32, l));
+            }
+        }
+        None
+    };
+    let mut best: Option<(u32, LayerId)> = None;
+    for (dx, dy) in ACROSS {
+        let Some((ka, la)) = side(-dx, -dy) else {
+            continue;
+        };
+        let Some((kb, lb)) = side(dx, dy) else {
+            continue;
+        };
+        // The run between them is ka + kb - 1 pixels long.
+        let span = ka + kb;
+        if la == lb && span <= CRACK_WIDTH + 1 && best.is_none_or(|(s, _)| span < s) {
+            best = Some((span, la));
+            if span == 2 {
+                break;
+            }
+        }
+    }
+    best.map(|(_, l)| l)
+}
+
+/// Finds the hole pixels of rows `y0..` of `frame` whose labels, distances and anchors are the
+/// slices given (the band's rows), and examines those next to a covered pixel: their distance
+/// 1, anchor, and whether they are crack pixels.
+fn scan_band(
+    frame: &Frame,
+    g: Grid,
+    y0: u32,
+    label: &mut [u32],
+    distance: &mut [u16],
+    anchor: &mut [u32],
+    band: &mut Band,
+) {
+    band.holes.clear();
+    band.near.clear();
+    let w = g.w as usize;
+    let base = y0 as usize * w;
+    let layer = &frame.layer[..];
+    for (r, row) in layer[base..base + label.len()].chunks_exact(w).enumerate() {
+        let y = y0 + r as u32;
+        let mut chunks = row.chunks_exact(32);
+        let mut x0 = 0;
+        for chunk in chunks.by_ref() {
+            // Most of a frame is covered: skip whole chunks with one vectorised test (NO_LAYER
+            // is the largest id).
+            let chunk: &[LayerId; 32] = chunk.try_into().unwrap_or(&[0; 32]);
+            if chunk.iter().fold(0, |a: LayerId, &l| a.max(l)) == NO_LAYER {
+                // One bit per hole pixel, then visit the set bits only.
+                let mut bits = chunk
+                    .iter()
+                    .enumerate()
+                    .fold(0u32, |m, (k, &l)| m | (((l == NO_LAYER) as u32) << k));
+                while bits != 0 {
+                    let k = bits.trailing_zeros();
+                    bits &= bits - 1;
+                    visit(x0 + k, y, g, frame, base, label, distance, anchor, band);
+                }
+            }
+            x0 += 32;
+        }
+        let rest = chunks.remainder();
+        visit_chunk(rest, x0, y, g, frame, base, label, distance, anchor, band);
+    }
+}
+
+/// The hole pixels of `chunk`, the part of row `y` from column `x0` on (see [`scan_band`]).
+#[allow(clippy::too_many_arguments)]
+fn visit_chunk(
+    chunk: &[LayerId],
+    x0: u32,
+    y: u32,
+    g: Grid,
+    frame: &Frame,
+    base: usize,
+    label: &mut [u32],
+    distance: &mut [u16],
+    anchor: &mut [u32],
+    band: &mut Band,
+) {
+    for (k, &l) in chunk.iter().enumerate() {
+        if l == NO_LAYER {
+            visit(
+                x0 + k as u32,
+                y,
+                g,
+                frame,
+                base,
+                label,
+                distance,
+                anchor,
+                band,
+            );
+        }
+    }
+}
+
+/// Hole pixel `(x, y)` (see [`scan_band`]).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn visit(
+    x: u32,
+    y: u32,
+    g: Grid,
+    frame: &Frame,
+    base: usize,
+    label: &mut [u32],
+    distance: &mut [u16],
+    anchor: &mut [u32],
+    band: &mut Band,
+) {
+    let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
+    let w = g.w as usize;
+    {
+        let p = y * g.w + x;
+        let i = p as usize - base;
+        band.holes.push(p);
+        label[i] = OTHER;
+        distance[i] = 0;
+        if x >= 2 && y >= 2 && x + 2 < g.w && y + 2 < g.h {
+            visit_interior(p, i, frame, w, label, distance, anchor, band);
+            return;
+        }
+        let (nb, n) = g.neighbours(p, x, y);
+        let mut far: Option<(u32, f32)> = None;
+        let (mut first, mut mixed) = (NO_LAYER, false);
+        for &q in &nb[..n] {
+            let lq = layer[q as usize];
+            if lq != NO_LAYER {
+                mixed |= first != NO_LAYER && lq != first;
+                first = lq;
+                let d = depth[q as usize];
+                if far.is_none_or(|(_, fd)| d > fd) {
+                    far = Some((q, d));
+                }
+            }
+        }
+        let Some((q, _)) = far else {
+            return;
+        };
+        distance[i] = 1;
+        anchor[i] = q;
+        band.near.push(p);
+        if let Some(cl) = crack_layer(layer, g, x, y) {
+            label[i] = CRACK + cl as u32;
+            if !mixed {
+                return;
+            }
+            // The anchor of a crack pixel is of the crack's layer (one end of its run is a
+            // neighbour).
+            let mut far: Option<(u32, f32)> = None;
+            for &q in &nb[..n] {
+                if layer[q as usize] == cl {
+                    let d = depth[q as usize];
+                    if far.is_none_or(|(_, fd)| d > fd) {
+                        far = Some((q, d));
+                    }
+                }
+            }
+            if let Some((q, _)) = far {
+                anchor[i] = q;
+            }
+        }
+    }
+}
+
+/// [`visit_chunk`] for a hole pixel at least two pixels from the frame border: fixed offsets,
+/// no bounds to test.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn visit_interior(
+    p: u32,
+    i: usize,
+    frame: &Frame,
+    w: usize,
+    label: &mut [u32],
+    distance: &mut [u16],
+    anchor: &mut [u32],
+    band: &mut Band,
+) {
+    let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
+    let q = p as usize;
+    // The order of `Grid::neighbours`: ties in depth go to the earlier.
+    let at = [
+        q - 1,
+        q + 1,
+        q - w,
+        q + w,
+        q - w - 1,
+        q - w + 1,
+        q + w - 1,
+        q + w + 1,
+    ];
+    let around = at.map(|j| layer[j]);
+    // Inside a hole (nothing covered around): one vectorisable test, no search.
+    if around.iter().fold(NO_LAYER, |a, &b| a.min(b)) == NO_LAYER {
+        return;
+    }
+    let mut far: Option<(usize, f32)> = None;
+    let (mut first, mut mixed) = (NO_LAYER, false);
+    for (&j, &lq) in at.iter().zip(&around) {
+        if lq != NO_LAYER {
+            mixed |= first != NO_LAYER && lq != first;
+            first = lq;
+            let d = depth[j];
+            if far.is_none_or(|(_, fd)| d > fd) {
+                far = Some((j, d));
+            }
+        }
+    }
+    let Some((a, _)) = far else {
+        return;
+    };
+    distance[i] = 1;
+    anchor[i] = a as u32;
+    band.near.push(p);
+    // The run across the pixel along the row, then the column: `a1`, `b1` its neighbours on
+    // either side, `a2`, `b2` the pixels beyond (CRACK_WIDTH = 2).
+    const _: () = assert!(CRACK_WIDTH == 2);
+    let across =
+        |a1: LayerId, b1: LayerId, a2: LayerId, b2: LayerId| match (a1 != NO_LAYER, b1 != NO_LAYER)
+        {
+            (true, true) => (a1 == b1).then_some((2, a1)),
+            (true, false) => (b2 == a1).then_some((3, a1)),
+            (false, true) => (a2 == b1).then_some((3, b1)),
+            (false, false) => None,
+        };
+    let row = across(around[0], around[1], layer[q - 2], layer[q + 2]);
+    let crack = match row {
+        Some((2, l)) => Some(l),
+        _ => match (
+            row,
+            across(around[2], around[3], layer[q - 2 * w], layer[q + 2 * w]),
+        ) {
+            (_, Some((2, l))) => Some(l),
+            (Some((_, l)), _) | (None, Some((_, l))) => Some(l),
+            (None, None) => None,
+        },
+    };
+    let Some(cl) = crack else {
+        return;
+    };
+    label[i] = CRACK + cl as u32;
+    if mixed {
+        // The anchor of a crack pixel is of the crack's layer (one end of its run is a
+        // neighbour).
+        let mut far: Option<(usize, f32)> = None;
+        for (&j, &lq) in at.iter().zip(&around) {
+            if lq == cl {
+                let d = depth[j];
+                if far.is_none_or(|(_, fd)| d > fd) {
+                    far = Some((j, d));
+                }
+            }
+        }
+        if let Some((a, _)) = far {
+            anchor[i] = a as u32;
+        }
+    }
+}
+
+/// Frames below this many pixels are scanned in one piece: the pool's start-up would cost more
+/// than it saves.
+const PARALLEL_PIXELS: usize = 1 << 16;
 
 /// Finds and classifies the holes of `frame` into `map` (see the module documentation).
 pub fn classify(frame: &Frame, map: &mut HoleMap) {
     let w = frame.width() as usize;
     let h = frame.height() as usize;
     let n = w * h;
+    // Only the previous frame's hole pixels need their label reset.
+    if map.label.len() == n {
+        for &p in &map.scan {
+            map.label[p as usize] = COVERED;
+        }
+    } else {
+        map.label.clear();
+        map.label.resize(n, COVERED);
+        map.distance.resize(n, 0);
+        map.anchor.resize(n, 0);
+    }
     map.width = frame.width();
     map.height = frame.height();
-    map.label.resize(n, COVERED);
-    map.distance.resize(n, 0);
-    map.anchor.resize(n, 0);
     map.components.clear();
     map.pixels.clear();
     map.layers.clear();
@@ -351,166 +790,405 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     if frame.layer.len() < n || frame.depth.len() < n || n == 0 {
         return;
     }
-    for (i, (label, &l)) in map.label.iter_mut().zip(&frame.layer[..n]).enumerate() {
-        *label = if l == NO_LAYER { UNSEEN } else { COVERED };
-        if l == NO_LAYER {
-            map.scan.push(i as u32);
-        }
-    }
-    for &p in &map.scan {
-        map.distance[p as usize] = 0;
-    }
+    let g = Grid::new(frame.width(), frame.height());
 
-    // 1. Distance to, and nearest, covered pixel: multi-source breadth-first search from the
-    // hole pixels next to covered ones. Their anchor is their farthest covered neighbour: at a
-    // silhouette a hole shows what is behind.
-    for &p in &map.scan {
-        let p = p as usize;
-        let (nb, k) = neighbours(p, w, h);
-        let mut far: Option<(usize, f32)> = None;
-        for &q in &nb[..k] {
-            if map.label[q] == COVERED {
-                let d = frame.depth[q];
-                if far.is_none_or(|(_, fd)| d > fd) {
-                    far = Some((q, d));
+    // 1. Hole pixels, and those next to a covered pixel: distance 1, their anchor, cracks.
+    let tasks = if n < PARALLEL_PIXELS {
+        1
+    } else {
+        task_count(h)
+    };
+    let per = h.div_ceil(tasks).max(1);
+    let bands = n.div_ceil(per * w);
+    if map.bands.len() < bands {
+        map.bands.resize_with(bands, Band::default);
+    }
+    {
+        let rows = map
+            .label
+            .chunks_mut(per * w)
+            .zip(map.distance.chunks_mut(per * w))
+            .zip(map.anchor.chunks_mut(per * w))
+            .zip(map.bands.iter_mut())
+            .enumerate();
+        if bands == 1 {
+            for (b, (((l, d), a), band)) in rows {
+                scan_band(frame, g, (b * per) as u32, l, d, a, band);
+            }
+        } else {
+            task_pool().scope(|scope| {
+                for (b, (((l, d), a), band)) in rows {
+                    scope.spawn(async move {
+                        scan_band(frame, g, (b * per) as u32, l, d, a, band);
+                    });
                 }
-            }
-        }
-        if let Some((q, _)) = far {
-            map.distance[p] = 1;
-            map.anchor[p] = q as u32;
-            map.frontier.push(p as u32);
+            });
         }
     }
-    let mut head = 0;
-    while let Some(&p) = map.frontier.get(head) {
-        head += 1;
-        let p = p as usize;
-        let d = map.distance[p].saturating_add(1);
-        let a = map.anchor[p];
-        let (nb, k) = neighbours(p, w, h);
-        for &q in &nb[..k] {
-            if map.label[q] == UNSEEN && map.distance[q] == 0 {
-                map.distance[q] = d;
-                map.anchor[q] = a;
-                map.frontier.push(q as u32);
-            }
-        }
+    for band in &map.bands[..bands] {
+        map.scan.extend_from_slice(&band.holes);
+        map.frontier.extend_from_slice(&band.near);
     }
 
-    // 2. The exterior: hole pixels farther than the margin from every sample that connect to the
-    // frame border through such pixels, grown by the margin so that the rim between them and
-    // the samples goes with them.
+    distances(g, map);
+    exterior(g, map);
+
+    // 4. Components: 8-connected pixels of one class (exterior, the cracks of one layer, the
+    // rest), labelled on runs; then the crack pixels next to interlayer components join them.
+    label_components(frame, g, map);
+    if join_tips(g, map) {
+        label_components(frame, g, map);
+    }
+}
+
+/// Step 2 of [`classify`]: distance to, and nearest, covered pixel for the hole pixels not next
+/// to one: breadth-first from those next to covered ones (already in `frontier`), through the
+/// hole.
+fn distances(g: Grid, map: &mut HoleMap) {
+    // Local slices and queue: the compiler keeps them in registers across the pushes.
+    let mut frontier = std::mem::take(&mut map.frontier);
+    let (label, distance, anchor) = (&map.label[..], &mut map.distance[..], &mut map.anchor[..]);
+    let mut head = 0;
+    while let Some(&p) = frontier.get(head) {
+        head += 1;
+        let d = distance[p as usize].saturating_add(1);
+        let a = anchor[p as usize];
+        g.each_neighbour(p, |q| {
+            if label[q] == OTHER && distance[q] == 0 {
+                distance[q] = d;
+                anchor[q] = a;
+                frontier.push(q as u32);
+            }
+        });
+    }
+    map.frontier = frontier;
+}
+
+/// Step 3 of [`classify`]: the exterior, hole pixels farther than the margin from every sample
+/// that connect to the frame border through such pixels, grown by the margin so that the rim
+/// between them and the samples goes with them.
+fn exterior(g: Grid, map: &mut HoleMap) {
+    let (w, h) = (g.w as usize, g.h as usize);
     let margin = map.exterior_margin;
     let deep = |d: u16| d == 0 || d > margin;
-    map.frontier.clear();
+    let mut frontier = std::mem::take(&mut map.frontier);
+    frontier.clear();
+    let (label, distance) = (&mut map.label[..], &map.distance[..]);
     let border = (0..w)
         .flat_map(|x| [x, (h - 1) * w + x])
         .chain((0..h).flat_map(|y| [y * w, y * w + w - 1]));
     for p in border {
-        if map.label[p] == UNSEEN && deep(map.distance[p]) {
-            map.label[p] = EXTERIOR_UNSEEN;
-            map.frontier.push(p as u32);
+        if is_pending(label[p]) && deep(distance[p]) {
+            label[p] = EXTERIOR;
+            frontier.push(p as u32);
         }
     }
     let mut head = 0;
-    while let Some(&p) = map.frontier.get(head) {
+    while let Some(&p) = frontier.get(head) {
         head += 1;
-        let (nb, k) = neighbours(p as usize, w, h);
-        for &q in &nb[..k] {
-            if map.label[q] == UNSEEN && deep(map.distance[q]) {
-                map.label[q] = EXTERIOR_UNSEEN;
-                map.frontier.push(q as u32);
+        g.each_neighbour(p, |q| {
+            if is_pending(label[q]) && deep(distance[q]) {
+                label[q] = EXTERIOR;
+                frontier.push(q as u32);
             }
-        }
+        });
     }
     // Grow ring by ring; `frontier[ring_start..]` is the last ring.
     let mut ring_start = 0;
     for _ in 0..margin {
-        let ring_end = map.frontier.len();
+        let ring_end = frontier.len();
         if ring_start == ring_end {
             break;
         }
         for r in ring_start..ring_end {
-            let (nb, k) = neighbours(map.frontier[r] as usize, w, h);
-            for &q in &nb[..k] {
-                if map.label[q] == UNSEEN {
-                    map.label[q] = EXTERIOR_UNSEEN;
-                    map.frontier.push(q as u32);
+            let p = frontier[r];
+            g.each_neighbour(p, |q| {
+                if is_pending(label[q]) {
+                    label[q] = EXTERIOR;
+                    frontier.push(q as u32);
                 }
-            }
+            });
         }
         ring_start = ring_end;
     }
+    map.frontier = frontier;
+}
 
-    // 3. Components: 8-connected, exterior and other pixels kept apart.
-    let mut counts = HoleCounts::default();
-    for s in 0..map.scan.len() {
-        let start = map.scan[s] as usize;
-        let class = map.label[start];
-        if class != UNSEEN && class != EXTERIOR_UNSEEN {
+/// Stage 3 of the classification: crack pixels 8-adjacent to an interlayer component become
+/// plain hole pixels, and every hole pixel gets its class back for a second labelling. Returns
+/// whether any crack pixel changed.
+fn join_tips(g: Grid, map: &mut HoleMap) -> bool {
+    map.frontier.clear();
+    if map.counts.interlayer == 0 {
+        return false;
+    }
+    for c in &map.components {
+        if !c.crack {
             continue;
         }
-        let c = map.components.len() as u32;
-        let first_pixel = map.pixels.len();
-        let first_layer = map.layers.len();
-        map.label[start] = c;
-        map.pixels.push(start as u32);
-        let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0u32, 0u32);
-        let mut max_distance = 0u16;
-        let mut head = first_pixel;
-        while let Some(&p) = map.pixels.get(head) {
-            head += 1;
-            let p = p as usize;
-            let (px, py) = ((p % w) as u32, (p / w) as u32);
-            x0 = x0.min(px);
-            y0 = y0.min(py);
-            x1 = x1.max(px);
-            y1 = y1.max(py);
-            max_distance = max_distance.max(match map.distance[p] {
+        for &p in &map.pixels[c.pixels.0 as usize..c.pixels.1 as usize] {
+            let (x, y) = g.xy(p);
+            let (nb, k) = g.neighbours(p, x, y);
+            let tip = nb[..k].iter().any(|&q| {
+                let l = map.label[q as usize];
+                l < CRACK && map.components[l as usize].kind == HoleKind::Interlayer
+            });
+            if tip {
+                map.frontier.push(p);
+            }
+        }
+    }
+    if map.frontier.is_empty() {
+        return false;
+    }
+    for c in &map.components {
+        for &p in &map.pixels[c.pixels.0 as usize..c.pixels.1 as usize] {
+            map.label[p as usize] = c.class;
+        }
+    }
+    for &p in &map.frontier {
+        map.label[p as usize] = OTHER;
+    }
+    map.components.clear();
+    map.layers.clear();
+    true
+}
+
+/// Union-find root of run `r`, halving the path on the way.
+#[inline]
+fn find(parent: &mut [u32], mut r: u32) -> u32 {
+    while parent[r as usize] != r {
+        let up = parent[parent[r as usize] as usize];
+        parent[r as usize] = up;
+        r = up;
+    }
+    r
+}
+
+/// Step 4 of [`classify`]: the runs of equal class, joined across consecutive rows, become the
+/// components; their pixels, bounds, border layers and kinds.
+fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
+    let w = g.w as usize;
+    let h = g.h as usize;
+    // Runs, row by row (`scan` is row-major).
+    map.runs.clear();
+    map.row_first.clear();
+    map.row_first.resize(h + 1, 0);
+    let mut row = 0usize;
+    for &p in &map.scan {
+        let (x, y) = g.xy(p);
+        let class = map.label[p as usize];
+        if let Some(r) = map.runs.last_mut()
+            && r.y == y
+            && r.x1 == x
+            && r.class == class
+        {
+            r.x1 += 1;
+            continue;
+        }
+        while row <= y as usize {
+            map.row_first[row] = map.runs.len() as u32;
+            row += 1;
+        }
+        map.runs.push(Run {
+            x0: x,
+            x1: x + 1,
+            y,
+            class,
+        });
+    }
+    while row <= h {
+        map.row_first[row] = map.runs.len() as u32;
+        row += 1;
+    }
+    let runs = &map.runs;
+    let nruns = runs.len();
+    map.parent.clear();
+    map.parent.extend(0..nruns as u32);
+    // Join each run with the runs of the row above it that touch it (8-connected: their column
+    // ranges overlap once widened by one) and have its class.
+    for y in 1..h {
+        let (a0, a1) = (map.row_first[y - 1] as usize, map.row_first[y] as usize);
+        let b1 = map.row_first[y + 1] as usize;
+        let mut i = a0;
+        for j in a1..b1 {
+            let b = runs[j];
+            while i < a1 && runs[i].x1 < b.x0 {
+                i += 1;
+            }
+            let mut k = i;
+            while k < a1 && runs[k].x0 <= b.x1 {
+                if runs[k].class == b.class {
+                    let (ra, rb) = (
+                        find(&mut map.parent, k as u32),
+                        find(&mut map.parent, j as u32),
+                    );
+                    if ra != rb {
+                        // The earlier run stays the root: components keep row-major order.
+                        let (lo, hi) = (ra.min(rb), ra.max(rb));
+                        map.parent[hi as usize] = lo;
+                    }
+                }
+                k += 1;
+            }
+        }
+    }
+    // Component ids in the order of their first run; `order` holds each run's component.
+    map.order.clear();
+    map.order.resize(nruns, 0);
+    let mut ncomp = 0u32;
+    for r in 0..nruns {
+        let root = find(&mut map.parent, r as u32) as usize;
+        map.order[r] = if root == r {
+            ncomp += 1;
+            ncomp - 1
+        } else {
+            map.order[root]
+        };
+    }
+    // Pixel counts, then where each component's pixels go (counting sort, row-major within).
+    let nc = ncomp as usize;
+    map.offsets.clear();
+    map.offsets.resize(nc + 1, 0);
+    for (r, run) in runs.iter().enumerate() {
+        map.offsets[map.order[r] as usize + 1] += run.x1 - run.x0;
+    }
+    for c in 0..nc {
+        map.offsets[c + 1] += map.offsets[c];
+    }
+    map.components.reserve(nc);
+    for c in 0..nc {
+        map.components.push(HoleComponent {
+            kind: HoleKind::Exterior,
+            pixel_count: map.offsets[c + 1] - map.offsets[c],
+            touches_border: false,
+            bounds: [u32::MAX, u32::MAX, 0, 0],
+            max_distance: 0,
+            crack: false,
+            class: OTHER,
+            pixels: (map.offsets[c], map.offsets[c + 1]),
+            layers: (0, 0),
+        });
+    }
+    map.pixels.clear();
+    map.pixels.resize(map.scan.len(), 0);
+    // `offsets[c]` becomes the next free slot of component c.
+    for (r, run) in runs.iter().enumerate() {
+        let c = map.order[r] as usize;
+        let comp = &mut map.components[c];
+        let b = &mut comp.bounds;
+        b[0] = b[0].min(run.x0);
+        b[1] = b[1].min(run.y);
+        b[2] = b[2].max(run.x1 - 1);
+        b[3] = b[3].max(run.y);
+        let start = run.y as usize * w;
+        let at = map.offsets[c] as usize;
+        let len = (run.x1 - run.x0) as usize;
+        let mut max_d = comp.max_distance;
+        for (k, slot) in map.pixels[at..at + len].iter_mut().enumerate() {
+            let p = start + run.x0 as usize + k;
+            *slot = p as u32;
+            max_d = max_d.max(match map.distance[p] {
                 0 => u16::MAX,
                 d => d,
             });
-            let (nb, k) = neighbours(p, w, h);
-            for &q in &nb[..k] {
-                let lq = map.label[q];
-                if lq == class {
-                    map.label[q] = c;
-                    map.pixels.push(q as u32);
-                } else if lq == COVERED {
-                    let l = frame.layer[q];
-                    if let Some(s) = map.stamp.get_mut(l as usize)
-                        && *s != c
-                    {
-                        *s = c;
-                        map.layers.push(l);
+        }
+        comp.max_distance = max_d;
+        map.offsets[c] += len as u32;
+    }
+    // Border layers, one component at a time (runs grouped by component), while `label` still
+    // holds the classes: a neighbouring crack pixel counts as its layer.
+    let layer = &frame.layer[..];
+    let label = &map.label;
+    let by_comp = &mut map.offsets;
+    by_comp.clear();
+    by_comp.resize(nc + 1, 0);
+    for r in 0..nruns {
+        by_comp[map.order[r] as usize + 1] += 1;
+    }
+    for c in 0..nc {
+        by_comp[c + 1] += by_comp[c];
+    }
+    let mut grouped = std::mem::take(&mut map.parent);
+    grouped.clear();
+    grouped.resize(nruns, 0);
+    // `by_comp[c]` is the cursor of component c; afterwards it is where c's runs end.
+    for r in 0..nruns {
+        let c = map.order[r] as usize;
+        grouped[by_comp[c] as usize] = r as u32;
+        by_comp[c] += 1;
+    }
+    let mut counts = HoleCounts::default();
+    for c in 0..nc {
+        let first_layer = map.layers.len();
+        let start = if c == 0 { 0 } else { by_comp[c - 1] as usize };
+        let group = &grouped[start..by_comp[c] as usize];
+        let class = runs[group[0] as usize].class;
+        let stamp = c as u32;
+        if is_crack(class) {
+            map.layers.push((class - CRACK) as LayerId);
+        } else {
+            let mut offer = |q: usize| {
+                let l = match layer[q] {
+                    NO_LAYER if is_crack(label[q]) => (label[q] - CRACK) as LayerId,
+                    NO_LAYER => return,
+                    l => l,
+                };
+                if let Some(s) = map.stamp.get_mut(l as usize)
+                    && *s != stamp
+                {
+                    *s = stamp;
+                    map.layers.push(l);
+                }
+            };
+            for &r in group {
+                let run = runs[r as usize];
+                let (y, x0, x1) = (run.y as usize, run.x0 as usize, run.x1 as usize);
+                let lo = x0.saturating_sub(1);
+                let hi = (x1 + 1).min(w);
+                if x0 > 0 {
+                    offer(y * w + x0 - 1);
+                }
+                if x1 < w {
+                    offer(y * w + x1);
+                }
+                for yy in [y.wrapping_sub(1), y + 1] {
+                    if yy < h {
+                        for q in yy * w + lo..yy * w + hi {
+                            offer(q);
+                        }
                     }
                 }
             }
         }
         let layers = &mut map.layers[first_layer..];
         layers.sort_unstable();
-        let kind = match (class == EXTERIOR_UNSEEN, layers.len()) {
-            (true, _) | (_, 0) => HoleKind::Exterior,
-            (false, 1) => HoleKind::Intralayer,
+        let kind = match (class, layers.len()) {
+            (EXTERIOR, _) | (_, 0) => HoleKind::Exterior,
+            (_, 1) => HoleKind::Intralayer,
             _ => HoleKind::Interlayer,
         };
-        let pixel_count = (map.pixels.len() - first_pixel) as u32;
+        let comp = &mut map.components[c];
+        comp.kind = kind;
+        comp.crack = is_crack(class);
+        comp.class = class;
+        comp.layers = (first_layer as u32, map.layers.len() as u32);
+        let [x0, y0, x1, y1] = comp.bounds;
+        comp.touches_border = x0 == 0 || y0 == 0 || x1 as usize == w - 1 || y1 as usize == h - 1;
+        let count = comp.pixel_count as usize;
         counts.components[kind.index()] += 1;
         match kind {
-            HoleKind::Intralayer => counts.intralayer += pixel_count as usize,
-            HoleKind::Interlayer => counts.interlayer += pixel_count as usize,
-            HoleKind::Exterior => counts.exterior += pixel_count as usize,
+            HoleKind::Intralayer => counts.intralayer += count,
+            HoleKind::Interlayer => counts.interlayer += count,
+            HoleKind::Exterior => counts.exterior += count,
         }
-        map.components.push(HoleComponent {
-            kind,
-            pixel_count,
-            touches_border: x0 == 0 || y0 == 0 || x1 as usize == w - 1 || y1 as usize == h - 1,
-            bounds: [x0, y0, x1, y1],
-            max_distance,
-            pixels: (first_pixel as u32, map.pixels.len() as u32),
-            layers: (first_layer as u32, map.layers.len() as u32),
-        });
+    }
+    map.parent = grouped;
+    // Labels last: the border layers above read the classes.
+    for (r, run) in map.runs.iter().enumerate() {
+        let start = run.y as usize * w;
+        let c = map.order[r];
+        map.label[start + run.x0 as usize..start + run.x1 as usize].fill(c);
     }
     // A stamp equal to a later frame's component index must not survive: reset the used ones.
     for &l in &map.layers {
