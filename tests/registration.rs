@@ -352,12 +352,16 @@ fn leuven_focal_length_pose_and_f_against_the_calibration() {
     assert!(median < 0.3, "median {median}");
 }
 
-/// OpenCV's 54 chessboard corners of the pair, in the undistorted images
-/// (assets/opencv/chessboard_corners01.ron).
-fn chessboard_corners() -> Vec<Match> {
-    let text = std::fs::read_to_string(asset("opencv/chessboard_corners01.ron")).unwrap();
-    let v: Vec<((f64, f64), (f64, f64))> = ron::from_str(&text).unwrap();
-    v.iter()
+/// A match as the RON files write it: `((x1, y1), (x2, y2))`.
+type PointPair = ((f64, f64), (f64, f64));
+
+/// OpenCV's 54 chessboard corners of pair `NN` of the stereo sample, in the undistorted images
+/// (assets/opencv/chessboard_corners.ron).
+fn chessboard_corners(pair: &str) -> Vec<Match> {
+    let text = std::fs::read_to_string(asset("opencv/chessboard_corners.ron")).unwrap();
+    let all: std::collections::BTreeMap<String, Vec<PointPair>> = ron::from_str(&text).unwrap();
+    all[pair]
+        .iter()
         .map(|(a, b)| (DVec2::new(a.0, a.1), DVec2::new(b.0, b.1)))
         .collect()
 }
@@ -396,7 +400,7 @@ fn chessboard_stereo_pair_f_and_pose_against_the_calibration() {
     assert_eq!(g.fundamental_source, FundamentalSource::SparseGuided);
     // F against OpenCV's corners of the board, which the registration never saw, and the
     // reference calibration's F on the same corners (the calibration's RMS is 1.8 px).
-    let corners = chessboard_corners();
+    let corners = chessboard_corners("01");
     let reference = cal.fundamental().unwrap();
     let (med, max) = epipolar_median_max(&g.fundamental, &corners);
     let (ref_med, ref_max) = epipolar_median_max(&reference, &corners);
@@ -438,6 +442,67 @@ fn chessboard_stereo_pair_f_and_pose_against_the_calibration() {
     // pins down worst (unit t_z: ours -0.19, the references -0.14 and -0.02).
     assert!(rot < 2.6 && rot2 < 2.8, "rotation {rot} / {rot2}");
     assert!(tra < 5.0 && tra2 < 12.0, "translation {tra} / {tra2}");
+}
+
+/// Every pair of OpenCV's chessboard stereo set (13 pairs; only pair 01 is bundled): run with
+/// the Debian package `opencv-doc` unpacked (assets/opencv/README.md) as
+/// `OPENCV_DOC_DATA=/tmp/ocv/usr/share/doc/opencv-doc/examples/data cargo test --release --test
+/// registration -- --ignored --nocapture chessboard_set`. Each pair must be either refused or
+/// registered with the focal length reported as not recoverable and, given the intrinsics, a
+/// translation direction near the reference's.
+#[test]
+#[ignore]
+fn chessboard_set_each_pair_is_refused_or_near_the_reference() {
+    let Ok(dir) = std::env::var("OPENCV_DOC_DATA") else {
+        println!("OPENCV_DOC_DATA is not set: nothing to survey");
+        return;
+    };
+    let cal = ReferenceCalibration::load(asset("opencv/chessboard_calibration.ron")).unwrap();
+    let reference = cal.fundamental().unwrap();
+    let first = cal.pose.unwrap();
+    let mut known = RegistrationSettings::default();
+    known.geometry.intrinsics = Some([cal.intrinsics1, cal.intrinsics2]);
+    let mut registered = 0;
+    for k in [
+        "01", "02", "03", "04", "05", "06", "07", "08", "09", "11", "12", "13", "14",
+    ] {
+        let load = |side: &str| {
+            let img = load_color(Path::new(&dir).join(format!("{side}{k}.jpg"))).unwrap();
+            let (ki, di) = if side == "left" {
+                (&cal.intrinsics1, &cal.distortion1)
+            } else {
+                (&cal.intrinsics2, &cal.distortion2)
+            };
+            undistort(&img, ki, di).unwrap()
+        };
+        let (a, b) = (load("left"), load("right"));
+        let corners = chessboard_corners(k);
+        let (ref_med, _) = epipolar_median_max(&reference, &corners);
+        let r = match register_pair(&a, &b, &RegistrationSettings::default()) {
+            Err(IbrError::Degenerate(m)) => {
+                println!("{k}: refused ({m})");
+                continue;
+            }
+            other => other.unwrap(),
+        };
+        registered += 1;
+        let g = &r.geometry;
+        let (med, max) = epipolar_median_max(&g.fundamental, &corners);
+        assert!(
+            matches!(g.focal, FocalEstimate::NotRecoverable { .. }),
+            "{k}: {:?}",
+            g.focal
+        );
+        let pose = register_pair(&a, &b, &known).unwrap().geometry.pose;
+        let rot = rotation_angle_deg(&pose.rotation, &first.rotation);
+        let tra = translation_angle_deg(pose.translation, first.translation);
+        println!(
+            "{k}: corners median {med:.2} px, max {max:.2} (reference F {ref_med:.2}); known \
+             intrinsics: rotation {rot:.2} deg, translation direction {tra:.2} deg"
+        );
+        assert!(tra < 10.0, "{k}: translation direction {tra} degrees off");
+    }
+    println!("{registered} of 13 pairs registered");
 }
 
 fn degenerate(r: Result<PairRegistration, IbrError>) -> String {

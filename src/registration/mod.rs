@@ -40,7 +40,13 @@
 //!   `F` gives 0.79 px (6.9 px). With the calibration's intrinsics the pose is within 2.0
 //!   degrees (rotation) and 3.4 degrees (translation direction) of the reference pose, 2.2 and
 //!   10.1 degrees of the second reference (the two differ by 7.0 degrees). The focal length is
-//!   reported as not recoverable (a near-parallel rig).
+//!   reported as not recoverable (a near-parallel rig: [`pair::PRINCIPAL_MARGIN`]).
+//! - The whole chessboard set (13 pairs, an ignored test over the Debian package): 6 pairs
+//!   register, 7 are refused (the flow samples on the sparse `F`'s lines do not agree on one
+//!   `F`). On the registered ones the board corners lie at a median 0.7 to 5.5 px from the
+//!   recovered `F`'s lines (the reference's `F`: 0.8 to 1.3 px); with the intrinsics the
+//!   translation direction is 2.1 to 8.3 degrees and the rotation 2.0 to 7.3 degrees from the
+//!   reference pose; the focal length is reported as not recoverable on all of them.
 //!
 //! Speed: about 3.5 s for the Motorcycle pair on 2 busy cores (`benches/registration.rs`):
 //! 0.34 s sparse stage, 0.86 s free pass, 1.86 s epipolar pass.

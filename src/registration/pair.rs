@@ -584,6 +584,32 @@ fn refine_pose(start: Pose, k1: &Intrinsics, k2: &Intrinsics, matches: &[Match])
     pose
 }
 
+/// [`calibrate`] reports the focal length as not recoverable when either principal point lies
+/// closer than this fraction of the image diagonal to the epipolar line of the other's. At that
+/// line the configuration is degenerate (the optical axes are coplanar with the baseline: the
+/// module docs of [`crate::geometry::focal`]); the principal points are assumed at the image
+/// centres, and a real one is commonly a few percent of the diagonal off, so closer than that
+/// the data cannot tell the pair from a degenerate one. (The chessboard pairs of OpenCV's stereo
+/// sample sit at 7 to 11 px of an 800 px diagonal, where the closed forms give 16 to 1760 px
+/// for a 535 px lens; Leuven at 85 and 284 px of 938.)
+pub const PRINCIPAL_MARGIN: f64 = 0.02;
+
+/// Distances (pixels) of each principal point from the epipolar line of the other's.
+fn principal_offsets(f: &DMat3, p1: DVec2, p2: DVec2) -> (f64, f64) {
+    let (h1, h2) = (p1.extend(1.0), p2.extend(1.0));
+    let (l2, l1) = (*f * h1, f.transpose() * h2);
+    let r = h2.dot(l2).abs();
+    (r / l1.truncate().length(), r / l2.truncate().length())
+}
+
+/// Kruppa's equal-focal closed form, else the geometric mean of Bougnoux's pair.
+fn closed_form_focal(f: &DMat3, p1: DVec2, p2: DVec2) -> Option<f64> {
+    kruppa_equal_focal(f, p1, p2)
+        .ok()
+        .or_else(|| bougnoux(f, p1, p2).ok().map(|(a, b)| (a * b).sqrt()))
+        .filter(|v| v.is_finite() && *v > 0.0)
+}
+
 /// The focal length, calibrations and pose for `F` and its inlier matches.
 pub fn calibrate(
     f: &DMat3,
@@ -600,14 +626,23 @@ pub fn calibrate(
         return Ok((FocalEstimate::Known { focal: k1.focal }, k1, k2, pose));
     }
     let (p1, p2) = (centre(size1), centre(size2));
-    let closed = kruppa_equal_focal(f, p1, p2)
-        .ok()
-        .or_else(|| bougnoux(f, p1, p2).ok().map(|(a, b)| (a * b).sqrt()))
-        .filter(|v| v.is_finite() && *v > 0.0);
+    let closed = closed_form_focal(f, p1, p2);
     let diag = ((size1.0 as f64).powi(2) + (size1.1 as f64).powi(2)).sqrt();
     // A start far outside any real lens (a tenth to ten times the diagonal) is noise.
     let start = closed.filter(|v| *v > 0.1 * diag && *v < 10.0 * diag);
-    let refined = refine_focal(start.unwrap_or(diag), f, inliers, p1, p2);
+    let margin = PRINCIPAL_MARGIN * diag;
+    let (o1, o2) = principal_offsets(f, p1, p2);
+    let refined = if o1.min(o2) < margin {
+        Err(IbrError::Degenerate(format!(
+            "the principal points lie {o1:.1} and {o2:.1} px from each other's epipolar lines, \
+             less than the {margin:.0} px by which a real principal point may miss the image \
+             centre where it is assumed: the optical axes are nearly coplanar with the baseline \
+             (a near-parallel or weakly verging rig), so the pair does not determine the focal \
+             length"
+        )))
+    } else {
+        refine_focal(start.unwrap_or(diag), f, inliers, p1, p2)
+    };
     let (focal, pose) = match refined {
         Ok(fit) => (
             FocalEstimate::Recovered {
