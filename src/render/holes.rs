@@ -9,7 +9,8 @@
 //!
 //! 1. **Cracks.** A hole pixel is a *crack pixel of layer `L`* when along its row or its column
 //!    the run of hole pixels through it is at most [`CRACK_WIDTH`] pixels long with a pixel of `L`
-//!    at both ends (the shorter run decides, the row on a tie). The 8-connected sets of crack pixels of one layer are [`HoleKind::Intralayer`]
+//!    at both ends, at depths within [`CRACK_DEPTH_TOLERANCE`] of each other (the shorter run
+//!    decides, the row on a tie; [`crack_ends`] gives the two ends). The 8-connected sets of crack pixels of one layer are [`HoleKind::Intralayer`]
 //!    components bordered by `L` alone, wherever they lead.
 //! 2. **The rest.** The other hole pixels form 8-connected components, named by the layers
 //!    8-adjacent to them, a neighbouring crack pixel counting as its layer:
@@ -311,6 +312,16 @@ impl HoleMap {
             .sum()
     }
 
+    /// Gives the components of crack pixels the kind `kind` (they are
+    /// [`HoleKind::Intralayer`] after [`classify`]): a filler that has closed the cracks itself
+    /// hides them from the EWA fill this way, and restores them after. [`HoleMap::counts`] is
+    /// left as classified.
+    pub(crate) fn set_crack_kind(&mut self, kind: HoleKind) {
+        for c in self.components.iter_mut().filter(|c| c.crack) {
+            c.kind = kind;
+        }
+    }
+
     /// The pixel indices of a component, in row-major order.
     pub fn component_pixels(&self, c: &HoleComponent) -> &[u32] {
         self.pixels
@@ -479,41 +490,58 @@ impl Grid {
 /// a diagonal every corner of a hole is a short run.)
 const ACROSS: [(i32, i32); 2] = [(1, 0), (0, 1)];
 
-/// The layer whose crack hole pixel `(x, y)` is, if it is one (see the module documentation).
-#[inline]
-fn crack_layer(layer: &[LayerId], g: Grid, x: u32, y: u32) -> Option<LayerId> {
-    // The first covered pixel within CRACK_WIDTH along (dx, dy): its distance and layer.
-    let side = |dx: i32, dy: i32| -> Option<(u32, LayerId)> {
+/// Largest relative depth difference between the two ends of a crack (see
+/// [`crack_ends`]): across a wider step the two ends are two surfaces of the layer, and the hole
+/// between them is a disocclusion inside it.
+pub const CRACK_DEPTH_TOLERANCE: f32 = 0.05;
+
+/// The two covered pixels that end the crack through hole pixel `(x, y)` of `frame`, with their
+/// distances from it, if the pixel is a crack pixel: along the row or else the column, the run
+/// of hole pixels through it is at most [`CRACK_WIDTH`] long and ends at both sides in pixels of
+/// one layer whose depths differ by at most [`CRACK_DEPTH_TOLERANCE`] (relative). The shorter
+/// run is taken, the row on a tie. `None` for covered pixels, pixels outside the frame and holes
+/// that are no crack.
+pub fn crack_ends(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2])> {
+    let (w, h) = (frame.width(), frame.height());
+    let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
+    let at = |x: u32, y: u32| y as usize * w as usize + x as usize;
+    if x >= w || y >= h || layer.get(at(x, y)) != Some(&NO_LAYER) {
+        return None;
+    }
+    // The first covered pixel within CRACK_WIDTH along (dx, dy): its index and distance.
+    let side = |dx: i32, dy: i32| -> Option<(usize, u32)> {
         for k in 1..=CRACK_WIDTH as i32 {
             let (qx, qy) = (x as i32 + k * dx, y as i32 + k * dy);
-            if qx < 0 || qy < 0 || qx as u32 >= g.w || qy as u32 >= g.h {
+            if qx < 0 || qy < 0 || qx as u32 >= w || qy as u32 >= h {
                 return None;
             }
-            let l = layer[qy as usize * g.w as usize + qx as usize];
-            if l != NO_LAYER {
-                return Some((k as u32, l));
+            let q = at(qx as u32, qy as u32);
+            if *layer.get(q)? != NO_LAYER {
+                return Some((q, k as u32));
             }
         }
         None
     };
-    let mut best: Option<(u32, LayerId)> = None;
+    let mut best: Option<([usize; 2], [u32; 2])> = None;
     for (dx, dy) in ACROSS {
-        let Some((ka, la)) = side(-dx, -dy) else {
-            continue;
-        };
-        let Some((kb, lb)) = side(dx, dy) else {
+        let (Some((a, ka)), Some((b, kb))) = (side(-dx, -dy), side(dx, dy)) else {
             continue;
         };
         // The run between them is ka + kb - 1 pixels long.
         let span = ka + kb;
-        if la == lb && span <= CRACK_WIDTH + 1 && best.is_none_or(|(s, _)| span < s) {
-            best = Some((span, la));
+        let (za, zb) = (depth[a], depth[b]);
+        if layer[a] == layer[b]
+            && span <= CRACK_WIDTH + 1
+            && (za - zb).abs() <= CRACK_DEPTH_TOLERANCE * za.max(zb)
+            && best.is_none_or(|(_, k)| span < k[0] + k[1])
+        {
+            best = Some(([a, b], [ka, kb]));
             if span == 2 {
                 break;
             }
         }
     }
-    best.map(|(_, l)| l)
+    best
 }
 
 /// Finds the hole pixels of rows `y0..` of `frame` whose labels, distances and anchors are the
@@ -614,7 +642,7 @@ fn visit(
         label[i] = OTHER;
         distance[i] = 0;
         if x >= 2 && y >= 2 && x + 2 < g.w && y + 2 < g.h {
-            visit_interior(p, i, frame, w, label, distance, anchor, band);
+            visit_interior(p, x, y, i, frame, w, label, distance, anchor, band);
             return;
         }
         let (nb, n) = g.neighbours(p, x, y);
@@ -637,7 +665,8 @@ fn visit(
         distance[i] = 1;
         anchor[i] = q;
         band.near.push(p);
-        if let Some(cl) = crack_layer(layer, g, x, y) {
+        if let Some(([a, _], _)) = crack_ends(frame, x, y) {
+            let cl = layer[a];
             label[i] = CRACK + cl as u32;
             if !mixed {
                 return;
@@ -666,6 +695,8 @@ fn visit(
 #[inline(always)]
 fn visit_interior(
     p: u32,
+    x: u32,
+    y: u32,
     i: usize,
     frame: &Frame,
     w: usize,
@@ -710,32 +741,10 @@ fn visit_interior(
     distance[i] = 1;
     anchor[i] = a as u32;
     band.near.push(p);
-    // The run across the pixel along the row, then the column: `a1`, `b1` its neighbours on
-    // either side, `a2`, `b2` the pixels beyond (CRACK_WIDTH = 2).
-    const _: () = assert!(CRACK_WIDTH == 2);
-    let across =
-        |a1: LayerId, b1: LayerId, a2: LayerId, b2: LayerId| match (a1 != NO_LAYER, b1 != NO_LAYER)
-        {
-            (true, true) => (a1 == b1).then_some((2, a1)),
-            (true, false) => (b2 == a1).then_some((3, a1)),
-            (false, true) => (a2 == b1).then_some((3, b1)),
-            (false, false) => None,
-        };
-    let row = across(around[0], around[1], layer[q - 2], layer[q + 2]);
-    let crack = match row {
-        Some((2, l)) => Some(l),
-        _ => match (
-            row,
-            across(around[2], around[3], layer[q - 2 * w], layer[q + 2 * w]),
-        ) {
-            (_, Some((2, l))) => Some(l),
-            (Some((_, l)), _) | (None, Some((_, l))) => Some(l),
-            (None, None) => None,
-        },
-    };
-    let Some(cl) = crack else {
+    let Some(([e, _], _)) = crack_ends(frame, x, y) else {
         return;
     };
+    let cl = layer[e];
     label[i] = CRACK + cl as u32;
     if mixed {
         // The anchor of a crack pixel is of the crack's layer (one end of its run is a
@@ -968,17 +977,34 @@ fn find(parent: &mut [u32], mut r: u32) -> u32 {
 /// Step 4 of [`classify`]: the runs of equal class, joined across consecutive rows, become the
 /// components; their pixels, bounds, border layers and kinds.
 fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
+    // Separate borrows of the fields: no aliasing between them, so the compiler keeps their
+    // pointers in registers across the pushes.
+    let HoleMap {
+        label,
+        distance,
+        components,
+        pixels,
+        layers,
+        scan,
+        stamp,
+        runs,
+        row_first,
+        parent,
+        order,
+        offsets,
+        ..
+    } = map;
     let w = g.w as usize;
     let h = g.h as usize;
     // Runs, row by row (`scan` is row-major).
-    map.runs.clear();
-    map.row_first.clear();
-    map.row_first.resize(h + 1, 0);
+    runs.clear();
+    row_first.clear();
+    row_first.resize(h + 1, 0);
     let mut row = 0usize;
-    for &p in &map.scan {
+    for &p in scan.iter() {
         let (x, y) = g.xy(p);
-        let class = map.label[p as usize];
-        if let Some(r) = map.runs.last_mut()
+        let class = label[p as usize];
+        if let Some(r) = runs.last_mut()
             && r.y == y
             && r.x1 == x
             && r.class == class
@@ -987,10 +1013,10 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
             continue;
         }
         while row <= y as usize {
-            map.row_first[row] = map.runs.len() as u32;
+            row_first[row] = runs.len() as u32;
             row += 1;
         }
-        map.runs.push(Run {
+        runs.push(Run {
             x0: x,
             x1: x + 1,
             y,
@@ -998,18 +1024,18 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
         });
     }
     while row <= h {
-        map.row_first[row] = map.runs.len() as u32;
+        row_first[row] = runs.len() as u32;
         row += 1;
     }
-    let runs = &map.runs;
+    let runs = &runs;
     let nruns = runs.len();
-    map.parent.clear();
-    map.parent.extend(0..nruns as u32);
+    parent.clear();
+    parent.extend(0..nruns as u32);
     // Join each run with the runs of the row above it that touch it (8-connected: their column
     // ranges overlap once widened by one) and have its class.
     for y in 1..h {
-        let (a0, a1) = (map.row_first[y - 1] as usize, map.row_first[y] as usize);
-        let b1 = map.row_first[y + 1] as usize;
+        let (a0, a1) = (row_first[y - 1] as usize, row_first[y] as usize);
+        let b1 = row_first[y + 1] as usize;
         let mut i = a0;
         for j in a1..b1 {
             let b = runs[j];
@@ -1020,13 +1046,13 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
             while k < a1 && runs[k].x0 <= b.x1 {
                 if runs[k].class == b.class {
                     let (ra, rb) = (
-                        find(&mut map.parent, k as u32),
-                        find(&mut map.parent, j as u32),
+                        find(&mut parent[..], k as u32),
+                        find(&mut parent[..], j as u32),
                     );
                     if ra != rb {
                         // The earlier run stays the root: components keep row-major order.
                         let (lo, hi) = (ra.min(rb), ra.max(rb));
-                        map.parent[hi as usize] = lo;
+                        parent[hi as usize] = lo;
                     }
                 }
                 k += 1;
@@ -1034,111 +1060,111 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
         }
     }
     // Component ids in the order of their first run; `order` holds each run's component.
-    map.order.clear();
-    map.order.resize(nruns, 0);
+    order.clear();
+    order.resize(nruns, 0);
     let mut ncomp = 0u32;
     for r in 0..nruns {
-        let root = find(&mut map.parent, r as u32) as usize;
-        map.order[r] = if root == r {
+        let root = find(&mut parent[..], r as u32) as usize;
+        order[r] = if root == r {
             ncomp += 1;
             ncomp - 1
         } else {
-            map.order[root]
+            order[root]
         };
     }
     // Pixel counts, then where each component's pixels go (counting sort, row-major within).
     let nc = ncomp as usize;
-    map.offsets.clear();
-    map.offsets.resize(nc + 1, 0);
+    offsets.clear();
+    offsets.resize(nc + 1, 0);
     for (r, run) in runs.iter().enumerate() {
-        map.offsets[map.order[r] as usize + 1] += run.x1 - run.x0;
+        offsets[order[r] as usize + 1] += run.x1 - run.x0;
     }
     for c in 0..nc {
-        map.offsets[c + 1] += map.offsets[c];
+        offsets[c + 1] += offsets[c];
     }
-    map.components.reserve(nc);
+    components.reserve(nc);
     for c in 0..nc {
-        map.components.push(HoleComponent {
+        components.push(HoleComponent {
             kind: HoleKind::Exterior,
-            pixel_count: map.offsets[c + 1] - map.offsets[c],
+            pixel_count: offsets[c + 1] - offsets[c],
             touches_border: false,
             bounds: [u32::MAX, u32::MAX, 0, 0],
             max_distance: 0,
             crack: false,
             class: OTHER,
-            pixels: (map.offsets[c], map.offsets[c + 1]),
+            pixels: (offsets[c], offsets[c + 1]),
             layers: (0, 0),
         });
     }
-    map.pixels.clear();
-    map.pixels.resize(map.scan.len(), 0);
+    pixels.clear();
+    pixels.resize(scan.len(), 0);
     // `offsets[c]` becomes the next free slot of component c.
     for (r, run) in runs.iter().enumerate() {
-        let c = map.order[r] as usize;
-        let comp = &mut map.components[c];
+        let c = order[r] as usize;
+        let comp = &mut components[c];
         let b = &mut comp.bounds;
         b[0] = b[0].min(run.x0);
         b[1] = b[1].min(run.y);
         b[2] = b[2].max(run.x1 - 1);
         b[3] = b[3].max(run.y);
         let start = run.y as usize * w;
-        let at = map.offsets[c] as usize;
+        let at = offsets[c] as usize;
         let len = (run.x1 - run.x0) as usize;
         let mut max_d = comp.max_distance;
-        for (k, slot) in map.pixels[at..at + len].iter_mut().enumerate() {
+        for (k, slot) in pixels[at..at + len].iter_mut().enumerate() {
             let p = start + run.x0 as usize + k;
             *slot = p as u32;
-            max_d = max_d.max(match map.distance[p] {
+            max_d = max_d.max(match distance[p] {
                 0 => u16::MAX,
                 d => d,
             });
         }
         comp.max_distance = max_d;
-        map.offsets[c] += len as u32;
+        offsets[c] += len as u32;
     }
     // Border layers, one component at a time (runs grouped by component), while `label` still
     // holds the classes: a neighbouring crack pixel counts as its layer.
     let layer = &frame.layer[..];
-    let label = &map.label;
-    let by_comp = &mut map.offsets;
+    let classes = &label[..];
+    let by_comp = offsets;
     by_comp.clear();
     by_comp.resize(nc + 1, 0);
     for r in 0..nruns {
-        by_comp[map.order[r] as usize + 1] += 1;
+        by_comp[order[r] as usize + 1] += 1;
     }
     for c in 0..nc {
         by_comp[c + 1] += by_comp[c];
     }
-    let mut grouped = std::mem::take(&mut map.parent);
+    let mut grouped = std::mem::take(parent);
     grouped.clear();
     grouped.resize(nruns, 0);
     // `by_comp[c]` is the cursor of component c; afterwards it is where c's runs end.
     for r in 0..nruns {
-        let c = map.order[r] as usize;
+        let c = order[r] as usize;
         grouped[by_comp[c] as usize] = r as u32;
         by_comp[c] += 1;
     }
     let mut counts = HoleCounts::default();
     for c in 0..nc {
-        let first_layer = map.layers.len();
+        let first_layer = layers.len();
         let start = if c == 0 { 0 } else { by_comp[c - 1] as usize };
         let group = &grouped[start..by_comp[c] as usize];
         let class = runs[group[0] as usize].class;
-        let stamp = c as u32;
+        let mark = c as u32;
         if is_crack(class) {
-            map.layers.push((class - CRACK) as LayerId);
+            layers.push((class - CRACK) as LayerId);
         } else {
             let mut offer = |q: usize| {
                 let l = match layer[q] {
-                    NO_LAYER if is_crack(label[q]) => (label[q] - CRACK) as LayerId,
+                    NO_LAYER if is_crack(classes[q]) => (classes[q] - CRACK) as LayerId,
                     NO_LAYER => return,
                     l => l,
                 };
-                if let Some(s) = map.stamp.get_mut(l as usize)
-                    && *s != stamp
+                if let Some(s) = stamp.get_mut(l as usize)
+                    && *s != mark
                 {
-                    *s = stamp;
-                    map.layers.push(l);
+                    *s = mark;
+                    layers.push(l);
                 }
             };
             for &r in group {
@@ -1161,18 +1187,18 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
                 }
             }
         }
-        let layers = &mut map.layers[first_layer..];
-        layers.sort_unstable();
-        let kind = match (class, layers.len()) {
+        let mine = &mut layers[first_layer..];
+        mine.sort_unstable();
+        let kind = match (class, mine.len()) {
             (EXTERIOR, _) | (_, 0) => HoleKind::Exterior,
             (_, 1) => HoleKind::Intralayer,
             _ => HoleKind::Interlayer,
         };
-        let comp = &mut map.components[c];
+        let comp = &mut components[c];
         comp.kind = kind;
         comp.crack = is_crack(class);
         comp.class = class;
-        comp.layers = (first_layer as u32, map.layers.len() as u32);
+        comp.layers = (first_layer as u32, layers.len() as u32);
         let [x0, y0, x1, y1] = comp.bounds;
         comp.touches_border = x0 == 0 || y0 == 0 || x1 as usize == w - 1 || y1 as usize == h - 1;
         let count = comp.pixel_count as usize;
@@ -1183,16 +1209,16 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
             HoleKind::Exterior => counts.exterior += count,
         }
     }
-    map.parent = grouped;
+    *parent = grouped;
     // Labels last: the border layers above read the classes.
-    for (r, run) in map.runs.iter().enumerate() {
+    for (r, run) in runs.iter().enumerate() {
         let start = run.y as usize * w;
-        let c = map.order[r];
-        map.label[start + run.x0 as usize..start + run.x1 as usize].fill(c);
+        let c = order[r];
+        label[start + run.x0 as usize..start + run.x1 as usize].fill(c);
     }
     // A stamp equal to a later frame's component index must not survive: reset the used ones.
-    for &l in &map.layers {
-        if let Some(s) = map.stamp.get_mut(l as usize) {
+    for &l in layers.iter() {
+        if let Some(s) = stamp.get_mut(l as usize) {
             *s = u32::MAX;
         }
     }
