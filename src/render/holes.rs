@@ -19,9 +19,9 @@
 //!    - [`HoleKind::Interlayer`]: two or more layers border it (a disocclusion between layers):
 //!      filled from the original layers, never by blending across them.
 //!
-//! 3. **Tips.** A crack pixel 8-adjacent to an interlayer component of stage 2 joins it (and the
-//!    components are labelled once more): the narrow end of a disocclusion between layers looks
-//!    like a crack of the layer around it, but belongs to the disocclusion.
+//! 3. **Tips.** A crack pixel 8-adjacent to an interlayer component of stage 2 joins it: the
+//!    narrow end of a disocclusion between layers looks like a crack of the layer around it, but
+//!    belongs to the disocclusion.
 //!
 //! A crack inside one layer that runs into a disocclusion between layers thus stays intralayer
 //! up to the pixel next to the disocclusion, and the disocclusion is interlayer.
@@ -99,8 +99,6 @@ pub struct HoleComponent {
     /// covered pixel can be reached from it).
     pub max_distance: u16,
     crack: bool,
-    /// The class its pixels had: `OTHER`, `EXTERIOR` or `CRACK + layer`.
-    class: u32,
     pixels: (u32, u32),
     layers: (u32, u32),
 }
@@ -845,9 +843,7 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     // 4. Components: 8-connected pixels of one class (exterior, the cracks of one layer, the
     // rest), labelled on runs; then the crack pixels next to interlayer components join them.
     label_components(frame, g, map);
-    if join_tips(g, map) {
-        label_components(frame, g, map);
-    }
+    join_tips(g, map);
 }
 
 /// Step 2 of [`classify`]: distance to, and nearest, covered pixel for the hole pixels not next
@@ -923,44 +919,105 @@ fn exterior(g: Grid, map: &mut HoleMap) {
     map.frontier = frontier;
 }
 
-/// Stage 3 of the classification: crack pixels 8-adjacent to an interlayer component become
-/// plain hole pixels, and every hole pixel gets its class back for a second labelling. Returns
-/// whether any crack pixel changed.
-fn join_tips(g: Grid, map: &mut HoleMap) -> bool {
-    map.frontier.clear();
+/// Stage 3 of the classification: every crack pixel 8-adjacent to an interlayer component
+/// joins it (the first such neighbour's, decided on the labelling before any pixel moves);
+/// crack components left empty go, and the pixel lists, bounds and counts follow.
+fn join_tips(g: Grid, map: &mut HoleMap) {
     if map.counts.interlayer == 0 {
-        return false;
+        return;
     }
-    for c in &map.components {
-        if !c.crack {
-            continue;
-        }
-        for &p in &map.pixels[c.pixels.0 as usize..c.pixels.1 as usize] {
-            let (x, y) = g.xy(p);
-            let (nb, k) = g.neighbours(p, x, y);
-            let tip = nb[..k].iter().any(|&q| {
-                let l = map.label[q as usize];
-                l < CRACK && map.components[l as usize].kind == HoleKind::Interlayer
+    let HoleMap {
+        label,
+        distance,
+        components,
+        pixels,
+        scan,
+        frontier: tips,
+        parent: into,
+        offsets: remap,
+        counts,
+        ..
+    } = map;
+    tips.clear();
+    into.clear();
+    for c in components.iter().filter(|c| c.crack) {
+        for &p in &pixels[c.pixels.0 as usize..c.pixels.1 as usize] {
+            let mut target = None;
+            g.each_neighbour(p, |q| {
+                let l = label[q];
+                if target.is_none()
+                    && l < CRACK
+                    && components[l as usize].kind == HoleKind::Interlayer
+                {
+                    target = Some(l);
+                }
             });
-            if tip {
-                map.frontier.push(p);
+            if let Some(t) = target {
+                tips.push(p);
+                into.push(t);
             }
         }
     }
-    if map.frontier.is_empty() {
-        return false;
+    if tips.is_empty() {
+        return;
     }
-    for c in &map.components {
-        for &p in &map.pixels[c.pixels.0 as usize..c.pixels.1 as usize] {
-            map.label[p as usize] = c.class;
+    for (&p, &t) in tips.iter().zip(into.iter()) {
+        let from = label[p as usize] as usize;
+        label[p as usize] = t;
+        components[from].pixel_count -= 1;
+        components[t as usize].pixel_count += 1;
+    }
+    counts.intralayer -= tips.len();
+    counts.interlayer += tips.len();
+    // New component indices, without the emptied ones.
+    remap.clear();
+    let mut kept = 0u32;
+    for c in components.iter() {
+        remap.push(kept);
+        if c.pixel_count > 0 {
+            kept += 1;
+        } else {
+            counts.components[c.kind.index()] -= 1;
         }
     }
-    for &p in &map.frontier {
-        map.label[p as usize] = OTHER;
+    let mut at = 0u32;
+    let mut slot = 0;
+    for k in 0..components.len() {
+        if components[k].pixel_count == 0 {
+            continue;
+        }
+        let mut c = components[k].clone();
+        c.pixels = (at, at);
+        c.bounds = [u32::MAX, u32::MAX, 0, 0];
+        c.max_distance = 0;
+        at += c.pixel_count;
+        components[slot] = c;
+        slot += 1;
     }
-    map.components.clear();
-    map.layers.clear();
-    true
+    components.truncate(slot);
+    // The pixel lists again, row-major within each component, with bounds and distances.
+    let (w, h) = (g.w, g.h);
+    for &p in scan.iter() {
+        let l = &mut label[p as usize];
+        *l = remap[*l as usize];
+        let c = &mut components[*l as usize];
+        pixels[c.pixels.1 as usize] = p;
+        c.pixels.1 += 1;
+        let (x, y) = g.xy(p);
+        let b = &mut c.bounds;
+        b[0] = b[0].min(x);
+        b[1] = b[1].min(y);
+        b[2] = b[2].max(x);
+        b[3] = b[3].max(y);
+        c.max_distance = c.max_distance.max(match distance[p as usize] {
+            0 => u16::MAX,
+            d => d,
+        });
+    }
+    for c in components.iter_mut() {
+        let [x0, y0, x1, y1] = c.bounds;
+        c.touches_border = x0 == 0 || y0 == 0 || x1 == w - 1 || y1 == h - 1;
+    }
 }
 
 /// Union-find root of run `r`, halving the path on the way.
@@ -1091,7 +1148,6 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
             bounds: [u32::MAX, u32::MAX, 0, 0],
             max_distance: 0,
             crack: false,
-            class: OTHER,
             pixels: (offsets[c], offsets[c + 1]),
             layers: (0, 0),
         });
@@ -1197,7 +1253,6 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
         let comp = &mut components[c];
         comp.kind = kind;
         comp.crack = is_crack(class);
-        comp.class = class;
         comp.layers = (first_layer as u32, layers.len() as u32);
         let [x0, y0, x1, y1] = comp.bounds;
         comp.touches_border = x0 == 0 || y0 == 0 || x1 as usize == w - 1 || y1 as usize == h - 1;
