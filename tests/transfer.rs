@@ -812,3 +812,33 @@ fn views_rendered_through_the_tensor_match_the_calibrated_maps() {
         "{same}/{n}, {p} dB"
     );
 }
+
+#[test]
+fn a_reused_renderer_gives_what_a_fresh_one_gives() {
+    // The EWA keeps per-anchor kernels between pixels of a fill; nothing may leak from one
+    // render into the next (other view, other magnification, other hole pixels).
+    let (w, h, f) = (160u32, 120u32, 140.0);
+    let scene = box_scene();
+    let left = at(f, w, h, DVec3::new(-0.3, 0.0, 0.0));
+    let (a, _) = scene.reference(&left, w, h);
+    let s = RenderSettings::default();
+    let mut reused = ViewRenderer::new();
+    for (k, centre) in [
+        DVec3::new(0.1, -0.05, 0.0),
+        DVec3::new(-0.2, 0.05, 0.1),
+        DVec3::new(0.0, 0.0, -0.1),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let view = at(f * (1.5 + 0.2 * k as f64), w, h, centre);
+        let again = reused.render(&[&a], &view, w, h, &s).unwrap();
+        assert!(again.stats.filled > 500, "{:?}", again.stats);
+        let fresh = ViewRenderer::new()
+            .render(&[&a], &view, w, h, &s)
+            .unwrap()
+            .frame
+            .clone();
+        assert!(again.frame == fresh, "view {k} differs after reuse");
+    }
+}
