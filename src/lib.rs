@@ -61,15 +61,16 @@ pub mod prelude {
     };
     pub use crate::error::{IbrError, Result};
     pub use crate::plugin::{
-        Background, IbrEnvironment, IbrLayer, IbrLayerId, IbrScene, IbrSceneAsset, IbrSceneSpawned,
-        IbrSource, IbrStats, IbrSystems, IbrView, IbrViewImage, IbrViewOutput, ImageCutOut,
-        LayerError, LayeredIbrPlugin, ReferenceIndex, SourceProvider, ViewOverlay, new_view_image,
+        Background, IbrEnvironment, IbrLayer, IbrLayerId, IbrRegistration, IbrScene, IbrSceneAsset,
+        IbrSceneSpawned, IbrSource, IbrStats, IbrSystems, IbrView, IbrViewImage, IbrViewOutput,
+        ImageCutOut, LayerError, LayeredIbrPlugin, ReferenceIndex, RegistrationFinished,
+        SourceProvider, ViewOverlay, new_view_image,
     };
     pub use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
     pub use crate::render::holes::HoleKind;
     pub use crate::render::transfer::{TransferMap, TransferOrder};
-    pub use crate::render::view::RenderSettings;
-    pub use crate::scene::SceneDescription;
+    pub use crate::render::view::{MapSource, RenderSettings};
+    pub use crate::scene::{PhotographsDescription, RegistrationReport, SceneDescription};
 }
 
 // The README's Rust example is compiled as a doc test so it cannot drift from the API.
