@@ -411,6 +411,45 @@ fn chessboard_stereo_pair_f_and_pose_against_the_calibration() {
     );
     // Measured: median 0.71 px, max 2.20 (the reference's F: 0.79, 6.89).
     assert!(med < 1.0 && max < 3.0, "median {med}, max {max}");
+    // The dense correspondence at the corners: the median flow of the reliable pixels within
+    // 3 px of each corner, against OpenCV's partner.
+    let f = &r.flow.forward;
+    let w = f.width as i64;
+    let mut errors = Vec::new();
+    for (x1, x2) in &corners {
+        let (cx, cy) = (x1.x as i64, x1.y as i64);
+        let mut dx: Vec<f64> = Vec::new();
+        for y in cy - 3..=cy + 3 {
+            for x in cx - 3..=cx + 3 {
+                let i = (y * w + x) as usize;
+                if f.valid[i] {
+                    dx.push(f.flow[i][0] as f64);
+                }
+            }
+        }
+        if dx.is_empty() {
+            continue;
+        }
+        dx.sort_by(f64::total_cmp);
+        errors.push((x1.x + dx[dx.len() / 2] - x2.x).abs());
+    }
+    errors.sort_by(f64::total_cmp);
+    let wrong = errors.iter().filter(|e| **e > 5.0).count();
+    println!(
+        "dense flow at the corners: {} of 54 reliable, median |x error| {:.2} px, {wrong} off by \
+         more than 5 px",
+        errors.len(),
+        errors[errors.len() / 2]
+    );
+    // Measured: 41 of 54 reliable, median 0.46 px, 11 off by more than 5 px (most of them by
+    // two squares: a band of the board where the flow locked onto the wrong repeat and both
+    // directions agree on it, so the left-right check keeps it).
+    assert!(
+        errors.len() >= 35,
+        "{} corners with reliable flow",
+        errors.len()
+    );
+    assert!(errors[errors.len() / 2] < 1.0 && wrong <= 14, "{errors:?}");
     // Near-parallel rig: the focal length is reported as not recoverable, not guessed.
     assert!(
         matches!(&g.focal, FocalEstimate::NotRecoverable { .. }),

@@ -40,7 +40,10 @@
 //!   `F` gives 0.79 px (6.9 px). With the calibration's intrinsics the pose is within 2.0
 //!   degrees (rotation) and 3.4 degrees (translation direction) of the reference pose, 2.2 and
 //!   10.1 degrees of the second reference (the two differ by 7.0 degrees). The focal length is
-//!   reported as not recoverable (a near-parallel rig: [`pair::PRINCIPAL_MARGIN`]).
+//!   reported as not recoverable (a near-parallel rig: [`pair::PRINCIPAL_MARGIN`]). The dense
+//!   correspondence has reliable pixels near 41 of the 54 corners, at a median 0.46 px from
+//!   OpenCV's partner, but 11 of them are off by more than 5 px (a band of the board locked onto
+//!   a repeat two squares away, consistently in both directions).
 //! - The whole chessboard set (13 pairs, an ignored test over the Debian package): 6 pairs
 //!   register, 7 are refused (the flow samples on the sparse `F`'s lines do not agree on one
 //!   `F`). On the registered ones the board corners lie at a median 0.7 to 5.5 px from the
