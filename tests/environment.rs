@@ -1074,8 +1074,37 @@ fn moving_one_layer_redraws_only_that_layer() {
         assert!(now == before[l as usize], "layer {l}'s drawings changed");
     }
     assert!(env.drawings(1)[0].frame != before[1][0]);
-    // The merged result is what a fresh environment with the layer there gives.
+    // The merged result is what a fresh environment with the layer there gives (the move
+    // re-merges only the rectangle the layer covered before or covers now).
     scene.cards[0].placement = moved;
+    assert_same_composite(&env, &build(&scene, &refs));
+    // And so on after more moves, of both cards, one at a time and together.
+    let moves = [
+        (
+            1,
+            Placement::new(DQuat::IDENTITY, DVec3::new(0.4, 0.0, 1.0), 0.8),
+        ),
+        (
+            2,
+            Placement::new(
+                DQuat::from_rotation_y(0.3),
+                DVec3::new(-0.5, 0.3, -1.0),
+                1.0,
+            ),
+        ),
+        (1, scene.cards[0].placement),
+    ];
+    for (l, p) in moves {
+        env.set_placement(l, p).unwrap();
+        scene.cards[l as usize - 1].placement = p;
+        assert_eq!(env.update().redrawn, vec![l]);
+        assert_same_composite(&env, &build(&scene, &refs));
+    }
+    for (l, p) in [(1, moves[0].1), (2, standard_scene().cards[1].placement)] {
+        env.set_placement(l, p).unwrap();
+        scene.cards[l as usize - 1].placement = p;
+    }
+    assert_eq!(env.update().redrawn, vec![1, 2]);
     assert_same_composite(&env, &build(&scene, &refs));
 }
 

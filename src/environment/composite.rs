@@ -204,6 +204,59 @@ impl CachedComposite {
         Ok(())
     }
 
+    /// Re-merges only inside `regions[k]` of each reference `k` (`None`: nothing changed
+    /// there), for drawings that differ from those of the last merge only inside those
+    /// rectangles (the old and the new bounds of every layer that changed). The result equals a
+    /// full [`CachedComposite::merge`] of `drawings`; without a previous merge of the same
+    /// cameras and size, that is what it does.
+    pub fn merge_within(
+        &mut self,
+        cameras: &[crate::camera::Camera],
+        size: (u32, u32),
+        drawings: &[Option<&[LayerDrawing]>],
+        regions: &[Option<PixelRect>],
+    ) -> crate::error::Result<()> {
+        let same = self.merges > 0
+            && self.views.len() == cameras.len()
+            && regions.len() == cameras.len()
+            && self.unexposed.len() <= drawings.len()
+            && self
+                .views
+                .iter()
+                .zip(cameras)
+                .all(|(v, c)| v.camera == *c && (v.frame.width(), v.frame.height()) == size);
+        if !same {
+            return self.merge(cameras, size, drawings);
+        }
+        self.unexposed.resize_with(drawings.len(), Vec::new);
+        for lists in &mut self.unexposed {
+            lists.resize_with(cameras.len(), Vec::new);
+        }
+        let (w, h) = size;
+        for (k, region) in regions.iter().enumerate() {
+            let Some(r) = region.and_then(|r| clip(r, w, h)) else {
+                continue;
+            };
+            let out = &mut self.views[k].frame;
+            merge_region(k, out, drawings, r);
+            for (layer, d) in drawings.iter().enumerate() {
+                let list = &mut self.unexposed[layer][k];
+                match d.and_then(|d| d.get(k)) {
+                    // A drawing that covers nothing hides nothing.
+                    Some(drawing) if drawing.bounds.is_none() => list.clear(),
+                    Some(drawing) if drawing.bounds.and_then(|b| intersect(b, r)).is_some() => {
+                        relist(list, out, drawing, r)
+                    }
+                    // Its pixels are all outside the region: its list stands.
+                    Some(_) => {}
+                    None => list.clear(),
+                }
+            }
+        }
+        self.merges += 1;
+        Ok(())
+    }
+
     /// Whether layer `layer`'s drawing into reference `k` covers reference pixel `i` and the
     /// composite does not show it there.
     #[inline]
@@ -227,6 +280,123 @@ impl CachedComposite {
         seen.sort_unstable();
         seen
     }
+}
+
+/// `r` clipped to a `w x h` view, `None` if empty.
+fn clip(r: PixelRect, w: u32, h: u32) -> Option<PixelRect> {
+    intersect(
+        r,
+        PixelRect {
+            x0: 0,
+            y0: 0,
+            x1: w,
+            y1: h,
+        },
+    )
+}
+
+/// The intersection of two rectangles, `None` if empty.
+fn intersect(a: PixelRect, b: PixelRect) -> Option<PixelRect> {
+    let r = PixelRect {
+        x0: a.x0.max(b.x0),
+        y0: a.y0.max(b.y0),
+        x1: a.x1.min(b.x1),
+        y1: a.y1.min(b.y1),
+    };
+    (r.x0 < r.x1 && r.y0 < r.y1).then_some(r)
+}
+
+/// Merges reference `k` of every drawing into `out` inside `r` (within the view) only: the
+/// rectangle is reset to the first drawing (or cleared), then every other drawing is merged
+/// over its part of it, as [`merge_view`] does over the whole view.
+fn merge_region(k: usize, out: &mut Frame, drawings: &[Option<&[LayerDrawing]>], r: PixelRect) {
+    let (w, h) = (out.width(), out.height());
+    let wu = w as usize;
+    let mut rest = drawings.iter();
+    let first = drawings
+        .first()
+        .and_then(|d| d.and_then(|d| d.get(k)))
+        .filter(|d| d.is_full(w, h));
+    for y in r.y0 as usize..r.y1 as usize {
+        let row = y * wu + r.x0 as usize..y * wu + r.x1 as usize;
+        match first {
+            Some(f) => {
+                out.color[row.clone()].copy_from_slice(&f.frame.color[row.clone()]);
+                out.depth[row.clone()].copy_from_slice(&f.frame.depth[row.clone()]);
+                out.layer[row.clone()].copy_from_slice(&f.frame.layer[row]);
+            }
+            None => {
+                out.color[row.clone()].fill([0; 4]);
+                out.depth[row.clone()].fill(0.0);
+                out.layer[row].fill(NO_LAYER);
+            }
+        }
+    }
+    if first.is_some() {
+        rest.next();
+    }
+    for d in rest {
+        let Some(drawing) = d.and_then(|d| d.get(k)) else {
+            continue;
+        };
+        let Some(b) = drawing.bounds.and_then(|b| intersect(b, r)) else {
+            continue;
+        };
+        let src = &drawing.frame;
+        let sw = src.width() as usize;
+        let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
+        for y in b.y0 as usize..b.y1 as usize {
+            let row = y * wu;
+            let srow = (y - oy) * sw;
+            for x in b.x0 as usize..b.x1 as usize {
+                let (i, s) = (row + x, srow + x - ox);
+                let l = src.layer[s];
+                if l == NO_LAYER {
+                    continue;
+                }
+                let o = out.layer[i];
+                let (ds, dd) = (src.depth[s], out.depth[i]);
+                if o == NO_LAYER || ds < dd || (ds == dd && l < o) {
+                    out.layer[i] = l;
+                    out.depth[i] = ds;
+                    out.color[i] = src.color[s];
+                }
+            }
+        }
+    }
+}
+
+/// Replaces the entries of `list` (a layer's unexposed pixels, increasing) inside `r` with those
+/// the composite `out` now hides of `drawing` there; the others stay.
+fn relist(list: &mut Vec<u32>, out: &Frame, drawing: &LayerDrawing, r: PixelRect) {
+    let old = std::mem::take(list);
+    let w = out.width() as usize;
+    let src = &drawing.frame;
+    let sw = src.width() as usize;
+    let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
+    let b = drawing.bounds.and_then(|b| intersect(b, r));
+    let mut next = 0;
+    list.reserve(old.len());
+    for y in r.y0 as usize..r.y1 as usize {
+        let (start, end) = (y * w + r.x0 as usize, y * w + r.x1 as usize);
+        while next < old.len() && (old[next] as usize) < start {
+            list.push(old[next]);
+            next += 1;
+        }
+        while next < old.len() && (old[next] as usize) < end {
+            next += 1;
+        }
+        if let Some(b) = b.filter(|b| (b.y0 as usize..b.y1 as usize).contains(&y)) {
+            let srow = (y - oy) * sw;
+            for x in b.x0 as usize..b.x1 as usize {
+                let l = src.layer[srow + x - ox];
+                if l != NO_LAYER && out.layer[y * w + x] != l {
+                    list.push((y * w + x) as u32);
+                }
+            }
+        }
+    }
+    list.extend_from_slice(&old[next..]);
 }
 
 /// Merges reference `k` of every drawing into `out` (already sized) and lists, per layer, the

@@ -70,6 +70,11 @@ pub struct Environment {
     size: (u32, u32),
     composite: CachedComposite,
     needs_merge: bool,
+    /// Whether the next merge must redo every pixel (first merge, background redrawn, layer
+    /// removed); otherwise only `changed` is re-merged.
+    merge_all: bool,
+    /// Per reference, the rectangle the redrawn layers covered before or after.
+    changed: Vec<Option<PixelRect>>,
     drawer: source::Drawer,
 }
 
@@ -98,6 +103,8 @@ impl Environment {
             size,
             composite: CachedComposite::default(),
             needs_merge: true,
+            merge_all: true,
+            changed: Vec::new(),
             drawer: source::Drawer::default(),
         };
         env.layers.push(Some(LayerSlot::new(
@@ -144,6 +151,7 @@ impl Environment {
         self.slot_mut(id)?;
         self.layers[id as usize] = None;
         self.needs_merge = true;
+        self.merge_all = true;
         Ok(())
     }
 
@@ -259,6 +267,7 @@ impl Environment {
                 &mut report,
             );
             self.needs_merge = true;
+            self.merge_all = true;
             for slot in rest.iter_mut().flatten() {
                 if slot.source.follows_background() {
                     slot.dirty = true;
@@ -271,6 +280,7 @@ impl Environment {
                 continue;
             };
             let id = (k + 1) as LayerId;
+            let before: Vec<Option<PixelRect>> = slot.drawings.iter().map(|d| d.bounds).collect();
             Self::redraw(
                 &mut self.drawer,
                 id,
@@ -280,6 +290,25 @@ impl Environment {
                 self.size,
                 &mut report,
             );
+            // What the layer covered before and covers now is all that can change.
+            self.changed.resize(self.cameras.len(), None);
+            for (r, changed) in self.changed.iter_mut().enumerate() {
+                let now = slot.drawings.get(r).and_then(|d| d.bounds);
+                for b in [before.get(r).copied().flatten(), now]
+                    .into_iter()
+                    .flatten()
+                {
+                    *changed = Some(match *changed {
+                        None => b,
+                        Some(c) => PixelRect {
+                            x0: c.x0.min(b.x0),
+                            y0: c.y0.min(b.y0),
+                            x1: c.x1.max(b.x1),
+                            y1: c.y1.max(b.y1),
+                        },
+                    });
+                }
+            }
             self.needs_merge = true;
         }
         if self.needs_merge {
@@ -292,9 +321,18 @@ impl Environment {
                         .map(|s| s.drawings.as_slice())
                 })
                 .collect();
-            match self.composite.merge(&self.cameras, self.size, &drawings) {
+            self.changed.resize(self.cameras.len(), None);
+            let merged = if self.merge_all {
+                self.composite.merge(&self.cameras, self.size, &drawings)
+            } else {
+                self.composite
+                    .merge_within(&self.cameras, self.size, &drawings, &self.changed)
+            };
+            match merged {
                 Ok(()) => {
                     self.needs_merge = false;
+                    self.merge_all = false;
+                    self.changed.iter_mut().for_each(|c| *c = None);
                     report.merged = true;
                 }
                 Err(e) => report.failed.push((0, Arc::new(e))),
