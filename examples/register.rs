@@ -321,15 +321,19 @@ fn report(reg: &PairRegistration) {
 fn compare_calibration(reg: &PairRegistration, r: &ReferenceCalibration, w: u32, h: u32) {
     let g = &reg.geometry;
     println!("against {}:", r.source);
-    match g.focal.recovered() {
-        Some(f) => println!(
+    match (&g.focal, g.focal.recovered()) {
+        (_, Some(f)) => println!(
             "  focal length {:.1} px vs {:.1} px: {:+.1}%",
             f,
             r.intrinsics1.focal,
             100.0 * (f / r.intrinsics1.focal - 1.0)
         ),
-        None => println!(
-            "  focal length not recovered (reference {:.1} px)",
+        (FocalEstimate::Known { focal }, None) => println!(
+            "  focal length given ({focal:.1} px; reference {:.1} px), not estimated",
+            r.intrinsics1.focal
+        ),
+        (_, None) => println!(
+            "  focal length not recoverable from this pair (reference {:.1} px)",
             r.intrinsics1.focal
         ),
     }
