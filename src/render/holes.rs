@@ -556,6 +556,8 @@ fn scan_band(
 ) {
     band.holes.clear();
     band.near.clear();
+    // Covered pixels read as visited to the breadth-first search (one memset, no test there).
+    distance.fill(u16::MAX);
     let w = g.w as usize;
     let base = y0 as usize * w;
     let layer = &frame.layer[..];
@@ -852,14 +854,16 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
 fn distances(g: Grid, map: &mut HoleMap) {
     // Local slices and queue: the compiler keeps them in registers across the pushes.
     let mut frontier = std::mem::take(&mut map.frontier);
-    let (label, distance, anchor) = (&map.label[..], &mut map.distance[..], &mut map.anchor[..]);
+    let (distance, anchor) = (&mut map.distance[..], &mut map.anchor[..]);
     let mut head = 0;
     while let Some(&p) = frontier.get(head) {
         head += 1;
         let d = distance[p as usize].saturating_add(1);
         let a = anchor[p as usize];
         g.each_neighbour(p, |q| {
-            if label[q] == OTHER && distance[q] == 0 {
+            // 0 only at hole pixels not reached yet (covered ones hold u16::MAX, pixels next to
+            // covered ones 1).
+            if distance[q] == 0 {
                 distance[q] = d;
                 anchor[q] = a;
                 frontier.push(q as u32);
@@ -931,7 +935,7 @@ fn join_tips(g: Grid, map: &mut HoleMap) {
         distance,
         components,
         pixels,
-        scan,
+        runs,
         frontier: tips,
         parent: into,
         offsets: remap,
@@ -997,22 +1001,26 @@ fn join_tips(g: Grid, map: &mut HoleMap) {
     components.truncate(slot);
     // The pixel lists again, row-major within each component, with bounds and distances.
     let (w, h) = (g.w, g.h);
-    for &p in scan.iter() {
-        let l = &mut label[p as usize];
-        *l = remap[*l as usize];
-        let c = &mut components[*l as usize];
-        pixels[c.pixels.1 as usize] = p;
-        c.pixels.1 += 1;
-        let (x, y) = g.xy(p);
-        let b = &mut c.bounds;
-        b[0] = b[0].min(x);
-        b[1] = b[1].min(y);
-        b[2] = b[2].max(x);
-        b[3] = b[3].max(y);
-        c.max_distance = c.max_distance.max(match distance[p as usize] {
-            0 => u16::MAX,
-            d => d,
-        });
+    // The runs of the labelling cover the hole pixels in row-major order.
+    for run in runs.iter() {
+        let y = run.y;
+        for x in run.x0..run.x1 {
+            let p = y * w + x;
+            let l = &mut label[p as usize];
+            *l = remap[*l as usize];
+            let c = &mut components[*l as usize];
+            pixels[c.pixels.1 as usize] = p;
+            c.pixels.1 += 1;
+            let b = &mut c.bounds;
+            b[0] = b[0].min(x);
+            b[1] = b[1].min(y);
+            b[2] = b[2].max(x);
+            b[3] = b[3].max(y);
+            c.max_distance = c.max_distance.max(match distance[p as usize] {
+                0 => u16::MAX,
+                d => d,
+            });
+        }
     }
     for c in components.iter_mut() {
         let [x0, y0, x1, y1] = c.bounds;
@@ -1058,17 +1066,20 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
     row_first.clear();
     row_first.resize(h + 1, 0);
     let mut row = 0usize;
+    // The pixel right after the last run, if that is on the run's row.
+    let mut next = u32::MAX;
     for &p in scan.iter() {
-        let (x, y) = g.xy(p);
         let class = label[p as usize];
-        if let Some(r) = runs.last_mut()
-            && r.y == y
-            && r.x1 == x
+        if p == next
+            && let Some(r) = runs.last_mut()
             && r.class == class
         {
             r.x1 += 1;
+            next = if r.x1 < g.w { p + 1 } else { u32::MAX };
             continue;
         }
+        let (x, y) = g.xy(p);
+        next = if x + 1 < g.w { p + 1 } else { u32::MAX };
         while row <= y as usize {
             row_first[row] = runs.len() as u32;
             row += 1;
