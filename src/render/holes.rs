@@ -506,6 +506,34 @@ pub fn crack_ends(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2]
     if x >= w || y >= h || layer.get(at(x, y)) != Some(&NO_LAYER) {
         return None;
     }
+    const _: () = assert!(CRACK_WIDTH == 2);
+    if x >= 2 && y >= 2 && x + 2 < w && y + 2 < h {
+        // Away from the border: fixed offsets. `a1`, `b1` the neighbours on either side, `a2`,
+        // `b2` the pixels beyond them.
+        let p = at(x, y);
+        let ends = |a1: usize, b1: usize, a2: usize, b2: usize| {
+            let (a, b, k) = match (layer[a1] != NO_LAYER, layer[b1] != NO_LAYER) {
+                (true, true) => (a1, b1, [1, 1]),
+                (true, false) => (a1, b2, [1, 2]),
+                (false, true) => (a2, b1, [2, 1]),
+                (false, false) => return None,
+            };
+            let (za, zb) = (depth[a], depth[b]);
+            (layer[a] == layer[b] && (za - zb).abs() <= CRACK_DEPTH_TOLERANCE * za.max(zb))
+                .then_some(([a, b], k))
+        };
+        let wu = w as usize;
+        let row = ends(p - 1, p + 1, p - 2, p + 2);
+        if let Some((_, [1, 1])) = row {
+            return row;
+        }
+        let column = ends(p - wu, p + wu, p - 2 * wu, p + 2 * wu);
+        return match (row, column) {
+            (Some(r), Some(c)) if c.1[0] + c.1[1] < r.1[0] + r.1[1] => Some(c),
+            (Some(r), _) => Some(r),
+            (None, c) => c,
+        };
+    }
     // The first covered pixel within CRACK_WIDTH along (dx, dy): its index and distance.
     let side = |dx: i32, dy: i32| -> Option<(usize, u32)> {
         for k in 1..=CRACK_WIDTH as i32 {
