@@ -751,21 +751,20 @@ fn visit_interior(
     if around.iter().fold(NO_LAYER, |a, &b| a.min(b)) == NO_LAYER {
         return;
     }
-    let mut far: Option<(usize, f32)> = None;
-    let (mut first, mut mixed) = (NO_LAYER, false);
+    // The farthest covered neighbour, the first of equals (selects, not branches: which
+    // neighbours are covered is unpredictable), and whether they are of several layers.
+    let (mut a, mut best) = (usize::MAX, 0.0f32);
     for (&j, &lq) in at.iter().zip(&around) {
-        if lq != NO_LAYER {
-            mixed |= first != NO_LAYER && lq != first;
-            first = lq;
-            let d = depth[j];
-            if far.is_none_or(|(_, fd)| d > fd) {
-                far = Some((j, d));
-            }
-        }
+        let d = depth[j];
+        let take = lq != NO_LAYER && (a == usize::MAX || d > best);
+        a = if take { j } else { a };
+        best = if take { d } else { best };
     }
-    let Some((a, _)) = far else {
-        return;
-    };
+    let lowest = around.iter().fold(NO_LAYER, |m, &l| m.min(l));
+    let highest = around
+        .iter()
+        .fold(0, |m, &l| if l == NO_LAYER { m } else { m.max(l) });
+    let mixed = lowest != highest;
     distance[i] = 1;
     anchor[i] = a as u32;
     band.near.push(p);
