@@ -167,51 +167,6 @@ pub struct EwaFill {
     out: Vec<Fill>,
     lut: Vec<u32>,
     lut_cutoff: f32,
-    /// Per task, the kernels of the anchors it met ([`AnchorCache`]).
-    caches: Vec<AnchorCache>,
-    /// The fill's number, which tells the cache entries of this fill from older ones.
-    generation: u32,
-}
-
-/// The part of a hole pixel's EWA that depends only on its anchor: the anchor's sample, the
-/// local surface and the resampling ellipse. Neighbouring hole pixels mostly share anchors (a
-/// magnified surface leaves each sample a few hole pixels around it), so each task keeps the
-/// kernels it computed in a small direct-mapped cache.
-#[derive(Clone, Copy, Debug, Default)]
-struct AnchorKernel {
-    /// The anchor (target pixel) and the fill it was computed in; `generation` 0 is empty.
-    anchor: u32,
-    generation: u32,
-    /// `Ok`, or the reason no pixel of this anchor can be sampled (see
-    /// [`Ctx::sample_reference`]'s `Err`).
-    failed: Option<bool>,
-    /// Where the anchor's sample lands.
-    m: Vec2,
-    /// The anchor's reference pixel centre and inverse depth, and the inverse-depth gradient.
-    xs: f32,
-    ys: f32,
-    rho_s: f32,
-    gx: f32,
-    gy: f32,
-    /// `J^-1`, target to reference, row-major.
-    k: [f32; 4],
-    /// The inverse of the resampling ellipse `V_r + K V_h K^T`, and its half-extents.
-    qxx: f32,
-    qxy: f32,
-    qyy: f32,
-    rx: f32,
-    ry: f32,
-    /// The kernel's mass inside the cutoff.
-    mass: f32,
-}
-
-/// Entries of one task's [`AnchorKernel`] cache (a power of two).
-const ANCHOR_CACHE: usize = 1024;
-
-/// One task's direct-mapped cache of anchor kernels.
-#[derive(Clone, Debug, Default)]
-struct AnchorCache {
-    entries: Vec<AnchorKernel>,
 }
 
 /// Read-only inputs of one fill.
@@ -299,24 +254,12 @@ impl EwaFill {
         if !pixels.is_empty() {
             let tasks = task_count(pixels.len().div_ceil(256));
             let per = pixels.len().div_ceil(tasks);
-            self.generation = self.generation.wrapping_add(1);
-            if self.generation == 0 {
-                // Wrapped: forget every entry once, and never use generation 0 (empty).
-                self.caches.clear();
-                self.generation = 1;
-            }
-            if self.caches.len() < tasks {
-                self.caches.resize_with(tasks, || AnchorCache {
-                    entries: vec![AnchorKernel::default(); ANCHOR_CACHE],
-                });
-            }
-            let (ctx, generation) = (&ctx, self.generation);
+            let ctx = &ctx;
             task_pool().scope(|scope| {
-                let parts = self.out.chunks_mut(per).zip(pixels.chunks(per));
-                for ((out, px), cache) in parts.zip(self.caches.iter_mut()) {
+                for (out, px) in self.out.chunks_mut(per).zip(pixels.chunks(per)) {
                     scope.spawn(async move {
                         for (o, &p) in out.iter_mut().zip(px) {
-                            *o = ctx.fill_pixel(p as usize, cache, generation);
+                            *o = ctx.fill_pixel(p as usize);
                         }
                     });
                 }
@@ -351,7 +294,7 @@ impl EwaFill {
 }
 
 impl Ctx<'_> {
-    fn fill_pixel(&self, p: usize, cache: &mut AnchorCache, generation: u32) -> Fill {
+    fn fill_pixel(&self, p: usize) -> Fill {
         let skip = Fill {
             how: SKIPPED,
             ..Fill::default()
@@ -379,49 +322,29 @@ impl Ctx<'_> {
         };
         let w = self.frame.width() as usize;
         let x = Vec2::new((p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
-        // Fibonacci hashing of the anchor into the cache.
-        let slot =
-            ((a as u32).wrapping_mul(0x9e37_79b9) >> (32 - ANCHOR_CACHE.trailing_zeros())) as usize;
-        let kernel = match cache.entries.get_mut(slot) {
-            Some(e) if e.generation == generation && e.anchor == a as u32 => *e,
-            Some(e) => {
-                *e = self.anchor_kernel(view, map, s as usize, layer);
-                e.anchor = a as u32;
-                e.generation = generation;
-                *e
-            }
-            None => self.anchor_kernel(view, map, s as usize, layer),
-        };
-        let sampled = match kernel.failed {
-            Some(inside) => Err(inside),
-            None => self.sample_reference(view, map, &kernel, layer, x),
-        };
-        match sampled {
+        match self.sample_reference(view, map, s as usize, layer, x) {
             Ok(f) => f,
             Err(true) => self.extrapolate(p, layer, dist),
             Err(false) => none,
         }
     }
 
-    /// The kernel of anchor sample `s` (of `view`, layer `layer`): the local plane of its
-    /// surface, where it lands, the inverse Jacobian there and the resampling ellipse. `failed`
-    /// is set where no hole pixel can be sampled from it (`Some(false)`: no preimage).
-    fn anchor_kernel(
+    /// The EWA sum over reference pixels around the preimage of `x` on the anchor's surface.
+    /// `Err(true)`: the preimage is in the reference but not enough of the kernel lies on that
+    /// surface; `Err(false)`: no preimage in the reference.
+    fn sample_reference(
         &self,
         view: &ReferenceView,
         map: &TransferMap,
         s: usize,
         layer: LayerId,
-    ) -> AnchorKernel {
-        let no = AnchorKernel {
-            failed: Some(false),
-            ..AnchorKernel::default()
-        };
+        x: Vec2,
+    ) -> std::result::Result<Fill, bool> {
         let f = &view.frame;
         let rw = f.width() as usize;
         let rh = f.height() as usize;
         let (Some(&ds), true) = (f.depth.get(s), s < rw * rh) else {
-            return no;
+            return Err(false);
         };
         let (sx, sy) = (s % rw, s / rw);
         let tol = self.s.depth_tolerance;
@@ -453,7 +376,7 @@ impl Ctx<'_> {
         let (xs, ys) = (sx as f32 + 0.5, sy as f32 + 0.5);
         let h = k.point(k.row_start(ys), xs, ds);
         if !(h.z > 0.0) {
-            return no;
+            return Err(false);
         }
         let m = Vec2::new(h.x / h.z, h.y / h.z);
         let gz = h.z * rho_s;
@@ -464,10 +387,16 @@ impl Ctx<'_> {
         let j11 = (k.c1.y - m.y * k.c1.z + gy * py) / gz;
         let det = j00 * j11 - j01 * j10;
         if !(det.abs() > 1e-12) || !det.is_finite() {
-            return no;
+            return Err(false);
         }
-        // K = J^-1 (target to reference).
+        // K = J^-1 (target to reference), and the hole pixel's preimage by the affine map.
         let (k00, k01, k10, k11) = (j11 / det, -j01 / det, -j10 / det, j00 / det);
+        let d = x - m;
+        let u = Vec2::new(xs + k00 * d.x + k01 * d.y, ys + k10 * d.x + k11 * d.y);
+        let rho_u = rho_s + gx * (u.x - xs) + gy * (u.y - ys);
+        if !(rho_u > 0.0) {
+            return Err(false);
+        }
         // Zwicker's resampling kernel in reference coordinates: V_r + K V_h K^T.
         let (vr, vh) = (self.s.reconstruction_variance, self.s.lowpass_variance);
         let vxx = vr + vh * (k00 * k00 + k01 * k01);
@@ -475,57 +404,14 @@ impl Ctx<'_> {
         let vyy = vr + vh * (k10 * k10 + k11 * k11);
         let vdet = vxx * vyy - vxy * vxy;
         if !(vdet > 0.0) || !vdet.is_finite() {
-            return no;
-        }
-        let inv_vdet = 1.0 / vdet;
-        let c = self.s.cutoff;
-        let cap = self.s.max_radius as f32;
-        AnchorKernel {
-            failed: None,
-            m,
-            xs,
-            ys,
-            rho_s,
-            gx,
-            gy,
-            k: [k00, k01, k10, k11],
-            qxx: vyy * inv_vdet,
-            qxy: -vxy * inv_vdet,
-            qyy: vxx * inv_vdet,
-            rx: (c * vxx.sqrt()).min(cap),
-            ry: (c * vyy.sqrt()).min(cap),
-            mass: self.unit_mass * vdet.sqrt(),
-            ..AnchorKernel::default()
-        }
-    }
-
-    /// The EWA sum over reference pixels around the preimage of `x` on the anchor's surface
-    /// (`a`, from [`Ctx::anchor_kernel`]). `Err(true)`: the preimage is in the reference but not
-    /// enough of the kernel lies on that surface; `Err(false)`: no preimage in the reference.
-    fn sample_reference(
-        &self,
-        view: &ReferenceView,
-        map: &TransferMap,
-        a: &AnchorKernel,
-        layer: LayerId,
-        x: Vec2,
-    ) -> std::result::Result<Fill, bool> {
-        let f = &view.frame;
-        let rw = f.width() as usize;
-        let rh = f.height() as usize;
-        let tol = self.s.depth_tolerance;
-        let k = map.kernel();
-        let (xs, ys, rho_s, gx, gy) = (a.xs, a.ys, a.rho_s, a.gx, a.gy);
-        let [k00, k01, k10, k11] = a.k;
-        // The hole pixel's preimage by the affine map.
-        let d = x - a.m;
-        let u = Vec2::new(xs + k00 * d.x + k01 * d.y, ys + k10 * d.x + k11 * d.y);
-        let rho_u = rho_s + gx * (u.x - xs) + gy * (u.y - ys);
-        if !(rho_u > 0.0) {
             return Err(false);
         }
-        let (qxx, qxy, qyy, rx, ry) = (a.qxx, a.qxy, a.qyy, a.rx, a.ry);
+        let inv_vdet = 1.0 / vdet;
+        let (qxx, qxy, qyy) = (vyy * inv_vdet, -vxy * inv_vdet, vxx * inv_vdet);
         let c = self.s.cutoff;
+        let cap = self.s.max_radius as f32;
+        let rx = (c * vxx.sqrt()).min(cap);
+        let ry = (c * vyy.sqrt()).min(cap);
         // Far outside the reference (or NaN): no taps.
         let limit = (rw.max(rh) as f32) * 4.0 + 64.0;
         if !(u.x.abs() < limit && u.y.abs() < limit) {
@@ -573,7 +459,7 @@ impl Ctx<'_> {
                 wsum += wt;
             }
         }
-        let mass = a.mass;
+        let mass = self.unit_mass * vdet.sqrt();
         if wsum == 0 || (wsum as f32) < self.s.min_support * mass * LUT_ONE as f32 {
             return Err(inside);
         }
