@@ -96,7 +96,8 @@ pub struct HoleComponent {
     /// Bounding box, inclusive: `[min_x, min_y, max_x, max_y]`.
     pub bounds: [u32; 4],
     /// Largest chessboard distance from a covered pixel among its pixels (`u16::MAX` when no
-    /// covered pixel can be reached from it).
+    /// covered pixel can be reached from it, and for an exterior component reaching farther
+    /// than [`HoleMap::exterior_margin`] + 1: the exterior's distances are not searched beyond).
     pub max_distance: u16,
     crack: bool,
     pixels: (u32, u32),
@@ -353,8 +354,9 @@ impl HoleMap {
     }
 
     /// For hole pixel `i`, its nearest covered pixel (by breadth-first search through the hole)
-    /// and the chessboard distance to it; `None` for covered pixels and for holes no covered
-    /// pixel borders.
+    /// and the chessboard distance to it; `None` for covered pixels, for holes no covered pixel
+    /// borders, and for exterior pixels farther than [`HoleMap::exterior_margin`] + 1 from every
+    /// covered pixel (nothing fills the exterior from a sample).
     #[inline]
     pub fn anchor(&self, i: usize) -> Option<(usize, u16)> {
         self.component_of(i)?;
@@ -793,7 +795,7 @@ fn visit_interior(
 
 /// Frames below this many pixels are scanned in one piece: the pool's start-up would cost more
 /// than it saves.
-const PARALLEL_PIXELS: usize = 1 << 16;
+const PARALLEL_PIXELS: usize = 1 << 18;
 
 /// Finds and classifies the holes of `frame` into `map` (see the module documentation).
 pub fn classify(frame: &Frame, map: &mut HoleMap) {
@@ -866,8 +868,14 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
         map.frontier.extend_from_slice(&band.near);
     }
 
-    distances(g, map);
+    // Distances up to just past the margin decide the exterior; beyond it only the pixels
+    // that are not exterior need them (nothing fills the exterior from a sample).
+    map.order.clear();
+    map.order.extend_from_slice(&map.frontier);
+    let limit = map.exterior_margin.saturating_add(1);
+    let head = distances(g, map, 0, Some(limit));
     exterior(g, map);
+    distances(g, map, head, None);
 
     // 4. Components: 8-connected pixels of one class (exterior, the cracks of one layer, the
     // rest), labelled on runs; then the crack pixels next to interlayer components join them.
@@ -876,28 +884,38 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
 }
 
 /// Step 2 of [`classify`]: distance to, and nearest, covered pixel for the hole pixels not next
-/// to one: breadth-first from those next to covered ones (already in `frontier`), through the
-/// hole.
-fn distances(g: Grid, map: &mut HoleMap) {
-    // Local slices and queue: the compiler keeps them in registers across the pushes.
-    let mut frontier = std::mem::take(&mut map.frontier);
-    let (distance, anchor) = (&mut map.distance[..], &mut map.anchor[..]);
-    let mut head = 0;
-    while let Some(&p) = frontier.get(head) {
+/// to one: breadth-first from those next to covered ones (in `order`, from `head` on), through
+/// the hole; up to `limit` (returning where the search stopped), or for the rest of the pixels
+/// that are not exterior.
+fn distances(g: Grid, map: &mut HoleMap, mut head: usize, limit: Option<u16>) -> usize {
+    // Local slices and queue (`order`, free until the labelling): the compiler keeps them in
+    // registers across the pushes.
+    let mut queue = std::mem::take(&mut map.order);
+    let (label, distance, anchor) = (&map.label[..], &mut map.distance[..], &mut map.anchor[..]);
+    while let Some(&p) = queue.get(head) {
+        let here = distance[p as usize];
+        if limit.is_some_and(|l| here >= l) {
+            break;
+        }
         head += 1;
-        let d = distance[p as usize].saturating_add(1);
+        // Past the limit, the exterior is known: it is not searched through.
+        if limit.is_none() && label[p as usize] == EXTERIOR {
+            continue;
+        }
+        let d = here.saturating_add(1);
         let a = anchor[p as usize];
         g.each_neighbour(p, |q| {
             // 0 only at hole pixels not reached yet (covered ones hold u16::MAX, pixels next to
             // covered ones 1).
-            if distance[q] == 0 {
+            if distance[q] == 0 && (limit.is_some() || label[q] != EXTERIOR) {
                 distance[q] = d;
                 anchor[q] = a;
-                frontier.push(q as u32);
+                queue.push(q as u32);
             }
         });
     }
-    map.frontier = frontier;
+    map.order = queue;
+    head
 }
 
 /// Step 3 of [`classify`]: the exterior, hole pixels farther than the margin from every sample
