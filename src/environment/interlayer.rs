@@ -38,9 +38,9 @@ pub struct InterlayerStats {
     pub work: usize,
 }
 
-/// A hole pixel that is already covered when the fill starts (an estimate: a crack filled
-/// across from the surface around it) is replaced only by a sample nearer than its depth times
-/// `1 + CEILING_MARGIN`: a sample behind that surface is hidden by it.
+/// A hole pixel that is already covered when the fill starts (an estimate a caller put there)
+/// is replaced only by a sample nearer than its depth times `1 + CEILING_MARGIN`: a sample
+/// behind that surface is hidden by it.
 pub const CEILING_MARGIN: f32 = 0.05;
 
 /// Reusable buffers for interlayer filling.
