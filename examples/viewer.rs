@@ -10,10 +10,11 @@
 //! `--exit-after N` alone just exits.
 //!
 //! Keys (the HUD lists them): WASD / R F move, arrows or right-drag turn, wheel moves forward,
-//! Shift is faster, Space plays the camera path, Home goes back to its start. Tab selects the next
-//! layer (then WASD/RF move it, arrows turn it, Z/X roll it, +/- or the wheel scale it; Esc goes
-//! back to the camera). O transfer order, I intralayer fill, L interlayer fill
-//! (forward/inverse/off), M cached/direct, H hole overlay, F1 HUD.
+//! Shift is faster, Space plays the camera path or pauses it (the keys above wait while it
+//! plays), Home goes back to its start. Tab selects the next layer (then WASD/RF move it, arrows
+//! turn it, Z/X roll it, +/- or the wheel scale it; Esc goes back to the camera). O transfer
+//! order, I intralayer fill, L interlayer fill (forward/inverse/off), M cached/direct, H hole
+//! overlay, F1 HUD. `cargo test --release` checks every binding headless (`viewer/tests.rs`).
 //!
 //! Photographs layers (`assets/motorcycle_photos.ron`) are registered in the background while the
 //! rest renders; the HUD shows their progress (the first run of a pair takes a few seconds, later
@@ -121,35 +122,41 @@ fn main() -> AppExit {
     };
     let dir = scene.parent().map(Path::to_path_buf).unwrap_or_default();
     let (w, h) = args.size.unwrap_or((960, 640));
-    App::new()
-        .add_plugins(
-            DefaultPlugins
-                .set(AssetPlugin {
-                    file_path: dir.to_string_lossy().into_owned(),
-                    ..Default::default()
-                })
-                // One view pixel is one window pixel: nearest keeps screenshots exact.
-                .set(ImagePlugin::default_nearest())
-                .set(WindowPlugin {
-                    primary_window: Some(Window {
-                        title: format!("bevy_layered_ibr viewer: {}", scene.display()),
-                        resolution: WindowResolution::new(w, h).with_scale_factor_override(1.0),
-                        present_mode: PresentMode::AutoNoVsync,
-                        ..Default::default()
-                    }),
+    let mut app = App::new();
+    app.add_plugins(
+        DefaultPlugins
+            .set(AssetPlugin {
+                file_path: dir.to_string_lossy().into_owned(),
+                ..Default::default()
+            })
+            // One view pixel is one window pixel: nearest keeps screenshots exact.
+            .set(ImagePlugin::default_nearest())
+            .set(WindowPlugin {
+                primary_window: Some(Window {
+                    title: format!("bevy_layered_ibr viewer: {}", scene.display()),
+                    resolution: WindowResolution::new(w, h).with_scale_factor_override(1.0),
+                    present_mode: PresentMode::AutoNoVsync,
                     ..Default::default()
                 }),
-        )
-        .add_plugins(LayeredIbrPlugin {
-            asset_root: Some(dir),
-            ..Default::default()
-        })
-        .insert_resource(SceneFile(
-            scene
-                .file_name()
-                .map(|f| f.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-        ))
+                ..Default::default()
+            }),
+    )
+    .add_plugins(LayeredIbrPlugin {
+        asset_root: Some(dir),
+        ..Default::default()
+    });
+    let file = scene
+        .file_name()
+        .map(|f| f.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    add_viewer(&mut app, args, file);
+    app.run()
+}
+
+/// The viewer's own part, on top of Bevy's plugins and [`LayeredIbrPlugin`]: `scene_file` is
+/// the scene's path in the asset folder. The tests (`viewer/tests.rs`) drive it headless.
+fn add_viewer(app: &mut App, args: Args, scene_file: String) {
+    app.insert_resource(SceneFile(scene_file))
         .insert_resource(args)
         .init_resource::<Control>()
         .add_systems(Startup, setup)
@@ -166,8 +173,7 @@ fn main() -> AppExit {
                 screenshot_and_exit,
             )
                 .chain(),
-        )
-        .run()
+        );
 }
 
 #[derive(Resource)]
@@ -439,6 +445,9 @@ fn move_camera(
             control.path_time %= n;
             *t = transform_from_camera_pose(&a.path_pose(control.path_time as u32));
         }
+        // The path drives the camera while it plays: a key would only jolt it off the path
+        // for one frame.
+        return;
     }
     if control.selected.is_some() {
         return;
@@ -743,3 +752,9 @@ fn screenshot_and_exit(
         },
     );
 }
+
+// Headless tests of the key handling: `cargo test --release` runs them (Cargo.toml sets
+// `test = true` for this example).
+#[cfg(test)]
+#[path = "viewer/tests.rs"]
+mod tests;
