@@ -76,7 +76,7 @@
 //! reference and the source pixel that won it ([`ForwardTransfer::source`],
 //! [`ForwardTransfer::reference`]), which the EWA fill and the interlayer fill use.
 
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 use glam::{DMat3, DVec2, DVec3, Vec3};
@@ -641,21 +641,24 @@ fn unpack_key(key: u64) -> (f32, u32, u32) {
     )
 }
 
-/// One visibility slot of a target pixel: the key of the sample that holds it and the colour
-/// it gives the pixel. Written by one splat task only and read by the resolve after the splat,
-/// so the atomics are only there to share the array (relaxed loads and stores, no
-/// read-modify-write). The resolve empties every slot it reads, so a pass starts with all
-/// slots empty.
+/// One visibility slot of a target pixel: the key of the sample that holds it (in two halves,
+/// so that a slot is 12 bytes: the slots are the largest randomly accessed buffer of the
+/// transfer) and the colour it gives the pixel. Written by one splat task only and read by the
+/// resolve after the splat, so the atomics are only there to share the array (relaxed loads and
+/// stores, no read-modify-write). The resolve empties every slot it reads, so a pass starts
+/// with all slots empty.
 #[derive(Debug)]
 struct Slot {
-    key: AtomicU64,
+    hi: AtomicU32,
+    lo: AtomicU32,
     color: AtomicU32,
 }
 
 impl Default for Slot {
     fn default() -> Self {
         Slot {
-            key: AtomicU64::new(EMPTY),
+            hi: AtomicU32::new(u32::MAX),
+            lo: AtomicU32::new(u32::MAX),
             color: AtomicU32::new(0),
         }
     }
@@ -664,13 +667,22 @@ impl Default for Slot {
 impl Slot {
     #[inline(always)]
     fn key(&self) -> u64 {
-        self.key.load(Ordering::Relaxed)
+        ((self.hi.load(Ordering::Relaxed) as u64) << 32) | self.lo.load(Ordering::Relaxed) as u64
     }
 
     #[inline(always)]
     fn store(&self, key: u64, color: u32) {
-        self.key.store(key, Ordering::Relaxed);
+        self.hi.store((key >> 32) as u32, Ordering::Relaxed);
+        self.lo.store(key as u32, Ordering::Relaxed);
         self.color.store(color, Ordering::Relaxed);
+    }
+
+    /// The key, leaving the slot empty.
+    #[inline(always)]
+    fn take(&mut self) -> u64 {
+        let hi = std::mem::replace(self.hi.get_mut(), u32::MAX);
+        let lo = std::mem::replace(self.lo.get_mut(), u32::MAX);
+        ((hi as u64) << 32) | lo as u64
     }
 }
 
@@ -1388,7 +1400,7 @@ impl Resolve<'_> {
             .zip(out.source.iter_mut().zip(out.reference.iter_mut()))
             .zip(vis.iter_mut());
         for ((((color, depth), layer), (source, reference)), slot) in pixels {
-            let key = std::mem::replace(slot.key.get_mut(), EMPTY);
+            let key = slot.take();
             let (z, sx, sy) = unpack_key(key);
             let i = sy as usize * rw + sx as usize;
             let won = key != EMPTY && (first || *layer == NO_LAYER || z < *depth * keep);
