@@ -10,7 +10,9 @@
 //! 1. **Cracks.** A hole pixel is a *crack pixel of layer `L`* when along its row or its column
 //!    the run of hole pixels through it is at most [`CRACK_WIDTH`] pixels long with a pixel of `L`
 //!    at both ends, at depths within [`CRACK_DEPTH_TOLERANCE`] of each other (the shorter run
-//!    decides, the row on a tie; [`crack_ends`] gives the two ends). The 8-connected sets of crack pixels of one layer are [`HoleKind::Intralayer`]
+//!    decides, the row on a tie; [`crack_ends`] gives the two ends). Where cracks cross (all
+//!    four 4-neighbours are holes) a run along a diagonal counts too; elsewhere not, since across
+//!    a diagonal every corner of a hole is a short run. The 8-connected sets of crack pixels of one layer are [`HoleKind::Intralayer`]
 //!    components bordered by `L` alone, wherever they lead.
 //! 2. **The rest.** The other hole pixels form 8-connected components, named by the layers
 //!    8-adjacent to them, a neighbouring crack pixel counting as its layer:
@@ -486,9 +488,12 @@ impl Grid {
     }
 }
 
-/// The directions a crack is looked across: the row and the column. (Not the diagonals: across
-/// a diagonal every corner of a hole is a short run.)
+/// The directions a crack is looked across: the row and the column.
 const ACROSS: [(i32, i32); 2] = [(1, 0), (0, 1)];
+
+/// The diagonals, looked across only at a crossing of cracks (all four 4-neighbours holes):
+/// across a diagonal every corner of a hole is a short run.
+const DIAGONALS: [(i32, i32); 2] = [(1, 1), (1, -1)];
 
 /// Largest relative depth difference between the two ends of a crack (see
 /// [`crack_ends`]): across a wider step the two ends are two surfaces of the layer, and the hole
@@ -496,11 +501,12 @@ const ACROSS: [(i32, i32); 2] = [(1, 0), (0, 1)];
 pub const CRACK_DEPTH_TOLERANCE: f32 = 0.05;
 
 /// The two covered pixels that end the crack through hole pixel `(x, y)` of `frame`, with their
-/// distances from it, if the pixel is a crack pixel: along the row or else the column, the run
-/// of hole pixels through it is at most [`CRACK_WIDTH`] long and ends at both sides in pixels of
-/// one layer whose depths differ by at most [`CRACK_DEPTH_TOLERANCE`] (relative). The shorter
-/// run is taken, the row on a tie. `None` for covered pixels, pixels outside the frame and holes
-/// that are no crack.
+/// distances from it, if the pixel is a crack pixel: along the row or the column, the run of hole
+/// pixels through it is at most [`CRACK_WIDTH`] long and ends at both sides in pixels of one
+/// layer whose depths differ by at most [`CRACK_DEPTH_TOLERANCE`] (relative); the shorter run is
+/// taken, the row on a tie. At a crossing of cracks (the four 4-neighbours are holes, so neither
+/// the row nor the column is short) the diagonals are tried the same way. `None` for covered
+/// pixels, pixels outside the frame and holes that are no crack.
 pub fn crack_ends(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2])> {
     let (w, h) = (frame.width(), frame.height());
     let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
@@ -508,6 +514,40 @@ pub fn crack_ends(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2]
     if x >= w || y >= h || layer.get(at(x, y)) != Some(&NO_LAYER) {
         return None;
     }
+    // The first covered pixel within CRACK_WIDTH along (dx, dy): its index and distance.
+    let side = |dx: i32, dy: i32| -> Option<(usize, u32)> {
+        for k in 1..=CRACK_WIDTH as i32 {
+            let (qx, qy) = (x as i32 + k * dx, y as i32 + k * dy);
+            if qx < 0 || qy < 0 || qx as u32 >= w || qy as u32 >= h {
+                return None;
+            }
+            let q = at(qx as u32, qy as u32);
+            if *layer.get(q)? != NO_LAYER {
+                return Some((q, k as u32));
+            }
+        }
+        None
+    };
+    // The shortest run along `dirs` ended by one layer at continuous depth, the first on a tie.
+    let shortest = |dirs: &[(i32, i32)]| {
+        let mut best: Option<([usize; 2], [u32; 2])> = None;
+        for &(dx, dy) in dirs {
+            let (Some((a, ka)), Some((b, kb))) = (side(-dx, -dy), side(dx, dy)) else {
+                continue;
+            };
+            // The run between them is ka + kb - 1 pixels long.
+            let span = ka + kb;
+            let (za, zb) = (depth[a], depth[b]);
+            if layer[a] == layer[b]
+                && span <= CRACK_WIDTH + 1
+                && (za - zb).abs() <= CRACK_DEPTH_TOLERANCE * za.max(zb)
+                && best.is_none_or(|(_, k)| span < k[0] + k[1])
+            {
+                best = Some(([a, b], [ka, kb]));
+            }
+        }
+        best
+    };
     const _: () = assert!(CRACK_WIDTH == 2);
     if x >= 2 && y >= 2 && x + 2 < w && y + 2 < h {
         // Away from the border: fixed offsets. `a1`, `b1` the neighbours on either side, `a2`,
@@ -530,46 +570,35 @@ pub fn crack_ends(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2]
             return row;
         }
         let column = ends(p - wu, p + wu, p - 2 * wu, p + 2 * wu);
-        return match (row, column) {
+        let straight = match (row, column) {
             (Some(r), Some(c)) if c.1[0] + c.1[1] < r.1[0] + r.1[1] => Some(c),
             (Some(r), _) => Some(r),
             (None, c) => c,
         };
-    }
-    // The first covered pixel within CRACK_WIDTH along (dx, dy): its index and distance.
-    let side = |dx: i32, dy: i32| -> Option<(usize, u32)> {
-        for k in 1..=CRACK_WIDTH as i32 {
-            let (qx, qy) = (x as i32 + k * dx, y as i32 + k * dy);
-            if qx < 0 || qy < 0 || qx as u32 >= w || qy as u32 >= h {
-                return None;
-            }
-            let q = at(qx as u32, qy as u32);
-            if *layer.get(q)? != NO_LAYER {
-                return Some((q, k as u32));
-            }
+        if straight.is_some() {
+            return straight;
         }
-        None
-    };
-    let mut best: Option<([usize; 2], [u32; 2])> = None;
-    for (dx, dy) in ACROSS {
-        let (Some((a, ka)), Some((b, kb))) = (side(-dx, -dy), side(dx, dy)) else {
-            continue;
-        };
-        // The run between them is ka + kb - 1 pixels long.
-        let span = ka + kb;
-        let (za, zb) = (depth[a], depth[b]);
-        if layer[a] == layer[b]
-            && span <= CRACK_WIDTH + 1
-            && (za - zb).abs() <= CRACK_DEPTH_TOLERANCE * za.max(zb)
-            && best.is_none_or(|(_, k)| span < k[0] + k[1])
-        {
-            best = Some(([a, b], [ka, kb]));
-            if span == 2 {
-                break;
-            }
+        let crossing = [p - 1, p + 1, p - wu, p + wu]
+            .iter()
+            .all(|&q| layer[q] == NO_LAYER);
+        if !crossing {
+            return None;
         }
+        return shortest(&DIAGONALS);
     }
-    best
+    if let Some(found) = shortest(&ACROSS) {
+        return Some(found);
+    }
+    // A crossing of cracks: its four 4-neighbours are holes.
+    let crossing = [(-1, 0), (1, 0), (0, -1), (0, 1)].iter().all(|&(dx, dy)| {
+        let (qx, qy) = (x as i32 + dx, y as i32 + dy);
+        qx >= 0
+            && qy >= 0
+            && (qx as u32) < w
+            && (qy as u32) < h
+            && layer[at(qx as u32, qy as u32)] == NO_LAYER
+    });
+    if crossing { shortest(&DIAGONALS) } else { None }
 }
 
 /// Finds the hole pixels of rows `y0..` of `frame` whose labels, distances and anchors are the
