@@ -321,16 +321,16 @@ fn run(args: &Args) -> Result<(), Failure> {
         write_total += write_s;
         let s = renderer.stats();
         eprintln!(
-            "frame {}/{} (#{f}): render {:.1} ms, write {:.1} ms; holes intralayer {} (filled {}), \
-             interlayer {} ({} cracks, {} filled, {} extended), exterior {}",
+            "frame {}/{} (#{f}): render {:.1} ms, write {:.1} ms; holes intralayer {} ({} cracks; \
+             filled {}), interlayer {} ({} filled, {} extended), exterior {}",
             f - first + 1,
             end - first,
             render_s * 1e3,
             write_s * 1e3,
             s.render.holes.pixels(HoleKind::Intralayer),
+            s.cracks,
             s.render.filled + s.render.extrapolated,
             s.render.holes.pixels(HoleKind::Interlayer),
-            s.cracks,
             s.interlayer.filled,
             s.extended,
             s.render.holes.pixels(HoleKind::Exterior),
