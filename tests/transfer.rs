@@ -842,3 +842,66 @@ fn a_reused_renderer_gives_what_a_fresh_one_gives() {
         assert!(again.frame == fresh, "view {k} differs after reuse");
     }
 }
+
+#[test]
+fn the_crack_fill_closes_the_cracks_and_leaves_the_rest_to_the_ewa() {
+    // A magnified view of a textured surface: most intralayer holes are cracks. With the crack
+    // fill on they are filled across the crack and only the other holes go to the EWA. The
+    // all-EWA picture resamples the reference and is the better one against the exact render:
+    // measured 45.4 dB against 42.3 dB, so the crack fill is a speed option that costs about
+    // 3 dB here (the bound below leaves half a dB of slack).
+    let (w, h, f) = (240u32, 180u32, 200.0);
+    let scene = tilted_plane_with(Texture {
+        period: 0.35,
+        ..SMOOTH
+    });
+    let rc = at(f, w, h, DVec3::ZERO);
+    let (reference, _) = scene.reference(&rc, w, h);
+    let vc = at(f * 1.6, w, h, DVec3::new(0.05, -0.02, 0.0));
+    let truth = scene.render(&vc, w, h);
+    let ewa_only = RenderSettings::default();
+    assert!(!ewa_only.crack_fill);
+    let with_cracks = RenderSettings {
+        crack_fill: true,
+        ..ewa_only
+    };
+    let mut a = ViewRenderer::new();
+    let by_ewa = a.render(&[&reference], &vc, w, h, &ewa_only).unwrap();
+    let cracks = by_ewa.holes.crack_count();
+    assert!(
+        cracks as f64 > 0.5 * by_ewa.stats.holes.intralayer as f64,
+        "{cracks} cracks of {:?}",
+        by_ewa.stats.holes
+    );
+    let mut b = ViewRenderer::new();
+    let by_cracks = b.render(&[&reference], &vc, w, h, &with_cracks).unwrap();
+    assert_eq!(by_cracks.stats.holes, by_ewa.stats.holes);
+    for (i, &l) in by_cracks.frame.layer.iter().enumerate() {
+        if by_cracks.holes.is_crack(i) {
+            assert_ne!(l, NO_LAYER, "crack pixel {i} left open");
+        }
+    }
+    assert_eq!(by_cracks.stats.unfilled, by_ewa.stats.unfilled);
+    // Only intralayer hole pixels differ: covered pixels are the transfer's in both.
+    for i in 0..by_ewa.frame.len() {
+        if by_ewa.frame.color[i] != by_cracks.frame.color[i] {
+            assert_eq!(
+                by_ewa.holes.kind(i),
+                Some(HoleKind::Intralayer),
+                "pixel {i}"
+            );
+        }
+    }
+    let covered: Vec<bool> = (0..truth.frame.len())
+        .map(|i| truth.frame.is_covered(i))
+        .collect();
+    let p_ewa = mask_psnr(&by_ewa.frame.color, &truth.frame.color, &covered);
+    let p_cracks = mask_psnr(&by_cracks.frame.color, &truth.frame.color, &covered);
+    println!(
+        "1.6x: {cracks} crack pixels; EWA everywhere {p_ewa:.2} dB, crack fill {p_cracks:.2} dB"
+    );
+    assert!(
+        p_ewa > p_cracks && p_cracks > p_ewa - 3.5,
+        "{p_cracks} vs {p_ewa}"
+    );
+}

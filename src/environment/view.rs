@@ -19,10 +19,8 @@
 use crate::camera::Camera;
 use crate::error::Result;
 use crate::layer::model::ModelRenderer;
-use crate::render::ewa::EwaFill;
-use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
-use crate::render::holes::{HoleKind, crack_ends};
-use crate::render::transfer::{task_count, task_pool};
+use crate::render::frame::{LayerId, NO_LAYER, ReferenceView};
+use crate::render::holes::HoleKind;
 use crate::render::view::{RenderSettings, RenderStats, RenderedView, ViewRenderer};
 
 use super::Environment;
@@ -107,11 +105,6 @@ pub struct EnvironmentRenderer {
     unseen: Vec<(u16, u32)>,
     /// Depths of the EWA-filled pixels a model may replace, put back where it does not.
     saved: Vec<(u32, f32)>,
-    /// Crack estimates, one list per band of hole pixels.
-    cracks: Vec<Vec<CrackFill>>,
-    ewa: EwaFill,
-    /// Stands in for the view's frame while the EWA fill writes it.
-    spare: Option<Frame>,
     models: ModelRenderer,
     stats: ViewStats,
 }
@@ -173,7 +166,7 @@ impl EnvironmentRenderer {
     }
 
     /// Transfer and classification, then the intralayer fill: the cracks of each layer across
-    /// the crack ([`fill_cracks`]), the other intralayer holes by EWA.
+    /// the crack, the other intralayer holes by EWA ([`ViewRenderer`]).
     fn render_view(
         &mut self,
         refs: &[&ReferenceView],
@@ -182,39 +175,8 @@ impl EnvironmentRenderer {
         height: u32,
         settings: &ViewSettings,
     ) -> Result<()> {
-        let fill = settings.render.intralayer_fill;
-        let render = RenderSettings {
-            intralayer_fill: false,
-            ..settings.render
-        };
-        self.view.render(refs, camera, width, height, &render)?;
-        if !fill {
-            return Ok(());
-        }
-        let out = self.view.output_mut();
-        let cracks = fill_cracks(&mut out.frame, &out.holes, &mut self.cracks);
-        if out.holes.counts().intralayer > cracks {
-            let spare = match self.spare.take() {
-                Some(f) => f,
-                None => Frame::new(1, 1)?,
-            };
-            let mut frame = std::mem::replace(&mut out.frame, spare);
-            out.holes.set_crack_kind(HoleKind::Exterior);
-            let result = self.ewa.fill(
-                &mut frame,
-                &out.holes,
-                out.transfer(),
-                refs,
-                &settings.render.ewa,
-            );
-            out.holes.set_crack_kind(HoleKind::Intralayer);
-            self.spare = Some(std::mem::replace(&mut out.frame, frame));
-            let stats = result?;
-            out.stats.filled = stats.filled;
-            out.stats.extrapolated = stats.extrapolated;
-            out.stats.unfilled = stats.unfilled;
-        }
-        out.stats.filled += cracks;
+        self.view
+            .render(refs, camera, width, height, &settings.render)?;
         Ok(())
     }
 
@@ -312,67 +274,6 @@ impl EnvironmentRenderer {
         }
         Ok(())
     }
-}
-
-/// A crack pixel's estimate: pixel index, colour, depth, layer.
-type CrackFill = (u32, [u8; 4], f32, LayerId);
-
-/// Fills the crack pixels of `holes` (see [`crack_ends`]) linearly between the two pixels of
-/// their layer that end the crack, the nearer weighing more: the surface continues across a
-/// crack, and this costs a few operations where EWA costs a kernel. Decisions are taken on the
-/// frame as the transfer left it (the hole pixels are examined in parallel on the compute task
-/// pool); returns the number of pixels filled.
-fn fill_cracks(
-    frame: &mut Frame,
-    holes: &crate::render::holes::HoleMap,
-    bands: &mut Vec<Vec<CrackFill>>,
-) -> usize {
-    if holes.crack_count() == 0 {
-        return 0;
-    }
-    let pixels = holes.hole_pixels_by_row();
-    let tasks = task_count(pixels.len().div_ceil(4096));
-    let per = pixels.len().div_ceil(tasks).max(1);
-    let band_count = pixels.chunks(per).len();
-    if bands.len() < band_count {
-        bands.resize_with(band_count, Vec::new);
-    }
-    let f: &Frame = frame;
-    let w = f.width() as usize;
-    task_pool().scope(|scope| {
-        for (chunk, out) in pixels.chunks(per).zip(bands.iter_mut()) {
-            scope.spawn(async move {
-                out.clear();
-                for &p in chunk {
-                    let t = p as usize;
-                    if !holes.is_crack(t) {
-                        continue;
-                    }
-                    let Some(([a, b], [ka, kb])) = crack_ends(f, (t % w) as u32, (t / w) as u32)
-                    else {
-                        continue;
-                    };
-                    let wa = kb as f32 / (ka + kb) as f32;
-                    let (ca, cb) = (f.color[a], f.color[b]);
-                    let c = std::array::from_fn(|ch| {
-                        (ca[ch] as f32 * wa + cb[ch] as f32 * (1.0 - wa)).round() as u8
-                    });
-                    out.push((p, c, f.depth[a] * wa + f.depth[b] * (1.0 - wa), f.layer[a]));
-                }
-            });
-        }
-    });
-    let mut filled = 0;
-    for band in bands.iter().take(band_count) {
-        for &(t, c, z, l) in band {
-            let t = t as usize;
-            frame.color[t] = c;
-            frame.depth[t] = z;
-            frame.layer[t] = l;
-        }
-        filled += band.len();
-    }
-    filled
 }
 
 /// Interlayer hole pixels still empty (no layer saw what they show) are filled from the farther

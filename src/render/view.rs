@@ -28,6 +28,7 @@
 
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
+use crate::render::cracks::CrackFill;
 use crate::render::ewa::{EwaFill, EwaSettings, FillStats};
 use crate::render::frame::{Frame, ReferenceView, check_size};
 use crate::render::holes::{DEFAULT_EXTERIOR_MARGIN, HoleCounts, HoleKind, HoleMap, classify};
@@ -43,8 +44,18 @@ pub struct RenderSettings {
     pub order: TransferOrder,
     /// How covered pixels take their colour.
     pub resample: Resample,
-    /// Whether intralayer holes are filled by EWA.
+    /// Whether intralayer holes are filled (cracks across the crack or by EWA, see
+    /// [`RenderSettings::crack_fill`]).
     pub intralayer_fill: bool,
+    /// Whether magnification cracks ([`HoleMap::is_crack`]) are filled linearly across the
+    /// crack ([`CrackFill`]) before the EWA fills the other intralayer holes: a speed option.
+    /// Off by default: every intralayer hole goes to the EWA, as in the paper, which resamples
+    /// the reference and is the more accurate (`tests/transfer.rs`: a textured surface seen
+    /// 1.6x magnified, 45.4 dB against 42.3 dB with the crack fill; at the small motion of the
+    /// oracle test 49.3 dB against 47.7 dB, the bilinear oracle 49.4 dB), but costs a kernel
+    /// per pixel where the crack fill costs a few operations, and where a view magnifies most
+    /// of its holes are cracks.
+    pub crack_fill: bool,
     /// The EWA parameters.
     pub ewa: EwaSettings,
     /// Relative depth difference within which reference pixels count as one surface.
@@ -80,6 +91,7 @@ impl Default for RenderSettings {
             order: t.order,
             resample: t.resample,
             intralayer_fill: true,
+            crack_fill: false,
             ewa: EwaSettings::default(),
             depth_tolerance: t.depth_tolerance,
             merge_margin: t.merge_margin,
@@ -167,6 +179,7 @@ impl RenderedView {
 #[derive(Debug)]
 pub struct ViewRenderer {
     out: RenderedView,
+    cracks: CrackFill,
     ewa: EwaFill,
     sources: Vec<TransferMap>,
 }
@@ -189,6 +202,7 @@ impl ViewRenderer {
                 stats: RenderStats::default(),
                 transfer: ForwardTransfer::new(),
             },
+            cracks: CrackFill::new(),
             ewa: EwaFill::new(),
             sources: Vec::new(),
         }
@@ -278,21 +292,36 @@ impl ViewRenderer {
         out.holes.set_exterior_margin(settings.exterior_margin);
         classify(&out.frame, &mut out.holes);
         let counts = out.holes.counts();
-        let fill = if settings.intralayer_fill && counts.intralayer > 0 {
-            self.ewa.fill(
+        let fill_cracks = settings.intralayer_fill && settings.crack_fill;
+        let cracks = if fill_cracks {
+            self.cracks.fill(&mut out.frame, &out.holes)
+        } else {
+            0
+        };
+        let fill = if settings.intralayer_fill && counts.intralayer > cracks {
+            // The cracks just filled are hidden from the EWA (as exterior holes, which it
+            // skips) and given back their kind after, whatever the EWA's result.
+            if fill_cracks {
+                out.holes.set_crack_kind(HoleKind::Exterior);
+            }
+            let result = self.ewa.fill(
                 &mut out.frame,
                 &out.holes,
                 &out.transfer,
                 references,
                 &settings.ewa,
-            )?
+            );
+            if fill_cracks {
+                out.holes.set_crack_kind(HoleKind::Intralayer);
+            }
+            result?
         } else {
             FillStats::default()
         };
         out.stats = RenderStats {
             covered: out.frame.len() - counts.total(),
             holes: counts,
-            filled: fill.filled,
+            filled: fill.filled + cracks,
             extrapolated: fill.extrapolated,
             unfilled: fill.unfilled,
         };
