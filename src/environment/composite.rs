@@ -295,6 +295,35 @@ fn clip(r: PixelRect, w: u32, h: u32) -> Option<PixelRect> {
     )
 }
 
+/// Draws the pixels of `drawing` inside `b` (target pixels, clipped to `out`) into `out` where
+/// they are nearer, ties going to the lower layer id, so that the merge does not depend on the
+/// order of the drawings.
+fn depth_merge(out: &mut Frame, drawing: &LayerDrawing, b: PixelRect) {
+    let (wu, hu) = (out.width() as usize, out.height() as usize);
+    let src = &drawing.frame;
+    let sw = src.width() as usize;
+    let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
+    let (x0, x1) = (b.x0 as usize, (b.x1 as usize).min(wu));
+    for y in b.y0 as usize..(b.y1 as usize).min(hu) {
+        let row = y * wu;
+        let srow = (y - oy) * sw;
+        for x in x0..x1 {
+            let (i, s) = (row + x, srow + x - ox);
+            let l = src.layer[s];
+            if l == NO_LAYER {
+                continue;
+            }
+            let o = out.layer[i];
+            let (ds, dd) = (src.depth[s], out.depth[i]);
+            if o == NO_LAYER || ds < dd || (ds == dd && l < o) {
+                out.layer[i] = l;
+                out.depth[i] = ds;
+                out.color[i] = src.color[s];
+            }
+        }
+    }
+}
+
 /// The intersection of two rectangles, `None` if empty.
 fn intersect(a: PixelRect, b: PixelRect) -> Option<PixelRect> {
     let r = PixelRect {
@@ -342,27 +371,7 @@ fn merge_region(k: usize, out: &mut Frame, drawings: &[Option<&[LayerDrawing]>],
         let Some(b) = drawing.bounds.and_then(|b| intersect(b, r)) else {
             continue;
         };
-        let src = &drawing.frame;
-        let sw = src.width() as usize;
-        let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
-        for y in b.y0 as usize..b.y1 as usize {
-            let row = y * wu;
-            let srow = (y - oy) * sw;
-            for x in b.x0 as usize..b.x1 as usize {
-                let (i, s) = (row + x, srow + x - ox);
-                let l = src.layer[s];
-                if l == NO_LAYER {
-                    continue;
-                }
-                let o = out.layer[i];
-                let (ds, dd) = (src.depth[s], out.depth[i]);
-                if o == NO_LAYER || ds < dd || (ds == dd && l < o) {
-                    out.layer[i] = l;
-                    out.depth[i] = ds;
-                    out.color[i] = src.color[s];
-                }
-            }
-        }
+        depth_merge(out, drawing, b);
     }
 }
 
@@ -424,28 +433,7 @@ fn merge_view(
             continue;
         };
         let Some(b) = drawing.bounds else { continue };
-        let src = &drawing.frame;
-        let sw = src.width() as usize;
-        let (ox, oy) = (drawing.origin.0 as usize, drawing.origin.1 as usize);
-        let (x0, x1) = (b.x0 as usize, (b.x1 as usize).min(wu));
-        for y in b.y0 as usize..(b.y1 as usize).min(hu) {
-            let row = y * wu;
-            let srow = (y - oy) * sw;
-            for x in x0..x1 {
-                let (i, s) = (row + x, srow + x - ox);
-                let l = src.layer[s];
-                if l == NO_LAYER {
-                    continue;
-                }
-                let o = out.layer[i];
-                let (ds, dd) = (src.depth[s], out.depth[i]);
-                if o == NO_LAYER || ds < dd || (ds == dd && l < o) {
-                    out.layer[i] = l;
-                    out.depth[i] = ds;
-                    out.color[i] = src.color[s];
-                }
-            }
-        }
+        depth_merge(out, drawing, b);
     }
     // What each layer's drawing has that the composite does not show.
     for (list, d) in unexposed.iter_mut().zip(drawings) {
