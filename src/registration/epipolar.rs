@@ -337,16 +337,8 @@ pub(crate) fn refine_along_lines(
     let r2 = residuals(&g2, &line_model(c2, c1, &l2));
     let radius = (s.spacing / 2).max(2);
     let (t1, t2) = (line_texture(c1, &l1, radius), line_texture(c2, &l2, radius));
-    let raw = |flow: Vec<[f32; 2]>, w: usize, h: usize| FlowField {
-        width: w,
-        height: h,
-        flow,
-        confidence: Vec::new(),
-        consistency: Vec::new(),
-        valid: Vec::new(),
-    };
-    let o2 = raw(d2.clone(), c2.width(), c2.height());
-    let o1 = raw(d1.clone(), c1.width(), c1.height());
+    let o2 = FlowField::raw(d2.clone(), c2.width(), c2.height());
+    let o1 = FlowField::raw(d1.clone(), c1.width(), c1.height());
     let fwd = finish(d1, &o2, &r1, &t1, (c1.width(), c1.height()), s);
     let bwd = finish(d2, &o1, &r2, &t2, (c2.width(), c2.height()), s);
     (fwd, bwd, timings)

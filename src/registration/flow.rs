@@ -192,6 +192,19 @@ pub struct FlowField {
 }
 
 impl FlowField {
+    /// A bare field: the displacements only, no reliability yet (what the consistency check
+    /// of the other direction reads).
+    pub(crate) fn raw(flow: Vec<[f32; 2]>, width: usize, height: usize) -> FlowField {
+        FlowField {
+            width,
+            height,
+            flow,
+            confidence: Vec::new(),
+            consistency: Vec::new(),
+            valid: Vec::new(),
+        }
+    }
+
     /// Number of valid pixels.
     pub fn valid_count(&self) -> usize {
         self.valid.iter().filter(|v| **v).count()
@@ -563,16 +576,8 @@ pub(crate) fn fields(
     let radius = (s.spacing / 2).max(2);
     let (t1, t2) = (texture(c1, radius), texture(c2, radius));
     // The consistency of each direction needs the other's raw field only.
-    let raw = |flow: Vec<[f32; 2]>, w: usize, h: usize| FlowField {
-        width: w,
-        height: h,
-        flow,
-        confidence: Vec::new(),
-        consistency: Vec::new(),
-        valid: Vec::new(),
-    };
-    let fb = raw(b.clone(), c2.width(), c2.height());
-    let ff = raw(f.clone(), c1.width(), c1.height());
+    let fb = FlowField::raw(b.clone(), c2.width(), c2.height());
+    let ff = FlowField::raw(f.clone(), c1.width(), c1.height());
     let fwd = finish(f, &fb, &rf, &t1, (c1.width(), c1.height()), s);
     let bwd = finish(b, &ff, &rb, &t2, (c2.width(), c2.height()), s);
     (fwd, bwd)
