@@ -1022,6 +1022,382 @@ fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
     }
 }
 
+/// The frame of one transfer of every layer's placed views into the view, intralayer holes
+/// filled (the direct method before it rendered the layers one by one): how far the per-layer
+/// renders are from it.
+fn one_transfer_of_all_layers(env: &Environment, cam: &Camera, w: u32, h: u32) -> Frame {
+    use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+    let refs: Vec<&ReferenceView> = env
+        .layer_ids()
+        .into_iter()
+        .flat_map(|id| env.placed_views(id).iter())
+        .collect();
+    let mut r = ViewRenderer::new();
+    r.render(&refs, cam, w, h, &RenderSettings::default())
+        .unwrap()
+        .frame
+        .clone()
+}
+
+#[test]
+fn direct_layer_by_layer_matches_the_ray_caster() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let env = build(&scene, &refs);
+    let cam = novel_camera();
+    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let seen: Vec<bool> = (0..truth.len())
+        .map(|i| truth.is_covered(i) && seen_by_references(&truth, &cam, i, &refs))
+        .collect();
+    let mask = and(&seen, &interior(&truth));
+    let judge = |f: &Frame| {
+        let p = psnr(&colors(f), &truth.color, Some(&mask)).unwrap();
+        let wrong = (0..truth.len())
+            .filter(|&i| mask[i] && f.layer[i] != truth.layer[i])
+            .count();
+        (p, wrong)
+    };
+    let mut cached = EnvironmentRenderer::new();
+    cached
+        .render(
+            &env,
+            &cam,
+            W,
+            H,
+            &settings(RenderMethod::Cached, InterlayerFill::Forward),
+        )
+        .unwrap();
+    let mut direct = EnvironmentRenderer::new();
+    direct
+        .render(
+            &env,
+            &cam,
+            W,
+            H,
+            &settings(RenderMethod::Direct, InterlayerFill::Forward),
+        )
+        .unwrap();
+    let stats = direct.stats();
+    let (pc, wc) = judge(&cached.output().frame);
+    let (pd, wd) = judge(&direct.output().frame);
+    let (po, wo) = judge(&one_transfer_of_all_layers(&env, &cam, W, H));
+    eprintln!(
+        "PSNR cached {pc:.2} dB ({wc} wrong), direct {pd:.2} dB ({wd} wrong), one transfer \
+         {po:.2} dB ({wo} wrong) of {}; {stats:?}",
+        count(&mask)
+    );
+    dump_frame("direct", &direct.output().frame);
+    // Measured: cached 48.7 dB, direct 51.0 dB, one transfer of all layers 51.0 dB, no pixel of
+    // the wrong layer. Every layer is complete in its own views, so the direct method needs no
+    // interlayer fill and is at least as good; a merge that let a farther layer win shows the
+    // background over the cards (thousands of pixels of the wrong layer, about 15 dB).
+    assert!(pd > 45.0, "direct PSNR {pd}");
+    assert!(pd > pc - 0.5, "direct {pd} dB against cached {pc} dB");
+    assert!(pd > po - 0.5, "direct {pd} dB against one transfer {po} dB");
+    assert!(wd * 500 < count(&mask), "{wd} pixels of the wrong layer");
+    // Each layer was rendered on its own, into less than the view.
+    assert_eq!((stats.layers, stats.failed_layers), (3, 0));
+    assert!(stats.layer_pixels < 2 * (W * H) as usize, "{stats:?}");
+    // The holes are the merged view's: what no layer covered.
+    let view = direct.output();
+    for i in 0..view.frame.len() {
+        assert_eq!(
+            view.holes.kind(i).is_some(),
+            !view.frame.is_covered(i) || view.was_filled(i)
+        );
+    }
+    assert_eq!(
+        stats.render.holes.total(),
+        view.holes.hole_pixels().len(),
+        "{stats:?}"
+    );
+}
+
+/// Three cards that overlap in every view, ids not in depth order: card 1 at depth 6, card 2
+/// nearer than both at depth 4, card 3 behind both at depth 7, before a background at 10.
+fn overlapping_scene() -> Scene {
+    let card = |w, h, round, depth, texture, x, y| Card {
+        w,
+        h,
+        round,
+        depth,
+        focal: F,
+        texture,
+        placement: Placement::new(DQuat::IDENTITY, DVec3::new(x, y, 0.0), 1.0),
+    };
+    Scene {
+        background: Background {
+            z0: 10.0,
+            slope: 0.0,
+            texture: red(),
+            step: None,
+        },
+        cards: vec![
+            card(48, 40, false, 6.0, green(), -0.3, 0.0),
+            card(40, 40, true, 4.0, blue(), 0.0, 0.05),
+            card(
+                56,
+                44,
+                false,
+                7.0,
+                Texture {
+                    channel: 1,
+                    period: 7.0,
+                },
+                0.35,
+                -0.1,
+            ),
+        ],
+    }
+}
+
+#[test]
+fn direct_merge_keeps_the_nearer_layer_whatever_the_ids() {
+    let scene = overlapping_scene();
+    let refs = reference_cameras();
+    let env = build(&scene, &refs);
+    let cam = novel_camera();
+    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    // The pixels where two or more cards overlap in the true view.
+    let alone: Vec<Frame> = (1..=3)
+        .map(|l| scene.cast(&cam, W, H, &[l]).frame)
+        .collect();
+    let overlap: Vec<bool> = (0..truth.len())
+        .map(|i| alone.iter().filter(|f| f.is_covered(i)).count() >= 2)
+        .collect();
+    let judged = and(&overlap, &interior(&truth));
+    let winners: std::collections::BTreeSet<LayerId> = (0..truth.len())
+        .filter(|&i| judged[i])
+        .map(|i| truth.layer[i])
+        .collect();
+    // Card 2 wins over both others, card 1 over card 3: a merge by id order fails one of them.
+    assert_eq!(winners, [1, 2].into());
+    let mut r = EnvironmentRenderer::new();
+    let s = settings(RenderMethod::Direct, InterlayerFill::Forward);
+    let f = &r.render(&env, &cam, W, H, &s).unwrap().frame;
+    let wrong = (0..truth.len())
+        .filter(|&i| judged[i] && f.layer[i] != truth.layer[i])
+        .count();
+    // No pixel mixes two cards: a pixel of card 2 is blue only, one of card 1 green only.
+    let mixed = (0..truth.len())
+        .filter(|&i| {
+            let c = f.color[i];
+            judged[i]
+                && match f.layer[i] {
+                    2 => c[0] != 0 || c[1] != 0,
+                    1 | 3 => c[0] != 0 || c[2] != 0,
+                    _ => false,
+                }
+        })
+        .count();
+    let p = psnr(&colors(f), &truth.color, Some(&judged)).unwrap();
+    eprintln!(
+        "overlaps: {} pixels, {wrong} of the wrong layer, {mixed} mixed, PSNR {p:.1} dB",
+        count(&judged)
+    );
+    dump_frame("direct_overlaps", f);
+    assert!(count(&judged) > 800, "{}", count(&judged));
+    assert_eq!(wrong, 0);
+    assert_eq!(mixed, 0);
+    assert!(p > 40.0, "PSNR {p}");
+}
+
+#[test]
+fn direct_shows_what_is_behind_the_hole_of_a_ring() {
+    // A square card with a round hole of radius 12 in its middle. Rendered alone, the hole is
+    // bordered by the card only, an intralayer hole its fill would close; merged, that would
+    // hide the background seen through it.
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let mut env = Environment::new("background", background_source(&scene, &refs)).unwrap();
+    let card = Card {
+        w: 60,
+        h: 60,
+        round: false,
+        ..scene.cards[0]
+    };
+    let in_hole = |u: f64, v: f64, r: f64| (u - 30.0).powi(2) + (v - 30.0).powi(2) < r * r;
+    let mut cutout = card.cutout();
+    for j in 0..60 {
+        for i in 0..60 {
+            if in_hole(i as f64 + 0.5, j as f64 + 0.5, 12.0) {
+                cutout.pixels[j * 60 + i][3] = 0;
+            }
+        }
+    }
+    let id = env
+        .add_layer(
+            "ring",
+            LayerSource::CutOut(Arc::new(cutout)),
+            card.placement,
+        )
+        .unwrap();
+    assert!(env.update().failed.is_empty());
+    let cam = novel_camera();
+    // The pixels whose ray passes through the hole, a pixel and a half inside its rim.
+    let (o, kinv, rt) = (
+        cam.center(),
+        cam.intrinsics.inverse_matrix(),
+        cam.pose.rotation.transpose(),
+    );
+    let through: Vec<bool> = (0..(W * H) as usize)
+        .map(|i| {
+            let px = DVec3::new(
+                (i as u32 % W) as f64 + 0.5,
+                (i as u32 / W) as f64 + 0.5,
+                1.0,
+            );
+            let d = rt * (kinv * px);
+            card.hit(o, d).is_some_and(|(_, u, v)| in_hole(u, v, 10.5))
+        })
+        .collect();
+    let background = scene.cast(&cam, W, H, &[0]).frame;
+    for method in [RenderMethod::Cached, RenderMethod::Direct] {
+        let mut r = EnvironmentRenderer::new();
+        let f = r
+            .render(&env, &cam, W, H, &settings(method, InterlayerFill::Forward))
+            .unwrap()
+            .frame
+            .clone();
+        let wrong = (0..f.len())
+            .filter(|&i| through[i] && f.layer[i] != 0)
+            .count();
+        let p = psnr(&colors(&f), &background.color, Some(&through)).unwrap();
+        eprintln!(
+            "{method:?}: {wrong} of {} pixels in the hole not the background, PSNR {p:.1} dB, {:?}",
+            count(&through),
+            r.stats()
+        );
+        dump_frame(&format!("ring_{method:?}"), &f);
+        assert!(count(&through) > 200);
+        assert_eq!(wrong, 0, "{method:?}");
+        assert!(p > 40.0, "{method:?}: PSNR {p}");
+        assert!(f.layer.contains(&id));
+        if method == RenderMethod::Direct {
+            assert!(r.stats().outside_layer > 100, "{:?}", r.stats());
+        }
+    }
+}
+
+#[test]
+fn direct_footprints_render_what_whole_views_render() {
+    let check = |name: &str, env: &Environment, cam: &Camera, w: u32, h: u32| {
+        let s = settings(RenderMethod::Direct, InterlayerFill::Forward);
+        let mut crop = EnvironmentRenderer::new();
+        crop.render(env, cam, w, h, &s).unwrap();
+        let mut whole = EnvironmentRenderer::new();
+        whole.set_direct_footprint(false);
+        whole.render(env, cam, w, h, &s).unwrap();
+        let (a, b) = (&crop.output().frame, &whole.output().frame);
+        // The rectangle's camera has its principal point moved by the rectangle's origin, so the
+        // transfer's f32 per-row kernel rounds the landing positions (and the bilinear weights)
+        // a little differently, by about 1e-5 pixel: coverage and layers are the same
+        // everywhere, a colour may move by one level, and where a sample lies within that of a
+        // pixel boundary it lands on the other side and that pixel takes its neighbour's sample
+        // (of the same layer). That is a handful of pixels in ten thousand.
+        assert!(a.layer == b.layer, "{name}: coverage or layers differ");
+        let colour = |i: usize| (0..4).map(|c| a.color[i][c].abs_diff(b.color[i][c])).max();
+        let differ = (0..a.len())
+            .filter(|&i| a.color[i] != b.color[i] || a.depth[i] != b.depth[i])
+            .count();
+        let far = (0..a.len())
+            .filter(|&i| colour(i) > Some(1) || (a.depth[i] - b.depth[i]).abs() > 1e-5 * a.depth[i])
+            .count();
+        let (sc, sw) = (crop.stats(), whole.stats());
+        eprintln!(
+            "{name}: {differ} pixels differ, {far} by more than a level; {} of {} pixels \
+             rendered; {sc:?}",
+            sc.layer_pixels, sw.layer_pixels
+        );
+        assert!(differ * 500 <= a.len(), "{name}: {differ} pixels differ");
+        assert!(
+            far * 10_000 <= a.len(),
+            "{name}: {far} differ by more than a level"
+        );
+        assert_eq!(sc.render.holes, sw.render.holes, "{name}");
+        assert!(crop.output().holes.hole_pixels() == whole.output().holes.hole_pixels());
+        assert_eq!(sw.layer_pixels, sw.layers * (w * h) as usize);
+        assert_eq!(sc.layers, sw.layers);
+        sc
+    };
+    let scene = standard_scene();
+    let env = build(&scene, &reference_cameras());
+    let s = check("standard", &env, &novel_camera(), W, H);
+    assert!(s.layer_pixels * 2 < s.layers * (W * H) as usize, "{s:?}");
+    let scene = overlapping_scene();
+    let env = build(&scene, &reference_cameras());
+    check("overlapping", &env, &novel_camera(), W, H);
+    // The twelve-layer scene from its side view: cut-outs magnified, some at the border.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/twelve_layers.ron");
+    let desc = bevy_layered_ibr::scene::SceneDescription::load(path).unwrap();
+    let built = desc.build_environment().unwrap();
+    let env = built.environment;
+    let bg = env.reference_cameras()[0];
+    let (w, h) = (640, 400);
+    let k = desc
+        .camera_path
+        .intrinsics_for((w, h), &bg.intrinsics, env.reference_size());
+    let cam = Camera::new(k, desc.camera_path.pose_at(10).compose(&bg.pose));
+    let s = check("twelve layers", &env, &cam, w, h);
+    assert_eq!(s.layers, 12);
+    assert!(s.layer_pixels < 2 * (w * h) as usize, "{s:?}");
+}
+
+#[test]
+fn a_bad_layer_does_not_stop_the_others_in_direct() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let good = build(&scene, &refs);
+    let cam = novel_camera();
+    let s = settings(RenderMethod::Direct, InterlayerFill::Forward);
+    let mut r = EnvironmentRenderer::new();
+    let expected = r.render(&good, &cam, W, H, &s).unwrap().frame.clone();
+    let want = r.stats();
+
+    let mut env = build(&scene, &refs);
+    let card = scene.cards[0];
+    let mut empty = card.cutout();
+    empty.pixels.iter_mut().for_each(|p| p[3] = 0);
+    let behind = Placement::new(DQuat::IDENTITY, DVec3::new(0.0, 0.0, -20.0), 1.0);
+    let mut nan = card.placement;
+    nan.translation.x = f64::NAN;
+    // In front of the cameras, but far beside the view: drawn nowhere, rendered nowhere.
+    let beside = Placement::new(DQuat::IDENTITY, DVec3::new(40.0, 0.0, 0.0), 1.0);
+    let mut failing = vec![];
+    for (name, c, p) in [
+        ("empty mask", empty, card.placement),
+        ("behind", card.cutout(), behind),
+        ("NaN", card.cutout(), nan),
+    ] {
+        failing.push(
+            env.add_layer(name, LayerSource::CutOut(Arc::new(c)), p)
+                .unwrap(),
+        );
+    }
+    let aside = env
+        .add_layer(
+            "beside",
+            LayerSource::CutOut(Arc::new(card.cutout())),
+            beside,
+        )
+        .unwrap();
+    let report = env.update();
+    let failed: Vec<LayerId> = report.failed.iter().map(|(l, _)| *l).collect();
+    assert_eq!(failed, failing);
+    assert!(!env.placed_views(aside).is_empty());
+    let got = r.render(&env, &cam, W, H, &s).unwrap();
+    assert!(got.frame == expected);
+    assert!(r.layer_failures().is_empty());
+    let stats = r.stats();
+    assert_eq!(stats, want);
+    // The one beside the view is skipped by its footprint; over the whole view it renders
+    // nothing and changes nothing.
+    r.set_direct_footprint(false);
+    let got = r.render(&env, &cam, W, H, &s).unwrap();
+    assert!(got.frame == expected);
+    assert_eq!(r.stats().layers, 4);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Changes: one layer moves, one is removed.
 
@@ -1728,6 +2104,34 @@ mod models {
         );
         assert!(wrong * 100 < count(&judged), "{wrong}");
         assert!(p > 28.0, "PSNR {p}");
+        // The direct method renders the model from its drawings into the references, its placed
+        // views: the box where the references saw it, the face they did not see missing.
+        let mut direct = EnvironmentRenderer::new();
+        let s = ViewSettings {
+            method: RenderMethod::Direct,
+            ..ViewSettings::default()
+        };
+        let f = &direct.render(&env, &cam, W, H, &s).unwrap().frame;
+        let on_box: Vec<bool> = (0..want.len())
+            .map(|i| judged[i] && want.layer[i] == id)
+            .collect();
+        let shown = (0..want.len())
+            .filter(|&i| on_box[i] && f.layer[i] == id)
+            .count();
+        let wrong_direct = (0..want.len())
+            .filter(|&i| judged[i] && f.layer[i] != want.layer[i])
+            .count();
+        let p_direct = psnr(&colors(f), &want.color, Some(&judged)).unwrap();
+        eprintln!(
+            "direct: the box at {shown} of {} pixels, {wrong_direct} of the wrong layer, PSNR \
+             {p_direct:.1} dB; {:?}",
+            count(&on_box),
+            direct.stats()
+        );
+        // Measured: the box at all 2046 of its pixels, none of the wrong layer, 35.2 dB.
+        assert!(count(&on_box) > 1000 && shown * 100 >= count(&on_box) * 98);
+        assert!(wrong_direct * 100 < count(&judged), "{wrong_direct}");
+        assert!(p_direct > 28.0, "direct PSNR {p_direct}");
         // Moving the model redraws only it; behind the cameras it is an error.
         env.set_placement(
             id,

@@ -1,9 +1,9 @@
 //! Novel views of an environment: from the cached composite with holes filled by type, or by the
 //! direct layer-by-layer method.
 //!
-//! One view, in order:
-//! 1. forward transfer of the references (the composite pair, or every layer's own views),
-//!    hole classification, and EWA fill of the intralayer holes ([`ViewRenderer`]). The
+//! One view by the cached method, in order:
+//! 1. forward transfer of the composite pair, hole classification, and EWA fill of the
+//!    intralayer holes ([`ViewRenderer`]). The
 //!    magnification cracks of a layer are intralayer holes of that layer even where they run
 //!    into a disocclusion between layers (see [`crate::render::holes`]), so the EWA fill closes
 //!    them from that layer and no farther layer's hidden samples show through them;
@@ -15,25 +15,49 @@
 //!
 //! No step mixes two layers in one pixel: step 3 averages pixels of one layer only, step 2
 //! copies one sample.
+//!
+//! The direct method ([`RenderMethod::Direct`]) is the paper's "each layer is reprojected
+//! separately, and the reprojected layers are combined": every layer's own placed views are
+//! rendered alone by the single-layer pipeline (transfer, classification, EWA fill of that
+//! layer's holes) over the rectangle of the view the layer can reach, and the rectangles are
+//! merged by depth (the nearest sample wins whole); then the pixels no layer covered are
+//! classified, and step 3 applies to them.
+
+use glam::DVec2;
 
 use crate::camera::Camera;
-use crate::error::Result;
+use crate::error::{IbrError, Result};
 use crate::layer::model::ModelRenderer;
-use crate::render::frame::{LayerId, NO_LAYER, ReferenceView};
-use crate::render::holes::HoleKind;
+use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView, check_size};
+use crate::render::holes::{HoleKind, HoleMap, classify};
+use crate::render::transfer::TransferMap;
 use crate::render::view::{RenderSettings, RenderStats, RenderedView, ViewRenderer};
 
 use super::Environment;
-use super::composite::LayerDrawing;
+use super::composite::{LayerDrawing, PixelRect};
 use super::interlayer::{InterlayerScratch, InterlayerStats, fill_forward, fill_inverse};
 
 /// How a novel view is produced.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum RenderMethod {
-    /// Transfer the cached composite pair, then fill holes by type (the paper's method).
+    /// Transfer the cached composite pair, then fill holes by type (the paper's method): one
+    /// transfer of the view's size, whatever the number of layers, and the layers' own data only
+    /// at the interlayer holes.
     #[default]
     Cached,
-    /// Transfer every layer's own reference views and merge by depth (the paper's baseline).
+    /// The paper's direct layer-by-layer method, its baseline: every layer is rendered on its
+    /// own from its placed views ([`Environment::placed_views`]) by the single-layer pipeline
+    /// (transfer, hole classification, EWA fill of that layer's intralayer holes, kept to the
+    /// layer's outline as its drawings into the composite are), over the rectangle of the view
+    /// its samples can reach, and the layers are merged by depth (per pixel the nearest sample
+    /// wins, never a blend; ties to the lower layer id, as in the composite). A 3-D model layer
+    /// takes part through its drawings into the reference cameras, which are its placed views.
+    /// The interlayer fill does not apply (every layer shows all it has); the pixels no layer
+    /// covered are classified and [`ViewSettings::extend_unseen`] still applies to them.
+    ///
+    /// Cost: a complete rendering of every layer, including the pixels that nearer layers then
+    /// overwrite, plus one classification of the merged view: the background's render alone
+    /// costs about what the cached method's whole transfer does.
     Direct,
 }
 
@@ -94,12 +118,30 @@ pub struct ViewStats {
     pub cracks: usize,
     /// Hole pixels drawn by rasterizing 3-D model layers there (cached method).
     pub model_fragments: usize,
+    /// Layers rendered on their own (direct method).
+    pub layers: usize,
+    /// Pixels of the rectangles the layers were rendered into, summed over the layers (direct
+    /// method): its work, against the view's size for the cached method.
+    pub layer_pixels: usize,
+    /// Layers whose render failed and were left out (direct method; see
+    /// [`EnvironmentRenderer::layer_failures`]).
+    pub failed_layers: usize,
+    /// Pixels a layer's intralayer fill covered outside the layer and that were uncovered
+    /// again (direct method): the hole in a ring-shaped cut-out, a wide notch in its outline.
+    pub outside_layer: usize,
 }
 
 /// Renders views of an [`Environment`], reusing its buffers from frame to frame.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct EnvironmentRenderer {
     view: ViewRenderer,
+    /// The direct method renders one layer at a time with this one, into the layer's rectangle.
+    layer: ViewRenderer,
+    /// Whether the direct method renders a layer over its footprint only (else the whole view).
+    footprint: bool,
+    failures: Vec<(LayerId, IbrError)>,
+    /// The direct method's maps from a layer's rectangle back into its placed views.
+    back: Vec<TransferMap>,
     scratch: InterlayerScratch,
     mask: Vec<bool>,
     unseen: Vec<(u16, u32)>,
@@ -109,14 +151,48 @@ pub struct EnvironmentRenderer {
     stats: ViewStats,
 }
 
+impl Default for EnvironmentRenderer {
+    fn default() -> Self {
+        EnvironmentRenderer {
+            view: ViewRenderer::new(),
+            layer: ViewRenderer::new(),
+            footprint: true,
+            failures: Vec::new(),
+            back: Vec::new(),
+            scratch: InterlayerScratch::default(),
+            mask: Vec::new(),
+            unseen: Vec::new(),
+            saved: Vec::new(),
+            models: ModelRenderer::default(),
+            stats: ViewStats::default(),
+        }
+    }
+}
+
 impl EnvironmentRenderer {
     /// A renderer with empty buffers.
     pub fn new() -> Self {
         Self::default()
     }
 
+    /// Whether the direct method renders each layer over the rectangle of the view its samples
+    /// can reach (`true`, the default) or over the whole view. Both give the same frame (the
+    /// rectangle is conservative and wide enough that the hole classification sees the same
+    /// neighbourhoods); the whole view is the reference the rectangles are tested against.
+    pub fn set_direct_footprint(&mut self, on: bool) {
+        self.footprint = on;
+    }
+
+    /// The layers the last direct render left out because their render failed, with why (a
+    /// layer that failed at [`Environment::update`] has no placed views and is not listed).
+    pub fn layer_failures(&self) -> &[(LayerId, IbrError)] {
+        &self.failures
+    }
+
     /// Renders the environment from `camera` into a `width x height` view. The result's
-    /// `holes` is the classification before any filling.
+    /// `holes` is the classification before any filling by the cached method, and the
+    /// classification of what no layer covered by the direct one (see
+    /// [`RenderMethod::Direct`]).
     pub fn render(
         &mut self,
         env: &Environment,
@@ -126,15 +202,9 @@ impl EnvironmentRenderer {
         settings: &ViewSettings,
     ) -> Result<&RenderedView> {
         self.stats = ViewStats::default();
+        self.failures.clear();
         match settings.method {
-            RenderMethod::Direct => {
-                let refs: Vec<&ReferenceView> = env
-                    .layer_ids()
-                    .into_iter()
-                    .flat_map(|id| env.placed_views(id).iter())
-                    .collect();
-                self.render_view(&refs, camera, width, height, settings)?;
-            }
+            RenderMethod::Direct => self.render_direct(env, camera, width, height, settings)?,
             RenderMethod::Cached => {
                 let refs: Vec<&ReferenceView> = env.composite().views.iter().collect();
                 self.render_view(&refs, camera, width, height, settings)?;
@@ -146,13 +216,113 @@ impl EnvironmentRenderer {
             }
         }
         let out = self.view.output_mut();
-        self.stats.render = out.stats;
-        self.stats.cracks = out.holes.crack_count();
+        if settings.method == RenderMethod::Cached {
+            self.stats.render = out.stats;
+            self.stats.cracks = out.holes.crack_count();
+        }
         if settings.extend_unseen {
             self.stats.extended =
                 extend_unseen(out, settings.render.depth_tolerance, &mut self.unseen);
         }
         Ok(self.view.output())
+    }
+
+    /// Renders the environment by the direct method (see [`RenderMethod::Direct`]).
+    ///
+    /// The output's `holes` are the merged view's: the pixels that no layer covered, after each
+    /// layer filled its own intralayer holes, classified by the layers around them. Its
+    /// transfer record holds no reference: each layer had its own. The stats sum the layers'
+    /// renders (`covered`, `filled`, `extrapolated`, `unfilled` and the cracks count each
+    /// layer's own pixels, so overlapping layers count once each), except `holes`, the merged
+    /// view's.
+    fn render_direct(
+        &mut self,
+        env: &Environment,
+        camera: &Camera,
+        width: u32,
+        height: u32,
+        settings: &ViewSettings,
+    ) -> Result<()> {
+        // What would fail every layer fails the view.
+        check_size(width, height)?;
+        camera.validate().map_err(|e| match e {
+            IbrError::NonFinite(m) => IbrError::NonFinite(format!("virtual camera: {m}")),
+            IbrError::Invalid(m) => IbrError::Invalid(format!("virtual camera: {m}")),
+            e => e,
+        })?;
+        let rs = &settings.render;
+        rs.ewa.validate()?;
+        rs.transfer().validate()?;
+        // An empty render sizes and clears the output and empties its transfer record.
+        let empty = RenderSettings {
+            intralayer_fill: false,
+            ..*rs
+        };
+        self.view
+            .render_with_maps(&[], &[], width, height, &empty)?;
+        let pad = rs.exterior_margin as u32 + FOOTPRINT_PAD;
+        let mut refs: Vec<&ReferenceView> = Vec::new();
+        let mut sum = RenderStats::default();
+        for id in env.layer_ids() {
+            let views = env.placed_views(id);
+            if views.is_empty() {
+                continue;
+            }
+            let full = PixelRect {
+                x0: 0,
+                y0: 0,
+                x1: width,
+                y1: height,
+            };
+            let rect = if self.footprint {
+                match footprint(views, camera, width, height, pad) {
+                    Some(r) => r,
+                    // Nothing of the layer can land in the view.
+                    None => continue,
+                }
+            } else {
+                full
+            };
+            let mut crop = *camera;
+            crop.intrinsics.principal -= DVec2::new(rect.x0 as f64, rect.y0 as f64);
+            refs.clear();
+            refs.extend(views.iter());
+            let (cw, ch) = (rect.x1 - rect.x0, rect.y1 - rect.y0);
+            let rendered = match self.layer.render(&refs, &crop, cw, ch, rs) {
+                // The background's drawings are its own views, filled wherever they lack a
+                // sample; the other layers' are kept to their outline, here as there.
+                Ok(_) if id == 0 => Ok(0),
+                Ok(_) => {
+                    let layer = self.layer.output_mut();
+                    keep_fill_inside(&mut layer.frame, &layer.holes, &crop, views, &mut self.back)
+                }
+                Err(e) => Err(e),
+            };
+            match rendered {
+                Ok(outside) => {
+                    let layer = self.layer.output();
+                    self.stats.outside_layer += outside;
+                    merge_by_depth(&mut self.view.output_mut().frame, &layer.frame, rect);
+                    let s = layer.stats;
+                    sum.covered += s.covered;
+                    sum.filled += s.filled;
+                    sum.extrapolated += s.extrapolated;
+                    sum.unfilled += s.unfilled;
+                    self.stats.cracks += layer.holes.crack_count();
+                    self.stats.layers += 1;
+                    self.stats.layer_pixels += (cw * ch) as usize;
+                }
+                Err(e) => self.failures.push((id, e)),
+            }
+        }
+        self.stats.failed_layers = self.failures.len();
+        let out = self.view.output_mut();
+        out.holes.set_exterior_margin(rs.exterior_margin);
+        classify(&out.frame, &mut out.holes);
+        sum.holes = out.holes.counts();
+        out.stats = sum;
+        self.stats.render = sum;
+        Ok(())
     }
 
     /// Statistics of the last render.
@@ -273,6 +443,179 @@ impl EnvironmentRenderer {
             }
         }
         Ok(())
+    }
+}
+
+/// Pixels added around a layer's projected footprint beyond the hole classification's exterior
+/// margin: the landing pixel of a sample is the floor of its position, and the transfer maps
+/// from the trilinear tensor agree with the calibrated projection used for the footprint only up
+/// to rounding. Past the margin, a layer's surroundings in its rectangle reach the exterior core
+/// as they do in the whole view, so its holes are classified (and filled) alike.
+const FOOTPRINT_PAD: u32 = 3;
+
+/// The rectangle of a `width x height` view from `camera` that a layer's placed `views` can
+/// cover: every sample of a view lies in the frustum slab spanned by its image rectangle between
+/// the least and the greatest depth of its samples, whose projection is inside the convex hull
+/// of the projected corners of the slab. Widened by `pad`, clipped to the view; the whole view
+/// when a corner is at or behind the camera (or the box is not finite); `None` when the box
+/// misses the view.
+fn footprint(
+    views: &[ReferenceView],
+    camera: &Camera,
+    width: u32,
+    height: u32,
+    pad: u32,
+) -> Option<PixelRect> {
+    let whole = PixelRect {
+        x0: 0,
+        y0: 0,
+        x1: width,
+        y1: height,
+    };
+    let (mut lo, mut hi) = (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY));
+    for v in views {
+        let Some((zmin, zmax)) = depth_range(&v.frame) else {
+            continue;
+        };
+        let (w, h) = (v.frame.width() as f64, v.frame.height() as f64);
+        for z in [zmin, zmax] {
+            for corner in [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)] {
+                let world = v
+                    .camera
+                    .back_project(DVec2::new(corner.0, corner.1), z as f64);
+                if !(camera.depth_of(world) > 0.0) {
+                    return Some(whole);
+                }
+                let Some(p) = camera.project(world).filter(|p| p.is_finite()) else {
+                    return Some(whole);
+                };
+                lo = lo.min(p);
+                hi = hi.max(p);
+            }
+        }
+    }
+    if !(lo.x <= hi.x && lo.y <= hi.y) {
+        // No view has a sample.
+        return None;
+    }
+    let pad = pad as f64;
+    let (w, h) = (width as f64, height as f64);
+    let x0 = (lo.x.floor() - pad).clamp(0.0, w);
+    let y0 = (lo.y.floor() - pad).clamp(0.0, h);
+    let x1 = (hi.x.floor() + 1.0 + pad).clamp(0.0, w);
+    let y1 = (hi.y.floor() + 1.0 + pad).clamp(0.0, h);
+    (x1 > x0 && y1 > y0).then_some(PixelRect {
+        x0: x0 as u32,
+        y0: y0 as u32,
+        x1: x1 as u32,
+        y1: y1 as u32,
+    })
+}
+
+/// Uncovers the pixels of a layer rendered alone (from `camera`) that its intralayer fill
+/// covered although they lie outside the layer, and returns how many. In the layer's own render
+/// whatever its outline encloses is bordered by the layer alone, so the hole in a ring-shaped
+/// cut-out or a notch narrower than the exterior margin is an intralayer hole and the fill
+/// extends the layer over it; merged by depth, that would hide what shows through. (In the
+/// composite the drawings are kept to the layer's outline alike, and such a hole there shows
+/// what is behind.) A filled pixel stays when its centre, at its filled depth, comes back to a
+/// covered pixel of one of the layer's placed `views`. Cracks (runs of at most two pixels
+/// between samples of the layer) are left filled: they are the sampling gaps of a magnified
+/// surface, and checking their hundreds of thousands of pixels would cost more than it finds.
+fn keep_fill_inside(
+    frame: &mut Frame,
+    holes: &HoleMap,
+    camera: &Camera,
+    views: &[ReferenceView],
+    back: &mut Vec<TransferMap>,
+) -> Result<usize> {
+    back.clear();
+    for v in views {
+        back.push(TransferMap::new(camera, &v.camera)?);
+    }
+    let w = frame.width() as usize;
+    let mut n = 0;
+    for p in holes.pixels_of_kind(HoleKind::Intralayer) {
+        let i = p as usize;
+        if holes.is_crack(i) || !frame.is_covered(i) || !(frame.depth[i] > 0.0) {
+            continue;
+        }
+        let px = DVec2::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+        let rho = 1.0 / frame.depth[i] as f64;
+        let inside = views.iter().zip(back.iter()).any(|(v, m)| {
+            let Some((q, _)) = m.apply(px, rho) else {
+                return false;
+            };
+            let f = &v.frame;
+            let (vw, vh) = (f.width() as f64, f.height() as f64);
+            // The fill reaches a little past the last samples at the image border (the gap
+            // between a view's last samples and the frame edge): within a pixel of the image,
+            // the border pixel decides.
+            let m = EDGE_REACH;
+            if !(q.x >= -m && q.y >= -m && q.x < vw + m && q.y < vh + m) {
+                return false;
+            }
+            let qx = q.x.floor().clamp(0.0, vw - 1.0);
+            let qy = q.y.floor().clamp(0.0, vh - 1.0);
+            f.is_covered(f.index(qx as u32, qy as u32))
+        });
+        if !inside {
+            frame.layer[i] = NO_LAYER;
+            frame.color[i] = [0; 4];
+            frame.depth[i] = 0.0;
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
+/// How far (reference pixels) outside a view's image the preimage of a filled pixel may lie and
+/// still count as inside, at the border pixel.
+const EDGE_REACH: f64 = 1.0;
+
+/// The least and greatest depth of a frame's samples (covered, finite, positive).
+fn depth_range(f: &Frame) -> Option<(f32, f32)> {
+    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+    for (&z, &l) in f.depth.iter().zip(&f.layer) {
+        if l != NO_LAYER && z > 0.0 && z.is_finite() {
+            lo = lo.min(z);
+            hi = hi.max(z);
+        }
+    }
+    (lo <= hi).then_some((lo, hi))
+}
+
+/// Merges one layer's render, the rectangle `rect` of the view, into `out` by depth: where the
+/// layer has a sample nearer than what `out` holds (or `out` holds none), the sample replaces
+/// it whole (colour, depth, layer); ties go to the lower layer id, as in the composite.
+fn merge_by_depth(out: &mut Frame, layer: &Frame, rect: PixelRect) {
+    let w = out.width() as usize;
+    let lw = layer.width() as usize;
+    let (x0, x1) = (rect.x0 as usize, rect.x1 as usize);
+    for (ly, y) in (rect.y0 as usize..rect.y1 as usize).enumerate() {
+        let row = y * w + x0..y * w + x1;
+        let lrow = ly * lw..ly * lw + (x1 - x0);
+        let (color, depth, ids) = (
+            &mut out.color[row.clone()],
+            &mut out.depth[row.clone()],
+            &mut out.layer[row],
+        );
+        let (lc, ld, ll) = (
+            &layer.color[lrow.clone()],
+            &layer.depth[lrow.clone()],
+            &layer.layer[lrow],
+        );
+        for k in 0..ids.len() {
+            let (l, o) = (ll[k], ids[k]);
+            if l == NO_LAYER {
+                continue;
+            }
+            if o == NO_LAYER || ld[k] < depth[k] || (ld[k] == depth[k] && l < o) {
+                color[k] = lc[k];
+                depth[k] = ld[k];
+                ids[k] = l;
+            }
+        }
     }
 }
 
