@@ -192,7 +192,8 @@ impl EnvironmentRenderer {
     /// Renders the environment from `camera` into a `width x height` view. The result's
     /// `holes` is the classification before any filling by the cached method, and the
     /// classification of what no layer covered by the direct one (see
-    /// [`RenderMethod::Direct`]).
+    /// [`RenderMethod::Direct`]; there the transfer record, [`RenderedView::transfer`], is not
+    /// the view's, each layer having had its own).
     pub fn render(
         &mut self,
         env: &Environment,
@@ -231,7 +232,8 @@ impl EnvironmentRenderer {
     ///
     /// The output's `holes` are the merged view's: the pixels that no layer covered, after each
     /// layer filled its own intralayer holes, classified by the layers around them. Its
-    /// transfer record holds no reference: each layer had its own. The stats sum the layers'
+    /// transfer record ([`RenderedView::transfer`]) is not the view's: each layer had its own,
+    /// and the output keeps the record of the last cached render. The stats sum the layers'
     /// renders (`covered`, `filled`, `extrapolated`, `unfilled` and the cracks count each
     /// layer's own pixels, so overlapping layers count once each), except `holes`, the merged
     /// view's.
@@ -253,13 +255,9 @@ impl EnvironmentRenderer {
         let rs = &settings.render;
         rs.ewa.validate()?;
         rs.transfer().validate()?;
-        // An empty render sizes and clears the output and empties its transfer record.
-        let empty = RenderSettings {
-            intralayer_fill: false,
-            ..*rs
-        };
-        self.view
-            .render_with_maps(&[], &[], width, height, &empty)?;
+        // Sized and cleared in place: an empty render would also reset the transfer record,
+        // but classifying an empty view costs more than all the cut-outs together.
+        self.view.output_mut().frame.resize(width, height)?;
         let pad = rs.exterior_margin as u32 + FOOTPRINT_PAD;
         let mut refs: Vec<&ReferenceView> = Vec::new();
         let mut sum = RenderStats::default();
