@@ -9,11 +9,22 @@
 //! - `twelve layers 1280x720/{cached,direct}`: `assets/twelve_layers.ron` (the Motorcycle pair,
 //!   741x500, and eleven cut-outs) rendered into a 1280x720 view from the side view of its path,
 //!   intralayer (EWA) and interlayer (forward mapping) holes filled; both methods in one run.
+//!   `cached` transfers the composite pair once and fills the interlayer holes from the layers;
+//!   `direct` is the paper's layer-by-layer method: each layer rendered alone (transfer,
+//!   classification, EWA) over the rectangle of the view it can reach, the layers merged by
+//!   depth, the merged view's remaining holes classified. The background covers the whole
+//!   view and costs in `direct` about what the whole of `cached` does; the eleven cut-outs add
+//!   about a tenth of the view's pixels (`layer_pixels` in the printed stats), so the two
+//!   methods cost about the same here, as in the paper (0.30 s against 0.35 s).
+//! - `twelve layers 1280x720 direct parts/...`: where `direct`'s time goes: the background
+//!   alone over the whole view, the classification of the merged view, and (for comparison)
+//!   an empty render, which the direct method avoids.
 //! - `interlayer 320x240/{forward,inverse}`: the same scene into a 320x240 view, cached, with
 //!   each interlayer method.
 //! - `twelve layers 1280x720 references/{cached,direct}`: the same twelve layers with the
 //!   background at 1280x720 (the Motorcycle rendered into two 1280x720 reference cameras, the
-//!   cut-outs' focal lengths scaled alike), viewed at 1280x720 from the side view.
+//!   cut-outs' focal lengths scaled alike), viewed at 1280x720 from the side view; and its
+//!   `direct parts`.
 //! - `move one layer 1280x720/...`: in that environment one cut-out moves and the environment is
 //!   updated (that layer redrawn into both references, the composite re-merged).
 
@@ -26,6 +37,7 @@ use bevy_layered_ibr::environment::{
     ViewSettings,
 };
 use bevy_layered_ibr::prelude::*;
+use bevy_layered_ibr::render::holes::{HoleMap, classify};
 use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
 use bevy_layered_ibr::scene::{LayerSourceDescription, SceneDescription};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -47,6 +59,44 @@ fn camera(scene: &SceneDescription, env: &Environment, f: u32, w: u32, h: u32) -
 
 /// The side view of the twelve-layer path (its second keyframe).
 const SIDE_VIEW: u32 = 10;
+
+/// Where the direct method's time goes: the background layer rendered alone over the whole view
+/// (the transfer, classification and EWA fill the cached method does once for all layers), and
+/// the classification of the merged view. The rest of `direct` is the eleven cut-outs over their
+/// footprints, the merges and the outline checks. (`empty render`: what resetting the output by
+/// rendering nothing would cost, most of it classifying an empty view.)
+fn direct_parts(c: &mut Criterion, env: &Environment, cam: &Camera, w: u32, h: u32, name: &str) {
+    let mut group = c.benchmark_group(name);
+    group.throughput(Throughput::Elements((w * h) as u64));
+    let refs: Vec<&ReferenceView> = env.placed_views(0).iter().collect();
+    let settings = RenderSettings::default();
+    let mut r = ViewRenderer::new();
+    group.bench_function("background alone", |b| {
+        b.iter(|| black_box(r.render(&refs, cam, w, h, &settings).unwrap().stats))
+    });
+    let off = RenderSettings {
+        intralayer_fill: false,
+        ..settings
+    };
+    group.bench_function("empty render", |b| {
+        b.iter(|| black_box(r.render_with_maps(&[], &[], w, h, &off).unwrap().stats))
+    });
+    let mut direct = EnvironmentRenderer::new();
+    let s = ViewSettings {
+        method: RenderMethod::Direct,
+        extend_unseen: false,
+        ..ViewSettings::default()
+    };
+    let merged = direct.render(env, cam, w, h, &s).unwrap().frame.clone();
+    let mut holes = HoleMap::new();
+    group.bench_function("classify merged", |b| {
+        b.iter(|| {
+            classify(&merged, &mut holes);
+            black_box(holes.counts())
+        })
+    });
+    group.finish();
+}
 
 fn twelve_layers(c: &mut Criterion) {
     let scene = scene();
@@ -77,6 +127,7 @@ fn twelve_layers(c: &mut Criterion) {
         });
     }
     group.finish();
+    direct_parts(c, &env, &cam, w, h, "twelve layers 1280x720 direct parts");
 
     let (w, h) = (320, 240);
     let cam = camera(&scene, &env, SIDE_VIEW, w, h);
@@ -169,6 +220,14 @@ fn move_one_layer(c: &mut Criterion) {
         });
     }
     group.finish();
+    direct_parts(
+        c,
+        &env,
+        &cam,
+        w,
+        h,
+        "twelve layers 1280x720 references direct parts",
+    );
 
     let mut group = c.benchmark_group("move one layer 1280x720");
     // The largest cut-out (the cat, about 140x130 pixels in the 1280x720 references) and a
