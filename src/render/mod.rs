@@ -3,6 +3,7 @@
 //! EWA, [`ewa`]) and the per-view pipeline that ties them together
 //! ([`view`]).
 
+pub(crate) mod cpu;
 pub mod cracks;
 pub mod ewa;
 pub mod frame;

@@ -84,6 +84,7 @@ use glam::{DMat3, DVec2, DVec3, Vec3};
 use crate::camera::Camera;
 use crate::error::{IbrError, Result, ensure_finite};
 use crate::geometry::trifocal::{Trifocal, perpendicular_line};
+use crate::render::cpu;
 use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 
 /// The transfer `x_v ~ B x + rho b4` from one reference view into one target view.
@@ -689,7 +690,8 @@ impl Slot {
 /// Per-task row buffers of the splat: where each pixel of a reference row lands (target pixel
 /// index, depth) and, for the bilinear resampling, the reference cell and weights (`wx | wy <<
 /// 16`, in 1/256) of the preimage of that target pixel's centre (structure of arrays, so that
-/// the arithmetic vectorises).
+/// the arithmetic vectorises); for the first reference also the colour each pixel gives, where
+/// [`SplatJob::row_colors`] could take it on the fast path.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct SplatScratch {
     ti: Vec<u32>,
@@ -697,6 +699,9 @@ pub(crate) struct SplatScratch {
     x0: Vec<i32>,
     y0: Vec<i32>,
     wxy: Vec<u32>,
+    color: Vec<u32>,
+    /// Whether `color` holds the pixel's colour (1) or [`SplatJob::color`] must compute it (0).
+    fast: Vec<u32>,
 }
 
 impl SplatScratch {
@@ -706,6 +711,8 @@ impl SplatScratch {
         self.x0.resize(w, 0);
         self.y0.resize(w, 0);
         self.wxy.resize(w, 0);
+        self.color.resize(w, 0);
+        self.fast.resize(w, 0);
     }
 }
 
@@ -754,6 +761,11 @@ impl Prior<'_> {
 }
 
 impl SplatJob<'_> {
+    cpu::dispatch! {
+        /// Transfers reference row `y` into `s` (see `SplatJob::row_body`).
+        fn row / row_wide = row_body(&self, y: u32, s: &mut SplatScratch)
+    }
+
     /// Transfers reference row `y` into `s` (branch-free over the row, so that it vectorises):
     /// the index of the target pixel each pixel lands in (`u32::MAX`: no valid depth, or it does
     /// not land in the target), its target depth, and for bilinear resampling the preimage of
@@ -765,7 +777,8 @@ impl SplatJob<'_> {
     /// distance corrected here.
     // `max(..).min(..)` rather than `clamp`, which is not always inlined in this loop.
     #[allow(clippy::manual_clamp)]
-    fn row(&self, y: u32, s: &mut SplatScratch) {
+    #[inline(always)]
+    fn row_body(&self, y: u32, s: &mut SplatScratch) {
         let f = self.frame;
         let w = f.width() as usize;
         let base = y as usize * w;
@@ -834,6 +847,129 @@ impl SplatJob<'_> {
         }
     }
 
+    cpu::dispatch! {
+        /// The colours of the pixels of reference row `y` (see `SplatJob::row_colors_body`).
+        fn row_colors / row_colors_wide = row_colors_body(&self, y: u32, s: &mut SplatScratch)
+    }
+
+    /// The colours of the pixels of reference row `y` after [`SplatJob::row`], where they come
+    /// from the fast path of [`SplatJob::color`] (every tap on the sample's surface), in one
+    /// branch-free pass that vectorises: the nine pixels around each one are plain loads, and
+    /// the taps are chosen among them by the cell `(x0, y0)`. `s.fast` marks those pixels;
+    /// the others (beside a silhouette, at the image border) are left to [`SplatJob::color`].
+    /// The same arithmetic as [`SplatJob::color`] in the same order, so both give the same bits.
+    #[inline(always)]
+    fn row_colors_body(&self, y: u32, s: &mut SplatScratch) {
+        let f = self.frame;
+        let (w, h) = (f.width() as usize, f.height() as usize);
+        let y = y as usize;
+        let fast = &mut s.fast[..w];
+        fast.fill(0);
+        if y == 0 || y + 1 >= h || w < 3 {
+            return;
+        }
+        let (Some((cu, cmd)), Some(dd), Some(ll)) = (
+            f.color.get((y - 1) * w..(y + 2) * w).map(|r| r.split_at(w)),
+            f.depth.get((y - 1) * w..(y + 2) * w),
+            f.layer.get((y - 1) * w..(y + 2) * w),
+        ) else {
+            return;
+        };
+        let (cm, cd) = cmd.split_at(w);
+        let (d_u, dmd) = dd.split_at(w);
+        let (dm, dn) = dmd.split_at(w);
+        let (lu, lmd) = ll.split_at(w);
+        let (lm, ln) = lmd.split_at(w);
+        // Pixel k of these stands for column k + 1, `l`/`c`/`r` for the columns left of it, its
+        // own and right of it, `u`/`m`/`n` for the rows above, its own and below. Every slice
+        // has length n, so the indexing below needs no checks and the loop vectorises.
+        let n = w - 2;
+        // `o + n <= w`, the length of each row slice.
+        macro_rules! at {
+            ($r:expr, $o:literal) => {
+                &$r[$o..$o + n]
+            };
+        }
+        let (dul, duc, dur) = (at!(d_u, 0), at!(d_u, 1), at!(d_u, 2));
+        let (dml, dmc, dmr) = (at!(dm, 0), at!(dm, 1), at!(dm, 2));
+        let (dnl, dnc, dnr) = (at!(dn, 0), at!(dn, 1), at!(dn, 2));
+        let (lul, luc, lur) = (at!(lu, 0), at!(lu, 1), at!(lu, 2));
+        let (lml, lmc, lmr) = (at!(lm, 0), at!(lm, 1), at!(lm, 2));
+        let (lnl, lnc, lnr) = (at!(ln, 0), at!(ln, 1), at!(ln, 2));
+        let (cul, cuc, cur) = (at!(cu, 0), at!(cu, 1), at!(cu, 2));
+        let (cml, cmc, cmr) = (at!(cm, 0), at!(cm, 1), at!(cm, 2));
+        let (cnl, cnc, cnr) = (at!(cd, 0), at!(cd, 1), at!(cd, 2));
+        let (x0s, y0s, wxys) = (at!(&s.x0, 1), at!(&s.y0, 1), at!(&s.wxy, 1));
+        let (colors, fast) = (&mut s.color[1..n + 1], &mut fast[1..n + 1]);
+        let tolerance = self.tolerance;
+        let c32 = u32::from_le_bytes;
+        let y = y as i32;
+        for k in 0..n {
+            // The cell starts one column (row) before the pixel or at it; one after it (a
+            // preimage a whole pixel away) is left to the per-sample path.
+            let (fu, fv) = (x0s[k] - (k as i32 + 1), y0s[k] - y);
+            // Branch-free choices (a mask, not `if`, so that every load is unconditional and
+            // the loop stays vectorised).
+            let (left, up) = (
+                ((fu < 0) as u32).wrapping_neg(),
+                ((fv < 0) as u32).wrapping_neg(),
+            );
+            let ok = (fu <= 0) & (fv <= 0);
+            let pick = |m: u32, a: u32, b: u32| (a & m) | (b & !m);
+            let (depth, layer) = (dmc[k], lmc[k]);
+            let tol = tolerance * depth;
+            let fb = f32::to_bits;
+            // The cell's rows above, at and below the pixel, each as its left and right tap.
+            let dt0 = pick(left, fb(dul[k]), fb(duc[k]));
+            let dt1 = pick(left, fb(duc[k]), fb(dur[k]));
+            let dm0 = pick(left, fb(dml[k]), fb(dmc[k]));
+            let dm1 = pick(left, fb(dmc[k]), fb(dmr[k]));
+            let db0 = pick(left, fb(dnl[k]), fb(dnc[k]));
+            let db1 = pick(left, fb(dnc[k]), fb(dnr[k]));
+            let lt0 = pick(left, lul[k] as u32, luc[k] as u32);
+            let lt1 = pick(left, luc[k] as u32, lur[k] as u32);
+            let lm0 = pick(left, lml[k] as u32, lmc[k] as u32);
+            let lm1 = pick(left, lmc[k] as u32, lmr[k] as u32);
+            let lb0 = pick(left, lnl[k] as u32, lnc[k] as u32);
+            let lb1 = pick(left, lnc[k] as u32, lnr[k] as u32);
+            let ct0 = pick(left, c32(cul[k]), c32(cuc[k]));
+            let ct1 = pick(left, c32(cuc[k]), c32(cur[k]));
+            let cm0 = pick(left, c32(cml[k]), c32(cmc[k]));
+            let cm1 = pick(left, c32(cmc[k]), c32(cmr[k]));
+            let cb0 = pick(left, c32(cnl[k]), c32(cnc[k]));
+            let cb1 = pick(left, c32(cnc[k]), c32(cnr[k]));
+            let d = [
+                pick(up, dt0, dm0),
+                pick(up, dt1, dm1),
+                pick(up, dm0, db0),
+                pick(up, dm1, db1),
+            ]
+            .map(f32::from_bits);
+            let l = [
+                pick(up, lt0, lm0),
+                pick(up, lt1, lm1),
+                pick(up, lm0, lb0),
+                pick(up, lm1, lb1),
+            ];
+            let c = [
+                pick(up, ct0, cm0),
+                pick(up, ct1, cm1),
+                pick(up, cm0, cb0),
+                pick(up, cm1, cb1),
+            ];
+            let layer = layer as u32;
+            // The test and the blend of `SplatJob::color`'s fast path.
+            let same = (l[0] == layer) & (l[1] == layer) & (l[2] == layer) & (l[3] == layer);
+            let near = ((d[0] - depth).abs() <= tol)
+                & ((d[1] - depth).abs() <= tol)
+                & ((d[2] - depth).abs() <= tol)
+                & ((d[3] - depth).abs() <= tol);
+            fast[k] = (ok & same & near) as u32;
+            let wxy = wxys[k];
+            colors[k] = blend(c, wxy & 0xffff, wxy >> 16);
+        }
+    }
+
     /// The colour that reference pixel `i` (depth `depth`, layer `layer`) gives the target pixel
     /// it lands on, from the last [`SplatJob::row`]'s cell `(x0, y0)` and weights `wxy`; `None`
     /// (bilinear only) where that target pixel's centre lies beyond the surface's silhouette.
@@ -874,7 +1010,11 @@ impl SplatJob<'_> {
                     & ((d[w] - depth).abs() <= tol)
                     & ((d[w + 1] - depth).abs() <= tol);
                 if same & near {
-                    return Some(blend([c[0], c[1], c[w], c[w + 1]], wx, wy));
+                    return Some(blend(
+                        [c[0], c[1], c[w], c[w + 1]].map(u32::from_le_bytes),
+                        wx,
+                        wy,
+                    ));
                 }
             }
         }
@@ -929,7 +1069,14 @@ impl SplatJob<'_> {
                 continue;
             }
             self.row(y as u32, s);
+            // The colour pass computes every pixel's colour, wanted or not: it pays where it
+            // vectorises 8 wide, and for the first reference, whose samples mostly win.
+            let vector_colors = self.bilinear && self.prior.is_none() && cpu::wide();
+            if vector_colors {
+                self.row_colors(y as u32, s);
+            }
             let (ti, z, x0, y0, wxy) = (&s.ti[..w], &s.z[..w], &s.x0[..w], &s.y0[..w], &s.wxy[..w]);
+            let (colors, fast) = (&s.color[..w], &s.fast[..w]);
             for x in 0..w {
                 // One unsigned comparison for `lo <= t < hi` (and `u32::MAX`, no landing).
                 let t = (ti[x] as usize).wrapping_sub(lo);
@@ -946,7 +1093,10 @@ impl SplatJob<'_> {
                 if key >= v.key() {
                     continue;
                 }
-                if let Some(color) = self.color(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
+                if vector_colors && fast[x] != 0 {
+                    v.store(key, colors[x]);
+                } else if let Some(color) =
+                    self.color(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
                 {
                     v.store(key, color);
                 }
@@ -968,15 +1118,14 @@ fn bilinear_weights(wx: u32, wy: u32) -> [u32; 4] {
     [w00, top - w00, w01, bottom - w01]
 }
 
-/// Bilinear blend of four RGBA8 colours (top-left, top-right, bottom-left, bottom-right) with
-/// weights `wx`, `wy` in 1/256, rounded to nearest. Fixed point, two channels at a time in the
-/// 16-bit lanes of a `u32` (red and blue, green and alpha): with weights summing to 256 a lane
-/// holds at most 255 * 256 + 128, so nothing carries into the next.
+/// Bilinear blend of four RGBA8 colours (as little-endian `u32`: top-left, top-right,
+/// bottom-left, bottom-right) with weights `wx`, `wy` in 1/256, rounded to nearest. Fixed point, two channels at a time in the 16-bit lanes of a
+/// `u32` (red and blue, green and alpha): with weights summing to 256 a lane holds at most
+/// 255 * 256 + 128, so nothing carries into the next.
 #[inline(always)]
-fn blend(c: [[u8; 4]; 4], wx: u32, wy: u32) -> u32 {
+fn blend(p: [u32; 4], wx: u32, wy: u32) -> u32 {
     const LANES: u32 = 0x00ff_00ff;
     let [w00, w10, w01, w11] = bilinear_weights(wx, wy);
-    let p = c.map(u32::from_le_bytes);
     let rb =
         w00 * (p[0] & LANES) + w10 * (p[1] & LANES) + w01 * (p[2] & LANES) + w11 * (p[3] & LANES);
     let ga = w00 * ((p[0] >> 8) & LANES)
@@ -1102,10 +1251,15 @@ struct SeeThroughScratch {
 }
 
 impl SeeThroughScratch {
-    /// Lists the see-through pixels of target rows `rows`: a branch-free screen (some
-    /// 8-neighbour nearer by the margin, which vectorises) and the exact test on the few
-    /// candidates.
-    fn band(
+    cpu::dispatch! {
+        /// Lists the see-through pixels of target rows `rows`: a branch-free screen (some
+        /// 8-neighbour nearer by the margin, which vectorises) and the exact test on the few
+        /// candidates.
+        fn band / band_wide = band_body(&mut self, rows: std::ops::Range<usize>, depth: &[f32], layer: &[LayerId], w: usize, keep: f32)
+    }
+
+    #[inline(always)]
+    fn band_body(
         &mut self,
         rows: std::ops::Range<usize>,
         depth: &[f32],
@@ -1386,8 +1540,13 @@ impl Resolve<'_> {
         });
     }
 
-    /// Takes each slot's sample into the frame and empties the slot for the next pass.
-    fn pixels(&self, vis: &mut [Slot], out: RowOut<'_>) {
+    cpu::dispatch! {
+        /// Takes each slot's sample into the frame and empties the slot for the next pass.
+        fn pixels / pixels_wide = pixels_body(&self, vis: &mut [Slot], out: RowOut<'_>)
+    }
+
+    #[inline(always)]
+    fn pixels_body(&self, vis: &mut [Slot], out: RowOut<'_>) {
         let f = &self.view.frame;
         let rw = f.width() as usize;
         let keep = 1.0 - self.settings.merge_margin;
@@ -1473,7 +1632,7 @@ mod tests {
         for wx in (0..=256).step_by(8) {
             for wy in (0..=256).step_by(8) {
                 let c = [0; 4].map(|_: u8| next().to_le_bytes());
-                let got = blend(c, wx, wy).to_le_bytes();
+                let got = blend(c.map(u32::from_le_bytes), wx, wy).to_le_bytes();
                 let (fx, fy) = (wx as f64 / 256.0, wy as f64 / 256.0);
                 for ch in 0..4 {
                     let v = |k: usize| c[k][ch] as f64;
@@ -1490,7 +1649,11 @@ mod tests {
         let white = [[255u8; 4]; 4];
         for wx in 0..=256 {
             for wy in [0, 1, 85, 128, 171, 255, 256] {
-                assert_eq!(blend(white, wx, wy), u32::MAX, "{wx} {wy}");
+                assert_eq!(
+                    blend(white.map(u32::from_le_bytes), wx, wy),
+                    u32::MAX,
+                    "{wx} {wy}"
+                );
             }
         }
         let c = [
@@ -1499,10 +1662,11 @@ mod tests {
             [90, 100, 110, 120],
             [130, 140, 150, 160],
         ];
-        assert_eq!(blend(c, 0, 0), u32::from_le_bytes(c[0]));
-        assert_eq!(blend(c, 256, 0), u32::from_le_bytes(c[1]));
-        assert_eq!(blend(c, 0, 256), u32::from_le_bytes(c[2]));
-        assert_eq!(blend(c, 256, 256), u32::from_le_bytes(c[3]));
+        let c32 = c.map(u32::from_le_bytes);
+        assert_eq!(blend(c32, 0, 0), u32::from_le_bytes(c[0]));
+        assert_eq!(blend(c32, 256, 0), u32::from_le_bytes(c[1]));
+        assert_eq!(blend(c32, 0, 256), u32::from_le_bytes(c[2]));
+        assert_eq!(blend(c32, 256, 256), u32::from_le_bytes(c[3]));
     }
 
     #[test]
@@ -1540,5 +1704,86 @@ mod tests {
         assert!(e.length() < 1e-9, "{e}");
         assert!(m.epipole().z * p.epipole().z > 0.0);
         assert!(TransferMap::from_projective(DMat3::ZERO, DVec3::X).is_err());
+    }
+
+    /// The z-buffer takes its colours from the vectorised row pass (on CPUs with AVX2), the
+    /// painter from the per-sample path: wherever both keep the same sample, the colours must
+    /// be the same bits. The scene has a silhouette, a crease and a second layer, so the slow
+    /// path (taps off the surface) runs too.
+    #[test]
+    fn vector_colour_pass_equals_the_per_sample_path() {
+        let (w, h) = (96u32, 72u32);
+        let k = crate::camera::Intrinsics::new(80.0, DVec2::new(48.0, 36.0));
+        let mut frame = Frame::new(w, h).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let i = frame.index(x, y);
+                let in_box = (30..60).contains(&x) && (20..50).contains(&y);
+                let hole = (70..74).contains(&x) && (10..60).contains(&y);
+                // Below the box, steps of 6 % every 3 columns: just past the depth tolerance.
+                let steps = y >= 50 && x < 60;
+                frame.depth[i] = if in_box {
+                    2.0
+                } else if steps {
+                    3.0 * 1.06f32.powi((x / 3) as i32)
+                } else {
+                    3.0 + 0.01 * x as f32
+                };
+                frame.layer[i] = if hole {
+                    NO_LAYER
+                } else if in_box {
+                    1
+                } else {
+                    0
+                };
+                let v = (x * 37 + y * 91) as u8;
+                frame.color[i] = [v, v.wrapping_mul(3), (x * 5) as u8, 255 - y as u8];
+            }
+        }
+        let view =
+            ReferenceView::new(Camera::new(k, crate::camera::Pose::IDENTITY), frame).unwrap();
+        let mut colour_sets = 0;
+        for (i, c) in [
+            DVec3::new(0.05, 0.02, 0.0),
+            DVec3::new(-0.04, 0.03, -0.1),
+            DVec3::new(0.02, -0.05, 0.15),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let r = crate::camera::rotation(DVec3::new(0.2, 1.0, 0.1), 0.01 * i as f64);
+            let cam = Camera::new(k, crate::camera::Pose::from_center(r, c));
+            let map = TransferMap::new(&view.camera, &cam).unwrap();
+            let mut out = [Frame::new(w, h).unwrap(), Frame::new(w, h).unwrap()];
+            let mut transfers = [ForwardTransfer::new(), ForwardTransfer::new()];
+            for (k, order) in [TransferOrder::ZBuffer, TransferOrder::OcclusionCompatible]
+                .into_iter()
+                .enumerate()
+            {
+                let settings = TransferSettings {
+                    order,
+                    ..TransferSettings::default()
+                };
+                transfers[k]
+                    .run(&mut out[k], &[&view], &[map], &settings)
+                    .unwrap();
+            }
+            let (mut shared, mut covered) = (0, 0);
+            for p in 0..out[0].len() {
+                if out[0].layer[p] == NO_LAYER {
+                    continue;
+                }
+                covered += 1;
+                if out[1].layer[p] != NO_LAYER
+                    && transfers[0].source()[p] == transfers[1].source()[p]
+                {
+                    shared += 1;
+                    assert_eq!(out[0].color[p], out[1].color[p], "pixel {p}, camera {i}");
+                }
+            }
+            assert!(shared * 10 > covered * 9, "{shared} of {covered}");
+            colour_sets += shared;
+        }
+        assert!(colour_sets > 10_000);
     }
 }
