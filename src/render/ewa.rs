@@ -257,11 +257,7 @@ impl EwaFill {
             let ctx = &ctx;
             task_pool().scope(|scope| {
                 for (out, px) in self.out.chunks_mut(per).zip(pixels.chunks(per)) {
-                    scope.spawn(async move {
-                        for (o, &p) in out.iter_mut().zip(px) {
-                            *o = ctx.fill_pixel(p as usize);
-                        }
-                    });
+                    scope.spawn(async move { ctx.fill_pixels(out, px) });
                 }
             });
         }
@@ -294,6 +290,19 @@ impl EwaFill {
 }
 
 impl Ctx<'_> {
+    crate::render::cpu::dispatch! {
+        /// Fills hole pixels `px` into `out`.
+        fn fill_pixels / fill_pixels_wide = fill_pixels_body(&self, out: &mut [Fill], px: &[u32])
+    }
+
+    #[inline(always)]
+    fn fill_pixels_body(&self, out: &mut [Fill], px: &[u32]) {
+        for (o, &p) in out.iter_mut().zip(px) {
+            *o = self.fill_pixel(p as usize);
+        }
+    }
+
+    #[inline(always)]
     fn fill_pixel(&self, p: usize) -> Fill {
         let skip = Fill {
             how: SKIPPED,
@@ -332,6 +341,7 @@ impl Ctx<'_> {
     /// The EWA sum over reference pixels around the preimage of `x` on the anchor's surface.
     /// `Err(true)`: the preimage is in the reference but not enough of the kernel lies on that
     /// surface; `Err(false)`: no preimage in the reference.
+    #[inline(always)]
     fn sample_reference(
         &self,
         view: &ReferenceView,
