@@ -232,8 +232,8 @@ impl EnvironmentRenderer {
     ///
     /// The output's `holes` are the merged view's: the pixels that no layer covered, after each
     /// layer filled its own intralayer holes, classified by the layers around them. Its
-    /// transfer record ([`RenderedView::transfer`]) is not the view's: each layer had its own,
-    /// and the output keeps the record of the last cached render. The stats sum the layers'
+    /// transfer record ([`RenderedView::transfer`]) is empty: each layer had its own, in its
+    /// own rectangle. The stats sum the layers'
     /// renders (`covered`, `filled`, `extrapolated`, `unfilled` and the cracks count each
     /// layer's own pixels, so overlapping layers count once each), except `holes`, the merged
     /// view's.
@@ -255,9 +255,9 @@ impl EnvironmentRenderer {
         let rs = &settings.render;
         rs.ewa.validate()?;
         rs.transfer().validate()?;
-        // Sized and cleared in place: an empty render would also reset the transfer record,
-        // but classifying an empty view costs more than all the cut-outs together.
-        self.view.output_mut().frame.resize(width, height)?;
+        // Emptied without a render: classifying an empty view costs more than all the
+        // cut-outs together.
+        self.view.reset(width, height)?;
         let pad = rs.exterior_margin as u32 + FOOTPRINT_PAD;
         let mut refs: Vec<&ReferenceView> = Vec::new();
         let mut sum = RenderStats::default();

@@ -328,6 +328,18 @@ impl ViewRenderer {
         Ok(())
     }
 
+    /// Sizes the output to `width x height` and empties it (no sample, an empty transfer
+    /// record, zero counts) without transferring or classifying: for a caller that composes
+    /// the frame itself, like the environment's direct method.
+    pub fn reset(&mut self, width: u32, height: u32) -> Result<()> {
+        self.out.frame.resize(width, height)?;
+        self.out
+            .transfer
+            .run(&mut self.out.frame, &[], &[], &TransferSettings::default())?;
+        self.out.stats = RenderStats::default();
+        Ok(())
+    }
+
     /// The last render's result.
     pub fn output(&self) -> &RenderedView {
         &self.out
