@@ -40,12 +40,12 @@
 //! Several reference pixels may land on one target pixel. Two orders decide which one shows
 //! ([`TransferOrder`]):
 //! - [`TransferOrder::ZBuffer`]: the nearest wins. The target rows are split into one band per
-//!   thread of Bevy's compute task pool, and each band's task owns that band's visibility slots:
-//!   it transfers every reference row that can land in the band (a conservative bound from the
-//!   row's depth range) and keeps, per target pixel, the key of the nearest sample so far
-//!   (`depth bits << 32 | source position`; positive `f32` depths order like their bit
-//!   patterns) with that sample's colour, using plain loads and stores: no read-modify-write and
-//!   no lock. Ties go to the lower source position, so the result does not depend on thread
+//!   thread of Bevy's compute task pool, and each band's task owns that band's visibility slots
+//!   and target colours (disjoint slices, no atomics, no lock): it transfers every reference row
+//!   that can land in the band (a conservative bound from the row's depth range) and keeps, per
+//!   target pixel, the key of the nearest sample so far (`depth bits << 32 | source position`;
+//!   positive `f32` depths order like their bit patterns), writing that sample's colour straight
+//!   into the target. Ties go to the lower source position, so the result does not depend on thread
 //!   timing. (A single buffer updated with `AtomicU64::fetch_min` gives the same keys, but cannot
 //!   keep a colour with its key, and its locked operations cost more than the rows two bands
 //!   both transfer.)
@@ -75,8 +75,6 @@
 //! references have priority where both see the same surface. Per target pixel it keeps the
 //! reference and the source pixel that won it ([`ForwardTransfer::source`],
 //! [`ForwardTransfer::reference`]), which the EWA fill and the interlayer fill use.
-
-use std::sync::atomic::{AtomicU32, Ordering};
 
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 use glam::{DMat3, DVec2, DVec3, Vec3};
@@ -491,7 +489,7 @@ impl ForwardTransfer {
         let tasks = task_pool().thread_num().clamp(1, MAX_TASKS);
         if self.vis.len() != n {
             self.vis.clear();
-            self.vis.resize_with(n, Slot::default);
+            self.vis.resize(n, EMPTY);
         }
         if self.splat_scratch.len() != tasks {
             self.splat_scratch.resize_with(tasks, SplatScratch::default);
@@ -527,10 +525,19 @@ impl ForwardTransfer {
                 }),
             };
             match settings.order {
-                TransferOrder::ZBuffer => splat_zbuffer(&job, &self.vis, &mut self.splat_scratch),
-                TransferOrder::OcclusionCompatible => {
-                    splat_painter(&job, map.epipole(), &self.vis, &mut self.splat_scratch[0])
-                }
+                TransferOrder::ZBuffer => splat_zbuffer(
+                    &job,
+                    &mut self.vis,
+                    &mut frame.color,
+                    &mut self.splat_scratch,
+                ),
+                TransferOrder::OcclusionCompatible => splat_painter(
+                    &job,
+                    map.epipole(),
+                    &mut self.vis,
+                    &mut frame.color,
+                    &mut self.splat_scratch[0],
+                ),
             }
             let resolve = Resolve {
                 view,
@@ -642,50 +649,13 @@ fn unpack_key(key: u64) -> (f32, u32, u32) {
     )
 }
 
-/// One visibility slot of a target pixel: the key of the sample that holds it (in two halves,
-/// so that a slot is 12 bytes: the slots are the largest randomly accessed buffer of the
-/// transfer) and the colour it gives the pixel. Written by one splat task only and read by the
-/// resolve after the splat, so the atomics are only there to share the array (relaxed loads and
-/// stores, no read-modify-write). The resolve empties every slot it reads, so a pass starts
-/// with all slots empty.
-#[derive(Debug)]
-struct Slot {
-    hi: AtomicU32,
-    lo: AtomicU32,
-    color: AtomicU32,
-}
-
-impl Default for Slot {
-    fn default() -> Self {
-        Slot {
-            hi: AtomicU32::new(u32::MAX),
-            lo: AtomicU32::new(u32::MAX),
-            color: AtomicU32::new(0),
-        }
-    }
-}
-
-impl Slot {
-    #[inline(always)]
-    fn key(&self) -> u64 {
-        ((self.hi.load(Ordering::Relaxed) as u64) << 32) | self.lo.load(Ordering::Relaxed) as u64
-    }
-
-    #[inline(always)]
-    fn store(&self, key: u64, color: u32) {
-        self.hi.store((key >> 32) as u32, Ordering::Relaxed);
-        self.lo.store(key as u32, Ordering::Relaxed);
-        self.color.store(color, Ordering::Relaxed);
-    }
-
-    /// The key, leaving the slot empty.
-    #[inline(always)]
-    fn take(&mut self) -> u64 {
-        let hi = std::mem::replace(self.hi.get_mut(), u32::MAX);
-        let lo = std::mem::replace(self.lo.get_mut(), u32::MAX);
-        ((hi as u64) << 32) | lo as u64
-    }
-}
+/// The visibility slots hold, per target pixel, the key of the sample that holds it
+/// ([`pack_key`]; [`EMPTY`] for none); the sample's colour goes straight into the target frame
+/// (a later reference's sample is only stored where the merge will take it, see [`Prior`]).
+/// Each splat task owns the slots and colours of its band of target rows. The resolve empties
+/// every slot it reads, so a pass starts with all slots empty; 8 bytes a pixel, where a slot
+/// that also carried the colour took 12.
+type Slot = u64;
 
 /// Per-task row buffers of the splat: where each pixel of a reference row lands (target pixel
 /// index, depth) and, for the bilinear resampling, the reference cell and weights (`wx | wy <<
@@ -1048,14 +1018,21 @@ impl SplatJob<'_> {
 
     /// The z-buffer splat into target rows `band` (which this task owns): every reference row
     /// that can land there is transferred, and the samples that land in the band are kept.
-    fn zbuffer(&self, band: std::ops::Range<usize>, vis: &[Slot], s: &mut SplatScratch) {
+    fn zbuffer(
+        &self,
+        band: std::ops::Range<usize>,
+        vis: &mut [Slot],
+        colors: &mut [[u8; 4]],
+        s: &mut SplatScratch,
+    ) {
         let f = self.frame;
         let w = f.width() as usize;
         let tw = self.target.width as usize;
+        // `vis` and `colors` are the band's own (target pixels `lo..hi`).
         let (lo, hi) = (band.start * tw, band.end * tw);
-        let Some(vis) = vis.get(lo..hi) else {
+        if vis.len() != hi - lo || colors.len() != hi - lo {
             return;
-        };
+        }
         s.resize(w);
         for y in 0..f.height() as usize {
             let base = y * w;
@@ -1076,30 +1053,33 @@ impl SplatJob<'_> {
                 self.row_colors(y as u32, s);
             }
             let (ti, z, x0, y0, wxy) = (&s.ti[..w], &s.z[..w], &s.x0[..w], &s.y0[..w], &s.wxy[..w]);
-            let (colors, fast) = (&s.color[..w], &s.fast[..w]);
+            let (row_colors, fast) = (&s.color[..w], &s.fast[..w]);
             for x in 0..w {
                 // One unsigned comparison for `lo <= t < hi` (and `u32::MAX`, no landing).
                 let t = (ti[x] as usize).wrapping_sub(lo);
-                if t >= hi - lo {
+                let (Some(v), Some(c)) = (vis.get_mut(t), colors.get_mut(t)) else {
                     continue;
-                }
-                let Some(v) = vis.get(t) else { continue };
+                };
                 if let Some(p) = &self.prior
                     && !p.admits(t + lo, z[x])
                 {
                     continue;
                 }
                 let key = pack_key(z[x], x as u32, y as u32);
-                if key >= v.key() {
+                if key >= *v {
                     continue;
                 }
-                if vector_colors && fast[x] != 0 {
-                    v.store(key, colors[x]);
+                let color = if vector_colors && fast[x] != 0 {
+                    row_colors[x]
                 } else if let Some(color) =
                     self.color(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
                 {
-                    v.store(key, color);
-                }
+                    color
+                } else {
+                    continue;
+                };
+                *v = key;
+                *c = color.to_le_bytes();
             }
         }
     }
@@ -1225,14 +1205,21 @@ fn row_bounds(view: &ReferenceView, bounds: &mut Vec<[f32; 2]>) {
 /// the nearest sample of each pixel and its colour, with plain loads and stores (no
 /// read-modify-write, no lock). Deterministic, whatever the thread timing: within a band the
 /// smallest key wins.
-fn splat_zbuffer(job: &SplatJob<'_>, vis: &[Slot], scratch: &mut [SplatScratch]) {
+fn splat_zbuffer(
+    job: &SplatJob<'_>,
+    vis: &mut [Slot],
+    colors: &mut [[u8; 4]],
+    scratch: &mut [SplatScratch],
+) {
     let rows = job.target.height as usize;
     let tasks = scratch.len().clamp(1, rows.max(1));
     let per = rows.div_ceil(tasks);
+    let chunk = (per * job.target.width as usize).max(1);
     task_pool().scope(|scope| {
-        for (task, s) in scratch.iter_mut().take(tasks).enumerate() {
+        let bands = vis.chunks_mut(chunk).zip(colors.chunks_mut(chunk));
+        for (task, (s, (vis, colors))) in scratch.iter_mut().zip(bands).enumerate() {
             let band = (task * per).min(rows)..((task + 1) * per).min(rows);
-            scope.spawn(async move { job.zbuffer(band, vis, s) });
+            scope.spawn(async move { job.zbuffer(band, vis, colors, s) });
         }
     });
 }
@@ -1456,7 +1443,13 @@ fn painter_sheets(w: u32, h: u32, e: DVec3) -> impl Iterator<Item = (Span, Span)
 
 /// McMillan and Bishop's painter: every sample overwrites slot 0 of its target pixel, in the
 /// occlusion-compatible order.
-fn splat_painter(job: &SplatJob<'_>, epipole: DVec3, vis: &[Slot], s: &mut SplatScratch) {
+fn splat_painter(
+    job: &SplatJob<'_>,
+    epipole: DVec3,
+    vis: &mut [Slot],
+    colors: &mut [[u8; 4]],
+    s: &mut SplatScratch,
+) {
     let f = job.frame;
     let (w, h) = (f.width(), f.height());
     s.resize(w as usize);
@@ -1493,9 +1486,11 @@ fn splat_painter(job: &SplatJob<'_>, epipole: DVec3, vis: &[Slot], s: &mut Splat
                     continue;
                 }
                 if let Some(color) = job.color(base + x, d, l, x0, y0, wxy)
-                    && let Some(v) = vis.get(ti as usize)
+                    && let (Some(v), Some(c)) =
+                        (vis.get_mut(ti as usize), colors.get_mut(ti as usize))
                 {
-                    v.store(pack_key(z, x as u32, y), color);
+                    *v = pack_key(z, x as u32, y);
+                    *c = color.to_le_bytes();
                 }
             }
         }
@@ -1559,13 +1554,12 @@ impl Resolve<'_> {
             .zip(out.source.iter_mut().zip(out.reference.iter_mut()))
             .zip(vis.iter_mut());
         for ((((color, depth), layer), (source, reference)), slot) in pixels {
-            let key = slot.take();
+            let key = std::mem::replace(slot, EMPTY);
             let (z, sx, sy) = unpack_key(key);
             let i = sy as usize * rw + sx as usize;
             let won = key != EMPTY && (first || *layer == NO_LAYER || z < *depth * keep);
             match f.layer.get(i) {
                 Some(&l) if won => {
-                    *color = slot.color.get_mut().to_le_bytes();
                     *depth = z;
                     *layer = l;
                     *source = i as u32;
