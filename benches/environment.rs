@@ -16,6 +16,9 @@
 //!   view and costs in `direct` about what the whole of `cached` does; the eleven cut-outs add
 //!   about a tenth of the view's pixels (`layer_pixels` in the printed stats), so the two
 //!   methods cost about the same here, as in the paper (0.30 s against 0.35 s).
+//! - `twelve layers 1280x720, cut-outs 3x/{cached,direct}`: the same with every cut-out three
+//!   times as large about its own centre, so that the layers cover and hide much more of the
+//!   view (about twice the view's pixels rendered by `direct`): where the composite pays.
 //! - `twelve layers 1280x720 direct parts/...`: where `direct`'s time goes: the background
 //!   alone over the whole view, the classification of the merged view, and (for comparison)
 //!   an empty render, which the direct method avoids.
@@ -128,6 +131,54 @@ fn twelve_layers(c: &mut Criterion) {
     }
     group.finish();
     direct_parts(c, &env, &cam, w, h, "twelve layers 1280x720 direct parts");
+
+    // The same twelve layers with every cut-out three times as large (scaled about its own
+    // centre, which stays where it was): now the cut-outs cover much of the view and hide much
+    // of each other and of the background, the case the paper made the composite for ("a
+    // complete rendering of all of the other layers is undesirable, since most of their pixels
+    // will be overwritten").
+    let mut large = scene.build_environment().unwrap().environment;
+    for (i, id) in large.layer_ids().into_iter().enumerate().skip(1) {
+        let LayerSourceDescription::CutOut(desc) = &scene.layers[i].source else {
+            continue;
+        };
+        let p = large.placement(id).unwrap();
+        // The cut-out's centre in its own frame: on its camera's axis at its depth.
+        let centre = DVec3::new(0.0, 0.0, desc.depth);
+        let scale = p.scale * 3.0;
+        let translation = p.transform_point(centre) - scale * (p.rotation * centre);
+        large
+            .set_placement(
+                id,
+                Placement {
+                    scale,
+                    translation,
+                    ..p
+                },
+            )
+            .unwrap();
+    }
+    let report = large.update();
+    assert!(report.failed.is_empty(), "{:?}", report.failed);
+    let mut group = c.benchmark_group("twelve layers 1280x720, cut-outs 3x");
+    group.throughput(Throughput::Elements((w * h) as u64));
+    for method in [RenderMethod::Cached, RenderMethod::Direct] {
+        let settings = ViewSettings {
+            method,
+            ..ViewSettings::default()
+        };
+        let mut r = EnvironmentRenderer::new();
+        r.render(&large, &cam, w, h, &settings).unwrap();
+        eprintln!("cut-outs 3x, {method:?}: {:?}", r.stats());
+        let name = format!("{method:?}").to_lowercase();
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                r.render(&large, &cam, w, h, &settings).unwrap();
+                black_box(r.output().frame.color[0])
+            })
+        });
+    }
+    group.finish();
 
     let (w, h) = (320, 240);
     let cam = camera(&scene, &env, SIDE_VIEW, w, h);
