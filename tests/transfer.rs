@@ -975,3 +975,81 @@ fn the_crack_fill_closes_the_cracks_and_leaves_the_rest_to_the_ewa() {
         "{p_cracks} vs {p_ewa}"
     );
 }
+
+/// Several renders' pixels (colour, depth bits, layer), hashed (FNV-1a).
+fn frame_hash(frames: &[&Frame]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |b: u8| h = (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+    for f in frames {
+        for i in 0..f.len() {
+            f.color[i].iter().for_each(|&b| eat(b));
+            f.depth[i]
+                .to_bits()
+                .to_le_bytes()
+                .iter()
+                .for_each(|&b| eat(b));
+            f.layer[i].to_le_bytes().iter().for_each(|&b| eat(b));
+        }
+    }
+    h
+}
+
+/// The render kernels have a baseline copy and, on CPUs with AVX2, a wider one
+/// (`render/cpu.rs`); both must give the same bits. This test renders a few views (two
+/// references, z-buffer and painter, magnified and not) and compares its result with the same
+/// test run again in a child process with `IBR_NO_AVX2=1`, which keeps the baseline copies. On a
+/// CPU without AVX2 both runs take the baseline and agree trivially.
+#[test]
+fn the_wide_and_baseline_kernels_render_the_same_bits() {
+    let (w, h, f) = (160u32, 120u32, 140.0);
+    let scene = tilted_plane();
+    let (a, _) = scene.reference(&at(f, w, h, DVec3::ZERO), w, h);
+    let (b, _) = scene.reference(&at(f, w, h, DVec3::new(0.3, 0.0, 0.0)), w, h);
+    let mut frames = Vec::new();
+    for (zoom, order) in [
+        (1.0, TransferOrder::ZBuffer),
+        (1.7, TransferOrder::ZBuffer),
+        (1.3, TransferOrder::OcclusionCompatible),
+    ] {
+        let pose = Pose::from_center(
+            bevy_layered_ibr::camera::rotation(DVec3::new(0.2, 1.0, 0.1), 0.02),
+            DVec3::new(0.1, -0.05, 0.2),
+        );
+        let vc = camera(f * zoom, w, h, pose);
+        let settings = RenderSettings {
+            order,
+            ..RenderSettings::default()
+        };
+        let mut r = ViewRenderer::new();
+        let out = r.render(&[&a, &b], &vc, w, h, &settings).unwrap();
+        assert!(out.stats.filled > 0);
+        frames.push(out.frame.clone());
+    }
+    let hash = frame_hash(&frames.iter().collect::<Vec<_>>());
+    if std::env::var_os("IBR_KERNEL_CHILD").is_some() {
+        println!("HASH {hash:016x}");
+        return;
+    }
+    let child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "the_wide_and_baseline_kernels_render_the_same_bits",
+            "--nocapture",
+            "--test-threads=1",
+        ])
+        .env("IBR_NO_AVX2", "1")
+        .env("IBR_KERNEL_CHILD", "1")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&child.stdout);
+    let theirs = stdout
+        .lines()
+        .find_map(|l| l.split("HASH ").nth(1))
+        .map(|rest| rest.trim())
+        .unwrap_or_else(|| panic!("no hash from the child: {stdout}"));
+    assert_eq!(
+        theirs,
+        format!("{hash:016x}"),
+        "baseline and wide kernels differ"
+    );
+}
