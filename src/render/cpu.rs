@@ -79,6 +79,26 @@ macro_rules! dispatch {
             self.$body($($arg),*)
         }
     };
+    ($(#[$meta:meta])* $vis:vis fn $name:ident / $wide:ident = $body:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+        #[allow(clippy::too_many_arguments)]
+        fn $wide($($arg: $ty),*) $(-> $ret)? {
+            $body($($arg),*)
+        }
+
+        $(#[$meta])*
+        #[inline(never)]
+        #[allow(clippy::too_many_arguments)]
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            if $crate::render::cpu::wide() {
+                // SAFETY: as above.
+                return unsafe { $wide($($arg),*) };
+            }
+            $body($($arg),*)
+        }
+    };
 }
 
 pub(crate) use dispatch;

@@ -508,6 +508,12 @@ pub const CRACK_DEPTH_TOLERANCE: f32 = 0.05;
 /// the row nor the column is short) the diagonals are tried the same way. `None` for covered
 /// pixels, pixels outside the frame and holes that are no crack.
 pub fn crack_ends(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2])> {
+    crack_ends_inline(frame, x, y)
+}
+
+/// [`crack_ends`], inlined into the scan (and so into its AVX2 copy).
+#[inline(always)]
+fn crack_ends_inline(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2])> {
     let (w, h) = (frame.width(), frame.height());
     let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
     let at = |x: u32, y: u32| y as usize * w as usize + x as usize;
@@ -601,10 +607,23 @@ pub fn crack_ends(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2]
     if crossing { shortest(&DIAGONALS) } else { None }
 }
 
-/// Finds the hole pixels of rows `y0..` of `frame` whose labels, distances and anchors are the
-/// slices given (the band's rows), and examines those next to a covered pixel: their distance
-/// 1, anchor, and whether they are crack pixels.
-fn scan_band(
+crate::render::cpu::dispatch! {
+    /// Finds the hole pixels of rows `y0..` of `frame` whose labels, distances and anchors are the
+    /// slices given (the band's rows), and examines those next to a covered pixel: their distance
+    /// 1, anchor, and whether they are crack pixels.
+    fn scan_band / scan_band_wide = scan_band_body(
+        frame: &Frame,
+        g: Grid,
+        y0: u32,
+        label: &mut [u32],
+        distance: &mut [u16],
+        anchor: &mut [u32],
+        band: &mut Band,
+    )
+}
+
+#[inline(always)]
+fn scan_band_body(
     frame: &Frame,
     g: Grid,
     y0: u32,
@@ -680,7 +699,7 @@ fn visit_chunk(
 
 /// Hole pixel `(x, y)` (see [`scan_band`]).
 #[allow(clippy::too_many_arguments)]
-#[inline]
+#[inline(always)]
 fn visit(
     x: u32,
     y: u32,
@@ -724,7 +743,7 @@ fn visit(
         distance[i] = 1;
         anchor[i] = q;
         band.near.push(p);
-        if let Some(([a, _], _)) = crack_ends(frame, x, y) {
+        if let Some(([a, _], _)) = crack_ends_inline(frame, x, y) {
             let cl = layer[a];
             label[i] = CRACK + cl as u32;
             if !mixed {
@@ -799,7 +818,7 @@ fn visit_interior(
     distance[i] = 1;
     anchor[i] = a as u32;
     band.near.push(p);
-    let Some(([e, _], _)) = crack_ends(frame, x, y) else {
+    let Some(([e, _], _)) = crack_ends_inline(frame, x, y) else {
         return;
     };
     let cl = layer[e];
