@@ -101,6 +101,37 @@ fn direct_parts(c: &mut Criterion, env: &Environment, cam: &Camera, w: u32, h: u
     group.finish();
 }
 
+/// Group `name`: the cached and the direct method rendering `env` from `cam` into a `w x h`
+/// view with the default settings (forward interlayer fill), their stats printed once.
+fn cached_vs_direct(
+    c: &mut Criterion,
+    name: &str,
+    env: &Environment,
+    cam: &Camera,
+    w: u32,
+    h: u32,
+) {
+    let mut group = c.benchmark_group(name);
+    group.throughput(Throughput::Elements((w * h) as u64));
+    for method in [RenderMethod::Cached, RenderMethod::Direct] {
+        let settings = ViewSettings {
+            method,
+            ..ViewSettings::default()
+        };
+        let mut r = EnvironmentRenderer::new();
+        r.render(env, cam, w, h, &settings).unwrap();
+        eprintln!("{name}, {method:?}: {:?}", r.stats());
+        let id = format!("{method:?}").to_lowercase();
+        group.bench_function(id, |b| {
+            b.iter(|| {
+                r.render(env, cam, w, h, &settings).unwrap();
+                black_box(r.output().frame.color[0])
+            })
+        });
+    }
+    group.finish();
+}
+
 fn twelve_layers(c: &mut Criterion) {
     let scene = scene();
     let built = scene.build_environment().unwrap();
@@ -110,26 +141,7 @@ fn twelve_layers(c: &mut Criterion) {
 
     let (w, h) = (1280, 720);
     let cam = camera(&scene, &env, SIDE_VIEW, w, h);
-    let mut group = c.benchmark_group("twelve layers 1280x720");
-    group.throughput(Throughput::Elements((w * h) as u64));
-    for method in [RenderMethod::Cached, RenderMethod::Direct] {
-        let settings = ViewSettings {
-            method,
-            interlayer: InterlayerFill::Forward,
-            ..ViewSettings::default()
-        };
-        let mut r = EnvironmentRenderer::new();
-        r.render(&env, &cam, w, h, &settings).unwrap();
-        eprintln!("{method:?}: {:?}", r.stats());
-        let name = format!("{method:?}").to_lowercase();
-        group.bench_function(name, |b| {
-            b.iter(|| {
-                r.render(&env, &cam, w, h, &settings).unwrap();
-                black_box(r.output().frame.color[0])
-            })
-        });
-    }
-    group.finish();
+    cached_vs_direct(c, "twelve layers 1280x720", &env, &cam, w, h);
     direct_parts(c, &env, &cam, w, h, "twelve layers 1280x720 direct parts");
 
     // The same twelve layers with every cut-out three times as large (scaled about its own
@@ -160,25 +172,7 @@ fn twelve_layers(c: &mut Criterion) {
     }
     let report = large.update();
     assert!(report.failed.is_empty(), "{:?}", report.failed);
-    let mut group = c.benchmark_group("twelve layers 1280x720, cut-outs 3x");
-    group.throughput(Throughput::Elements((w * h) as u64));
-    for method in [RenderMethod::Cached, RenderMethod::Direct] {
-        let settings = ViewSettings {
-            method,
-            ..ViewSettings::default()
-        };
-        let mut r = EnvironmentRenderer::new();
-        r.render(&large, &cam, w, h, &settings).unwrap();
-        eprintln!("cut-outs 3x, {method:?}: {:?}", r.stats());
-        let name = format!("{method:?}").to_lowercase();
-        group.bench_function(name, |b| {
-            b.iter(|| {
-                r.render(&large, &cam, w, h, &settings).unwrap();
-                black_box(r.output().frame.color[0])
-            })
-        });
-    }
-    group.finish();
+    cached_vs_direct(c, "twelve layers 1280x720, cut-outs 3x", &large, &cam, w, h);
 
     let (w, h) = (320, 240);
     let cam = camera(&scene, &env, SIDE_VIEW, w, h);
@@ -252,25 +246,7 @@ fn move_one_layer(c: &mut Criterion) {
     // view is not a 1.7x magnification of the references as above.
     let (w, h) = (1280, 720);
     let cam = camera(&scene, &env, SIDE_VIEW, w, h);
-    let mut group = c.benchmark_group("twelve layers 1280x720 references");
-    group.throughput(Throughput::Elements((w * h) as u64));
-    for method in [RenderMethod::Cached, RenderMethod::Direct] {
-        let settings = ViewSettings {
-            method,
-            ..ViewSettings::default()
-        };
-        let mut r = EnvironmentRenderer::new();
-        r.render(&env, &cam, w, h, &settings).unwrap();
-        eprintln!("{method:?}: {:?}", r.stats());
-        let name = format!("{method:?}").to_lowercase();
-        group.bench_function(name, |b| {
-            b.iter(|| {
-                r.render(&env, &cam, w, h, &settings).unwrap();
-                black_box(r.output().frame.color[0])
-            })
-        });
-    }
-    group.finish();
+    cached_vs_direct(c, "twelve layers 1280x720 references", &env, &cam, w, h);
     direct_parts(
         c,
         &env,

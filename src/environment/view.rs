@@ -192,8 +192,8 @@ impl EnvironmentRenderer {
     /// Renders the environment from `camera` into a `width x height` view. The result's
     /// `holes` is the classification before any filling by the cached method, and the
     /// classification of what no layer covered by the direct one (see
-    /// [`RenderMethod::Direct`]; there the transfer record, [`RenderedView::transfer`], is not
-    /// the view's, each layer having had its own).
+    /// [`RenderMethod::Direct`]; there the transfer record, [`RenderedView::transfer`], is
+    /// empty, each layer having had its own).
     pub fn render(
         &mut self,
         env: &Environment,
@@ -247,11 +247,7 @@ impl EnvironmentRenderer {
     ) -> Result<()> {
         // What would fail every layer fails the view.
         check_size(width, height)?;
-        camera.validate().map_err(|e| match e {
-            IbrError::NonFinite(m) => IbrError::NonFinite(format!("virtual camera: {m}")),
-            IbrError::Invalid(m) => IbrError::Invalid(format!("virtual camera: {m}")),
-            e => e,
-        })?;
+        crate::render::view::validate_virtual(camera)?;
         let rs = &settings.render;
         rs.ewa.validate()?;
         rs.transfer().validate()?;

@@ -223,11 +223,7 @@ impl ViewRenderer {
         height: u32,
         settings: &RenderSettings,
     ) -> Result<&RenderedView> {
-        camera.validate().map_err(|e| match e {
-            IbrError::NonFinite(m) => IbrError::NonFinite(format!("virtual camera: {m}")),
-            IbrError::Invalid(m) => IbrError::Invalid(format!("virtual camera: {m}")),
-            e => e,
-        })?;
+        validate_virtual(camera)?;
         let mut maps = std::mem::take(&mut self.sources);
         maps.clear();
         for (i, r) in references.iter().enumerate() {
@@ -349,4 +345,13 @@ impl ViewRenderer {
     pub fn output_mut(&mut self) -> &mut RenderedView {
         &mut self.out
     }
+}
+
+/// [`Camera::validate`] for the virtual camera of a view, its errors saying so.
+pub(crate) fn validate_virtual(camera: &Camera) -> Result<()> {
+    camera.validate().map_err(|e| match e {
+        IbrError::NonFinite(m) => IbrError::NonFinite(format!("virtual camera: {m}")),
+        IbrError::Invalid(m) => IbrError::Invalid(format!("virtual camera: {m}")),
+        e => e,
+    })
 }
