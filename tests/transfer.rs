@@ -750,16 +750,16 @@ fn a_second_reference_fills_what_the_first_does_not_see() {
     let margin = s.merge_margin;
     let mut from_b = 0;
     for i in 0..only_a.frame.len() {
-        let from = both.transfer().reference()[i];
+        let from = both.transfer().sample(i).map(|(r, _)| r);
         if only_a.frame.is_covered(i) {
             assert!(both.frame.is_covered(i));
-            if from == 0 {
+            if from == Some(0) {
                 assert_eq!(both.frame.color[i], only_a.frame.color[i]);
             } else {
                 assert!(both.frame.depth[i] < only_a.frame.depth[i] * (1.0 - margin));
             }
         } else if both.frame.is_covered(i) {
-            assert_eq!(from, 1);
+            assert_eq!(from, Some(1));
             from_b += 1;
         }
     }

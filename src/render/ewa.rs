@@ -191,8 +191,7 @@ struct Ctx<'a> {
     holes: &'a HoleMap,
     views: &'a [&'a ReferenceView],
     maps: &'a [TransferMap],
-    source: &'a [u32],
-    reference: &'a [u16],
+    transfer: &'a ForwardTransfer,
     s: EwaSettings,
     lut: &'a [u32],
     lut_scale: f32,
@@ -236,8 +235,7 @@ impl EwaFill {
             });
         }
         let n = frame.len();
-        if transfer.source().len() != n || transfer.reference().len() != n || frame.layer.len() != n
-        {
+        if transfer.target_len() != n || frame.layer.len() != n {
             return Err(IbrError::Invalid(
                 "EWA fill: transfer buffers do not match the frame".into(),
             ));
@@ -260,8 +258,7 @@ impl EwaFill {
             holes,
             views,
             maps: transfer.maps(),
-            source: transfer.source(),
-            reference: transfer.reference(),
+            transfer,
             s: *settings,
             lut: &self.lut,
             lut_scale: LUT_SIZE as f32 / c2,
@@ -382,20 +379,16 @@ impl Ctx<'_> {
         if dist as u32 > self.s.max_radius {
             return none;
         }
-        let (Some(&r), Some(&s), Some(&layer)) = (
-            self.reference.get(a),
-            self.source.get(a),
-            self.frame.layer.get(a),
-        ) else {
+        let (Some((r, s)), Some(&layer)) = (self.transfer.sample(a), self.frame.layer.get(a))
+        else {
             return none;
         };
-        let (Some(view), Some(map)) = (self.views.get(r as usize), self.maps.get(r as usize))
-        else {
+        let (Some(view), Some(map)) = (self.views.get(r), self.maps.get(r)) else {
             return none;
         };
         let w = self.frame.width() as usize;
         let x = Vec2::new((p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
-        match self.sample_reference(view, map, s as usize, layer, x) {
+        match self.sample_reference(view, map, s, layer, x) {
             Ok(f) => f,
             Err(true) => self.extrapolate(p, layer, dist),
             Err(false) => none,

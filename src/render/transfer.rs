@@ -39,14 +39,15 @@
 //! # Visibility
 //! Several reference pixels may land on one target pixel. Two orders decide which one shows
 //! ([`TransferOrder`]):
-//! - [`TransferOrder::ZBuffer`]: the nearest wins. The target rows are split into one band per
+//! - [`TransferOrder::ZBuffer`]: the nearest wins. The target rows are split into two bands per
 //!   thread of Bevy's compute task pool, and each band's task owns that band's visibility slots
-//!   and target colours (disjoint slices, no atomics, no lock): it transfers every reference row
+//!   and target pixels (disjoint slices, no atomics, no lock): it transfers every reference row
 //!   that can land in the band (a conservative bound from the row's depth range) and keeps, per
 //!   target pixel, the key of the nearest sample so far (`depth bits << 32 | source position`;
-//!   positive `f32` depths order like their bit patterns), writing that sample's colour straight
-//!   into the target. Ties go to the lower source position, so the result does not depend on thread
-//!   timing. (A single buffer updated with `AtomicU64::fetch_min` gives the same keys, but cannot
+//!   positive `f32` depths order like their bit patterns), writing that sample's colour, depth
+//!   and layer straight into the target: there is no resolve pass over the frame, and a band's
+//!   buffers stay in its core's cache. Ties go to the lower source position, so the result does
+//!   not depend on thread timing. (A single buffer updated with `AtomicU64::fetch_min` gives the same keys, but cannot
 //!   keep a colour with its key, and its locked operations cost more than the rows two bands
 //!   both transfer.)
 //! - [`TransferOrder::OcclusionCompatible`]: McMillan and Bishop's painter order, no depth test:
@@ -61,9 +62,6 @@
 //!   bottom are used). When `e_w = 0` the epipole is at infinity in the direction `(e_x, e_y)`
 //!   and every pixel is scanned along that direction. The painter is sequential.
 //!
-//! The resolve that reads a pass's slots empties them again, so the next pass finds them clear
-//! without a separate clearing pass.
-//!
 //! After the splat, far samples seen through one- or two-pixel cracks of a nearer magnified
 //! surface are removed ([`TransferSettings::see_through_margin`]) so that the hole fill completes
 //! the near surface.
@@ -72,9 +70,10 @@
 //! [`ForwardTransfer::run`] transfers a list of references into one frame in turn. The first one
 //! fills the frame; each later one fills what is still empty and replaces a covered pixel only
 //! where it is nearer by the relative margin [`TransferSettings::merge_margin`], so the earlier
-//! references have priority where both see the same surface. Per target pixel it keeps the
-//! reference and the source pixel that won it ([`ForwardTransfer::source`],
-//! [`ForwardTransfer::reference`]), which the EWA fill and the interlayer fill use.
+//! references have priority where both see the same surface. A later reference is splatted into
+//! a second set of slots, and its band merged right after (that merge empties those slots again).
+//! Per target pixel the key of the winning sample stays, with the reference that won it, and
+//! [`ForwardTransfer::sample`] gives them back to the EWA fill.
 
 use bevy::tasks::{ComputeTaskPool, TaskPool};
 use glam::{DMat3, DVec2, DVec3, Vec3};
@@ -427,14 +426,20 @@ pub const MAX_REFERENCES: usize = u16::MAX as usize;
 /// unchanged.
 #[derive(Debug, Default)]
 pub struct ForwardTransfer {
-    /// One visibility slot per target pixel (see [`Slot`]); empty between runs.
+    /// Per target pixel, the key of the sample that holds it after a run ([`pack_key`],
+    /// [`EMPTY`] for none): its depth and where it came from, for [`ForwardTransfer::sample`].
     vis: Vec<Slot>,
-    source: Vec<u32>,
+    /// The visibility slots of a later reference's pass; empty between passes.
+    next: Vec<Slot>,
+    /// Per target pixel, which reference holds it (kept only when a run merges several).
     reference: Vec<u16>,
+    /// The width of each reference of the last run, to turn a key into a pixel index.
+    widths: Vec<u32>,
     maps: Vec<TransferMap>,
     /// Per band of [`ForwardTransfer::remove_see_through`], its rows and the pixels it uncovers.
     see_through: Vec<SeeThroughScratch>,
-    bounds: Vec<[f32; 2]>,
+    /// [`row_bounds`] of each reference (z-buffer only).
+    bounds: Vec<Vec<[f32; 2]>>,
     splat_scratch: Vec<SplatScratch>,
 }
 
@@ -462,11 +467,10 @@ impl ForwardTransfer {
                 maps.len()
             )));
         }
-        let sources = views;
-        if sources.len() > MAX_REFERENCES {
+        if views.len() > MAX_REFERENCES {
             return Err(IbrError::Invalid(format!(
                 "{} reference views given, at most {MAX_REFERENCES} can be merged",
-                sources.len()
+                views.len()
             )));
         }
         for (r, view) in views.iter().enumerate() {
@@ -486,66 +490,84 @@ impl ForwardTransfer {
                 "target frame buffers do not match its size".into(),
             ));
         }
-        let tasks = task_pool().thread_num().clamp(1, MAX_TASKS);
-        if self.vis.len() != n {
-            self.vis.clear();
-            self.vis.resize(n, EMPTY);
+        let several = views.len() > 1;
+        self.vis.resize(n, EMPTY);
+        if several {
+            // `next` is empty between passes; a size change refills it.
+            if self.next.len() != n {
+                self.next.clear();
+                self.next.resize(n, EMPTY);
+            }
+            self.reference.resize(n, 0);
         }
-        if self.splat_scratch.len() != tasks {
-            self.splat_scratch.resize_with(tasks, SplatScratch::default);
-        }
-        self.source.resize(n, 0);
-        self.reference.resize(n, 0);
         self.maps.clear();
         self.maps.extend_from_slice(maps);
+        self.widths.clear();
+        self.widths.extend(views.iter().map(|v| v.frame.width()));
         if views.is_empty() {
             frame.clear();
+            self.vis.fill(EMPTY);
             return Ok(());
         }
         let target = Target {
             width: frame.width(),
             height: frame.height(),
         };
-        let bilinear = settings.resample == Resample::Bilinear;
-        for (r, (view, map)) in views.iter().zip(maps).enumerate() {
-            if settings.order == TransferOrder::ZBuffer {
-                row_bounds(view, &mut self.bounds);
+        let pass = Pass {
+            views,
+            maps,
+            settings: *settings,
+            target,
+        };
+        match settings.order {
+            TransferOrder::ZBuffer => {
+                self.bounds.resize_with(views.len(), Vec::new);
+                for (view, bounds) in views.iter().zip(&mut self.bounds) {
+                    row_bounds(view, bounds);
+                }
+                // A few bands a thread, so that a thread slowed by other work is made up for; not many
+                // more, since reference rows near a band border are transferred for both bands.
+                let bands = (2 * task_pool().thread_num().max(1))
+                    .min(MAX_TASKS)
+                    .min(target.height as usize);
+                if self.splat_scratch.len() != bands {
+                    self.splat_scratch.resize_with(bands, SplatScratch::default);
+                }
+                let out = TargetBuffers {
+                    vis: &mut self.vis,
+                    next: if several { &mut self.next } else { &mut [] },
+                    reference: if several {
+                        &mut self.reference
+                    } else {
+                        &mut []
+                    },
+                    color: &mut frame.color,
+                    depth: &mut frame.depth,
+                    layer: &mut frame.layer,
+                };
+                splat_zbuffer(&pass, &self.bounds, out, &mut self.splat_scratch);
             }
-            let job = SplatJob {
-                bounds: &self.bounds,
-                frame: &view.frame,
-                kernel: *map.kernel(),
-                target,
-                bilinear,
-                tolerance: settings.depth_tolerance,
-                prior: (r > 0).then_some(Prior {
-                    depth: &frame.depth,
-                    layer: &frame.layer,
-                    keep: 1.0 - settings.merge_margin,
-                }),
-            };
-            match settings.order {
-                TransferOrder::ZBuffer => splat_zbuffer(
-                    &job,
-                    &mut self.vis,
-                    &mut frame.color,
-                    &mut self.splat_scratch,
-                ),
-                TransferOrder::OcclusionCompatible => splat_painter(
-                    &job,
-                    map.epipole(),
-                    &mut self.vis,
-                    &mut frame.color,
-                    &mut self.splat_scratch[0],
-                ),
+            TransferOrder::OcclusionCompatible => {
+                if self.splat_scratch.is_empty() {
+                    self.splat_scratch.push(SplatScratch::default());
+                }
+                self.vis.fill(EMPTY);
+                for r in 0..views.len() {
+                    let out = TargetBuffers {
+                        vis: &mut self.vis,
+                        next: if several { &mut self.next } else { &mut [] },
+                        reference: if several {
+                            &mut self.reference
+                        } else {
+                            &mut []
+                        },
+                        color: &mut frame.color,
+                        depth: &mut frame.depth,
+                        layer: &mut frame.layer,
+                    };
+                    pass.painter(r, out, &mut self.splat_scratch[0]);
+                }
             }
-            let resolve = Resolve {
-                view,
-                reference: r as u16,
-                first: r == 0,
-                settings: *settings,
-            };
-            resolve.run(frame, &mut self.vis, &mut self.source, &mut self.reference);
         }
         if settings.see_through_margin > 0.0 {
             self.remove_see_through(frame, settings.see_through_margin);
@@ -592,16 +614,30 @@ impl ForwardTransfer {
         }
     }
 
-    /// Per target pixel, the index (in its reference's buffers) of the reference pixel that
-    /// covers it; meaningful only where the transferred frame is covered.
-    pub fn source(&self) -> &[u32] {
-        &self.source
+    /// The reference sample that target pixel `i` shows after the last run: which of the
+    /// references given to [`ForwardTransfer::run`] it came from, and its pixel index in that
+    /// reference's buffers. `None` where no sample landed; meaningful only where the
+    /// transferred frame is covered (the see-through removal uncovers a few pixels that a
+    /// sample had reached).
+    #[inline]
+    pub fn sample(&self, i: usize) -> Option<(usize, usize)> {
+        let key = *self.vis.get(i)?;
+        if key == EMPTY {
+            return None;
+        }
+        let r = if self.widths.len() > 1 {
+            *self.reference.get(i)? as usize
+        } else {
+            0
+        };
+        let (_, x, y) = unpack_key(key);
+        let w = *self.widths.get(r)? as usize;
+        Some((r, y as usize * w + x as usize))
     }
 
-    /// Per target pixel, which of the references given to [`ForwardTransfer::run`] covers it;
-    /// meaningful only where the transferred frame is covered.
-    pub fn reference(&self) -> &[u16] {
-        &self.reference
+    /// The number of target pixels of the last run.
+    pub fn target_len(&self) -> usize {
+        self.vis.len()
     }
 
     /// The maps of the last run, in the order of its references.
@@ -652,9 +688,8 @@ fn unpack_key(key: u64) -> (f32, u32, u32) {
 /// The visibility slots hold, per target pixel, the key of the sample that holds it
 /// ([`pack_key`]; [`EMPTY`] for none); the sample's colour goes straight into the target frame
 /// (a later reference's sample is only stored where the merge will take it, see [`Prior`]).
-/// Each splat task owns the slots and colours of its band of target rows. The resolve empties
-/// every slot it reads, so a pass starts with all slots empty; 8 bytes a pixel, where a slot
-/// that also carried the colour took 12.
+/// Each splat task owns the slots and pixels of its band of target rows; 8 bytes a pixel, where
+/// a slot that also carried the colour took 12.
 type Slot = u64;
 
 /// Per-task row buffers of the splat: where each pixel of a reference row lands (target pixel
@@ -709,9 +744,10 @@ struct SplatJob<'a> {
     prior: Option<Prior<'a>>,
 }
 
-/// The target as the earlier references left it: a later reference's sample can only take a
-/// pixel that is empty or farther by the merge margin (the rule of [`Resolve`]), so the splat
-/// skips the others before computing their colour.
+/// The target as the earlier references left it (the rows the splat writes, indexed like its
+/// slots): a later reference's sample can only take a pixel that is empty or farther by the
+/// merge margin (the rule of [`merge`]), so the splat skips the others before computing their
+/// colour.
 #[derive(Clone, Copy)]
 struct Prior<'a> {
     depth: &'a [f32],
@@ -1016,13 +1052,16 @@ impl SplatJob<'_> {
         ymax >= lo - 1.0 && ymin <= hi + 1.0
     }
 
-    /// The z-buffer splat into target rows `band` (which this task owns): every reference row
-    /// that can land there is transferred, and the samples that land in the band are kept.
+    /// The z-buffer splat into target rows `band` (which this task owns, `vis` and `colors`
+    /// being its slots and colours): every reference row that can land there is transferred,
+    /// and the nearest sample of each pixel kept. With `direct` (the first reference) the
+    /// sample's depth and layer go straight into those buffers of the band too.
     fn zbuffer(
         &self,
         band: std::ops::Range<usize>,
         vis: &mut [Slot],
         colors: &mut [[u8; 4]],
+        mut direct: Option<(&mut [f32], &mut [LayerId])>,
         s: &mut SplatScratch,
     ) {
         let f = self.frame;
@@ -1061,7 +1100,7 @@ impl SplatJob<'_> {
                     continue;
                 };
                 if let Some(p) = &self.prior
-                    && !p.admits(t + lo, z[x])
+                    && !p.admits(t, z[x])
                 {
                     continue;
                 }
@@ -1080,6 +1119,12 @@ impl SplatJob<'_> {
                 };
                 *v = key;
                 *c = color.to_le_bytes();
+                if let Some((ds, ls)) = &mut direct
+                    && let (Some(d), Some(l)) = (ds.get_mut(t), ls.get_mut(t))
+                {
+                    *d = z[x];
+                    *l = layer[x];
+                }
             }
         }
     }
@@ -1175,53 +1220,276 @@ fn row_bounds(view: &ReferenceView, bounds: &mut Vec<[f32; 2]>) {
     }
     let per = h.div_ceil(task_count(h));
     task_pool().scope(|scope| {
-        for (band, out) in bounds.chunks_mut(per).enumerate() {
-            scope.spawn(async move {
-                for (r, b) in out.iter_mut().enumerate() {
-                    let y = band * per + r;
-                    let (depth, layer) = (&f.depth[y * w..y * w + w], &f.layer[y * w..y * w + w]);
-                    // On the bit patterns (positive floats order like integers, and the
-                    // infinity and NaN patterns are above every finite one), so that it vectorises.
-                    let (mut lo, mut hi) = (i32::MAX, 0i32);
-                    for (&d, &l) in depth.iter().zip(layer) {
-                        let bits = d.to_bits() as i32;
-                        let ok = (l != NO_LAYER) & (bits > 0) & (bits < 0x7f80_0000);
-                        lo = lo.min(if ok { bits } else { i32::MAX });
-                        hi = hi.max(if ok { bits } else { 0 });
-                    }
-                    *b = if lo == i32::MAX {
-                        [f32::INFINITY, 0.0]
-                    } else {
-                        [f32::from_bits(lo as u32), f32::from_bits(hi as u32)]
-                    };
-                }
-            });
+        let bands = bounds
+            .chunks_mut(per)
+            .zip(f.depth.chunks(per * w).zip(f.layer.chunks(per * w)));
+        for (out, (depth, layer)) in bands {
+            scope.spawn(async move { bounds_of_rows(depth, layer, w, out) });
         }
     });
 }
 
-/// The z-buffer splat: the target rows are split into one band per thread of the pool, and each
-/// task owns its band's slots: it transfers the reference rows that can land there and keeps
-/// the nearest sample of each pixel and its colour, with plain loads and stores (no
+cpu::dispatch! {
+    /// [`row_bounds`] of the rows of `depth` and `layer` (`w` pixels each) into `out`.
+    fn bounds_of_rows / bounds_of_rows_wide = bounds_of_rows_body(
+        depth: &[f32],
+        layer: &[LayerId],
+        w: usize,
+        out: &mut [[f32; 2]],
+    )
+}
+
+#[inline(always)]
+fn bounds_of_rows_body(depth: &[f32], layer: &[LayerId], w: usize, out: &mut [[f32; 2]]) {
+    // On the bit patterns (positive floats order like integers, and the infinity and NaN
+    // patterns are above every finite one), eight lanes of running extremes so that it
+    // vectorises.
+    #[inline(always)]
+    fn take(lo: &mut i32, hi: &mut i32, d: f32, l: LayerId) {
+        let bits = d.to_bits() as i32;
+        let ok = (l != NO_LAYER) & (bits > 0) & (bits < 0x7f80_0000);
+        *lo = (*lo).min(if ok { bits } else { i32::MAX });
+        *hi = (*hi).max(if ok { bits } else { 0 });
+    }
+    for ((b, depth), layer) in out.iter_mut().zip(depth.chunks(w)).zip(layer.chunks(w)) {
+        let (mut lo, mut hi) = ([i32::MAX; 8], [0i32; 8]);
+        let (dc, lc) = (depth.chunks_exact(8), layer.chunks_exact(8));
+        let (dr, lr) = (dc.remainder(), lc.remainder());
+        for (d8, l8) in dc.zip(lc) {
+            for k in 0..8 {
+                take(&mut lo[k], &mut hi[k], d8[k], l8[k]);
+            }
+        }
+        for (&d, &l) in dr.iter().zip(lr) {
+            take(&mut lo[0], &mut hi[0], d, l);
+        }
+        let lo = lo.into_iter().fold(i32::MAX, i32::min);
+        let hi = hi.into_iter().fold(0, i32::max);
+        *b = if lo == i32::MAX {
+            [f32::INFINITY, 0.0]
+        } else {
+            [f32::from_bits(lo as u32), f32::from_bits(hi as u32)]
+        };
+    }
+}
+
+/// One run's inputs, shared by its tasks.
+struct Pass<'a> {
+    views: &'a [&'a ReferenceView],
+    maps: &'a [TransferMap],
+    settings: TransferSettings,
+    target: Target,
+}
+
+/// The target's per-pixel buffers, or one band of rows of them.
+struct TargetBuffers<'a> {
+    /// The key of the sample each pixel shows (see [`ForwardTransfer::sample`]).
+    vis: &'a mut [Slot],
+    /// The slots of a later reference's pass (empty slice when the run has one reference).
+    next: &'a mut [Slot],
+    /// Which reference each pixel shows (empty slice when the run has one reference).
+    reference: &'a mut [u16],
+    color: &'a mut [[u8; 4]],
+    depth: &'a mut [f32],
+    layer: &'a mut [LayerId],
+}
+
+/// The first `len` items of `rest` (fewer if it is shorter), leaving the others in `rest`.
+fn take_front<'a, T>(rest: &mut &'a mut [T], len: usize) -> &'a mut [T] {
+    let all = std::mem::take(rest);
+    let (front, back) = all.split_at_mut(len.min(all.len()));
+    *rest = back;
+    front
+}
+
+impl Pass<'_> {
+    fn job<'b>(
+        &'b self,
+        r: usize,
+        bounds: &'b [[f32; 2]],
+        prior: Option<Prior<'b>>,
+    ) -> Option<SplatJob<'b>> {
+        Some(SplatJob {
+            frame: &self.views.get(r)?.frame,
+            kernel: *self.maps.get(r)?.kernel(),
+            target: self.target,
+            bilinear: self.settings.resample == Resample::Bilinear,
+            tolerance: self.settings.depth_tolerance,
+            bounds,
+            prior,
+        })
+    }
+
+    /// The z-buffer splat of every reference into target rows `band`, whose buffers `out` are:
+    /// the first reference's samples go straight into the band (no resolve pass, and the band's
+    /// buffers stay in this core's cache); each later one is splatted into `next` and merged.
+    fn zbuffer_band(
+        &self,
+        band: std::ops::Range<usize>,
+        bounds: &[Vec<[f32; 2]>],
+        out: TargetBuffers<'_>,
+        s: &mut SplatScratch,
+    ) {
+        let TargetBuffers {
+            vis,
+            next,
+            reference,
+            color,
+            depth,
+            layer,
+        } = out;
+        vis.fill(EMPTY);
+        color.fill([0; 4]);
+        depth.fill(0.0);
+        layer.fill(NO_LAYER);
+        reference.fill(0);
+        let keep = 1.0 - self.settings.merge_margin;
+        for r in 0..self.views.len() {
+            let b = bounds.get(r).map_or(&[][..], |b| &b[..]);
+            if r == 0 {
+                if let Some(job) = self.job(0, b, None) {
+                    job.zbuffer(band.clone(), vis, color, Some((depth, layer)), s);
+                }
+                continue;
+            }
+            let prior = Prior { depth, layer, keep };
+            if let Some(job) = self.job(r, b, Some(prior)) {
+                job.zbuffer(band.clone(), next, color, None, s);
+            }
+            let f = &self.views[r].frame;
+            let out = Merge {
+                vis,
+                reference,
+                depth,
+                layer,
+            };
+            merge(r as u16, f, keep, next, out);
+        }
+    }
+
+    /// The painter's splat of reference `r` into the whole target `out`, then for a later
+    /// reference its merge.
+    fn painter(&self, r: usize, out: TargetBuffers<'_>, s: &mut SplatScratch) {
+        let TargetBuffers {
+            vis,
+            next,
+            reference,
+            color,
+            depth,
+            layer,
+        } = out;
+        let (Some(map), Some(view)) = (self.maps.get(r), self.views.get(r)) else {
+            return;
+        };
+        let keep = 1.0 - self.settings.merge_margin;
+        if r == 0 {
+            color.fill([0; 4]);
+            depth.fill(0.0);
+            layer.fill(NO_LAYER);
+            reference.fill(0);
+            if let Some(job) = self.job(0, &[], None) {
+                splat_painter(&job, map.epipole(), vis, color, Some((depth, layer)), s);
+            }
+            return;
+        }
+        let prior = Prior { depth, layer, keep };
+        if let Some(job) = self.job(r, &[], Some(prior)) {
+            splat_painter(&job, map.epipole(), next, color, None, s);
+        }
+        let out = Merge {
+            vis,
+            reference,
+            depth,
+            layer,
+        };
+        merge(r as u16, &view.frame, keep, next, out);
+    }
+}
+
+/// The z-buffer splat: the target rows are split into bands, a few per thread of the pool, and
+/// each task owns its band's buffers: it transfers the reference rows that can land there and
+/// keeps the nearest sample of each pixel and its colour, with plain loads and stores (no
 /// read-modify-write, no lock). Deterministic, whatever the thread timing: within a band the
 /// smallest key wins.
 fn splat_zbuffer(
-    job: &SplatJob<'_>,
-    vis: &mut [Slot],
-    colors: &mut [[u8; 4]],
+    pass: &Pass<'_>,
+    bounds: &[Vec<[f32; 2]>],
+    out: TargetBuffers<'_>,
     scratch: &mut [SplatScratch],
 ) {
-    let rows = job.target.height as usize;
+    let rows = pass.target.height as usize;
+    let tw = pass.target.width as usize;
     let tasks = scratch.len().clamp(1, rows.max(1));
     let per = rows.div_ceil(tasks);
-    let chunk = (per * job.target.width as usize).max(1);
+    let TargetBuffers {
+        mut vis,
+        mut next,
+        mut reference,
+        mut color,
+        mut depth,
+        mut layer,
+    } = out;
     task_pool().scope(|scope| {
-        let bands = vis.chunks_mut(chunk).zip(colors.chunks_mut(chunk));
-        for (task, (s, (vis, colors))) in scratch.iter_mut().zip(bands).enumerate() {
+        for (task, s) in scratch.iter_mut().enumerate() {
             let band = (task * per).min(rows)..((task + 1) * per).min(rows);
-            scope.spawn(async move { job.zbuffer(band, vis, colors, s) });
+            let len = band.len() * tw;
+            let out = TargetBuffers {
+                vis: take_front(&mut vis, len),
+                next: take_front(&mut next, len),
+                reference: take_front(&mut reference, len),
+                color: take_front(&mut color, len),
+                depth: take_front(&mut depth, len),
+                layer: take_front(&mut layer, len),
+            };
+            if band.is_empty() {
+                continue;
+            }
+            scope.spawn(async move { pass.zbuffer_band(band, bounds, out, s) });
         }
     });
+}
+
+/// What [`merge`] writes.
+struct Merge<'a> {
+    vis: &'a mut [Slot],
+    reference: &'a mut [u16],
+    depth: &'a mut [f32],
+    layer: &'a mut [LayerId],
+}
+
+cpu::dispatch! {
+    /// Merges the pass of later reference `r` (frame `f`, its slots `next`, emptied on the
+    /// way) into the target (see `merge_body`).
+    fn merge / merge_wide = merge_body(r: u16, f: &Frame, keep: f32, next: &mut [Slot], out: Merge<'_>)
+}
+
+/// A later reference's sample takes a pixel that is empty or farther by the merge margin
+/// (`keep` = 1 - margin); [`Prior`] let only those write their colour, so here the depth,
+/// layer, key and reference follow.
+#[inline(always)]
+fn merge_body(r: u16, f: &Frame, keep: f32, next: &mut [Slot], out: Merge<'_>) {
+    let rw = f.width() as usize;
+    let pixels = next
+        .iter_mut()
+        .zip(out.vis.iter_mut())
+        .zip(out.reference.iter_mut())
+        .zip(out.depth.iter_mut().zip(out.layer.iter_mut()));
+    for (((slot, v), reference), (depth, layer)) in pixels {
+        let key = std::mem::replace(slot, EMPTY);
+        if key == EMPTY {
+            continue;
+        }
+        let (z, sx, sy) = unpack_key(key);
+        if !(*layer == NO_LAYER || z < *depth * keep) {
+            continue;
+        }
+        if let Some(&l) = f.layer.get(sy as usize * rw + sx as usize) {
+            *depth = z;
+            *layer = l;
+            *v = key;
+            *reference = r;
+        }
+    }
 }
 
 /// One band's buffers of the see-through removal.
@@ -1441,13 +1709,14 @@ fn painter_sheets(w: u32, h: u32, e: DVec3) -> impl Iterator<Item = (Span, Span)
         .filter(|(r, c)| r.start < r.end && c.start < c.end)
 }
 
-/// McMillan and Bishop's painter: every sample overwrites slot 0 of its target pixel, in the
-/// occlusion-compatible order.
+/// McMillan and Bishop's painter: every sample overwrites the slot of its target pixel, in the
+/// occlusion-compatible order (with `direct`, its depth and layer too).
 fn splat_painter(
     job: &SplatJob<'_>,
     epipole: DVec3,
     vis: &mut [Slot],
     colors: &mut [[u8; 4]],
+    mut direct: Option<(&mut [f32], &mut [LayerId])>,
     s: &mut SplatScratch,
 ) {
     let f = job.frame;
@@ -1480,109 +1749,27 @@ fn splat_painter(
                 let (Some(&d), Some(&l)) = (depth.get(x), layer.get(x)) else {
                     continue;
                 };
+                let t = ti as usize;
                 if let Some(p) = &job.prior
-                    && !p.admits(ti as usize, z)
+                    && !p.admits(t, z)
                 {
                     continue;
                 }
                 if let Some(color) = job.color(base + x, d, l, x0, y0, wxy)
-                    && let (Some(v), Some(c)) =
-                        (vis.get_mut(ti as usize), colors.get_mut(ti as usize))
+                    && let (Some(v), Some(c)) = (vis.get_mut(t), colors.get_mut(t))
                 {
                     *v = pack_key(z, x as u32, y);
                     *c = color.to_le_bytes();
+                    if let Some((ds, ls)) = &mut direct
+                        && let (Some(dt), Some(lt)) = (ds.get_mut(t), ls.get_mut(t))
+                    {
+                        *dt = z;
+                        *lt = l;
+                    }
                 }
             }
         }
     }
-}
-
-/// One reference's resolve pass into the target frame: per target pixel, the nearest slot.
-struct Resolve<'a> {
-    view: &'a ReferenceView,
-    reference: u16,
-    first: bool,
-    settings: TransferSettings,
-}
-
-impl Resolve<'_> {
-    fn run(&self, frame: &mut Frame, vis: &mut [Slot], source: &mut [u32], reference: &mut [u16]) {
-        let w = frame.width() as usize;
-        let rows = frame.height() as usize;
-        let tasks = task_count(rows);
-        let chunk = rows.div_ceil(tasks) * w;
-        task_pool().scope(|scope| {
-            let parts = frame
-                .color
-                .chunks_mut(chunk)
-                .zip(frame.depth.chunks_mut(chunk))
-                .zip(frame.layer.chunks_mut(chunk))
-                .zip(vis.chunks_mut(chunk))
-                .zip(source.chunks_mut(chunk))
-                .zip(reference.chunks_mut(chunk));
-            for (((((color, depth), layer), vis), source), reference) in parts {
-                scope.spawn(async move {
-                    let out = RowOut {
-                        color,
-                        depth,
-                        layer,
-                        source,
-                        reference,
-                    };
-                    self.pixels(vis, out);
-                });
-            }
-        });
-    }
-
-    cpu::dispatch! {
-        /// Takes each slot's sample into the frame and empties the slot for the next pass.
-        fn pixels / pixels_wide = pixels_body(&self, vis: &mut [Slot], out: RowOut<'_>)
-    }
-
-    #[inline(always)]
-    fn pixels_body(&self, vis: &mut [Slot], out: RowOut<'_>) {
-        let f = &self.view.frame;
-        let rw = f.width() as usize;
-        let keep = 1.0 - self.settings.merge_margin;
-        let first = self.first;
-        let pixels = out
-            .color
-            .iter_mut()
-            .zip(out.depth.iter_mut())
-            .zip(out.layer.iter_mut())
-            .zip(out.source.iter_mut().zip(out.reference.iter_mut()))
-            .zip(vis.iter_mut());
-        for ((((color, depth), layer), (source, reference)), slot) in pixels {
-            let key = std::mem::replace(slot, EMPTY);
-            let (z, sx, sy) = unpack_key(key);
-            let i = sy as usize * rw + sx as usize;
-            let won = key != EMPTY && (first || *layer == NO_LAYER || z < *depth * keep);
-            match f.layer.get(i) {
-                Some(&l) if won => {
-                    *depth = z;
-                    *layer = l;
-                    *source = i as u32;
-                    *reference = self.reference;
-                }
-                _ if first => {
-                    *color = [0; 4];
-                    *depth = 0.0;
-                    *layer = NO_LAYER;
-                }
-                _ => {}
-            }
-        }
-    }
-}
-
-/// A band of target rows of the outputs.
-struct RowOut<'a> {
-    color: &'a mut [[u8; 4]],
-    depth: &'a mut [f32],
-    layer: &'a mut [LayerId],
-    source: &'a mut [u32],
-    reference: &'a mut [u16],
 }
 
 /// `floor(x)` as an integer, for `|x|` well inside the `i32` range (no library call on targets
@@ -1768,9 +1955,7 @@ mod tests {
                     continue;
                 }
                 covered += 1;
-                if out[1].layer[p] != NO_LAYER
-                    && transfers[0].source()[p] == transfers[1].source()[p]
-                {
+                if out[1].layer[p] != NO_LAYER && transfers[0].sample(p) == transfers[1].sample(p) {
                     shared += 1;
                     assert_eq!(out[0].color[p], out[1].color[p], "pixel {p}, camera {i}");
                 }
