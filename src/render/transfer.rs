@@ -1054,25 +1054,41 @@ impl SplatJob<'_> {
 
     /// The z-buffer splat into target rows `band` (which this task owns, `vis` and `colors`
     /// being its slots and colours): every reference row that can land there is transferred,
-    /// and the nearest sample of each pixel kept. With `direct` (the first reference) the
-    /// sample's depth and layer go straight into those buffers of the band too.
-    fn zbuffer(
+    /// and the nearest sample of each pixel kept. For the first reference (`FIRST`) the
+    /// sample's depth and layer go straight into the band's `depth` and `layer` too; a later
+    /// one leaves them to [`merge`] (and they are the [`Prior`] it is tested against).
+    #[allow(clippy::too_many_arguments)]
+    fn zbuffer<const FIRST: bool>(
         &self,
         band: std::ops::Range<usize>,
         vis: &mut [Slot],
         colors: &mut [[u8; 4]],
-        mut direct: Option<(&mut [f32], &mut [LayerId])>,
+        depth_out: &mut [f32],
+        layer_out: &mut [LayerId],
         s: &mut SplatScratch,
     ) {
         let f = self.frame;
         let w = f.width() as usize;
         let tw = self.target.width as usize;
-        // `vis` and `colors` are the band's own (target pixels `lo..hi`).
+        // The buffers are the band's own (target pixels `lo..hi`).
         let (lo, hi) = (band.start * tw, band.end * tw);
-        if vis.len() != hi - lo || colors.len() != hi - lo {
+        let n = hi - lo;
+        if vis.len() != n
+            || colors.len() != n
+            || (FIRST && (depth_out.len() != n || layer_out.len() != n))
+        {
             return;
         }
+        let (vis, colors) = (&mut vis[..n], &mut colors[..n]);
+        let (depth_out, layer_out) = if FIRST {
+            (&mut depth_out[..n], &mut layer_out[..n])
+        } else {
+            (&mut [][..], &mut [][..])
+        };
         s.resize(w);
+        // The colour pass computes every pixel's colour, wanted or not: it pays where it
+        // vectorises 8 wide, and for the first reference, whose samples mostly win.
+        let vector_colors = FIRST && self.bilinear && cpu::wide();
         for y in 0..f.height() as usize {
             let base = y * w;
             let (Some(depth), Some(layer)) =
@@ -1085,27 +1101,26 @@ impl SplatJob<'_> {
                 continue;
             }
             self.row(y as u32, s);
-            // The colour pass computes every pixel's colour, wanted or not: it pays where it
-            // vectorises 8 wide, and for the first reference, whose samples mostly win.
-            let vector_colors = self.bilinear && self.prior.is_none() && cpu::wide();
             if vector_colors {
                 self.row_colors(y as u32, s);
             }
-            let (ti, z, x0, y0, wxy) = (&s.ti[..w], &s.z[..w], &s.x0[..w], &s.y0[..w], &s.wxy[..w]);
+            let (ti, z) = (&s.ti[..w], &s.z[..w]);
+            let (x0, y0, wxy) = (&s.x0[..w], &s.y0[..w], &s.wxy[..w]);
             let (row_colors, fast) = (&s.color[..w], &s.fast[..w]);
             for x in 0..w {
                 // One unsigned comparison for `lo <= t < hi` (and `u32::MAX`, no landing).
                 let t = (ti[x] as usize).wrapping_sub(lo);
-                let (Some(v), Some(c)) = (vis.get_mut(t), colors.get_mut(t)) else {
+                if t >= n {
                     continue;
-                };
-                if let Some(p) = &self.prior
+                }
+                if !FIRST
+                    && let Some(p) = &self.prior
                     && !p.admits(t, z[x])
                 {
                     continue;
                 }
                 let key = pack_key(z[x], x as u32, y as u32);
-                if key >= *v {
+                if key >= vis[t] {
                     continue;
                 }
                 let color = if vector_colors && fast[x] != 0 {
@@ -1117,13 +1132,11 @@ impl SplatJob<'_> {
                 } else {
                     continue;
                 };
-                *v = key;
-                *c = color.to_le_bytes();
-                if let Some((ds, ls)) = &mut direct
-                    && let (Some(d), Some(l)) = (ds.get_mut(t), ls.get_mut(t))
-                {
-                    *d = z[x];
-                    *l = layer[x];
+                vis[t] = key;
+                colors[t] = color.to_le_bytes();
+                if FIRST {
+                    depth_out[t] = z[x];
+                    layer_out[t] = layer[x];
                 }
             }
         }
@@ -1348,13 +1361,13 @@ impl Pass<'_> {
             let b = bounds.get(r).map_or(&[][..], |b| &b[..]);
             if r == 0 {
                 if let Some(job) = self.job(0, b, None) {
-                    job.zbuffer(band.clone(), vis, color, Some((depth, layer)), s);
+                    job.zbuffer::<true>(band.clone(), vis, color, depth, layer, s);
                 }
                 continue;
             }
             let prior = Prior { depth, layer, keep };
             if let Some(job) = self.job(r, b, Some(prior)) {
-                job.zbuffer(band.clone(), next, color, None, s);
+                job.zbuffer::<false>(band.clone(), next, color, &mut [], &mut [], s);
             }
             let f = &self.views[r].frame;
             let out = Merge {
