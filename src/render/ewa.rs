@@ -169,20 +169,51 @@ struct Fill {
     color: [u8; 4],
     depth: f32,
     layer: LayerId,
+    /// How the pixel was filled: not at all (0, the default), [`FROM_REFERENCE`] or
+    /// [`FROM_TARGET`].
     how: u8,
 }
 
-const NOT_FILLED: u8 = 0;
 const FROM_REFERENCE: u8 = 1;
 const FROM_TARGET: u8 = 2;
-const SKIPPED: u8 = 3;
 
 /// The EWA filler with its reusable buffers.
 #[derive(Clone, Debug, Default)]
 pub struct EwaFill {
+    /// The intralayer hole pixels of the current fill, row-major.
+    todo: Vec<u32>,
     out: Vec<Fill>,
     lut: Vec<u32>,
     lut_cutoff: f32,
+    /// [`Ctx::extrapolate`]'s weights (from `lut`).
+    spread: Spread,
+}
+
+/// The largest window radius of [`Ctx::extrapolate`].
+const SPREAD_RADIUS: usize = 4;
+const SPREAD_SIDE: usize = 2 * SPREAD_RADIUS + 1;
+
+/// Per window radius `r` in `1..=SPREAD_RADIUS`, the Gaussian weight (sigma `r / 2 + 1/2`) of
+/// each offset of the window, row-major over `-SPREAD_RADIUS..=SPREAD_RADIUS` squared: table
+/// `r - 1` is `SPREAD_AREA` weights from `(r - 1) * SPREAD_AREA`.
+type Spread = Vec<u32>;
+const SPREAD_AREA: usize = SPREAD_SIDE * SPREAD_SIDE;
+
+/// [`Spread`] from the Gaussian table `lut` (indexed by `q * lut_scale` for `q` in variances).
+fn spread_weights(lut: &[u32], lut_scale: f32) -> Spread {
+    let mut out = vec![0; SPREAD_AREA * SPREAD_RADIUS];
+    let qmax = (LUT_SIZE - 1) as f32;
+    for (k, table) in out.chunks_exact_mut(SPREAD_AREA).enumerate() {
+        let sigma = 0.5 * (k + 1) as f32 + 0.5;
+        let scale = lut_scale / (sigma * sigma);
+        for (i, wt) in table.iter_mut().enumerate() {
+            let dx = (i % SPREAD_SIDE) as f32 - SPREAD_RADIUS as f32;
+            let dy = (i / SPREAD_SIDE) as f32 - SPREAD_RADIUS as f32;
+            let q = ((dx * dx + dy * dy) * scale).min(qmax);
+            *wt = lut.get(q as usize).copied().unwrap_or(0);
+        }
+    }
+    out
 }
 
 /// Read-only inputs of one fill.
@@ -195,6 +226,7 @@ struct Ctx<'a> {
     s: EwaSettings,
     lut: &'a [u32],
     lut_scale: f32,
+    spread: &'a [u32],
     /// Kernel mass inside the cutoff for unit variance: 2 pi (1 - exp(-c^2 / 2)).
     unit_mass: f32,
 }
@@ -248,8 +280,18 @@ impl EwaFill {
                 })
                 .collect();
             self.lut_cutoff = settings.cutoff;
+            self.spread = spread_weights(&self.lut, LUT_SIZE as f32 / c2);
         }
-        let pixels = holes.hole_pixels_by_row();
+        // Only intralayer pixels are filled: listing them first keeps the exterior out of the
+        // tasks, which then get equal shares of real work.
+        self.todo.clear();
+        self.todo.extend(
+            holes
+                .hole_pixels_by_row()
+                .iter()
+                .filter(|&&p| holes.kind(p as usize) == Some(HoleKind::Intralayer)),
+        );
+        let pixels = &self.todo[..];
         self.out.clear();
         self.out.resize(pixels.len(), Fill::default());
         let c2 = settings.cutoff * settings.cutoff;
@@ -262,6 +304,7 @@ impl EwaFill {
             s: *settings,
             lut: &self.lut,
             lut_scale: LUT_SIZE as f32 / c2,
+            spread: &self.spread,
             unit_mass: std::f32::consts::TAU * (1.0 - (-0.5 * c2).exp()),
         };
         if !pixels.is_empty() {
@@ -294,8 +337,7 @@ impl EwaFill {
                         *l = o.layer;
                     }
                 }
-                NOT_FILLED => stats.unfilled += 1,
-                _ => {}
+                _ => stats.unfilled += 1,
             }
         }
         Ok(stats)
@@ -365,14 +407,7 @@ impl Ctx<'_> {
 
     #[inline(always)]
     fn fill_pixel(&self, p: usize) -> Fill {
-        let skip = Fill {
-            how: SKIPPED,
-            ..Fill::default()
-        };
         let none = Fill::default();
-        if self.holes.kind(p) != Some(HoleKind::Intralayer) {
-            return skip;
-        }
         let Some((a, dist)) = self.holes.anchor(p) else {
             return none;
         };
@@ -446,18 +481,20 @@ impl Ctx<'_> {
             return Err(false);
         }
         let m = Vec2::new(h.x / h.z, h.y / h.z);
-        let gz = h.z * rho_s;
+        // One reciprocal each for g_z and det J (divisions are the slow part of this setup).
+        let igz = 1.0 / (h.z * rho_s);
         let (px, py) = (k.b4.x - m.x * k.b4.z, k.b4.y - m.y * k.b4.z);
-        let j00 = (k.c0.x - m.x * k.c0.z + gx * px) / gz;
-        let j10 = (k.c0.y - m.y * k.c0.z + gx * py) / gz;
-        let j01 = (k.c1.x - m.x * k.c1.z + gy * px) / gz;
-        let j11 = (k.c1.y - m.y * k.c1.z + gy * py) / gz;
+        let j00 = (k.c0.x - m.x * k.c0.z + gx * px) * igz;
+        let j10 = (k.c0.y - m.y * k.c0.z + gx * py) * igz;
+        let j01 = (k.c1.x - m.x * k.c1.z + gy * px) * igz;
+        let j11 = (k.c1.y - m.y * k.c1.z + gy * py) * igz;
         let det = j00 * j11 - j01 * j10;
         if !(det.abs() > 1e-12) || !det.is_finite() {
             return Err(false);
         }
         // K = J^-1 (target to reference), and the hole pixel's preimage by the affine map.
-        let (k00, k01, k10, k11) = (j11 / det, -j01 / det, -j10 / det, j00 / det);
+        let idet = 1.0 / det;
+        let (k00, k01, k10, k11) = (j11 * idet, -j01 * idet, -j10 * idet, j00 * idet);
         let d = x - m;
         let u = Vec2::new(xs + k00 * d.x + k01 * d.y, ys + k10 * d.x + k11 * d.y);
         let rho_u = rho_s + gx * (u.x - xs) + gy * (u.y - ys);
@@ -562,12 +599,20 @@ impl Ctx<'_> {
 
     /// Fills from the target: the covered pixels of `layer` within the pixel's distance to the
     /// hole border (plus one, at most 4), on the farthest surface there, Gaussian-weighted by
-    /// distance.
+    /// distance ([`Spread`]).
     fn extrapolate(&self, p: usize, layer: LayerId, dist: u16) -> Fill {
         let f = self.frame;
         let w = f.width() as usize;
         let h = f.height() as usize;
-        let r = (dist as usize + 1).min(4).min(self.s.max_radius as usize);
+        let r = (dist as usize + 1)
+            .min(SPREAD_RADIUS)
+            .min(self.s.max_radius as usize);
+        let Some(spread) = r
+            .checked_sub(1)
+            .and_then(|k| self.spread.get(k * SPREAD_AREA..(k + 1) * SPREAD_AREA))
+        else {
+            return Fill::default();
+        };
         let (px, py) = (p % w, p / w);
         let (x0, x1) = (px.saturating_sub(r), (px + r).min(w - 1));
         let (y0, y1) = (py.saturating_sub(r), (py + r).min(h - 1));
@@ -586,43 +631,41 @@ impl Ctx<'_> {
         let mut zmax = 0.0f32;
         for (_, layers, depths, _) in rows() {
             for (&l, &d) in layers.iter().zip(depths) {
-                if l == layer {
-                    zmax = zmax.max(d);
-                }
+                zmax = if l == layer && d > zmax { d } else { zmax };
             }
         }
         if !(zmax > 0.0) {
             return Fill::default();
         }
         let zmin = zmax * (1.0 - self.s.depth_tolerance);
-        let sigma = 0.5 * r as f32 + 0.5;
-        let scale = self.lut_scale / (sigma * sigma);
-        let qmax = (LUT_SIZE - 1) as f32;
-        let mut acc = [0.0f32; 4];
-        let (mut dacc, mut wsum) = (0.0f32, 0.0f32);
+        // Integer weights, the channels in two 32-bit lanes of a u64 each (as the EWA sum).
+        let (mut lo, mut hi, mut wsum) = (0u64, 0u64, 0u32);
+        let mut dacc = 0.0f32;
         for (y, layers, depths, colors) in rows() {
-            let dy = y as f32 - py as f32;
-            for (k, ((&l, &d), c)) in layers.iter().zip(depths).zip(colors).enumerate() {
+            // Window offsets: row `y - py`, columns from `x0 - px`, both within the radius.
+            let first = (y + SPREAD_RADIUS - py) * SPREAD_SIDE + x0 + SPREAD_RADIUS - px;
+            let Some(weights) = spread.get(first..first + layers.len()) else {
+                continue;
+            };
+            for (((&l, &d), col), &wt) in layers.iter().zip(depths).zip(colors).zip(weights) {
                 if l != layer || d < zmin {
                     continue;
                 }
-                let dx = (x0 + k) as f32 - px as f32;
-                let q = ((dx * dx + dy * dy) * scale).min(qmax);
-                let wt = self.lut.get(q as usize).copied().unwrap_or(0) as f32;
-                for ch in 0..4 {
-                    acc[ch] += wt * c[ch] as f32;
-                }
-                dacc += wt * d;
+                let cc = u32::from_le_bytes(*col) as u64;
+                lo += wt as u64 * ((cc & 0xff) | ((cc & 0xff_0000) << 16));
+                hi += wt as u64 * (((cc >> 8) & 0xff) | ((cc & 0xff00_0000) << 8));
+                dacc += wt as f32 * d;
                 wsum += wt;
             }
         }
-        if !(wsum > 0.0) {
+        if wsum == 0 {
             return Fill::default();
         }
-        let inv = 1.0 / wsum;
+        let t = wsum as u64;
+        let c = |v: u64, sh: u32| ((((v >> sh) & 0xffff_ffff) + (t >> 1)) / t).min(255) as u8;
         Fill {
-            color: acc.map(|v| (v * inv + 0.5).clamp(0.0, 255.0) as u8),
-            depth: dacc * inv,
+            color: [c(lo, 0), c(hi, 0), c(lo, 32), c(hi, 32)],
+            depth: dacc / wsum as f32,
             layer,
             how: FROM_TARGET,
         }
