@@ -870,15 +870,19 @@ impl SplatJob<'_> {
         let (w, h) = (f.width() as usize, f.height() as usize);
         let y = y as usize;
         let fast = &mut s.fast[..w];
-        fast.fill(0);
         if y == 0 || y + 1 >= h || w < 3 {
+            fast.fill(0);
             return;
         }
+        // The loop below sets every other pixel's flag.
+        fast[0] = 0;
+        fast[w - 1] = 0;
         let (Some((cu, cmd)), Some(dd), Some(ll)) = (
             f.color.get((y - 1) * w..(y + 2) * w).map(|r| r.split_at(w)),
             f.depth.get((y - 1) * w..(y + 2) * w),
             f.layer.get((y - 1) * w..(y + 2) * w),
         ) else {
+            s.fast.fill(0);
             return;
         };
         let (cm, cd) = cmd.split_at(w);
@@ -1120,7 +1124,9 @@ impl SplatJob<'_> {
                     continue;
                 }
                 let key = pack_key(z[x], x as u32, y as u32);
-                if key >= vis[t] {
+                // For the first reference a slot is empty where the layer is (see
+                // `Pass::zbuffer_band`); later passes start from empty slots.
+                if (!FIRST || layer_out[t] != NO_LAYER) && key >= vis[t] {
                     continue;
                 }
                 let color = if vector_colors && fast[x] != 0 {
@@ -1351,9 +1357,9 @@ impl Pass<'_> {
             depth,
             layer,
         } = out;
-        vis.fill(EMPTY);
-        color.fill([0; 4]);
-        depth.fill(0.0);
+        // Only the layer is cleared before the first splat: an uncovered layer marks a slot
+        // as empty to the depth test, so the slots need no clearing, and the colour and depth
+        // of the pixels left uncovered are zeroed after.
         layer.fill(NO_LAYER);
         reference.fill(0);
         let keep = 1.0 - self.settings.merge_margin;
@@ -1363,6 +1369,7 @@ impl Pass<'_> {
                 if let Some(job) = self.job(0, b, None) {
                     job.zbuffer::<true>(band.clone(), vis, color, depth, layer, s);
                 }
+                clear_uncovered(vis, color, depth, layer);
                 continue;
             }
             let prior = Prior { depth, layer, keep };
@@ -1460,6 +1467,45 @@ fn splat_zbuffer(
             scope.spawn(async move { pass.zbuffer_band(band, bounds, out, s) });
         }
     });
+}
+
+cpu::dispatch! {
+    /// Empties the slot and zeroes the colour and depth of every pixel its layer marks
+    /// uncovered (see `clear_uncovered_body`).
+    fn clear_uncovered / clear_uncovered_wide = clear_uncovered_body(
+        vis: &mut [Slot],
+        color: &mut [[u8; 4]],
+        depth: &mut [f32],
+        layer: &[LayerId],
+    )
+}
+
+/// Most of a frame is covered: whole chunks of 16 covered pixels are skipped after one
+/// vectorised test of their layers (`NO_LAYER` is the largest id).
+#[inline(always)]
+fn clear_uncovered_body(
+    vis: &mut [Slot],
+    color: &mut [[u8; 4]],
+    depth: &mut [f32],
+    layer: &[LayerId],
+) {
+    const CHUNK: usize = 16;
+    let pixels = vis
+        .chunks_mut(CHUNK)
+        .zip(color.chunks_mut(CHUNK))
+        .zip(depth.chunks_mut(CHUNK).zip(layer.chunks(CHUNK)));
+    for ((v, c), (d, l)) in pixels {
+        if l.iter().fold(0, |a: LayerId, &b| a.max(b)) != NO_LAYER {
+            continue;
+        }
+        for (((v, c), d), &l) in v.iter_mut().zip(c).zip(d).zip(l) {
+            if l == NO_LAYER {
+                *v = EMPTY;
+                *c = [0; 4];
+                *d = 0.0;
+            }
+        }
+    }
 }
 
 /// What [`merge`] writes.
