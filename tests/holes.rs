@@ -3,6 +3,7 @@
 mod ibr_scenes;
 
 use bevy_layered_ibr::prelude::*;
+use bevy_layered_ibr::render::frame::NO_LAYER;
 use bevy_layered_ibr::render::holes::{HoleKind, HoleMap, classify};
 use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
 use glam::{DVec2, DVec3};
@@ -302,4 +303,537 @@ fn a_crack_that_runs_into_a_disocclusion_between_layers_stays_intralayer() {
     // A crack pixel's anchor is a neighbour of its layer.
     let (a, d) = m.anchor(f.index(20, 4)).unwrap();
     assert_eq!((f.layer[a], d), (2, 1));
+}
+
+/// A plain, pixel-by-pixel, sequential classification (the definitions of the module
+/// documentation, searched the way `classify` specifies its distances and anchors), to hold the
+/// banded, run-based `classify` to.
+mod reference {
+    use bevy_layered_ibr::prelude::*;
+    use bevy_layered_ibr::render::frame::NO_LAYER;
+    use bevy_layered_ibr::render::holes::{HoleKind, crack_ends};
+    use std::collections::VecDeque;
+
+    /// A pixel's class before the components are known.
+    #[derive(Clone, Copy, PartialEq, Eq, Debug)]
+    pub enum Class {
+        Covered,
+        Other,
+        Crack(LayerId),
+        Exterior,
+    }
+
+    #[derive(Clone, Debug, PartialEq)]
+    pub struct Component {
+        pub kind: HoleKind,
+        pub crack: bool,
+        pub pixels: Vec<u32>,
+        pub layers: Vec<LayerId>,
+        pub bounds: [u32; 4],
+        pub touches_border: bool,
+        pub max_distance: u16,
+    }
+
+    pub struct Holes {
+        pub component: Vec<Option<usize>>,
+        pub components: Vec<Component>,
+        /// Distance (0: none found) and anchor per pixel.
+        pub distance: Vec<u16>,
+        pub anchor: Vec<u32>,
+    }
+
+    /// The 8-neighbours of `p`, 4-neighbours first (the order the search pushes them in).
+    pub fn neighbours(w: u32, h: u32, p: u32) -> Vec<u32> {
+        let (x, y) = ((p % w) as i64, (p / w) as i64);
+        [
+            (-1, 0),
+            (1, 0),
+            (0, -1),
+            (0, 1),
+            (-1, -1),
+            (1, -1),
+            (-1, 1),
+            (1, 1),
+        ]
+        .iter()
+        .map(|&(dx, dy)| (x + dx, y + dy))
+        .filter(|&(qx, qy)| qx >= 0 && qy >= 0 && qx < w as i64 && qy < h as i64)
+        .map(|(qx, qy)| (qy * w as i64 + qx) as u32)
+        .collect()
+    }
+
+    /// The first of the covered neighbours of `p` (of `layer`, if given) with the largest depth.
+    fn farthest(f: &Frame, nb: &[u32], layer: Option<LayerId>) -> Option<u32> {
+        let mut best: Option<(u32, f32)> = None;
+        for &q in nb {
+            let l = f.layer[q as usize];
+            if l != NO_LAYER && layer.is_none_or(|k| k == l) {
+                let d = f.depth[q as usize];
+                if best.is_none_or(|(_, b)| d > b) {
+                    best = Some((q, d));
+                }
+            }
+        }
+        best.map(|(q, _)| q)
+    }
+
+    pub fn classify(f: &Frame, margin: u16) -> Holes {
+        let (w, h) = (f.width(), f.height());
+        let n = f.len();
+        let mut class = vec![Class::Covered; n];
+        let mut distance = vec![u16::MAX; n];
+        let mut anchor = vec![0u32; n];
+        let mut near = Vec::new();
+        // Holes, those next to covered pixels (distance 1, farthest neighbour), cracks.
+        for p in 0..n as u32 {
+            if f.layer[p as usize] != NO_LAYER {
+                continue;
+            }
+            class[p as usize] = Class::Other;
+            distance[p as usize] = 0;
+            let nb = neighbours(w, h, p);
+            let Some(a) = farthest(f, &nb, None) else {
+                continue;
+            };
+            distance[p as usize] = 1;
+            anchor[p as usize] = a;
+            near.push(p);
+            if let Some(([e, _], _)) = crack_ends(f, p % w, p / w) {
+                let cl = f.layer[e];
+                class[p as usize] = Class::Crack(cl);
+                let layers: Vec<LayerId> = nb
+                    .iter()
+                    .map(|&q| f.layer[q as usize])
+                    .filter(|&l| l != NO_LAYER)
+                    .collect();
+                if layers.iter().any(|&l| l != layers[0])
+                    && let Some(a) = farthest(f, &nb, Some(cl))
+                {
+                    anchor[p as usize] = a;
+                }
+            }
+        }
+        // Breadth-first distances, up to the margin + 1 first.
+        let limit = margin.saturating_add(1);
+        let mut queue = near;
+        let mut head = 0;
+        while head < queue.len() {
+            let p = queue[head];
+            let here = distance[p as usize];
+            if here >= limit {
+                break;
+            }
+            head += 1;
+            for q in neighbours(w, h, p) {
+                if distance[q as usize] == 0 {
+                    distance[q as usize] = here + 1;
+                    anchor[q as usize] = anchor[p as usize];
+                    queue.push(q);
+                }
+            }
+        }
+        // The exterior: deep pixels connected to the border, then `margin` rings.
+        let deep = |d: u16| d == 0 || d > margin;
+        let pending = |c: Class| matches!(c, Class::Other | Class::Crack(_));
+        let mut core = VecDeque::new();
+        let mut ext = Vec::new();
+        for p in 0..n as u32 {
+            let (x, y) = (p % w, p / w);
+            let on_border = x == 0 || y == 0 || x + 1 == w || y + 1 == h;
+            if on_border && pending(class[p as usize]) && deep(distance[p as usize]) {
+                class[p as usize] = Class::Exterior;
+                core.push_back(p);
+            }
+        }
+        while let Some(p) = core.pop_front() {
+            ext.push(p);
+            for q in neighbours(w, h, p) {
+                if pending(class[q as usize]) && deep(distance[q as usize]) {
+                    class[q as usize] = Class::Exterior;
+                    core.push_back(q);
+                }
+            }
+        }
+        let mut ring = ext;
+        for _ in 0..margin {
+            let mut next = Vec::new();
+            for &p in &ring {
+                for q in neighbours(w, h, p) {
+                    if pending(class[q as usize]) {
+                        class[q as usize] = Class::Exterior;
+                        next.push(q);
+                    }
+                }
+            }
+            if next.is_empty() {
+                break;
+            }
+            ring = next;
+        }
+        // The rest of the distances, not through the exterior.
+        while head < queue.len() {
+            let p = queue[head];
+            head += 1;
+            if class[p as usize] == Class::Exterior {
+                continue;
+            }
+            let here = distance[p as usize];
+            for q in neighbours(w, h, p) {
+                if distance[q as usize] == 0 && class[q as usize] != Class::Exterior {
+                    distance[q as usize] = here + 1;
+                    anchor[q as usize] = anchor[p as usize];
+                    queue.push(q);
+                }
+            }
+        }
+        // Components: 8-connected pixels of one class, numbered by their first pixel.
+        let mut component = vec![None; n];
+        let mut components = Vec::new();
+        for s in 0..n as u32 {
+            let c0 = class[s as usize];
+            if c0 == Class::Covered || component[s as usize].is_some() {
+                continue;
+            }
+            let id = components.len();
+            component[s as usize] = Some(id);
+            let mut pixels = vec![s];
+            let mut at = 0;
+            while at < pixels.len() {
+                let p = pixels[at];
+                at += 1;
+                for q in neighbours(w, h, p) {
+                    if class[q as usize] == c0 && component[q as usize].is_none() {
+                        component[q as usize] = Some(id);
+                        pixels.push(q);
+                    }
+                }
+            }
+            pixels.sort_unstable();
+            let mut layers = Vec::new();
+            if let Class::Crack(l) = c0 {
+                layers.push(l);
+            } else {
+                for &p in &pixels {
+                    for q in neighbours(w, h, p) {
+                        let l = match (f.layer[q as usize], class[q as usize]) {
+                            (NO_LAYER, Class::Crack(l)) => l,
+                            (NO_LAYER, _) => continue,
+                            (l, _) => l,
+                        };
+                        if !layers.contains(&l) {
+                            layers.push(l);
+                        }
+                    }
+                }
+                layers.sort_unstable();
+            }
+            let kind = match (c0, layers.len()) {
+                (Class::Exterior, _) | (_, 0) => HoleKind::Exterior,
+                (_, 1) => HoleKind::Intralayer,
+                _ => HoleKind::Interlayer,
+            };
+            components.push(Component {
+                kind,
+                crack: matches!(c0, Class::Crack(_)),
+                pixels,
+                layers,
+                bounds: [0; 4],
+                touches_border: false,
+                max_distance: 0,
+            });
+        }
+        // Tips: crack pixels next to an interlayer component join the first such neighbour.
+        let mut moves = Vec::new();
+        for c in components.iter().filter(|c| c.crack) {
+            for &p in &c.pixels {
+                let target = neighbours(w, h, p).into_iter().find_map(|q| {
+                    component[q as usize].filter(|&k| components[k].kind == HoleKind::Interlayer)
+                });
+                if let Some(t) = target {
+                    moves.push((p, t));
+                }
+            }
+        }
+        for &(p, t) in &moves {
+            let from = component[p as usize].unwrap();
+            components[from].pixels.retain(|&q| q != p);
+            components[t].pixels.push(p);
+            component[p as usize] = Some(t);
+        }
+        let mut renumber = Vec::new();
+        let mut kept = Vec::new();
+        for c in components {
+            renumber.push(kept.len());
+            if !c.pixels.is_empty() {
+                kept.push(c);
+            }
+        }
+        for c in component.iter_mut().flatten() {
+            *c = renumber[*c];
+        }
+        for c in &mut kept {
+            c.pixels.sort_unstable();
+            let xs = c.pixels.iter().map(|&p| p % w);
+            let ys = c.pixels.iter().map(|&p| p / w);
+            c.bounds = [
+                xs.clone().min().unwrap(),
+                ys.clone().min().unwrap(),
+                xs.max().unwrap(),
+                ys.max().unwrap(),
+            ];
+            let [x0, y0, x1, y1] = c.bounds;
+            c.touches_border = x0 == 0 || y0 == 0 || x1 + 1 == w || y1 + 1 == h;
+            c.max_distance = c
+                .pixels
+                .iter()
+                .map(|&p| match distance[p as usize] {
+                    0 => u16::MAX,
+                    d => d,
+                })
+                .max()
+                .unwrap();
+        }
+        Holes {
+            component,
+            components: kept,
+            distance,
+            anchor,
+        }
+    }
+}
+
+/// Every output of `classify` into `m` equals the reference's for `f`.
+fn assert_like_reference(f: &Frame, m: &mut HoleMap, margin: u16, what: &str) {
+    m.set_exterior_margin(margin);
+    classify(f, m);
+    let r = reference::classify(f, margin);
+    let n = f.len();
+    assert_eq!((m.width(), m.height()), (f.width(), f.height()), "{what}");
+    assert_eq!(
+        m.components().len(),
+        r.components.len(),
+        "{what}: components"
+    );
+    let mut grouped = Vec::new();
+    for (k, (c, rc)) in m.components().iter().zip(&r.components).enumerate() {
+        let pixels = m.component_pixels(c);
+        assert_eq!(pixels, &rc.pixels[..], "{what}: pixels of component {k}");
+        assert_eq!(
+            (c.kind, c.pixel_count as usize, c.bounds, c.touches_border),
+            (rc.kind, rc.pixels.len(), rc.bounds, rc.touches_border),
+            "{what}: component {k}"
+        );
+        assert_eq!(c.max_distance, rc.max_distance, "{what}: component {k}");
+        assert_eq!(m.border_layers(c), &rc.layers[..], "{what}: component {k}");
+        assert_eq!(
+            m.is_crack(pixels[0] as usize),
+            rc.crack,
+            "{what}: component {k}"
+        );
+        grouped.extend_from_slice(pixels);
+    }
+    assert_eq!(m.hole_pixels(), &grouped[..], "{what}");
+    let by_row: Vec<u32> = (0..n as u32)
+        .filter(|&p| !f.is_covered(p as usize))
+        .collect();
+    assert_eq!(m.hole_pixels_by_row(), &by_row[..], "{what}");
+    let mut counts = [0usize; 3];
+    let mut components = [0usize; 3];
+    for c in &r.components {
+        let k = match c.kind {
+            HoleKind::Intralayer => 0,
+            HoleKind::Interlayer => 1,
+            HoleKind::Exterior => 2,
+        };
+        counts[k] += c.pixels.len();
+        components[k] += 1;
+    }
+    let got = m.counts();
+    assert_eq!(
+        (
+            [got.intralayer, got.interlayer, got.exterior],
+            got.components
+        ),
+        (counts, components),
+        "{what}: counts"
+    );
+    for p in 0..n {
+        assert_eq!(m.component_of(p), r.component[p], "{what}: pixel {p}");
+        let want = r.component[p].and_then(|_| {
+            let d = r.distance[p];
+            (d > 0).then_some((r.anchor[p] as usize, d))
+        });
+        assert_eq!(m.anchor(p), want, "{what}: anchor of pixel {p}");
+    }
+    assert_eq!(
+        m.crack_count(),
+        r.components
+            .iter()
+            .filter(|c| c.crack)
+            .map(|c| c.pixels.len())
+            .sum::<usize>(),
+        "{what}"
+    );
+}
+
+/// A small deterministic generator (xorshift) for the random frames.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    fn below(&mut self, n: u32) -> u32 {
+        (self.next() % n.max(1) as u64) as u32
+    }
+}
+
+/// A `w x h` frame of up to three layers (with depth steps inside them, so that some short runs
+/// are no cracks), holes cut as rectangles, one- and two-pixel cracks along rows, columns and
+/// diagonals, a lattice of cracks like a magnified layer's, single pixels, and empty bands
+/// along the border.
+fn random_frame(w: u32, h: u32, seed: u64) -> Frame {
+    let mut rng = Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+    let mut f = Frame::new(w, h).unwrap();
+    let layers = 1 + rng.below(3) as u16;
+    let (sx, sy) = (rng.below(w.max(1)), rng.below(h.max(1)));
+    let step = rng.below(w.max(1));
+    for y in 0..h {
+        for x in 0..w {
+            let i = f.index(x, y);
+            let l = ((x > sx) as u16 + (y > sy) as u16).min(layers - 1);
+            f.layer[i] = l;
+            let jump = if x > step && (y / 7) % 2 == 0 {
+                0.4
+            } else {
+                0.0
+            };
+            f.depth[i] = 2.0 + l as f32 + 0.01 * x as f32 + jump;
+        }
+    }
+    let cut = |f: &mut Frame, x: i64, y: i64| {
+        if x >= 0 && y >= 0 && x < w as i64 && y < h as i64 {
+            let i = f.index(x as u32, y as u32);
+            f.layer[i] = NO_LAYER;
+            f.depth[i] = 0.0;
+        }
+    };
+    let area = (w * h) as u64;
+    let features = 1 + (area / 900).min(60) as u32;
+    for _ in 0..rng.below(features) {
+        let (x0, y0) = (rng.below(w) as i64, rng.below(h) as i64);
+        let (rw, rh) = (1 + rng.below(30) as i64, 1 + rng.below(30) as i64);
+        for y in y0..y0 + rh {
+            for x in x0..x0 + rw {
+                cut(&mut f, x, y);
+            }
+        }
+    }
+    for _ in 0..rng.below(2 * features) {
+        let (x0, y0) = (rng.below(w) as i64, rng.below(h) as i64);
+        let len = rng.below(w.max(h)) as i64;
+        let thick = 1 + rng.below(2) as i64;
+        let (dx, dy) = [(1, 0), (0, 1), (1, 1), (1, -1)][rng.below(4) as usize];
+        for k in 0..len {
+            for t in 0..thick {
+                let (ox, oy) = if dx == 0 { (t, 0) } else { (0, t) };
+                cut(&mut f, x0 + k * dx + ox, y0 + k * dy + oy);
+            }
+        }
+    }
+    if rng.below(3) == 0 {
+        let k = 2 + rng.below(3);
+        let (ox, oy) = (rng.below(k), rng.below(k));
+        for y in 0..h {
+            for x in 0..w {
+                if x % k == ox || y % k == oy {
+                    cut(&mut f, x as i64, y as i64);
+                }
+            }
+        }
+    }
+    for _ in 0..rng.below(features * 4) {
+        let (x, y) = (rng.below(w) as i64, rng.below(h) as i64);
+        cut(&mut f, x, y);
+    }
+    let (top, right) = (rng.below(12) * rng.below(2), rng.below(14) * rng.below(2));
+    for y in 0..h {
+        for x in 0..w {
+            if y < top || x + right >= w {
+                cut(&mut f, x as i64, y as i64);
+            }
+        }
+    }
+    f
+}
+
+#[test]
+fn classify_equals_the_plain_reference_on_built_frames() {
+    let mut m = HoleMap::new();
+    // Nothing covered, in one piece and in bands; one row, one column, one pixel.
+    for (w, h) in [(1280, 720), (600, 450), (7, 5), (700, 1), (1, 500), (1, 1)] {
+        let f = Frame::new(w, h).unwrap();
+        for margin in [4, 0] {
+            assert_like_reference(
+                &f,
+                &mut m,
+                margin,
+                &format!("empty {w}x{h} margin {margin}"),
+            );
+        }
+    }
+    for (w, h) in [(700, 1), (1, 500)] {
+        for seed in 0..6 {
+            let f = random_frame(w, h, seed);
+            assert_like_reference(&f, &mut m, 2, &format!("{w}x{h} seed {seed}"));
+        }
+    }
+    // Just below and at the size from which the frame is cut into bands (2^18 pixels): cracks
+    // and holes crossing every band border, components and an exterior spanning all bands,
+    // interlayer disocclusions with crack tips.
+    for (w, h) in [(513, 511), (512, 512), (1280, 720)] {
+        let f = frame(w, h, |x, y| {
+            let crack = x % 37 == 5 || (x % 53 == 9 && y % 40 < 30) || (x + y) % 97 == 0;
+            let row_crack = y % 64 == 63 || y % 64 == 0 || y % 29 == 3;
+            let hole = in_rect(x, y, 100, 40, 140, 300) || in_rect(x, y, 200, 60, 203, h);
+            let edge = x + 10 >= w || y < 3;
+            (!(crack || row_crack || hole || edge)).then_some(if x < 120 { 1 } else { 2 })
+        });
+        for margin in [4, 1, 0, 9] {
+            assert_like_reference(
+                &f,
+                &mut m,
+                margin,
+                &format!("built {w}x{h} margin {margin}"),
+            );
+        }
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+    #[test]
+    fn classify_equals_the_plain_reference_on_random_frames(
+        w in 1u32..90, h in 1u32..70, seed in 0u64..u64::MAX, margin in 0u16..7,
+    ) {
+        let mut m = HoleMap::new();
+        let f = random_frame(w, h, seed);
+        assert_like_reference(&f, &mut m, margin, &format!("{w}x{h} seed {seed}"));
+        // The map reused for another frame of the same size.
+        let f = random_frame(w, h, seed ^ 0x55);
+        assert_like_reference(&f, &mut m, margin, &format!("{w}x{h} seed {seed} again"));
+    }
+
+    #[test]
+    fn classify_equals_the_plain_reference_on_random_banded_frames(
+        w in 520u32..700, h in 505u32..560, seed in 0u64..u64::MAX, margin in 0u16..6,
+    ) {
+        let mut m = HoleMap::new();
+        let f = random_frame(w, h, seed);
+        assert_like_reference(&f, &mut m, margin, &format!("{w}x{h} seed {seed}"));
+    }
 }

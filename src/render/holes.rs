@@ -49,9 +49,12 @@
 //! # Cost
 //! The frame is scanned for holes, and every hole pixel next to a covered one examined, in
 //! bands of rows on the compute task pool; only hole pixels are written (the label of the
-//! previous frame's holes is reset, not the whole frame). The breadth-first searches visit only
-//! pixels farther than one from the covered ones, and components are labelled on runs of equal
-//! class along the rows (union-find between the runs of consecutive rows), not pixel by pixel.
+//! previous frame's holes is reset, not the whole frame). The breadth-first search visits only
+//! pixels farther than one from the covered ones: its first ring comes from the shorter of the
+//! lists of pixels next to covered ones and of those with none. The exterior is found on runs
+//! (union-find of the runs of pixels beyond the margin, then a dilation by the margin on
+//! intervals), and components are labelled on runs of equal class along the rows (union-find
+//! between the runs of consecutive rows), not pixel by pixel.
 
 use crate::render::frame::{Frame, LayerId, NO_LAYER};
 use crate::render::transfer::{task_count, task_pool};
@@ -160,12 +163,6 @@ fn is_crack(label: u32) -> bool {
     (CRACK..CRACK + NO_LAYER as u32).contains(&label)
 }
 
-/// A hole pixel not (yet) exterior.
-#[inline(always)]
-fn is_pending(label: u32) -> bool {
-    label == OTHER || is_crack(label)
-}
-
 /// One run of hole pixels of one class along a row: columns `x0..x1` of row `y`.
 #[derive(Clone, Copy, Debug)]
 struct Run {
@@ -175,11 +172,13 @@ struct Run {
     class: u32,
 }
 
-/// What one band of rows found: its hole pixels and those next to a covered pixel, row-major.
+/// What one band of rows found: its hole pixels, those next to a covered pixel and those with no
+/// covered neighbour, row-major.
 #[derive(Clone, Debug, Default)]
 struct Band {
     holes: Vec<u32>,
     near: Vec<u32>,
+    far: Vec<u32>,
 }
 
 /// The holes of one frame: a component label per pixel, the components with their kinds and
@@ -196,6 +195,11 @@ pub struct HoleMap {
     pixels: Vec<u32>,
     layers: Vec<LayerId>,
     frontier: Vec<u32>,
+    far: Vec<u32>,
+    keys: Vec<u64>,
+    spans: Vec<(u32, u32)>,
+    span_rows: Vec<(u32, u32, u32)>,
+    merged: Vec<(u32, u32)>,
     scan: Vec<u32>,
     stamp: Vec<u32>,
     bands: Vec<Band>,
@@ -227,6 +231,11 @@ impl HoleMap {
             pixels: Vec::new(),
             layers: Vec::new(),
             frontier: Vec::new(),
+            far: Vec::new(),
+            keys: Vec::new(),
+            spans: Vec::new(),
+            span_rows: Vec::new(),
+            merged: Vec::new(),
             scan: Vec::new(),
             stamp: Vec::new(),
             bands: Vec::new(),
@@ -634,6 +643,7 @@ fn scan_band_body(
 ) {
     band.holes.clear();
     band.near.clear();
+    band.far.clear();
     // Covered pixels read as visited to the breadth-first search (one memset, no test there).
     distance.fill(u16::MAX);
     let w = g.w as usize;
@@ -738,6 +748,7 @@ fn visit(
             }
         }
         let Some((q, _)) = far else {
+            band.far.push(p);
             return;
         };
         distance[i] = 1;
@@ -799,6 +810,7 @@ fn visit_interior(
     let around = at.map(|j| layer[j]);
     // Inside a hole (nothing covered around): one vectorisable test, no search.
     if around.iter().fold(NO_LAYER, |a, &b| a.min(b)) == NO_LAYER {
+        band.far.push(p);
         return;
     }
     // The farthest covered neighbour, the first of equals (selects, not branches: which
@@ -867,6 +879,7 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     map.pixels.clear();
     map.layers.clear();
     map.frontier.clear();
+    map.far.clear();
     map.scan.clear();
     map.counts = HoleCounts::default();
     if map.stamp.len() != NO_LAYER as usize {
@@ -914,15 +927,24 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     for band in &map.bands[..bands] {
         map.scan.extend_from_slice(&band.holes);
         map.frontier.extend_from_slice(&band.near);
+        map.far.extend_from_slice(&band.far);
     }
 
     // Distances up to just past the margin decide the exterior; beyond it only the pixels
     // that are not exterior need them (nothing fills the exterior from a sample).
-    map.order.clear();
-    map.order.extend_from_slice(&map.frontier);
+    // The search starts at distance 2 (see `level_two`); with margin 0 it waits for the
+    // exterior, which it must not enter.
     let limit = map.exterior_margin.saturating_add(1);
-    let head = distances(g, map, 0, Some(limit));
+    let head = if limit >= 2 {
+        level_two(g, map, false);
+        distances(g, map, 0, Some(limit))
+    } else {
+        0
+    };
     exterior(g, map);
+    if limit < 2 {
+        level_two(g, map, true);
+    }
     distances(g, map, head, None);
 
     // 4. Components: 8-connected pixels of one class (exterior, the cracks of one layer, the
@@ -966,54 +988,271 @@ fn distances(g: Grid, map: &mut HoleMap, mut head: usize, limit: Option<u16>) ->
     head
 }
 
-/// Step 3 of [`classify`]: the exterior, hole pixels farther than the margin from every sample
-/// that connect to the frame border through such pixels, grown by the margin so that the rim
-/// between them and the samples goes with them.
-fn exterior(g: Grid, map: &mut HoleMap) {
-    let (w, h) = (g.w as usize, g.h as usize);
-    let margin = map.exterior_margin;
-    let deep = |d: u16| d == 0 || d > margin;
-    let mut frontier = std::mem::take(&mut map.frontier);
-    frontier.clear();
-    let (label, distance) = (&mut map.label[..], &map.distance[..]);
-    let border = (0..w)
-        .flat_map(|x| [x, (h - 1) * w + x])
-        .chain((0..h).flat_map(|y| [y * w, y * w + w - 1]));
-    for p in border {
-        if is_pending(label[p]) && deep(distance[p]) {
-            label[p] = EXTERIOR;
-            frontier.push(p as u32);
-        }
-    }
-    let mut head = 0;
-    while let Some(&p) = frontier.get(head) {
-        head += 1;
-        g.each_neighbour(p, |q| {
-            if is_pending(label[q]) && deep(distance[q]) {
-                label[q] = EXTERIOR;
-                frontier.push(q as u32);
+/// Step 2a of [`classify`]: the hole pixels at distance 2, with the anchors of the pixels next
+/// to covered ones that reach them, queued in `order` as the breadth-first search from those
+/// pixels (row-major, each pushing its neighbours in [`Grid::each_neighbour`] order) queues
+/// them. From whichever list is shorter: the pixels next to covered ones, searched as that
+/// search does; or those with no covered neighbour, each finding the first (row-major) of its
+/// neighbours next to a covered pixel, sorted by that neighbour and the direction from it.
+/// With `exclude`, exterior pixels neither reach nor are reached.
+fn level_two(g: Grid, map: &mut HoleMap, exclude: bool) {
+    let HoleMap {
+        label,
+        distance,
+        anchor,
+        frontier: near,
+        far,
+        keys,
+        order: queue,
+        ..
+    } = map;
+    queue.clear();
+    let blocked = |label: &[u32], p: usize| exclude && label[p] == EXTERIOR;
+    if near.len() <= far.len() {
+        for &p in near.iter() {
+            if blocked(label, p as usize) {
+                continue;
             }
-        });
-    }
-    // Grow ring by ring; `frontier[ring_start..]` is the last ring.
-    let mut ring_start = 0;
-    for _ in 0..margin {
-        let ring_end = frontier.len();
-        if ring_start == ring_end {
-            break;
-        }
-        for r in ring_start..ring_end {
-            let p = frontier[r];
+            let a = anchor[p as usize];
             g.each_neighbour(p, |q| {
-                if is_pending(label[q]) {
-                    label[q] = EXTERIOR;
-                    frontier.push(q as u32);
+                if distance[q] == 0 && !blocked(label, q) {
+                    distance[q] = 2;
+                    anchor[q] = a;
+                    queue.push(q as u32);
                 }
             });
         }
-        ring_start = ring_end;
+        return;
     }
-    map.frontier = frontier;
+    let (w, h) = (g.w as usize, g.h as usize);
+    // Neighbours in row-major order: (dx, dy), and the index of the way back from them to the
+    // pixel in `Grid::each_neighbour` order.
+    const FIRST: [(i32, i32, u64); 8] = [
+        (-1, -1, 7),
+        (0, -1, 3),
+        (1, -1, 6),
+        (-1, 0, 1),
+        (1, 0, 0),
+        (-1, 1, 5),
+        (0, 1, 2),
+        (1, 1, 4),
+    ];
+    keys.clear();
+    for &q in far.iter() {
+        let qi = q as usize;
+        if blocked(label, qi) {
+            continue;
+        }
+        let (x, y) = g.xy(q);
+        let (x, y) = (x as usize, y as usize);
+        if x > 0 && y > 0 && x + 1 < w && y + 1 < h {
+            for (dx, dy, back) in FIRST {
+                let p = (qi as isize + dy as isize * w as isize + dx as isize) as usize;
+                if distance[p] == 1 && !blocked(label, p) {
+                    keys.push((p as u64) << 3 | back);
+                    break;
+                }
+            }
+        } else {
+            for (dx, dy, back) in FIRST {
+                let (px, py) = (x as isize + dx as isize, y as isize + dy as isize);
+                if px < 0 || py < 0 || px as usize >= w || py as usize >= h {
+                    continue;
+                }
+                let p = py as usize * w + px as usize;
+                if distance[p] == 1 && !blocked(label, p) {
+                    keys.push((p as u64) << 3 | back);
+                    break;
+                }
+            }
+        }
+    }
+    keys.sort_unstable();
+    let w = w as isize;
+    let step = [-1, 1, -w, w, -w - 1, -w + 1, w - 1, w + 1];
+    for &k in keys.iter() {
+        let p = (k >> 3) as usize;
+        let q = (p as isize + step[(k & 7) as usize]) as usize;
+        distance[q] = 2;
+        anchor[q] = anchor[p];
+        queue.push(q as u32);
+    }
+}
+
+/// Joins each run with the runs of the row above that touch it (8-connected: their column
+/// ranges overlap once widened by one) and have its class; the earlier run stays the root, so
+/// that roots come in row-major order.
+fn join_rows(runs: &[Run], row_first: &[u32], parent: &mut [u32]) {
+    for y in 1..row_first.len().saturating_sub(1) {
+        let (a0, a1) = (row_first[y - 1] as usize, row_first[y] as usize);
+        let b1 = row_first[y + 1] as usize;
+        let mut i = a0;
+        for j in a1..b1 {
+            let b = runs[j];
+            while i < a1 && runs[i].x1 < b.x0 {
+                i += 1;
+            }
+            let mut k = i;
+            while k < a1 && runs[k].x0 <= b.x1 {
+                if runs[k].class == b.class {
+                    let (ra, rb) = (find(parent, k as u32), find(parent, j as u32));
+                    if ra != rb {
+                        let (lo, hi) = (ra.min(rb), ra.max(rb));
+                        parent[hi as usize] = lo;
+                    }
+                }
+                k += 1;
+            }
+        }
+    }
+}
+
+/// Step 3 of [`classify`]: the exterior, hole pixels farther than the margin from every sample
+/// that connect to the frame border through such pixels (the *core*), grown by the margin so
+/// that the rim between them and the samples goes with them.
+///
+/// Within the margin of a core pixel every pixel is a hole (its breadth-first distance is its
+/// chessboard distance to the nearest covered pixel), so the growth through the hole is the
+/// plain chessboard dilation of the core: done on runs, rows widened by the margin and merged
+/// with the rows within the margin.
+fn exterior(g: Grid, map: &mut HoleMap) {
+    let (w, h) = (g.w, g.h);
+    let margin = map.exterior_margin;
+    let m = margin as u32;
+    let HoleMap {
+        label,
+        distance,
+        far,
+        scan,
+        runs,
+        row_first,
+        parent,
+        spans,
+        span_rows,
+        merged,
+        ..
+    } = map;
+    // Runs of deep pixels: with margin 0 every hole, else some of those with no covered
+    // neighbour.
+    let deep = |d: u16| d == 0 || d > margin;
+    let source = if margin == 0 { &scan[..] } else { &far[..] };
+    runs.clear();
+    row_first.clear();
+    row_first.resize(h as usize + 1, 0);
+    let mut row = 0usize;
+    let mut next = u32::MAX;
+    for &p in source {
+        if !deep(distance[p as usize]) {
+            continue;
+        }
+        if p == next
+            && let Some(r) = runs.last_mut()
+        {
+            r.x1 += 1;
+            next = if r.x1 < w { p + 1 } else { u32::MAX };
+            continue;
+        }
+        let (x, y) = g.xy(p);
+        next = if x + 1 < w { p + 1 } else { u32::MAX };
+        while row <= y as usize {
+            row_first[row] = runs.len() as u32;
+            row += 1;
+        }
+        runs.push(Run {
+            x0: x,
+            x1: x + 1,
+            y,
+            class: 0,
+        });
+    }
+    if runs.is_empty() {
+        return;
+    }
+    while row <= h as usize {
+        row_first[row] = runs.len() as u32;
+        row += 1;
+    }
+    parent.clear();
+    parent.extend(0..runs.len() as u32);
+    join_rows(runs, row_first, parent);
+    // Roots of the deep sets that reach the frame border (`class` marks them).
+    for r in 0..runs.len() {
+        let run = runs[r];
+        if run.y == 0 || run.y + 1 == h || run.x0 == 0 || run.x1 == w {
+            let root = find(parent, r as u32) as usize;
+            runs[root].class = 1;
+        }
+    }
+    // The core's rows widened by the margin: `spans`, grouped by row in `span_rows`
+    // (row, first, end).
+    spans.clear();
+    span_rows.clear();
+    for r in 0..runs.len() {
+        let root = find(parent, r as u32) as usize;
+        if runs[root].class == 0 {
+            continue;
+        }
+        let run = runs[r];
+        let (a, b) = (run.x0.saturating_sub(m), run.x1.saturating_add(m).min(w));
+        match span_rows.last_mut() {
+            Some(last) if last.0 == run.y => {
+                // Runs of a row come left to right, so their widened spans start in order.
+                let top = &mut spans[last.2 as usize - 1];
+                if a <= top.1 {
+                    top.1 = top.1.max(b);
+                } else {
+                    spans.push((a, b));
+                    last.2 += 1;
+                }
+            }
+            _ => {
+                spans.push((a, b));
+                span_rows.push((run.y, spans.len() as u32 - 1, spans.len() as u32));
+            }
+        }
+    }
+    // Each row takes the union of the spans of the core rows within the margin.
+    let (mut lo, mut hi) = (0usize, 0usize);
+    let first = span_rows.first().map_or(0, |r| r.0.saturating_sub(m));
+    let last = span_rows
+        .last()
+        .map_or(0, |r| r.0.saturating_add(m).min(h - 1));
+    for y in first..=last {
+        while lo < span_rows.len() && span_rows[lo].0.saturating_add(m) < y {
+            lo += 1;
+        }
+        while hi < span_rows.len() && span_rows[hi].0 <= y.saturating_add(m) {
+            hi += 1;
+        }
+        if lo >= hi {
+            continue;
+        }
+        let at = y as usize * w as usize;
+        let mut fill = |(a, b): (u32, u32)| label[at + a as usize..at + b as usize].fill(EXTERIOR);
+        if hi - lo == 1 {
+            let (_, s0, s1) = span_rows[lo];
+            spans[s0 as usize..s1 as usize]
+                .iter()
+                .copied()
+                .for_each(fill);
+            continue;
+        }
+        merged.clear();
+        for &(_, s0, s1) in &span_rows[lo..hi] {
+            merged.extend_from_slice(&spans[s0 as usize..s1 as usize]);
+        }
+        merged.sort_unstable();
+        let mut cur = merged[0];
+        for &(a, b) in &merged[1..] {
+            if a <= cur.1 {
+                cur.1 = cur.1.max(b);
+            } else {
+                fill(cur);
+                cur = (a, b);
+            }
+        }
+        fill(cur);
+    }
 }
 
 /// Stage 3 of the classification: every crack pixel 8-adjacent to an interlayer component
@@ -1192,34 +1431,7 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
     let nruns = runs.len();
     parent.clear();
     parent.extend(0..nruns as u32);
-    // Join each run with the runs of the row above it that touch it (8-connected: their column
-    // ranges overlap once widened by one) and have its class.
-    for y in 1..h {
-        let (a0, a1) = (row_first[y - 1] as usize, row_first[y] as usize);
-        let b1 = row_first[y + 1] as usize;
-        let mut i = a0;
-        for j in a1..b1 {
-            let b = runs[j];
-            while i < a1 && runs[i].x1 < b.x0 {
-                i += 1;
-            }
-            let mut k = i;
-            while k < a1 && runs[k].x0 <= b.x1 {
-                if runs[k].class == b.class {
-                    let (ra, rb) = (
-                        find(&mut parent[..], k as u32),
-                        find(&mut parent[..], j as u32),
-                    );
-                    if ra != rb {
-                        // The earlier run stays the root: components keep row-major order.
-                        let (lo, hi) = (ra.min(rb), ra.max(rb));
-                        parent[hi as usize] = lo;
-                    }
-                }
-                k += 1;
-            }
-        }
-    }
+    join_rows(runs, row_first, parent);
     // Component ids in the order of their first run; `order` holds each run's component.
     order.clear();
     order.resize(nruns, 0);
