@@ -1490,20 +1490,30 @@ fn clear_uncovered_body(
     layer: &[LayerId],
 ) {
     const CHUNK: usize = 16;
-    let pixels = vis
-        .chunks_mut(CHUNK)
-        .zip(color.chunks_mut(CHUNK))
-        .zip(depth.chunks_mut(CHUNK).zip(layer.chunks(CHUNK)));
-    for ((v, c), (d, l)) in pixels {
-        if l.iter().fold(0, |a: LayerId, &b| a.max(b)) != NO_LAYER {
+    let n = vis.len().min(color.len()).min(depth.len()).min(layer.len());
+    let mut clear = |i: usize| {
+        if let (Some(v), Some(c), Some(d)) = (vis.get_mut(i), color.get_mut(i), depth.get_mut(i)) {
+            *v = EMPTY;
+            *c = [0; 4];
+            *d = 0.0;
+        }
+    };
+    let chunks = layer[..n].chunks_exact(CHUNK);
+    let tail = n - chunks.remainder().len();
+    for (c, chunk) in chunks.enumerate() {
+        let chunk: &[LayerId; CHUNK] = chunk.try_into().unwrap_or(&[0; CHUNK]);
+        if chunk.iter().fold(0, |a: LayerId, &b| a.max(b)) != NO_LAYER {
             continue;
         }
-        for (((v, c), d), &l) in v.iter_mut().zip(c).zip(d).zip(l) {
+        for (k, &l) in chunk.iter().enumerate() {
             if l == NO_LAYER {
-                *v = EMPTY;
-                *c = [0; 4];
-                *d = 0.0;
+                clear(c * CHUNK + k);
             }
+        }
+    }
+    for i in tail..n {
+        if layer[i] == NO_LAYER {
+            clear(i);
         }
     }
 }
@@ -1558,8 +1568,8 @@ struct SeeThroughScratch {
     eff: Vec<f32>,
     /// Per column, the nearer of the rows above and below.
     vmin: Vec<f32>,
-    /// Per column, whether some 8-neighbour is nearer by the margin.
-    candidate: Vec<bool>,
+    /// Per column, whether some 8-neighbour is nearer by the margin (1) or not (0).
+    candidate: Vec<u8>,
     /// The pixels to uncover.
     found: Vec<u32>,
 }
@@ -1585,7 +1595,7 @@ impl SeeThroughScratch {
         self.found.clear();
         self.eff.resize(3 * w, 0.0);
         self.vmin.resize(w, 0.0);
-        self.candidate.resize(w, false);
+        self.candidate.resize(w, 0);
         let mut next = 0;
         for y in rows {
             if y == 0 || y + 1 == h {
@@ -1615,19 +1625,29 @@ impl SeeThroughScratch {
             for ((v, &a), &b) in self.vmin.iter_mut().zip(up).zip(down) {
                 *v = fmin(a, b);
             }
-            let (vmin, cand) = (&self.vmin[..w], &mut self.candidate[..w]);
-            for x in 1..w - 1 {
-                let m = fmin(
-                    fmin(vmin[x - 1], vmin[x]),
-                    fmin(vmin[x + 1], fmin(mid[x - 1], mid[x + 1])),
-                );
-                cand[x] = m < mid[x] * keep;
+            // Column k + 1 of the row, from slices of one length (no bounds tests, so that the
+            // loop vectorises).
+            let n = w - 2;
+            let (vl, vc, vr) = (&self.vmin[..n], &self.vmin[1..n + 1], &self.vmin[2..n + 2]);
+            let (ml, mc, mr) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
+            let cand = &mut self.candidate[1..n + 1];
+            for k in 0..n {
+                let m = fmin(fmin(vl[k], vc[k]), fmin(vr[k], fmin(ml[k], mr[k])));
+                cand[k] = (m < mc[k] * keep) as u8;
             }
-            self.candidate[0] = true;
-            self.candidate[w - 1] = true;
-            for (x, _) in self.candidate.iter().enumerate().filter(|(_, c)| **c) {
-                if see_through(depth, layer, w, h, y * w + x, keep) {
-                    self.found.push((y * w + x) as u32);
+            self.candidate[0] = 1;
+            self.candidate[w - 1] = 1;
+            // Candidates are rare: whole chunks without one are skipped after one vectorised
+            // test.
+            for (c, chunk) in self.candidate.chunks(32).enumerate() {
+                if chunk.iter().fold(0, |a, &b| a | b) == 0 {
+                    continue;
+                }
+                for (k, _) in chunk.iter().enumerate().filter(|(_, c)| **c != 0) {
+                    let i = y * w + c * 32 + k;
+                    if see_through(depth, layer, w, h, i, keep) {
+                        self.found.push(i as u32);
+                    }
                 }
             }
         }
