@@ -1031,6 +1031,23 @@ impl SplatJob<'_> {
         bilinear_taps(f, layer, depth, tol, x0, y0, wx, wy)
     }
 
+    /// [`SplatJob::color`] out of line, for the few samples the vector colour pass leaves
+    /// (silhouettes, the image border): the splat loop stays small.
+    #[inline(never)]
+    #[cold]
+    #[allow(clippy::too_many_arguments)]
+    fn color_apart(
+        &self,
+        i: usize,
+        depth: f32,
+        layer: LayerId,
+        x0: i32,
+        y0: i32,
+        wxy: u32,
+    ) -> Option<u32> {
+        self.color(i, depth, layer, x0, y0, wxy)
+    }
+
     /// Whether any pixel of reference row `y` can land in target rows `lo..hi` (conservative).
     /// Over the row's columns and the range of its depths the target ordinate is a
     /// linear-fractional function of `(x * Z, Z)` on a convex region, so its extremes are at the
@@ -1129,13 +1146,16 @@ impl SplatJob<'_> {
                 if (!FIRST || layer_out[t] != NO_LAYER) && key >= vis[t] {
                     continue;
                 }
-                let color = if vector_colors && fast[x] != 0 {
-                    row_colors[x]
-                } else if let Some(color) =
-                    self.color(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
-                {
-                    color
+                let color = if vector_colors {
+                    if fast[x] != 0 {
+                        Some(row_colors[x])
+                    } else {
+                        self.color_apart(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
+                    }
                 } else {
+                    self.color(base + x, depth[x], layer[x], x0[x], y0[x], wxy[x])
+                };
+                let Some(color) = color else {
                     continue;
                 };
                 vis[t] = key;
