@@ -54,7 +54,10 @@
 //! lists of pixels next to covered ones and of those with none. The exterior is found on runs
 //! (union-find of the runs of pixels beyond the margin, then a dilation by the margin on
 //! intervals), and components are labelled on runs of equal class along the rows (union-find
-//! between the runs of consecutive rows), not pixel by pixel.
+//! between the runs of consecutive rows), not pixel by pixel: the runs, with their largest
+//! distance and up to two bordering layers, are found a band at a time on the pool, and so are
+//! the labels written at the end; what stays serial is the union-find, the numbering and the
+//! pixel lists, a few operations a run.
 
 use crate::render::frame::{Frame, LayerId, NO_LAYER};
 use crate::render::transfer::{task_count, task_pool};
@@ -170,6 +173,23 @@ struct Run {
     x1: u32,
     y: u32,
     class: u32,
+    /// The largest distance among its pixels (`u16::MAX` where one has none).
+    max_d: u16,
+    /// The layers bordering it (for a run of crack pixels, not searched).
+    border: LayerPair,
+}
+
+impl Run {
+    fn new(x: u32, y: u32, class: u32) -> Self {
+        Run {
+            x0: x,
+            x1: x + 1,
+            y,
+            class,
+            max_d: 0,
+            border: LayerPair::EMPTY,
+        }
+    }
 }
 
 /// What one band of rows found: its hole pixels, those next to a covered pixel and those with no
@@ -179,6 +199,7 @@ struct Band {
     holes: Vec<u32>,
     near: Vec<u32>,
     far: Vec<u32>,
+    runs: Vec<Run>,
 }
 
 /// The holes of one frame: a component label per pixel, the components with their kinds and
@@ -207,6 +228,8 @@ pub struct HoleMap {
     row_first: Vec<u32>,
     parent: Vec<u32>,
     order: Vec<u32>,
+    firsts: Vec<u32>,
+    sets: Vec<LayerPair>,
     offsets: Vec<u32>,
     exterior_margin: u16,
     counts: HoleCounts,
@@ -243,6 +266,8 @@ impl HoleMap {
             row_first: Vec::new(),
             parent: Vec::new(),
             order: Vec::new(),
+            firsts: Vec::new(),
+            sets: Vec::new(),
             offsets: Vec::new(),
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
             counts: HoleCounts::default(),
@@ -949,7 +974,7 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
 
     // 4. Components: 8-connected pixels of one class (exterior, the cracks of one layer, the
     // rest), labelled on runs; then the crack pixels next to interlayer components join them.
-    label_components(frame, g, map);
+    label_components(frame, g, map, per, bands);
     join_tips(g, map);
 }
 
@@ -1158,12 +1183,7 @@ fn exterior(g: Grid, map: &mut HoleMap) {
             row_first[row] = runs.len() as u32;
             row += 1;
         }
-        runs.push(Run {
-            x0: x,
-            x1: x + 1,
-            y,
-            class: 0,
-        });
+        runs.push(Run::new(x, y, 0));
     }
     if runs.is_empty() {
         return;
@@ -1371,36 +1391,98 @@ fn find(parent: &mut [u32], mut r: u32) -> u32 {
     r
 }
 
-/// Step 4 of [`classify`]: the runs of equal class, joined across consecutive rows, become the
-/// components; their pixels, bounds, border layers and kinds.
-fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
-    // Separate borrows of the fields: no aliasing between them, so the compiler keeps their
-    // pointers in registers across the pushes.
-    let HoleMap {
-        label,
-        distance,
-        components,
-        pixels,
-        layers,
-        scan,
-        stamp,
-        runs,
-        row_first,
-        parent,
-        order,
-        offsets,
-        ..
-    } = map;
-    let w = g.w as usize;
-    let h = g.h as usize;
-    // Runs, row by row (`scan` is row-major).
+/// Up to two distinct layers, and whether there were more.
+#[derive(Clone, Copy, Debug)]
+struct LayerPair {
+    layers: [LayerId; 2],
+    more: bool,
+}
+
+impl LayerPair {
+    const EMPTY: LayerPair = LayerPair {
+        layers: [NO_LAYER; 2],
+        more: false,
+    };
+
+    #[inline(always)]
+    fn add(&mut self, l: LayerId) {
+        if l == self.layers[0] || l == self.layers[1] {
+        } else if self.layers[0] == NO_LAYER {
+            self.layers[0] = l;
+        } else if self.layers[1] == NO_LAYER {
+            self.layers[1] = l;
+        } else {
+            self.more = true;
+        }
+    }
+
+    fn merge(&mut self, other: &LayerPair) {
+        self.more |= other.more;
+        for &l in &other.layers {
+            if l != NO_LAYER {
+                self.add(l);
+            }
+        }
+    }
+}
+
+/// Calls `f` with the layer each pixel 8-adjacent to `run` gives its component's border: a
+/// covered pixel's layer, a crack pixel's (from its class in `label`).
+#[inline(always)]
+fn each_border_layer(
+    layer: &[LayerId],
+    label: &[u32],
+    g: Grid,
+    run: &Run,
+    mut f: impl FnMut(LayerId),
+) {
+    let (w, h) = (g.w as usize, g.h as usize);
+    let (y, x0, x1) = (run.y as usize, run.x0 as usize, run.x1 as usize);
+    let mut offer = |q: usize| match layer[q] {
+        NO_LAYER if is_crack(label[q]) => f((label[q] - CRACK) as LayerId),
+        NO_LAYER => {}
+        l => f(l),
+    };
+    if x0 > 0 {
+        offer(y * w + x0 - 1);
+    }
+    if x1 < w {
+        offer(y * w + x1);
+    }
+    let (lo, hi) = (x0.saturating_sub(1), (x1 + 1).min(w));
+    for yy in [y.wrapping_sub(1), y + 1] {
+        if yy >= h {
+            continue;
+        }
+        let (a, b) = (yy * w + lo, yy * w + hi);
+        // Most rows beside a run are covered by one layer, or all holes: one vectorised test.
+        let seg = &layer[a..b];
+        let (mn, mx) = seg
+            .iter()
+            .fold((NO_LAYER, 0), |(mn, mx), &l| (mn.min(l), mx.max(l)));
+        if mn == mx && mn != NO_LAYER {
+            offer(a);
+        } else if mn == NO_LAYER && mx == NO_LAYER && !label[a..b].iter().any(|&c| is_crack(c)) {
+        } else {
+            (a..b).for_each(&mut offer);
+        }
+    }
+}
+
+/// Step 4a of [`classify`], for one band: the runs of equal class of the band's hole pixels
+/// (`holes`, row-major), with the largest distance among their pixels and the layers bordering
+/// them. Only reads the classes, so the bands run at once.
+fn band_runs(
+    frame: &Frame,
+    g: Grid,
+    label: &[u32],
+    distance: &[u16],
+    holes: &[u32],
+    runs: &mut Vec<Run>,
+) {
     runs.clear();
-    row_first.clear();
-    row_first.resize(h + 1, 0);
-    let mut row = 0usize;
-    // The pixel right after the last run, if that is on the run's row.
     let mut next = u32::MAX;
-    for &p in scan.iter() {
+    for &p in holes {
         let class = label[p as usize];
         if p == next
             && let Some(r) = runs.last_mut()
@@ -1412,22 +1494,89 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
         }
         let (x, y) = g.xy(p);
         next = if x + 1 < g.w { p + 1 } else { u32::MAX };
-        while row <= y as usize {
-            row_first[row] = runs.len() as u32;
+        runs.push(Run::new(x, y, class));
+    }
+    let w = g.w as usize;
+    let layer = &frame.layer[..];
+    for run in runs.iter_mut() {
+        let start = run.y as usize * w;
+        // 0 (no covered pixel found) counts as the largest: `d - 1` wraps to it.
+        let top = distance[start + run.x0 as usize..start + run.x1 as usize]
+            .iter()
+            .fold(0u16, |m, &d| m.max(d.wrapping_sub(1)));
+        run.max_d = if top == u16::MAX { top } else { top + 1 };
+        if !is_crack(run.class) {
+            let mut pair = LayerPair::EMPTY;
+            each_border_layer(layer, label, g, run, |l| pair.add(l));
+            run.border = pair;
+        }
+    }
+}
+
+/// Step 4 of [`classify`]: the runs of equal class of every band (`band_runs`), joined across
+/// consecutive rows, become the components; their pixels, bounds, border layers and kinds. Then
+/// the labels, a band at a time.
+fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap, per: usize, bands: usize) {
+    {
+        let HoleMap {
+            label,
+            distance,
+            bands: band_list,
+            ..
+        } = map;
+        let (label, distance) = (&label[..], &distance[..]);
+        let list = &mut band_list[..bands];
+        if bands == 1 {
+            for band in list.iter_mut() {
+                band_runs(frame, g, label, distance, &band.holes, &mut band.runs);
+            }
+        } else {
+            task_pool().scope(|scope| {
+                for band in list.iter_mut() {
+                    scope.spawn(async move {
+                        band_runs(frame, g, label, distance, &band.holes, &mut band.runs);
+                    });
+                }
+            });
+        }
+    }
+    let HoleMap {
+        label,
+        components,
+        pixels,
+        layers,
+        scan,
+        stamp,
+        runs,
+        row_first,
+        parent,
+        order,
+        offsets,
+        bands: band_list,
+        firsts,
+        sets,
+        ..
+    } = map;
+    let w = g.w as usize;
+    let h = g.h as usize;
+    runs.clear();
+    for band in &band_list[..bands] {
+        runs.extend_from_slice(&band.runs);
+    }
+    row_first.clear();
+    row_first.resize(h + 1, 0);
+    let mut row = 0usize;
+    for (r, run) in runs.iter().enumerate() {
+        while row <= run.y as usize {
+            row_first[row] = r as u32;
             row += 1;
         }
-        runs.push(Run {
-            x0: x,
-            x1: x + 1,
-            y,
-            class,
-        });
     }
     while row <= h {
         row_first[row] = runs.len() as u32;
         row += 1;
     }
-    let runs = &runs;
+    let runs = &runs[..];
     let nruns = runs.len();
     parent.clear();
     parent.extend(0..nruns as u32);
@@ -1435,16 +1584,17 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
     // Component ids in the order of their first run; `order` holds each run's component.
     order.clear();
     order.resize(nruns, 0);
-    let mut ncomp = 0u32;
+    firsts.clear();
     for r in 0..nruns {
         let root = find(&mut parent[..], r as u32) as usize;
         order[r] = if root == r {
-            ncomp += 1;
-            ncomp - 1
+            firsts.push(r as u32);
+            firsts.len() as u32 - 1
         } else {
             order[root]
         };
     }
+    let ncomp = firsts.len() as u32;
     // Pixel counts, then where each component's pixels go (counting sort, row-major within).
     let nc = ncomp as usize;
     offsets.clear();
@@ -1468,8 +1618,12 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
             layers: (0, 0),
         });
     }
+    // Border layers gathered per component: up to two here, more in a second pass below.
+    sets.clear();
+    sets.resize(nc, LayerPair::EMPTY);
     pixels.clear();
     pixels.resize(scan.len(), 0);
+    let mut more = false;
     // `offsets[c]` becomes the next free slot of component c.
     for (r, run) in runs.iter().enumerate() {
         let c = order[r] as usize;
@@ -1479,85 +1633,62 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
         b[1] = b[1].min(run.y);
         b[2] = b[2].max(run.x1 - 1);
         b[3] = b[3].max(run.y);
-        let start = run.y as usize * w;
+        comp.max_distance = comp.max_distance.max(run.max_d);
+        let start = (run.y as usize * w + run.x0 as usize) as u32;
         let at = offsets[c] as usize;
         let len = (run.x1 - run.x0) as usize;
-        let mut max_d = comp.max_distance;
-        for (k, slot) in pixels[at..at + len].iter_mut().enumerate() {
-            let p = start + run.x0 as usize + k;
-            *slot = p as u32;
-            max_d = max_d.max(match distance[p] {
-                0 => u16::MAX,
-                d => d,
-            });
+        for (slot, p) in pixels[at..at + len].iter_mut().zip(start..) {
+            *slot = p;
         }
-        comp.max_distance = max_d;
         offsets[c] += len as u32;
+        let set = &mut sets[c];
+        set.merge(&run.border);
+        more |= set.more;
     }
-    // Border layers, one component at a time (runs grouped by component), while `label` still
-    // holds the classes: a neighbouring crack pixel counts as its layer.
-    let layer = &frame.layer[..];
-    let classes = &label[..];
+    // Components bordered by more than two layers: their runs' neighbours again, while `label`
+    // still holds the classes, one component at a time (runs grouped by component).
     let by_comp = offsets;
-    by_comp.clear();
-    by_comp.resize(nc + 1, 0);
-    for r in 0..nruns {
-        by_comp[order[r] as usize + 1] += 1;
-    }
-    for c in 0..nc {
-        by_comp[c + 1] += by_comp[c];
-    }
     let mut grouped = std::mem::take(parent);
-    grouped.clear();
-    grouped.resize(nruns, 0);
-    // `by_comp[c]` is the cursor of component c; afterwards it is where c's runs end.
-    for r in 0..nruns {
-        let c = order[r] as usize;
-        grouped[by_comp[c] as usize] = r as u32;
-        by_comp[c] += 1;
+    if more {
+        by_comp.clear();
+        by_comp.resize(nc + 1, 0);
+        for r in 0..nruns {
+            by_comp[order[r] as usize + 1] += 1;
+        }
+        for c in 0..nc {
+            by_comp[c + 1] += by_comp[c];
+        }
+        grouped.clear();
+        grouped.resize(nruns, 0);
+        // `by_comp[c]` is the cursor of component c; afterwards it is where c's runs end.
+        for r in 0..nruns {
+            let c = order[r] as usize;
+            grouped[by_comp[c] as usize] = r as u32;
+            by_comp[c] += 1;
+        }
     }
+    let layer = &frame.layer[..];
     let mut counts = HoleCounts::default();
     for c in 0..nc {
         let first_layer = layers.len();
-        let start = if c == 0 { 0 } else { by_comp[c - 1] as usize };
-        let group = &grouped[start..by_comp[c] as usize];
-        let class = runs[group[0] as usize].class;
-        let mark = c as u32;
+        let class = runs[firsts[c] as usize].class;
         if is_crack(class) {
             layers.push((class - CRACK) as LayerId);
-        } else {
-            let mut offer = |q: usize| {
-                let l = match layer[q] {
-                    NO_LAYER if is_crack(classes[q]) => (classes[q] - CRACK) as LayerId,
-                    NO_LAYER => return,
-                    l => l,
-                };
-                if let Some(s) = stamp.get_mut(l as usize)
-                    && *s != mark
-                {
-                    *s = mark;
-                    layers.push(l);
-                }
-            };
-            for &r in group {
-                let run = runs[r as usize];
-                let (y, x0, x1) = (run.y as usize, run.x0 as usize, run.x1 as usize);
-                let lo = x0.saturating_sub(1);
-                let hi = (x1 + 1).min(w);
-                if x0 > 0 {
-                    offer(y * w + x0 - 1);
-                }
-                if x1 < w {
-                    offer(y * w + x1);
-                }
-                for yy in [y.wrapping_sub(1), y + 1] {
-                    if yy < h {
-                        for q in yy * w + lo..yy * w + hi {
-                            offer(q);
-                        }
+        } else if sets[c].more {
+            let mark = c as u32;
+            let start = if c == 0 { 0 } else { by_comp[c - 1] as usize };
+            for &r in &grouped[start..by_comp[c] as usize] {
+                each_border_layer(layer, label, g, &runs[r as usize], |l| {
+                    if let Some(s) = stamp.get_mut(l as usize)
+                        && *s != mark
+                    {
+                        *s = mark;
+                        layers.push(l);
                     }
-                }
+                });
             }
+        } else {
+            layers.extend(sets[c].layers.iter().filter(|&&l| l != NO_LAYER));
         }
         let mine = &mut layers[first_layer..];
         mine.sort_unstable();
@@ -1581,12 +1712,6 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
         }
     }
     *parent = grouped;
-    // Labels last: the border layers above read the classes.
-    for (r, run) in runs.iter().enumerate() {
-        let start = run.y as usize * w;
-        let c = order[r];
-        label[start + run.x0 as usize..start + run.x1 as usize].fill(c);
-    }
     // A stamp equal to a later frame's component index must not survive: reset the used ones.
     for &l in layers.iter() {
         if let Some(s) = stamp.get_mut(l as usize) {
@@ -1594,4 +1719,37 @@ fn label_components(frame: &Frame, g: Grid, map: &mut HoleMap) {
         }
     }
     map.counts = counts;
+    // Labels last (the border layers above read the classes), a band at a time.
+    let order = &map.order[..];
+    let runs = &map.runs[..];
+    let mut first = 0;
+    let pieces = map
+        .label
+        .chunks_mut(per * w)
+        .zip(map.bands[..bands].iter())
+        .enumerate()
+        .map(|(b, (rows, band))| {
+            let range = first..first + band.runs.len();
+            first = range.end;
+            (b, rows, range)
+        });
+    let fill = |b: usize, rows: &mut [u32], range: std::ops::Range<usize>| {
+        let y0 = b * per;
+        for r in range {
+            let run = runs[r];
+            let start = (run.y as usize - y0) * w;
+            rows[start + run.x0 as usize..start + run.x1 as usize].fill(order[r]);
+        }
+    };
+    if bands == 1 {
+        for (b, rows, range) in pieces {
+            fill(b, rows, range);
+        }
+    } else {
+        task_pool().scope(|scope| {
+            for (b, rows, range) in pieces {
+                scope.spawn(async move { fill(b, rows, range) });
+            }
+        });
+    }
 }
