@@ -786,6 +786,63 @@ fn a_second_reference_fills_what_the_first_does_not_see() {
 }
 
 #[test]
+fn every_covered_pixel_names_the_reference_sample_that_landed_in_it() {
+    // The EWA starts from the sample behind each anchor: `ForwardTransfer::sample` must give the
+    // reference and pixel whose transfer lands in that target pixel at its depth, for a pair of
+    // references of different widths, in both visibility orders, and nothing where no sample
+    // landed (also after a render that covered those pixels).
+    let (h, f) = (100u32, 130.0);
+    let scene = box_scene();
+    let left = at(f, 150, h, DVec3::new(-0.3, 0.0, 0.0));
+    let right = at(f, 130, h, DVec3::new(0.3, 0.0, 0.0));
+    let (a, _) = scene.reference(&left, 150, h);
+    let (b, _) = scene.reference(&right, 130, h);
+    let (w, vh) = (140u32, 96u32);
+    let near = at(f, w, vh, DVec3::new(0.05, 0.0, 0.0));
+    let far = at(f * 1.6, w, vh, DVec3::new(0.1, -0.05, 0.1));
+    for order in [TransferOrder::ZBuffer, TransferOrder::OcclusionCompatible] {
+        let s = RenderSettings {
+            intralayer_fill: false,
+            ..settings(order)
+        };
+        let mut r = ViewRenderer::new();
+        r.render(&[&a, &b], &near, w, vh, &s).unwrap();
+        let out = r.render(&[&a, &b], &far, w, vh, &s).unwrap();
+        let t = out.transfer();
+        let (mut from, mut empty) = ([0usize; 2], 0);
+        for i in 0..out.frame.len() {
+            if !out.frame.is_covered(i) {
+                // Uncovered: no sample, or (see-through removal) one that was taken away.
+                if t.sample(i).is_none() {
+                    empty += 1;
+                }
+                continue;
+            }
+            let (k, src) = t.sample(i).expect("a covered pixel has a sample");
+            let refv = [&a, &b][k];
+            let rw = refv.frame.width() as usize;
+            let (sx, sy) = (src % rw, src / rw);
+            let z = refv.frame.depth[src] as f64;
+            let map = TransferMap::new(&refv.camera, &far).unwrap();
+            let (p, d) = map
+                .apply(DVec2::new(sx as f64 + 0.5, sy as f64 + 0.5), 1.0 / z)
+                .unwrap();
+            let (x, y) = ((i as u32 % w) as f64, (i as u32 / w) as f64);
+            assert!(
+                p.x >= x - 1e-3 && p.x < x + 1.0 + 1e-3 && p.y >= y - 1e-3 && p.y < y + 1.0 + 1e-3,
+                "{order:?}: pixel {x},{y} names reference {k} pixel {sx},{sy}, which lands at {p}"
+            );
+            assert!((d as f32 - out.frame.depth[i]).abs() <= 1e-4 * d as f32);
+            assert_eq!(out.frame.layer[i], refv.frame.layer[src]);
+            from[k] += 1;
+        }
+        println!("{order:?}: {from:?} pixels from each reference, {empty} uncovered without one");
+        assert!(from[0] > 3000 && from[1] > 500, "{order:?}: {from:?}");
+        assert!(empty > 500, "{order:?}: {empty}");
+    }
+}
+
+#[test]
 fn the_tensor_map_of_a_pair_equals_the_calibrated_map() {
     // The per-frame map read from the Avidan–Shashua update of the pair's seed tensor against
     // the map straight from the cameras, over varied intrinsics and poses.
