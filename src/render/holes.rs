@@ -192,13 +192,14 @@ impl Run {
     }
 }
 
-/// What one band of rows found: its hole pixels, those next to a covered pixel and those with no
-/// covered neighbour, row-major.
+/// What one band of rows found, row-major: its hole pixels, those next to a covered pixel, those
+/// with no covered neighbour, and of these the ones with a covered pixel two away (chessboard).
 #[derive(Clone, Debug, Default)]
 struct Band {
     holes: Vec<u32>,
     near: Vec<u32>,
     far: Vec<u32>,
+    rim: Vec<u32>,
     runs: Vec<Run>,
 }
 
@@ -217,6 +218,7 @@ pub struct HoleMap {
     layers: Vec<LayerId>,
     frontier: Vec<u32>,
     far: Vec<u32>,
+    rim: Vec<u32>,
     keys: Vec<u64>,
     spans: Vec<(u32, u32)>,
     span_rows: Vec<(u32, u32, u32)>,
@@ -255,6 +257,7 @@ impl HoleMap {
             layers: Vec::new(),
             frontier: Vec::new(),
             far: Vec::new(),
+            rim: Vec::new(),
             keys: Vec::new(),
             spans: Vec::new(),
             span_rows: Vec::new(),
@@ -669,6 +672,7 @@ fn scan_band_body(
     band.holes.clear();
     band.near.clear();
     band.far.clear();
+    band.rim.clear();
     // Covered pixels read as visited to the breadth-first search (one memset, no test there).
     distance.fill(u16::MAX);
     let w = g.w as usize;
@@ -774,6 +778,19 @@ fn visit(
         }
         let Some((q, _)) = far else {
             band.far.push(p);
+            let (x, y) = (x as i64, y as i64);
+            let covered = (y - 2..=y + 2).any(|qy| {
+                (x - 2..=x + 2).any(|qx| {
+                    qx >= 0
+                        && qy >= 0
+                        && qx < g.w as i64
+                        && qy < g.h as i64
+                        && layer[(qy * g.w as i64 + qx) as usize] != NO_LAYER
+                })
+            });
+            if covered {
+                band.rim.push(p);
+            }
             return;
         };
         distance[i] = 1;
@@ -836,6 +853,28 @@ fn visit_interior(
     // Inside a hole (nothing covered around): one vectorisable test, no search.
     if around.iter().fold(NO_LAYER, |a, &b| a.min(b)) == NO_LAYER {
         band.far.push(p);
+        // A covered pixel two away: some neighbour is next to it (distance 2).
+        let ring = [
+            q - 2 * w - 2,
+            q - 2 * w - 1,
+            q - 2 * w,
+            q - 2 * w + 1,
+            q - 2 * w + 2,
+            q + 2 * w - 2,
+            q + 2 * w - 1,
+            q + 2 * w,
+            q + 2 * w + 1,
+            q + 2 * w + 2,
+            q - w - 2,
+            q - 2,
+            q + w - 2,
+            q - w + 2,
+            q + 2,
+            q + w + 2,
+        ];
+        if ring.iter().fold(NO_LAYER, |a, &j| a.min(layer[j])) != NO_LAYER {
+            band.rim.push(p);
+        }
         return;
     }
     // The farthest covered neighbour, the first of equals (selects, not branches: which
@@ -905,6 +944,7 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     map.layers.clear();
     map.frontier.clear();
     map.far.clear();
+    map.rim.clear();
     map.scan.clear();
     map.counts = HoleCounts::default();
     if map.stamp.len() != NO_LAYER as usize {
@@ -953,6 +993,7 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
         map.scan.extend_from_slice(&band.holes);
         map.frontier.extend_from_slice(&band.near);
         map.far.extend_from_slice(&band.far);
+        map.rim.extend_from_slice(&band.rim);
     }
 
     // Distances up to just past the margin decide the exterior; beyond it only the pixels
@@ -1017,8 +1058,9 @@ fn distances(g: Grid, map: &mut HoleMap, mut head: usize, limit: Option<u16>) ->
 /// to covered ones that reach them, queued in `order` as the breadth-first search from those
 /// pixels (row-major, each pushing its neighbours in [`Grid::each_neighbour`] order) queues
 /// them. From whichever list is shorter: the pixels next to covered ones, searched as that
-/// search does; or those with no covered neighbour, each finding the first (row-major) of its
-/// neighbours next to a covered pixel, sorted by that neighbour and the direction from it.
+/// search does; or those with no covered neighbour but one two away, each finding the first
+/// (row-major) of its neighbours next to a covered pixel, sorted by that neighbour and the
+/// direction from it.
 /// With `exclude`, exterior pixels neither reach nor are reached.
 fn level_two(g: Grid, map: &mut HoleMap, exclude: bool) {
     let HoleMap {
@@ -1026,14 +1068,14 @@ fn level_two(g: Grid, map: &mut HoleMap, exclude: bool) {
         distance,
         anchor,
         frontier: near,
-        far,
+        rim,
         keys,
         order: queue,
         ..
     } = map;
     queue.clear();
     let blocked = |label: &[u32], p: usize| exclude && label[p] == EXTERIOR;
-    if near.len() <= far.len() {
+    if near.len() <= rim.len() {
         for &p in near.iter() {
             if blocked(label, p as usize) {
                 continue;
@@ -1063,7 +1105,7 @@ fn level_two(g: Grid, map: &mut HoleMap, exclude: bool) {
         (1, 1, 4),
     ];
     keys.clear();
-    for &q in far.iter() {
+    for &q in rim.iter() {
         let qi = q as usize;
         if blocked(label, qi) {
             continue;
