@@ -50,8 +50,9 @@
 //! The frame is scanned for holes, and every hole pixel next to a covered one examined, in
 //! bands of rows on the compute task pool; only hole pixels are written (the label of the
 //! previous frame's holes is reset, not the whole frame). The breadth-first search visits only
-//! pixels farther than one from the covered ones: its first ring comes from the shorter of the
-//! lists of pixels next to covered ones and of those with none. The exterior is found on runs
+//! pixels farther than one from the covered ones: its first ring (distance 2) comes from the
+//! shorter of the list of pixels next to covered ones and the scan's list of pixels with a
+//! covered one two away (those sorted into the search's order). The exterior is found on runs
 //! (union-find of the runs of pixels beyond the margin, then a dilation by the margin on
 //! intervals), and components are labelled on runs of equal class along the rows (union-find
 //! between the runs of consecutive rows), not pixel by pixel: the runs, with their largest
