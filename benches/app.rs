@@ -2,7 +2,9 @@
 //! scene into one 1280x720 view every frame: the frame time, its transfer+fill and upload parts,
 //! a frame where one layer moves (its redraw and the merge), and the allocations of a frame.
 //!
-//! `cargo bench --bench app`
+//! `cargo bench --bench app`. The app gives the compute pool every core
+//! (`ibr_task_pool_options`, as the examples do); with `IBR_BENCH_DEFAULT_POOLS=1` it keeps
+//! Bevy's default pool sizes instead (one compute thread on a 2-core machine).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -58,8 +60,15 @@ fn scene_file() -> &'static str {
 /// own output size); returns the view.
 fn build_app(size: Option<(u32, u32)>) -> (App, Entity) {
     let mut app = App::new();
+    let pools = if std::env::var_os("IBR_BENCH_DEFAULT_POOLS").is_some() {
+        TaskPoolOptions::default()
+    } else {
+        ibr_task_pool_options()
+    };
     app.add_plugins((
-        MinimalPlugins,
+        MinimalPlugins.set(TaskPoolPlugin {
+            task_pool_options: pools,
+        }),
         AssetPlugin {
             file_path: concat!(env!("CARGO_MANIFEST_DIR"), "/assets").into(),
             ..Default::default()

@@ -39,6 +39,10 @@ fn main() -> AppExit {
                     file_path: concat!(env!("CARGO_MANIFEST_DIR"), "/assets").into(),
                     ..Default::default()
                 })
+                // The view renders on the compute pool: give it every core.
+                .set(TaskPoolPlugin {
+                    task_pool_options: ibr_task_pool_options(),
+                })
                 .set(WindowPlugin {
                     primary_window: Some(Window {
                         title: "bevy_layered_ibr: an IBR view in a game".into(),

@@ -131,6 +131,10 @@ fn main() -> AppExit {
             })
             // One view pixel is one window pixel: nearest keeps screenshots exact.
             .set(ImagePlugin::default_nearest())
+            // The views render on the compute pool: give it every core.
+            .set(TaskPoolPlugin {
+                task_pool_options: ibr_task_pool_options(),
+            })
             .set(WindowPlugin {
                 primary_window: Some(Window {
                     title: format!("bevy_layered_ibr viewer: {}", scene.display()),

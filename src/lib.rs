@@ -64,7 +64,7 @@ pub mod prelude {
         Background, IbrEnvironment, IbrLayer, IbrLayerId, IbrRegistration, IbrScene, IbrSceneAsset,
         IbrSceneSpawned, IbrSource, IbrStats, IbrSystems, IbrView, IbrViewImage, IbrViewOutput,
         ImageCutOut, LayerError, LayeredIbrPlugin, ReferenceIndex, RegistrationFinished,
-        SourceProvider, ViewOverlay, new_view_image,
+        SourceProvider, ViewOverlay, ibr_task_pool_options, new_view_image,
     };
     pub use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
     pub use crate::render::holes::HoleKind;

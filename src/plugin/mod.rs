@@ -25,6 +25,30 @@
 //! message reports the result (or the error, also the layer's [`LayerError`]), and the layer
 //! joins the composite when it is done; [`IbrStats::registrations`] counts them and the cache hits.
 //!
+//! # Threads
+//! The transfer, the hole classification and the fill run in parallel on Bevy's
+//! `ComputeTaskPool`, from the system that renders the views, which itself runs on that pool:
+//! they get as many threads as the pool has. Bevy's default `TaskPoolPlugin` gives the compute
+//! pool what is left after the IO and async-compute pools, which on a 2-core machine is one
+//! thread, so the views render on one core. [`ibr_task_pool_options`] gives the compute pool a
+//! thread per core (measured: the bundled 12-layer scene in a 1280x720 view, 105 ms a frame with
+//! Bevy's defaults, 70 ms with these options, on 2 cores):
+//!
+//! ```no_run
+//! use bevy::prelude::*;
+//! use bevy_layered_ibr::plugin::*;
+//!
+//! App::new()
+//!     .add_plugins(DefaultPlugins.set(TaskPoolPlugin {
+//!         task_pool_options: ibr_task_pool_options(),
+//!     }))
+//!     .add_plugins(LayeredIbrPlugin::default())
+//!     .run();
+//! ```
+//!
+//! The plugin logs once, at build, when the compute pool has fewer threads than the machine has
+//! cores.
+//!
 //! The plugin needs Bevy's `AssetPlugin` and `Assets<Image>` (`ImagePlugin`); it works headless
 //! with `MinimalPlugins`:
 //!
@@ -52,7 +76,7 @@ mod views;
 
 use std::path::PathBuf;
 
-use bevy::app::{App, Plugin, PostUpdate};
+use bevy::app::{App, Plugin, PostUpdate, TaskPoolOptions};
 use bevy::ecs::schedule::{InternedScheduleLabel, IntoScheduleConfigs, ScheduleLabel, SystemSet};
 
 pub use components::{
@@ -126,8 +150,29 @@ impl LayeredIbrPlugin {
     }
 }
 
+/// Task pool sizes for an app whose main CPU work is rendering image-based views: Bevy's
+/// defaults for the IO and async-compute pools, and a compute-pool thread for every core (see
+/// the module's "Threads"). Give it to `TaskPoolPlugin`.
+pub fn ibr_task_pool_options() -> TaskPoolOptions {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut options = TaskPoolOptions::default();
+    options.compute.min_threads = cores;
+    options.compute.max_threads = cores;
+    options
+}
+
 impl Plugin for LayeredIbrPlugin {
     fn build(&self, app: &mut App) {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if let Some(pool) = bevy::tasks::ComputeTaskPool::try_get()
+            && pool.thread_num() < cores
+        {
+            bevy::log::info!(
+                "bevy_layered_ibr: the compute task pool has {} of {cores} cores; views render \
+                 faster with TaskPoolPlugin {{ task_pool_options: ibr_task_pool_options() }}",
+                pool.thread_num()
+            );
+        }
         let schedule = self.schedule;
         app.configure_sets(
             schedule,
