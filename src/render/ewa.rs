@@ -229,6 +229,9 @@ struct Ctx<'a> {
     spread: &'a [u32],
     /// Kernel mass inside the cutoff for unit variance: 2 pi (1 - exp(-c^2 / 2)).
     unit_mass: f32,
+    /// `floor(2^42 / w) + 1` for the frame's width `w`: `(p * row_inv) >> 42 = p / w` exactly
+    /// for `p < 2^28` and `w <= 2^14` (the frame size limit).
+    row_inv: u64,
 }
 
 impl EwaFill {
@@ -306,6 +309,7 @@ impl EwaFill {
             lut_scale: LUT_SIZE as f32 / c2,
             spread: &self.spread,
             unit_mass: std::f32::consts::TAU * (1.0 - (-0.5 * c2).exp()),
+            row_inv: (1u64 << 42) / frame.width().max(1) as u64 + 1,
         };
         if !pixels.is_empty() {
             let tasks = task_count(pixels.len().div_ceil(256));
@@ -414,16 +418,19 @@ impl Ctx<'_> {
         if dist as u32 > self.s.max_radius {
             return none;
         }
-        let (Some((r, s)), Some(&layer)) = (self.transfer.sample(a), self.frame.layer.get(a))
+        let (Some((r, sx, sy)), Some(&layer)) =
+            (self.transfer.sample_xy(a), self.frame.layer.get(a))
         else {
             return none;
         };
         let (Some(view), Some(map)) = (self.views.get(r), self.maps.get(r)) else {
             return none;
         };
-        let w = self.frame.width() as usize;
-        let x = Vec2::new((p % w) as f32 + 0.5, (p / w) as f32 + 0.5);
-        match self.sample_reference(view, map, s, layer, x) {
+        // `p / w` by a multiplication (see `row_inv`).
+        let py = ((p as u64 * self.row_inv) >> 42) as usize;
+        let px = p - py * self.frame.width() as usize;
+        let x = Vec2::new(px as f32 + 0.5, py as f32 + 0.5);
+        match self.sample_reference(view, map, (sx as usize, sy as usize), layer, x) {
             Ok(f) => f,
             Err(true) => self.extrapolate(p, layer, dist),
             Err(false) => none,
@@ -438,17 +445,17 @@ impl Ctx<'_> {
         &self,
         view: &ReferenceView,
         map: &TransferMap,
-        s: usize,
+        (sx, sy): (usize, usize),
         layer: LayerId,
         x: Vec2,
     ) -> std::result::Result<Fill, bool> {
         let f = &view.frame;
         let rw = f.width() as usize;
         let rh = f.height() as usize;
-        let (Some(&ds), true) = (f.depth.get(s), s < rw * rh) else {
+        let s = sy * rw + sx;
+        let (Some(&ds), true) = (f.depth.get(s), sx < rw && sy < rh) else {
             return Err(false);
         };
-        let (sx, sy) = (s % rw, s / rw);
         let tol = self.s.depth_tolerance;
         let rho_s = 1.0 / ds;
         // Inverse-depth gradient from the neighbours on the same surface (central where both

@@ -621,6 +621,14 @@ impl ForwardTransfer {
     /// sample had reached).
     #[inline]
     pub fn sample(&self, i: usize) -> Option<(usize, usize)> {
+        let (r, x, y) = self.sample_xy(i)?;
+        let w = *self.widths.get(r)? as usize;
+        Some((r, y as usize * w + x as usize))
+    }
+
+    /// [`ForwardTransfer::sample`] with the reference pixel as its column and row.
+    #[inline]
+    pub(crate) fn sample_xy(&self, i: usize) -> Option<(usize, u32, u32)> {
         let key = *self.vis.get(i)?;
         if key == EMPTY {
             return None;
@@ -631,8 +639,7 @@ impl ForwardTransfer {
             0
         };
         let (_, x, y) = unpack_key(key);
-        let w = *self.widths.get(r)? as usize;
-        Some((r, y as usize * w + x as usize))
+        Some((r, x, y))
     }
 
     /// The number of target pixels of the last run.
