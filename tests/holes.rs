@@ -837,3 +837,81 @@ proptest::proptest! {
         assert_like_reference(&f, &mut m, margin, &format!("{w}x{h} seed {seed}"));
     }
 }
+
+/// A magnified layer's crack lattice: one- and two-pixel cracks along rows and columns every
+/// `period` pixels (crossings where they meet), two layers meeting on a slanted seam, a depth step
+/// inside one (so that some short runs are no cracks), whole words of holes around a single
+/// covered pixel and beside one two away, and an empty band along the right border.
+fn lattice(w: u32, h: u32, period: u32, offset: u32) -> Frame {
+    let mut f = Frame::new(w, h).unwrap();
+    for y in 0..h {
+        for x in 0..w {
+            let crack = x % period == offset
+                || (period >= 4 && x % period == offset + 1)
+                || y % (period + 1) == offset;
+            let block = in_rect(x, y, 40, 20, 104, 30) && (x, y) != (70, 25);
+            let bulk = in_rect(x, y, 128, 8, 192, 16);
+            if crack || block || bulk || x + 3 >= w {
+                continue;
+            }
+            let i = f.index(x, y);
+            let l = if x + y / 3 < w / 2 { 1 } else { 4 };
+            let step = if y > h / 2 && x % 64 < 32 { 0.3 } else { 0.0 };
+            f.layer[i] = l;
+            f.depth[i] = 2.0 + l as f32 + step + 0.001 * x as f32;
+        }
+    }
+    if w > 127 && h > 12 {
+        let i = f.index(126, 12);
+        f.layer[i] = 1;
+        f.depth[i] = 3.0;
+    }
+    f
+}
+
+#[test]
+fn classify_equals_the_plain_reference_on_crack_lattices() {
+    let mut m = HoleMap::new();
+    // In bands and in one piece; widths a multiple of the scan's 32-pixel words and not.
+    for (w, h) in [(640, 420), (601, 437), (197, 61)] {
+        for (period, offset) in [(2, 0), (3, 1), (4, 2), (5, 0), (7, 3)] {
+            let f = lattice(w, h, period, offset);
+            for margin in [4, 1] {
+                assert_like_reference(
+                    &f,
+                    &mut m,
+                    margin,
+                    &format!("lattice {w}x{h} period {period} offset {offset} margin {margin}"),
+                );
+            }
+        }
+    }
+}
+
+/// Every pixel drawn at random: a hole with probability `holes` / 8, else one of four layers at
+/// one of three depths (two of them within the crack tolerance): runs of every shape, ended by
+/// different layers along the row, the column and the diagonals, so that every tie between them
+/// is met.
+fn mosaic(w: u32, h: u32, holes: u32, seed: u64) -> Frame {
+    let mut rng = Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+    let mut f = Frame::new(w, h).unwrap();
+    for i in 0..f.len() {
+        if rng.below(8) < holes {
+            continue;
+        }
+        f.layer[i] = rng.below(4) as LayerId;
+        f.depth[i] = [2.0, 2.05, 3.0][rng.below(3) as usize];
+    }
+    f
+}
+
+#[test]
+fn classify_equals_the_plain_reference_on_mosaics() {
+    let mut m = HoleMap::new();
+    for (w, h) in [(600, 450), (131, 77)] {
+        for holes in [3, 5, 6, 7] {
+            let f = mosaic(w, h, holes, (w + holes) as u64);
+            assert_like_reference(&f, &mut m, 2, &format!("mosaic {w}x{h} holes {holes}/8"));
+        }
+    }
+}

@@ -48,8 +48,13 @@
 //!
 //! # Cost
 //! The frame is scanned for holes, and every hole pixel next to a covered one examined, in
-//! bands of rows on the compute task pool; only hole pixels are written (the label of the
-//! previous frame's holes is reset, not the whole frame). The breadth-first search visits only
+//! bands of rows on the compute task pool, 32 pixels at a time on bit masks of the rows within
+//! two (which pixels are holes; which have no covered pixel around, or none two away), so that
+//! a word of covered pixels, or of holes inside a hole, costs a few operations; a pixel next to
+//! a covered one reads only the ends of the runs it may be a crack of, and where a word holds
+//! many such pixels their farthest neighbours are searched for the whole word at once. Only the
+//! words with holes are written (the label of the previous frame's holes is reset, not the
+//! whole frame). The breadth-first search visits only
 //! pixels farther than one from the covered ones: its first ring (distance 2) comes from the
 //! shorter of the list of pixels next to covered ones and the scan's list of pixels with a
 //! covered one two away (those sorted into the search's order). The exterior is found on runs
@@ -202,6 +207,8 @@ struct Band {
     far: Vec<u32>,
     rim: Vec<u32>,
     runs: Vec<Run>,
+    /// The hole bits of rows `y - 2..=y + 2` around the row being scanned (see [`row_bits`]).
+    bits: [Vec<u32>; 5],
 }
 
 /// The holes of one frame: a component label per pixel, the components with their kinds and
@@ -546,12 +553,6 @@ pub const CRACK_DEPTH_TOLERANCE: f32 = 0.05;
 /// the row nor the column is short) the diagonals are tried the same way. `None` for covered
 /// pixels, pixels outside the frame and holes that are no crack.
 pub fn crack_ends(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2])> {
-    crack_ends_inline(frame, x, y)
-}
-
-/// [`crack_ends`], inlined into the scan (and so into its AVX2 copy).
-#[inline(always)]
-fn crack_ends_inline(frame: &Frame, x: u32, y: u32) -> Option<([usize; 2], [u32; 2])> {
     let (w, h) = (frame.width(), frame.height());
     let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
     let at = |x: u32, y: u32| y as usize * w as usize + x as usize;
@@ -660,6 +661,60 @@ crate::render::cpu::dispatch! {
     )
 }
 
+/// Columns a word of [`row_bits`] holds: the scan goes through a row 32 pixels at a time.
+const WORD: usize = 32;
+
+/// The hole bits of row `y` of `layer` (`w x h`) into `out`: bit `k` of word `c + 1` for column
+/// `32 c + k`, with a word either side. Columns past the frame's and rows outside it read as
+/// holes, which to every test of the scan (is a pixel around covered?) they are.
+#[inline(always)]
+fn row_bits(layer: &[LayerId], w: usize, h: usize, y: i64, out: &mut Vec<u32>) {
+    let words = w.div_ceil(WORD);
+    out.clear();
+    out.resize(words + 2, u32::MAX);
+    if y < 0 || y >= h as i64 {
+        return;
+    }
+    let start = y as usize * w;
+    let mut chunks = layer[start..start + w].chunks_exact(WORD);
+    for (slot, chunk) in out[1..].iter_mut().zip(chunks.by_ref()) {
+        *slot = hole_bits(chunk, 0);
+    }
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        out[words] = hole_bits(rest, u32::MAX << rest.len());
+    }
+}
+
+/// `bits` with bit `k` set where `chunk[k]` is a hole.
+#[inline(always)]
+fn hole_bits(chunk: &[LayerId], bits: u32) -> u32 {
+    chunk
+        .iter()
+        .enumerate()
+        .fold(bits, |m, (k, &l)| m | (((l == NO_LAYER) as u32) << k))
+}
+
+/// Columns `32 c - 2 ..= 32 c + 33` of a row of [`row_bits`], bit 0 the first.
+#[inline(always)]
+fn window(bits: &[u32], c: usize) -> u64 {
+    (bits[c] >> 30) as u64 | (bits[c + 1] as u64) << 2 | (bits[c + 2] as u64) << 34
+}
+
+/// Pushes `p0 + k` for every set bit `k` of `bits`, in order.
+#[inline(always)]
+fn push_bits(list: &mut Vec<u32>, p0: u32, mut bits: u32) {
+    if bits == u32::MAX {
+        list.extend(p0..p0 + 32);
+        return;
+    }
+    while bits != 0 {
+        let k = bits.trailing_zeros();
+        bits &= bits - 1;
+        list.push(p0 + k);
+    }
+}
+
 #[inline(always)]
 fn scan_band_body(
     frame: &Frame,
@@ -670,252 +725,316 @@ fn scan_band_body(
     anchor: &mut [u32],
     band: &mut Band,
 ) {
-    band.holes.clear();
-    band.near.clear();
-    band.far.clear();
-    band.rim.clear();
+    let Band {
+        holes,
+        near,
+        far,
+        rim,
+        bits,
+        ..
+    } = band;
+    holes.clear();
+    near.clear();
+    far.clear();
+    rim.clear();
     // Covered pixels read as visited to the breadth-first search (one memset, no test there).
     distance.fill(u16::MAX);
-    let w = g.w as usize;
+    let (w, h) = (g.w as usize, g.h as usize);
     let base = y0 as usize * w;
     let layer = &frame.layer[..];
-    for (r, row) in layer[base..base + label.len()].chunks_exact(w).enumerate() {
-        let y = y0 + r as u32;
-        let mut chunks = row.chunks_exact(32);
-        let mut x0 = 0;
-        for chunk in chunks.by_ref() {
-            // Most of a frame is covered: skip whole chunks with one vectorised test (NO_LAYER
-            // is the largest id).
-            let chunk: &[LayerId; 32] = chunk.try_into().unwrap_or(&[0; 32]);
-            if chunk.iter().fold(0, |a: LayerId, &l| a.max(l)) == NO_LAYER {
-                // One bit per hole pixel, then visit the set bits only.
-                let mut bits = chunk
-                    .iter()
-                    .enumerate()
-                    .fold(0u32, |m, (k, &l)| m | (((l == NO_LAYER) as u32) << k));
-                while bits != 0 {
-                    let k = bits.trailing_zeros();
-                    bits &= bits - 1;
-                    visit(x0 + k, y, g, frame, base, label, distance, anchor, band);
-                }
+    let words = w.div_ceil(WORD);
+    let last = match w % WORD {
+        0 => u32::MAX,
+        k => !(u32::MAX << k),
+    };
+    for (k, b) in bits.iter_mut().enumerate() {
+        row_bits(layer, w, h, y0 as i64 + k as i64 - 2, b);
+    }
+    for r in 0..label.len() / w {
+        let y = y0 as usize + r;
+        if r > 0 {
+            bits.rotate_left(1);
+            row_bits(layer, w, h, y as i64 + 2, &mut bits[4]);
+        }
+        let inner_row = y >= 2 && y + 2 < h;
+        for c in 0..words {
+            let valid = if c + 1 == words { last } else { u32::MAX };
+            let hole = bits[2][c + 1] & valid;
+            // Most of a frame is covered: whole words of covered pixels are passed over.
+            if hole == 0 {
+                continue;
             }
-            x0 += 32;
+            // Rows y - 2..=y + 2, columns x0 - 2..=x0 + 33: holes around, bit-parallel.
+            let win: [u64; 5] = std::array::from_fn(|k| window(&bits[k], c));
+            let v3 = win[1] & win[2] & win[3];
+            let v5 = v3 & win[0] & win[4];
+            let none_around = ((v3 >> 1) & (v3 >> 2) & (v3 >> 3)) as u32;
+            let none_two_away = (v5 & (v5 >> 1) & (v5 >> 2) & (v5 >> 3) & (v5 >> 4)) as u32;
+            let far_bits = hole & none_around;
+            let near_bits = hole & !far_bits;
+            let x0 = c * WORD;
+            let at = r * w + x0;
+            let p0 = (base + at) as u32;
+            push_bits(holes, p0, hole);
+            push_bits(far, p0, far_bits);
+            push_bits(rim, p0, far_bits & !none_two_away);
+            let n = (w - x0).min(WORD);
+            for (k, (l, d)) in label[at..at + n]
+                .iter_mut()
+                .zip(&mut distance[at..at + n])
+                .enumerate()
+            {
+                let is_hole = (hole >> k) & 1 != 0;
+                *l = if is_hole { OTHER } else { COVERED };
+                *d = if is_hole {
+                    ((near_bits >> k) & 1) as u16
+                } else {
+                    u16::MAX
+                };
+            }
+            if inner_row && x0 >= 2 && x0 + WORD + 2 <= w && near_bits.count_ones() >= DENSE {
+                near_dense(
+                    frame,
+                    base + at,
+                    w,
+                    &win,
+                    near_bits,
+                    &mut label[at..at + WORD],
+                    &mut anchor[at..at + WORD],
+                );
+                push_bits(near, p0, near_bits);
+                continue;
+            }
+            let mut m = near_bits;
+            while m != 0 {
+                let k = m.trailing_zeros();
+                m &= m - 1;
+                let (x, i) = (x0 + k as usize, at + k as usize);
+                let p = base + i;
+                let (a, l) = if inner_row && x >= 2 && x + 2 < w {
+                    // The 5 x 5 pixels around: bit b of word r covered for column x - 2 + b
+                    // of row y - 2 + r.
+                    let around = win.map(|v| !(v >> k) as u32 & 31);
+                    near_interior(frame, p, w, &around)
+                } else {
+                    near_border(frame, g, p as u32, x as u32, y as u32)
+                };
+                anchor[i] = a;
+                label[i] = l;
+                near.push(p as u32);
+            }
         }
-        let rest = chunks.remainder();
-        visit_chunk(rest, x0, y, g, frame, base, label, distance, anchor, band);
     }
 }
 
-/// The hole pixels of `chunk`, the part of row `y` from column `x0` on (see [`scan_band`]).
-#[allow(clippy::too_many_arguments)]
-fn visit_chunk(
-    chunk: &[LayerId],
-    x0: u32,
-    y: u32,
-    g: Grid,
-    frame: &Frame,
-    base: usize,
-    label: &mut [u32],
-    distance: &mut [u16],
-    anchor: &mut [u32],
-    band: &mut Band,
-) {
-    for (k, &l) in chunk.iter().enumerate() {
-        if l == NO_LAYER {
-            visit(
-                x0 + k as u32,
-                y,
-                g,
-                frame,
-                base,
-                label,
-                distance,
-                anchor,
-                band,
-            );
-        }
-    }
-}
-
-/// Hole pixel `(x, y)` (see [`scan_band`]).
-#[allow(clippy::too_many_arguments)]
+/// The anchor and class of hole pixel `p` next to a covered pixel, at least two pixels from the
+/// frame border, whose 5 x 5 neighbourhood's covered pixels are `around` (see [`scan_band`]).
 #[inline(always)]
-fn visit(
-    x: u32,
-    y: u32,
-    g: Grid,
-    frame: &Frame,
-    base: usize,
-    label: &mut [u32],
-    distance: &mut [u16],
-    anchor: &mut [u32],
-    band: &mut Band,
-) {
+fn near_interior(frame: &Frame, p: usize, w: usize, around: &[u32; 5]) -> (u32, u32) {
     let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
-    let w = g.w as usize;
-    {
-        let p = y * g.w + x;
-        let i = p as usize - base;
-        band.holes.push(p);
-        label[i] = OTHER;
-        distance[i] = 0;
-        if x >= 2 && y >= 2 && x + 2 < g.w && y + 2 < g.h {
-            visit_interior(p, x, y, i, frame, w, label, distance, anchor, band);
-            return;
-        }
-        let (nb, n) = g.neighbours(p, x, y);
-        let mut far: Option<(u32, f32)> = None;
-        let (mut first, mut mixed) = (NO_LAYER, false);
-        for &q in &nb[..n] {
-            let lq = layer[q as usize];
-            if lq != NO_LAYER {
-                mixed |= first != NO_LAYER && lq != first;
-                first = lq;
-                let d = depth[q as usize];
-                if far.is_none_or(|(_, fd)| d > fd) {
-                    far = Some((q, d));
-                }
-            }
-        }
-        let Some((q, _)) = far else {
-            band.far.push(p);
-            let (x, y) = (x as i64, y as i64);
-            let covered = (y - 2..=y + 2).any(|qy| {
-                (x - 2..=x + 2).any(|qx| {
-                    qx >= 0
-                        && qy >= 0
-                        && qx < g.w as i64
-                        && qy < g.h as i64
-                        && layer[(qy * g.w as i64 + qx) as usize] != NO_LAYER
-                })
-            });
-            if covered {
-                band.rim.push(p);
-            }
-            return;
-        };
-        distance[i] = 1;
-        anchor[i] = q;
-        band.near.push(p);
-        if let Some(([a, _], _)) = crack_ends_inline(frame, x, y) {
-            let cl = layer[a];
-            label[i] = CRACK + cl as u32;
-            if !mixed {
-                return;
-            }
-            // The anchor of a crack pixel is of the crack's layer (one end of its run is a
-            // neighbour).
-            let mut far: Option<(u32, f32)> = None;
-            for &q in &nb[..n] {
-                if layer[q as usize] == cl {
-                    let d = depth[q as usize];
-                    if far.is_none_or(|(_, fd)| d > fd) {
-                        far = Some((q, d));
-                    }
-                }
-            }
-            if let Some((q, _)) = far {
-                anchor[i] = q;
-            }
-        }
-    }
-}
-
-/// [`visit_chunk`] for a hole pixel at least two pixels from the frame border: fixed offsets,
-/// no bounds to test.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn visit_interior(
-    p: u32,
-    x: u32,
-    y: u32,
-    i: usize,
-    frame: &Frame,
-    w: usize,
-    label: &mut [u32],
-    distance: &mut [u16],
-    anchor: &mut [u32],
-    band: &mut Band,
-) {
-    let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
-    let q = p as usize;
-    // The order of `Grid::neighbours`: ties in depth go to the earlier.
-    let at = [
-        q - 1,
-        q + 1,
-        q - w,
-        q + w,
-        q - w - 1,
-        q - w + 1,
-        q + w - 1,
-        q + w + 1,
-    ];
-    let around = at.map(|j| layer[j]);
-    // Inside a hole (nothing covered around): one vectorisable test, no search.
-    if around.iter().fold(NO_LAYER, |a, &b| a.min(b)) == NO_LAYER {
-        band.far.push(p);
-        // A covered pixel two away: some neighbour is next to it (distance 2).
-        let ring = [
-            q - 2 * w - 2,
-            q - 2 * w - 1,
-            q - 2 * w,
-            q - 2 * w + 1,
-            q - 2 * w + 2,
-            q + 2 * w - 2,
-            q + 2 * w - 1,
-            q + 2 * w,
-            q + 2 * w + 1,
-            q + 2 * w + 2,
-            q - w - 2,
-            q - 2,
-            q + w - 2,
-            q - w + 2,
-            q + 2,
-            q + w + 2,
-        ];
-        if ring.iter().fold(NO_LAYER, |a, &j| a.min(layer[j])) != NO_LAYER {
-            band.rim.push(p);
-        }
-        return;
-    }
-    // The farthest covered neighbour, the first of equals (selects, not branches: which
-    // neighbours are covered is unpredictable), and whether they are of several layers.
+    let crack = crack_layer(layer, depth, p, w, around);
+    // The farthest covered neighbour, the first of equals, of the crack's layer for a crack
+    // pixel (selects, not branches: which neighbours are covered is unpredictable). One end of
+    // a crack is a neighbour, so there is one; where all covered neighbours are of one layer,
+    // that is the crack's.
+    let (target, other) = match crack {
+        Some(l) => (l, false),
+        None => (NO_LAYER, true),
+    };
     let (mut a, mut best) = (usize::MAX, 0.0f32);
-    for (&j, &lq) in at.iter().zip(&around) {
+    for j in [
+        p - 1,
+        p + 1,
+        p - w,
+        p + w,
+        p - w - 1,
+        p - w + 1,
+        p + w - 1,
+        p + w + 1,
+    ] {
         let d = depth[j];
-        let take = lq != NO_LAYER && (a == usize::MAX || d > best);
+        let take = ((layer[j] == target) != other) && (a == usize::MAX || d > best);
         a = if take { j } else { a };
         best = if take { d } else { best };
     }
-    let lowest = around.iter().fold(NO_LAYER, |m, &l| m.min(l));
-    let highest = around
-        .iter()
-        .fold(0, |m, &l| if l == NO_LAYER { m } else { m.max(l) });
-    let mixed = lowest != highest;
-    distance[i] = 1;
-    anchor[i] = a as u32;
-    band.near.push(p);
-    let Some(([e, _], _)) = crack_ends_inline(frame, x, y) else {
-        return;
+    let class = match crack {
+        Some(l) => CRACK + l as u32,
+        None => OTHER,
     };
-    let cl = layer[e];
-    label[i] = CRACK + cl as u32;
-    if mixed {
-        // The anchor of a crack pixel is of the crack's layer (one end of its run is a
-        // neighbour).
-        let mut far: Option<(usize, f32)> = None;
-        for (&j, &lq) in at.iter().zip(&around) {
-            if lq == cl {
-                let d = depth[j];
-                if far.is_none_or(|(_, fd)| d > fd) {
-                    far = Some((j, d));
-                }
-            }
-        }
-        if let Some((a, _)) = far {
-            anchor[i] = a as u32;
+    (a as u32, class)
+}
+
+/// From this many pixels next to a covered one in a word on, [`near_dense`] takes it.
+const DENSE: u32 = 8;
+
+/// [`near_interior`] for the pixels `near` of the word from pixel `p0` on (at least two pixels
+/// from the frame border, `around` as in [`scan_band`]), the farthest neighbours searched for
+/// the whole word at once, one direction at a time; `label` and `anchor` are the word's (the
+/// anchors of the word's other pixels are left undefined: the search sets those it reaches).
+#[inline(always)]
+fn near_dense(
+    frame: &Frame,
+    p0: usize,
+    w: usize,
+    win: &[u64; 5],
+    near: u32,
+    label: &mut [u32],
+    anchor: &mut [u32],
+) {
+    let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
+    // Per pixel, the layer of its crack and whether it is none (any covered pixel counts).
+    let mut target = [NO_LAYER; WORD];
+    let mut any = [true; WORD];
+    let mut m = near;
+    while m != 0 {
+        let k = m.trailing_zeros();
+        m &= m - 1;
+        let around = win.map(|v| !(v >> k) as u32 & 31);
+        if let Some(l) = crack_layer(layer, depth, p0 + k as usize, w, &around) {
+            target[k as usize] = l;
+            any[k as usize] = false;
+            label[k as usize] = CRACK + l as u32;
         }
     }
+    let w = w as isize;
+    let (mut best, mut none, mut from) = ([0.0f32; WORD], [true; WORD], [0isize; WORD]);
+    // The order of `Grid::neighbours`: ties in depth go to the earlier.
+    for step in [-1, 1, -w, w, -w - 1, -w + 1, w - 1, w + 1] {
+        let s = (p0 as isize + step) as usize;
+        let (ls, ds) = (&layer[s..s + WORD], &depth[s..s + WORD]);
+        for k in 0..WORD {
+            let take = ((ls[k] == target[k]) != any[k]) & (none[k] | (ds[k] > best[k]));
+            best[k] = if take { ds[k] } else { best[k] };
+            from[k] = if take { step } else { from[k] };
+            none[k] &= !take;
+        }
+    }
+    for (k, a) in anchor.iter_mut().enumerate() {
+        *a = (p0 as isize + k as isize + from[k]) as u32;
+    }
+}
+
+/// Whether covered pixels `a` and `b` can end one crack: one layer, depths within
+/// [`CRACK_DEPTH_TOLERANCE`].
+#[inline(always)]
+fn joins(layer: &[LayerId], depth: &[f32], a: usize, b: usize) -> bool {
+    let (za, zb) = (depth[a], depth[b]);
+    layer[a] == layer[b] && (za - zb).abs() <= CRACK_DEPTH_TOLERANCE * za.max(zb)
+}
+
+/// A crack run along one direction through a hole pixel, between `a[0]` or `a[1]` beyond it on
+/// one side and `b[0]` or `b[1]` on the other (`near`, `far`: whether they are covered): the end
+/// next to the pixel, and the run's length + 1.
+#[inline(always)]
+fn run_ends(
+    layer: &[LayerId],
+    depth: &[f32],
+    near: [bool; 2],
+    far: [bool; 2],
+    a: [usize; 2],
+    b: [usize; 2],
+) -> Option<(usize, u32)> {
+    match (near[0], near[1]) {
+        (true, true) => joins(layer, depth, a[0], b[0]).then_some((a[0], 2)),
+        (true, false) => (far[1] && joins(layer, depth, a[0], b[1])).then_some((a[0], 3)),
+        (false, true) => (far[0] && joins(layer, depth, a[1], b[0])).then_some((b[0], 3)),
+        (false, false) => None,
+    }
+}
+
+/// The layer of the crack through hole pixel `p` if it is a crack pixel: [`crack_ends`] for a
+/// pixel at least two from the frame border, whose 5 x 5 neighbourhood's covered pixels are
+/// `around` (bit `b` of word `r` for column `x - 2 + b` of row `y - 2 + r`), so that only the
+/// ends of a run are read.
+#[inline(always)]
+fn crack_layer(
+    layer: &[LayerId],
+    depth: &[f32],
+    p: usize,
+    w: usize,
+    around: &[u32; 5],
+) -> Option<LayerId> {
+    const _: () = assert!(CRACK_WIDTH == 2);
+    let on = |r: usize, b: u32| (around[r] >> b) & 1 != 0;
+    let (left, right, up, down) = (on(2, 1), on(2, 3), on(1, 2), on(3, 2));
+    // The shorter of the row and the column, the row on a tie.
+    let row = run_ends(
+        layer,
+        depth,
+        [left, right],
+        [on(2, 0), on(2, 4)],
+        [p - 1, p - 2],
+        [p + 1, p + 2],
+    );
+    if let Some((e, 2)) = row {
+        return Some(layer[e]);
+    }
+    let column = run_ends(
+        layer,
+        depth,
+        [up, down],
+        [on(0, 2), on(4, 2)],
+        [p - w, p - 2 * w],
+        [p + w, p + 2 * w],
+    );
+    match (row, column) {
+        (_, Some((e, 2))) | (Some((e, _)), _) | (None, Some((e, _))) => return Some(layer[e]),
+        (None, None) => {}
+    }
+    // A crossing of cracks (the four 4-neighbours holes): the diagonals the same way.
+    if left || right || up || down {
+        return None;
+    }
+    let first = run_ends(
+        layer,
+        depth,
+        [on(1, 1), on(3, 3)],
+        [on(0, 0), on(4, 4)],
+        [p - w - 1, p - 2 * w - 2],
+        [p + w + 1, p + 2 * w + 2],
+    );
+    if let Some((e, 2)) = first {
+        return Some(layer[e]);
+    }
+    let second = run_ends(
+        layer,
+        depth,
+        [on(3, 1), on(1, 3)],
+        [on(4, 0), on(0, 4)],
+        [p + w - 1, p + 2 * w - 2],
+        [p - w + 1, p - 2 * w + 2],
+    );
+    match (first, second) {
+        (_, Some((e, 2))) | (Some((e, _)), _) | (None, Some((e, _))) => Some(layer[e]),
+        (None, None) => None,
+    }
+}
+
+/// [`near_interior`] for a pixel within two of the frame border: the neighbours that exist,
+/// and [`crack_ends`].
+#[cold]
+fn near_border(frame: &Frame, g: Grid, p: u32, x: u32, y: u32) -> (u32, u32) {
+    let (layer, depth) = (&frame.layer[..], &frame.depth[..]);
+    let crack = crack_ends(frame, x, y).map(|([e, _], _)| layer[e]);
+    let (nb, n) = g.neighbours(p, x, y);
+    let mut far: Option<(u32, f32)> = None;
+    for &q in &nb[..n] {
+        let l = layer[q as usize];
+        let eligible = match crack {
+            Some(cl) => l == cl,
+            None => l != NO_LAYER,
+        };
+        let d = depth[q as usize];
+        if eligible && far.is_none_or(|(_, fd)| d > fd) {
+            far = Some((q, d));
+        }
+    }
+    let a = far.map_or(0, |(q, _)| q);
+    let class = match crack {
+        Some(l) => CRACK + l as u32,
+        None => OTHER,
+    };
+    (a, class)
 }
 
 /// Frames below this many pixels are scanned in one piece: the pool's start-up would cost more
