@@ -12,9 +12,20 @@ use bevy_layered_ibr::render::view::{MapSource, RenderSettings, ViewRenderer};
 use glam::{DMat3, DVec2, DVec3};
 use ibr_scenes::*;
 
+/// The transfer as the paper has it, one target pixel per reference sample (no splatted
+/// cells), in visibility order `order`.
 fn settings(order: TransferOrder) -> RenderSettings {
     RenderSettings {
         order,
+        ..pixels_only()
+    }
+}
+
+/// The default settings with [`RenderSettings::splat_cells`] off: every magnification crack
+/// goes to the classification and the EWA, whose behaviour these tests check.
+fn pixels_only() -> RenderSettings {
+    RenderSettings {
+        splat_cells: false,
         ..RenderSettings::default()
     }
 }
@@ -336,7 +347,7 @@ fn ewa_leaves_no_hole_under_pure_magnification_and_keeps_covered_pixels() {
                 let mut r = ViewRenderer::new();
                 let off = RenderSettings {
                     intralayer_fill: false,
-                    ..RenderSettings::default()
+                    ..pixels_only()
                 };
                 let unfilled = r.render(&[&reference], &vc, w, h, &off).unwrap();
                 let (before, holes) = (unfilled.frame.clone(), unfilled.holes.counts());
@@ -346,9 +357,7 @@ fn ewa_leaves_no_hole_under_pure_magnification_and_keeps_covered_pixels() {
                     "{name} x{zoom}: {holes:?}"
                 );
                 assert_eq!(holes.interlayer, 0);
-                let out = r
-                    .render(&[&reference], &vc, w, h, &RenderSettings::default())
-                    .unwrap();
+                let out = r.render(&[&reference], &vc, w, h, &pixels_only()).unwrap();
                 let uncovered = out.frame.len() - out.frame.covered_count();
                 assert_eq!(
                     uncovered, 0,
@@ -410,7 +419,7 @@ fn magnified_holes_are_the_bilinear_interpolation_at_their_preimage() {
         let mut worst = [0.0f64; 2];
         let mut db = [0.0; 2];
         for (k, tent) in [true, false].into_iter().enumerate() {
-            let mut settings = RenderSettings::default();
+            let mut settings = pixels_only();
             settings.ewa.bilinear_when_magnified = tent;
             let mut r = ViewRenderer::new();
             let out = r.render(&[&reference], &vc, w, h, &settings).unwrap();
@@ -442,6 +451,60 @@ fn magnified_holes_are_the_bilinear_interpolation_at_their_preimage() {
             "x{zoom}: the Gaussian sum is not the bilinear one"
         );
         assert!(db[0] >= db[1], "x{zoom}: {db:?}");
+    }
+}
+
+#[test]
+fn splatted_cells_give_the_bilinear_interpolation_at_each_pixels_preimage() {
+    // A focal zoom has an exact preimage for every target pixel, `u = c_r + (p - c_v) / zoom`:
+    // with `splat_cells` (the default) each pixel a cell covers holds the bilinear
+    // interpolation of the reference there, nearly every pixel of the view.
+    let (w, h, f) = (120u32, 90u32, 100.0);
+    let scene = Scene::default().with(wall(4.0), 0, SMOOTH);
+    let rc = at(f, w, h, DVec3::ZERO);
+    let (reference, _) = scene.reference(&rc, w, h);
+    let rf = &reference.frame;
+    for zoom in [1.3, 1.6, 2.5, 3.5] {
+        let vc = at(f * zoom, w, h, DVec3::ZERO);
+        let mut r = ViewRenderer::new();
+        let out = r
+            .render(&[&reference], &vc, w, h, &RenderSettings::default())
+            .unwrap();
+        let (mut checked, mut worst) = (0, 0.0f64);
+        for p in 0..out.frame.len() {
+            let q = DVec2::new((p as u32 % w) as f64 + 0.5, (p as u32 / w) as f64 + 0.5);
+            let c = DVec2::new(w as f64 / 2.0, h as f64 / 2.0);
+            let u = c + (q - c) / zoom - DVec2::splat(0.5);
+            let (x0, y0) = (u.x.floor(), u.y.floor());
+            if out.holes.kind(p).is_some()
+                || x0 < 0.0
+                || y0 < 0.0
+                || x0 + 1.0 >= w as f64
+                || y0 + 1.0 >= h as f64
+            {
+                continue;
+            }
+            let (fx, fy) = (u.x - x0, u.y - y0);
+            let tap = |dx: f64, dy: f64, ch: usize| {
+                rf.color[rf.index((x0 + dx) as u32, (y0 + dy) as u32)][ch] as f64
+            };
+            for ch in 0..4 {
+                let want = (1.0 - fx) * (1.0 - fy) * tap(0.0, 0.0, ch)
+                    + fx * (1.0 - fy) * tap(1.0, 0.0, ch)
+                    + (1.0 - fx) * fy * tap(0.0, 1.0, ch)
+                    + fx * fy * tap(1.0, 1.0, ch);
+                worst = worst.max((out.frame.color[p][ch] as f64 - want).abs());
+            }
+            checked += 1;
+        }
+        println!(
+            "x{zoom}: {checked} pixels checked, worst {worst:.2} levels from bilinear, {} holes",
+            out.stats.holes.total()
+        );
+        // Covered pixels away from the reference's last row and column: at most a sliver.
+        assert!(checked * 10 > (w * h) as usize * 9, "x{zoom}: {checked}");
+        // The 1/256 weights and the preimage in f32: a level at most.
+        assert!(worst <= 1.0, "x{zoom}: off by {worst}");
     }
 }
 
@@ -522,6 +585,77 @@ fn quality_is_within_half_a_db_of_the_bilinear_oracle() {
             assert!(visible > (w * h) as usize * 3 / 4);
             assert!(ours > best - 0.5, "{ours:.2} dB vs oracle {best:.2} dB");
             assert!(ours > nearest + 3.0);
+        }
+    }
+}
+
+#[test]
+fn splatted_cells_match_the_hole_fill_and_leave_few_holes_where_a_view_magnifies() {
+    // `splat_cells`: where the view magnifies, each reference cell on one surface is splatted
+    // over the target pixels it covers with the bilinear colour at their preimage, which is what
+    // the EWA's tent gives the cracks otherwise. Against the exact render the picture must be as
+    // good as the hole-filled one (and near the bilinear oracle), with a small fraction of the
+    // holes; the box scene's silhouettes keep going to the fills.
+    let (w, h, f) = (240u32, 180u32, 200.0);
+    let scenes = [
+        (
+            "plane",
+            tilted_plane_with(Texture {
+                period: 0.35,
+                ..SMOOTH
+            }),
+        ),
+        (
+            "fine plane",
+            tilted_plane_with(Texture {
+                period: 0.12,
+                ..SMOOTH
+            }),
+        ),
+        ("box", box_scene()),
+    ];
+    for (name, scene) in scenes {
+        let rc = at(f, w, h, DVec3::ZERO);
+        let (reference, ref_surface) = scene.reference(&rc, w, h);
+        for zoom in [1.3, 1.7, 2.5] {
+            let pose = Pose::from_center(
+                bevy_layered_ibr::camera::rotation(DVec3::new(0.2, 1.0, 0.1), 0.01),
+                DVec3::new(0.05, -0.03, 0.05),
+            );
+            let vc = camera(f * zoom, w, h, pose);
+            let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+            let mut db = [0.0; 2];
+            let mut holes = [0usize; 2];
+            let mut frames = Vec::new();
+            for (k, cells) in [false, true].into_iter().enumerate() {
+                let s = RenderSettings {
+                    splat_cells: cells,
+                    ..RenderSettings::default()
+                };
+                let mut r = ViewRenderer::new();
+                let view = r.render(&[&reference], &vc, w, h, &s).unwrap();
+                let out = (view.frame.clone(), view.stats);
+                db[k] = mask_psnr(&colors(&out.0), &truth.frame.color, &mask);
+                holes[k] = out.1.holes.intralayer + out.1.holes.interlayer;
+                frames.push(out.0);
+            }
+            let best = mask_psnr(&oracle_img, &truth.frame.color, &mask);
+            let whole: Vec<f64> = frames
+                .iter()
+                .map(|f| psnr(&colors(f), &truth.frame.color, None).unwrap())
+                .collect();
+            println!(
+                "{name} x{zoom}: hole fill {:.2} dB ({} holes), cells {:.2} dB ({} holes), oracle {best:.2} dB; whole frame {:.2} / {:.2} dB",
+                db[0], holes[0], db[1], holes[1], whole[0], whole[1]
+            );
+            assert!(db[1] > db[0] - 0.2, "{name} x{zoom}: {db:?}");
+            assert!(
+                db[1] > best - 0.5,
+                "{name} x{zoom}: {:.2} vs oracle {best:.2}",
+                db[1]
+            );
+            assert!(whole[1] > whole[0] - 0.2, "{name} x{zoom}: {whole:?}");
+            assert!(holes[1] * 10 < holes[0], "{name} x{zoom}: {holes:?}");
         }
     }
 }
@@ -947,25 +1081,31 @@ fn a_reused_renderer_gives_what_a_fresh_one_gives() {
     let scene = box_scene();
     let left = at(f, w, h, DVec3::new(-0.3, 0.0, 0.0));
     let (a, _) = scene.reference(&left, w, h);
-    let s = RenderSettings::default();
-    let mut reused = ViewRenderer::new();
-    for (k, centre) in [
-        DVec3::new(0.1, -0.05, 0.0),
-        DVec3::new(-0.2, 0.05, 0.1),
-        DVec3::new(0.0, 0.0, -0.1),
-    ]
-    .into_iter()
-    .enumerate()
-    {
-        let view = at(f * (1.5 + 0.2 * k as f64), w, h, centre);
-        let again = reused.render(&[&a], &view, w, h, &s).unwrap();
-        assert!(again.stats.filled > 500, "{:?}", again.stats);
-        let fresh = ViewRenderer::new()
-            .render(&[&a], &view, w, h, &s)
-            .unwrap()
-            .frame
-            .clone();
-        assert!(again.frame == fresh, "view {k} differs after reuse");
+    // With splatted cells most magnification cracks never open, so fewer pixels reach the EWA.
+    for (s, least) in [(pixels_only(), 500), (RenderSettings::default(), 200)] {
+        let mut reused = ViewRenderer::new();
+        for (k, centre) in [
+            DVec3::new(0.1, -0.05, 0.0),
+            DVec3::new(-0.2, 0.05, 0.1),
+            DVec3::new(0.0, 0.0, -0.1),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let view = at(f * (1.5 + 0.2 * k as f64), w, h, centre);
+            let again = reused.render(&[&a], &view, w, h, &s).unwrap();
+            assert!(again.stats.filled > least, "{:?}", again.stats);
+            let fresh = ViewRenderer::new()
+                .render(&[&a], &view, w, h, &s)
+                .unwrap()
+                .frame
+                .clone();
+            assert!(
+                again.frame == fresh,
+                "view {k} differs after reuse (cells {})",
+                s.splat_cells
+            );
+        }
     }
 }
 
@@ -985,7 +1125,7 @@ fn the_crack_fill_closes_the_cracks_and_leaves_the_rest_to_the_ewa() {
     let (reference, _) = scene.reference(&rc, w, h);
     let vc = at(f * 1.6, w, h, DVec3::new(0.05, -0.02, 0.0));
     let truth = scene.render(&vc, w, h);
-    let ewa_only = RenderSettings::default();
+    let ewa_only = pixels_only();
     assert!(!ewa_only.crack_fill);
     let with_cracks = RenderSettings {
         crack_fill: true,

@@ -62,6 +62,16 @@
 //!   bottom are used). When `e_w = 0` the epipole is at infinity in the direction `(e_x, e_y)`
 //!   and every pixel is scanned along that direction. The painter is sequential.
 //!
+//! Where the view magnifies a surface, the samples land apart and leave cracks between them. With
+//! [`TransferSettings::splat_cells`] (the default) the z-buffer transfer of the first reference
+//! closes most of them itself: a reference cell (a pixel's square to the next column and row)
+//! whose four corners lie on one surface is drawn over every target pixel centre its image
+//! covers, with the bilinear colour at that centre's preimage, which is the colour the EWA's tent
+//! would give the crack (`tests/transfer.rs`: within a level of the bilinear interpolation at
+//! the exact preimage, and as close to the exact render as the hole-filled view, 2 dB closer
+//! beside silhouettes). Cells across a silhouette are not drawn, and their holes are classified
+//! and filled as the paper has it.
+//!
 //! After the splat, far samples seen through one- or two-pixel cracks of a nearer magnified
 //! surface are removed ([`TransferSettings::see_through_margin`]) so that the hole fill completes
 //! the near surface.
@@ -381,7 +391,25 @@ pub struct TransferSettings {
     /// surface; it is uncovered so that the hole fill completes the near surface. 0 turns the
     /// test off.
     pub see_through_margin: f32,
+    /// On by default. Where the view magnifies the first reference (a reference cell covers more than
+    /// [`CELL_MIN_AREA`] target pixels), splat each reference cell whose four corners lie on one
+    /// surface over the target pixels it covers, each with the bilinear colour at its exact
+    /// preimage, instead of the one pixel its sample lands in (z-buffer order, bilinear
+    /// resampling). The magnification cracks the EWA would fill are then not left at all; the
+    /// colour is the one the EWA's tent gives them (see
+    /// [`EwaSettings::bilinear_when_magnified`](crate::render::ewa::EwaSettings)), at a fraction
+    /// of the cost. Cells across a silhouette are not splatted; their holes go to the
+    /// classification and the fills as before.
+    pub splat_cells: bool,
 }
+
+/// The least area (target pixels) of a reference cell's image for [`TransferSettings::splat_cells`]
+/// to splat it: below it the cracks are sparse and the EWA fills them.
+pub const CELL_MIN_AREA: f32 = 1.25;
+
+/// The largest entry of the transfer's Jacobian (target pixels per reference pixel) for which a
+/// cell is splatted; beyond it (a magnification of more than this) the hole fill takes over.
+const CELL_MAX_STRETCH: f32 = 4.0;
 
 impl Default for TransferSettings {
     fn default() -> Self {
@@ -391,6 +419,7 @@ impl Default for TransferSettings {
             depth_tolerance: 0.05,
             merge_margin: 0.02,
             see_through_margin: 0.1,
+            splat_cells: true,
         }
     }
 }
@@ -708,6 +737,9 @@ type Slot = u64;
 pub(crate) struct SplatScratch {
     ti: Vec<u32>,
     z: Vec<f32>,
+    /// Where the pixel lands (target pixel coordinates), for [`SplatJob::splat_cell`].
+    tx: Vec<f32>,
+    ty: Vec<f32>,
     x0: Vec<i32>,
     y0: Vec<i32>,
     wxy: Vec<u32>,
@@ -720,6 +752,8 @@ impl SplatScratch {
     fn resize(&mut self, w: usize) {
         self.ti.resize(w, u32::MAX);
         self.z.resize(w, 0.0);
+        self.tx.resize(w, 0.0);
+        self.ty.resize(w, 0.0);
         self.x0.resize(w, 0);
         self.y0.resize(w, 0);
         self.wxy.resize(w, 0);
@@ -744,6 +778,8 @@ struct SplatJob<'a> {
     kernel: Kernel,
     target: Target,
     bilinear: bool,
+    /// [`TransferSettings::splat_cells`], for this reference.
+    cells: bool,
     tolerance: f32,
     /// [`row_bounds`] of the reference (z-buffer only).
     bounds: &'a [[f32; 2]],
@@ -810,7 +846,9 @@ impl SplatJob<'_> {
             &mut s.y0[..w],
             &mut s.wxy[..w],
         );
+        let (txs, tys) = (&mut s.tx[..w], &mut s.ty[..w]);
         let (c0, c1) = (k.c0, k.c1);
+        let cells = self.cells;
         for x in 0..w {
             let d = depth[x];
             let h = k.point(row, x as f32 + 0.5, d);
@@ -835,6 +873,8 @@ impl SplatJob<'_> {
                 u32::MAX
             };
             zs[x] = h.z;
+            txs[x] = tx;
+            tys[x] = ty;
             let j00 = c0.x - tx * c0.z;
             let j10 = c0.y - ty * c0.z;
             let j01 = c1.x - tx * c1.z;
@@ -856,7 +896,9 @@ impl SplatJob<'_> {
             y0s[x] = y as i32 + fv;
             let wx = round_small((du - fu as f32) * 256.0) as u32;
             let wy = round_small((dv - fv as f32) * 256.0) as u32;
-            wxys[x] = wx | (wy << 16);
+            // The cell's image covers `det J = det Z / h_z^2` target pixels (J at fixed depth).
+            let big = cells & (det * d > CELL_MIN_AREA * h.z * h.z);
+            wxys[x] = wx | (wy << 16) | ((big as u32) << 31);
         }
     }
 
@@ -983,7 +1025,7 @@ impl SplatJob<'_> {
                 & ((d[3] - depth).abs() <= tol);
             fast[k] = (ok & same & near) as u32;
             let wxy = wxys[k];
-            colors[k] = blend(c, wxy & 0xffff, wxy >> 16);
+            colors[k] = blend(c, wxy & 0xffff, (wxy >> 16) & 0x7fff);
         }
     }
 
@@ -1006,7 +1048,7 @@ impl SplatJob<'_> {
         if !self.bilinear {
             return f.color.get(i).map(|c| u32::from_le_bytes(*c));
         }
-        let (wx, wy) = (wxy & 0xffff, wxy >> 16);
+        let (wx, wy) = (wxy & 0xffff, (wxy >> 16) & 0x7fff);
         let tol = self.tolerance * depth;
         // `0 <= x0 < w - 1` and `0 <= y0 < h - 1` in one comparison each (negative values wrap).
         let inner = ((x0 as u32) < f.width() - 1) & ((y0 as u32) < f.height() - 1);
@@ -1036,6 +1078,101 @@ impl SplatJob<'_> {
             }
         }
         bilinear_taps(f, layer, depth, tol, x0, y0, wx, wy)
+    }
+
+    /// Splats the cell of reference pixel `(x, y)` (its square to the next column and row, see
+    /// [`TransferSettings::splat_cells`]) into the band's pixels: every target pixel centre `p`
+    /// whose preimage `u = (x, y) + 1/2 + J^-1 (p - m)` lies in the cell gets the cell's bilinear
+    /// colour at `u`, where the sample's key wins the depth test (all four corners on the
+    /// sample's surface, else nothing is splatted). `J` is the transfer's Jacobian at the sample
+    /// at its depth, as for the sample's own pixel.
+    #[inline(never)]
+    fn splat_cell(&self, x: usize, y: usize, [mx, my, hz]: [f32; 3], out: BandPixels<'_>) {
+        let f = self.frame;
+        let (w, h) = (f.width() as usize, f.height() as usize);
+        if x + 1 >= w || y + 1 >= h {
+            return;
+        }
+        let i = y * w + x;
+        let (Some(l), Some(d), Some(c)) = (
+            f.layer.get(i..i + w + 2),
+            f.depth.get(i..i + w + 2),
+            f.color.get(i..i + w + 2),
+        ) else {
+            return;
+        };
+        let (layer, depth) = (l[0], d[0]);
+        let tol = self.tolerance * depth;
+        let same = (l[1] == layer) & (l[w] == layer) & (l[w + 1] == layer);
+        let near = ((d[1] - depth).abs() <= tol)
+            & ((d[w] - depth).abs() <= tol)
+            & ((d[w + 1] - depth).abs() <= tol);
+        if !(same & near) || !(hz > 0.0) {
+            return;
+        }
+        let k = &self.kernel;
+        // J at fixed depth: (Z / h_z) (c_j,xy - m c_j,z) for reference axis j, m = (mx, my)
+        // where the row pass found the sample lands.
+        let zs = depth / hz;
+        let (a00, a10) = ((k.c0.x - mx * k.c0.z) * zs, (k.c0.y - my * k.c0.z) * zs);
+        let (a01, a11) = ((k.c1.x - mx * k.c1.z) * zs, (k.c1.y - my * k.c1.z) * zs);
+        let det = a00 * a11 - a01 * a10;
+        // Plain comparisons: no NaN can reach here but `f32::min` would still test for it.
+        let lo = |a: f32, b: f32| if a < b { a } else { b };
+        let hi = |a: f32, b: f32| if a > b { a } else { b };
+        let stretch = hi(hi(a00.abs(), a01.abs()), hi(a10.abs(), a11.abs()));
+        if !(det > 0.0) || !(stretch <= CELL_MAX_STRETCH) {
+            return;
+        }
+        let idet = 1.0 / det;
+        let (k00, k01, k10, k11) = (a11 * idet, -a01 * idet, -a10 * idet, a00 * idet);
+        // The target pixels whose centres the cell's image (a parallelogram from m) can hold.
+        let (x_lo, x_hi) = (
+            mx + lo(a00, 0.0) + lo(a01, 0.0),
+            mx + hi(a00, 0.0) + hi(a01, 0.0),
+        );
+        let (y_lo, y_hi) = (
+            my + lo(a10, 0.0) + lo(a11, 0.0),
+            my + hi(a10, 0.0) + hi(a11, 0.0),
+        );
+        let tw = self.target.width as i32;
+        let px0 = ceil_i32(x_lo - 0.5).max(0);
+        let px1 = ceil_i32(x_hi - 0.5).min(tw);
+        let py0 = ceil_i32(y_lo - 0.5).max(out.rows.start as i32);
+        let py1 = ceil_i32(y_hi - 0.5).min(out.rows.end as i32);
+        let key = pack_key(hz, x as u32, y as u32);
+        let c32 = u32::from_le_bytes;
+        let taps = [c32(c[0]), c32(c[1]), c32(c[w]), c32(c[w + 1])];
+        let lo = out.rows.start * tw as usize;
+        let n = out
+            .vis
+            .len()
+            .min(out.colors.len())
+            .min(out.depth.len())
+            .min(out.layer.len());
+        let (vis, colors) = (&mut out.vis[..n], &mut out.colors[..n]);
+        let (depths, layers) = (&mut out.depth[..n], &mut out.layer[..n]);
+        // The preimage's cell coordinates (a, b) step by K's first column along a target row.
+        let mut qy = py0 as f32 + 0.5 - my;
+        let qx = px0 as f32 + 0.5 - mx;
+        for py in py0..py1 {
+            let row = (py as usize * tw as usize).wrapping_sub(lo);
+            let (mut a, mut b) = (k00 * qx + k01 * qy, k10 * qx + k11 * qy);
+            for px in px0..px1 {
+                let t = row.wrapping_add(px as usize);
+                let inside = (0.0..1.0).contains(&a) && (0.0..1.0).contains(&b);
+                if inside && t < n && (layers[t] == NO_LAYER || key < vis[t]) {
+                    let (wx, wy) = (round_small(a * 256.0) as u32, round_small(b * 256.0) as u32);
+                    vis[t] = key;
+                    colors[t] = blend(taps, wx, wy).to_le_bytes();
+                    depths[t] = hz;
+                    layers[t] = layer;
+                }
+                a += k00;
+                b += k10;
+            }
+            qy += 1.0;
+        }
     }
 
     /// [`SplatJob::color`] out of line, for the few samples the vector colour pass leaves
@@ -1117,6 +1254,7 @@ impl SplatJob<'_> {
         // The colour pass computes every pixel's colour, wanted or not: it pays where it
         // vectorises 8 wide, and for the first reference, whose samples mostly win.
         let vector_colors = FIRST && self.bilinear && cpu::wide();
+        let cells = FIRST && self.cells;
         for y in 0..f.height() as usize {
             let base = y * w;
             let (Some(depth), Some(layer)) =
@@ -1125,7 +1263,11 @@ impl SplatJob<'_> {
                 continue;
             };
             let bounds = self.bounds.get(y).copied().unwrap_or([0.0, f32::INFINITY]);
-            if !self.row_may_land(y as u32, bounds, w, band.start as f32, band.end as f32) {
+            // A splatted cell reaches from its sample's landing point by its two sides, each at
+            // most the largest stretch long.
+            let reach = if cells { 2.0 * CELL_MAX_STRETCH } else { 0.0 };
+            let (top, bottom) = (band.start as f32 - reach, band.end as f32 + reach);
+            if !self.row_may_land(y as u32, bounds, w, top, bottom) {
                 continue;
             }
             self.row(y as u32, s);
@@ -1136,6 +1278,16 @@ impl SplatJob<'_> {
             let (x0, y0, wxy) = (&s.x0[..w], &s.y0[..w], &s.wxy[..w]);
             let (row_colors, fast) = (&s.color[..w], &s.fast[..w]);
             for x in 0..w {
+                if cells && wxy[x] >> 31 != 0 && ti[x] != u32::MAX {
+                    let out = BandPixels {
+                        rows: band.clone(),
+                        vis: &mut *vis,
+                        colors: &mut *colors,
+                        depth: &mut *depth_out,
+                        layer: &mut *layer_out,
+                    };
+                    self.splat_cell(x, y, [s.tx[x], s.ty[x], z[x]], out);
+                }
                 // One unsigned comparison for `lo <= t < hi` (and `u32::MAX`, no landing).
                 let t = (ti[x] as usize).wrapping_sub(lo);
                 if t >= n {
@@ -1340,6 +1492,47 @@ struct TargetBuffers<'a> {
     layer: &'a mut [LayerId],
 }
 
+/// Whether the transfer may magnify a reference cell to [`CELL_MIN_AREA`] target pixels
+/// anywhere (a generous estimate: the Jacobian's determinant on a 5x5 grid of the image at the
+/// nearest and farthest depth of `bounds`, against 90 % of the threshold). Where it says no, the
+/// z-buffer bands need not reach beyond their rows for cells, and no cell is splatted: a view
+/// that magnifies less than the estimate missed leaves its cracks to the hole fill.
+fn may_magnify(f: &Frame, k: &Kernel, bounds: &[[f32; 2]]) -> bool {
+    let (lo, hi) = bounds.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), b| {
+        (lo.min(b[0]), hi.max(b[1]))
+    });
+    if !(lo <= hi) {
+        return false;
+    }
+    let (w, h) = (f.width() as f32, f.height() as f32);
+    (0..5).any(|i| {
+        (0..5).any(|j| {
+            let (x, y) = (w * i as f32 / 4.0, h * j as f32 / 4.0);
+            [lo, hi].into_iter().any(|d| {
+                let p = k.point(k.row_start(y), x, d);
+                if !(p.z > 0.0) {
+                    return false;
+                }
+                let (mx, my) = (p.x / p.z, p.y / p.z);
+                let zs = d / p.z;
+                let (a00, a10) = ((k.c0.x - mx * k.c0.z) * zs, (k.c0.y - my * k.c0.z) * zs);
+                let (a01, a11) = ((k.c1.x - mx * k.c1.z) * zs, (k.c1.y - my * k.c1.z) * zs);
+                a00 * a11 - a01 * a10 >= 0.9 * CELL_MIN_AREA
+            })
+        })
+    })
+}
+
+/// The first reference's outputs in one z-buffer band (target rows `rows`), for
+/// [`SplatJob::splat_cell`].
+struct BandPixels<'a> {
+    rows: std::ops::Range<usize>,
+    vis: &'a mut [Slot],
+    colors: &'a mut [[u8; 4]],
+    depth: &'a mut [f32],
+    layer: &'a mut [LayerId],
+}
+
 /// The first `len` items of `rest` (fewer if it is shorter), leaving the others in `rest`.
 fn take_front<'a, T>(rest: &mut &'a mut [T], len: usize) -> &'a mut [T] {
     let all = std::mem::take(rest);
@@ -1360,6 +1553,15 @@ impl Pass<'_> {
             kernel: *self.maps.get(r)?.kernel(),
             target: self.target,
             bilinear: self.settings.resample == Resample::Bilinear,
+            cells: self.settings.splat_cells
+                && self.settings.resample == Resample::Bilinear
+                && r == 0
+                && self.settings.order == TransferOrder::ZBuffer
+                && may_magnify(
+                    &self.views.get(r)?.frame,
+                    self.maps.get(r)?.kernel(),
+                    bounds,
+                ),
             tolerance: self.settings.depth_tolerance,
             bounds,
             prior,

@@ -68,6 +68,10 @@ pub struct RenderSettings {
     pub exterior_margin: u16,
     /// How [`ViewRenderer::render`] obtains each reference's transfer map.
     pub maps: MapSource,
+    /// Whether magnified reference cells are drawn by the transfer (on by default; see
+    /// [`TransferSettings::splat_cells`]). Off, every magnification crack goes to the hole
+    /// classification and the EWA, as in the paper.
+    pub splat_cells: bool,
 }
 
 /// Where the per-frame transfer maps of [`ViewRenderer::render`] come from.
@@ -98,6 +102,7 @@ impl Default for RenderSettings {
             see_through_margin: t.see_through_margin,
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
             maps: MapSource::default(),
+            splat_cells: t.splat_cells,
         }
     }
 }
@@ -111,6 +116,7 @@ impl RenderSettings {
             depth_tolerance: self.depth_tolerance,
             merge_margin: self.merge_margin,
             see_through_margin: self.see_through_margin,
+            splat_cells: self.splat_cells,
         }
     }
 }
