@@ -6,6 +6,9 @@
 //! The layer is a textured wall with a box in front of it (a depth discontinuity, so there are
 //! disocclusions as well as cracks), seen again after a small camera motion: 1.5 % of the depth
 //! sideways and forward, half a degree of rotation. Reference and target are the same size.
+//! The `1280x720 magnified` group renders the same motion with the focal length 1.7 times
+//! longer (most of the view's pixels fall between the reference's samples), with the
+//! transfer's splatted cells (the default) and without them (every crack to the EWA).
 
 use std::hint::black_box;
 
@@ -120,6 +123,32 @@ fn bench(c: &mut Criterion) {
         });
         group.finish();
     }
+    let (w, h) = (1280u32, 720u32);
+    let view = reference(w, h);
+    let mut cam = moved(&view);
+    cam.intrinsics.focal *= 1.7;
+    let mut group = c.benchmark_group("1280x720 magnified 1.7x");
+    group.throughput(Throughput::Elements((w * h) as u64));
+    for (name, cells) in [("render (splat cells)", true), ("render (EWA only)", false)] {
+        let settings = RenderSettings {
+            splat_cells: cells,
+            ..RenderSettings::default()
+        };
+        let mut renderer = ViewRenderer::new();
+        let stats = renderer
+            .render(&[&view], &cam, w, h, &settings)
+            .unwrap()
+            .stats;
+        eprintln!("1280x720 magnified, {name}: {stats:?}");
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                renderer
+                    .render(&[black_box(&view)], &cam, w, h, &settings)
+                    .unwrap();
+            })
+        });
+    }
+    group.finish();
 }
 
 criterion_group!(benches, bench);
