@@ -136,6 +136,20 @@ impl Kernel {
         )
     }
 
+    /// The transfer's Jacobian at fixed depth where a sample lands at `(mx, my)`, with
+    /// `zs = Z / h_z` (its depth over the third coordinate of [`Kernel::point`]):
+    /// `(Z / h_z) (c_j,xy - m c_j,z)` for reference axis `j`, as `[a00, a10, a01, a11]` (column
+    /// `j` is the image of a step along reference axis `j`).
+    #[inline(always)]
+    pub(crate) fn jacobian(&self, mx: f32, my: f32, zs: f32) -> [f32; 4] {
+        [
+            (self.c0.x - mx * self.c0.z) * zs,
+            (self.c0.y - my * self.c0.z) * zs,
+            (self.c1.x - mx * self.c1.z) * zs,
+            (self.c1.y - my * self.c1.z) * zs,
+        ]
+    }
+
     /// `Z (B (x, y, 1)) + b4`, the target's homogeneous point scaled so that its third
     /// coordinate is the target depth (for metric maps).
     #[inline(always)]
@@ -562,18 +576,13 @@ impl ForwardTransfer {
                 if self.splat_scratch.len() != bands {
                     self.splat_scratch.resize_with(bands, SplatScratch::default);
                 }
-                let out = TargetBuffers {
-                    vis: &mut self.vis,
-                    next: if several { &mut self.next } else { &mut [] },
-                    reference: if several {
-                        &mut self.reference
-                    } else {
-                        &mut []
-                    },
-                    color: &mut frame.color,
-                    depth: &mut frame.depth,
-                    layer: &mut frame.layer,
-                };
+                let out = TargetBuffers::new(
+                    &mut self.vis,
+                    &mut self.next,
+                    &mut self.reference,
+                    several,
+                    frame,
+                );
                 splat_zbuffer(&pass, &self.bounds, out, &mut self.splat_scratch);
             }
             TransferOrder::OcclusionCompatible => {
@@ -582,18 +591,13 @@ impl ForwardTransfer {
                 }
                 self.vis.fill(EMPTY);
                 for r in 0..views.len() {
-                    let out = TargetBuffers {
-                        vis: &mut self.vis,
-                        next: if several { &mut self.next } else { &mut [] },
-                        reference: if several {
-                            &mut self.reference
-                        } else {
-                            &mut []
-                        },
-                        color: &mut frame.color,
-                        depth: &mut frame.depth,
-                        layer: &mut frame.layer,
-                    };
+                    let out = TargetBuffers::new(
+                        &mut self.vis,
+                        &mut self.next,
+                        &mut self.reference,
+                        several,
+                        frame,
+                    );
                     pass.painter(r, out, &mut self.splat_scratch[0]);
                 }
             }
@@ -1111,11 +1115,8 @@ impl SplatJob<'_> {
             return;
         }
         let k = &self.kernel;
-        // J at fixed depth: (Z / h_z) (c_j,xy - m c_j,z) for reference axis j, m = (mx, my)
-        // where the row pass found the sample lands.
-        let zs = depth / hz;
-        let (a00, a10) = ((k.c0.x - mx * k.c0.z) * zs, (k.c0.y - my * k.c0.z) * zs);
-        let (a01, a11) = ((k.c1.x - mx * k.c1.z) * zs, (k.c1.y - my * k.c1.z) * zs);
+        // J at fixed depth where the row pass found the sample lands.
+        let [a00, a10, a01, a11] = k.jacobian(mx, my, depth / hz);
         let det = a00 * a11 - a01 * a10;
         // Plain comparisons: no NaN can reach here but `f32::min` would still test for it.
         let lo = |a: f32, b: f32| if a < b { a } else { b };
@@ -1513,14 +1514,32 @@ fn may_magnify(f: &Frame, k: &Kernel, bounds: &[[f32; 2]]) -> bool {
                 if !(p.z > 0.0) {
                     return false;
                 }
-                let (mx, my) = (p.x / p.z, p.y / p.z);
-                let zs = d / p.z;
-                let (a00, a10) = ((k.c0.x - mx * k.c0.z) * zs, (k.c0.y - my * k.c0.z) * zs);
-                let (a01, a11) = ((k.c1.x - mx * k.c1.z) * zs, (k.c1.y - my * k.c1.z) * zs);
+                let [a00, a10, a01, a11] = k.jacobian(p.x / p.z, p.y / p.z, d / p.z);
                 a00 * a11 - a01 * a10 >= 0.9 * CELL_MIN_AREA
             })
         })
     })
+}
+
+impl<'a> TargetBuffers<'a> {
+    /// The whole target: `frame`'s buffers and the slots; `next` and `reference` only when the
+    /// run merges `several` references.
+    fn new(
+        vis: &'a mut [Slot],
+        next: &'a mut [Slot],
+        reference: &'a mut [u16],
+        several: bool,
+        frame: &'a mut Frame,
+    ) -> Self {
+        TargetBuffers {
+            vis,
+            next: if several { next } else { &mut [] },
+            reference: if several { reference } else { &mut [] },
+            color: &mut frame.color,
+            depth: &mut frame.depth,
+            layer: &mut frame.layer,
+        }
+    }
 }
 
 /// The first reference's outputs in one z-buffer band (target rows `rows`), for
