@@ -1065,20 +1065,13 @@ impl SplatJob<'_> {
                 f.layer.get(tl..tl + w + 2),
                 f.depth.get(tl..tl + w + 2),
                 f.color.get(tl..tl + w + 2),
-            ) {
-                let same =
-                    (l[0] == layer) & (l[1] == layer) & (l[w] == layer) & (l[w + 1] == layer);
-                let near = ((d[0] - depth).abs() <= tol)
-                    & ((d[1] - depth).abs() <= tol)
-                    & ((d[w] - depth).abs() <= tol)
-                    & ((d[w + 1] - depth).abs() <= tol);
-                if same & near {
-                    return Some(blend(
-                        [c[0], c[1], c[w], c[w + 1]].map(u32::from_le_bytes),
-                        wx,
-                        wy,
-                    ));
-                }
+            ) && cell_on_surface(l, d, w, layer, depth, tol)
+            {
+                return Some(blend(
+                    [c[0], c[1], c[w], c[w + 1]].map(u32::from_le_bytes),
+                    wx,
+                    wy,
+                ));
             }
         }
         bilinear_taps(f, layer, depth, tol, x0, y0, wx, wy)
@@ -1107,11 +1100,7 @@ impl SplatJob<'_> {
         };
         let (layer, depth) = (l[0], d[0]);
         let tol = self.tolerance * depth;
-        let same = (l[1] == layer) & (l[w] == layer) & (l[w + 1] == layer);
-        let near = ((d[1] - depth).abs() <= tol)
-            & ((d[w] - depth).abs() <= tol)
-            & ((d[w + 1] - depth).abs() <= tol);
-        if !(same & near) || !(hz > 0.0) {
+        if !cell_on_surface(l, d, w, layer, depth, tol) || !(hz > 0.0) {
             return;
         }
         let k = &self.kernel;
@@ -1327,6 +1316,29 @@ impl SplatJob<'_> {
             }
         }
     }
+}
+
+/// Whether the four taps of the reference cell whose top-left pixel starts `l` and `d` (rows
+/// `w` apart) are all of layer `layer` at depths within `tol` of `depth`: the cell lies on that
+/// surface. Without branches (`&`), since the answer is unpredictable at silhouettes.
+#[inline(always)]
+fn cell_on_surface(
+    l: &[LayerId],
+    d: &[f32],
+    w: usize,
+    layer: LayerId,
+    depth: f32,
+    tol: f32,
+) -> bool {
+    let (Some(l), Some(d)) = (l.get(..w + 2), d.get(..w + 2)) else {
+        return false;
+    };
+    let same = (l[0] == layer) & (l[1] == layer) & (l[w] == layer) & (l[w + 1] == layer);
+    let near = ((d[0] - depth).abs() <= tol)
+        & ((d[1] - depth).abs() <= tol)
+        & ((d[w] - depth).abs() <= tol)
+        & ((d[w + 1] - depth).abs() <= tol);
+    same & near
 }
 
 /// The four bilinear weights in 1/256 for fractions `wx`, `wy` in 1/256: split by rows
