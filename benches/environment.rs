@@ -35,14 +35,13 @@ use std::hint::black_box;
 use std::path::Path;
 use std::sync::Arc;
 
-use bevy_layered_ibr::environment::{
-    Environment, EnvironmentRenderer, InterlayerFill, LayerSource, Placement, RenderMethod,
-    ViewSettings,
-};
+use bevy_layered_ibr::composite::{Environment, LayerSource};
+use bevy_layered_ibr::holes::{HoleMap, classify};
+use bevy_layered_ibr::placement::Placement;
 use bevy_layered_ibr::prelude::*;
-use bevy_layered_ibr::render::holes::{HoleMap, classify};
-use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
 use bevy_layered_ibr::scene::{LayerSourceDescription, SceneDescription};
+use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};
+use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use glam::{DQuat, DVec3};
 

@@ -20,12 +20,12 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose};
-use bevy_layered_ibr::environment::Placement;
 use bevy_layered_ibr::error::Result;
+use bevy_layered_ibr::frame::{Frame, NO_LAYER};
 use bevy_layered_ibr::io::{write_png_gray16, write_png_rgba};
 use bevy_layered_ibr::layer::model::{Model, ModelRenderer};
 use bevy_layered_ibr::layer::video::{FrameCamera, FrameDescription, VideoDescription};
-use bevy_layered_ibr::render::frame::{Frame, NO_LAYER};
+use bevy_layered_ibr::placement::Placement;
 use glam::{DMat3, DVec2, DVec3};
 
 /// Depth units of the 16-bit PNGs.

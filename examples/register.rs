@@ -26,6 +26,7 @@ use std::process::ExitCode;
 
 use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose};
 use bevy_layered_ibr::error::IbrError;
+use bevy_layered_ibr::frame::ReferenceView;
 use bevy_layered_ibr::io::{
     ColorImage, MapEncoding, load_pfm_map, write_pfm, write_png_rgba, write_png_rgba_bytes,
 };
@@ -42,8 +43,7 @@ use bevy_layered_ibr::registration::{
     CacheStatus, FocalEstimate, FundamentalSource, PairRegistration, RegistrationSettings,
     register_files, register_pair,
 };
-use bevy_layered_ibr::render::frame::ReferenceView;
-use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use glam::{DMat3, DQuat, DVec2, DVec3};
 
 const USAGE: &str = "\

@@ -25,15 +25,14 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use bevy_layered_ibr::camera::Camera;
-use bevy_layered_ibr::environment::{
-    Environment, EnvironmentRenderer, InterlayerFill, RenderMethod,
-};
+use bevy_layered_ibr::composite::Environment;
+use bevy_layered_ibr::frame::MAX_DIMENSION;
+use bevy_layered_ibr::holes::HoleKind;
 use bevy_layered_ibr::io::write_png_rgba_bytes;
 use bevy_layered_ibr::registration::{Progress, Stage};
-use bevy_layered_ibr::render::frame::MAX_DIMENSION;
-use bevy_layered_ibr::render::holes::HoleKind;
-use bevy_layered_ibr::render::transfer::TransferOrder;
 use bevy_layered_ibr::scene::{SceneDescription, SceneDirectory};
+use bevy_layered_ibr::transfer::TransferOrder;
+use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod};
 
 const USAGE: &str = "\
 usage: render [SCENE] [--out DIR] [--frames A..B] [--size WxH]

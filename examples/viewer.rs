@@ -31,10 +31,10 @@ use bevy::input::mouse::{AccumulatedMouseMotion, AccumulatedMouseScroll, MouseSc
 use bevy::prelude::*;
 use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
 use bevy::window::{PresentMode, WindowResolution};
-use bevy_layered_ibr::environment::{InterlayerFill, RenderMethod};
+use bevy_layered_ibr::frame::NO_LAYER;
 use bevy_layered_ibr::plugin::*;
-use bevy_layered_ibr::render::frame::NO_LAYER;
-use bevy_layered_ibr::render::transfer::TransferOrder;
+use bevy_layered_ibr::transfer::TransferOrder;
+use bevy_layered_ibr::view::{InterlayerFill, RenderMethod};
 
 const USAGE: &str = "usage: viewer [SCENE.ron] [--size WxH] [--frame N] [--no-hud] \
                      [--screenshot PATH] [--exit-after N]";
@@ -368,7 +368,7 @@ fn layer_pivot(env: &IbrEnvironment, id: u16, transform: &Transform) -> Vec3 {
     }
     let vision = sum / n;
     // The environment frame in Bevy's axes (the same change of axes as the plugin's).
-    let world = transform_from_placement(&bevy_layered_ibr::environment::Placement {
+    let world = transform_from_placement(&bevy_layered_ibr::placement::Placement {
         translation: vision,
         ..Default::default()
     })

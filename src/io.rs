@@ -36,7 +36,7 @@ use std::path::Path;
 use image::{DynamicImage, ImageError, ImageFormat, ImageReader, Limits};
 
 use crate::error::{IbrError, Result};
-use crate::render::frame::{MAX_DIMENSION, check_size};
+use crate::frame::{MAX_DIMENSION, check_size};
 
 /// Zlib (and so PNG) cannot expand data by much more than this factor; a PNG header claiming a
 /// larger image than `factor * file size` raw bytes cannot be genuine.

@@ -10,7 +10,7 @@
 //! the trilinear tensor; the holes left behind are classified as *intralayer* (filled by Elliptical
 //! Weighted Average interpolation) or *interlayer* (filled from the original layers).
 //!
-//! The numerical core ([`camera`], [`geometry`], [`render`], [`layer`]) knows nothing of Bevy's
+//! The numerical core ([`camera`], [`geometry`], [`layer`], [`transfer`], [`holes`], [`fill`], [`composite`], [`view`]) knows nothing of Bevy's
 //! ECS and can be used on its own.
 //!
 //! ```
@@ -39,38 +39,45 @@
 // `!(x > 0.0)` is deliberate throughout: it is true for NaN, which must be rejected too.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+// Listed in pipeline order: a module imports only from modules above it.
 pub mod camera;
-pub mod environment;
+pub mod composite;
+pub(crate) mod cpu;
 pub mod error;
+pub mod fill;
+pub mod frame;
 pub mod geometry;
+pub mod holes;
 pub mod io;
 pub mod layer;
 pub mod metrics;
+pub mod parallel;
+pub mod placement;
 pub mod plugin;
 pub mod raster;
 pub mod registration;
-pub mod render;
 pub mod scene;
+pub mod transfer;
+pub mod view;
 
 /// The types most users need.
 pub mod prelude {
     pub use crate::camera::{Camera, Intrinsics, Pose};
-    pub use crate::environment::{
-        Environment, EnvironmentRenderer, InterlayerFill, LayerSource, Placement, RenderMethod,
-        ViewSettings,
-    };
+    pub use crate::composite::{Environment, LayerSource};
     pub use crate::error::{IbrError, Result};
+    pub use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+    pub use crate::holes::HoleKind;
+    pub use crate::placement::Placement;
     pub use crate::plugin::{
         Background, IbrEnvironment, IbrLayer, IbrLayerId, IbrRegistration, IbrScene, IbrSceneAsset,
         IbrSceneSpawned, IbrSource, IbrStats, IbrSystems, IbrView, IbrViewImage, IbrViewOutput,
         ImageCutOut, LayerError, LayeredIbrPlugin, ReferenceIndex, RegistrationFinished,
         SourceProvider, ViewOverlay, ibr_task_pool_options, new_view_image,
     };
-    pub use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
-    pub use crate::render::holes::HoleKind;
-    pub use crate::render::transfer::{TransferMap, TransferOrder};
-    pub use crate::render::view::{MapSource, RenderSettings};
     pub use crate::scene::{PhotographsDescription, RegistrationReport, SceneDescription};
+    pub use crate::transfer::{TransferMap, TransferOrder};
+    pub use crate::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};
+    pub use crate::view::{MapSource, RenderSettings};
 }
 
 // The README's Rust example is compiled as a doc test so it cannot drift from the API.

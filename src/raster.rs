@@ -42,7 +42,7 @@
 //! ```
 //! use bevy_layered_ibr::camera::Intrinsics;
 //! use bevy_layered_ibr::raster::{AlphaMode, CullMode, DrawCall, RasterSettings, RasterVertex, Rasterizer};
-//! use bevy_layered_ibr::render::frame::Frame;
+//! use bevy_layered_ibr::frame::Frame;
 //! use glam::{DVec2, Vec2, Vec3, Vec4};
 //!
 //! // A square 2 m wide at depth 4, seen by a 64x64 camera with f = 32: it covers 16x16 pixels.
@@ -65,12 +65,12 @@
 //! assert_eq!(frame.depth[frame.index(32, 32)], 4.0);
 //! ```
 
-use bevy::tasks::{ComputeTaskPool, TaskPool};
+use bevy::tasks::TaskPool;
 use glam::{Vec2, Vec3, Vec4};
 
 use crate::camera::Intrinsics;
 use crate::error::{IbrError, Result};
-use crate::render::frame::{Frame, LayerId, NO_LAYER};
+use crate::frame::{Frame, LayerId, NO_LAYER};
 
 /// Sub-pixel precision of the snapped vertex positions (bits).
 pub const SUBPIXEL_BITS: u32 = 8;
@@ -182,7 +182,7 @@ impl Texture {
     /// A texture from sRGB8 pixels (row-major, first row at v = 0), converted to linear colour;
     /// alpha is linear already.
     pub fn from_srgba8(width: u32, height: u32, pixels: &[[u8; 4]]) -> Result<Self> {
-        crate::render::frame::check_size(width, height)?;
+        crate::frame::check_size(width, height)?;
         if pixels.len() != width as usize * height as usize {
             return Err(IbrError::Invalid(format!(
                 "a {width}x{height} texture needs {} pixels, got {}",
@@ -844,7 +844,7 @@ impl Rasterizer {
                 y1: h - 1,
             },
         };
-        let pool = ComputeTaskPool::get_or_init(TaskPool::default);
+        let pool = crate::parallel::task_pool();
         let threads = pool.thread_num().max(1);
         let triangles: usize = calls.iter().map(|c| c.indices.len() / 3).sum();
         // Several bands per thread balance uneven triangle density; a band of at least 8 rows

@@ -9,14 +9,13 @@
 
 use std::sync::Arc;
 
-use bevy_layered_ibr::environment::{
-    Environment, EnvironmentRenderer, InterlayerFill, LayerSource, Placement, RenderMethod,
-    ViewSettings,
-};
+use bevy_layered_ibr::composite::{Environment, LayerSource};
+use bevy_layered_ibr::holes::HoleKind;
 use bevy_layered_ibr::layer::cutout::{CutOut, DepthProfile};
 use bevy_layered_ibr::metrics::psnr;
+use bevy_layered_ibr::placement::Placement;
 use bevy_layered_ibr::prelude::*;
-use bevy_layered_ibr::render::holes::HoleKind;
+use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};
 use glam::{DMat3, DQuat, DVec2, DVec3};
 
 // ---------------------------------------------------------------------------------------------
@@ -1026,7 +1025,7 @@ fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
 /// filled (the direct method before it rendered the layers one by one): how far the per-layer
 /// renders are from it.
 fn one_transfer_of_all_layers(env: &Environment, cam: &Camera, w: u32, h: u32) -> Frame {
-    use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+    use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
     let refs: Vec<&ReferenceView> = env
         .layer_ids()
         .into_iter()

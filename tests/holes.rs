@@ -2,10 +2,10 @@
 
 mod ibr_scenes;
 
+use bevy_layered_ibr::frame::NO_LAYER;
+use bevy_layered_ibr::holes::{HoleKind, HoleMap, classify};
 use bevy_layered_ibr::prelude::*;
-use bevy_layered_ibr::render::frame::NO_LAYER;
-use bevy_layered_ibr::render::holes::{HoleKind, HoleMap, classify};
-use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use glam::{DVec2, DVec3};
 use ibr_scenes::*;
 
@@ -309,9 +309,9 @@ fn a_crack_that_runs_into_a_disocclusion_between_layers_stays_intralayer() {
 /// documentation, searched the way `classify` specifies its distances and anchors), to hold the
 /// banded, run-based `classify` to.
 mod reference {
+    use bevy_layered_ibr::frame::NO_LAYER;
+    use bevy_layered_ibr::holes::{HoleKind, crack_ends};
     use bevy_layered_ibr::prelude::*;
-    use bevy_layered_ibr::render::frame::NO_LAYER;
-    use bevy_layered_ibr::render::holes::{HoleKind, crack_ends};
     use std::collections::VecDeque;
 
     /// A pixel's class before the components are known.

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose, rotation};
 use bevy_layered_ibr::error::IbrError;
+use bevy_layered_ibr::frame::{NO_LAYER, ReferenceView};
 use bevy_layered_ibr::io::{
     ColorImage, FloatImage, MapEncoding, ScalarMap, load_color, load_pfm_map, write_pfm,
 };
@@ -14,7 +15,6 @@ use bevy_layered_ibr::layer::correspondence::{
 };
 use bevy_layered_ibr::layer::depth::{DepthKind, DepthLayer};
 use bevy_layered_ibr::layer::splat::MeshSettings;
-use bevy_layered_ibr::render::frame::{NO_LAYER, ReferenceView};
 use glam::{DMat3, DVec2, DVec3};
 
 fn asset(rel: &str) -> PathBuf {

@@ -374,8 +374,8 @@ fn a_bad_photographs_layer_leaves_the_rest_of_the_environment() {
 
 #[test]
 fn the_scene_module_docs_example_parses_with_its_photographs_layer() {
-    // The first RON block of the module docs of src/scene.rs is a whole scene.
-    let source = include_str!("../src/scene.rs");
+    // The first RON block of the module docs of src/scene/mod.rs is a whole scene.
+    let source = include_str!("../src/scene/mod.rs");
     let text: String = source
         .lines()
         .skip_while(|l| !l.starts_with("//! ```ron"))

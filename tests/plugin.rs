@@ -10,14 +10,13 @@ use bevy::asset::AssetPlugin;
 use bevy::image::ImagePlugin;
 use bevy::prelude::*;
 use bevy_layered_ibr::camera::{Camera as IbrCamera, Intrinsics, Pose};
-use bevy_layered_ibr::environment::{
-    Environment, EnvironmentRenderer, InterlayerFill, LayerSource, Placement, RenderMethod,
-    ViewSettings,
-};
+use bevy_layered_ibr::composite::{Environment, LayerSource};
+use bevy_layered_ibr::frame::{Frame, NO_LAYER, ReferenceView};
+use bevy_layered_ibr::placement::Placement;
 use bevy_layered_ibr::plugin::*;
 use bevy_layered_ibr::registration::{CacheStatus, Stage};
-use bevy_layered_ibr::render::frame::{Frame, NO_LAYER, ReferenceView};
 use bevy_layered_ibr::scene::SceneDescription;
+use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};
 use glam::{DMat3, DVec2, DVec3};
 
 const W: u32 = 96;

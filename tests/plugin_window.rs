@@ -10,10 +10,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bevy_layered_ibr::environment::{EnvironmentRenderer, ViewSettings};
 use bevy_layered_ibr::metrics::psnr;
 use bevy_layered_ibr::plugin::{IbrView, transform_from_camera_pose};
 use bevy_layered_ibr::scene::SceneDescription;
+use bevy_layered_ibr::view::{EnvironmentRenderer, ViewSettings};
 
 const SIZE: (u32, u32) = (640, 480);
 /// A camera-path frame away from the reference viewpoints, so the view really moved.

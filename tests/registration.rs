@@ -24,7 +24,7 @@ use bevy_layered_ibr::registration::{
     CacheStatus, FocalEstimate, FundamentalSource, PairRegistration, RegistrationSettings, Stage,
     register_files, register_pair, register_pair_with_progress,
 };
-use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use glam::{DMat3, DVec2, DVec3};
 
 fn asset(p: &str) -> PathBuf {

@@ -11,11 +11,12 @@ use bevy::image::ImagePlugin;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_layered_ibr::camera::Camera as IbrCamera;
-use bevy_layered_ibr::environment::{Environment, EnvironmentRenderer};
+use bevy_layered_ibr::composite::Environment;
+use bevy_layered_ibr::frame::{Frame, LayerId};
 use bevy_layered_ibr::layer::model::Model;
 use bevy_layered_ibr::plugin::*;
-use bevy_layered_ibr::render::frame::{Frame, LayerId};
 use bevy_layered_ibr::scene::{LayerSourceDescription, SceneDescription, SceneEnvironment};
+use bevy_layered_ibr::view::EnvironmentRenderer;
 use glam::{DVec2, DVec3};
 
 fn assets() -> PathBuf {
@@ -193,7 +194,7 @@ fn video_scene_shows_the_clip_frame_where_its_pose_puts_it() {
         .environment
         .set_source(
             id,
-            bevy_layered_ibr::environment::LayerSource::video(&clip, 9).unwrap(),
+            bevy_layered_ibr::composite::LayerSource::video(&clip, 9).unwrap(),
         )
         .unwrap();
     other.environment.update();

@@ -7,14 +7,15 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use bevy_layered_ibr::environment::{Environment, LayerSource, Placement};
+use bevy_layered_ibr::composite::{Environment, LayerSource};
 use bevy_layered_ibr::io::{FloatImage, write_pfm, write_png_gray16, write_png_rgba};
 use bevy_layered_ibr::layer::correspondence::CorrespondenceMap;
 use bevy_layered_ibr::layer::model::Model;
 use bevy_layered_ibr::layer::video::{Playback, VideoClip};
 use bevy_layered_ibr::metrics::psnr;
+use bevy_layered_ibr::placement::Placement;
 use bevy_layered_ibr::prelude::*;
-use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use glam::{DMat3, DVec2, DVec3};
 
 fn clip_dir() -> PathBuf {

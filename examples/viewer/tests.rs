@@ -9,7 +9,7 @@ use bevy::ecs::change_detection::Tick;
 use bevy::image::ImagePlugin;
 use bevy::time::TimeUpdateStrategy;
 use bevy_layered_ibr::camera::Camera as IbrCamera;
-use bevy_layered_ibr::environment::ViewSettings;
+use bevy_layered_ibr::view::ViewSettings;
 use glam::DVec3;
 
 use super::*;

@@ -35,12 +35,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result, ensure_finite};
+use crate::frame::{LayerId, ReferenceView, check_size};
 use crate::geometry::trifocal::projective_depth;
 use crate::io::{
     ColorImage, FloatImage, MapEncoding, ScalarMap, load_color, load_pfm, load_scalar_map,
 };
 use crate::layer::splat::{MeshSettings, covered_frame, forward_depth};
-use crate::render::frame::{LayerId, ReferenceView, check_size};
 
 /// For each pixel of image 1, the position of its match in image 2 (pixel-centre convention:
 /// the centre of pixel `(i, j)` is `(i + 0.5, j + 0.5)`), or `None` where it is unknown.

@@ -5,7 +5,7 @@
 //! The cut-out is seen by its own camera at the layer origin, looking along +Z, with the focal
 //! length the user gives (by default the background's) and the principal point at the image
 //! centre. At the identity placement it therefore covers the middle of the background's first
-//! reference view at its native pixel size; the layer's [`Placement`](crate::environment::Placement)
+//! reference view at its native pixel size; the layer's [`Placement`](crate::placement::Placement)
 //! moves, turns and scales it from there.
 
 use glam::DVec2;
@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result, ensure_finite};
-use crate::render::frame::{Frame, LayerId, ReferenceView, check_size};
+use crate::frame::{Frame, LayerId, ReferenceView, check_size};
 
 /// How a cut-out's depth varies over its mask.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]

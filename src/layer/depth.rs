@@ -17,11 +17,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result, ensure_finite};
+use crate::frame::{LayerId, ReferenceView};
 use crate::io::{
     ColorImage, MapEncoding, ScalarMap, disparity_to_depth, load_color, load_scalar_map,
 };
 use crate::layer::splat::{MeshSettings, covered_frame, forward_depth};
-use crate::render::frame::{LayerId, ReferenceView};
 
 /// What the values of a depth map mean.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
+use crate::frame::{Frame, LayerId, NO_LAYER};
 use crate::io::ColorImage;
-use crate::render::frame::{Frame, LayerId, NO_LAYER};
 
 /// When neighbouring samples count as one surface (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

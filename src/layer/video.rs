@@ -61,12 +61,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result};
+use crate::frame::ReferenceView;
 use crate::io::{ColorImage, MapEncoding, load_color, load_scalar_map};
 use crate::layer::correspondence::{
     CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap, PairSettings,
 };
 use crate::layer::depth::{DepthKind, DepthLayer, disparity_map_to_depth};
-use crate::render::frame::ReferenceView;
 
 /// How the depth files of a clip are read.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -10,12 +10,13 @@ use bevy::transform::components::Transform;
 use wgpu_types::TextureFormat;
 
 use crate::camera::{Camera, Intrinsics};
-use crate::environment::{EnvironmentRenderer, LayerSource, ViewSettings, ViewStats};
+use crate::composite::LayerSource;
 use crate::error::{IbrError, Result};
+use crate::frame::LayerId;
 use crate::layer::cutout::{CutOut, DepthProfile};
-use crate::render::frame::LayerId;
-use crate::render::view::RenderedView;
 use crate::scene::PhotographsDescription;
+use crate::view::RenderedView;
+use crate::view::{EnvironmentRenderer, ViewSettings, ViewStats};
 
 use super::convert::camera_pose_from_transform;
 use super::scene_asset::IbrSceneAsset;
@@ -228,7 +229,7 @@ impl fmt::Display for LayerError {
     }
 }
 
-/// The id the environment gave a layer (what a [`Frame`](crate::render::frame::Frame)'s
+/// The id the environment gave a layer (what a [`Frame`](crate::frame::Frame)'s
 /// `layer` buffer holds for its pixels). Inserted by the plugin while the layer is part of the
 /// environment.
 #[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -241,7 +242,7 @@ pub enum ViewOverlay {
     #[default]
     Off,
     /// The holes the transfer left, in their kind's colour
-    /// ([`HoleKind::color`](crate::render::holes::HoleKind::color)), over a dimmed grey of the
+    /// ([`HoleKind::color`](crate::holes::HoleKind::color)), over a dimmed grey of the
     /// covered pixels.
     Holes,
 }

@@ -9,8 +9,8 @@ use bevy::math::{DQuat, DVec3, Quat, Vec3};
 use bevy::transform::components::Transform;
 
 use crate::camera::Pose;
-use crate::environment::Placement;
 use crate::error::{IbrError, Result, ensure_finite};
+use crate::placement::Placement;
 
 /// Relative difference between the scale factors of a transform below which it counts as
 /// uniform (f32 transforms composed a few times drift by about this much).

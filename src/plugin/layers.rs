@@ -13,9 +13,10 @@ use bevy::image::Image;
 use bevy::log::{error, warn};
 use bevy::transform::components::Transform;
 
-use crate::environment::{Environment, LayerSource, Placement};
+use crate::composite::{Environment, LayerSource};
 use crate::error::{IbrError, Result};
-use crate::render::frame::LayerId;
+use crate::frame::LayerId;
+use crate::placement::Placement;
 
 use super::IbrSystems;
 use super::components::{Background, IbrLayer, IbrLayerId, IbrSource, LayerError, ReferenceIndex};

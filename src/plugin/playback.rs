@@ -13,7 +13,7 @@ use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
 use bevy::time::Time;
 
-use crate::environment::LayerSource;
+use crate::composite::LayerSource;
 use crate::error::Result;
 use crate::layer::video::{Playback, VideoClip};
 

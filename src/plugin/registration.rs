@@ -37,10 +37,10 @@ use bevy::log::info;
 use bevy::tasks::futures::check_ready;
 use bevy::tasks::{AsyncComputeTaskPool, Task, TaskPool};
 
-use crate::environment::LayerSource;
+use crate::composite::LayerSource;
 use crate::error::{IbrError, Result};
+use crate::frame::ReferenceView;
 use crate::registration::{Progress, Stage};
-use crate::render::frame::ReferenceView;
 use crate::scene::{PhotographsDescription, RegistrationReport};
 
 use super::IbrSystems;

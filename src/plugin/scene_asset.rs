@@ -33,10 +33,12 @@ use bevy::reflect::TypePath;
 use bevy::transform::components::Transform;
 
 use crate::camera::{Camera, Intrinsics, Pose};
-use crate::environment::{Environment, LayerSource, Placement, ViewSettings};
+use crate::composite::{Environment, LayerSource};
 use crate::error::{IbrError, Result};
 use crate::layer::video::{Playback, VideoClip};
+use crate::placement::Placement;
 use crate::scene::{LayerSourceDescription, PhotographsDescription, SceneDescription, SceneFiles};
+use crate::view::ViewSettings;
 
 use super::IbrSystems;
 use super::components::{Background, IbrLayer, IbrSource, IbrView, LayerError};

@@ -6,8 +6,9 @@ use bevy::app::{App, Plugin};
 use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
 
-use crate::environment::{UpdateReport, ViewStats};
-use crate::render::holes::HoleCounts;
+use crate::composite::UpdateReport;
+use crate::holes::HoleCounts;
+use crate::view::ViewStats;
 
 use super::IbrSystems;
 

@@ -6,14 +6,8 @@
 //! pixels `2i` and `2i + 1` of the level below; a point at `x` on level `l + 1` is then at `2 x`
 //! on level `l` exactly, with no half-pixel shift.
 
-use bevy::tasks::{ComputeTaskPool, TaskPool};
-
 use crate::io::ColorImage;
-
-/// Bevy's compute pool (created with default settings when no Bevy app made it).
-pub(crate) fn pool() -> &'static TaskPool {
-    ComputeTaskPool::get_or_init(TaskPool::default)
-}
+pub(crate) use crate::parallel::task_pool as pool;
 
 /// Runs `f(first_row, rows)` over `out` cut into bands of whole rows of `row_len` items, in
 /// parallel on the compute pool when there is enough work.

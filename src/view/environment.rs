@@ -5,7 +5,7 @@
 //! 1. forward transfer of the composite pair, hole classification, and EWA fill of the
 //!    intralayer holes ([`ViewRenderer`]). The
 //!    magnification cracks of a layer are intralayer holes of that layer even where they run
-//!    into a disocclusion between layers (see [`crate::render::holes`]), so the EWA fill closes
+//!    into a disocclusion between layers (see [`crate::holes`]), so the EWA fill closes
 //!    them from that layer and no farther layer's hidden samples show through them;
 //! 2. cached method: the interlayer fill (forward or inverse mapping) from the layers' hidden
 //!    pixels; then 3-D model layers are rasterized at the interlayer hole pixels (depth-tested)
@@ -25,17 +25,16 @@
 
 use glam::DVec2;
 
+use super::single::{RenderSettings, RenderStats, RenderedView, ViewRenderer};
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
+use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView, check_size};
+use crate::holes::{HoleKind, HoleMap, classify};
 use crate::layer::model::ModelRenderer;
-use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView, check_size};
-use crate::render::holes::{HoleKind, HoleMap, classify};
-use crate::render::transfer::TransferMap;
-use crate::render::view::{RenderSettings, RenderStats, RenderedView, ViewRenderer};
+use crate::transfer::TransferMap;
 
-use super::Environment;
-use super::composite::{LayerDrawing, PixelRect};
-use super::interlayer::{InterlayerScratch, InterlayerStats, fill_forward, fill_inverse};
+use crate::composite::{Environment, LayerDrawing, PixelRect};
+use crate::fill::interlayer::{InterlayerScratch, InterlayerStats, fill_forward, fill_inverse};
 
 /// How a novel view is produced.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -113,7 +112,7 @@ pub struct ViewStats {
     /// Interlayer pixels filled by extending the farther bordering layer.
     pub extended: usize,
     /// Hole pixels that were magnification cracks of one layer (see
-    /// [`HoleMap::crack_count`](crate::render::holes::HoleMap::crack_count)): intralayer, filled
+    /// [`HoleMap::crack_count`](crate::holes::HoleMap::crack_count)): intralayer, filled
     /// by EWA from that layer.
     pub cracks: usize,
     /// Hole pixels drawn by rasterizing 3-D model layers there (cached method).
@@ -247,7 +246,7 @@ impl EnvironmentRenderer {
     ) -> Result<()> {
         // What would fail every layer fails the view.
         check_size(width, height)?;
-        crate::render::view::validate_virtual(camera)?;
+        crate::view::validate_virtual(camera)?;
         let rs = &settings.render;
         rs.ewa.validate()?;
         rs.transfer().validate()?;

@@ -1,7 +1,7 @@
 //! Filling magnification cracks across the crack.
 //!
 //! Where the transfer magnifies a surface, its samples land a little apart and leave cracks of
-//! one or two pixels between them: intralayer holes that [`classify`](crate::render::holes::classify)
+//! one or two pixels between them: intralayer holes that [`classify`](crate::holes::classify)
 //! marks as cracks ([`HoleMap::is_crack`]: a short run of hole pixels along a row, column or,
 //! where cracks cross, a diagonal, with one layer at both ends at continuous depth). The surface
 //! continues across such a crack, so [`CrackFill`] interpolates each crack pixel linearly
@@ -9,9 +9,9 @@
 //! operations where the EWA kernel costs a resampling of the reference. The other intralayer
 //! holes (disocclusions inside a layer, wider gaps) are left to the EWA fill.
 
-use crate::render::frame::{Frame, LayerId};
-use crate::render::holes::{HoleMap, crack_ends};
-use crate::render::transfer::{task_count, task_pool};
+use crate::frame::{Frame, LayerId};
+use crate::holes::{HoleMap, crack_ends};
+use crate::parallel::{task_count, task_pool};
 
 /// A crack pixel's estimate: pixel index, colour, depth, layer.
 type Estimate = (u32, [u8; 4], f32, LayerId);

@@ -53,7 +53,7 @@ macro_rules! dispatch {
         #[inline(never)]
         $vis fn $name(&self $(, $arg: $ty)*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
-            if $crate::render::cpu::wide() {
+            if $crate::cpu::wide() {
                 // SAFETY: `wide()` checked that this CPU has every feature `$wide` is
                 // compiled with, which is the only requirement of calling it.
                 return unsafe { self.$wide($($arg),*) };
@@ -72,7 +72,7 @@ macro_rules! dispatch {
         #[inline(never)]
         $vis fn $name(&mut self $(, $arg: $ty)*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
-            if $crate::render::cpu::wide() {
+            if $crate::cpu::wide() {
                 // SAFETY: as above.
                 return unsafe { self.$wide($($arg),*) };
             }
@@ -92,7 +92,7 @@ macro_rules! dispatch {
         #[allow(clippy::too_many_arguments)]
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
-            if $crate::render::cpu::wide() {
+            if $crate::cpu::wide() {
                 // SAFETY: as above.
                 return unsafe { $wide($($arg),*) };
             }

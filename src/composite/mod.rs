@@ -16,24 +16,21 @@
 //! that fails (an empty mask, a pose behind the cameras, a NaN) keeps its error and is left out;
 //! the others still render.
 
-pub mod composite;
-pub mod interlayer;
-pub mod placement;
+mod drawing;
 mod source;
-mod view;
 
 use std::sync::Arc;
 
-pub use composite::{CachedComposite, LayerDrawing, PixelRect};
-pub use placement::Placement;
+pub use drawing::{CachedComposite, LayerDrawing, PixelRect};
 use source::Content;
 pub use source::LayerSource;
-pub use view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings, ViewStats};
+
+use crate::placement::Placement;
 
 use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result};
+use crate::frame::{LayerId, ReferenceView};
 use crate::layer::model::Model;
-use crate::render::frame::{LayerId, ReferenceView};
 
 /// One layer of the environment.
 #[derive(Debug)]
@@ -129,7 +126,7 @@ impl Environment {
             .position(Option::is_none)
             .map(|i| i + 1)
             .unwrap_or(self.layers.len());
-        if id >= crate::render::frame::NO_LAYER as usize {
+        if id >= crate::frame::NO_LAYER as usize {
             return Err(IbrError::Invalid("too many layers".into()));
         }
         let slot = LayerSlot::new(name.into(), Content::from(source), placement);

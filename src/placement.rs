@@ -14,7 +14,7 @@ use glam::{DMat3, DQuat, DVec3};
 
 use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result, ensure_finite};
-use crate::render::frame::ReferenceView;
+use crate::frame::ReferenceView;
 
 /// A layer's pose relative to the background: `X_background = scale * rotation * X_layer +
 /// translation`, in the vision axes of the background's first reference camera.

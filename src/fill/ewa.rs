@@ -16,7 +16,7 @@
 //!
 //! # Evaluation
 //! The kernel is evaluated where it is cheapest and exact for the surface the hole lies on. For
-//! a hole pixel `x` of an intralayer hole, [`classify`](crate::render::holes::classify) gives its
+//! a hole pixel `x` of an intralayer hole, [`classify`](crate::holes::classify) gives its
 //! nearest covered pixel (the *anchor*). The anchor's winning reference pixel `x_s` and its
 //! depth neighbours define the local surface, the plane `rho(u) = rho_s + g . (u - x_s)` in the
 //! reference's pixel coordinates; on it the transfer's Jacobian at `x_s` is
@@ -56,11 +56,10 @@
 use glam::Vec2;
 
 use crate::error::{IbrError, Result};
-use crate::render::frame::{Frame, LayerId, ReferenceView};
-use crate::render::holes::{HoleKind, HoleMap};
-use crate::render::transfer::{
-    ForwardTransfer, TransferMap, ceil_i32, floor_i32, task_count, task_pool,
-};
+use crate::frame::{Frame, LayerId, ReferenceView};
+use crate::holes::{HoleKind, HoleMap};
+use crate::parallel::{task_count, task_pool};
+use crate::transfer::{ForwardTransfer, TransferMap, ceil_i32, floor_i32};
 
 /// Parameters of the EWA fill (every field optional in a scene file).
 ///
@@ -397,7 +396,7 @@ fn tent(
 }
 
 impl Ctx<'_> {
-    crate::render::cpu::dispatch! {
+    crate::cpu::dispatch! {
         /// Fills hole pixels `px` into `out`.
         fn fill_pixels / fill_pixels_wide = fill_pixels_body(&self, out: &mut [Fill], px: &[u32])
     }

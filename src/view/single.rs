@@ -7,7 +7,7 @@
 //!
 //! ```
 //! use bevy_layered_ibr::prelude::*;
-//! use bevy_layered_ibr::render::view::{RenderSettings, ViewRenderer};
+//! use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 //! use glam::{DMat3, DVec2, DVec3};
 //!
 //! let k = Intrinsics::new(60.0, DVec2::new(32.0, 24.0));
@@ -28,13 +28,11 @@
 
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
-use crate::render::cracks::CrackFill;
-use crate::render::ewa::{EwaFill, EwaSettings, FillStats};
-use crate::render::frame::{Frame, ReferenceView, check_size};
-use crate::render::holes::{DEFAULT_EXTERIOR_MARGIN, HoleCounts, HoleKind, HoleMap, classify};
-use crate::render::transfer::{
-    ForwardTransfer, Resample, TransferMap, TransferOrder, TransferSettings,
-};
+use crate::fill::crack::CrackFill;
+use crate::fill::ewa::{EwaFill, EwaSettings, FillStats};
+use crate::frame::{Frame, ReferenceView, check_size};
+use crate::holes::{DEFAULT_EXTERIOR_MARGIN, HoleCounts, HoleKind, HoleMap, classify};
+use crate::transfer::{ForwardTransfer, Resample, TransferMap, TransferOrder, TransferSettings};
 
 /// Parameters of one view's render.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -220,7 +218,7 @@ impl ViewRenderer {
     /// [`RenderSettings::maps`] says.
     ///
     /// Fails for an invalid camera (NaN, not a rotation), a size of 0 or over
-    /// [`MAX_DIMENSION`](crate::render::frame::MAX_DIMENSION), or invalid settings.
+    /// [`MAX_DIMENSION`](crate::frame::MAX_DIMENSION), or invalid settings.
     pub fn render(
         &mut self,
         references: &[&ReferenceView],

@@ -18,10 +18,10 @@ use glam::{DVec2, DVec3};
 
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
-use crate::render::frame::{Frame, LayerId, NO_LAYER};
-use crate::render::transfer::TransferMap;
+use crate::frame::{Frame, LayerId, NO_LAYER};
+use crate::transfer::TransferMap;
 
-use super::composite::{CachedComposite, LayerDrawing, PixelRect};
+use crate::composite::{CachedComposite, LayerDrawing, PixelRect};
 
 /// Largest footprint (in view pixels, per axis) one forward-mapped sample may cover: larger
 /// stretches are depth discontinuities within the layer, not surface.
@@ -117,7 +117,7 @@ fn footprint(map: &TransferMap, d: &LayerDrawing, x: u32, y: u32) -> Option<(f32
 /// pixel already covered keeps its sample unless a nearer one arrives (see [`CEILING_MARGIN`]).
 ///
 /// `drawings[layer]` are the layer's drawings into the composite's reference views (empty for
-/// an absent layer), as [`Environment::drawings`](super::Environment::drawings) gives them.
+/// an absent layer), as [`Environment::drawings`](crate::composite::Environment::drawings) gives them.
 pub fn fill_forward(
     frame: &mut Frame,
     hole: &[bool],

@@ -7,8 +7,8 @@
 //! the composite does not expose (hidden behind nearer layers): interlayer filling goes back to
 //! them when a novel view disoccludes what they show.
 
-use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
-use crate::render::transfer::task_pool;
+use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+use crate::parallel::task_pool;
 
 /// An axis-aligned pixel rectangle, `x0..x1` by `y0..y1` (exclusive ends).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]

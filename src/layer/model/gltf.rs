@@ -1,152 +1,33 @@
-//! 3-D model layers from glTF 2.0 (paper: "the third and final type of input layer is a
-//! conventional computer graphics model").
+//! Reading glTF 2.0 (`.gltf` with external or `data:` resources, and `.glb`) into a [`Model`].
 //!
-//! The paper's reference index for a 3-D layer is "the reference pose at which the 3-D model will
-//! be rendered using conventional 3-D graphics"; the rendered model is then "processed in exactly
-//! the same manner as the other still-image-based and video-based layers". Here [`Model`] is
-//! rendered by the crate's own rasterizer ([`crate::raster`]) into colour, camera-space depth and
-//! layer id for any camera, so it can be drawn straight into each reference camera of the
-//! background (no resampling of a resampled image) and, for interlayer holes, "at those pixels
-//! only" ([`ModelRenderer::render_masked`]).
-//!
-//! # What is read
-//! `.gltf` (JSON, with external `.bin` and image files or `data:` URIs) and `.glb` (binary)
-//! files: every mesh of the default scene (or of the first scene) with its node transforms;
-//! triangle lists, strips and fans (points and lines are skipped); `POSITION`, `NORMAL`,
-//! `TEXCOORD_n` and `COLOR_0`, sparse accessors included; the metallic-roughness material's base
-//! colour factor and base colour texture (PNG or JPEG, with its sampler's wrap modes,
-//! magnification filter and whether minification uses mipmaps), alpha mode and cutoff, and
-//! `doubleSided`. Everything else (PBR
-//! lighting terms, texture transforms, skins, morph targets, animations, cameras) is ignored.
-//! Primitives without normals get flat normals, as the specification asks; a zero normal is
-//! replaced by the area-weighted normal of the faces around its vertex.
-//!
-//! Buffers, accessors and indices are read by this module with every offset, stride and index
-//! checked, so a malformed file is an [`IbrError::BadFile`] naming the file and the part that
-//! is wrong (a node cycle, an index out of range, a truncated buffer, a non-finite position),
-//! never a panic.
-//!
-//! # Axes
-//! glTF is y up with -Z forward, like Bevy. The model is converted once at load into the vision
-//! axes of [`crate::camera`] (`BEVY_TO_VISION`, y down, +Z forward): a model loaded here and
-//! placed with [`Placement::IDENTITY`] sits in the environment as a Bevy scene would show it to a
-//! Bevy camera whose frame is the background's first reference camera.
-//!
-//! # Shading
-//! A fixed directional light in the environment frame ([`Shading`]), evaluated per vertex as
-//! `ambient + diffuse * max(n . l, 0)` (two-sided materials use `|n . l|`). Lambertian shading is
-//! view independent, which is what lets a rendered reference view be transferred to another
-//! viewpoint and still match the model rendered there directly.
+//! Every buffer, accessor and index is read with its offset, stride and range checked, so a
+//! malformed file is an [`IbrError::BadFile`] naming the file and the part that is wrong.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use glam::{DMat3, DMat4, DVec3, Mat3, Vec2, Vec3, Vec4};
+use glam::{DMat4, DVec3, Vec2, Vec3, Vec4};
 
-use crate::camera::{BEVY_TO_VISION, Camera};
-use crate::environment::placement::Placement;
-use crate::error::{IbrError, Result};
-use crate::io::decode_color;
-use crate::raster::{
-    AlphaMode, CullMode, DrawCall, Filter, RasterSettings, RasterStats, RasterVertex, Rasterizer,
-    Texture, Wrap,
-};
-use crate::render::frame::{Frame, LayerId, ReferenceView};
-
-/// Most vertices a model may have once every node's instance of its mesh is baked (about 1 GB
-/// of vertex data): a small file whose nodes instance one big mesh thousands of times must not
-/// exhaust memory.
-pub const MAX_VERTICES: usize = 1 << 24;
-
-/// Most texels of one base-colour texture (kept as linear floats with their mip levels: about
-/// 360 MB at the limit).
-pub const MAX_TEXTURE_TEXELS: usize = 1 << 24;
-
-/// The fixed light a model is shaded with.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Shading {
-    /// Direction toward the light, in the environment frame (vision axes: y down, +Z forward);
-    /// need not be unit length.
-    pub light: DVec3,
-    /// Light that reaches every surface.
-    pub ambient: f32,
-    /// Strength of the directional light.
-    pub diffuse: f32,
-}
-
-impl Default for Shading {
-    fn default() -> Self {
-        // From above, a little to the left, from the viewer's side of the scene.
-        Shading {
-            light: DVec3::new(-0.35, -0.8, -0.5),
-            ambient: 0.3,
-            diffuse: 0.7,
-        }
-    }
-}
-
-/// A material as the rasterizer uses it.
-#[derive(Clone, Debug, PartialEq)]
-struct MaterialData {
-    base_color: Vec4,
-    /// Index into [`Model::textures`] and the texture-coordinate set it reads.
-    texture: Option<(usize, u32)>,
-    double_sided: bool,
-    alpha: AlphaMode,
-}
-
-impl Default for MaterialData {
-    fn default() -> Self {
-        // glTF's default material: white, single sided, opaque.
-        MaterialData {
-            base_color: Vec4::ONE,
-            texture: None,
-            double_sided: false,
-            alpha: AlphaMode::Opaque,
-        }
-    }
-}
-
-/// One drawable primitive with its node transform baked in, in the model frame (vision axes).
-#[derive(Clone, Debug, PartialEq)]
-struct Primitive {
-    positions: Vec<Vec3>,
-    normals: Vec<Vec3>,
-    /// Empty when the material has no texture (or the primitive lacks the coordinates).
-    uvs: Vec<Vec2>,
-    /// Linear RGBA; empty means white.
-    colors: Vec<Vec4>,
-    indices: Vec<u32>,
-    material: usize,
-}
-
-/// A glTF model ready to render.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Model {
-    source: PathBuf,
-    primitives: Vec<Primitive>,
+use super::*;
+/// Reads one glTF document into a [`Model`].
+pub(super) struct Loader<'a> {
+    base_dir: &'a Path,
+    source: &'a Path,
+    buffers: Vec<Vec<u8>>,
     materials: Vec<MaterialData>,
+    /// glTF material index (None: the default material) -> index in `materials`.
+    material_map: HashMap<Option<usize>, usize>,
     textures: Vec<Texture>,
+    /// glTF texture index -> index in `textures`.
+    texture_map: HashMap<usize, usize>,
     warnings: Vec<String>,
-    /// The light it is shaded with.
-    pub shading: Shading,
+    /// Vertices baked so far.
+    baked: usize,
 }
 
-impl Model {
-    /// Reads a `.gltf` or `.glb` file (recognised by content); external buffers and images are
-    /// resolved relative to its folder.
-    pub fn load(path: impl AsRef<Path>) -> Result<Model> {
-        let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| IbrError::io(path, e))?;
-        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Model::from_slice(&bytes, &base, path)
-    }
-
-    /// Parses glTF or GLB bytes; relative URIs are resolved against `base_dir`, and `source`
-    /// names the model in errors.
-    pub fn from_slice(bytes: &[u8], base_dir: &Path, source: &Path) -> Result<Model> {
-        let gltf = gltf::Gltf::from_slice(bytes)
-            .map_err(|e| IbrError::bad_file(source, format!("not a valid glTF 2.0 file: {e}")))?;
+impl<'a> Loader<'a> {
+    /// Reads the parsed document `gltf` and its buffers into a model.
+    pub(super) fn read(gltf: &::gltf::Gltf, base_dir: &'a Path, source: &'a Path) -> Result<Model> {
         let mut loader = Loader {
             base_dir,
             source,
@@ -162,300 +43,11 @@ impl Model {
         loader.load(&gltf.document)
     }
 
-    /// The file the model was read from.
-    pub fn source(&self) -> &Path {
-        &self.source
-    }
-
-    /// Number of vertices over all drawn primitives (node instances counted separately).
-    pub fn vertex_count(&self) -> usize {
-        self.primitives.iter().map(|p| p.positions.len()).sum()
-    }
-
-    /// Number of triangles over all drawn primitives.
-    pub fn triangle_count(&self) -> usize {
-        self.primitives.iter().map(|p| p.indices.len() / 3).sum()
-    }
-
-    /// Number of drawn primitives (a mesh used by two nodes counts twice).
-    pub fn primitive_count(&self) -> usize {
-        self.primitives.len()
-    }
-
-    /// Number of base-colour textures decoded.
-    pub fn texture_count(&self) -> usize {
-        self.textures.len()
-    }
-
-    /// What was read but could not be used as the file asked (a texture whose coordinates are
-    /// missing, skipped point or line primitives, ...).
-    pub fn warnings(&self) -> &[String] {
-        &self.warnings
-    }
-
-    /// The axis-aligned bounds of the model in its own frame (vision axes), `(min, max)`.
-    pub fn bounds(&self) -> (DVec3, DVec3) {
-        let mut lo = Vec3::splat(f32::INFINITY);
-        let mut hi = Vec3::splat(f32::NEG_INFINITY);
-        for p in self.primitives.iter().flat_map(|p| &p.positions) {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-        }
-        (lo.as_dvec3(), hi.as_dvec3())
-    }
-
-    /// Centre and radius of a sphere around the model (the centre of its bounds).
-    pub fn bounding_sphere(&self) -> (DVec3, f64) {
-        let (lo, hi) = self.bounds();
-        let c = 0.5 * (lo + hi);
-        let r = self
-            .primitives
-            .iter()
-            .flat_map(|p| &p.positions)
-            .map(|p| (p.as_dvec3() - c).length())
-            .fold(0.0, f64::max);
-        (c, r)
-    }
-
-    /// Renders the model placed by `placement` into a cleared `width x height` frame seen by
-    /// `camera`, every covered pixel tagged `layer`.
-    pub fn render(
-        &self,
-        camera: &Camera,
-        placement: &Placement,
-        width: u32,
-        height: u32,
-        layer: LayerId,
-        out: &mut Frame,
-    ) -> Result<RasterStats> {
-        ModelRenderer::new().render(self, camera, placement, width, height, layer, out)
-    }
-
-    /// Renders into `out` at the pixels where `mask` is set only, depth-tested against what
-    /// `out` holds there (uncovered pixels are infinitely far). For filling interlayer holes.
-    pub fn render_masked(
-        &self,
-        camera: &Camera,
-        placement: &Placement,
-        layer: LayerId,
-        mask: &[bool],
-        out: &mut Frame,
-    ) -> Result<RasterStats> {
-        ModelRenderer::new().render_masked(self, camera, placement, layer, mask, out)
-    }
-
-    /// The model rendered by `camera` as a reference view (the paper's 3-D layer at its
-    /// reference pose).
-    pub fn reference_view(
-        &self,
-        camera: &Camera,
-        placement: &Placement,
-        width: u32,
-        height: u32,
-        layer: LayerId,
-    ) -> Result<ReferenceView> {
-        let mut frame = Frame::new(width, height)?;
-        self.render(camera, placement, width, height, layer, &mut frame)?;
-        ReferenceView::new(*camera, frame)
-    }
-}
-
-/// Renders models, reusing its vertex and rasterizer buffers from call to call.
-#[derive(Debug, Default)]
-pub struct ModelRenderer {
-    rasterizer: Rasterizer,
-    vertices: Vec<RasterVertex>,
-    /// Rasterizer parameters (near plane).
-    pub settings: RasterSettings,
-}
-
-impl ModelRenderer {
-    /// A renderer with empty buffers and default settings.
-    pub fn new() -> Self {
-        ModelRenderer::default()
-    }
-
-    /// See [`Model::render`].
-    #[allow(clippy::too_many_arguments)]
-    pub fn render(
-        &mut self,
-        model: &Model,
-        camera: &Camera,
-        placement: &Placement,
-        width: u32,
-        height: u32,
-        layer: LayerId,
-        out: &mut Frame,
-    ) -> Result<RasterStats> {
-        if out.width() != width || out.height() != height {
-            out.resize(width, height)?;
-        } else {
-            out.clear();
-        }
-        self.draw(model, camera, placement, layer, None, out)
-    }
-
-    /// See [`Model::render_masked`].
-    pub fn render_masked(
-        &mut self,
-        model: &Model,
-        camera: &Camera,
-        placement: &Placement,
-        layer: LayerId,
-        mask: &[bool],
-        out: &mut Frame,
-    ) -> Result<RasterStats> {
-        self.draw(model, camera, placement, layer, Some(mask), out)
-    }
-
-    /// Draws the model into `out` without clearing it (depth-tested against its content), at
-    /// the masked pixels only when a mask is given.
-    pub fn draw(
-        &mut self,
-        model: &Model,
-        camera: &Camera,
-        placement: &Placement,
-        layer: LayerId,
-        mask: Option<&[bool]>,
-        out: &mut Frame,
-    ) -> Result<RasterStats> {
-        camera.validate()?;
-        placement.validate()?;
-        // Model -> camera: X_c = R_c (s R_p X + t_p) + t_c.
-        let rc = camera.pose.rotation;
-        let m = (rc * placement.rotation * placement.scale).as_mat3();
-        let t = (rc * placement.translation + camera.pose.translation).as_vec3();
-        let normal_to_world = placement.rotation.as_mat3();
-        let light = placement_light(&model.shading);
-        let total: usize = model.primitives.iter().map(|p| p.positions.len()).sum();
-        self.vertices.clear();
-        self.vertices.resize(total, RasterVertex::default());
-        let mut ranges = Vec::with_capacity(model.primitives.len());
-        let mut start = 0;
-        for p in &model.primitives {
-            let material = model.materials.get(p.material).cloned().unwrap_or_default();
-            ranges.push((start, start + p.positions.len(), material));
-            start += p.positions.len();
-        }
-        let shade =
-            |p: &Primitive, first: usize, material: &MaterialData, out: &mut [RasterVertex]| {
-                shade_vertices(
-                    p,
-                    first,
-                    material,
-                    &m,
-                    t,
-                    &normal_to_world,
-                    light,
-                    &model.shading,
-                    out,
-                )
-            };
-        let pool = bevy::tasks::ComputeTaskPool::get_or_init(bevy::tasks::TaskPool::default);
-        if total < 8192 || pool.thread_num() <= 1 {
-            for (p, (s, e, material)) in model.primitives.iter().zip(&ranges) {
-                shade(p, 0, material, &mut self.vertices[*s..*e]);
-            }
-        } else {
-            // One task per primitive, the big ones cut into pieces of a few thousand vertices.
-            let shade = &shade;
-            pool.scope(|scope| {
-                let mut rest: &mut [RasterVertex] = &mut self.vertices;
-                for (p, (s, e, material)) in model.primitives.iter().zip(&ranges) {
-                    let (mine, tail) = std::mem::take(&mut rest).split_at_mut(e - s);
-                    rest = tail;
-                    for (k, piece) in mine.chunks_mut(SHADE_CHUNK).enumerate() {
-                        scope.spawn(async move { shade(p, k * SHADE_CHUNK, material, piece) });
-                    }
-                }
-            });
-        }
-        let calls: Vec<DrawCall<'_>> = model
-            .primitives
-            .iter()
-            .zip(&ranges)
-            .map(|(p, (s, e, material))| DrawCall {
-                vertices: &self.vertices[*s..*e],
-                indices: &p.indices,
-                texture: material
-                    .texture
-                    .filter(|_| !p.uvs.is_empty())
-                    .and_then(|(t, _)| model.textures.get(t)),
-                cull: if material.double_sided {
-                    CullMode::None
-                } else {
-                    CullMode::Back
-                },
-                alpha: material.alpha,
-            })
-            .collect();
-        self.rasterizer
-            .draw(out, &camera.intrinsics, &calls, layer, mask, &self.settings)
-    }
-}
-
-fn placement_light(shading: &Shading) -> Vec3 {
-    shading.light.normalize_or(DVec3::NEG_Y).as_vec3()
-}
-
-/// Vertices shaded per task.
-const SHADE_CHUNK: usize = 4096;
-
-/// Shades vertices `first..first + out.len()` of a primitive into `out`.
-#[allow(clippy::too_many_arguments)]
-fn shade_vertices(
-    p: &Primitive,
-    first: usize,
-    material: &MaterialData,
-    m: &Mat3,
-    t: Vec3,
-    normal_to_world: &Mat3,
-    light: Vec3,
-    shading: &Shading,
-    out: &mut [RasterVertex],
-) {
-    let positions = p.positions.get(first..).unwrap_or_default();
-    for ((i, pos), o) in (first..).zip(positions).zip(out.iter_mut()) {
-        let n = *normal_to_world * p.normals.get(i).copied().unwrap_or(Vec3::ZERO);
-        let ndl = n.dot(light);
-        let lambert = if material.double_sided {
-            ndl.abs()
-        } else {
-            ndl.max(0.0)
-        };
-        let shade = shading.ambient + shading.diffuse * lambert;
-        let vc = p.colors.get(i).copied().unwrap_or(Vec4::ONE);
-        let c = material.base_color * vc;
-        *o = RasterVertex {
-            position: *m * *pos + t,
-            uv: p.uvs.get(i).copied().unwrap_or(Vec2::ZERO),
-            color: Vec4::new(c.x * shade, c.y * shade, c.z * shade, c.w),
-        };
-    }
-}
-
-/// Reads one glTF document into a [`Model`].
-struct Loader<'a> {
-    base_dir: &'a Path,
-    source: &'a Path,
-    buffers: Vec<Vec<u8>>,
-    materials: Vec<MaterialData>,
-    /// glTF material index (None: the default material) -> index in `materials`.
-    material_map: HashMap<Option<usize>, usize>,
-    textures: Vec<Texture>,
-    /// glTF texture index -> index in `textures`.
-    texture_map: HashMap<usize, usize>,
-    warnings: Vec<String>,
-    /// Vertices baked so far.
-    baked: usize,
-}
-
-impl Loader<'_> {
     fn bad(&self, reason: impl Into<String>) -> IbrError {
         IbrError::bad_file(self.source, reason)
     }
 
-    fn load(mut self, doc: &gltf::Document) -> Result<Model> {
+    fn load(mut self, doc: &::gltf::Document) -> Result<Model> {
         let roots = root_nodes(doc);
         let mut primitives = Vec::new();
         // Explicit stack (no recursion: a deep chain of nodes must not overflow the stack) and a
@@ -508,17 +100,17 @@ impl Loader<'_> {
         })
     }
 
-    fn load_buffers(&mut self, doc: &gltf::Document, blob: Option<&[u8]>) -> Result<()> {
+    fn load_buffers(&mut self, doc: &::gltf::Document, blob: Option<&[u8]>) -> Result<()> {
         let mut buffers = Vec::new();
         for buffer in doc.buffers() {
             let i = buffer.index();
             let data = match buffer.source() {
-                gltf::buffer::Source::Bin => blob.map(<[u8]>::to_vec).ok_or_else(|| {
+                ::gltf::buffer::Source::Bin => blob.map(<[u8]>::to_vec).ok_or_else(|| {
                     self.bad(format!(
                         "buffer {i} refers to the GLB binary chunk, which is missing"
                     ))
                 })?,
-                gltf::buffer::Source::Uri(uri) => self.read_uri(uri, &format!("buffer {i}"))?,
+                ::gltf::buffer::Source::Uri(uri) => self.read_uri(uri, &format!("buffer {i}"))?,
             };
             if data.len() < buffer.length() {
                 return Err(self.bad(format!(
@@ -560,7 +152,7 @@ impl Loader<'_> {
 
     fn load_mesh(
         &mut self,
-        mesh: &gltf::Mesh<'_>,
+        mesh: &::gltf::Mesh<'_>,
         world: &DMat4,
         out: &mut Vec<Primitive>,
     ) -> Result<()> {
@@ -583,7 +175,7 @@ impl Loader<'_> {
                 name_suffix(mesh.name())
             );
             let mode = prim.mode();
-            use gltf::mesh::Mode;
+            use ::gltf::mesh::Mode;
             if !matches!(
                 mode,
                 Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
@@ -592,7 +184,7 @@ impl Loader<'_> {
                     .push(format!("{what}: {mode:?} primitives are not drawn"));
                 continue;
             }
-            let Some(pos_acc) = prim.get(&gltf::Semantic::Positions) else {
+            let Some(pos_acc) = prim.get(&::gltf::Semantic::Positions) else {
                 self.warnings
                     .push(format!("{what}: no POSITION attribute, skipped"));
                 continue;
@@ -632,7 +224,7 @@ impl Loader<'_> {
             let material = self.material(&prim.material())?;
             let mat = self.materials.get(material).cloned().unwrap_or_default();
             let uvs = match mat.texture {
-                Some((_, set)) => match prim.get(&gltf::Semantic::TexCoords(set)) {
+                Some((_, set)) => match prim.get(&::gltf::Semantic::TexCoords(set)) {
                     Some(acc) => {
                         let uv =
                             self.read_floats(&acc, 2, true, &format!("{what} TEXCOORD_{set}"))?;
@@ -653,11 +245,11 @@ impl Loader<'_> {
                 },
                 None => Vec::new(),
             };
-            let colors = match prim.get(&gltf::Semantic::Colors(0)) {
+            let colors = match prim.get(&::gltf::Semantic::Colors(0)) {
                 Some(acc) => {
                     let dims = match acc.dimensions() {
-                        gltf::accessor::Dimensions::Vec3 => 3,
-                        gltf::accessor::Dimensions::Vec4 => 4,
+                        ::gltf::accessor::Dimensions::Vec3 => 3,
+                        ::gltf::accessor::Dimensions::Vec4 => 4,
                         d => {
                             return Err(self
                                 .bad(format!("{what}: COLOR_0 must be VEC3 or VEC4, not {d:?}")));
@@ -676,7 +268,7 @@ impl Loader<'_> {
                 }
                 None => Vec::new(),
             };
-            let normals = match prim.get(&gltf::Semantic::Normals) {
+            let normals = match prim.get(&::gltf::Semantic::Normals) {
                 Some(acc) => {
                     let raw = self.read_floats(&acc, 3, false, &format!("{what} NORMAL"))?;
                     if raw.len() / 3 != n {
@@ -724,7 +316,7 @@ impl Loader<'_> {
     }
 
     /// The index (in `self.materials`) of a glTF material, converting it on first use.
-    fn material(&mut self, m: &gltf::Material<'_>) -> Result<usize> {
+    fn material(&mut self, m: &::gltf::Material<'_>) -> Result<usize> {
         if let Some(&i) = self.material_map.get(&m.index()) {
             return Ok(i);
         }
@@ -745,11 +337,11 @@ impl Loader<'_> {
             None => None,
         };
         let alpha = match m.alpha_mode() {
-            gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
-            gltf::material::AlphaMode::Mask => AlphaMode::Mask {
+            ::gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
+            ::gltf::material::AlphaMode::Mask => AlphaMode::Mask {
                 cutoff: m.alpha_cutoff().unwrap_or(0.5),
             },
-            gltf::material::AlphaMode::Blend => AlphaMode::Blend,
+            ::gltf::material::AlphaMode::Blend => AlphaMode::Blend,
         };
         let data = MaterialData {
             base_color: Vec4::from_array(f),
@@ -763,14 +355,14 @@ impl Loader<'_> {
         Ok(i)
     }
 
-    fn texture(&mut self, t: &gltf::Texture<'_>, what: &str) -> Result<usize> {
+    fn texture(&mut self, t: &::gltf::Texture<'_>, what: &str) -> Result<usize> {
         if let Some(&i) = self.texture_map.get(&t.index()) {
             return Ok(i);
         }
         let image = t.source();
         let label = format!("{what} base colour texture (image {})", image.index());
         let (bytes, name) = match image.source() {
-            gltf::image::Source::View { view, .. } => {
+            ::gltf::image::Source::View { view, .. } => {
                 let data = self.view_bytes(&view, &label)?;
                 (
                     data.to_vec(),
@@ -778,7 +370,7 @@ impl Loader<'_> {
                         .with_extension(format!("glb#image{}", image.index())),
                 )
             }
-            gltf::image::Source::Uri { uri, .. } => {
+            ::gltf::image::Source::Uri { uri, .. } => {
                 let name = if uri.starts_with("data:") {
                     PathBuf::from(format!("{}#image{}", self.source.display(), image.index()))
                 } else {
@@ -798,19 +390,19 @@ impl Loader<'_> {
             ));
         }
         let sampler = t.sampler();
-        let wrap = |w: gltf::texture::WrappingMode| match w {
-            gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
-            gltf::texture::WrappingMode::MirroredRepeat => Wrap::MirroredRepeat,
-            gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+        let wrap = |w: ::gltf::texture::WrappingMode| match w {
+            ::gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
+            ::gltf::texture::WrappingMode::MirroredRepeat => Wrap::MirroredRepeat,
+            ::gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
         };
         let filter = match sampler.mag_filter() {
-            Some(gltf::texture::MagFilter::Nearest) => Filter::Nearest,
+            Some(::gltf::texture::MagFilter::Nearest) => Filter::Nearest,
             _ => Filter::Linear,
         };
         // Mipmaps unless the sampler asks for plain nearest or linear minification.
         let mipmaps = !matches!(
             sampler.min_filter(),
-            Some(gltf::texture::MinFilter::Nearest | gltf::texture::MinFilter::Linear)
+            Some(::gltf::texture::MinFilter::Nearest | ::gltf::texture::MinFilter::Linear)
         );
         let tex = Texture::from_srgba8(img.width, img.height, &img.pixels)?
             .with_sampler(wrap(sampler.wrap_s()), wrap(sampler.wrap_t()), filter)
@@ -822,7 +414,7 @@ impl Loader<'_> {
     }
 
     /// The bytes of a buffer view, bounds-checked.
-    fn view_bytes(&self, view: &gltf::buffer::View<'_>, what: &str) -> Result<&[u8]> {
+    fn view_bytes(&self, view: &::gltf::buffer::View<'_>, what: &str) -> Result<&[u8]> {
         let b = view.buffer().index();
         let data = self
             .buffers
@@ -847,12 +439,12 @@ impl Loader<'_> {
     /// 32-bit floats are accepted.
     fn read_floats(
         &self,
-        acc: &gltf::Accessor<'_>,
+        acc: &::gltf::Accessor<'_>,
         dims: usize,
         normalized_ints: bool,
         what: &str,
     ) -> Result<Vec<f32>> {
-        use gltf::accessor::DataType;
+        use ::gltf::accessor::DataType;
         let got = dims_of(acc.dimensions());
         if got != Some(dims) {
             return Err(self.bad(format!(
@@ -882,8 +474,8 @@ impl Loader<'_> {
     }
 
     /// Reads a scalar index accessor (U8, U16 or U32).
-    fn read_indices(&self, acc: &gltf::Accessor<'_>, what: &str) -> Result<Vec<u32>> {
-        use gltf::accessor::DataType;
+    fn read_indices(&self, acc: &::gltf::Accessor<'_>, what: &str) -> Result<Vec<u32>> {
+        use ::gltf::accessor::DataType;
         if dims_of(acc.dimensions()) != Some(1) {
             return Err(self.bad(format!("{what}: accessor {} is not SCALAR", acc.index())));
         }
@@ -910,7 +502,7 @@ impl Loader<'_> {
     /// applied), `count * dims * component size` bytes.
     fn read_components(
         &self,
-        acc: &gltf::Accessor<'_>,
+        acc: &::gltf::Accessor<'_>,
         dims: usize,
         what: &str,
     ) -> Result<Vec<u8>> {
@@ -983,13 +575,13 @@ impl Loader<'_> {
 
     fn apply_sparse(
         &self,
-        sparse: &gltf::accessor::sparse::Sparse<'_>,
+        sparse: &::gltf::accessor::sparse::Sparse<'_>,
         elem: usize,
         count: usize,
         out: &mut [u8],
         what: &str,
     ) -> Result<()> {
-        use gltf::accessor::sparse::IndexType;
+        use ::gltf::accessor::sparse::IndexType;
         let n = sparse.count();
         let idx = sparse.indices();
         let isize = match idx.index_type() {
@@ -1041,7 +633,7 @@ impl Loader<'_> {
 
 /// The root nodes of the default scene, of the first scene if none is marked default, or (a
 /// file without scenes) every node that is nobody's child.
-fn root_nodes(doc: &gltf::Document) -> Vec<usize> {
+fn root_nodes(doc: &::gltf::Document) -> Vec<usize> {
     if let Some(scene) = doc.default_scene().or_else(|| doc.scenes().next()) {
         return scene.nodes().map(|n| n.index()).collect();
     }
@@ -1060,8 +652,8 @@ fn name_suffix(name: Option<&str>) -> String {
     name.map(|n| format!(" ({n:?})")).unwrap_or_default()
 }
 
-fn dims_of(d: gltf::accessor::Dimensions) -> Option<usize> {
-    use gltf::accessor::Dimensions;
+fn dims_of(d: ::gltf::accessor::Dimensions) -> Option<usize> {
+    use ::gltf::accessor::Dimensions;
     match d {
         Dimensions::Scalar => Some(1),
         Dimensions::Vec2 => Some(2),
@@ -1071,8 +663,8 @@ fn dims_of(d: gltf::accessor::Dimensions) -> Option<usize> {
     }
 }
 
-fn component_size(ty: gltf::accessor::DataType) -> usize {
-    use gltf::accessor::DataType;
+fn component_size(ty: ::gltf::accessor::DataType) -> usize {
+    use ::gltf::accessor::DataType;
     match ty {
         DataType::I8 | DataType::U8 => 1,
         DataType::I16 | DataType::U16 => 2,
@@ -1081,8 +673,8 @@ fn component_size(ty: gltf::accessor::DataType) -> usize {
 }
 
 /// A float or normalised integer component (glTF's normalisation rules).
-fn component_value(ty: gltf::accessor::DataType, c: &[u8]) -> f32 {
-    use gltf::accessor::DataType;
+fn component_value(ty: ::gltf::accessor::DataType, c: &[u8]) -> f32 {
+    use ::gltf::accessor::DataType;
     match (ty, c) {
         (DataType::F32, [a, b, c, d]) => f32::from_le_bytes([*a, *b, *c, *d]),
         (DataType::U8, [a]) => *a as f32 / 255.0,
@@ -1094,8 +686,8 @@ fn component_value(ty: gltf::accessor::DataType, c: &[u8]) -> f32 {
 }
 
 /// Triangle list from a triangle list, strip or fan's vertex order.
-fn triangles(mode: gltf::mesh::Mode, order: &[u32]) -> std::result::Result<Vec<u32>, String> {
-    use gltf::mesh::Mode;
+fn triangles(mode: ::gltf::mesh::Mode, order: &[u32]) -> std::result::Result<Vec<u32>, String> {
+    use ::gltf::mesh::Mode;
     let n = order.len();
     let mut out = Vec::new();
     match mode {
@@ -1254,7 +846,7 @@ mod tests {
 
     #[test]
     fn strips_and_fans_become_lists_with_one_winding() {
-        use gltf::mesh::Mode;
+        use ::gltf::mesh::Mode;
         assert_eq!(
             triangles(Mode::TriangleStrip, &[0, 1, 2, 3]).unwrap(),
             vec![0, 1, 2, 2, 1, 3]

@@ -6,16 +6,16 @@ use glam::{DVec2, DVec3};
 
 use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result};
+use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+use crate::holes::HoleMap;
 use crate::layer::cutout::CutOut;
 use crate::layer::model::{Model, ModelRenderer};
 use crate::layer::video::VideoClip;
-use crate::render::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
-use crate::render::holes::HoleMap;
-use crate::render::transfer::{TransferMap, TransferOrder};
-use crate::render::view::{RenderSettings, ViewRenderer};
+use crate::transfer::{TransferMap, TransferOrder};
+use crate::view::{RenderSettings, ViewRenderer};
 
-use super::composite::{LayerDrawing, PixelRect};
-use super::placement::Placement;
+use super::drawing::{LayerDrawing, PixelRect};
+use crate::placement::Placement;
 
 /// The source of a layer: the data its reference index selected.
 ///

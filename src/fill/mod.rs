@@ -1,0 +1,13 @@
+//! Filling the holes a transfer leaves, by kind (paper: "Hole filling").
+//!
+//! - [`crack`]: magnification cracks one or two pixels wide, closed across the crack;
+//! - [`ewa`]: the other intralayer holes, by Elliptical Weighted Average interpolation of the
+//!   layer around them;
+//! - [`interlayer`]: disocclusions between layers, from the original layers' hidden pixels by
+//!   forward or inverse mapping.
+//!
+//! No fill mixes two layers in one pixel.
+
+pub mod crack;
+pub mod ewa;
+pub mod interlayer;

@@ -1,0 +1,279 @@
+//! The exterior: hole pixels no reference sees, found on runs with a union-find.
+
+use super::*;
+
+/// Joins each run with the runs of the row above that touch it (8-connected: their column
+/// ranges overlap once widened by one) and have its class; the earlier run stays the root, so
+/// that roots come in row-major order.
+pub(super) fn join_rows(runs: &[Run], row_first: &[u32], parent: &mut [u32]) {
+    for y in 1..row_first.len().saturating_sub(1) {
+        let (a0, a1) = (row_first[y - 1] as usize, row_first[y] as usize);
+        let b1 = row_first[y + 1] as usize;
+        let mut i = a0;
+        for j in a1..b1 {
+            let b = runs[j];
+            while i < a1 && runs[i].x1 < b.x0 {
+                i += 1;
+            }
+            let mut k = i;
+            while k < a1 && runs[k].x0 <= b.x1 {
+                if runs[k].class == b.class {
+                    let (ra, rb) = (find(parent, k as u32), find(parent, j as u32));
+                    if ra != rb {
+                        let (lo, hi) = (ra.min(rb), ra.max(rb));
+                        parent[hi as usize] = lo;
+                    }
+                }
+                k += 1;
+            }
+        }
+    }
+}
+
+/// Step 3 of [`classify`]: the exterior, hole pixels farther than the margin from every sample
+/// that connect to the frame border through such pixels (the *core*), grown by the margin so
+/// that the rim between them and the samples goes with them.
+///
+/// Within the margin of a core pixel every pixel is a hole (its breadth-first distance is its
+/// chessboard distance to the nearest covered pixel), so the growth through the hole is the
+/// plain chessboard dilation of the core: done on runs, rows widened by the margin and merged
+/// with the rows within the margin.
+pub(super) fn exterior(g: Grid, map: &mut HoleMap) {
+    let (w, h) = (g.w, g.h);
+    let margin = map.exterior_margin;
+    let m = margin as u32;
+    let HoleMap {
+        label,
+        distance,
+        far,
+        scan,
+        runs,
+        row_first,
+        parent,
+        spans,
+        span_rows,
+        merged,
+        ..
+    } = map;
+    // Runs of deep pixels: with margin 0 every hole, else some of those with no covered
+    // neighbour.
+    let deep = |d: u16| d == 0 || d > margin;
+    let source = if margin == 0 { &scan[..] } else { &far[..] };
+    runs.clear();
+    row_first.clear();
+    row_first.resize(h as usize + 1, 0);
+    let mut row = 0usize;
+    let mut next = u32::MAX;
+    for &p in source {
+        if !deep(distance[p as usize]) {
+            continue;
+        }
+        if p == next
+            && let Some(r) = runs.last_mut()
+        {
+            r.x1 += 1;
+            next = if r.x1 < w { p + 1 } else { u32::MAX };
+            continue;
+        }
+        let (x, y) = g.xy(p);
+        next = if x + 1 < w { p + 1 } else { u32::MAX };
+        while row <= y as usize {
+            row_first[row] = runs.len() as u32;
+            row += 1;
+        }
+        runs.push(Run::new(x, y, 0));
+    }
+    if runs.is_empty() {
+        return;
+    }
+    while row <= h as usize {
+        row_first[row] = runs.len() as u32;
+        row += 1;
+    }
+    parent.clear();
+    parent.extend(0..runs.len() as u32);
+    join_rows(runs, row_first, parent);
+    // Roots of the deep sets that reach the frame border (`class` marks them).
+    for r in 0..runs.len() {
+        let run = runs[r];
+        if run.y == 0 || run.y + 1 == h || run.x0 == 0 || run.x1 == w {
+            let root = find(parent, r as u32) as usize;
+            runs[root].class = 1;
+        }
+    }
+    // The core's rows widened by the margin: `spans`, grouped by row in `span_rows`
+    // (row, first, end).
+    spans.clear();
+    span_rows.clear();
+    for r in 0..runs.len() {
+        let root = find(parent, r as u32) as usize;
+        if runs[root].class == 0 {
+            continue;
+        }
+        let run = runs[r];
+        let (a, b) = (run.x0.saturating_sub(m), run.x1.saturating_add(m).min(w));
+        match span_rows.last_mut() {
+            Some(last) if last.0 == run.y => {
+                // Runs of a row come left to right, so their widened spans start in order.
+                let top = &mut spans[last.2 as usize - 1];
+                if a <= top.1 {
+                    top.1 = top.1.max(b);
+                } else {
+                    spans.push((a, b));
+                    last.2 += 1;
+                }
+            }
+            _ => {
+                spans.push((a, b));
+                span_rows.push((run.y, spans.len() as u32 - 1, spans.len() as u32));
+            }
+        }
+    }
+    // Each row takes the union of the spans of the core rows within the margin.
+    let (mut lo, mut hi) = (0usize, 0usize);
+    let first = span_rows.first().map_or(0, |r| r.0.saturating_sub(m));
+    let last = span_rows
+        .last()
+        .map_or(0, |r| r.0.saturating_add(m).min(h - 1));
+    for y in first..=last {
+        while lo < span_rows.len() && span_rows[lo].0.saturating_add(m) < y {
+            lo += 1;
+        }
+        while hi < span_rows.len() && span_rows[hi].0 <= y.saturating_add(m) {
+            hi += 1;
+        }
+        if lo >= hi {
+            continue;
+        }
+        let at = y as usize * w as usize;
+        let mut fill = |(a, b): (u32, u32)| label[at + a as usize..at + b as usize].fill(EXTERIOR);
+        if hi - lo == 1 {
+            let (_, s0, s1) = span_rows[lo];
+            spans[s0 as usize..s1 as usize]
+                .iter()
+                .copied()
+                .for_each(fill);
+            continue;
+        }
+        merged.clear();
+        for &(_, s0, s1) in &span_rows[lo..hi] {
+            merged.extend_from_slice(&spans[s0 as usize..s1 as usize]);
+        }
+        merged.sort_unstable();
+        let mut cur = merged[0];
+        for &(a, b) in &merged[1..] {
+            if a <= cur.1 {
+                cur.1 = cur.1.max(b);
+            } else {
+                fill(cur);
+                cur = (a, b);
+            }
+        }
+        fill(cur);
+    }
+}
+
+/// Stage 3 of the classification: every crack pixel 8-adjacent to an interlayer component
+/// joins it (the first such neighbour's, decided on the labelling before any pixel moves);
+/// crack components left empty go, and the pixel lists, bounds and counts follow.
+pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
+    if map.counts.interlayer == 0 {
+        return;
+    }
+    let HoleMap {
+        label,
+        distance,
+        components,
+        pixels,
+        runs,
+        frontier: tips,
+        parent: into,
+        offsets: remap,
+        counts,
+        ..
+    } = map;
+    tips.clear();
+    into.clear();
+    for c in components.iter().filter(|c| c.crack) {
+        for &p in &pixels[c.pixels.0 as usize..c.pixels.1 as usize] {
+            let mut target = None;
+            g.each_neighbour(p, |q| {
+                let l = label[q];
+                if target.is_none()
+                    && l < CRACK
+                    && components[l as usize].kind == HoleKind::Interlayer
+                {
+                    target = Some(l);
+                }
+            });
+            if let Some(t) = target {
+                tips.push(p);
+                into.push(t);
+            }
+        }
+    }
+    if tips.is_empty() {
+        return;
+    }
+    for (&p, &t) in tips.iter().zip(into.iter()) {
+        let from = label[p as usize] as usize;
+        label[p as usize] = t;
+        components[from].pixel_count -= 1;
+        components[t as usize].pixel_count += 1;
+    }
+    counts.intralayer -= tips.len();
+    counts.interlayer += tips.len();
+    // New component indices, without the emptied ones.
+    remap.clear();
+    let mut kept = 0u32;
+    for c in components.iter() {
+        remap.push(kept);
+        if c.pixel_count > 0 {
+            kept += 1;
+        } else {
+            counts.components[c.kind.index()] -= 1;
+        }
+    }
+    let mut at = 0u32;
+    let mut slot = 0;
+    for k in 0..components.len() {
+        if components[k].pixel_count == 0 {
+            continue;
+        }
+        let mut c = components[k].clone();
+        c.pixels = (at, at);
+        c.bounds = [u32::MAX, u32::MAX, 0, 0];
+        c.max_distance = 0;
+        at += c.pixel_count;
+        components[slot] = c;
+        slot += 1;
+    }
+    components.truncate(slot);
+    // The pixel lists again, row-major within each component, with bounds and distances.
+    let (w, h) = (g.w, g.h);
+    // The runs of the labelling cover the hole pixels in row-major order.
+    for run in runs.iter() {
+        let y = run.y;
+        for x in run.x0..run.x1 {
+            let p = y * w + x;
+            let l = &mut label[p as usize];
+            *l = remap[*l as usize];
+            let c = &mut components[*l as usize];
+            pixels[c.pixels.1 as usize] = p;
+            c.pixels.1 += 1;
+            let b = &mut c.bounds;
+            b[0] = b[0].min(x);
+            b[1] = b[1].min(y);
+            b[2] = b[2].max(x);
+            b[3] = b[3].max(y);
+            c.max_distance = c.max_distance.max(match distance[p as usize] {
+                0 => u16::MAX,
+                d => d,
+            });
+        }
+    }
+    for c in components.iter_mut() {
+        let [x0, y0, x1, y1] = c.bounds;
+        c.touches_border = x0 == 0 || y0 == 0 || x1 == w - 1 || y1 == h - 1;
+    }
+}

@@ -1,0 +1,219 @@
+//! Reading a scene file and checking it before anything is loaded.
+
+use std::path::{Path, PathBuf};
+
+use crate::error::{IbrError, Result, ensure_finite};
+use crate::frame::{NO_LAYER, check_size};
+use crate::layer::cutout::DepthProfile;
+use crate::layer::depth::DepthKind;
+
+use super::*;
+
+impl SceneDescription {
+    /// Reads and validates a scene file; parse errors carry the file, line and column.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| IbrError::io(path, e))?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        Self::parse(&text, path, base)
+    }
+
+    /// Parses and validates scene text; `source` names it in errors and `base_dir` resolves its
+    /// relative paths.
+    pub fn parse(
+        text: &str,
+        source: impl AsRef<Path>,
+        base_dir: impl Into<PathBuf>,
+    ) -> Result<Self> {
+        let source = source.as_ref();
+        let options = ron::Options::default()
+            .with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME);
+        let mut scene: SceneDescription = options.from_str(text).map_err(|e| IbrError::Scene {
+            path: source.to_path_buf(),
+            reason: format!(
+                "line {}, column {}: {}",
+                e.span.start.line, e.span.start.col, e.code
+            ),
+        })?;
+        scene.base_dir = base_dir.into();
+        scene.source_path = source.to_path_buf();
+        scene.validate()?;
+        Ok(scene)
+    }
+
+    /// The scene as RON text.
+    pub fn to_ron(&self) -> Result<String> {
+        ron::ser::to_string_pretty(self, ron::ser::PrettyConfig::default())
+            .map_err(|e| IbrError::Invalid(format!("cannot write the scene as RON: {e}")))
+    }
+
+    pub(super) fn error(&self, reason: impl Into<String>) -> IbrError {
+        IbrError::Scene {
+            path: self.source_path.clone(),
+            reason: reason.into(),
+        }
+    }
+
+    pub(super) fn layer_error(&self, i: usize, e: IbrError) -> IbrError {
+        let name = self.layers.get(i).map_or("?", |l| l.name.as_str());
+        self.error(format!("layer {i} ({name:?}): {e}"))
+    }
+
+    /// Checks every number and setting of the scene without reading its files.
+    pub fn validate(&self) -> Result<()> {
+        if self.layers.is_empty() {
+            return Err(self.error("the scene has no layers (the first one is the background)"));
+        }
+        if self.layers.len() >= NO_LAYER as usize {
+            return Err(self.error(format!(
+                "too many layers ({}), at most {}",
+                self.layers.len(),
+                NO_LAYER - 1
+            )));
+        }
+        for (i, layer) in self.layers.iter().enumerate() {
+            self.validate_layer(i, layer)
+                .map_err(|e| self.layer_error(i, e))?;
+        }
+        if !self.layers[0].pose.is_identity() {
+            return Err(self.layer_error(
+                0,
+                IbrError::Invalid(
+                    "the background fixes the environment frame: its pose must be the identity"
+                        .into(),
+                ),
+            ));
+        }
+        self.validate_path()
+            .map_err(|e| self.error(format!("camera_path: {e}")))?;
+        if let Some(out) = &self.output {
+            let r = &out.render;
+            r.transfer()
+                .validate()
+                .and_then(|_| r.ewa.validate())
+                .map_err(|e| self.error(format!("output: {e}")))?;
+        }
+        Ok(())
+    }
+
+    pub(super) fn validate_layer(&self, i: usize, layer: &LayerDescription) -> Result<()> {
+        layer.pose.to_placement()?;
+        match &layer.source {
+            LayerSourceDescription::DepthImage {
+                depth,
+                intrinsics,
+                second_view,
+                mesh,
+                ..
+            } => {
+                intrinsics.validate()?;
+                encoding(depth.scale, depth.invalid).validate()?;
+                if let DepthKind::Disparity { baseline, doffs } = depth.kind {
+                    ensure_finite("disparity baseline / doffs", &[baseline, doffs])?;
+                    if baseline <= 0.0 {
+                        return Err(IbrError::Invalid(format!(
+                            "stereo baseline must be positive, got {baseline}"
+                        )));
+                    }
+                }
+                mesh.validate()?;
+                if let Some(sv) = second_view {
+                    match &sv.camera {
+                        Some(c) => {
+                            c.camera(*intrinsics)?;
+                        }
+                        None if matches!(depth.kind, DepthKind::Depth) => {
+                            return Err(IbrError::Invalid(
+                                "second_view needs a camera unless the depth map is a disparity map".into(),
+                            ));
+                        }
+                        None => {}
+                    }
+                }
+            }
+            LayerSourceDescription::ImagePair {
+                correspondence,
+                intrinsics1,
+                camera2,
+                settings,
+                ..
+            } => {
+                intrinsics1.validate()?;
+                camera2.camera(*intrinsics1)?;
+                encoding(correspondence.scale, correspondence.invalid).validate()?;
+                settings.mesh.validate()?;
+                ensure_finite("epipolar tolerance", &[settings.epipolar_tolerance_px])?;
+                if settings.epipolar_tolerance_px < 0.0 {
+                    return Err(IbrError::Invalid(
+                        "epipolar tolerance must not be negative".into(),
+                    ));
+                }
+            }
+            LayerSourceDescription::Photographs(p) => p.validate()?,
+            LayerSourceDescription::CutOut(c) => {
+                ensure_finite("cut-out depth / depth_scale", &[c.depth, c.depth_scale])?;
+                if !(c.depth > 0.0) {
+                    return Err(IbrError::Invalid(format!(
+                        "cut-out depth must be positive, got {}",
+                        c.depth
+                    )));
+                }
+                if let Some(f) = c.focal {
+                    ensure_finite("cut-out focal", &[f])?;
+                    if !(f > 0.0) {
+                        return Err(IbrError::Invalid(format!(
+                            "cut-out focal length must be positive, got {f}"
+                        )));
+                    }
+                } else if i == 0 {
+                    return Err(IbrError::Invalid(
+                        "a cut-out background needs its focal length".into(),
+                    ));
+                }
+                if i == 0 && c.profile == DepthProfile::Background {
+                    return Err(IbrError::Invalid(
+                        "the background cannot take its depth from the background".into(),
+                    ));
+                }
+            }
+            LayerSourceDescription::Model(_) if i == 0 => {
+                return Err(IbrError::Invalid(
+                    "the background must be made of reference views, not a 3-D model".into(),
+                ));
+            }
+            LayerSourceDescription::Model(_) => {}
+            LayerSourceDescription::Video(v) => {
+                ensure_finite("video rate", &[v.rate])?;
+            }
+        }
+        if let Some(p) = layer.pivot {
+            ensure_finite("layer pivot", &p)?;
+        }
+        Ok(())
+    }
+
+    pub(super) fn validate_path(&self) -> Result<()> {
+        let path = &self.camera_path;
+        if path.keyframes.is_empty() {
+            return Err(IbrError::Invalid("no keyframes".into()));
+        }
+        for (i, k) in path.keyframes.iter().enumerate() {
+            ensure_finite(
+                &format!("keyframe {i}"),
+                &[&k.position[..], &k.rotation_deg[..]].concat(),
+            )?;
+            if k.frames == 0 {
+                return Err(IbrError::Invalid(format!(
+                    "keyframe {i} has frames: 0 (at least 1)"
+                )));
+            }
+        }
+        if let Some([w, h]) = path.size {
+            check_size(w, h)?;
+        }
+        if let Some(k) = &path.intrinsics {
+            k.validate()?;
+        }
+        Ok(())
+    }
+}
