@@ -38,10 +38,10 @@ use std::sync::Arc;
 use bevy_layered_ibr::composite::{Environment, LayerSource};
 use bevy_layered_ibr::holes::{HoleMap, classify};
 use bevy_layered_ibr::placement::Placement;
-use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::scene::{LayerSourceDescription, SceneDescription};
 use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::vision::*;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use glam::{DQuat, DVec3};
 

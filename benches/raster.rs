@@ -23,7 +23,7 @@ use bevy_layered_ibr::composite::{Environment, LayerSource};
 use bevy_layered_ibr::layer::model::{Model, ModelRenderer};
 use bevy_layered_ibr::layer::video::VideoClip;
 use bevy_layered_ibr::placement::Placement;
-use bevy_layered_ibr::prelude::*;
+use bevy_layered_ibr::vision::*;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use glam::{DMat3, DQuat, DVec3};
 

@@ -14,9 +14,9 @@ use std::hint::black_box;
 
 use bevy_layered_ibr::fill::ewa::EwaFill;
 use bevy_layered_ibr::holes::{HoleMap, classify};
-use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::transfer::{ForwardTransfer, TransferOrder};
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::vision::*;
 use criterion::{BatchSize, Criterion, Throughput, criterion_group, criterion_main};
 use glam::{DVec2, DVec3};
 

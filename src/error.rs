@@ -50,6 +50,31 @@ pub enum IbrError {
     /// A parameter outside its valid range (a zero size, a negative scale, ...).
     #[error("invalid parameter: {0}")]
     Invalid(String),
+    /// An asset loaded through Bevy's asset server (a scene file) failed to load.
+    #[error("the {what} asset {path} failed to load: {reason}")]
+    AssetFailed {
+        /// What kind of asset (`scene`, ...).
+        what: String,
+        /// Its asset path.
+        path: String,
+        /// What the asset server said.
+        reason: String,
+    },
+    /// More than one layer is marked as the background; the marked layer that was already the
+    /// background stays, the others get this error.
+    #[error("a second layer has the Background marker; only one layer can be the background")]
+    SecondBackground,
+    /// An index past the end of what it indexes: a reference index of a layer source, a video
+    /// frame, a layer of a scene.
+    #[error("{what} {index} is out of range (there are {len})")]
+    IndexOutOfRange {
+        /// What the index selects, with the file or source it indexes where there is one.
+        what: String,
+        /// The index asked for.
+        index: usize,
+        /// How many there are.
+        len: usize,
+    },
     /// A scene description that does not parse or refers to something that does not exist.
     #[error("scene {path}: {reason}")]
     Scene {

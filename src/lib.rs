@@ -11,10 +11,11 @@
 //! Weighted Average interpolation) or *interlayer* (filled from the original layers).
 //!
 //! The numerical core ([`camera`], [`geometry`], [`layer`], [`transfer`], [`holes`], [`fill`], [`composite`], [`view`]) knows nothing of Bevy's
-//! ECS and can be used on its own.
+//! ECS and can be used on its own; [`vision`] glob-imports it. A Bevy app imports [`prelude`]
+//! beside Bevy's own.
 //!
 //! ```
-//! use bevy_layered_ibr::prelude::*;
+//! use bevy_layered_ibr::vision::*;
 //! use glam::{DVec2, DVec3};
 //!
 //! // A fronto-parallel plane at depth 4 seen by a 64x48 camera...
@@ -60,12 +61,31 @@ pub mod scene;
 pub mod transfer;
 pub mod view;
 
-/// The types most users need.
+/// What a Bevy app needs, made to be glob-imported beside `use bevy::prelude::*;`: the plugin,
+/// its components, resources, messages and sets, and the core types they carry (intrinsics, a
+/// pose, a placement, a layer source, the render settings, the error).
+///
+/// It exports no `Camera` and no `Result`, which Bevy's prelude has too; the vision core's are
+/// [`camera::Camera`] and [`error::Result`], and [`vision`] glob-imports the whole core for
+/// programs without the ECS.
+///
+/// ```
+/// use bevy::prelude::*;
+/// use bevy_layered_ibr::prelude::*;
+///
+/// let mut app = App::new();
+/// app.add_plugins((MinimalPlugins, AssetPlugin::default(), bevy::image::ImagePlugin::default()))
+///     .add_plugins(LayeredIbrPlugin::default());
+/// // Bevy's `Camera` and `Result` stay Bevy's.
+/// let _: Option<&Camera> = None;
+/// let _: Result<()> = Ok(());
+/// // The core's are one path away.
+/// let _: bevy_layered_ibr::error::Result<()> = Err(IbrError::SecondBackground);
+/// ```
 pub mod prelude {
-    pub use crate::camera::{Camera, Intrinsics, Pose};
-    pub use crate::composite::{Environment, LayerSource};
-    pub use crate::error::{IbrError, Result};
-    pub use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+    pub use crate::camera::{Intrinsics, Pose};
+    pub use crate::composite::LayerSource;
+    pub use crate::error::IbrError;
     pub use crate::holes::HoleKind;
     pub use crate::placement::Placement;
     pub use crate::plugin::{
@@ -74,6 +94,21 @@ pub mod prelude {
         ImageCutOut, LayerError, LayeredIbrPlugin, ReferenceIndex, RegistrationFinished,
         SourceProvider, ViewOverlay, ibr_task_pool_options, new_view_image,
     };
+    pub use crate::scene::{PhotographsDescription, SceneDescription};
+    pub use crate::view::{InterlayerFill, RenderMethod, RenderSettings, ViewSettings};
+}
+
+/// The vision core in one glob import, for programs without Bevy's ECS:
+/// `use bevy_layered_ibr::vision::*;` gives the camera model, the frame buffers, the
+/// environment and its renderers, the transfer map and the crate's [`Result`](error::Result).
+/// Every item also lives under its own module ([`camera`], [`frame`], [`composite`], ...).
+pub mod vision {
+    pub use crate::camera::{Camera, Intrinsics, Pose};
+    pub use crate::composite::{Environment, LayerSource};
+    pub use crate::error::{IbrError, Result};
+    pub use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
+    pub use crate::holes::HoleKind;
+    pub use crate::placement::Placement;
     pub use crate::scene::{PhotographsDescription, RegistrationReport, SceneDescription};
     pub use crate::transfer::{TransferMap, TransferOrder};
     pub use crate::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};

@@ -14,8 +14,8 @@ use bevy_layered_ibr::holes::HoleKind;
 use bevy_layered_ibr::layer::cutout::{CutOut, DepthProfile};
 use bevy_layered_ibr::metrics::psnr;
 use bevy_layered_ibr::placement::Placement;
-use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};
+use bevy_layered_ibr::vision::*;
 use glam::{DMat3, DQuat, DVec2, DVec3};
 
 // ---------------------------------------------------------------------------------------------

@@ -4,8 +4,8 @@ mod ibr_scenes;
 
 use bevy_layered_ibr::frame::NO_LAYER;
 use bevy_layered_ibr::holes::{HoleKind, HoleMap, classify};
-use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::vision::*;
 use glam::{DVec2, DVec3};
 use ibr_scenes::*;
 
@@ -311,7 +311,7 @@ fn a_crack_that_runs_into_a_disocclusion_between_layers_stays_intralayer() {
 mod reference {
     use bevy_layered_ibr::frame::NO_LAYER;
     use bevy_layered_ibr::holes::{HoleKind, crack_ends};
-    use bevy_layered_ibr::prelude::*;
+    use bevy_layered_ibr::vision::*;
     use std::collections::VecDeque;
 
     /// A pixel's class before the components are known.

@@ -12,12 +12,12 @@ use std::path::{Path, PathBuf};
 use bevy_layered_ibr::layer::model::{Model, ModelRenderer, Shading};
 use bevy_layered_ibr::metrics::psnr;
 use bevy_layered_ibr::placement::Placement;
-use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::raster::{
     AlphaMode, CullMode, DrawCall, Filter, RasterSettings, RasterVertex, Rasterizer, Texture, Wrap,
     encode_srgb8, srgb_decode_table,
 };
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::vision::*;
 use glam::{DMat3, DQuat, DVec2, DVec3, Vec2, Vec3, Vec4};
 
 fn models() -> PathBuf {

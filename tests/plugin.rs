@@ -9,14 +9,13 @@ use std::time::Duration;
 use bevy::asset::AssetPlugin;
 use bevy::image::ImagePlugin;
 use bevy::prelude::*;
-use bevy_layered_ibr::camera::{Camera as IbrCamera, Intrinsics, Pose};
-use bevy_layered_ibr::composite::{Environment, LayerSource};
+use bevy_layered_ibr::composite::Environment;
 use bevy_layered_ibr::frame::{Frame, NO_LAYER, ReferenceView};
-use bevy_layered_ibr::placement::Placement;
 use bevy_layered_ibr::plugin::*;
+use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::registration::{CacheStatus, Stage};
-use bevy_layered_ibr::scene::SceneDescription;
-use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};
+use bevy_layered_ibr::view::EnvironmentRenderer;
+use bevy_layered_ibr::vision;
 use glam::{DMat3, DVec2, DVec3};
 
 const W: u32 = 96;
@@ -38,7 +37,7 @@ fn texture(p: DVec3, seed: f64) -> [u8; 4] {
 }
 
 /// The fronto-parallel plane z = `depth` seen by `camera` (which looks along +z, no rotation).
-fn plane_view(camera: IbrCamera, depth: f64, seed: f64) -> ReferenceView {
+fn plane_view(camera: vision::Camera, depth: f64, seed: f64) -> ReferenceView {
     let mut f = Frame::new(W, H).unwrap();
     let c = camera.center();
     for y in 0..H {
@@ -56,16 +55,16 @@ fn plane_view(camera: IbrCamera, depth: f64, seed: f64) -> ReferenceView {
 
 /// The background: a plane at depth 5 seen from the origin and from 0.2 to the right.
 fn background() -> LayerSource {
-    let right = IbrCamera::new(k(), Pose::new(DMat3::IDENTITY, DVec3::new(-0.2, 0.0, 0.0)));
+    let right = vision::Camera::new(k(), Pose::new(DMat3::IDENTITY, DVec3::new(-0.2, 0.0, 0.0)));
     LayerSource::views(vec![
-        plane_view(IbrCamera::new(k(), Pose::IDENTITY), 5.0, 0.0),
+        plane_view(vision::Camera::new(k(), Pose::IDENTITY), 5.0, 0.0),
         plane_view(right, 5.0, 0.0),
     ])
 }
 
 /// A square card at depth `depth` in front of the middle of the view, in its own frame.
 fn card(depth: f64, seed: f64) -> LayerSource {
-    let camera = IbrCamera::new(k(), Pose::IDENTITY);
+    let camera = vision::Camera::new(k(), Pose::IDENTITY);
     let mut f = Frame::new(W, H).unwrap();
     for y in 20..44 {
         for x in 36..60 {
@@ -107,7 +106,7 @@ fn image_bytes(app: &App, view: Entity) -> Vec<u8> {
 }
 
 /// The library's own render of `env` from `camera`, as the plugin writes it.
-fn headless(env: &mut Environment, camera: &IbrCamera, settings: &ViewSettings) -> Vec<u8> {
+fn headless(env: &mut Environment, camera: &vision::Camera, settings: &ViewSettings) -> Vec<u8> {
     env.update();
     let mut r = EnvironmentRenderer::new();
     let out = r.render(env, camera, W, H, settings).unwrap();
@@ -264,7 +263,7 @@ fn view_pixels_equal_the_headless_render() {
         },
     )
     .unwrap();
-    let camera = IbrCamera::new(
+    let camera = vision::Camera::new(
         k(),
         Pose::from_center(DMat3::IDENTITY, DVec3::new(0.0625, -0.03125, 0.25)),
     );
@@ -288,7 +287,7 @@ fn view_pixels_equal_the_headless_render() {
         .translation
         .x = -0.125;
     app.update();
-    let camera = IbrCamera::new(
+    let camera = vision::Camera::new(
         k(),
         Pose::from_center(DMat3::IDENTITY, DVec3::new(-0.125, -0.03125, 0.25)),
     );
@@ -328,7 +327,7 @@ fn rotated_and_scaled_layers_match_the_library() {
         },
     )
     .unwrap();
-    let camera = IbrCamera::new(
+    let camera = vision::Camera::new(
         k(),
         Pose::from_center(DMat3::from_rotation_y(-0.03), DVec3::new(0.05, 0.0, 0.0)),
     );
@@ -354,7 +353,7 @@ fn reference_index_selects_the_source() {
         .id();
     let view = spawn_view(&mut app, Transform::from_xyz(0.0625, 0.0, 0.0));
     app.update();
-    let camera = IbrCamera::new(
+    let camera = vision::Camera::new(
         k(),
         Pose::from_center(DMat3::IDENTITY, DVec3::new(0.0625, 0.0, 0.0)),
     );
@@ -381,7 +380,11 @@ fn reference_index_selects_the_source() {
     // Out of range: the layer fails and drops out, the rest renders; back in range it returns.
     app.world_mut().get_mut::<ReferenceIndex>(layer).unwrap().0 = 3;
     app.update();
-    assert!(app.world().get::<LayerError>(layer).is_some());
+    let e = &app.world().get::<LayerError>(layer).unwrap().0;
+    assert!(
+        matches!(**e, IbrError::IndexOutOfRange { index: 3, len, .. } if len == frames.len()),
+        "{e}"
+    );
     let mut bg_only = Environment::new("plane", background()).unwrap();
     let want = headless(&mut bg_only, &camera, &view_settings());
     assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);
@@ -454,7 +457,7 @@ fn a_failing_layer_gets_an_error_and_the_others_render() {
     let mut env = Environment::new("plane", background()).unwrap();
     env.add_layer("card", card(2.5, 1.0), Placement::IDENTITY)
         .unwrap();
-    let camera = IbrCamera::new(k(), Pose::IDENTITY);
+    let camera = vision::Camera::new(k(), Pose::IDENTITY);
     let want = headless(&mut env, &camera, &view_settings());
     assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);
 
@@ -513,7 +516,8 @@ fn background_problems_do_not_panic() {
         .spawn((IbrLayer::new("plane 2", background()), Background))
         .id();
     app.update();
-    assert!(app.world().get::<LayerError>(second).is_some());
+    let e = &app.world().get::<LayerError>(second).unwrap().0;
+    assert!(matches!(**e, IbrError::SecondBackground), "{e}");
     assert_eq!(ibr_env(&app).background(), Some(bg));
     // When it loses the marker it becomes an ordinary layer.
     app.world_mut().entity_mut(second).remove::<Background>();
@@ -584,7 +588,7 @@ fn two_views_render_at_once() {
     env.add_layer("card", card(2.5, 1.0), Placement::IDENTITY)
         .unwrap();
     let cam = |x: f64| {
-        IbrCamera::new(
+        vision::Camera::new(
             k(),
             Pose::from_center(DMat3::IDENTITY, DVec3::new(x, 0.0, 0.0)),
         )
@@ -674,7 +678,7 @@ fn user_images_are_written_in_place_and_resized() {
     let mut env = Environment::new("plane", background()).unwrap();
     let want = headless(
         &mut env,
-        &IbrCamera::new(k(), Pose::IDENTITY),
+        &vision::Camera::new(k(), Pose::IDENTITY),
         &view_settings(),
     );
     assert_eq!(differing_pixels(img.data.as_ref().unwrap(), &want), 0);
@@ -726,7 +730,7 @@ fn providers_and_inactive_views() {
         .unwrap();
     let want = headless(
         &mut env,
-        &IbrCamera::new(k(), Pose::IDENTITY),
+        &vision::Camera::new(k(), Pose::IDENTITY),
         &view_settings(),
     );
     assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);

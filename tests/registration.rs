@@ -14,7 +14,6 @@ use bevy_layered_ibr::layer::correspondence::{
     CorrespondenceLayer, CorrespondenceMap, PairSettings,
 };
 use bevy_layered_ibr::metrics::psnr;
-use bevy_layered_ibr::prelude::{Camera, Intrinsics, Pose};
 use bevy_layered_ibr::registration::evaluate::{
     ReferenceCalibration, disparity_errors, fundamental_distance, occluded_from_disparity,
     rotation_angle_deg, translation_angle_deg,
@@ -25,6 +24,7 @@ use bevy_layered_ibr::registration::{
     register_files, register_pair, register_pair_with_progress,
 };
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::vision::{Camera, Intrinsics, Pose};
 use glam::{DMat3, DVec2, DVec3};
 
 fn asset(p: &str) -> PathBuf {

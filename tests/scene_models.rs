@@ -10,13 +10,13 @@ use bevy::asset::AssetPlugin;
 use bevy::image::ImagePlugin;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
-use bevy_layered_ibr::camera::Camera as IbrCamera;
 use bevy_layered_ibr::composite::Environment;
 use bevy_layered_ibr::frame::{Frame, LayerId};
 use bevy_layered_ibr::layer::model::Model;
 use bevy_layered_ibr::plugin::*;
 use bevy_layered_ibr::scene::{LayerSourceDescription, SceneDescription, SceneEnvironment};
 use bevy_layered_ibr::view::EnvironmentRenderer;
+use bevy_layered_ibr::vision;
 use glam::{DVec2, DVec3};
 
 fn assets() -> PathBuf {
@@ -68,7 +68,7 @@ fn projected(
 ) -> (DVec2, f64) {
     let p = scene.layers[index].placement().unwrap();
     let world = p.scale * (p.rotation * point) + p.translation;
-    let camera: IbrCamera = env.reference_cameras()[0];
+    let camera: vision::Camera = env.reference_cameras()[0];
     let x = camera.project(world).unwrap();
     let z = (camera.pose.rotation * world + camera.pose.translation).z;
     (x, camera.intrinsics.focal * p.scale * r / z)

@@ -5,10 +5,10 @@ mod ibr_scenes;
 use bevy_layered_ibr::geometry::trifocal::{Trifocal, projective_depth};
 use bevy_layered_ibr::holes::HoleKind;
 use bevy_layered_ibr::metrics::psnr;
-use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::transfer::TransferMap;
 use bevy_layered_ibr::transfer::{Resample, TransferOrder, transfer_by_contraction};
 use bevy_layered_ibr::view::{MapSource, RenderSettings, ViewRenderer};
+use bevy_layered_ibr::vision::*;
 use glam::{DMat3, DVec2, DVec3};
 use ibr_scenes::*;
 

@@ -14,8 +14,8 @@ use bevy_layered_ibr::layer::model::Model;
 use bevy_layered_ibr::layer::video::{Playback, VideoClip};
 use bevy_layered_ibr::metrics::psnr;
 use bevy_layered_ibr::placement::Placement;
-use bevy_layered_ibr::prelude::*;
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
+use bevy_layered_ibr::vision::*;
 use glam::{DMat3, DVec2, DVec3};
 
 fn clip_dir() -> PathBuf {
@@ -227,12 +227,15 @@ fn missing_frames_and_mismatched_sizes_are_errors_naming_the_frame() {
     std::fs::remove_file(dir.join("depth/010.png")).unwrap();
     let e = clip.frame(10).unwrap_err().to_string();
     assert!(e.contains("frame 10") && e.contains("010.png"), "{e}");
-    assert!(
-        clip.frame(24)
-            .unwrap_err()
-            .to_string()
-            .contains("frame 24 does not exist")
-    );
+    // Past the end: the typed error callers can match, with the clip's length.
+    assert!(matches!(
+        clip.frame(24),
+        Err(IbrError::IndexOutOfRange {
+            index: 24,
+            len: 24,
+            ..
+        })
+    ));
     // Other frames still decode.
     assert_eq!(clip.frame(11).unwrap().len(), 1);
 }

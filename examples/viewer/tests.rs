@@ -8,8 +8,8 @@ use bevy::asset::AssetPlugin;
 use bevy::ecs::change_detection::Tick;
 use bevy::image::ImagePlugin;
 use bevy::time::TimeUpdateStrategy;
-use bevy_layered_ibr::camera::Camera as IbrCamera;
 use bevy_layered_ibr::view::ViewSettings;
+use bevy_layered_ibr::vision;
 use glam::DVec3;
 
 use super::*;
@@ -134,7 +134,7 @@ impl Viewer {
     }
 
     /// The vision camera the plugin renders for the view.
-    fn camera(&self) -> IbrCamera {
+    fn camera(&self) -> vision::Camera {
         self.view().camera(&self.view_transform()).unwrap()
     }
 
@@ -256,7 +256,7 @@ fn assert_transform_eq(a: &Transform, b: &Transform, what: &str) {
 }
 
 /// A world point `depth` ahead of `camera` on its optical axis, in the vision frame.
-fn ahead(camera: &IbrCamera, depth: f64) -> DVec3 {
+fn ahead(camera: &vision::Camera, depth: f64) -> DVec3 {
     camera
         .pose
         .inverse()

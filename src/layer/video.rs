@@ -565,11 +565,11 @@ impl VideoClip {
     }
 
     fn out_of_range(&self, index: usize) -> IbrError {
-        IbrError::Invalid(format!(
-            "{}: frame {index} does not exist (the clip has {} frames)",
-            self.source.display(),
-            self.frame_count()
-        ))
+        IbrError::IndexOutOfRange {
+            what: format!("{}: frame", self.source.display()),
+            index,
+            len: self.frame_count(),
+        }
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, FrameCache> {

@@ -266,9 +266,7 @@ pub(crate) fn sync_layers(
         _ => backgrounds.first().copied(),
     };
     for &extra in backgrounds.iter().filter(|&&b| Some(b) != background) {
-        let e = IbrError::Invalid(
-            "a second layer has the Background marker; only one layer can be the background".into(),
-        );
+        let e = IbrError::SecondBackground;
         let t = state.tracked.entry(extra).or_default();
         set_error(&mut commands, extra, t, e);
         // Tried again as an ordinary layer once it loses the marker.
@@ -483,9 +481,11 @@ impl Resolver<'_> {
     ) -> std::result::Result<Resolved, Arc<IbrError>> {
         if let IbrSource::Photographs(photographs) = &layer.source {
             if index != 0 {
-                return Err(Arc::new(IbrError::Invalid(format!(
-                    "reference index {index} is out of range: the source has 1 item(s)"
-                ))));
+                return Err(Arc::new(IbrError::IndexOutOfRange {
+                    what: "reference index".into(),
+                    index,
+                    len: 1,
+                }));
             }
             // The registration plugin starts it; until it ends the layer waits.
             return match registration.and_then(|r| r.outcome(photographs)) {
@@ -498,10 +498,10 @@ impl Resolver<'_> {
     }
 
     fn resolve_source(&self, layer: &IbrLayer, index: usize) -> Result<Resolved> {
-        let out_of_range = |n: usize| {
-            IbrError::Invalid(format!(
-                "reference index {index} is out of range: the source has {n} item(s)"
-            ))
+        let out_of_range = |len: usize| IbrError::IndexOutOfRange {
+            what: "reference index".into(),
+            index,
+            len,
         };
         match &layer.source {
             IbrSource::Single(s) => {
@@ -525,12 +525,14 @@ impl Resolver<'_> {
             }
             IbrSource::Scene { scene, layer: i } => {
                 if let Some(asset) = self.scenes.get(scene) {
-                    let l = asset.layers.get(*i).ok_or_else(|| {
-                        IbrError::Invalid(format!(
-                            "the scene has {} layers, there is no layer {i}",
-                            asset.layers.len()
-                        ))
-                    })?;
+                    let l = asset
+                        .layers
+                        .get(*i)
+                        .ok_or_else(|| IbrError::IndexOutOfRange {
+                            what: "scene layer".into(),
+                            index: *i,
+                            len: asset.layers.len(),
+                        })?;
                     if index != 0 {
                         return Err(out_of_range(1));
                     }
@@ -560,9 +562,14 @@ impl Resolver<'_> {
     /// A source asset that is not there: still loading (wait), failed, or never loaded.
     fn waiting(&self, id: UntypedAssetId, has_path: bool, what: &str) -> Result<Resolved> {
         match self.server.map(|s| s.load_state(id)) {
-            Some(LoadState::Failed(e)) => Err(IbrError::Invalid(format!(
-                "the {what} asset failed to load: {e}"
-            ))),
+            Some(LoadState::Failed(e)) => Err(IbrError::AssetFailed {
+                what: what.to_string(),
+                path: self
+                    .server
+                    .and_then(|s| s.get_path(id))
+                    .map_or_else(|| format!("{id:?}"), |p| p.to_string()),
+                reason: e.to_string(),
+            }),
             // A handle nobody loads (and no server) would wait forever: say so.
             None | Some(LoadState::NotLoaded) if !has_path => Err(IbrError::Invalid(format!(
                 "the layer's {what} handle refers to no loaded or loading asset"

@@ -382,7 +382,14 @@ fn spawn_scenes(
         } else if let Some(LoadState::Failed(e)) =
             server.as_ref().map(|s| s.load_state(scene.0.id()))
         {
-            let e = IbrError::Invalid(format!("the scene asset failed to load: {e}"));
+            let e = IbrError::AssetFailed {
+                what: "scene".into(),
+                path: scene
+                    .0
+                    .path()
+                    .map_or_else(|| format!("{:?}", scene.0.id()), |p| p.to_string()),
+                reason: e.to_string(),
+            };
             error!("bevy_layered_ibr: scene {entity}: {e}");
             commands
                 .entity(entity)

@@ -6,7 +6,7 @@
 //! task pool.
 //!
 //! ```
-//! use bevy_layered_ibr::prelude::*;
+//! use bevy_layered_ibr::vision::*;
 //! use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 //! use glam::{DMat3, DVec2, DVec3};
 //!

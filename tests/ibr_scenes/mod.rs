@@ -3,7 +3,7 @@
 //! against; it shares no code with the code under test beyond the camera model.
 #![allow(dead_code)]
 
-use bevy_layered_ibr::prelude::*;
+use bevy_layered_ibr::vision::*;
 use glam::{DVec2, DVec3};
 
 /// A solid texture: a base colour modulated by sinusoids of the world position.
