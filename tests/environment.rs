@@ -2158,3 +2158,85 @@ mod models {
         assert!(env.set_model(0, model).is_err());
     }
 }
+
+#[test]
+fn an_unchanged_view_is_not_rendered_again() {
+    let scene = standard_scene();
+    let mut env = build(&scene, &reference_cameras());
+    let cam = novel_camera();
+    let s = settings(RenderMethod::Cached, InterlayerFill::Forward);
+    let mut r = EnvironmentRenderer::new();
+    let first = r.render(&env, &cam, W, H, &s).unwrap().frame.clone();
+    assert!(!r.stats().reused);
+    assert!(r.times().transfer > std::time::Duration::ZERO);
+    // Same environment, camera, size and settings: the last frame, no stage run.
+    let again = r.render(&env, &cam, W, H, &s).unwrap().frame.clone();
+    assert!(r.stats().reused);
+    assert!(again == first);
+    // A fresh renderer renders the same frame: what was reused is what would be rendered.
+    let mut fresh = EnvironmentRenderer::new();
+    assert!(fresh.render(&env, &cam, W, H, &s).unwrap().frame == first);
+
+    // Each change renders again: the camera, the settings, the size, a moved layer, and an
+    // explicit invalidation.
+    let mut moved = cam;
+    moved.pose.translation.x += 0.01;
+    let other = r.render(&env, &moved, W, H, &s).unwrap().frame.clone();
+    assert!(!r.stats().reused);
+    assert!(other != first);
+    r.render(&env, &cam, W, H, &s).unwrap();
+    assert!(!r.stats().reused);
+    let direct = settings(RenderMethod::Direct, InterlayerFill::Forward);
+    r.render(&env, &cam, W, H, &direct).unwrap();
+    assert!(!r.stats().reused);
+    r.render(&env, &cam, W / 2, H / 2, &direct).unwrap();
+    assert!(!r.stats().reused);
+    r.render(&env, &cam, W, H, &s).unwrap();
+    r.invalidate();
+    r.render(&env, &cam, W, H, &s).unwrap();
+    assert!(!r.stats().reused);
+    let id = env.layer_ids()[1];
+    let mut p = env.placement(id).unwrap();
+    p.translation.x += 0.05;
+    env.set_placement(id, p).unwrap();
+    env.update();
+    let after = r.render(&env, &cam, W, H, &s).unwrap().frame.clone();
+    assert!(!r.stats().reused);
+    assert!(after != first);
+    // Another environment with the same layers is another environment.
+    let twin = build(&scene, &reference_cameras());
+    r.render(&twin, &cam, W, H, &s).unwrap();
+    assert!(!r.stats().reused);
+}
+
+#[test]
+fn serial_and_parallel_renders_agree() {
+    // One thread (the caller alone) against the compute pool, for both methods and both
+    // interlayer fills: the band split must not change a bit of the frame.
+    let scene = standard_scene();
+    let env = build(&scene, &reference_cameras());
+    let cam = novel_camera();
+    for (method, fill) in [
+        (RenderMethod::Cached, InterlayerFill::Forward),
+        (RenderMethod::Cached, InterlayerFill::Inverse),
+        (RenderMethod::Direct, InterlayerFill::Forward),
+    ] {
+        let s = settings(method, fill);
+        let mut r = EnvironmentRenderer::new();
+        let pooled = r.render(&env, &cam, W, H, &s).unwrap();
+        let (frame, holes) = (pooled.frame.clone(), pooled.holes.clone());
+        bevy_layered_ibr::parallel::set_serial(true);
+        let mut one = EnvironmentRenderer::new();
+        let serial = one
+            .render(&env, &cam, W, H, &s)
+            .map(|v| (v.frame.clone(), v.holes.clone()));
+        bevy_layered_ibr::parallel::set_serial(false);
+        let (sf, sh) = serial.unwrap();
+        assert!(sf == frame, "{method:?} {fill:?}");
+        assert!(
+            (0..frame.len()).all(|i| sh.kind(i) == holes.kind(i)),
+            "{method:?} {fill:?}"
+        );
+        assert_eq!(one.stats(), r.stats());
+    }
+}

@@ -1353,3 +1353,50 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
     assert_eq!(stats(&bg_app).registrations.cache_hits, 1);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_unchanged_view_is_neither_rendered_nor_written_again() {
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    let view = spawn_view(&mut app, Transform::from_xyz(0.0625, 0.03125, -0.25));
+    app.update();
+    let rendered = image_bytes(&app, view);
+    let out = app.world().get::<IbrViewOutput>(view).unwrap();
+    assert!(!out.stats.reused);
+
+    // Paint over the image behind the plugin's back: a frame that changed nothing leaves it
+    // alone (no render, no write, so no upload), which this marker shows.
+    let handle = app.world().get::<IbrViewImage>(view).unwrap().0.clone();
+    let marker = vec![7u8; rendered.len()];
+    app.world_mut()
+        .resource_mut::<Assets<Image>>()
+        .get_mut(&handle)
+        .unwrap()
+        .data = Some(marker.clone());
+    app.update();
+    assert!(app.world().get::<IbrViewOutput>(view).unwrap().stats.reused);
+    assert_eq!(image_bytes(&app, view), marker);
+
+    // A change to the view (here its overlay, which the renderer does not see) writes it again.
+    app.world_mut().get_mut::<IbrView>(view).unwrap().overlay = ViewOverlay::Off;
+    app.update();
+    assert_eq!(image_bytes(&app, view), rendered);
+
+    // So does a moved camera, which renders again.
+    app.world_mut()
+        .resource_mut::<Assets<Image>>()
+        .get_mut(&handle)
+        .unwrap()
+        .data = Some(marker.clone());
+    app.world_mut()
+        .get_mut::<Transform>(view)
+        .unwrap()
+        .translation
+        .x = -0.125;
+    app.update();
+    assert!(!app.world().get::<IbrViewOutput>(view).unwrap().stats.reused);
+    let moved = image_bytes(&app, view);
+    assert_ne!(moved, marker);
+    assert_ne!(moved, rendered);
+}

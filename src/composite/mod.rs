@@ -73,7 +73,14 @@ pub struct Environment {
     /// Per reference, the rectangle the redrawn layers covered before or after.
     changed: Vec<Option<PixelRect>>,
     drawer: source::Drawer,
+    /// Which environment this is (unique in the process), for [`Environment::revision`].
+    id: u64,
+    /// Bumped by every change a view could show (see [`Environment::revision`]).
+    revision: u64,
 }
+
+/// Ids of environments, so that a renderer can tell two of them apart.
+static NEXT_ENVIRONMENT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 impl Environment {
     /// An environment whose background (layer 0) is `background`. Its reference views fix the
@@ -103,6 +110,8 @@ impl Environment {
             merge_all: true,
             changed: Vec::new(),
             drawer: source::Drawer::default(),
+            id: NEXT_ENVIRONMENT.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
+            revision: 0,
         };
         env.layers.push(Some(LayerSlot::new(
             name.into(),
@@ -130,6 +139,7 @@ impl Environment {
             return Err(IbrError::Invalid("too many layers".into()));
         }
         let slot = LayerSlot::new(name.into(), Content::from(source), placement);
+        self.revision += 1;
         if id == self.layers.len() {
             self.layers.push(Some(slot));
         } else {
@@ -147,6 +157,7 @@ impl Environment {
         }
         self.slot_mut(id)?;
         self.layers[id as usize] = None;
+        self.revision += 1;
         self.needs_merge = true;
         self.merge_all = true;
         Ok(())
@@ -248,6 +259,14 @@ impl Environment {
     /// the background ([`DepthProfile::Background`](crate::layer::cutout::DepthProfile)) are
     /// redrawn with it.
     pub fn update(&mut self) -> UpdateReport {
+        let report = self.update_inner();
+        if report.merged || !report.redrawn.is_empty() || !report.failed.is_empty() {
+            self.revision += 1;
+        }
+        report
+    }
+
+    fn update_inner(&mut self) -> UpdateReport {
         let mut report = UpdateReport::default();
         if self.layers.is_empty() {
             return report;
@@ -366,6 +385,17 @@ impl Environment {
         }
     }
 
+    /// A process-wide identity of this environment and a count of the changes made to it: two
+    /// calls that return the same pair see the same layers, placements, drawings and composite,
+    /// so a view of it from the same camera with the same settings would render the same
+    /// frame. Every `&mut` call that can change a layer moves the count on (even one that
+    /// fails or changes nothing), and so does an [`Environment::update`] that redrew, failed
+    /// or re-merged anything. [`EnvironmentRenderer`](crate::view::EnvironmentRenderer) uses
+    /// it to skip views that did not change.
+    pub fn revision(&self) -> (u64, u64) {
+        (self.id, self.revision)
+    }
+
     /// The cached composite (valid after the first [`Environment::update`]).
     pub fn composite(&self) -> &CachedComposite {
         &self.composite
@@ -423,7 +453,9 @@ impl Environment {
         self.layers.get(id as usize).and_then(Option::as_ref)
     }
 
+    /// The slot of layer `id`, about to be changed (the revision moves on).
     fn slot_mut(&mut self, id: LayerId) -> Result<&mut LayerSlot> {
+        self.revision += 1;
         self.layers
             .get_mut(id as usize)
             .and_then(Option::as_mut)

@@ -59,7 +59,7 @@ fn render_views(
     state: Res<IbrEnvironment>,
     mut views: Query<(
         Entity,
-        &IbrView,
+        Ref<IbrView>,
         &Transform,
         &mut IbrViewImage,
         &mut IbrViewOutput,
@@ -73,11 +73,24 @@ fn render_views(
         }
         let output = &mut *output;
         let start = Instant::now();
-        let result = render_one(&state, view, transform, output);
+        let result = render_one(&state, &view, transform, output);
         let render = start.elapsed();
 
+        // An unchanged view (same environment, camera, size and settings: the renderer reused
+        // its last frame) whose image already holds that frame is not written again, so the
+        // image is not marked modified and not uploaded.
+        let unchanged = result.is_ok()
+            && output.renderer.stats().reused
+            && output.rendered
+            && !view.is_changed()
+            && !image.is_changed()
+            && images.get(&image.0).is_some();
         let start = Instant::now();
-        let written = write_image(&mut images, &mut image, view, output, result.is_ok());
+        let written = if unchanged {
+            Ok(())
+        } else {
+            write_image(&mut images, &mut image, &view, output, result.is_ok())
+        };
         let upload = start.elapsed();
 
         let ok = result.is_ok();
@@ -131,7 +144,8 @@ fn render_one(
 /// place. The image is (re)created only when it is missing or has another size or format.
 fn write_image(
     images: &mut Assets<Image>,
-    handle: &mut IbrViewImage,
+    // A `Mut`, so that only a new handle marks the component changed.
+    handle: &mut Mut<IbrViewImage>,
     view: &IbrView,
     output: &IbrViewOutput,
     rendered: bool,

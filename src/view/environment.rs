@@ -23,9 +23,11 @@
 //! merged by depth (the nearest sample wins whole); then the pixels no layer covered are
 //! classified, and step 3 applies to them.
 
+use std::time::Instant;
+
 use glam::DVec2;
 
-use super::single::{RenderSettings, RenderStats, RenderedView, ViewRenderer};
+use super::single::{RenderSettings, RenderStats, RenderedView, StageTimes, ViewRenderer};
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView, check_size};
@@ -128,6 +130,21 @@ pub struct ViewStats {
     /// Pixels a layer's intralayer fill covered outside the layer and that were uncovered
     /// again (direct method): the hole in a ring-shaped cut-out, a wide notch in its outline.
     pub outside_layer: usize,
+    /// Whether the last [`EnvironmentRenderer::render`] reused the render before it: same
+    /// environment [revision](crate::composite::Environment::revision), camera, size and
+    /// settings, so nothing was rendered and the output (and these counts) are the previous
+    /// ones.
+    pub reused: bool,
+}
+
+/// What the last successful render was of: the same key renders the same frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct RenderKey {
+    environment: (u64, u64),
+    camera: Camera,
+    width: u32,
+    height: u32,
+    settings: ViewSettings,
 }
 
 /// Renders views of an [`Environment`], reusing its buffers from frame to frame.
@@ -148,6 +165,8 @@ pub struct EnvironmentRenderer {
     saved: Vec<(u32, f32)>,
     models: ModelRenderer,
     stats: ViewStats,
+    times: StageTimes,
+    last: Option<RenderKey>,
 }
 
 impl Default for EnvironmentRenderer {
@@ -164,6 +183,8 @@ impl Default for EnvironmentRenderer {
             saved: Vec::new(),
             models: ModelRenderer::default(),
             stats: ViewStats::default(),
+            times: StageTimes::default(),
+            last: None,
         }
     }
 }
@@ -180,6 +201,7 @@ impl EnvironmentRenderer {
     /// neighbourhoods); the whole view is the reference the rectangles are tested against.
     pub fn set_direct_footprint(&mut self, on: bool) {
         self.footprint = on;
+        self.last = None;
     }
 
     /// The layers the last direct render left out because their render failed, with why (a
@@ -201,17 +223,60 @@ impl EnvironmentRenderer {
         height: u32,
         settings: &ViewSettings,
     ) -> Result<&RenderedView> {
+        let key = RenderKey {
+            environment: env.revision(),
+            camera: *camera,
+            width,
+            height,
+            settings: *settings,
+        };
+        if self.last == Some(key) {
+            self.stats.reused = true;
+            return Ok(self.view.output());
+        }
+        self.last = None;
+        self.render_fresh(env, camera, width, height, settings)?;
+        self.last = Some(key);
+        Ok(self.view.output())
+    }
+
+    /// Forgets the last render, so that the next [`EnvironmentRenderer::render`] renders even
+    /// when nothing changed.
+    pub fn invalidate(&mut self) {
+        self.last = None;
+    }
+
+    /// How long each stage of the last render took (all zero after a reused one, see
+    /// [`ViewStats::reused`]).
+    pub fn times(&self) -> StageTimes {
+        self.times
+    }
+
+    fn render_fresh(
+        &mut self,
+        env: &Environment,
+        camera: &Camera,
+        width: u32,
+        height: u32,
+        settings: &ViewSettings,
+    ) -> Result<()> {
         self.stats = ViewStats::default();
+        self.times = StageTimes::default();
         self.failures.clear();
         match settings.method {
             RenderMethod::Direct => self.render_direct(env, camera, width, height, settings)?,
             RenderMethod::Cached => {
                 let refs: Vec<&ReferenceView> = env.composite().views.iter().collect();
                 self.render_view(&refs, camera, width, height, settings)?;
+                self.times = self.view.output().times;
+                let t = Instant::now();
                 self.interlayer_mask();
                 self.fill_interlayer(env, camera, settings)?;
+                self.times.interlayer = t.elapsed();
                 if settings.interlayer != InterlayerFill::Off {
+                    let t = Instant::now();
                     self.fill_models(env, camera)?;
+                    self.times.models = t.elapsed();
                 }
             }
         }
@@ -221,10 +286,12 @@ impl EnvironmentRenderer {
             self.stats.cracks = out.holes.crack_count();
         }
         if settings.extend_unseen {
+            let t = Instant::now();
             self.stats.extended =
                 extend_unseen(out, settings.render.depth_tolerance, &mut self.unseen);
+            self.times.extend = t.elapsed();
         }
-        Ok(self.view.output())
+        Ok(())
     }
 
     /// Renders the environment by the direct method (see [`RenderMethod::Direct`]).
@@ -297,6 +364,9 @@ impl EnvironmentRenderer {
                     self.stats.outside_layer += outside;
                     merge_by_depth(&mut self.view.output_mut().frame, &layer.frame, rect);
                     let s = layer.stats;
+                    self.times.transfer += layer.times.transfer;
+                    self.times.classify += layer.times.classify;
+                    self.times.intralayer += layer.times.intralayer;
                     sum.covered += s.covered;
                     sum.filled += s.filled;
                     sum.extrapolated += s.extrapolated;
@@ -310,9 +380,11 @@ impl EnvironmentRenderer {
         }
         self.stats.failed_layers = self.failures.len();
         let out = self.view.output_mut();
+        let t = Instant::now();
         out.holes.set_exterior_margin(rs.exterior_margin);
         classify(&out.frame, &mut out.holes);
         sum.holes = out.holes.counts();
+        self.times.classify += t.elapsed();
         out.stats = sum;
         self.stats.render = sum;
         Ok(())

@@ -7,4 +7,4 @@ mod single;
 
 pub use environment::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings, ViewStats};
 pub(crate) use single::validate_virtual;
-pub use single::{MapSource, RenderSettings, RenderStats, RenderedView, ViewRenderer};
+pub use single::{MapSource, RenderSettings, RenderStats, RenderedView, StageTimes, ViewRenderer};

@@ -26,6 +26,8 @@
 //! assert_eq!(view.stats.unfilled, 0);
 //! ```
 
+use std::time::{Duration, Instant};
+
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
 use crate::fill::crack::CrackFill;
@@ -135,6 +137,41 @@ pub struct RenderStats {
     pub unfilled: usize,
 }
 
+/// Wall-clock time of each stage of the last render, measured around each stage with
+/// [`Instant`] (so a parallel stage's time includes waiting for the task pool). Stages a render
+/// did not run are zero. [`ViewRenderer`] fills the first three;
+/// [`EnvironmentRenderer::times`](crate::view::EnvironmentRenderer::times) all of them.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// Forward transfer of the references (z-buffer or painter order, cell splats, merge).
+    pub transfer: Duration,
+    /// Hole classification.
+    pub classify: Duration,
+    /// Intralayer fill: the crack fill and the EWA.
+    pub intralayer: Duration,
+    /// Interlayer fill (forward or inverse mapping).
+    pub interlayer: Duration,
+    /// 3-D model layers rasterized at hole pixels.
+    pub models: Duration,
+    /// Interlayer pixels no layer saw, extended from the farther bordering layer.
+    pub extend: Duration,
+    /// Completion of what no other fill reached.
+    pub completion: Duration,
+}
+
+impl StageTimes {
+    /// The sum of the stages.
+    pub fn total(&self) -> Duration {
+        self.transfer
+            + self.classify
+            + self.intralayer
+            + self.interlayer
+            + self.models
+            + self.extend
+            + self.completion
+    }
+}
+
 /// The result of [`ViewRenderer::render`].
 #[derive(Debug)]
 pub struct RenderedView {
@@ -145,6 +182,8 @@ pub struct RenderedView {
     pub holes: HoleMap,
     /// Counts.
     pub stats: RenderStats,
+    /// How long each stage took.
+    pub times: StageTimes,
     transfer: ForwardTransfer,
 }
 
@@ -204,6 +243,7 @@ impl ViewRenderer {
                 frame,
                 holes: HoleMap::new(),
                 stats: RenderStats::default(),
+                times: StageTimes::default(),
                 transfer: ForwardTransfer::new(),
             },
             cracks: CrackFill::new(),
@@ -287,11 +327,17 @@ impl ViewRenderer {
         if out.frame.width() != width || out.frame.height() != height {
             out.frame.resize(width, height)?;
         }
+        out.times = StageTimes::default();
+        let t = Instant::now();
         out.transfer
             .run(&mut out.frame, references, maps, &transfer_settings)?;
+        out.times.transfer = t.elapsed();
+        let t = Instant::now();
         out.holes.set_exterior_margin(settings.exterior_margin);
         classify(&out.frame, &mut out.holes);
         let counts = out.holes.counts();
+        out.times.classify = t.elapsed();
+        let t = Instant::now();
         let fill_cracks = settings.intralayer_fill && settings.crack_fill;
         let cracks = if fill_cracks {
             self.cracks.fill(&mut out.frame, &out.holes)
@@ -318,6 +364,7 @@ impl ViewRenderer {
         } else {
             FillStats::default()
         };
+        out.times.intralayer = t.elapsed();
         out.stats = RenderStats {
             covered: out.frame.len() - counts.total(),
             holes: counts,
@@ -337,6 +384,7 @@ impl ViewRenderer {
             .transfer
             .run(&mut self.out.frame, &[], &[], &TransferSettings::default())?;
         self.out.stats = RenderStats::default();
+        self.out.times = StageTimes::default();
         Ok(())
     }
 
