@@ -11,6 +11,18 @@
 //! On other architectures, or with `RUSTFLAGS="-C target-cpu=..."` that already enables the
 //! features, the one copy built runs.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Set by [`set_baseline_kernels`].
+static BASELINE: AtomicBool = AtomicBool::new(false);
+
+/// Runs the baseline (SSE2) copies of the kernels from now on (`true`), or the AVX2 copies
+/// again where the CPU has them (`false`, the default): to measure what the wide copies bring.
+/// Both give the same bits. Process-wide.
+pub fn set_baseline_kernels(baseline: bool) {
+    BASELINE.store(baseline, Ordering::Relaxed);
+}
+
 /// Whether the AVX2 copies of the kernels may run on this CPU. `std` caches the CPUID query, so
 /// this costs a load. Setting the environment variable `IBR_NO_AVX2` (read once) keeps the
 /// baseline copies, to compare the two.
@@ -20,15 +32,16 @@ pub(crate) fn wide() -> bool {
     {
         use std::sync::OnceLock;
         static WIDE: OnceLock<bool> = OnceLock::new();
-        *WIDE.get_or_init(|| {
-            std::env::var_os("IBR_NO_AVX2").is_none()
-                && std::is_x86_feature_detected!("avx2")
-                && std::is_x86_feature_detected!("fma")
-                && std::is_x86_feature_detected!("bmi1")
-                && std::is_x86_feature_detected!("bmi2")
-                && std::is_x86_feature_detected!("lzcnt")
-                && std::is_x86_feature_detected!("popcnt")
-        })
+        !BASELINE.load(Ordering::Relaxed)
+            && *WIDE.get_or_init(|| {
+                std::env::var_os("IBR_NO_AVX2").is_none()
+                    && std::is_x86_feature_detected!("avx2")
+                    && std::is_x86_feature_detected!("fma")
+                    && std::is_x86_feature_detected!("bmi1")
+                    && std::is_x86_feature_detected!("bmi2")
+                    && std::is_x86_feature_detected!("lzcnt")
+                    && std::is_x86_feature_detected!("popcnt")
+            })
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

@@ -43,7 +43,7 @@
 // Listed in pipeline order: a module imports only from modules above it.
 pub mod camera;
 pub mod composite;
-pub(crate) mod cpu;
+pub mod cpu;
 pub mod error;
 pub mod fill;
 pub mod frame;
