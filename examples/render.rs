@@ -223,6 +223,12 @@ impl<E: Into<Box<dyn std::error::Error>>> From<E> for Failure {
 fn run(args: &Args) -> Result<(), Failure> {
     let t0 = Instant::now();
     let scene = SceneDescription::load(&args.scene)?;
+    // Refused before anything is built: a huge output would only fail once allocated.
+    if let Some((w, h)) = args.size {
+        scene
+            .limits
+            .check_output(std::path::Path::new("--size"), w, h)?;
+    }
     let count = scene.frame_count();
     let first = args.frames.0.unwrap_or(0);
     let end = args.frames.1.unwrap_or(count).min(count);

@@ -75,6 +75,22 @@ pub enum IbrError {
         /// How many there are.
         len: usize,
     },
+    /// An input over one of the [`crate::limits::Limits`]: refused before it is allocated.
+    #[error(
+        "{file}: {what} is {value}, over the limit of {limit} (raise Limits::{setting} to allow it)"
+    )]
+    Limit {
+        /// The file (or the option) that asked for it.
+        file: PathBuf,
+        /// What was too large.
+        what: String,
+        /// The field of [`crate::limits::Limits`] that sets the limit.
+        setting: &'static str,
+        /// How much the input asked for.
+        value: u64,
+        /// The limit.
+        limit: u64,
+    },
     /// A scene description that does not parse or refers to something that does not exist.
     #[error("scene {path}: {reason}")]
     Scene {

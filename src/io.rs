@@ -1,12 +1,17 @@
 //! Reading and writing the images a layer is made of: colour (PNG, JPEG), depth or disparity
 //! (16-bit grey PNG with a scale, or PFM), and the PNGs and PFMs the tools write back.
 //!
-//! Every reader takes the whole file into memory first (a missing or unreadable file is
-//! [`IbrError::Io`]) and then decodes it with checks that run before any large allocation, so
-//! arbitrary bytes give [`IbrError::BadFile`] naming the file, never a panic or a
-//! multi-gigabyte buffer: sizes are limited to [`MAX_DIMENSION`] per side, a PFM's data length
-//! must match its header exactly, and a PNG whose header claims more pixels than its compressed
-//! size could possibly hold is refused before decoding.
+//! Every reader takes the whole file into memory first, only from a regular file and never more
+//! than [`Limits::file_bytes`] (a missing or unreadable file is [`IbrError::Io`], a FIFO or a
+//! device [`IbrError::BadFile`]; see [`crate::limits::read_regular_file`]), and then decodes it
+//! with checks that run before any large allocation, so arbitrary bytes give
+//! [`IbrError::BadFile`] or [`IbrError::Limit`] naming the file, never a panic or a
+//! multi-gigabyte buffer: the header's size is checked ([`probe_image`]) against
+//! [`MAX_DIMENSION`] per side, [`Limits::image_pixels`] and [`Limits::image_bytes`] (counted at
+//! the bit depth the decoder produces, palette and 1-bit PNGs expanded), a PFM's data length must
+//! match its header exactly, and a PNG whose header claims more pixels than its compressed size
+//! could possibly hold is refused. The functions without a [`Limits`] argument use
+//! [`Limits::default`].
 //!
 //! # Middlebury conventions
 //!
@@ -33,10 +38,11 @@
 use std::io::Cursor;
 use std::path::Path;
 
-use image::{DynamicImage, ImageError, ImageFormat, ImageReader, Limits};
+use image::{DynamicImage, ImageError, ImageFormat, ImageReader};
 
 use crate::error::{IbrError, Result};
 use crate::frame::{MAX_DIMENSION, check_size};
+use crate::limits::{Limits, read_regular_file};
 
 /// Zlib (and so PNG) cannot expand data by much more than this factor; a PNG header claiming a
 /// larger image than `factor * file size` raw bytes cannot be genuine.
@@ -246,8 +252,94 @@ pub fn disparity_to_depth(disparity: f64, focal: f64, baseline: f64, doffs: f64)
     (disparity.is_finite() && denom > 0.0 && z.is_finite() && z > 0.0).then_some(z)
 }
 
-fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| IbrError::io(path, e))
+fn read_file(path: &Path, limits: &Limits) -> Result<Vec<u8>> {
+    read_regular_file(path, limits.file_bytes)
+}
+
+/// What an image's header says, once checked against the limits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ImageHeader {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Bytes the decoding takes at its peak: the decoder's own buffer (at the bit depth it
+    /// produces) plus the converted copy the crate keeps.
+    pub decoded_bytes: u64,
+}
+
+impl ImageHeader {
+    /// Width times height.
+    pub fn pixels(&self) -> u64 {
+        self.width as u64 * self.height as u64
+    }
+}
+
+/// Bytes per pixel the `image` crate's PNG decoder produces for an IHDR colour type and bit
+/// depth: bit depths below 8 and palettes are expanded to 8 bits per channel (a palette to RGBA
+/// when it may carry transparency, counted so here), 16 bits stay 16.
+fn png_decoded_bytes_per_pixel(color_type: u8, bit_depth: u8) -> Option<u64> {
+    let channels = match color_type {
+        0 => 1,
+        2 => 3,
+        3 => 4,
+        4 => 2,
+        6 => 4,
+        _ => return None,
+    };
+    let per_channel = if bit_depth == 16 { 2 } else { 1 };
+    Some(channels * per_channel)
+}
+
+/// The kept copy: RGBA8 for a colour image or one f32 for a map, whichever is larger (4 bytes),
+/// and the intermediate 8-bit RGBA conversion (4 more).
+const KEPT_BYTES_PER_PIXEL: u64 = 8;
+
+/// Reads the header of PNG, JPEG or PFM bytes and checks its size against [`MAX_DIMENSION`] and
+/// the image limits, without decoding the pixels.
+pub fn probe_image(bytes: &[u8], path: impl AsRef<Path>, limits: &Limits) -> Result<ImageHeader> {
+    let path = path.as_ref();
+    let (width, height, per_pixel) = if bytes.starts_with(b"Pf") || bytes.starts_with(b"PF") {
+        let h = pfm_header(bytes, path)?;
+        (h.width, h.height, h.channels as u64 * 4 + 4)
+    } else {
+        let format = image_format(bytes, path)?;
+        let (w, h) = header_dimensions(bytes, path, format)?;
+        let native = match format {
+            // IHDR: 8-byte signature, chunk length and type, width, height, bit depth, colour type.
+            ImageFormat::Png => match (bytes.get(24), bytes.get(25)) {
+                (Some(&depth), Some(&ct)) => {
+                    png_decoded_bytes_per_pixel(ct, depth).ok_or_else(|| {
+                        IbrError::bad_file(path, format!("PNG header: bad colour type {ct}"))
+                    })?
+                }
+                _ => return Err(IbrError::bad_file(path, "truncated PNG header")),
+            },
+            // Grey, RGB or CMYK (converted to RGB): at most 4 bytes a pixel.
+            _ => 4,
+        };
+        (w, h, native + KEPT_BYTES_PER_PIXEL)
+    };
+    let header = ImageHeader {
+        width,
+        height,
+        decoded_bytes: width as u64 * height as u64 * per_pixel,
+    };
+    Limits::check(
+        path,
+        format!("the decoded image ({width}x{height} pixels)"),
+        "image_pixels",
+        header.pixels(),
+        limits.image_pixels,
+    )?;
+    Limits::check(
+        path,
+        format!("the memory to decode the {width}x{height} image, in bytes,"),
+        "image_bytes",
+        header.decoded_bytes,
+        limits.image_bytes,
+    )?;
+    Ok(header)
 }
 
 fn image_error(path: &Path, e: ImageError) -> IbrError {
@@ -265,8 +357,7 @@ fn image_error(path: &Path, e: ImageError) -> IbrError {
     }
 }
 
-/// Decodes PNG or JPEG bytes with the crate's size limits and the PNG plausibility check.
-fn decode_image(bytes: &[u8], path: &Path) -> Result<DynamicImage> {
+fn image_format(bytes: &[u8], path: &Path) -> Result<ImageFormat> {
     let reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| IbrError::bad_file(path, format!("cannot detect image format: {e}")))?;
@@ -279,11 +370,22 @@ fn decode_image(bytes: &[u8], path: &Path) -> Result<DynamicImage> {
             format!("unsupported image format {format:?} (use PNG or JPEG)"),
         ));
     }
-    let mut limits = Limits::default();
+    Ok(format)
+}
+
+fn decoder_limits(max_alloc: Option<u64>) -> image::Limits {
+    let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_DIMENSION);
     limits.max_image_height = Some(MAX_DIMENSION);
+    limits.max_alloc = max_alloc;
+    limits
+}
+
+/// Width and height from a PNG or JPEG header, within [`MAX_DIMENSION`], and for a PNG no more
+/// pixels than its compressed size could hold.
+fn header_dimensions(bytes: &[u8], path: &Path, format: ImageFormat) -> Result<(u32, u32)> {
     let mut probe = ImageReader::with_format(Cursor::new(bytes), format);
-    probe.limits(limits.clone());
+    probe.limits(decoder_limits(None));
     let (w, h) = probe.into_dimensions().map_err(|e| image_error(path, e))?;
     check_size(w, h).map_err(|e| IbrError::bad_file(path, e.to_string()))?;
     // Even a 1-bit image needs w*h/8 raw bytes, and deflate cannot expand beyond ~1032:1.
@@ -298,21 +400,42 @@ fn decode_image(bytes: &[u8], path: &Path) -> Result<DynamicImage> {
             ),
         ));
     }
+    Ok((w, h))
+}
+
+/// Decodes PNG or JPEG bytes once their header passes [`probe_image`].
+fn decode_image(bytes: &[u8], path: &Path, limits: &Limits) -> Result<DynamicImage> {
+    let format = image_format(bytes, path)?;
+    probe_image(bytes, path, limits)?;
     let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
-    reader.limits(limits);
+    reader.limits(decoder_limits(Some(limits.image_bytes)));
     reader.decode().map_err(|e| image_error(path, e))
 }
 
 /// Reads a colour PNG or JPEG (any bit depth, grey or colour, with or without alpha) as RGBA8.
 pub fn load_color(path: impl AsRef<Path>) -> Result<ColorImage> {
+    load_color_with(path, &Limits::default())
+}
+
+/// [`load_color`] under `limits`.
+pub fn load_color_with(path: impl AsRef<Path>, limits: &Limits) -> Result<ColorImage> {
     let path = path.as_ref();
-    decode_color(&read_file(path)?, path)
+    decode_color_with(&read_file(path, limits)?, path, limits)
 }
 
 /// Decodes colour PNG or JPEG bytes as RGBA8; `path` only names the source in errors.
 pub fn decode_color(bytes: &[u8], path: impl AsRef<Path>) -> Result<ColorImage> {
+    decode_color_with(bytes, path, &Limits::default())
+}
+
+/// [`decode_color`] under `limits`.
+pub fn decode_color_with(
+    bytes: &[u8],
+    path: impl AsRef<Path>,
+    limits: &Limits,
+) -> Result<ColorImage> {
     let path = path.as_ref();
-    let img = decode_image(bytes, path)?.into_rgba8();
+    let img = decode_image(bytes, path, limits)?.into_rgba8();
     let (width, height) = img.dimensions();
     let pixels = img
         .into_raw()
@@ -326,7 +449,8 @@ pub fn decode_color(bytes: &[u8], path: impl AsRef<Path>) -> Result<ColorImage> 
 /// `invalid` raw value becomes `+inf`. Colour or grey-with-alpha PNGs are refused.
 pub fn load_gray_png(path: impl AsRef<Path>, encoding: &MapEncoding) -> Result<ScalarMap> {
     let path = path.as_ref();
-    decode_gray_png(&read_file(path)?, path, encoding)
+    let limits = Limits::default();
+    decode_gray_png_with(&read_file(path, &limits)?, path, encoding, &limits)
 }
 
 /// Decodes greyscale PNG bytes as a scalar map (see [`load_gray_png`]).
@@ -335,9 +459,19 @@ pub fn decode_gray_png(
     path: impl AsRef<Path>,
     encoding: &MapEncoding,
 ) -> Result<ScalarMap> {
+    decode_gray_png_with(bytes, path, encoding, &Limits::default())
+}
+
+/// [`decode_gray_png`] under `limits`.
+pub fn decode_gray_png_with(
+    bytes: &[u8],
+    path: impl AsRef<Path>,
+    encoding: &MapEncoding,
+    limits: &Limits,
+) -> Result<ScalarMap> {
     let path = path.as_ref();
     encoding.validate()?;
-    let img = decode_image(bytes, path)?;
+    let img = decode_image(bytes, path, limits)?;
     let (width, height) = (img.width(), img.height());
     let convert = |raw: u16| -> f32 {
         if encoding.invalid == Some(raw) {
@@ -369,8 +503,13 @@ pub fn decode_gray_png(
 
 /// Reads a PFM file (`Pf` or `PF`, either byte order); rows are returned top to bottom.
 pub fn load_pfm(path: impl AsRef<Path>) -> Result<FloatImage> {
+    load_pfm_with(path, &Limits::default())
+}
+
+/// [`load_pfm`] under `limits`.
+pub fn load_pfm_with(path: impl AsRef<Path>, limits: &Limits) -> Result<FloatImage> {
     let path = path.as_ref();
-    decode_pfm(&read_file(path)?, path)
+    decode_pfm_with(&read_file(path, limits)?, path, limits)
 }
 
 /// Reads one whitespace-delimited ASCII header token starting at `*pos`.
@@ -399,9 +538,16 @@ fn pfm_token<'a>(bytes: &'a [u8], pos: &mut usize, path: &Path, what: &str) -> R
         .map_err(|_| IbrError::bad_file(path, format!("PFM header: {what} is not ASCII")))
 }
 
-/// Decodes PFM bytes (see [`load_pfm`]); `path` only names the source in errors.
-pub fn decode_pfm(bytes: &[u8], path: impl AsRef<Path>) -> Result<FloatImage> {
-    let path = path.as_ref();
+/// A PFM header: channels, size, byte order and where the data starts.
+struct PfmHeader {
+    channels: usize,
+    width: u32,
+    height: u32,
+    little: bool,
+    end: usize,
+}
+
+fn pfm_header(bytes: &[u8], path: &Path) -> Result<PfmHeader> {
     let channels = match bytes.get(..2) {
         Some(b"Pf") => 1,
         Some(b"PF") => 3,
@@ -443,7 +589,34 @@ pub fn decode_pfm(bytes: &[u8], path: impl AsRef<Path>) -> Result<FloatImage> {
             format!("PFM header: scale {scale} gives no byte order"),
         ));
     }
-    let little = scale < 0.0;
+    Ok(PfmHeader {
+        channels,
+        width,
+        height,
+        little: scale < 0.0,
+        end: pos,
+    })
+}
+
+/// Decodes PFM bytes (see [`load_pfm`]); `path` only names the source in errors.
+pub fn decode_pfm(bytes: &[u8], path: impl AsRef<Path>) -> Result<FloatImage> {
+    decode_pfm_with(bytes, path, &Limits::default())
+}
+
+/// [`decode_pfm`] under `limits`.
+pub fn decode_pfm_with(
+    bytes: &[u8],
+    path: impl AsRef<Path>,
+    limits: &Limits,
+) -> Result<FloatImage> {
+    let path = path.as_ref();
+    let PfmHeader {
+        channels,
+        width,
+        height,
+        little,
+        end: pos,
+    } = pfm_header(bytes, path)?;
     let n = width as usize * height as usize * channels;
     let expected = n * 4;
     // One whitespace byte separates header and data; accept "\r\n" too. The data length is
@@ -473,6 +646,8 @@ pub fn decode_pfm(bytes: &[u8], path: impl AsRef<Path>) -> Result<FloatImage> {
             ));
         }
     };
+    // A truncated file is reported as such first; the limits come before the allocation.
+    probe_image(bytes, path, limits)?;
     let mut out = vec![0.0f32; n];
     let row_len = width as usize * channels;
     for (file_row, chunk) in data.chunks_exact(row_len * 4).enumerate() {
@@ -557,8 +732,17 @@ fn pfm_to_map(img: FloatImage, path: &Path, encoding: &MapEncoding) -> Result<Sc
 /// Reads a depth or disparity map from a PFM or a grey PNG, recognised by its first bytes (not
 /// its extension).
 pub fn load_scalar_map(path: impl AsRef<Path>, encoding: &MapEncoding) -> Result<ScalarMap> {
+    load_scalar_map_with(path, encoding, &Limits::default())
+}
+
+/// [`load_scalar_map`] under `limits`.
+pub fn load_scalar_map_with(
+    path: impl AsRef<Path>,
+    encoding: &MapEncoding,
+    limits: &Limits,
+) -> Result<ScalarMap> {
     let path = path.as_ref();
-    decode_scalar_map(&read_file(path)?, path, encoding)
+    decode_scalar_map_with(&read_file(path, limits)?, path, encoding, limits)
 }
 
 /// Decodes a PFM or grey PNG as a scalar map (see [`load_scalar_map`]).
@@ -567,11 +751,21 @@ pub fn decode_scalar_map(
     path: impl AsRef<Path>,
     encoding: &MapEncoding,
 ) -> Result<ScalarMap> {
+    decode_scalar_map_with(bytes, path, encoding, &Limits::default())
+}
+
+/// [`decode_scalar_map`] under `limits`.
+pub fn decode_scalar_map_with(
+    bytes: &[u8],
+    path: impl AsRef<Path>,
+    encoding: &MapEncoding,
+    limits: &Limits,
+) -> Result<ScalarMap> {
     let path = path.as_ref();
     if bytes.starts_with(b"Pf") || bytes.starts_with(b"PF") {
-        pfm_to_map(decode_pfm(bytes, path)?, path, encoding)
+        pfm_to_map(decode_pfm_with(bytes, path, limits)?, path, encoding)
     } else {
-        decode_gray_png(bytes, path, encoding)
+        decode_gray_png_with(bytes, path, encoding, limits)
     }
 }
 

@@ -51,6 +51,7 @@ pub mod geometry;
 pub mod holes;
 pub mod io;
 pub mod layer;
+pub mod limits;
 pub mod metrics;
 pub mod parallel;
 pub mod placement;

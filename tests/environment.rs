@@ -1816,7 +1816,7 @@ mod scenes {
         )
         .unwrap();
         let d = dir.display();
-        let s = scene(&format!(
+        let mut s = scene(&format!(
             r#"
         (name: "logo", source: CutOut((image: "cutouts/logo.png", depth: 3.0, focal: 2000.0)),
          pose: (translation: (0.5, -0.2, 0.0), rotation_deg: (0.0, 30.0, 0.0)), pivot: (0.0, 0.0, 3.0)),
@@ -1829,6 +1829,8 @@ mod scenes {
          pose: (translation: (-0.3, 0.3, 0.0))),
 "#
         ));
+        // The masks are written to a scratch folder outside the scene's.
+        s.limits.files.roots.push(dir.clone());
         let built = s.build_environment().unwrap();
         let failed: Vec<(&str, String)> = built
             .failures

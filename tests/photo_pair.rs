@@ -347,7 +347,9 @@ fn a_bad_photographs_layer_leaves_the_rest_of_the_environment() {
         m = m.display(),
         c = assets().join("cutouts/logo.png").display(),
     );
-    let scene = SceneDescription::parse(&text, "env.ron", &dir).unwrap();
+    let mut scene = SceneDescription::parse(&text, "env.ron", &dir).unwrap();
+    // The background and the logo are named by absolute paths into `assets/`.
+    scene.limits.files.roots.push(assets());
     let built = scene.build_environment().unwrap();
     assert_eq!(built.failures.len(), 1);
     let f = &built.failures[0];

@@ -243,7 +243,9 @@ fn a_missing_model_or_video_frame_fails_only_its_layer() {
         );
     let clip = dir.join("clip.ron");
     std::fs::write(&clip, absolute).unwrap();
-    let (fig5, video) = with_missing_files(Path::new("models/no_such_model.glb"), &clip);
+    let (fig5, mut video) = with_missing_files(Path::new("models/no_such_model.glb"), &clip);
+    // The scene names the clip, and the clip its frames, by absolute paths outside their folders.
+    video.limits.files = bevy_layered_ibr::limits::FileAccess::unrestricted();
 
     let built = build(&fig5);
     assert_eq!(built.failures.len(), 1, "{:?}", built.failures);

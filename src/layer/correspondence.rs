@@ -38,9 +38,10 @@ use crate::error::{IbrError, Result, ensure_finite};
 use crate::frame::{LayerId, ReferenceView, check_size};
 use crate::geometry::trifocal::projective_depth;
 use crate::io::{
-    ColorImage, FloatImage, MapEncoding, ScalarMap, load_color, load_pfm, load_scalar_map,
+    ColorImage, FloatImage, MapEncoding, ScalarMap, load_color, load_pfm_with, load_scalar_map_with,
 };
 use crate::layer::splat::{MeshSettings, covered_frame, forward_depth};
+use crate::limits::Limits;
 
 /// For each pixel of image 1, the position of its match in image 2 (pixel-centre convention:
 /// the centre of pixel `(i, j)` is `(i + 0.5, j + 0.5)`), or `None` where it is unknown.
@@ -156,12 +157,22 @@ impl CorrespondenceMap {
         format: CorrespondenceFormat,
         encoding: &MapEncoding,
     ) -> Result<Self> {
+        Self::load_with(path, format, encoding, &Limits::default())
+    }
+
+    /// [`CorrespondenceMap::load`] under `limits`.
+    pub fn load_with(
+        path: impl AsRef<Path>,
+        format: CorrespondenceFormat,
+        encoding: &MapEncoding,
+        limits: &Limits,
+    ) -> Result<Self> {
         let path = path.as_ref();
         match format {
-            CorrespondenceFormat::Disparity => {
-                Ok(Self::from_disparity(&load_scalar_map(path, encoding)?))
-            }
-            CorrespondenceFormat::Flow => Self::from_flow(&load_pfm(path)?, path),
+            CorrespondenceFormat::Disparity => Ok(Self::from_disparity(&load_scalar_map_with(
+                path, encoding, limits,
+            )?)),
+            CorrespondenceFormat::Flow => Self::from_flow(&load_pfm_with(path, limits)?, path),
         }
     }
 

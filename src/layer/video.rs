@@ -62,11 +62,12 @@ use serde::{Deserialize, Serialize};
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result};
 use crate::frame::ReferenceView;
-use crate::io::{ColorImage, MapEncoding, load_color, load_scalar_map};
+use crate::io::{ColorImage, MapEncoding, load_color_with, load_scalar_map_with, probe_image};
 use crate::layer::correspondence::{
     CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap, PairSettings,
 };
 use crate::layer::depth::{DepthKind, DepthLayer, disparity_map_to_depth};
+use crate::limits::{Limits, read_regular_file, read_regular_text};
 
 /// How the depth files of a clip are read.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -263,6 +264,7 @@ pub struct VideoClip {
     description: VideoDescription,
     cameras: Vec<Camera>,
     size: (u32, u32),
+    limits: Limits,
     cache: Mutex<FrameCache>,
 }
 
@@ -272,21 +274,45 @@ pub const DEFAULT_CACHE_FRAMES: usize = 8;
 impl VideoClip {
     /// Reads a clip description (RON) and checks its frames.
     pub fn load(path: impl AsRef<Path>) -> Result<VideoClip> {
+        Self::load_with(path, &Limits::default())
+    }
+
+    /// [`VideoClip::load`] under `limits`: the description's size and frame count, each frame's
+    /// image sizes, and where its files may be ([`Limits::files`], relative to the clip's
+    /// folder). The clip decodes its frames under the same limits.
+    pub fn load_with(path: impl AsRef<Path>, limits: &Limits) -> Result<VideoClip> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| IbrError::io(path, e))?;
+        let text = read_regular_text(path, limits.file_bytes)?;
         let description = VideoDescription::parse(&text, path)?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        VideoClip::new(description, &base, path)
+        VideoClip::new_with(description, &base, path, limits)
     }
 
     /// A clip from a description whose paths are relative to `base_dir`; `source` names it in
     /// errors. Checks that every frame has a camera and one kind of depth, and that its files
     /// exist and have the size of frame 0.
     pub fn new(description: VideoDescription, base_dir: &Path, source: &Path) -> Result<VideoClip> {
+        Self::new_with(description, base_dir, source, &Limits::default())
+    }
+
+    /// [`VideoClip::new`] under `limits` (see [`VideoClip::load_with`]).
+    pub fn new_with(
+        description: VideoDescription,
+        base_dir: &Path,
+        source: &Path,
+        limits: &Limits,
+    ) -> Result<VideoClip> {
         let err = |reason: String| IbrError::Scene {
             path: source.to_path_buf(),
             reason,
         };
+        Limits::check(
+            source,
+            "the number of frames of the clip",
+            "clip_frames",
+            description.frames.len() as u64,
+            limits.clip_frames,
+        )?;
         if !(description.frame_rate.is_finite() && description.frame_rate > 0.0) {
             return Err(err(format!(
                 "frame rate must be finite and positive, got {}",
@@ -341,8 +367,11 @@ impl VideoClip {
                 f.correspondence.as_ref().map(|c| ("correspondence map", c)),
             ];
             for (what, rel) in files.into_iter().flatten() {
-                let path = base_dir.join(rel);
-                let got = header_size(&path)
+                let path = limits
+                    .files
+                    .resolve(source, base_dir, rel)
+                    .map_err(|e| err(format!("frame {i}: {what}: {e}")))?;
+                let got = header_size(&path, limits)
                     .map_err(|e| err(format!("frame {i}: {what} {}: {e}", path.display())))?;
                 let want = *size.get_or_insert(got);
                 if got != want {
@@ -363,6 +392,7 @@ impl VideoClip {
             description,
             cameras,
             size,
+            limits: limits.clone(),
             cache: Mutex::new(FrameCache {
                 capacity: DEFAULT_CACHE_FRAMES,
                 entries: VecDeque::new(),
@@ -469,7 +499,7 @@ impl VideoClip {
                 scale: d.scale,
                 invalid: d.invalid,
             };
-            let map = load_scalar_map(&path, &encoding).map_err(frame_err)?;
+            let map = load_scalar_map_with(&path, &encoding, &self.limits).map_err(frame_err)?;
             self.check_size(index, "depth map", &path, (map.width, map.height))?;
             let depth = match d.kind {
                 DepthKind::Depth => map,
@@ -491,7 +521,8 @@ impl VideoClip {
                 scale: c.scale,
                 invalid: c.invalid,
             };
-            let map = CorrespondenceMap::load(&path, c.format, &encoding).map_err(frame_err)?;
+            let map = CorrespondenceMap::load_with(&path, c.format, &encoding, &self.limits)
+                .map_err(frame_err)?;
             self.check_size(index, "correspondence map", &path, (map.width, map.height))?;
             let pair = CorrespondenceLayer::new(
                 color,
@@ -522,11 +553,11 @@ impl VideoClip {
     fn frame_image(&self, index: usize) -> Result<ColorImage> {
         let f = &self.description.frames[index];
         let path = self.base_dir.join(&f.color);
-        let mut color = load_color(&path)?;
+        let mut color = load_color_with(&path, &self.limits)?;
         self.check_size(index, "colour image", &path, (color.width, color.height))?;
         if let Some(rel) = &f.matte {
             let mpath = self.base_dir.join(rel);
-            let matte = load_color(&mpath)?;
+            let matte = load_color_with(&mpath, &self.limits)?;
             self.check_size(index, "matte", &mpath, (matte.width, matte.height))?;
             for (c, m) in color.pixels.iter_mut().zip(&matte.pixels) {
                 // Grey mattes have r = g = b; the red channel is the mask.
@@ -579,36 +610,12 @@ impl VideoClip {
     }
 }
 
-/// Width and height from an image or PFM header, without decoding the pixels.
-fn header_size(path: &Path) -> Result<(u32, u32)> {
-    use std::io::Read;
-    let mut file = std::fs::File::open(path).map_err(|e| IbrError::io(path, e))?;
-    let mut head = [0u8; 64];
-    let mut n = 0;
-    while n < head.len() {
-        match file.read(&mut head[n..]) {
-            Ok(0) => break,
-            Ok(k) => n += k,
-            Err(e) => return Err(IbrError::io(path, e)),
-        }
-    }
-    let head = &head[..n];
-    if head.starts_with(b"Pf") || head.starts_with(b"PF") {
-        let text = String::from_utf8_lossy(head);
-        let mut tokens = text.split_ascii_whitespace().skip(1);
-        let mut next = || tokens.next().and_then(|t| t.parse::<u32>().ok());
-        return match (next(), next()) {
-            (Some(w), Some(h)) => Ok((w, h)),
-            _ => Err(IbrError::bad_file(path, "PFM header without a size")),
-        };
-    }
-    let reader = image::ImageReader::open(path)
-        .map_err(|e| IbrError::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| IbrError::io(path, e))?;
-    reader
-        .into_dimensions()
-        .map_err(|e| IbrError::bad_file(path, format!("not a readable image: {e}")))
+/// Width and height from an image or PFM header, without decoding the pixels, checked against
+/// the image limits. Only a regular file is read (a FIFO must not block the clip's loading).
+fn header_size(path: &Path, limits: &Limits) -> Result<(u32, u32)> {
+    let bytes = read_regular_file(path, limits.file_bytes)?;
+    let header = probe_image(&bytes, path, limits)?;
+    Ok((header.width, header.height))
 }
 
 /// Plays a clip: the time, and from it the frame index (the layer's reference index).

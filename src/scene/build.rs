@@ -2,18 +2,23 @@
 
 use std::path::{Path, PathBuf};
 
+use std::cell::Cell;
 use std::sync::Arc;
 
 use crate::camera::{Camera, Pose};
 use crate::composite::{Environment, LayerSource};
 use crate::error::{IbrError, Result};
 use crate::frame::{LayerId, NO_LAYER, ReferenceView};
-use crate::io::{MapEncoding, decode_color, decode_pfm, decode_scalar_map};
+use crate::io::{
+    ColorImage, FloatImage, MapEncoding, ScalarMap, decode_color_with, decode_pfm_with,
+    decode_scalar_map_with, probe_image,
+};
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
 use crate::layer::cutout::{CutOut, DepthProfile};
 use crate::layer::depth::{DepthKind, DepthLayer};
 use crate::layer::model::Model;
 use crate::layer::video::VideoClip;
+use crate::limits::{LAYER_BYTES_PER_PIXEL, Limits};
 use crate::placement::Placement;
 use crate::registration::Progress;
 
@@ -82,6 +87,14 @@ impl SceneDescription {
         } else {
             self.base_dir.join(path)
         }
+    }
+
+    /// Where `file` (as the scene writes it) is, refused unless it is inside the scene's folder
+    /// or a folder [`Limits::files`] allows.
+    pub fn resolve_checked(&self, file: &Path) -> Result<PathBuf> {
+        self.limits
+            .files
+            .resolve(&self.source_path, &self.base_dir, file)
     }
 
     /// Number of frames on the camera path.
@@ -217,6 +230,22 @@ impl SceneDescription {
         files: &mut dyn SceneFiles,
         background_focal: Option<f64>,
     ) -> Result<CutOut> {
+        let scene = Cell::default();
+        self.cutout(
+            index,
+            files,
+            background_focal,
+            &Budget::new(&self.limits, &scene),
+        )
+    }
+
+    fn cutout(
+        &self,
+        index: usize,
+        files: &mut dyn SceneFiles,
+        background_focal: Option<f64>,
+        budget: &Budget<'_>,
+    ) -> Result<CutOut> {
         let layer = self.layer_at(index)?;
         let LayerSourceDescription::CutOut(c) = &layer.source else {
             return Err(self.layer_error(index, IbrError::Invalid("not a cut-out layer".into())));
@@ -228,11 +257,11 @@ impl SceneDescription {
             )
         })?;
         let (bytes, image_path) = files.read(self, &c.image)?;
-        let mut image = decode_color(&bytes, &image_path)?;
+        let mut image = budget.color(&bytes, &image_path)?;
         let mut shown = image_path;
         if let Some(mask_path) = &c.mask {
             let (bytes, mask_path) = files.read(self, mask_path)?;
-            let mask = decode_color(&bytes, &mask_path)?;
+            let mask = budget.color(&bytes, &mask_path)?;
             if (mask.width, mask.height) != (image.width, image.height) {
                 return Err(IbrError::SizeMismatch {
                     what: format!("cut-out mask {}", mask_path.display()),
@@ -292,7 +321,8 @@ impl SceneDescription {
         index: usize,
         files: &mut dyn SceneFiles,
     ) -> Result<LayerSource> {
-        self.source_with(index, files, self.background_focal(), &|_| ())
+        let scene = Cell::default();
+        self.source_with(index, files, self.background_focal(), &|_| (), &scene)
             .map(|(source, _)| source)
     }
 
@@ -338,7 +368,9 @@ impl SceneDescription {
         files: &mut dyn SceneFiles,
         background_focal: Option<f64>,
         progress: &dyn Fn(Progress),
+        scene_usage: &Cell<Usage>,
     ) -> Result<(LayerSource, Option<RegistrationReport>)> {
+        let budget = Budget::new(&self.limits, scene_usage);
         let layer = self.layer_at(index)?;
         self.validate_layer(index, layer)
             .map_err(|e| self.layer_error(index, e))?;
@@ -352,10 +384,13 @@ impl SceneDescription {
                 mesh,
             } => {
                 let (bytes, color_path) = files.read(self, color)?;
-                let color = decode_color(&bytes, &color_path)?;
+                let color = budget.color(&bytes, &color_path)?;
                 let (bytes, depth_path) = files.read(self, &depth.path)?;
-                let map =
-                    decode_scalar_map(&bytes, &depth_path, &encoding(depth.scale, depth.invalid))?;
+                let map = budget.scalar_map(
+                    &bytes,
+                    &depth_path,
+                    &encoding(depth.scale, depth.invalid),
+                )?;
                 if (map.width, map.height) != (color.width, color.height) {
                     return Err(IbrError::SizeMismatch {
                         what: format!(
@@ -380,7 +415,7 @@ impl SceneDescription {
                 let mut views = vec![d.reference_view(id)?];
                 if let Some(sv) = second_view {
                     let (bytes, path2) = files.read(self, &sv.color)?;
-                    let color2 = decode_color(&bytes, &path2)?;
+                    let color2 = budget.color(&bytes, &path2)?;
                     let cam2 = match &sv.camera {
                         Some(c) => c.camera(*intrinsics)?,
                         None => d.rectified_second_camera().ok_or_else(|| {
@@ -406,20 +441,20 @@ impl SceneDescription {
                 camera1.validate()?;
                 let camera2 = camera2.camera(*intrinsics1)?;
                 let (bytes, p1) = files.read(self, image1)?;
-                let img1 = decode_color(&bytes, &p1)?;
+                let img1 = budget.color(&bytes, &p1)?;
                 let (bytes, p2) = files.read(self, image2)?;
-                let img2 = decode_color(&bytes, &p2)?;
+                let img2 = budget.color(&bytes, &p2)?;
                 let (bytes, pc) = files.read(self, &correspondence.path)?;
                 let map = match correspondence.format {
                     CorrespondenceFormat::Disparity => {
-                        CorrespondenceMap::from_disparity(&decode_scalar_map(
+                        CorrespondenceMap::from_disparity(&budget.scalar_map(
                             &bytes,
                             &pc,
                             &encoding(correspondence.scale, correspondence.invalid),
                         )?)
                     }
                     CorrespondenceFormat::Flow => {
-                        CorrespondenceMap::from_flow(&decode_pfm(&bytes, &pc)?, &pc)?
+                        CorrespondenceMap::from_flow(&budget.pfm(&bytes, &pc)?, &pc)?
                     }
                 };
                 if (map.width, map.height) != (img1.width, img1.height) {
@@ -442,15 +477,18 @@ impl SceneDescription {
                 let (source, report) = self.register_photographs(index, files, progress)?;
                 return Ok((source, Some(report)));
             }
-            LayerSourceDescription::CutOut(_) => LayerSource::CutOut(Arc::new(
-                self.load_cutout_with(index, files, background_focal)?,
-            )),
+            LayerSourceDescription::CutOut(_) => LayerSource::CutOut(Arc::new(self.cutout(
+                index,
+                files,
+                background_focal,
+                &budget,
+            )?)),
             LayerSourceDescription::Model(m) => {
                 let (bytes, shown) = files.read(self, &m.path)?;
                 // A `.gltf`'s external buffers and images are read beside it.
                 let local = files.local(self, &m.path);
                 let base = local.parent().map(Path::to_path_buf).unwrap_or_default();
-                let model = Model::from_slice(&bytes, &base, &shown)
+                let model = Model::from_slice_with(&bytes, &base, &shown, &self.limits)
                     .map_err(|e| self.layer_error(index, e))?;
                 LayerSource::Model(Arc::new(model))
             }
@@ -477,7 +515,9 @@ impl SceneDescription {
         };
         self.validate_layer(index, layer)
             .map_err(|e| self.layer_error(index, e))?;
-        VideoClip::load(files.local(self, &v.clip)).map_err(|e| self.layer_error(index, e))
+        self.resolve_checked(&v.clip)
+            .and_then(|_| VideoClip::load_with(files.local(self, &v.clip), &self.limits))
+            .map_err(|e| self.layer_error(index, e))
     }
 
     /// Builds the scene's [`Environment`] and draws it once. The background must build (it
@@ -501,6 +541,7 @@ impl SceneDescription {
             .layers
             .first()
             .ok_or_else(|| self.error("the scene has no layers"))?;
+        let scene_usage = Cell::default();
         let mut registrations = vec![];
         let mut record = |index: usize, report: Option<RegistrationReport>| {
             if let Some(report) = report {
@@ -511,8 +552,13 @@ impl SceneDescription {
                 });
             }
         };
-        let (background, report) =
-            self.source_with(0, files, self.background_focal(), &|p| progress(0, p))?;
+        let (background, report) = self.source_with(
+            0,
+            files,
+            self.background_focal(),
+            &|p| progress(0, p),
+            &scene_usage,
+        )?;
         record(0, report);
         let mut environment =
             Environment::new(first.name.clone(), background).map_err(|e| self.layer_error(0, e))?;
@@ -531,7 +577,13 @@ impl SceneDescription {
         };
         for (index, layer) in self.layers.iter().enumerate().skip(1) {
             let added = self
-                .source_with(index, files, background_focal, &|p| progress(index, p))
+                .source_with(
+                    index,
+                    files,
+                    background_focal,
+                    &|p| progress(index, p),
+                    &scene_usage,
+                )
                 .and_then(|(source, report)| {
                     record(index, report);
                     match source {
@@ -579,6 +631,94 @@ impl SceneDescription {
         (0..self.layers.len())
             .map(|i| self.build_layer(i))
             .collect()
+    }
+}
+
+/// Pixels and estimated bytes the images read so far take.
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct Usage {
+    pixels: u64,
+    bytes: u64,
+}
+
+/// The images one layer reads, counted against the layer's and the scene's limits from their
+/// headers before each is decoded.
+pub(super) struct Budget<'a> {
+    limits: &'a Limits,
+    scene: &'a Cell<Usage>,
+    layer: Cell<Usage>,
+}
+
+impl<'a> Budget<'a> {
+    fn new(limits: &'a Limits, scene: &'a Cell<Usage>) -> Self {
+        Budget {
+            limits,
+            scene,
+            layer: Cell::default(),
+        }
+    }
+
+    /// Checks the image's header and counts it; nothing is charged when a limit is exceeded.
+    fn charge(&self, bytes: &[u8], path: &Path) -> Result<()> {
+        let header = probe_image(bytes, path, self.limits)?;
+        let pixels = header.pixels();
+        let add = |u: Usage| Usage {
+            pixels: u.pixels.saturating_add(pixels),
+            bytes: u
+                .bytes
+                .saturating_add(pixels.saturating_mul(LAYER_BYTES_PER_PIXEL)),
+        };
+        let (layer, scene) = (add(self.layer.get()), add(self.scene.get()));
+        let l = self.limits;
+        let size = format!("{}x{}", header.width, header.height);
+        Limits::check(
+            path,
+            format!("the pixels this layer reads, with this {size} image,"),
+            "layer_pixels",
+            layer.pixels,
+            l.layer_pixels,
+        )?;
+        Limits::check(
+            path,
+            format!("the estimated memory of this layer, with this {size} image, in bytes,"),
+            "layer_bytes",
+            layer.bytes,
+            l.layer_bytes,
+        )?;
+        Limits::check(
+            path,
+            format!("the pixels the scene's layers read, with this {size} image,"),
+            "scene_pixels",
+            scene.pixels,
+            l.scene_pixels,
+        )?;
+        Limits::check(
+            path,
+            format!(
+                "the estimated memory of the scene's layers, with this {size} image, in bytes,"
+            ),
+            "scene_bytes",
+            scene.bytes,
+            l.scene_bytes,
+        )?;
+        self.layer.set(layer);
+        self.scene.set(scene);
+        Ok(())
+    }
+
+    fn color(&self, bytes: &[u8], path: &Path) -> Result<ColorImage> {
+        self.charge(bytes, path)?;
+        decode_color_with(bytes, path, self.limits)
+    }
+
+    fn scalar_map(&self, bytes: &[u8], path: &Path, encoding: &MapEncoding) -> Result<ScalarMap> {
+        self.charge(bytes, path)?;
+        decode_scalar_map_with(bytes, path, encoding, self.limits)
+    }
+
+    fn pfm(&self, bytes: &[u8], path: &Path) -> Result<FloatImage> {
+        self.charge(bytes, path)?;
+        decode_pfm_with(bytes, path, self.limits)
     }
 }
 

@@ -2,7 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::{IbrError, Result};
+use crate::error::Result;
+use crate::limits::read_regular_file;
 
 use super::*;
 
@@ -22,14 +23,16 @@ pub trait SceneFiles {
     fn local(&self, scene: &SceneDescription, file: &Path) -> PathBuf;
 }
 
-/// The files of a scene on the filesystem, relative to [`SceneDescription::base_dir`].
+/// The files of a scene on the filesystem, relative to [`SceneDescription::base_dir`] and
+/// inside the folders its [`Limits::files`](crate::limits::Limits) allows; only regular files of
+/// at most [`Limits::file_bytes`](crate::limits::Limits) are read.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct SceneDirectory;
 
 impl SceneFiles for SceneDirectory {
     fn read(&mut self, scene: &SceneDescription, file: &Path) -> Result<(Vec<u8>, PathBuf)> {
-        let path = scene.resolve(file);
-        let bytes = std::fs::read(&path).map_err(|e| IbrError::io(&path, e))?;
+        let path = scene.resolve_checked(file)?;
+        let bytes = read_regular_file(&path, scene.limits.file_bytes)?;
         Ok((bytes, path))
     }
 

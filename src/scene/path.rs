@@ -55,20 +55,22 @@ pub enum Interpolation {
 impl CameraPath {
     /// Number of frames on the path.
     pub fn frame_count(&self) -> u32 {
+        // A validated scene's count fits ([`Limits::path_frames`](crate::limits::Limits)).
+        self.frame_count_u64().min(u32::MAX as u64) as u32
+    }
+
+    /// [`CameraPath::frame_count`] without saturation (what validation checks).
+    pub fn frame_count_u64(&self) -> u64 {
         let n = self.keyframes.len();
         if n == 0 {
             return 0;
         }
         let segments = if self.looped { n } else { n - 1 };
-        let inner: u32 = self.keyframes[..segments]
+        let inner: u64 = self.keyframes[..segments]
             .iter()
-            .map(|k| k.frames)
-            .fold(0u32, u32::saturating_add);
-        if self.looped {
-            inner
-        } else {
-            inner.saturating_add(1)
-        }
+            .map(|k| k.frames as u64)
+            .sum();
+        if self.looped { inner } else { inner + 1 }
     }
 
     /// The virtual camera's pose (world to camera) at `frame`; frames past the end hold the

@@ -12,6 +12,7 @@ use crate::layer::cutout::DepthProfile;
 use crate::layer::depth::DepthKind;
 use crate::layer::splat::MeshSettings;
 use crate::layer::video::{Playback, VideoClip};
+use crate::limits::Limits;
 use crate::placement::Placement;
 use crate::registration::RegistrationSettings;
 use crate::view::RenderSettings;
@@ -36,6 +37,11 @@ pub struct SceneDescription {
     /// The file the scene came from (`<memory>` for a string), for error messages.
     #[serde(skip)]
     pub source_path: PathBuf,
+    /// The limits its files are read under and where they may be ([`Limits::files`]). Not part
+    /// of the file, so a scene cannot raise its own: the application sets them
+    /// ([`SceneDescription::load_with`], [`SceneDescription::parse_with`]).
+    #[serde(skip)]
+    pub limits: Limits,
 }
 
 /// One layer of the scene.

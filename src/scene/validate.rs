@@ -6,16 +6,23 @@ use crate::error::{IbrError, Result, ensure_finite};
 use crate::frame::{NO_LAYER, check_size};
 use crate::layer::cutout::DepthProfile;
 use crate::layer::depth::DepthKind;
+use crate::limits::{Limits, read_regular_text};
 
 use super::*;
 
 impl SceneDescription {
-    /// Reads and validates a scene file; parse errors carry the file, line and column.
+    /// Reads and validates a scene file under the default [`Limits`]; parse errors carry the
+    /// file, line and column.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        Self::load_with(path, &Limits::default())
+    }
+
+    /// [`SceneDescription::load`] under `limits`, which the scene keeps for reading its files.
+    pub fn load_with(path: impl AsRef<Path>, limits: &Limits) -> Result<Self> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| IbrError::io(path, e))?;
+        let text = read_regular_text(path, limits.file_bytes)?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Self::parse(&text, path, base)
+        Self::parse_with(&text, path, base, limits)
     }
 
     /// Parses and validates scene text; `source` names it in errors and `base_dir` resolves its
@@ -24,6 +31,16 @@ impl SceneDescription {
         text: &str,
         source: impl AsRef<Path>,
         base_dir: impl Into<PathBuf>,
+    ) -> Result<Self> {
+        Self::parse_with(text, source, base_dir, &Limits::default())
+    }
+
+    /// [`SceneDescription::parse`] under `limits`, which the scene keeps for reading its files.
+    pub fn parse_with(
+        text: &str,
+        source: impl AsRef<Path>,
+        base_dir: impl Into<PathBuf>,
+        limits: &Limits,
     ) -> Result<Self> {
         let source = source.as_ref();
         let options = ron::Options::default()
@@ -37,6 +54,7 @@ impl SceneDescription {
         })?;
         scene.base_dir = base_dir.into();
         scene.source_path = source.to_path_buf();
+        scene.limits = limits.clone();
         scene.validate()?;
         Ok(scene)
     }
@@ -64,6 +82,13 @@ impl SceneDescription {
         if self.layers.is_empty() {
             return Err(self.error("the scene has no layers (the first one is the background)"));
         }
+        Limits::check(
+            &self.source_path,
+            "the number of layers",
+            "scene_layers",
+            self.layers.len() as u64,
+            self.limits.scene_layers,
+        )?;
         if self.layers.len() >= NO_LAYER as usize {
             return Err(self.error(format!(
                 "too many layers ({}), at most {}",
@@ -86,6 +111,16 @@ impl SceneDescription {
         }
         self.validate_path()
             .map_err(|e| self.error(format!("camera_path: {e}")))?;
+        Limits::check(
+            &self.source_path,
+            "the number of frames on camera_path",
+            "path_frames",
+            self.camera_path.frame_count_u64(),
+            self.limits.path_frames.min(u32::MAX as u64),
+        )?;
+        if let Some([w, h]) = self.camera_path.size {
+            self.limits.check_output(&self.source_path, w, h)?;
+        }
         if let Some(out) = &self.output {
             let r = &out.render;
             r.transfer()

@@ -8,11 +8,15 @@ use std::path::{Path, PathBuf};
 
 use glam::{DMat4, DVec3, Vec2, Vec3, Vec4};
 
+use crate::io::{decode_color_with, probe_image};
+use crate::limits::{Limits, read_regular_file};
+
 use super::*;
 /// Reads one glTF document into a [`Model`].
 pub(super) struct Loader<'a> {
     base_dir: &'a Path,
     source: &'a Path,
+    limits: &'a Limits,
     buffers: Vec<Vec<u8>>,
     materials: Vec<MaterialData>,
     /// glTF material index (None: the default material) -> index in `materials`.
@@ -27,10 +31,16 @@ pub(super) struct Loader<'a> {
 
 impl<'a> Loader<'a> {
     /// Reads the parsed document `gltf` and its buffers into a model.
-    pub(super) fn read(gltf: &::gltf::Gltf, base_dir: &'a Path, source: &'a Path) -> Result<Model> {
+    pub(super) fn read(
+        gltf: &::gltf::Gltf,
+        base_dir: &'a Path,
+        source: &'a Path,
+        limits: &'a Limits,
+    ) -> Result<Model> {
         let mut loader = Loader {
             base_dir,
             source,
+            limits,
             buffers: Vec::new(),
             materials: Vec::new(),
             material_map: HashMap::new(),
@@ -146,8 +156,11 @@ impl<'a> Loader<'a> {
         let decoded = percent_decode(uri).map_err(|e| self.bad(format!("{what}: {e}")))?;
         let rel = String::from_utf8(decoded)
             .map_err(|_| self.bad(format!("{what}: URI {uri:?} is not UTF-8 once decoded")))?;
-        let path = self.base_dir.join(rel);
-        std::fs::read(&path).map_err(|e| IbrError::io(path, e))
+        let path = self
+            .limits
+            .files
+            .resolve(self.source, self.base_dir, Path::new(&rel))?;
+        read_regular_file(&path, self.limits.file_bytes)
     }
 
     fn load_mesh(
@@ -189,6 +202,15 @@ impl<'a> Loader<'a> {
                     .push(format!("{what}: no POSITION attribute, skipped"));
                 continue;
             };
+            // Checked before the vertices are read: a small file whose nodes instance one big
+            // mesh many times must not bake them all.
+            Limits::check(
+                self.source,
+                format!("{what}: the vertices once the meshes are instanced by their nodes"),
+                "gltf_vertices",
+                (self.baked as u64).saturating_add(pos_acc.count() as u64),
+                self.limits.gltf_vertices,
+            )?;
             let raw_pos = self.read_floats(&pos_acc, 3, false, &format!("{what} POSITION"))?;
             let n = raw_pos.len() / 3;
             let mut positions = Vec::with_capacity(n);
@@ -305,11 +327,6 @@ impl<'a> Loader<'a> {
                 None => flatten(&mut p),
             }
             self.baked += p.positions.len();
-            if self.baked > MAX_VERTICES {
-                return Err(self.bad(format!(
-                    "more than {MAX_VERTICES} vertices once the meshes are instanced by their nodes"
-                )));
-            }
             out.push(p);
         }
         Ok(())
@@ -379,16 +396,19 @@ impl<'a> Loader<'a> {
                 (self.read_uri(uri, &label)?, name)
             }
         };
-        let img = decode_color(&bytes, &name)?;
-        if img.width as usize * img.height as usize > MAX_TEXTURE_TEXELS {
-            return Err(IbrError::bad_file(
-                &name,
-                format!(
-                    "{label}: a {}x{} texture is larger than the {MAX_TEXTURE_TEXELS} texels a model texture may have (scale it down)",
-                    img.width, img.height
-                ),
-            ));
-        }
+        // The texel count from the header, before decoding.
+        let header = probe_image(&bytes, &name, self.limits)?;
+        Limits::check(
+            &name,
+            format!(
+                "{label}: the texels of a {}x{} texture",
+                header.width, header.height
+            ),
+            "texture_pixels",
+            header.pixels(),
+            self.limits.texture_pixels,
+        )?;
+        let img = decode_color_with(&bytes, &name, self.limits)?;
         let sampler = t.sampler();
         let wrap = |w: ::gltf::texture::WrappingMode| match w {
             ::gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
@@ -486,6 +506,13 @@ impl<'a> Loader<'a> {
                 acc.index()
             )));
         }
+        Limits::check(
+            self.source,
+            format!("{what}: the indices of accessor {}", acc.index()),
+            "gltf_indices",
+            acc.count() as u64,
+            self.limits.gltf_indices,
+        )?;
         let raw = self.read_components(acc, 1, what)?;
         Ok(raw
             .chunks_exact(component_size(ty))
@@ -509,6 +536,14 @@ impl<'a> Loader<'a> {
         let ty = acc.data_type();
         let elem = dims * component_size(ty);
         let count = acc.count();
+        // Before anything is allocated, whatever the accessor's data (a view, none, sparse).
+        Limits::check(
+            self.source,
+            format!("{what}: the elements of accessor {}", acc.index()),
+            "gltf_accessor_elements",
+            count as u64,
+            self.limits.gltf_accessor_elements,
+        )?;
         let total = count
             .checked_mul(elem)
             .ok_or_else(|| self.bad(format!("{what}: accessor {} is too large", acc.index())))?;
@@ -548,16 +583,17 @@ impl<'a> Loader<'a> {
                 out
             }
             // No buffer view: the elements start as zeros (sparse values may replace some).
+            // The element count is within the limit checked above, sparse or not.
             None => {
-                if total
-                    > self
-                        .buffers
-                        .iter()
-                        .map(Vec::len)
-                        .sum::<usize>()
-                        .max(1 << 20)
-                        * 4
-                    && acc.sparse().is_none()
+                if acc.sparse().is_none()
+                    && total
+                        > self
+                            .buffers
+                            .iter()
+                            .map(Vec::len)
+                            .sum::<usize>()
+                            .max(1 << 20)
+                            .saturating_mul(4)
                 {
                     return Err(self.bad(format!(
                         "{what}: accessor {} without data claims {count} elements",

@@ -45,7 +45,7 @@ use glam::{DMat3, DVec3, Mat3, Vec2, Vec3, Vec4};
 use crate::camera::{BEVY_TO_VISION, Camera};
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, ReferenceView};
-use crate::io::decode_color;
+use crate::limits::{Limits, read_regular_file};
 use crate::placement::Placement;
 use crate::raster::{
     AlphaMode, CullMode, DrawCall, Filter, RasterSettings, RasterStats, RasterVertex, Rasterizer,
@@ -57,11 +57,12 @@ use self::gltf::Loader;
 
 /// Most vertices a model may have once every node's instance of its mesh is baked (about 1 GB
 /// of vertex data): a small file whose nodes instance one big mesh thousands of times must not
-/// exhaust memory.
+/// exhaust memory. The default of [`Limits::gltf_vertices`], which is what the loader checks.
 pub const MAX_VERTICES: usize = 1 << 24;
 
 /// Most texels of one base-colour texture (kept as linear floats with their mip levels: about
-/// 360 MB at the limit).
+/// 360 MB at the limit). The default of [`Limits::texture_pixels`], which is what the loader
+/// checks.
 pub const MAX_TEXTURE_TEXELS: usize = 1 << 24;
 
 /// The fixed light a model is shaded with.
@@ -138,18 +139,34 @@ impl Model {
     /// Reads a `.gltf` or `.glb` file (recognised by content); external buffers and images are
     /// resolved relative to its folder.
     pub fn load(path: impl AsRef<Path>) -> Result<Model> {
+        Model::load_with(path, &Limits::default())
+    }
+
+    /// [`Model::load`] under `limits`: file sizes, vertex, index and accessor counts, texture
+    /// sizes, and where its external files may be ([`Limits::files`]).
+    pub fn load_with(path: impl AsRef<Path>, limits: &Limits) -> Result<Model> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| IbrError::io(path, e))?;
+        let bytes = read_regular_file(path, limits.file_bytes)?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        Model::from_slice(&bytes, &base, path)
+        Model::from_slice_with(&bytes, &base, path, limits)
     }
 
     /// Parses glTF or GLB bytes; relative URIs are resolved against `base_dir`, and `source`
     /// names the model in errors.
     pub fn from_slice(bytes: &[u8], base_dir: &Path, source: &Path) -> Result<Model> {
+        Model::from_slice_with(bytes, base_dir, source, &Limits::default())
+    }
+
+    /// [`Model::from_slice`] under `limits`.
+    pub fn from_slice_with(
+        bytes: &[u8],
+        base_dir: &Path,
+        source: &Path,
+        limits: &Limits,
+    ) -> Result<Model> {
         let gltf = ::gltf::Gltf::from_slice(bytes)
             .map_err(|e| IbrError::bad_file(source, format!("not a valid glTF 2.0 file: {e}")))?;
-        Loader::read(&gltf, base_dir, source)
+        Loader::read(&gltf, base_dir, source, limits)
     }
 
     /// The file the model was read from.

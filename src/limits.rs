@@ -1,0 +1,386 @@
+//! Resource limits and file access, checked before anything large is allocated or read.
+//!
+//! Every reader of the crate (images, depth maps, PFMs, scenes, glTF models, video clips) works
+//! under a [`Limits`]; the functions that take none use [`Limits::default`]. A value over a limit
+//! is an [`IbrError::Limit`] that names the file, what was too large, its size and the setting to
+//! raise. The defaults are generous for real data (an 8192x8192 photograph, a 16-million-vertex
+//! model) and keep a hostile file from taking more than a few gigabytes; an application that
+//! needs more raises them.
+//!
+//! Files are read only when they are regular files ([`read_regular_file`]): a FIFO, a device or
+//! a directory is refused before it is opened for reading, and no file is read past
+//! [`Limits::file_bytes`]. Relative paths of a scene or a glTF resolve inside the folder of the
+//! file that names them ([`FileAccess::resolve`]).
+
+use std::io::Read;
+use std::path::{Component, Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{IbrError, Result};
+
+/// Estimated bytes a layer keeps per pixel of its inputs once built (colour, depth, coverage, the
+/// per-reference drawings and the unexposed lists): what the memory limits are counted in.
+pub const LAYER_BYTES_PER_PIXEL: u64 = 24;
+
+/// Size limits; every field can be raised (or lowered) by the application.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Bytes read from one file (default 512 MiB).
+    pub file_bytes: u64,
+    /// Pixels of one decoded image, PNG, JPEG or PFM, checked from its header (default
+    /// 64 Mi = 8192 x 8192).
+    pub image_pixels: u64,
+    /// Bytes one image takes while it is decoded: the decoder's buffer at its bit depth after
+    /// palette and low-bit expansion, plus the 8-bit RGBA or float copy kept (default 1 GiB).
+    pub image_bytes: u64,
+    /// Pixels of all the images one layer reads (default 128 Mi).
+    pub layer_pixels: u64,
+    /// Estimated memory of one layer, [`LAYER_BYTES_PER_PIXEL`] per pixel read (default 3 GiB).
+    pub layer_bytes: u64,
+    /// Pixels of all the images a scene's layers read together (default 256 Mi).
+    pub scene_pixels: u64,
+    /// Estimated memory of all the layers of a scene (default 6 GiB).
+    pub scene_bytes: u64,
+    /// Layers in one scene (default 1024).
+    pub scene_layers: u64,
+    /// Pixels of one rendered view (default 7680 x 4320, 8K UHD).
+    pub output_pixels: u64,
+    /// Frames of a camera path (default 10 million).
+    pub path_frames: u64,
+    /// Vertices of a glTF model once its meshes are instanced by their nodes (default 16 Mi).
+    pub gltf_vertices: u64,
+    /// Indices of one glTF primitive (default 64 Mi).
+    pub gltf_indices: u64,
+    /// Elements of one glTF accessor, sparse ones included (default 64 Mi).
+    pub gltf_accessor_elements: u64,
+    /// Texels of one model texture (default 16 Mi = 4096 x 4096).
+    pub texture_pixels: u64,
+    /// Frames of one video clip (default 100 000).
+    pub clip_frames: u64,
+    /// Where files may be read from.
+    pub files: FileAccess,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            file_bytes: 512 << 20,
+            image_pixels: 64 << 20,
+            image_bytes: 1 << 30,
+            layer_pixels: 128 << 20,
+            layer_bytes: 3 << 30,
+            scene_pixels: 256 << 20,
+            scene_bytes: 6 << 30,
+            scene_layers: 1024,
+            output_pixels: 7680 * 4320,
+            path_frames: 10_000_000,
+            gltf_vertices: 16 << 20,
+            gltf_indices: 64 << 20,
+            gltf_accessor_elements: 64 << 20,
+            texture_pixels: 16 << 20,
+            clip_frames: 100_000,
+            files: FileAccess::default(),
+        }
+    }
+}
+
+impl Limits {
+    /// Fails with [`IbrError::Limit`] when `value` is over `limit`.
+    pub fn check(
+        file: &Path,
+        what: impl Into<String>,
+        setting: &'static str,
+        value: u64,
+        limit: u64,
+    ) -> Result<()> {
+        if value > limit {
+            return Err(IbrError::Limit {
+                file: file.to_path_buf(),
+                what: what.into(),
+                setting,
+                value,
+                limit,
+            });
+        }
+        Ok(())
+    }
+
+    /// Checks the size of a rendered view against [`Limits::output_pixels`]; `what` names it.
+    pub fn check_output(&self, what: &Path, width: u32, height: u32) -> Result<()> {
+        Self::check(
+            what,
+            format!("the output size {width}x{height}"),
+            "output_pixels",
+            width as u64 * height as u64,
+            self.output_pixels,
+        )
+    }
+}
+
+/// Which folders a scene's or a model's files may come from.
+///
+/// A relative path resolves against the folder of the file that names it and must stay inside
+/// it once `.` and `..` are applied (a symbolic link inside the folder is followed: placing it
+/// there is the user's choice). Paths may also point inside one of [`FileAccess::roots`]; an
+/// absolute path elsewhere needs [`FileAccess::absolute`].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FileAccess {
+    /// Extra folders files may be read from (besides the naming file's own folder).
+    pub roots: Vec<PathBuf>,
+    /// Whether any absolute path is accepted (default no).
+    pub absolute: bool,
+}
+
+impl FileAccess {
+    /// Every file anywhere: absolute paths and `..` escapes allowed.
+    pub fn unrestricted() -> Self {
+        FileAccess {
+            roots: vec![],
+            absolute: true,
+        }
+    }
+
+    /// Where `file`, as written in `naming` (a scene or a model in folder `base`), is, with `.`
+    /// and `..` applied ([`normalize`]); fails with [`IbrError::BadFile`] naming `naming` when it
+    /// leaves the allowed folders.
+    pub fn resolve(&self, naming: &Path, base: &Path, file: &Path) -> Result<PathBuf> {
+        let joined = if file.is_absolute() {
+            file.to_path_buf()
+        } else {
+            base.join(file)
+        };
+        if self.absolute {
+            return Ok(joined);
+        }
+        // Lexically, against absolute forms (no file system access, so a missing file is
+        // still reported as missing by the reader, with its path).
+        let absolute = |p: &Path| normalize(&std::path::absolute(p).unwrap_or_else(|_| p.into()));
+        let target = absolute(&joined);
+        let inside_base = !file.is_absolute()
+            && !normalize(file)
+                .components()
+                .any(|c| matches!(c, Component::ParentDir));
+        let allowed = inside_base || self.roots.iter().any(|r| target.starts_with(absolute(r)));
+        if allowed {
+            // The path that was checked is the one opened (`a/..` is not resolved through the
+            // file system, where `a` may be a link or missing).
+            Ok(normalize(&joined))
+        } else {
+            let reason = if file.is_absolute() {
+                format!(
+                    "the absolute path {} is not allowed (add its folder to FileAccess::roots, or set FileAccess::absolute)",
+                    file.display()
+                )
+            } else {
+                format!(
+                    "the path {} leaves the folder {} (add the folder it points to to FileAccess::roots)",
+                    file.display(),
+                    if base.as_os_str().is_empty() {
+                        Path::new(".").display()
+                    } else {
+                        base.display()
+                    }
+                )
+            };
+            Err(IbrError::bad_file(naming, reason))
+        }
+    }
+}
+
+/// `path` with `.` removed and each `..` taking away the component before it (lexically: no
+/// file system access). A `..` that would go above the start is kept, so the result never
+/// appears to be inside a folder it is not in.
+pub fn normalize(path: &Path) -> PathBuf {
+    let mut out: Vec<Component<'_>> = Vec::new();
+    for c in path.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => match out.last() {
+                Some(Component::Normal(_)) => {
+                    out.pop();
+                }
+                Some(Component::RootDir | Component::Prefix(_)) => {}
+                _ => out.push(c),
+            },
+            c => out.push(c),
+        }
+    }
+    out.iter().collect()
+}
+
+/// Reads a whole file, refusing anything that is not a regular file (a FIFO, a device, a
+/// directory, a socket) and any file longer than `max_bytes`.
+///
+/// The type is checked before the file is opened for reading (a FIFO's `open` would block until
+/// a writer appears); the file is then opened non-blocking on Unix and checked again through the
+/// open handle, so a FIFO put in its place in between cannot block either. At most
+/// `max_bytes + 1` bytes are read, so a file that grows while it is read cannot exhaust memory.
+pub fn read_regular_file(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
+    let meta = std::fs::metadata(path).map_err(|e| IbrError::io(path, e))?;
+    check_regular(path, &meta)?;
+    Limits::check(path, "the file", "file_bytes", meta.len(), max_bytes)?;
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    let file = options.open(path).map_err(|e| IbrError::io(path, e))?;
+    let meta = file.metadata().map_err(|e| IbrError::io(path, e))?;
+    check_regular(path, &meta)?;
+    let mut bytes = Vec::with_capacity(meta.len().min(max_bytes) as usize);
+    file.take(max_bytes.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(|e| IbrError::io(path, e))?;
+    Limits::check(
+        path,
+        "the file",
+        "file_bytes",
+        bytes.len() as u64,
+        max_bytes,
+    )?;
+    Ok(bytes)
+}
+
+/// [`read_regular_file`] as UTF-8 text.
+pub fn read_regular_text(path: &Path, max_bytes: u64) -> Result<String> {
+    String::from_utf8(read_regular_file(path, max_bytes)?)
+        .map_err(|e| IbrError::bad_file(path, format!("not UTF-8 text: {e}")))
+}
+
+fn check_regular(path: &Path, meta: &std::fs::Metadata) -> Result<()> {
+    let ft = meta.file_type();
+    if ft.is_file() {
+        return Ok(());
+    }
+    let kind = if ft.is_dir() {
+        "a directory"
+    } else {
+        special_kind(&ft)
+    };
+    Err(IbrError::bad_file(
+        path,
+        format!("{kind}, not a regular file: refused"),
+    ))
+}
+
+#[cfg(unix)]
+fn special_kind(ft: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if ft.is_fifo() {
+        "a FIFO (named pipe)"
+    } else if ft.is_char_device() {
+        "a character device"
+    } else if ft.is_block_device() {
+        "a block device"
+    } else if ft.is_socket() {
+        "a socket"
+    } else {
+        "a special file"
+    }
+}
+
+#[cfg(not(unix))]
+fn special_kind(_ft: &std::fs::FileType) -> &'static str {
+    "a special file"
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normalize_applies_dots_lexically() {
+        assert_eq!(normalize(Path::new("a/./b/../c")), PathBuf::from("a/c"));
+        assert_eq!(normalize(Path::new("a/../../x")), PathBuf::from("../x"));
+        assert_eq!(normalize(Path::new("/a/../../x")), PathBuf::from("/x"));
+    }
+
+    #[test]
+    fn resolve_keeps_paths_inside_the_folder() {
+        let access = FileAccess::default();
+        let scene = Path::new("s/scene.ron");
+        let base = Path::new("s");
+        assert_eq!(
+            access
+                .resolve(scene, base, Path::new("a/../b.png"))
+                .unwrap(),
+            PathBuf::from("s/b.png")
+        );
+        for bad in ["../b.png", "a/../../b.png", "/etc/passwd"] {
+            let e = access.resolve(scene, base, Path::new(bad)).unwrap_err();
+            assert!(
+                matches!(&e, IbrError::BadFile { path, .. } if path == scene),
+                "{bad}: {e}"
+            );
+        }
+        let with_root = FileAccess {
+            roots: vec![PathBuf::from("shared")],
+            absolute: false,
+        };
+        assert!(
+            with_root
+                .resolve(scene, base, Path::new("../shared/x.png"))
+                .is_ok()
+        );
+        assert!(
+            with_root
+                .resolve(scene, base, Path::new("../other/x.png"))
+                .is_err()
+        );
+        assert!(
+            FileAccess::unrestricted()
+                .resolve(scene, base, Path::new("/etc/passwd"))
+                .is_ok()
+        );
+    }
+
+    #[test]
+    fn reads_are_capped_and_only_regular_files() {
+        let dir = std::env::temp_dir().join(format!("ibr-limits-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("ten.bin");
+        std::fs::write(&f, [7u8; 10]).unwrap();
+        assert_eq!(read_regular_file(&f, 10).unwrap(), vec![7u8; 10]);
+        let e = read_regular_file(&f, 9).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                IbrError::Limit {
+                    value: 10,
+                    limit: 9,
+                    setting: "file_bytes",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let e = read_regular_file(&dir, 100).unwrap_err();
+        assert!(e.to_string().contains("a directory"), "{e}");
+        #[cfg(unix)]
+        {
+            let e = read_regular_file(Path::new("/dev/zero"), 100).unwrap_err();
+            assert!(e.to_string().contains("character device"), "{e}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn limit_errors_name_file_value_and_setting() {
+        let e = Limits::default()
+            .check_output(Path::new("--size"), 16384, 16384)
+            .unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("16384x16384"), "{text}");
+        assert!(text.contains("output_pixels"), "{text}");
+        assert!(
+            Limits::default()
+                .check_output(Path::new("x"), 1920, 1080)
+                .is_ok()
+        );
+    }
+}
