@@ -8,10 +8,12 @@
 //! The scene's layers are placed in one [`Environment`]: the first is the background, whose
 //! reference views are the cached composite's viewpoints; every other layer is drawn into them.
 //! For every frame of the scene's camera path (or of `--frames`), writes `DIR/frame_NNNN.png`
-//! (the rendered view, holes filled by type; what remains shows the scene's background colour)
-//! and `DIR/holes_NNNN.png` (the holes the transfer left, before any filling: intralayer yellow,
-//! interlayer magenta, exterior blue, covered pixels grey). Progress goes to stderr. With no
-//! SCENE it renders `assets/motorcycle.ron`.
+//! (the rendered view, holes filled by type, then what is still empty completed from the farther
+//! side of its hole; with `render: (completion: false)` in the scene's output settings, the
+//! paper's behaviour, it shows the scene's background colour there) and `DIR/holes_NNNN.png`
+//! (the holes the transfer left, before any filling: intralayer yellow, interlayer magenta,
+//! exterior blue, the pixels completion filled green, covered pixels grey). Progress goes to
+//! stderr. With no SCENE it renders `assets/motorcycle.ron`.
 //!
 //! A layer other than the background that cannot be loaded or drawn is reported and left out.
 //! A layer made of two photographs (`Photographs`, e.g. `assets/motorcycle_photos.ron`) is
@@ -320,14 +322,15 @@ fn run(args: &Args) -> Result<(), Failure> {
             &view.frame.to_rgba8(output.background),
         )?;
         let holes_png = args.out.join(format!("holes_{f:04}.png"));
-        write_png_rgba_bytes(&holes_png, width, height, &view.holes.to_rgba(&view.frame))?;
+        write_png_rgba_bytes(&holes_png, width, height, &view.hole_picture())?;
         let write_s = t.elapsed().as_secs_f64();
         render_total += render_s;
         write_total += write_s;
         let s = renderer.stats();
         eprintln!(
             "frame {}/{} (#{f}): render {:.1} ms, write {:.1} ms; holes intralayer {} ({} cracks; \
-             filled {}), interlayer {} ({} filled, {} extended), exterior {}",
+             filled {}, {} unfilled), interlayer {} ({} filled, {} extended), exterior {}; \
+             completed {}, left empty {}",
             f - first + 1,
             end - first,
             render_s * 1e3,
@@ -335,10 +338,13 @@ fn run(args: &Args) -> Result<(), Failure> {
             s.render.holes.pixels(HoleKind::Intralayer),
             s.cracks,
             s.render.filled + s.render.extrapolated,
+            s.render.unfilled,
             s.render.holes.pixels(HoleKind::Interlayer),
             s.interlayer.filled,
             s.extended,
             s.render.holes.pixels(HoleKind::Exterior),
+            s.render.completed,
+            s.render.empty,
         );
     }
     let n = (end - first) as f64;

@@ -1006,7 +1006,12 @@ fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
             .filter(|&i| a.layer[i] != b.layer[i] || (a.is_covered(i) && a.color[i] != b.color[i]))
             .count();
         let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
-        let judged: Vec<bool> = (0..truth.len()).map(|i| a.is_covered(i)).collect();
+        // Judged where a layer gave the colour; completion's guesses (the band beyond the
+        // reference) are the same in both methods but not exact.
+        let mut judged: Vec<bool> = (0..truth.len()).map(|i| a.is_covered(i)).collect();
+        for &p in cached.output().completed_pixels() {
+            judged[p as usize] = false;
+        }
         let p = psnr(
             &colors(a),
             &truth.color,
@@ -2240,5 +2245,76 @@ fn serial_and_parallel_renders_agree() {
             "{method:?} {fill:?}"
         );
         assert_eq!(one.stats(), r.stats());
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Completion: every pixel gets a value.
+
+/// A camera that sees beyond the references: backed off and turned, so that a band of the view
+/// is outside both references' field of view and the cards open disocclusions.
+fn wide_camera() -> Camera {
+    camera_at(
+        DVec3::new(-0.4, -0.3, -1.5),
+        DMat3::from_rotation_y(-6f64.to_radians()) * DMat3::from_rotation_x(3f64.to_radians()),
+    )
+}
+
+#[test]
+fn completion_fills_every_pixel_and_raises_the_whole_frame_psnr() {
+    let scene = standard_scene();
+    let refs = reference_cameras();
+    let env = build(&scene, &refs);
+    for method in [RenderMethod::Cached, RenderMethod::Direct] {
+        for cam in [novel_camera(), wide_camera()] {
+            let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+            let whole: Vec<bool> = (0..truth.len()).map(|i| truth.is_covered(i)).collect();
+            let mut r = EnvironmentRenderer::new();
+            let mut s = settings(method, InterlayerFill::Forward);
+            s.render.completion = false;
+            r.render(&env, &cam, W, H, &s).unwrap();
+            let off = r.output().frame.clone();
+            let off_stats = r.stats();
+            s.render.completion = true;
+            r.render(&env, &cam, W, H, &s).unwrap();
+            let on = r.output();
+            let stats = r.stats();
+            let empty_before = off.len() - off.covered_count();
+            assert!(empty_before > 50, "{method:?}: the view must have holes");
+            assert_eq!(off_stats.render.empty, empty_before);
+            assert_eq!(off_stats.render.completed, 0);
+            // No pixel is left empty, and completion counts exactly what was empty.
+            assert_eq!(on.frame.covered_count(), on.frame.len(), "{method:?}");
+            assert_eq!(stats.render.completed, empty_before);
+            assert_eq!(stats.render.empty, 0);
+            assert_eq!(on.completed_pixels().len(), empty_before);
+            // Completion only adds: every other pixel is the one the paper's settings give.
+            let mut restored = on.frame.clone();
+            for &p in on.completed_pixels() {
+                let i = p as usize;
+                assert!(!off.is_covered(i));
+                restored.layer[i] = NO_LAYER;
+                restored.color[i] = [0; 4];
+                restored.depth[i] = 0.0;
+            }
+            assert_eq!(restored, off, "{method:?}");
+            let p_off = psnr(&colors(&off), &truth.color, Some(&whole)).unwrap();
+            let p_on = psnr(&colors(&on.frame), &truth.color, Some(&whole)).unwrap();
+            let holes: Vec<bool> = (0..truth.len()).map(|i| !off.is_covered(i)).collect();
+            let p_holes = psnr(&colors(&on.frame), &truth.color, Some(&holes)).unwrap();
+            eprintln!(
+                "{method:?}: whole frame {p_off:.2} dB without completion, {p_on:.2} dB with; \
+                 {empty_before} completed pixels at {p_holes:.2} dB"
+            );
+            assert!(p_on > p_off + 3.0, "{method:?}: {p_on} vs {p_off}");
+            // The completed pixels show the background's red, as the truth there does, far
+            // better than black would.
+            let p_black = psnr(&colors(&off), &truth.color, Some(&holes)).unwrap();
+            assert!(p_holes > p_black + 6.0, "{p_holes} vs {p_black}");
+            dump_frame(
+                &format!("completion_{method:?}_{}", empty_before),
+                &on.frame,
+            );
+        }
     }
 }

@@ -222,9 +222,12 @@ fn a_disocclusion_between_two_layers_is_interlayer_and_not_blended() {
     let (reference, _) = scene.reference(&rc, w, h);
     let vc = at(f, w, h, DVec3::new(0.12, 0.0, 0.0));
     let mut r = ViewRenderer::new();
-    let out = r
-        .render(&[&reference], &vc, w, h, &RenderSettings::default())
-        .unwrap();
+    // Completion off: the holes are checked as the EWA leaves them.
+    let no_completion = RenderSettings {
+        completion: false,
+        ..RenderSettings::default()
+    };
+    let out = r.render(&[&reference], &vc, w, h, &no_completion).unwrap();
     let inter: Vec<_> = out
         .holes
         .components()

@@ -1167,10 +1167,15 @@ fn rendered_reference_views_transfer_like_a_direct_render() {
         let model_pixels = on_model.iter().filter(|&&b| b).count();
         for (n, refs) in [&views[..1], &views[..]].into_iter().enumerate() {
             let refs: Vec<&ReferenceView> = refs.iter().collect();
+            // Completion off: the holes the transfer and the EWA leave are left to the
+            // environment's interlayer fill; compare the rest.
+            let no_completion = RenderSettings {
+                completion: false,
+                ..RenderSettings::default()
+            };
             let out = renderer
-                .render(&refs, &virtual_camera, w, h, &RenderSettings::default())
+                .render(&refs, &virtual_camera, w, h, &no_completion)
                 .unwrap();
-            // Interlayer holes are left to the environment's interlayer fill: compare the rest.
             let filled = |i: usize| out.frame.is_covered(i);
             let all: Vec<bool> = (0..direct.len()).map(filled).collect();
             let model_mask: Vec<bool> = (0..direct.len())

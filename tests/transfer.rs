@@ -22,10 +22,12 @@ fn settings(order: TransferOrder) -> RenderSettings {
 }
 
 /// The default settings with [`RenderSettings::splat_cells`] off: every magnification crack
-/// goes to the classification and the EWA, whose behaviour these tests check.
+/// goes to the classification and the EWA, whose behaviour these tests check; completion off,
+/// so that what the transfer and the EWA leave empty stays empty.
 fn pixels_only() -> RenderSettings {
     RenderSettings {
         splat_cells: false,
+        completion: false,
         ..RenderSettings::default()
     }
 }
@@ -867,6 +869,7 @@ fn a_second_reference_fills_what_the_first_does_not_see() {
     let truth = scene.render(&view, w, h);
     let s = RenderSettings {
         intralayer_fill: false,
+        completion: false,
         ..RenderSettings::default()
     };
     let mut one = ViewRenderer::new();

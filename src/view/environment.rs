@@ -11,7 +11,10 @@
 //!    pixels; then 3-D model layers are rasterized at the interlayer hole pixels (depth-tested)
 //!    and at the intralayer hole pixels they border alone (where the rasterized model replaces
 //!    the EWA estimate of its surface);
-//! 3. the interlayer pixels no layer saw are extended from the farther layer around them.
+//! 3. the interlayer pixels no layer saw are extended from the farther layer around them;
+//! 4. completion ([`RenderSettings::completion`], on by default): every pixel still empty
+//!    (beyond every reference, out of the EWA's reach) takes a value from the farther side of
+//!    its hole ([`crate::fill::completion`]).
 //!
 //! No step mixes two layers in one pixel: step 3 averages pixels of one layer only, step 2
 //! copies one sample.
@@ -21,7 +24,7 @@
 //! rendered alone by the single-layer pipeline (transfer, classification, EWA fill of that
 //! layer's holes) over the rectangle of the view the layer can reach, and the rectangles are
 //! merged by depth (the nearest sample wins whole); then the pixels no layer covered are
-//! classified, and step 3 applies to them.
+//! classified, and steps 3 and 4 apply to them.
 
 use std::time::Instant;
 
@@ -291,6 +294,12 @@ impl EnvironmentRenderer {
                 extend_unseen(out, settings.render.depth_tolerance, &mut self.unseen);
             self.times.extend = t.elapsed();
         }
+        let t = Instant::now();
+        self.view.finish(&settings.render);
+        self.times.completion = t.elapsed();
+        let done = self.view.output().stats;
+        self.stats.render.completed = done.completed;
+        self.stats.render.empty = done.empty;
         Ok(())
     }
 
@@ -348,7 +357,8 @@ impl EnvironmentRenderer {
             refs.clear();
             refs.extend(views.iter());
             let (cw, ch) = (rect.x1 - rect.x0, rect.y1 - rect.y0);
-            let rendered = match self.layer.render(&refs, &crop, cw, ch, rs) {
+            // Each layer alone is not completed: what it leaves empty may be another layer's.
+            let rendered = match self.layer.render_uncompleted(&refs, &crop, cw, ch, rs) {
                 // The background's drawings are its own views, filled wherever they lack a
                 // sample; the other layers' are kept to their outline, here as there.
                 Ok(_) if id == 0 => Ok(0),
@@ -410,9 +420,9 @@ impl EnvironmentRenderer {
         height: u32,
         settings: &ViewSettings,
     ) -> Result<()> {
+        // Completed at the end of the environment's pipeline, after the interlayer fill.
         self.view
-            .render(refs, camera, width, height, &settings.render)?;
-        Ok(())
+            .render_uncompleted(refs, camera, width, height, &settings.render)
     }
 
     /// Marks the interlayer hole pixels (the EWA fill leaves them empty).

@@ -1,4 +1,5 @@
-//! The per-view pipeline: forward transfer, hole classification, intralayer EWA fill.
+//! The per-view pipeline: forward transfer, hole classification, intralayer EWA fill, and the
+//! completion of what is still empty ([`crate::fill::completion`]).
 //!
 //! A [`ViewRenderer`] belongs to one view (a window, an offscreen target, a frame of a headless
 //! render). It owns every buffer the pipeline needs and reuses them: once the target size is
@@ -24,12 +25,15 @@
 //! let view = renderer.render(&[&reference], &camera, 64, 48, &RenderSettings::default()).unwrap();
 //! assert!(view.stats.holes.intralayer > 0);
 //! assert_eq!(view.stats.unfilled, 0);
+//! // Completion (on by default) leaves no pixel empty.
+//! assert_eq!(view.frame.covered_count(), 64 * 48);
 //! ```
 
 use std::time::{Duration, Instant};
 
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
+use crate::fill::completion::{COMPLETION_COLOR, CompletionFill};
 use crate::fill::crack::CrackFill;
 use crate::fill::ewa::{EwaFill, EwaSettings, FillStats};
 use crate::frame::{Frame, ReferenceView, check_size};
@@ -72,6 +76,11 @@ pub struct RenderSettings {
     /// [`TransferSettings::splat_cells`]). Off, every magnification crack goes to the hole
     /// classification and the EWA, as in the paper.
     pub splat_cells: bool,
+    /// Whether the pixels still empty at the end of the view's pipeline (beyond every
+    /// reference, out of the EWA's reach, unseen by every layer) get a value from the farther
+    /// side of their hole ([`crate::fill::completion`]). On by default; off is the paper's
+    /// behaviour: they show the background colour.
+    pub completion: bool,
 }
 
 /// Where the per-frame transfer maps of [`ViewRenderer::render`] come from.
@@ -103,6 +112,7 @@ impl Default for RenderSettings {
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
             maps: MapSource::default(),
             splat_cells: t.splat_cells,
+            completion: true,
         }
     }
 }
@@ -133,13 +143,19 @@ pub struct RenderStats {
     /// Intralayer hole pixels filled from the surrounding target pixels (disocclusions inside a
     /// layer).
     pub extrapolated: usize,
-    /// Intralayer hole pixels left empty (0 when the fill is off: then nothing is attempted).
+    /// Intralayer hole pixels the EWA left empty (0 when the fill is off: then nothing is
+    /// attempted). Completion, when on, fills them after.
     pub unfilled: usize,
+    /// Pixels still empty at the end of the pipeline that completion filled
+    /// ([`RenderSettings::completion`]).
+    pub completed: usize,
+    /// Pixels left empty by the whole pipeline: they show the background colour.
+    pub empty: usize,
 }
 
 /// Wall-clock time of each stage of the last render, measured around each stage with
 /// [`Instant`] (so a parallel stage's time includes waiting for the task pool). Stages a render
-/// did not run are zero. [`ViewRenderer`] fills the first three;
+/// did not run are zero. [`ViewRenderer`] fills the first three and `completion`;
 /// [`EnvironmentRenderer::times`](crate::view::EnvironmentRenderer::times) all of them.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StageTimes {
@@ -175,8 +191,8 @@ impl StageTimes {
 /// The result of [`ViewRenderer::render`].
 #[derive(Debug)]
 pub struct RenderedView {
-    /// The view: transferred, then intralayer holes filled (when enabled). Interlayer and
-    /// exterior holes are still uncovered.
+    /// The view: transferred, then intralayer holes filled (when enabled), then completed
+    /// (when enabled; without completion, interlayer and exterior holes are still uncovered).
     pub frame: Frame,
     /// The holes as the transfer left them, before any filling.
     pub holes: HoleMap,
@@ -185,12 +201,59 @@ pub struct RenderedView {
     /// How long each stage took.
     pub times: StageTimes,
     transfer: ForwardTransfer,
+    completion: CompletionFill,
 }
 
 impl RenderedView {
     /// The transfer's per-pixel record of which reference pixel covers each target pixel.
     pub fn transfer(&self) -> &ForwardTransfer {
         &self.transfer
+    }
+
+    /// The pixels completion filled in the last render (see [`RenderSettings::completion`]).
+    pub fn completed_pixels(&self) -> &[u32] {
+        self.completion.completed()
+    }
+
+    /// The hole picture: [`HoleMap::to_rgba`] (each hole pixel in its kind's
+    /// [`HoleKind::color`], covered pixels grey), with the pixels completion filled in
+    /// [`COMPLETION_COLOR`].
+    pub fn hole_picture(&self) -> Vec<u8> {
+        let mut out = self.holes.to_rgba(&self.frame);
+        for &p in self.completion.completed() {
+            if let Some(px) = out.get_mut(p as usize * 4..p as usize * 4 + 4) {
+                px.copy_from_slice(&COMPLETION_COLOR);
+            }
+        }
+        out
+    }
+
+    /// Fills the pixels still empty from the farther side of their holes
+    /// ([`crate::fill::completion`]), records how many in the stats (`completed`, `empty`), and
+    /// returns that count. The candidates are the hole pixels of the classification.
+    pub(crate) fn complete(&mut self, tolerance: f32) -> usize {
+        let n = self
+            .completion
+            .fill(&mut self.frame, self.holes.hole_pixels_by_row(), tolerance);
+        self.stats.completed = n;
+        self.count_empty();
+        n
+    }
+
+    /// Forgets the last completion (completion off) and counts the empty pixels.
+    pub(crate) fn skip_completion(&mut self) {
+        self.completion.clear();
+        self.stats.completed = 0;
+        self.count_empty();
+    }
+
+    fn count_empty(&mut self) {
+        self.stats.empty = self
+            .holes
+            .hole_pixels_by_row()
+            .iter()
+            .filter(|&&p| !self.frame.is_covered(p as usize))
+            .count();
     }
 
     /// Whether pixel `i` was a hole after the transfer and is covered now.
@@ -245,6 +308,7 @@ impl ViewRenderer {
                 stats: RenderStats::default(),
                 times: StageTimes::default(),
                 transfer: ForwardTransfer::new(),
+                completion: CompletionFill::new(),
             },
             cracks: CrackFill::new(),
             ewa: EwaFill::new(),
@@ -287,7 +351,39 @@ impl ViewRenderer {
         let result = self.render_maps_inner(references, &maps, width, height, settings);
         self.sources = maps;
         result?;
+        self.finish(settings);
         Ok(&self.out)
+    }
+
+    /// [`ViewRenderer::render`] without the completion: the stage a caller that fills more
+    /// after (the environment's interlayer fill) runs first, completing at its own end with
+    /// [`ViewRenderer::finish`].
+    pub(crate) fn render_uncompleted(
+        &mut self,
+        references: &[&ReferenceView],
+        camera: &Camera,
+        width: u32,
+        height: u32,
+        settings: &RenderSettings,
+    ) -> Result<()> {
+        let no = RenderSettings {
+            completion: false,
+            ..*settings
+        };
+        self.render(references, camera, width, height, &no)?;
+        Ok(())
+    }
+
+    /// The end of the pipeline: completion when [`RenderSettings::completion`] is on, and the
+    /// count of pixels left empty.
+    pub(crate) fn finish(&mut self, settings: &RenderSettings) {
+        let t = Instant::now();
+        if settings.completion {
+            self.out.complete(settings.depth_tolerance);
+        } else {
+            self.out.skip_completion();
+        }
+        self.out.times.completion = t.elapsed();
     }
 
     /// [`ViewRenderer::render`] with the transfer maps given (for example from the trilinear
@@ -301,6 +397,7 @@ impl ViewRenderer {
         settings: &RenderSettings,
     ) -> Result<&RenderedView> {
         self.render_maps_inner(references, maps, width, height, settings)?;
+        self.finish(settings);
         Ok(&self.out)
     }
 
@@ -371,6 +468,8 @@ impl ViewRenderer {
             filled: fill.filled + cracks,
             extrapolated: fill.extrapolated,
             unfilled: fill.unfilled,
+            completed: 0,
+            empty: 0,
         };
         Ok(())
     }
@@ -385,6 +484,7 @@ impl ViewRenderer {
             .run(&mut self.out.frame, &[], &[], &TransferSettings::default())?;
         self.out.stats = RenderStats::default();
         self.out.times = StageTimes::default();
+        self.out.completion.clear();
         Ok(())
     }
 
