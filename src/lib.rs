@@ -91,9 +91,10 @@ pub mod prelude {
     pub use crate::placement::Placement;
     pub use crate::plugin::{
         Background, IbrEnvironment, IbrLayer, IbrLayerId, IbrRegistration, IbrScene, IbrSceneAsset,
-        IbrSceneSpawned, IbrSource, IbrStats, IbrSystems, IbrView, IbrViewImage, IbrViewOutput,
-        ImageCutOut, LayerError, LayeredIbrPlugin, ReferenceIndex, RegistrationFinished,
-        SourceProvider, ViewOverlay, ibr_task_pool_options, new_view_image,
+        IbrSceneSpawned, IbrSource, IbrStats, IbrStatsPlugin, IbrSystems, IbrView, IbrViewImage,
+        IbrViewOutput, ImageCutOut, LayerError, LayeredIbrPlugin, ReferenceIndex,
+        RegistrationFinished, SceneSpawned, SourceProvider, ViewOverlay, ibr_task_pool_options,
+        new_view_image,
     };
     pub use crate::scene::{PhotographsDescription, SceneDescription};
     pub use crate::view::{InterlayerFill, RenderMethod, RenderSettings, ViewSettings};

@@ -652,6 +652,154 @@ fn hole_overlay_paints_hole_kinds() {
 }
 
 #[test]
+fn views_have_their_image_at_spawn_and_frame_work_reaches_bevy_diagnostics() {
+    let mut app = app();
+    // Spawned without an image, before any update: the view already has its own image, of its
+    // size, in its background colour.
+    let view = app
+        .world_mut()
+        .spawn((
+            IbrView {
+                background: [9, 8, 7, 255],
+                overlay: ViewOverlay::Holes,
+                ..IbrView::new(k(), W, H)
+            },
+            Transform::from_xyz(-0.4, 0.0, 0.0),
+        ))
+        .id();
+    let handle = app.world().get::<IbrViewImage>(view).unwrap().0.clone();
+    assert_ne!(handle.id(), bevy::asset::AssetId::default());
+    let img = app
+        .world()
+        .resource::<Assets<Image>>()
+        .get(&handle)
+        .unwrap();
+    assert_eq!((img.width(), img.height()), (W, H));
+    let data = img.data.as_ref().unwrap();
+    assert!(data.chunks_exact(4).all(|p| p == [9, 8, 7, 255]));
+    let other = spawn_view(&mut app, Transform::IDENTITY);
+    assert_ne!(app.world().get::<IbrViewImage>(other).unwrap().0, handle);
+
+    // Far to the side of a card: interlayer and exterior holes.
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    app.world_mut()
+        .spawn((IbrLayer::new("card", card(1.5, 1.0)), Transform::IDENTITY));
+    app.update();
+    // The first render wrote into that image.
+    assert_eq!(app.world().get::<IbrViewImage>(view).unwrap().0, handle);
+    let out = app
+        .world()
+        .get::<IbrViewOutput>(view)
+        .unwrap()
+        .rendered()
+        .unwrap();
+    assert_eq!(image_bytes(&app, view), out.holes.to_rgba(&out.frame));
+
+    // Bevy's diagnostics hold this frame's times and hole counts: IbrStats' sums over the views.
+    let frame = stats(&app).frame;
+    assert!(frame.holes.interlayer > 0 && frame.holes.exterior > 0);
+    let ms = |d: Duration| d.as_secs_f64() * 1000.0;
+    fn latest(app: &App, path: &bevy::diagnostic::DiagnosticPath) -> (Option<f64>, usize) {
+        let store = app.world().resource::<bevy::diagnostic::DiagnosticsStore>();
+        let d = store.get(path).unwrap();
+        (d.measurement().map(|m| m.value), d.history_len())
+    }
+    let want = [
+        (IbrStatsPlugin::RENDER_TIME, ms(frame.render)),
+        (IbrStatsPlugin::UPLOAD_TIME, ms(frame.upload)),
+        (IbrStatsPlugin::REBUILD_TIME, ms(frame.rebuild)),
+        (
+            IbrStatsPlugin::INTRALAYER_HOLES,
+            frame.holes.intralayer as f64,
+        ),
+        (
+            IbrStatsPlugin::INTERLAYER_HOLES,
+            frame.holes.interlayer as f64,
+        ),
+        (IbrStatsPlugin::EXTERIOR_HOLES, frame.holes.exterior as f64),
+    ];
+    for (path, value) in &want {
+        assert_eq!(latest(&app, path), (Some(*value), 1), "{path}");
+    }
+    // A frame that renders but rebuilds nothing adds a render time and no rebuild time.
+    app.update();
+    assert_eq!(stats(&app).frame.rebuild, Duration::ZERO);
+    assert_eq!(latest(&app, &IbrStatsPlugin::RENDER_TIME).1, 2);
+    assert_eq!(latest(&app, &IbrStatsPlugin::REBUILD_TIME).1, 1);
+}
+
+#[test]
+fn plugin_types_are_registered_for_reflection() {
+    use bevy::ecs::reflect::{ReflectComponent, ReflectResource};
+    use bevy::reflect::{GetPath, ReflectSerialize};
+    use std::any::TypeId;
+
+    let mut app = app();
+    app.world_mut()
+        .spawn((IbrLayer::new("plane", background()), Background));
+    let view = spawn_view(&mut app, Transform::IDENTITY);
+    app.update();
+    assert_eq!(stats(&app).frame.views, 1);
+    let registry = app.world().resource::<AppTypeRegistry>().clone();
+    let registry = registry.read();
+    for (id, name) in [
+        (TypeId::of::<IbrLayer>(), "IbrLayer"),
+        (TypeId::of::<ReferenceIndex>(), "ReferenceIndex"),
+        (TypeId::of::<Background>(), "Background"),
+        (TypeId::of::<LayerError>(), "LayerError"),
+        (TypeId::of::<IbrLayerId>(), "IbrLayerId"),
+        (TypeId::of::<IbrView>(), "IbrView"),
+        (TypeId::of::<IbrViewImage>(), "IbrViewImage"),
+        (TypeId::of::<IbrViewOutput>(), "IbrViewOutput"),
+        (TypeId::of::<IbrRegistration>(), "IbrRegistration"),
+        (TypeId::of::<IbrScene>(), "IbrScene"),
+        (TypeId::of::<IbrSceneSpawned>(), "IbrSceneSpawned"),
+        (TypeId::of::<VideoPlayback>(), "VideoPlayback"),
+    ] {
+        assert!(
+            registry.get_type_data::<ReflectComponent>(id).is_some(),
+            "{name}"
+        );
+    }
+    assert!(
+        registry
+            .get_type_data::<ReflectResource>(TypeId::of::<IbrStats>())
+            .is_some()
+    );
+    // The core settings a view carries reflect as values that serialize.
+    for id in [TypeId::of::<ViewSettings>(), TypeId::of::<Intrinsics>()] {
+        assert!(registry.get_type_data::<ReflectSerialize>(id).is_some());
+    }
+
+    // A view read and edited through reflection, as an inspector does: the plugin sees the edit.
+    let reflect_view = registry
+        .get_type_data::<ReflectComponent>(TypeId::of::<IbrView>())
+        .unwrap()
+        .clone();
+    drop(registry);
+    let width = reflect_view
+        .reflect(app.world().entity(view))
+        .unwrap()
+        .reflect_path("width")
+        .unwrap()
+        .try_downcast_ref::<u32>()
+        .copied();
+    assert_eq!(width, Some(W));
+    {
+        let mut entity = app.world_mut().entity_mut(view);
+        let mut v = reflect_view.reflect_mut(&mut entity).unwrap();
+        *v.reflect_path_mut("active")
+            .unwrap()
+            .try_downcast_mut::<bool>()
+            .unwrap() = false;
+    }
+    assert!(!app.world().get::<IbrView>(view).unwrap().active);
+    app.update();
+    assert_eq!(stats(&app).frame.views, 0);
+}
+
+#[test]
 fn user_images_are_written_in_place_and_resized() {
     let mut app = app();
     app.world_mut()
@@ -753,12 +901,35 @@ fn providers_and_inactive_views() {
 }
 
 /// Loads a scene asset headless, waiting (bounded) for the asset task pool.
+/// What the [`SceneSpawned`] event on a scene entity said, recorded by its observer.
+#[derive(Component)]
+struct SpawnedEvent {
+    layers: Vec<Entity>,
+    failed: bool,
+}
+
 fn load_scene(app: &mut App, path: &str) -> (Entity, Handle<IbrSceneAsset>) {
     let handle: Handle<IbrSceneAsset> = app.world().resource::<AssetServer>().load(path.to_owned());
-    let scene = app.world_mut().spawn(IbrScene(handle.clone())).id();
+    let scene = app
+        .world_mut()
+        .spawn(IbrScene(handle.clone()))
+        .observe(|spawned: On<SceneSpawned>, mut commands: Commands| {
+            commands.entity(spawned.entity).insert(SpawnedEvent {
+                layers: spawned.layers.clone(),
+                failed: spawned.error.is_some(),
+            });
+        })
+        .id();
     for _ in 0..2000 {
         app.update();
-        if app.world().get::<IbrSceneSpawned>(scene).is_some() {
+        if let Some(event) = app.world().get::<SpawnedEvent>(scene) {
+            // The event came with the layers in place: the scene entity's children, in order,
+            // or none and the entity's error when the asset failed.
+            let failed = app.world().get::<LayerError>(scene).is_some();
+            assert_eq!(event.failed, failed);
+            let children = app.world().get::<Children>(scene).map(|c| c.to_vec());
+            assert_eq!(event.layers, children.unwrap_or_default());
+            assert!(app.world().get::<IbrSceneSpawned>(scene).is_some());
             app.update();
             return (scene, handle);
         }
@@ -1054,6 +1225,11 @@ fn collect_finished(mut messages: MessageReader<RegistrationFinished>, mut all: 
     all.0.extend(messages.read().cloned());
 }
 
+/// The `RegistrationFinished` entity events an app's observer saw: the layer entity, whether it
+/// succeeded, and whether its `IbrRegistration` had ended when the observer ran.
+#[derive(Resource, Default)]
+struct Observed(Vec<(Entity, bool, bool)>);
+
 /// A scene in a fresh temporary folder (so the registration cache never lands in the
 /// checkout): the Motorcycle ground truth as background, the same two photographs registered as
 /// a second layer (made smaller and moved left, so it stands in front), a photographs layer whose
@@ -1123,7 +1299,18 @@ fn photographs_app(dir: &Path) -> App {
     ))
     .add_plugins(LayeredIbrPlugin::default())
     .init_resource::<Finished>()
-    .add_systems(Update, collect_finished);
+    .init_resource::<Observed>()
+    .add_systems(Update, collect_finished)
+    .add_observer(
+        |done: On<RegistrationFinished>,
+         registrations: Query<&IbrRegistration>,
+         mut seen: ResMut<Observed>| {
+            let ended = registrations
+                .get(done.entity)
+                .is_ok_and(|r| !r.is_running());
+            seen.0.push((done.entity, done.result.is_ok(), ended));
+        },
+    );
     app.update();
     app
 }
@@ -1218,6 +1405,15 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
     for m in finished {
         assert_eq!(m.result.is_ok(), m.entity == photos, "{}", m.name);
     }
+    // The same two endings reached an observer, each with its registration already ended.
+    let mut observed = app.world().resource::<Observed>().0.clone();
+    observed.sort();
+    let mut want: Vec<_> = finished
+        .iter()
+        .map(|m| (m.entity, m.result.is_ok(), true))
+        .collect();
+    want.sort();
+    assert_eq!(observed, want);
     let counts = stats(&app).registrations;
     assert_eq!(
         (

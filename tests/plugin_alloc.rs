@@ -99,7 +99,9 @@ fn steady_frames_of(file: &str) {
             start_counting
                 .after(IbrSystems::RebuildComposite)
                 .before(IbrSystems::RenderViews),
-            stop_counting.after(IbrSystems::RenderViews),
+            stop_counting
+                .after(IbrSystems::RenderViews)
+                .before(IbrSystems::Diagnostics),
         ),
     );
     app.update();

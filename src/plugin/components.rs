@@ -3,11 +3,16 @@
 use std::fmt;
 use std::sync::Arc;
 
-use bevy::asset::Handle;
+use bevy::asset::{AssetId, Assets, Handle, RenderAssetUsages};
 use bevy::ecs::component::Component;
+use bevy::ecs::lifecycle::HookContext;
+use bevy::ecs::reflect::ReflectComponent;
+use bevy::ecs::world::DeferredWorld;
 use bevy::image::Image;
+use bevy::reflect::Reflect;
+use bevy::reflect::std_traits::ReflectDefault;
 use bevy::transform::components::Transform;
-use wgpu_types::TextureFormat;
+use wgpu_types::{Extent3d, TextureDimension, TextureFormat};
 
 use crate::camera::{Camera, Intrinsics};
 use crate::composite::LayerSource;
@@ -30,8 +35,10 @@ pub trait SourceProvider: Send + Sync + fmt::Debug + 'static {
     fn source(&self, index: usize) -> Result<LayerSource>;
 }
 
-/// Where a layer's pixels come from.
-#[derive(Clone, Debug)]
+/// Where a layer's pixels come from. Reflected as an opaque value (it holds shared sources and
+/// user providers).
+#[derive(Clone, Debug, Reflect)]
+#[reflect(opaque, Clone, Debug)]
 pub enum IbrSource {
     /// One source (an image pair, a depth image, a cut-out); only reference index 0 exists.
     Single(LayerSource),
@@ -162,7 +169,8 @@ impl From<LayerSource> for IbrSource {
 ///
 /// Changing the component (its source or name), the `Transform` or the `ReferenceIndex` redraws
 /// this layer, and only it, into the cached composite.
-#[derive(Component, Clone, Debug)]
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Clone, Debug)]
 #[require(Transform, ReferenceIndex)]
 pub struct IbrLayer {
     /// A name for messages.
@@ -209,18 +217,21 @@ impl IbrLayer {
 
 /// Which item of the layer's source is shown: the frame of a video, the pose of a model, the
 /// image of a sequence. 0 for single sources.
-#[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+#[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Reflect)]
+#[reflect(Component, Clone, Debug, Default, PartialEq, Hash)]
 pub struct ReferenceIndex(pub usize);
 
 /// Marks the background layer: its reference views are the environment's reference viewpoints.
 /// Exactly one [`IbrLayer`] entity carries it; the others are drawn into its views.
-#[derive(Component, Clone, Copy, Debug, Default)]
+#[derive(Component, Clone, Copy, Debug, Default, Reflect)]
+#[reflect(Component, Clone, Debug, Default)]
 pub struct Background;
 
 /// Why a layer is not rendered: its source failed to load or draw, its `Transform` is not a
 /// similarity, its reference index is out of range, or a second [`Background`] was found.
 /// The plugin inserts it (and logs the error) and removes it once the layer draws again.
-#[derive(Component, Clone, Debug)]
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(opaque, Component, Clone, Debug)]
 pub struct LayerError(pub Arc<IbrError>);
 
 impl fmt::Display for LayerError {
@@ -232,11 +243,13 @@ impl fmt::Display for LayerError {
 /// The id the environment gave a layer (what a [`Frame`](crate::frame::Frame)'s
 /// `layer` buffer holds for its pixels). Inserted by the plugin while the layer is part of the
 /// environment.
-#[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Component, Clone, Copy, Debug, PartialEq, Eq, Hash, Reflect)]
+#[reflect(Component, Clone, Debug, PartialEq, Hash)]
 pub struct IbrLayerId(pub LayerId);
 
 /// What a view writes into its image.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Reflect)]
+#[reflect(Clone, Debug, Default, PartialEq)]
 pub enum ViewOverlay {
     /// The rendered colour; uncovered pixels take [`IbrView::background`].
     #[default]
@@ -252,8 +265,10 @@ pub enum ViewOverlay {
 /// Its pose is the entity's [`Transform`], in the same frame as the layers': relative to the
 /// background's first reference camera, in Bevy's axes. The identity `Transform` therefore
 /// looks exactly like the background's first reference view; the transform's scale is ignored.
-#[derive(Component, Clone, Debug, PartialEq)]
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Component, Clone, Debug, PartialEq)]
 #[require(Transform, IbrViewImage, IbrViewOutput)]
+#[component(on_add = create_view_image)]
 pub struct IbrView {
     /// Calibration for an image of `width x height`.
     pub intrinsics: Intrinsics,
@@ -299,16 +314,65 @@ impl IbrView {
     }
 }
 
+/// The texture format of view images: the colour is straight sRGB RGBA8.
+pub const VIEW_IMAGE_FORMAT: TextureFormat = TextureFormat::Rgba8UnormSrgb;
+
+/// A blank view image of `width x height` filled with `color`, usable by the renderer
+/// (`MAIN_WORLD | RENDER_WORLD`, so its bytes stay in the main world and are written in place).
+pub fn new_view_image(width: u32, height: u32, color: [u8; 4]) -> Image {
+    Image::new_fill(
+        Extent3d {
+            width: width.max(1),
+            height: height.max(1),
+            depth_or_array_layers: 1,
+        },
+        TextureDimension::D2,
+        &color,
+        VIEW_IMAGE_FORMAT,
+        RenderAssetUsages::MAIN_WORLD | RenderAssetUsages::RENDER_WORLD,
+    )
+}
+
+/// When a view is spawned without an image of its own (its [`IbrViewImage`] left at Bevy's
+/// placeholder handle), gives it one at once, of the view's size in its background colour. A
+/// hook runs before any observer, so an `On<Add, IbrView>` observer (or the code after
+/// `World::spawn`) already finds the handle. Without `Assets<Image>` (no `ImagePlugin`) the
+/// first render creates it instead.
+fn create_view_image(mut world: DeferredWorld, context: HookContext) {
+    let entity = context.entity;
+    let Some(view) = world.get::<IbrView>(entity) else {
+        return;
+    };
+    let image = new_view_image(view.width, view.height, view.background);
+    let placeholder = world
+        .get::<IbrViewImage>(entity)
+        .is_some_and(|i| i.0.id() == AssetId::default());
+    if !placeholder {
+        return;
+    }
+    let Some(mut images) = world.get_resource_mut::<Assets<Image>>() else {
+        return;
+    };
+    let handle = images.add(image);
+    if let Some(mut slot) = world.get_mut::<IbrViewImage>(entity) {
+        slot.0 = handle;
+    }
+}
+
 /// The image a view writes every frame (RGBA8 sRGB, the view's size). Left at its default (Bevy's
-/// placeholder handle, which is never written), the plugin creates an image at the first render;
-/// a handle given by the user is written into (and resized to the view when its size or format
-/// differs). Each view needs its own image.
-#[derive(Component, Clone, Debug, Default, PartialEq)]
+/// placeholder handle, which is never written), the plugin gives the view an image of its own
+/// when the view is spawned; a handle given by the user is written into (and resized to the view
+/// when its size or format differs). Each view needs its own image.
+#[derive(Component, Clone, Debug, Default, PartialEq, Reflect)]
+#[reflect(Component, Clone, Debug, Default, PartialEq)]
 pub struct IbrViewImage(pub Handle<Image>);
 
 /// What a view's last render did, and its renderer (its buffers are reused from frame to frame).
-#[derive(Component, Debug, Default)]
+/// Reflection shows the counts and times; the renderer and the error are not reflected.
+#[derive(Component, Debug, Default, Reflect)]
+#[reflect(Component, Debug, Default)]
 pub struct IbrViewOutput {
+    #[reflect(ignore)]
     pub(crate) renderer: EnvironmentRenderer,
     pub(crate) rendered: bool,
     /// Pixel counts of the last render (holes by kind, filled pixels).
@@ -318,6 +382,7 @@ pub struct IbrViewOutput {
     /// Time spent writing the last render into the image.
     pub upload_time: std::time::Duration,
     /// Why the last render failed (the image then shows the background colour).
+    #[reflect(ignore)]
     pub error: Option<Arc<IbrError>>,
 }
 

@@ -34,6 +34,7 @@ pub struct IbrLayersPlugin {
 
 impl Plugin for IbrLayersPlugin {
     fn build(&self, app: &mut App) {
+        super::configure_sets(app, self.schedule);
         app.init_resource::<IbrEnvironment>()
             .init_resource::<IbrStats>()
             .add_systems(
@@ -161,7 +162,7 @@ enum Resolved {
 }
 
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
-pub(crate) fn sync_layers(
+fn sync_layers(
     mut commands: Commands,
     mut state: ResMut<IbrEnvironment>,
     layers: Query<(

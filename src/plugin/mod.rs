@@ -13,8 +13,8 @@
 //! ```
 //!
 //! Everything runs in [`PostUpdate`] by default (see [`LayeredIbrPlugin::schedule`]) in the
-//! chained sets [`IbrSystems::SyncLayers`], [`IbrSystems::RebuildComposite`] and
-//! [`IbrSystems::RenderViews`], so game systems in `Update` that move layers or views are seen in
+//! chained sets of [`IbrSystems`] (scenes spawn, registrations advance, videos play, layers
+//! synchronise, the composite is rebuilt, views render), so game systems in `Update` that move layers or views are seen in
 //! the same frame. Errors stay in the ECS: a layer that fails gets a [`LayerError`] component and a
 //! log line, a view that fails keeps its error in [`IbrViewOutput::error`] and shows its
 //! background colour; the other layers and views keep rendering.
@@ -69,6 +69,7 @@ mod components;
 mod convert;
 mod layers;
 mod playback;
+mod reflect;
 mod registration;
 mod scene_asset;
 mod stats;
@@ -81,7 +82,7 @@ use bevy::ecs::schedule::{InternedScheduleLabel, IntoScheduleConfigs, ScheduleLa
 
 pub use components::{
     Background, IbrLayer, IbrLayerId, IbrSource, IbrView, IbrViewImage, IbrViewOutput, ImageCutOut,
-    LayerError, ReferenceIndex, SourceProvider, ViewOverlay,
+    LayerError, ReferenceIndex, SourceProvider, VIEW_IMAGE_FORMAT, ViewOverlay, new_view_image,
 };
 pub use convert::{
     camera_pose_from_transform, placement_from_transform, transform_from_camera_pose,
@@ -94,23 +95,59 @@ pub use registration::{
 };
 pub use scene_asset::{
     IbrScene, IbrSceneAsset, IbrSceneLoader, IbrScenePlugin, IbrSceneSpawned, SceneLayer,
+    SceneSpawned,
 };
 pub use stats::{
     FrameStats, IbrStats, IbrStatsPlugin, RebuildStats, RegistrationCounts, ViewFrameStats,
 };
-pub use views::{IbrViewsPlugin, VIEW_IMAGE_FORMAT, new_view_image};
+pub use views::IbrViewsPlugin;
 
-/// The plugin's system sets, in the order they run (chained) in [`LayeredIbrPlugin::schedule`].
+/// The plugin's system sets, one a stage, in the order they run (chained) in
+/// [`LayeredIbrPlugin::schedule`]. The sub-plugins order themselves through these sets only; a
+/// game system that must see a stage's result runs `.after` its set.
 #[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum IbrSystems {
-    /// Scene layers are spawned, and added, changed and removed layer entities are handed to the
-    /// environment. Runs only when a layer changed (or an asset a layer waits for did).
+    /// The per-frame part of [`IbrStats`] is reset.
+    BeginFrame,
+    /// Loaded [`IbrScene`]s spawn their layer entities.
+    SpawnScenes,
+    /// Registrations of photographs layers are started and polled; a finished one's layer is
+    /// synchronised in the same update.
+    Registration,
+    /// [`VideoPlayback`] advances the reference index of video layers, so a frame change is
+    /// drawn in the same update.
+    Playback,
+    /// Added, changed and removed layer entities are handed to the environment. Runs only when
+    /// a layer changed (or an asset a layer waits for did).
     SyncLayers,
     /// The changed layers are redrawn into the background's reference views and the composite
     /// merged again. Runs only when something changed.
     RebuildComposite,
     /// Every active view is rendered and written into its image.
     RenderViews,
+    /// The frame's times and hole counts are published to Bevy's diagnostics (see
+    /// [`IbrStatsPlugin`]).
+    Diagnostics,
+}
+
+/// Chains the [`IbrSystems`] in `schedule`. Every sub-plugin calls it, so the stages keep their
+/// order when an app adds sub-plugins on their own; configuring the same chain again adds
+/// nothing.
+fn configure_sets(app: &mut App, schedule: InternedScheduleLabel) {
+    app.configure_sets(
+        schedule,
+        (
+            IbrSystems::BeginFrame,
+            IbrSystems::SpawnScenes,
+            IbrSystems::Registration,
+            IbrSystems::Playback,
+            IbrSystems::SyncLayers,
+            IbrSystems::RebuildComposite,
+            IbrSystems::RenderViews,
+            IbrSystems::Diagnostics,
+        )
+            .chain(),
+    );
 }
 
 /// Multi-layered image-based rendering for Bevy. Adds [`IbrLayersPlugin`],
@@ -174,15 +211,8 @@ impl Plugin for LayeredIbrPlugin {
             );
         }
         let schedule = self.schedule;
-        app.configure_sets(
-            schedule,
-            (
-                IbrSystems::SyncLayers,
-                IbrSystems::RebuildComposite,
-                IbrSystems::RenderViews,
-            )
-                .chain(),
-        );
+        configure_sets(app, schedule);
+        reflect::register_types(app);
         app.add_plugins((
             IbrStatsPlugin { schedule },
             IbrLayersPlugin { schedule },

@@ -11,6 +11,7 @@ use std::sync::Arc;
 use bevy::app::{App, Plugin};
 use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
+use bevy::reflect::Reflect;
 use bevy::time::Time;
 
 use crate::composite::LayerSource;
@@ -22,7 +23,8 @@ use super::components::{IbrLayer, ReferenceIndex, SourceProvider};
 
 /// The frames of a clip as a layer's [`SourceProvider`]: reference index `i` is frame `i`,
 /// decoded on demand through the clip's cache.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Reflect)]
+#[reflect(opaque, Clone, Debug)]
 pub struct VideoFrames(pub Arc<VideoClip>);
 
 impl SourceProvider for VideoFrames {
@@ -39,7 +41,8 @@ impl SourceProvider for VideoFrames {
 /// clip's frames (for instance [`VideoPlayback::layer`]). Every update it advances by the
 /// frame's [`Time`] delta (when `playing`) and sets the entity's [`ReferenceIndex`] to
 /// [`Playback::index`] if that differs.
-#[derive(Component, Clone, Debug, PartialEq)]
+#[derive(Component, Clone, Debug, PartialEq, Reflect)]
+#[reflect(Component, Clone, Debug, PartialEq)]
 #[require(ReferenceIndex)]
 pub struct VideoPlayback(pub Playback);
 
@@ -78,7 +81,7 @@ impl std::ops::DerefMut for VideoPlayback {
     }
 }
 
-/// Adds the playback system to `schedule`, in [`IbrSystems::SyncLayers`] before the layers are
+/// Adds the playback system to `schedule`, in [`IbrSystems::Playback`] before the layers are
 /// synchronised (so a frame change is drawn in the same update). [`IbrScenePlugin`] adds it
 /// when it is not there yet.
 ///
@@ -90,12 +93,8 @@ pub struct VideoPlaybackPlugin {
 
 impl Plugin for VideoPlaybackPlugin {
     fn build(&self, app: &mut App) {
-        app.add_systems(
-            self.schedule,
-            advance_playback
-                .in_set(IbrSystems::SyncLayers)
-                .before(super::layers::sync_layers),
-        );
+        super::configure_sets(app, self.schedule);
+        app.add_systems(self.schedule, advance_playback.in_set(IbrSystems::Playback));
     }
 }
 

@@ -34,6 +34,7 @@ use bevy::app::{App, Plugin};
 use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
 use bevy::log::info;
+use bevy::reflect::Reflect;
 use bevy::tasks::futures::check_ready;
 use bevy::tasks::{AsyncComputeTaskPool, Task, TaskPool};
 
@@ -47,7 +48,7 @@ use super::IbrSystems;
 use super::components::{IbrLayer, IbrSource};
 use super::stats::IbrStats;
 
-/// Starts and polls the registrations of photographs layers, in [`IbrSystems::SyncLayers`]
+/// Starts and polls the registrations of photographs layers, in [`IbrSystems::Registration`]
 /// before the layers are synchronised (a finished layer is added in the same update).
 pub struct IbrRegistrationPlugin {
     /// The schedule of the other IBR systems.
@@ -56,19 +57,19 @@ pub struct IbrRegistrationPlugin {
 
 impl Plugin for IbrRegistrationPlugin {
     fn build(&self, app: &mut App) {
+        super::configure_sets(app, self.schedule);
         app.init_resource::<IbrStats>()
             .add_message::<RegistrationFinished>()
             .add_systems(
                 self.schedule,
-                drive_registrations
-                    .in_set(IbrSystems::SyncLayers)
-                    .before(super::layers::sync_layers),
+                drive_registrations.in_set(IbrSystems::Registration),
             );
     }
 }
 
 /// How a photographs layer's registration stands.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Reflect)]
+#[reflect(opaque, Clone, Debug)]
 pub enum RegistrationStatus {
     /// It runs on the async compute pool.
     Running,
@@ -80,7 +81,8 @@ pub enum RegistrationStatus {
 
 /// The registration of a photographs layer, inserted by the plugin on its entity: the last
 /// stage finished, the share of the work done and how it ended.
-#[derive(Component, Clone, Debug)]
+#[derive(Component, Clone, Debug, Reflect)]
+#[reflect(Component, Clone, Debug, from_reflect = false)]
 pub struct IbrRegistration {
     /// The stage last finished (`None` until the first pyramid level is done; a cache hit goes
     /// straight to [`Stage::Done`]).
@@ -90,8 +92,10 @@ pub struct IbrRegistration {
     /// Running, finished or failed.
     pub status: RegistrationStatus,
     /// What is registered: a changed description starts again.
+    #[reflect(ignore)]
     description: PhotographsDescription,
     /// The layer's source once finished.
+    #[reflect(ignore)]
     source: Option<LayerSource>,
 }
 
@@ -149,8 +153,9 @@ impl IbrRegistration {
     }
 }
 
-/// Sent once when a photographs layer's registration ends.
-#[derive(Message, Clone, Debug)]
+/// Sent once when a photographs layer's registration ends, as a message and as an entity event
+/// on the layer entity, so an observer (on the entity or the app) reacts to it without polling.
+#[derive(Message, EntityEvent, Clone, Debug)]
 pub struct RegistrationFinished {
     /// The layer entity.
     pub entity: Entity,
@@ -265,10 +270,12 @@ fn drive_registrations(
                 Err(e)
             }
         };
-        finished.write(RegistrationFinished {
+        let event = RegistrationFinished {
             entity,
             name: layer.name.clone(),
             result,
-        });
+        };
+        finished.write(event.clone());
+        commands.trigger(event);
     }
 }

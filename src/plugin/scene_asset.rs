@@ -29,7 +29,8 @@ use bevy::ecs::hierarchy::ChildOf;
 use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
 use bevy::log::error;
-use bevy::reflect::TypePath;
+use bevy::reflect::std_traits::ReflectDefault;
+use bevy::reflect::{Reflect, TypePath};
 use bevy::transform::components::Transform;
 
 use crate::camera::{Camera, Intrinsics, Pose};
@@ -62,16 +63,12 @@ impl Plugin for IbrScenePlugin {
                 schedule: self.schedule,
             });
         }
+        super::configure_sets(app, self.schedule);
         app.init_asset::<IbrSceneAsset>()
             .register_asset_loader(IbrSceneLoader {
                 asset_root: self.asset_root.clone(),
             })
-            .add_systems(
-                self.schedule,
-                spawn_scenes
-                    .in_set(IbrSystems::SyncLayers)
-                    .before(super::layers::sync_layers),
-            );
+            .add_systems(self.schedule, spawn_scenes.in_set(IbrSystems::SpawnScenes));
     }
 }
 
@@ -337,12 +334,28 @@ impl SceneFiles for AssetFiles {
 /// its `Transform` from the scene's pose, the first one the [`Background`]. Layer poses are read
 /// as local transforms: this entity's own `Transform` does not move them. Despawning it removes
 /// the layers; editing or reloading the asset redraws them.
-#[derive(Component, Clone, Debug, Default)]
+#[derive(Component, Clone, Debug, Default, Reflect)]
+#[reflect(Component, Clone, Debug, Default)]
 #[require(Transform)]
 pub struct IbrScene(pub Handle<IbrSceneAsset>);
 
+/// Triggered on an [`IbrScene`] entity once its layers are spawned, or its asset failed (then
+/// with the error, which the entity also carries as its [`LayerError`]). React with an observer
+/// on the scene entity (`commands.spawn(IbrScene(h)).observe(|spawned: On<SceneSpawned>| ..)`)
+/// or on the app; the layers' own components are in place when it runs.
+#[derive(EntityEvent, Clone, Debug)]
+pub struct SceneSpawned {
+    /// The scene entity.
+    pub entity: Entity,
+    /// The layer entities spawned, in the scene's order (the first is the background).
+    pub layers: Vec<Entity>,
+    /// Why the scene asset failed to load.
+    pub error: Option<Arc<IbrError>>,
+}
+
 /// Inserted on an [`IbrScene`] entity once its layers are spawned (or its asset failed).
-#[derive(Component, Clone, Copy, Debug, Default)]
+#[derive(Component, Clone, Copy, Debug, Default, Reflect)]
+#[reflect(Component, Clone, Debug, Default)]
 pub struct IbrSceneSpawned;
 
 fn spawn_scenes(
@@ -353,6 +366,7 @@ fn spawn_scenes(
 ) {
     for (entity, scene) in &scenes {
         if let Some(asset) = assets.get(&scene.0) {
+            let mut layers = Vec::with_capacity(asset.layers.len());
             for (i, layer) in asset.layers.iter().enumerate() {
                 let source = match &layer.photographs {
                     Some(p) => IbrSource::Photographs(Box::new(p.clone())),
@@ -377,8 +391,14 @@ fn spawn_scenes(
                 if i == 0 {
                     e.insert(Background);
                 }
+                layers.push(e.id());
             }
             commands.entity(entity).insert(IbrSceneSpawned);
+            commands.trigger(SceneSpawned {
+                entity,
+                layers,
+                error: None,
+            });
         } else if let Some(LoadState::Failed(e)) =
             server.as_ref().map(|s| s.load_state(scene.0.id()))
         {
@@ -391,9 +411,15 @@ fn spawn_scenes(
                 reason: e.to_string(),
             };
             error!("bevy_layered_ibr: scene {entity}: {e}");
+            let e = Arc::new(e);
             commands
                 .entity(entity)
-                .insert((IbrSceneSpawned, LayerError(Arc::new(e))));
+                .insert((IbrSceneSpawned, LayerError(e.clone())));
+            commands.trigger(SceneSpawned {
+                entity,
+                layers: Vec::new(),
+                error: Some(e),
+            });
         }
     }
 }

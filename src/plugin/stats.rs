@@ -3,8 +3,12 @@
 use std::time::Duration;
 
 use bevy::app::{App, Plugin};
+use bevy::diagnostic::{Diagnostic, DiagnosticPath, Diagnostics, RegisterDiagnostic};
 use bevy::ecs::prelude::*;
+use bevy::ecs::reflect::ReflectResource;
 use bevy::ecs::schedule::InternedScheduleLabel;
+use bevy::reflect::Reflect;
+use bevy::reflect::std_traits::ReflectDefault;
 
 use crate::composite::UpdateReport;
 use crate::holes::HoleCounts;
@@ -12,25 +16,58 @@ use crate::view::ViewStats;
 
 use super::IbrSystems;
 
-/// Resets the per-frame part of [`IbrStats`] at the start of every frame's IBR work.
+/// Resets the per-frame part of [`IbrStats`] at the start of every frame's IBR work, and
+/// publishes the frame's times and hole counts through Bevy's diagnostics
+/// ([`DiagnosticsStore`](bevy::diagnostic::DiagnosticsStore)), where `LogDiagnosticsPlugin`, a
+/// HUD or any system reads them beside Bevy's own frame time.
 pub struct IbrStatsPlugin {
     /// The schedule the systems run in.
     pub schedule: InternedScheduleLabel,
 }
 
+impl IbrStatsPlugin {
+    /// Transfer and fill time of all views in a frame, in milliseconds (measured in frames that
+    /// render a view).
+    pub const RENDER_TIME: DiagnosticPath = DiagnosticPath::const_new("ibr/render_time");
+    /// Time the views' results took to be written into their images, in milliseconds (frames
+    /// that render a view).
+    pub const UPLOAD_TIME: DiagnosticPath = DiagnosticPath::const_new("ibr/upload_time");
+    /// Time of a composite rebuild, in milliseconds (measured in frames that rebuild).
+    pub const REBUILD_TIME: DiagnosticPath = DiagnosticPath::const_new("ibr/rebuild_time");
+    /// Intralayer hole pixels before filling, over all views (frames that render a view).
+    pub const INTRALAYER_HOLES: DiagnosticPath = DiagnosticPath::const_new("ibr/intralayer_holes");
+    /// Interlayer hole pixels before filling, over all views (frames that render a view).
+    pub const INTERLAYER_HOLES: DiagnosticPath = DiagnosticPath::const_new("ibr/interlayer_holes");
+    /// Exterior hole pixels (nothing behind them), over all views (frames that render a view).
+    pub const EXTERIOR_HOLES: DiagnosticPath = DiagnosticPath::const_new("ibr/exterior_holes");
+}
+
 impl Plugin for IbrStatsPlugin {
     fn build(&self, app: &mut App) {
+        super::configure_sets(app, self.schedule);
         app.init_resource::<IbrStats>().add_systems(
             self.schedule,
-            begin_frame
-                .in_set(IbrSystems::SyncLayers)
-                .before(super::layers::sync_layers),
+            (
+                begin_frame.in_set(IbrSystems::BeginFrame),
+                publish_diagnostics.in_set(IbrSystems::Diagnostics),
+            ),
         );
+        for path in [Self::RENDER_TIME, Self::UPLOAD_TIME, Self::REBUILD_TIME] {
+            app.register_diagnostic(Diagnostic::new(path).with_suffix("ms"));
+        }
+        for path in [
+            Self::INTRALAYER_HOLES,
+            Self::INTERLAYER_HOLES,
+            Self::EXTERIOR_HOLES,
+        ] {
+            app.register_diagnostic(Diagnostic::new(path).with_suffix(" px"));
+        }
     }
 }
 
 /// The last composite rebuild.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Reflect)]
+#[reflect(Clone, Debug, Default, PartialEq)]
 pub struct RebuildStats {
     /// Time of the redraw of the changed layers and the merge.
     pub duration: Duration,
@@ -43,7 +80,8 @@ pub struct RebuildStats {
 }
 
 /// One view's work in the current frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Reflect)]
+#[reflect(Clone, Debug, PartialEq)]
 pub struct ViewFrameStats {
     /// The view entity.
     pub entity: Entity,
@@ -58,7 +96,8 @@ pub struct ViewFrameStats {
 }
 
 /// The current frame's work, summed over the views.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Reflect)]
+#[reflect(Clone, Debug, Default, PartialEq)]
 pub struct FrameStats {
     /// Composite rebuild time (zero in frames where no layer changed).
     pub rebuild: Duration,
@@ -73,7 +112,8 @@ pub struct FrameStats {
 }
 
 /// Registrations of photographs layers so far.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Reflect)]
+#[reflect(Clone, Debug, Default, PartialEq)]
 pub struct RegistrationCounts {
     /// Registrations started (a changed description starts another).
     pub started: u64,
@@ -86,7 +126,8 @@ pub struct RegistrationCounts {
 }
 
 /// Per-stage timings, hole counts and rebuild counts.
-#[derive(Resource, Clone, Debug, Default)]
+#[derive(Resource, Clone, Debug, Default, Reflect)]
+#[reflect(Resource, Clone, Debug, Default)]
 pub struct IbrStats {
     /// Frames in which the plugin's systems ran.
     pub frames: u64,
@@ -142,4 +183,22 @@ fn begin_frame(mut stats: ResMut<IbrStats>) {
     stats.frames += 1;
     stats.frame = FrameStats::default();
     stats.views.clear();
+}
+
+/// Adds this frame's measurements to Bevy's diagnostics: times and holes only in frames that did
+/// that work, so a still scene's averages are not pulled down by frames with nothing to do.
+fn publish_diagnostics(stats: Res<IbrStats>, mut diagnostics: Diagnostics) {
+    let f = &stats.frame;
+    let ms = |d: Duration| d.as_secs_f64() * 1000.0;
+    if f.rebuild > Duration::ZERO {
+        diagnostics.add_measurement(&IbrStatsPlugin::REBUILD_TIME, || ms(f.rebuild));
+    }
+    if f.views > 0 {
+        diagnostics.add_measurement(&IbrStatsPlugin::RENDER_TIME, || ms(f.render));
+        diagnostics.add_measurement(&IbrStatsPlugin::UPLOAD_TIME, || ms(f.upload));
+        let h = &f.holes;
+        diagnostics.add_measurement(&IbrStatsPlugin::INTRALAYER_HOLES, || h.intralayer as f64);
+        diagnostics.add_measurement(&IbrStatsPlugin::INTERLAYER_HOLES, || h.interlayer as f64);
+        diagnostics.add_measurement(&IbrStatsPlugin::EXTERIOR_HOLES, || h.exterior as f64);
+    }
 }

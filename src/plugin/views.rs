@@ -4,18 +4,19 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use bevy::app::{App, Plugin};
-use bevy::asset::{AssetId, Assets, RenderAssetUsages};
+use bevy::asset::{AssetId, Assets};
 use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
 use bevy::image::Image;
 use bevy::log::{error, warn};
 use bevy::transform::components::Transform;
-use wgpu_types::{Extent3d, TextureDimension, TextureFormat};
 
 use crate::error::{IbrError, Result};
 
 use super::IbrSystems;
-use super::components::{IbrView, IbrViewImage, IbrViewOutput, ViewOverlay};
+use super::components::{
+    IbrView, IbrViewImage, IbrViewOutput, VIEW_IMAGE_FORMAT, ViewOverlay, new_view_image,
+};
 use super::layers::IbrEnvironment;
 use super::stats::{IbrStats, ViewFrameStats};
 
@@ -27,6 +28,7 @@ pub struct IbrViewsPlugin {
 
 impl Plugin for IbrViewsPlugin {
     fn build(&self, app: &mut App) {
+        super::configure_sets(app, self.schedule);
         app.init_resource::<IbrStats>().add_systems(
             self.schedule,
             render_views
@@ -34,25 +36,6 @@ impl Plugin for IbrViewsPlugin {
                 .in_set(IbrSystems::RenderViews),
         );
     }
-}
-
-/// The texture format of view images: the colour is straight sRGB RGBA8.
-pub const VIEW_IMAGE_FORMAT: TextureFormat = TextureFormat::Rgba8UnormSrgb;
-
-/// A blank view image of `width x height` filled with `color`, usable by the renderer
-/// (`MAIN_WORLD | RENDER_WORLD`, so its bytes stay in the main world and are written in place).
-pub fn new_view_image(width: u32, height: u32, color: [u8; 4]) -> Image {
-    Image::new_fill(
-        Extent3d {
-            width: width.max(1),
-            height: height.max(1),
-            depth_or_array_layers: 1,
-        },
-        TextureDimension::D2,
-        &color,
-        VIEW_IMAGE_FORMAT,
-        RenderAssetUsages::MAIN_WORLD | RenderAssetUsages::RENDER_WORLD,
-    )
 }
 
 fn render_views(
