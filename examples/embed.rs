@@ -14,24 +14,23 @@ use bevy_layered_ibr::plugin::*;
 #[derive(Resource)]
 struct ExitAfter(Option<u32>, Option<std::path::PathBuf>);
 
+/// An IBR view inside an ordinary Bevy game.
+#[derive(clap::Parser, Debug)]
+struct Cli {
+    /// Exit after N rendered frames.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    exit_after: Option<u32>,
+    /// Save the window to PATH after the rendered frames of --exit-after (default 30), then exit.
+    #[arg(long, value_name = "PATH")]
+    screenshot: Option<std::path::PathBuf>,
+}
+
 fn main() -> AppExit {
-    let (mut exit_after, mut screenshot) = (None, None);
-    let mut args = std::env::args().skip(1);
-    while let Some(a) = args.next() {
-        match (a.as_str(), args.next()) {
-            ("--exit-after", Some(n)) if n.parse::<u32>().is_ok() => {
-                exit_after = n.parse::<u32>().ok().map(|n| n.max(1))
-            }
-            ("--screenshot", Some(p)) => screenshot = Some(p.into()),
-            _ => {
-                eprintln!("usage: embed [--exit-after N] [--screenshot PATH]");
-                return AppExit::from_code(2);
-            }
-        }
-    }
-    if screenshot.is_some() && exit_after.is_none() {
-        exit_after = Some(30);
-    }
+    let Cli {
+        exit_after,
+        screenshot,
+    } = clap::Parser::parse();
+    let exit_after = exit_after.or(screenshot.as_ref().map(|_| 30));
     App::new()
         .add_plugins(
             DefaultPlugins
@@ -56,11 +55,12 @@ fn main() -> AppExit {
         .insert_resource(ExitAfter(exit_after, screenshot))
         .insert_resource(ClearColor(Color::srgb(0.12, 0.14, 0.2)))
         .add_systems(Startup, setup)
+        // Every view gets its image when it is spawned: show it in the panel then.
+        .add_observer(show_view)
         .add_systems(
             Update,
             (
                 walk,
-                add_view_when_loaded,
                 // The game drives the IBR layer and camera; the plugin (in PostUpdate) redraws
                 // the moved layer and renders the view in the same frame.
                 (follow_player, sway_camera),
@@ -80,9 +80,6 @@ struct FollowsPlayer;
 #[derive(Component)]
 struct Panel;
 
-#[derive(Resource)]
-struct Scene(Handle<IbrSceneAsset>, Entity);
-
 fn setup(mut commands: Commands, server: Res<AssetServer>) {
     commands.spawn(Camera2d);
     // Ordinary game content: a platform and a player.
@@ -96,9 +93,9 @@ fn setup(mut commands: Commands, server: Res<AssetServer>) {
         Transform::from_xyz(-300.0, -205.0, 1.0),
     ));
     // The IBR environment: the scene's background, and a cut-out made of an image asset.
-    let scene = server.load("motorcycle.ron");
-    let scene_entity = commands.spawn(IbrScene(scene.clone())).id();
-    commands.insert_resource(Scene(scene, scene_entity));
+    commands
+        .spawn(IbrScene(server.load("motorcycle.ron")))
+        .observe(add_view);
     commands.spawn((
         FollowsPlayer,
         IbrLayer::from_image(
@@ -140,31 +137,37 @@ fn setup(mut commands: Commands, server: Res<AssetServer>) {
     ));
 }
 
-fn add_view_when_loaded(
+/// Once the scene's layers are spawned, a view from its first camera-path pose.
+fn add_view(
+    spawned: On<SceneSpawned>,
     mut commands: Commands,
-    scene: Res<Scene>,
-    scenes: Res<Assets<IbrSceneAsset>>,
-    spawned: Query<(), With<IbrSceneSpawned>>,
-    panel: Query<Entity, With<Panel>>,
-    views: Query<(), With<IbrView>>,
-    mut images: ResMut<Assets<Image>>,
+    scenes: Query<&IbrScene>,
+    assets: Res<Assets<IbrSceneAsset>>,
 ) {
-    if !views.is_empty() || spawned.get(scene.1).is_err() {
-        return;
+    let asset = scenes
+        .get(spawned.entity)
+        .ok()
+        .and_then(|s| assets.get(&s.0));
+    if let Some((view, transform)) = asset.and_then(|a| a.view(Some((360, 243)), 0)) {
+        commands.spawn((view, transform));
     }
-    let (Some(asset), Ok(panel)) = (scenes.get(&scene.0), panel.single()) else {
+}
+
+/// A new view's image (created with it) goes into the UI panel.
+fn show_view(
+    added: On<Add, IbrView>,
+    mut commands: Commands,
+    views: Query<(&IbrView, &IbrViewImage)>,
+    panel: Single<Entity, With<Panel>>,
+) {
+    let Ok((view, image)) = views.get(added.entity) else {
         return;
     };
-    let Some((view, transform)) = asset.view(Some((360, 243)), 0) else {
-        return;
-    };
-    let image = images.add(new_view_image(view.width, view.height, view.background));
-    commands.spawn((view, transform, IbrViewImage(image.clone())));
-    commands.entity(panel).with_child((
-        ImageNode::new(image),
+    commands.entity(*panel).with_child((
+        ImageNode::new(image.0.clone()),
         Node {
-            width: Val::Px(360.0),
-            height: Val::Px(243.0),
+            width: Val::Px(view.width as f32),
+            height: Val::Px(view.height as f32),
             ..Default::default()
         },
     ));

@@ -40,26 +40,11 @@ use bevy_layered_ibr::registration::evaluate::{
 };
 use bevy_layered_ibr::registration::undistort::undistort;
 use bevy_layered_ibr::registration::{
-    CacheStatus, FocalEstimate, FundamentalSource, PairRegistration, RegistrationSettings,
-    register_files, register_pair,
+    CacheStatus, FocalEstimate, FundamentalSource, PairRegistration, Progress,
+    RegistrationSettings, Stage, register_files_with_progress, register_pair_with_progress,
 };
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use glam::{DMat3, DQuat, DVec2, DVec3};
-
-const USAGE: &str = "\
-usage: register [IMAGE1 IMAGE2] [--out DIR] [--disparity GT.pfm] [--calibration REF.ron
-                [--undistort] [--known-intrinsics]] [--settings S.ron] [--no-cache]
-
-  IMAGE1 IMAGE2       the photos (default: assets/motorcycle/left.png and right.png, with
-                      --disparity assets/motorcycle/disp_left.pfm)
-  --out DIR           output directory (default: out/register)
-  --disparity GT      Middlebury ground-truth disparity of IMAGE1 (PFM): prints its errors
-  --calibration REF   reference calibration RON (see assets/opencv/): prints F, focal, pose errors
-  --undistort         remove REF's lens distortion first
-  --known-intrinsics  use REF's intrinsics instead of recovering the focal length
-  --settings S        RegistrationSettings as RON (default: the defaults)
-  --no-cache          always register, never read or write the cache
-  -h, --help          this text";
 
 /// The Motorcycle pair's calibration (assets/ATTRIBUTION.md): focal, principal points, baseline.
 const MOTO_FOCAL: f64 = 994.978;
@@ -79,76 +64,82 @@ struct Args {
     cache: bool,
 }
 
-fn parse(args: &[String]) -> Result<Option<Args>, String> {
-    let mut pos = Vec::new();
-    let mut a = Args {
-        image1: PathBuf::new(),
-        image2: PathBuf::new(),
-        out: PathBuf::from("out/register"),
-        disparity: None,
-        calibration: None,
-        undistort: false,
-        known: false,
-        settings: None,
-        cache: true,
-    };
-    let mut it = args.iter();
-    while let Some(s) = it.next() {
-        let mut value = |flag: &str| {
-            it.next()
-                .map(PathBuf::from)
-                .ok_or_else(|| format!("{flag} needs a value"))
+/// Two photos in, their registration, epipolar geometry and a few novel views out (to DIR).
+#[derive(clap::Parser, Debug)]
+struct Cli {
+    /// The photos (default: assets/motorcycle/left.png and right.png, with --disparity
+    /// assets/motorcycle/disp_left.pfm).
+    #[arg(value_names = ["IMAGE1", "IMAGE2"], num_args = 2)]
+    images: Vec<PathBuf>,
+    /// Output directory.
+    #[arg(long, value_name = "DIR", default_value = "out/register")]
+    out: PathBuf,
+    /// Middlebury ground-truth disparity of IMAGE1 (PFM): prints its errors.
+    #[arg(long, value_name = "GT.pfm")]
+    disparity: Option<PathBuf>,
+    /// Reference calibration RON (see assets/opencv/): prints F, focal and pose errors.
+    #[arg(long, value_name = "REF.ron")]
+    calibration: Option<PathBuf>,
+    /// Remove the reference's lens distortion first.
+    #[arg(long, requires = "calibration")]
+    undistort: bool,
+    /// Use the reference's intrinsics instead of recovering the focal length.
+    #[arg(long = "known-intrinsics", requires = "calibration")]
+    known: bool,
+    /// RegistrationSettings as RON (default: the defaults).
+    #[arg(long, value_name = "S.ron")]
+    settings: Option<PathBuf>,
+    /// Always register, never read or write the cache.
+    #[arg(long)]
+    no_cache: bool,
+}
+
+impl From<Cli> for Args {
+    fn from(cli: Cli) -> Self {
+        let (image1, image2, disparity) = match <[PathBuf; 2]>::try_from(cli.images) {
+            Ok([a, b]) => (a, b, cli.disparity),
+            // clap lets through two images or none.
+            Err(_) => {
+                let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/motorcycle");
+                let gt = cli.disparity.unwrap_or(root.join("disp_left.pfm"));
+                (root.join("left.png"), root.join("right.png"), Some(gt))
+            }
         };
-        match s.as_str() {
-            "-h" | "--help" => return Ok(None),
-            "--out" => a.out = value("--out")?,
-            "--disparity" => a.disparity = Some(value("--disparity")?),
-            "--calibration" => a.calibration = Some(value("--calibration")?),
-            "--settings" => a.settings = Some(value("--settings")?),
-            "--undistort" => a.undistort = true,
-            "--known-intrinsics" => a.known = true,
-            "--no-cache" => a.cache = false,
-            f if f.starts_with("--") => return Err(format!("unknown option {f}")),
-            p => pos.push(PathBuf::from(p)),
+        Args {
+            image1,
+            image2,
+            out: cli.out,
+            disparity,
+            calibration: cli.calibration,
+            undistort: cli.undistort,
+            known: cli.known,
+            settings: cli.settings,
+            cache: !cli.no_cache,
         }
     }
-    match pos.len() {
-        0 => {
-            let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/motorcycle");
-            a.image1 = root.join("left.png");
-            a.image2 = root.join("right.png");
-            a.disparity.get_or_insert(root.join("disp_left.pfm"));
-        }
-        2 => {
-            a.image1 = pos[0].clone();
-            a.image2 = pos[1].clone();
-        }
-        n => return Err(format!("expected two images or none, got {n}")),
-    }
-    if (a.undistort || a.known) && a.calibration.is_none() {
-        return Err("--undistort and --known-intrinsics need --calibration".into());
-    }
-    Ok(Some(a))
 }
 
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    match parse(&args) {
-        Ok(None) => {
-            println!("{USAGE}");
-            ExitCode::SUCCESS
-        }
+    let a = Args::from(<Cli as clap::Parser>::parse());
+    match run(&a) {
+        Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("register: {e}\n{USAGE}");
-            ExitCode::from(2)
+            eprintln!("register: {e}");
+            ExitCode::from(1)
         }
-        Ok(Some(a)) => match run(&a) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("register: {e}");
-                ExitCode::from(1)
-            }
-        },
+    }
+}
+
+/// The registration's progress as one stderr line rewritten in place: it reports a handful of
+/// pyramid levels and stages, which a plain line shows as well as a progress-bar crate would.
+fn show_progress(p: Progress) {
+    eprint!(
+        "\rregistering: {:>3.0} % ({:?})          ",
+        100.0 * p.fraction,
+        p.stage
+    );
+    if p.stage == Stage::Done {
+        eprintln!();
     }
 }
 
@@ -196,7 +187,8 @@ fn run(a: &Args) -> Result<(), IbrError> {
         );
     }
     let (img1, img2, reg) = if a.cache {
-        let (i1, i2, reg, status) = register_files(&p1, &p2, &settings)?;
+        let (i1, i2, reg, status) =
+            register_files_with_progress(&p1, &p2, &settings, &show_progress)?;
         match &status {
             CacheStatus::Loaded(p) => println!("loaded from the cache {}", p.display()),
             CacheStatus::Written(p) => println!("registered; cached in {}", p.display()),
@@ -206,7 +198,7 @@ fn run(a: &Args) -> Result<(), IbrError> {
     } else {
         let i1 = bevy_layered_ibr::io::load_color(&p1)?;
         let i2 = bevy_layered_ibr::io::load_color(&p2)?;
-        let reg = register_pair(&i1, &i2, &settings)?;
+        let reg = register_pair_with_progress(&i1, &i2, &settings, &show_progress)?;
         (i1, i2, reg)
     };
     report(&reg);

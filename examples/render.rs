@@ -21,7 +21,6 @@
 //! found is printed: the share of reliable matches, `F`'s inliers and residuals, whether the
 //! focal length could be recovered, and the pose.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -35,22 +34,6 @@ use bevy_layered_ibr::registration::{Progress, Stage};
 use bevy_layered_ibr::scene::{SceneDescription, SceneDirectory};
 use bevy_layered_ibr::transfer::TransferOrder;
 use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod};
-
-const USAGE: &str = "\
-usage: render [SCENE] [--out DIR] [--frames A..B] [--size WxH]
-              [--method cached|direct] [--interlayer forward|inverse|off] [--order mcmillan|zbuffer]
-
-  SCENE          RON scene file (default: assets/motorcycle.ron of this crate)
-  --out DIR      output directory (default: out)
-  --frames A..B  frames A (inclusive) to B (exclusive) of the camera path; also A, A.., ..B
-  --size WxH     output size in pixels (default: the scene's)
-  --method M     cached: transfer the cached composite and fill holes by type (default);
-                 direct: transfer every layer on its own and merge by depth
-  --interlayer I how interlayer holes are filled: forward mapping of the layers' hidden pixels,
-                 inverse mapping by epipolar search, or off (default: the scene's, else forward)
-  --order O      visibility order of the transfer: mcmillan (McMillan-Bishop painter order) or
-                 zbuffer (default: the scene's, else zbuffer)
-  -h, --help     this text";
 
 /// The parsed command line.
 struct Args {
@@ -117,89 +100,90 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     Ok((w, h))
 }
 
-/// `Ok(None)` means help was asked for.
-fn parse_args(mut it: impl Iterator<Item = String>) -> Result<Option<Args>, String> {
-    let mut scene = None;
-    let mut out = PathBuf::from("out");
-    let mut frames = (None, None);
-    let mut size = None;
-    let (mut method, mut interlayer, mut order) = (None, None, None);
-    while let Some(a) = it.next() {
-        let mut value = |name: &str| it.next().ok_or_else(|| format!("{name} needs a value"));
-        match a.as_str() {
-            "-h" | "--help" => return Ok(None),
-            "--out" => out = PathBuf::from(value("--out")?),
-            "--frames" => frames = parse_frames(&value("--frames")?)?,
-            "--size" => size = Some(parse_size(&value("--size")?)?),
-            "--method" => {
-                method = Some(parse_choice(
-                    "--method",
-                    &value("--method")?,
-                    &[
-                        ("cached", RenderMethod::Cached),
-                        ("direct", RenderMethod::Direct),
-                    ],
-                )?)
-            }
-            "--interlayer" => {
-                interlayer = Some(parse_choice(
-                    "--interlayer",
-                    &value("--interlayer")?,
-                    &[
-                        ("forward", InterlayerFill::Forward),
-                        ("inverse", InterlayerFill::Inverse),
-                        ("off", InterlayerFill::Off),
-                    ],
-                )?)
-            }
-            "--order" => {
-                order = Some(parse_choice(
-                    "--order",
-                    &value("--order")?,
-                    &[
-                        ("mcmillan", TransferOrder::OcclusionCompatible),
-                        ("zbuffer", TransferOrder::ZBuffer),
-                    ],
-                )?)
-            }
-            s if s.starts_with('-') => return Err(format!("unknown option {s}")),
-            s => {
-                if scene.replace(PathBuf::from(s)).is_some() {
-                    return Err("more than one SCENE given".into());
-                }
-            }
+/// Headless renderer: a scene file in, PNG frames and hole pictures out (progress on stderr).
+#[derive(clap::Parser, Debug)]
+struct Cli {
+    /// RON scene file (default: assets/motorcycle.ron of this crate).
+    scene: Option<PathBuf>,
+    /// Output directory.
+    #[arg(long, value_name = "DIR", default_value = "out")]
+    out: PathBuf,
+    /// Frames A (inclusive) to B (exclusive) of the camera path; also A, A.., ..B.
+    #[arg(long, value_name = "A..B", value_parser = parse_frames)]
+    frames: Option<(Option<u32>, Option<u32>)>,
+    /// Output size in pixels (default: the scene's).
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u32, u32)>,
+    /// cached: transfer the cached composite and fill holes by type (default); direct:
+    /// transfer every layer on its own and merge by depth.
+    #[arg(long, value_name = "cached|direct", value_parser = parse_method)]
+    method: Option<RenderMethod>,
+    /// How interlayer holes are filled: forward mapping of the layers' hidden pixels, inverse
+    /// mapping by epipolar search, or off (default: the scene's, else forward).
+    #[arg(long, value_name = "forward|inverse|off", value_parser = parse_interlayer)]
+    interlayer: Option<InterlayerFill>,
+    /// Visibility order of the transfer: mcmillan (McMillan-Bishop painter order) or zbuffer
+    /// (default: the scene's, else zbuffer).
+    #[arg(long, value_name = "mcmillan|zbuffer", value_parser = parse_order)]
+    order: Option<TransferOrder>,
+}
+
+fn parse_method(s: &str) -> Result<RenderMethod, String> {
+    parse_choice(
+        "--method",
+        s,
+        &[
+            ("cached", RenderMethod::Cached),
+            ("direct", RenderMethod::Direct),
+        ],
+    )
+}
+
+fn parse_interlayer(s: &str) -> Result<InterlayerFill, String> {
+    parse_choice(
+        "--interlayer",
+        s,
+        &[
+            ("forward", InterlayerFill::Forward),
+            ("inverse", InterlayerFill::Inverse),
+            ("off", InterlayerFill::Off),
+        ],
+    )
+}
+
+fn parse_order(s: &str) -> Result<TransferOrder, String> {
+    parse_choice(
+        "--order",
+        s,
+        &[
+            ("mcmillan", TransferOrder::OcclusionCompatible),
+            ("zbuffer", TransferOrder::ZBuffer),
+        ],
+    )
+}
+
+impl From<Cli> for Args {
+    fn from(cli: Cli) -> Self {
+        Args {
+            scene: cli.scene.unwrap_or_else(|| {
+                PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/motorcycle.ron")
+            }),
+            out: cli.out,
+            frames: cli.frames.unwrap_or((None, None)),
+            size: cli.size,
+            method: cli.method,
+            interlayer: cli.interlayer,
+            order: cli.order,
         }
     }
-    let scene = scene
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/motorcycle.ron"));
-    Ok(Some(Args {
-        scene,
-        out,
-        frames,
-        size,
-        method,
-        interlayer,
-        order,
-    }))
 }
 
 fn main() -> ExitCode {
-    let args = match parse_args(std::env::args().skip(1)) {
-        Ok(Some(a)) => a,
-        Ok(None) => {
-            // Ignore a closed stdout (`render --help | head`).
-            let _ = writeln!(std::io::stdout(), "{USAGE}");
-            return ExitCode::SUCCESS;
-        }
-        Err(e) => {
-            eprintln!("render: {e}\n\n{USAGE}");
-            return ExitCode::from(2);
-        }
-    };
+    let args = Args::from(<Cli as clap::Parser>::parse());
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(Failure::Usage(e)) => {
-            eprintln!("render: {e}\n\n{USAGE}");
+            eprintln!("render: {e} (see --help)");
             ExitCode::from(2)
         }
         Err(Failure::Scene(e)) => {

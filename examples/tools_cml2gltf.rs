@@ -2,7 +2,7 @@
 //! ball-and-stick glTF binary (`.glb`) for a 3-D model layer.
 //!
 //! ```text
-//! cargo run --release --example cml2gltf -- caffeine.cml assets/models/caffeine.glb
+//! cargo run --release --example tools_cml2gltf -- caffeine.cml assets/models/caffeine.glb
 //! ```
 //!
 //! Each atom is a sphere coloured by element (CPK-like colours) with a radius proportional to its
@@ -390,12 +390,18 @@ fn build_glb(atoms: &[Atom], bonds: &[Bond], name: &str) -> Vec<u8> {
     out
 }
 
+/// Converts a Chemical Markup Language molecule into a binary glTF of balls and sticks.
+#[derive(clap::Parser, Debug)]
+struct Cli {
+    /// The molecule (.cml).
+    input: String,
+    /// The binary glTF to write (.glb).
+    output: String,
+}
+
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let [input, output] = &args[..] else {
-        eprintln!("usage: cml2gltf <molecule.cml> <out.glb>");
-        return ExitCode::from(2);
-    };
+    let Cli { input, output } = clap::Parser::parse();
+    let (input, output) = (&input, &output);
     let xml = match std::fs::read_to_string(input) {
         Ok(x) => x,
         Err(e) => {

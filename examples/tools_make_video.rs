@@ -3,8 +3,8 @@
 //! camera (see `bevy_layered_ibr::layer::video`).
 //!
 //! ```text
-//! cargo run --release --example make_video -- [model.glb] [out_dir] [frames] [WIDTHxHEIGHT]
-//! cargo run --release --example make_video -- assets/models/BoxTextured.glb assets/video/spinning_box 24 160x120
+//! cargo run --release --example tools_make_video -- [model.glb] [out_dir] [frames] [WIDTHxHEIGHT]
+//! cargo run --release --example tools_make_video -- assets/models/BoxTextured.glb assets/video/spinning_box 24 160x120
 //! ```
 //!
 //! The motion (the bundled clip's README repeats it, and tests rebuild it):
@@ -119,7 +119,7 @@ fn run(model_path: &Path, out: &Path, frames: usize, width: u32, height: u32) ->
     let (_, c0) = frame_setup(&model, 0, frames, width, height)?;
     let k = c0.intrinsics;
     let mut text = format!(
-        "// {} spinning, rendered by examples/make_video.rs ({frames} frames, {width}x{height}).\n\
+        "// {} spinning, rendered by examples/tools_make_video.rs ({frames} frames, {width}x{height}).\n\
          // Depth PNGs hold camera Z in units of {DEPTH_SCALE} (0 = no depth); see README.md.\n\
          (\n    frame_rate: {FRAME_RATE:?},\n    intrinsics: (focal: {:?}, principal: ({:?}, {:?})),\n    \
          depth: (kind: Depth, scale: {DEPTH_SCALE:?}, invalid: Some(0)),\n    frames: [\n",
@@ -166,35 +166,39 @@ fn run(model_path: &Path, out: &Path, frames: usize, width: u32, height: u32) ->
     Ok(())
 }
 
+/// Renders a glTF model spinning into a video clip (colour and depth frames and its clip.ron).
+#[derive(clap::Parser, Debug)]
+struct Cli {
+    /// The model.
+    #[arg(default_value = "assets/models/BoxTextured.glb")]
+    model: PathBuf,
+    /// The clip's folder.
+    #[arg(default_value = "assets/video/spinning_box")]
+    out: PathBuf,
+    /// How many frames (1..=1000).
+    #[arg(default_value_t = 24, value_parser = clap::value_parser!(u16).range(1..=1000))]
+    frames: u16,
+    /// Frame size, WIDTHxHEIGHT.
+    #[arg(default_value = "160x120", value_parser = parse_size)]
+    size: (u32, u32),
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    s.split_once('x')
+        .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+        .filter(|&(w, h): &(u32, u32)| w > 0 && h > 0)
+        .ok_or_else(|| format!("{s:?} is not WIDTHxHEIGHT, e.g. 160x120"))
+}
+
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let model = args
-        .first()
-        .cloned()
-        .unwrap_or_else(|| "assets/models/BoxTextured.glb".into());
-    let out = args
-        .get(1)
-        .cloned()
-        .unwrap_or_else(|| "assets/video/spinning_box".into());
-    let frames = match args.get(2).map(|s| s.parse::<usize>()) {
-        None => 24,
-        Some(Ok(n)) if (1..=1000).contains(&n) => n,
-        _ => {
-            eprintln!("frames must be a number in 1..=1000");
-            return ExitCode::from(2);
-        }
-    };
-    let size = match args.get(3) {
-        None => Some((160, 120)),
-        Some(s) => s
-            .split_once('x')
-            .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?))),
-    };
-    let Some((w, h)) = size else {
-        eprintln!("size must be WIDTHxHEIGHT, e.g. 160x120");
-        return ExitCode::from(2);
-    };
-    match run(Path::new(&model), Path::new(&out), frames, w, h) {
+    let Cli {
+        model,
+        out,
+        frames,
+        size: (w, h),
+    } = clap::Parser::parse();
+    let frames = usize::from(frames);
+    match run(&model, &out, frames, w, h) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("make_video: {e}");

@@ -27,6 +27,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use bevy::core_pipeline::tonemapping::DebandDither;
+use bevy::diagnostic::{DiagnosticsStore, FrameTimeDiagnosticsPlugin};
 use bevy::input::mouse::{AccumulatedMouseMotion, AccumulatedMouseScroll, MouseScrollUnit};
 use bevy::prelude::*;
 use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
@@ -35,9 +36,6 @@ use bevy_layered_ibr::frame::NO_LAYER;
 use bevy_layered_ibr::plugin::*;
 use bevy_layered_ibr::transfer::TransferOrder;
 use bevy_layered_ibr::view::{InterlayerFill, RenderMethod};
-
-const USAGE: &str = "usage: viewer [SCENE.ron] [--size WxH] [--frame N] [--no-hud] \
-                     [--screenshot PATH] [--exit-after N]";
 
 #[derive(Resource, Clone, Debug)]
 struct Args {
@@ -49,70 +47,61 @@ struct Args {
     exit_after: Option<u32>,
 }
 
-fn parse_args() -> Result<Args, String> {
-    let mut args = std::env::args().skip(1);
-    let mut scene = None;
-    let mut out = Args {
-        scene: PathBuf::new(),
-        size: None,
-        frame: 0,
-        hud: true,
-        screenshot: None,
-        exit_after: None,
-    };
-    let number = |v: Option<String>, what: &str| -> Result<u32, String> {
-        let v = v.ok_or_else(|| format!("{what} needs a value"))?;
-        v.parse()
-            .map_err(|_| format!("{what}: {v:?} is not a whole number"))
-    };
-    while let Some(a) = args.next() {
-        match a.as_str() {
-            "--size" => {
-                let v = args.next().ok_or("--size needs WxH")?;
-                let (w, h) = v
-                    .split_once('x')
-                    .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
-                    .filter(|&(w, h): &(u32, u32)| {
-                        (1..=8192).contains(&w) && (1..=8192).contains(&h)
-                    })
-                    .ok_or_else(|| format!("--size: {v:?} is not WxH with sides in 1..=8192"))?;
-                out.size = Some((w, h));
+/// The live viewer: a scene rendered every frame by multi-layered IBR into a window.
+#[derive(clap::Parser, Debug)]
+#[command(after_help = "The HUD lists the keys; F1 toggles it.")]
+struct Cli {
+    /// The scene file (default: assets/multilayer.ron, or assets/motorcycle.ron).
+    scene: Option<PathBuf>,
+    /// View size in pixels (default: the scene's output size).
+    #[arg(long, value_name = "WxH", value_parser = parse_size)]
+    size: Option<(u32, u32)>,
+    /// The camera path frame the view starts at.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    frame: u32,
+    /// Start with the HUD hidden.
+    #[arg(long)]
+    no_hud: bool,
+    /// Save the window to PATH after the rendered frames of --exit-after (default 30), then exit.
+    #[arg(long, value_name = "PATH")]
+    screenshot: Option<PathBuf>,
+    /// Exit after N rendered frames.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    exit_after: Option<u32>,
+}
+
+/// `WxH` with both sides in `1..=8192`.
+fn parse_size(v: &str) -> Result<(u32, u32), String> {
+    v.split_once('x')
+        .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+        .filter(|&(w, h): &(u32, u32)| (1..=8192).contains(&w) && (1..=8192).contains(&h))
+        .ok_or_else(|| format!("{v:?} is not WxH with sides in 1..=8192"))
+}
+
+impl From<Cli> for Args {
+    fn from(cli: Cli) -> Self {
+        let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
+        let scene = cli.scene.unwrap_or_else(|| {
+            if assets.join("multilayer.ron").exists() {
+                assets.join("multilayer.ron")
+            } else {
+                assets.join("motorcycle.ron")
             }
-            "--frame" => out.frame = number(args.next(), "--frame")?,
-            "--exit-after" => out.exit_after = Some(number(args.next(), "--exit-after")?.max(1)),
-            "--screenshot" => {
-                out.screenshot = Some(args.next().ok_or("--screenshot needs a path")?.into())
-            }
-            "--no-hud" => out.hud = false,
-            "-h" | "--help" => return Err(String::new()),
-            s if s.starts_with('-') => return Err(format!("unknown option {s}")),
-            s if scene.is_none() => scene = Some(PathBuf::from(s)),
-            s => return Err(format!("unexpected argument {s}")),
+        });
+        let exit_after = cli.exit_after.or(cli.screenshot.as_ref().map(|_| 30));
+        Args {
+            scene,
+            size: cli.size,
+            frame: cli.frame,
+            hud: !cli.no_hud,
+            screenshot: cli.screenshot,
+            exit_after,
         }
     }
-    if out.screenshot.is_some() && out.exit_after.is_none() {
-        out.exit_after = Some(30);
-    }
-    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
-    out.scene = match scene {
-        Some(s) => s,
-        None if assets.join("multilayer.ron").exists() => assets.join("multilayer.ron"),
-        None => assets.join("motorcycle.ron"),
-    };
-    Ok(out)
 }
 
 fn main() -> AppExit {
-    let args = match parse_args() {
-        Ok(a) => a,
-        Err(e) => {
-            if !e.is_empty() {
-                eprintln!("viewer: {e}");
-            }
-            eprintln!("{USAGE}");
-            return AppExit::from_code(2);
-        }
-    };
+    let args = Args::from(<Cli as clap::Parser>::parse());
     let scene = match std::path::absolute(&args.scene) {
         Ok(p) if p.is_file() => p,
         _ => {
@@ -160,7 +149,9 @@ fn main() -> AppExit {
 /// The viewer's own part, on top of Bevy's plugins and [`LayeredIbrPlugin`]: `scene_file` is
 /// the scene's path in the asset folder. The tests (`viewer/tests.rs`) drive it headless.
 fn add_viewer(app: &mut App, args: Args, scene_file: String) {
-    app.insert_resource(SceneFile(scene_file))
+    // The HUD's frame rate is Bevy's own frame-time diagnostic.
+    app.add_plugins(FrameTimeDiagnosticsPlugin::default())
+        .insert_resource(SceneFile(scene_file))
         .insert_resource(args)
         .init_resource::<Control>()
         .add_systems(Startup, setup)
@@ -195,7 +186,6 @@ struct Control {
     path_time: f32,
     rendered_frames: u32,
     screenshot_requested: bool,
-    fps: f32,
     hud_visible: bool,
 }
 
@@ -618,23 +608,14 @@ fn fit_sprite(
 }
 
 fn update_hud(
-    time: Res<Time>,
-    mut control: ResMut<Control>,
+    diagnostics: Res<DiagnosticsStore>,
+    control: Res<Control>,
     stats: Res<IbrStats>,
     views: Query<(&IbrView, &IbrViewOutput)>,
     layers: Query<(&IbrLayer, Option<&LayerError>)>,
     registrations: Query<(&IbrLayer, &IbrRegistration)>,
     mut hud: Query<&mut Text, With<Hud>>,
 ) {
-    let dt = time.delta_secs();
-    if dt > 0.0 {
-        let fps = 1.0 / dt;
-        control.fps = if control.fps == 0.0 {
-            fps
-        } else {
-            0.9 * control.fps + 0.1 * fps
-        };
-    }
     if !control.hud_visible {
         return;
     }
@@ -679,7 +660,10 @@ fn update_hud(
          [M] {:?} [O] {:?} [I] fill {} [L] {:?} [H] {:?}\n\
          [Tab] {} {}\n\
          WASD RF move, arrows turn, Space path, Esc camera, F1 HUD{}",
-        control.fps,
+        diagnostics
+            .get(&FrameTimeDiagnosticsPlugin::FPS)
+            .and_then(|d| d.smoothed())
+            .unwrap_or(0.0),
         view.width,
         view.height,
         ms(out.render_time),

@@ -46,7 +46,7 @@ fn copy_dir(from: &Path, to: &Path) {
 // ---------------------------------------------------------------------------------------------
 // The bundled clip.
 
-/// The model's placement and the camera of frame `i` of `n`, as `examples/make_video.rs` and
+/// The model's placement and the camera of frame `i` of `n`, as `examples/tools_make_video.rs` and
 /// the clip's README describe them.
 fn spin_setup(model: &Model, i: usize, n: usize, w: u32, h: u32) -> (Placement, Camera) {
     let (centre, radius) = model.bounding_sphere();
