@@ -41,8 +41,9 @@
 //! sum. There, by default ([`EwaSettings::bilinear_when_magnified`]), the reconstruction is the
 //! tent instead of the Gaussian: the bilinear interpolation of the four taps around `u`, when
 //! all four lie on the anchor's surface (else the Gaussian sum runs). That is the interpolation
-//! of an exact-geometry oracle resampling the reference, and a quarter of the taps; on the
-//! tests' magnified textures it is 0.5 to 1 dB closer to the exact render than the Gaussian.
+//! of an exact-geometry oracle resampling the reference, and a quarter of the taps, and on
+//! magnified textures closer to the exact render than the Gaussian
+//! (`tests/transfer.rs`, `magnified_holes_are_the_bilinear_interpolation_at_their_preimage`).
 //!
 //! When the surface behind the hole is not in the reference (a disocclusion inside one layer:
 //! the taps around `u` lie on another surface and carry less than
@@ -65,8 +66,9 @@ use crate::transfer::{ForwardTransfer, TransferMap, ceil_i32, floor_i32};
 ///
 /// The defaults (`V_r = 0.2`, `V_h = 0.1`) are smaller than the unit variances of EWA splatting:
 /// here the kernel reconstructs the reference inside holes rather than anti-aliasing a
-/// minified image, and on the tests' smooth textures the filled cracks stay within 0.1 dB of
-/// bilinear resampling with them, while variances of 0.5 each lose about 2 dB there.
+/// minified image; on smooth textures the cracks they fill stay close to bilinear resampling,
+/// where unit-sized variances blur them (`tests/transfer.rs` measures the fill against the
+/// exact render).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct EwaSettings {

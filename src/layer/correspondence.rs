@@ -1,4 +1,4 @@
-//! A layer from a reference image pair with a dense correspondence map (issue 2, item 4a).
+//! A layer from a reference image pair with a dense correspondence map.
 //!
 //! Image 1 and image 2 are seen by calibrated cameras; a correspondence map says, for each pixel
 //! of image 1, where the same scene point is in image 2 (or that it is not known). With

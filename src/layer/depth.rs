@@ -1,4 +1,4 @@
-//! A layer from one image with a depth or disparity map and its intrinsics (issue 2, item 4b).
+//! A layer from one image with a depth or disparity map and its intrinsics.
 //!
 //! The layer's first reference view is the image itself: the camera at the layer origin
 //! ([`Pose::IDENTITY`]) with the given intrinsics, each pixel covered where its depth is valid.

@@ -31,8 +31,8 @@
 //! they get as many threads as the pool has. Bevy's default `TaskPoolPlugin` gives the compute
 //! pool what is left after the IO and async-compute pools, which on a 2-core machine is one
 //! thread, so the views render on one core. [`ibr_task_pool_options`] gives the compute pool a
-//! thread per core (measured: the bundled 12-layer scene in a 1280x720 view, 105 ms a frame with
-//! Bevy's defaults, 70 ms with these options, on 2 cores):
+//! thread per core (`benches/app.rs` measures a whole app frame both ways:
+//! `IBR_BENCH_DEFAULT_POOLS=1` runs it with Bevy's default pools):
 //!
 //! ```no_run
 //! use bevy::prelude::*;

@@ -22,37 +22,18 @@
 //!    [`CorrespondenceMap`] the correspondence layer turns into depth
 //!    ([`PairRegistration::layer`]); unreliable pixels are holes (`None`).
 //!
-//! # Accuracy (measured by `tests/registration.rs`)
+//! # Accuracy
 //!
-//! - Motorcycle (Middlebury 2014 via scikit-image, 741x500, rectified): over all ground-truth
-//!   pixels mean absolute disparity error 2.34 px, 22.0 % off by more than 1 px, 16.9 % by more
-//!   than 2 px (non-occluded pixels: 1.24 px, 16.0 %, 10.8 %); the 78.2 % of the pixels marked
-//!   reliable: 0.78 px, 9.4 %, 5.7 %. The right image synthesised from the left one with the
-//!   recovered correspondence and cameras: 23.90 dB PSNR, with the ground truth 23.31 dB. The
-//!   focal length is reported as not recoverable (both epipoles at infinity).
-//! - Leuven (OpenCV sample, calibrated K): focal length 616.0 +- 1.5 px against 651.4 (-5.4 %),
-//!   pose within 1.7 degrees (rotation) and 1.1 degrees (translation direction) of OpenCV's,
-//!   OpenCV's 198 SIFT inliers at a median 0.135 px from the recovered `F`'s epipolar lines.
-//! - OpenCV's chessboard stereo pair (left01/right01, undistorted with the sample's
-//!   calibration): the dense stage alone is refused (72 % of its samples agree on one `F`);
-//!   with the sparse stage (136 inliers) `F` puts OpenCV's 54 board corners at a median
-//!   0.71 px (at most 2.2 px) from their epipolar lines, where the reference calibration's own
-//!   `F` gives 0.79 px (6.9 px). With the calibration's intrinsics the pose is within 2.0
-//!   degrees (rotation) and 3.4 degrees (translation direction) of the reference pose, 2.2 and
-//!   10.1 degrees of the second reference (the two differ by 7.0 degrees). The focal length is
-//!   reported as not recoverable (a near-parallel rig: [`pair::PRINCIPAL_MARGIN`]). The dense
-//!   correspondence has reliable pixels near 41 of the 54 corners, at a median 0.46 px from
-//!   OpenCV's partner, but 11 of them are off by more than 5 px (a band of the board locked onto
-//!   a repeat two squares away, consistently in both directions).
-//! - The whole chessboard set (13 pairs, an ignored test over the Debian package): 6 pairs
-//!   register, 7 are refused (the flow samples on the sparse `F`'s lines do not agree on one
-//!   `F`). On the registered ones the board corners lie at a median 0.7 to 5.5 px from the
-//!   recovered `F`'s lines (the reference's `F`: 0.8 to 1.3 px); with the intrinsics the
-//!   translation direction is 2.1 to 8.3 degrees and the rotation 2.0 to 7.3 degrees from the
-//!   reference pose; the focal length is reported as not recoverable on all of them.
-//!
-//! Speed: about 3.5 s for the Motorcycle pair on 2 busy cores (`benches/registration.rs`):
-//! 0.34 s sparse stage, 0.86 s free pass, 1.86 s epipolar pass.
+//! `tests/registration.rs` measures it against ground truth and prints the figures:
+//! `motorcycle_disparity_and_view_synthesis_against_ground_truth` (Middlebury's disparity, and
+//! the right view synthesised from the recovered correspondence against the one from the ground
+//! truth), `leuven_focal_length_pose_and_f_against_the_calibration` (focal length, pose and `F`
+//! against OpenCV's calibration and SIFT inliers),
+//! `chessboard_stereo_pair_f_and_pose_against_the_calibration` and the ignored
+//! `chessboard_set_each_pair_is_refused_or_near_the_reference` (a repetitive board: a pair is
+//! registered near the reference or refused with an error, never a wrong geometry). A rectified
+//! or near-parallel pair reports its focal length as [`FocalEstimate::NotRecoverable`]. The
+//! speed is `benches/registration.rs`; past figures are in `docs/measurements.md`.
 //!
 //! [`register_pair`] runs it all on two images; [`cache::register_files`] does it for two files
 //! and keeps the result next to them, keyed by the bytes of both images and the settings, so

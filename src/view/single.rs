@@ -54,9 +54,9 @@ pub struct RenderSettings {
     /// Whether magnification cracks ([`HoleMap::is_crack`]) are filled linearly across the
     /// crack ([`CrackFill`]) before the EWA fills the other intralayer holes: a speed option.
     /// Off by default: every intralayer hole goes to the EWA, as in the paper, which resamples
-    /// the reference and is the more accurate (`tests/transfer.rs`: a textured surface seen
-    /// 1.6x magnified, 45.4 dB against 42.3 dB with the crack fill; at the small motion of the
-    /// oracle test 49.3 dB against 47.7 dB, the bilinear oracle 49.4 dB), but costs a kernel
+    /// the reference and is the more accurate (`tests/transfer.rs`,
+    /// `the_crack_fill_closes_the_cracks_and_leaves_the_rest_to_the_ewa`, measures both on a
+    /// textured surface seen magnified against the exact render), but costs a kernel
     /// per pixel where the crack fill costs a few operations, and where a view magnifies most
     /// of its holes are cracks.
     pub crack_fill: bool,
