@@ -14,7 +14,9 @@
 //! plays), Home goes back to its start. Tab selects the next layer (then WASD/RF move it, arrows
 //! turn it, Z/X roll it, +/- or the wheel scale it; Esc goes back to the camera). O transfer
 //! order, I intralayer fill, L interlayer fill (forward/inverse/off), M cached/direct, H hole
-//! overlay, F1 HUD. `cargo test --release` checks every binding headless (`viewer/tests.rs`).
+//! overlay, F1 HUD, F2 saves the scene with the layers where they were moved (written to a
+//! temporary file and renamed over the scene file, so the previous file is never lost).
+//! `cargo test --release` checks every binding headless (`viewer/tests.rs`).
 //!
 //! Photographs layers (`assets/motorcycle_photos.ron`) are registered in the background while the
 //! rest renders; the HUD shows their progress (the first run of a pair takes a few seconds, later
@@ -163,6 +165,7 @@ fn add_viewer(app: &mut App, args: Args, scene_file: String) {
                 move_camera,
                 move_layer,
                 switch_settings,
+                save_scene,
                 fit_sprite,
                 update_hud,
                 screenshot_and_exit,
@@ -187,6 +190,8 @@ struct Control {
     rendered_frames: u32,
     screenshot_requested: bool,
     hud_visible: bool,
+    /// What the last F2 did.
+    saved: Option<String>,
 }
 
 #[derive(Component)]
@@ -525,6 +530,51 @@ fn move_layer(
     }
 }
 
+/// F2: writes the scene file with each moved layer's pose (layers are the scene entity's
+/// children in the scene's order; one whose `Transform` is still the scene's keeps its pose as
+/// written, the background is never moved).
+fn save_scene(
+    keys: Res<ButtonInput<KeyCode>>,
+    args: Res<Args>,
+    mut control: ResMut<Control>,
+    scenes: Res<Assets<IbrSceneAsset>>,
+    children: Query<&Children>,
+    layers: Query<&Transform, With<IbrLayer>>,
+) {
+    if !keys.just_pressed(KeyCode::F2) {
+        return;
+    }
+    let (Some(asset), Some(root)) = (scenes.get(&control.scene), control.scene_entity) else {
+        return;
+    };
+    let mut description = asset.description.clone();
+    let layer_entities = children.get(root).map(|c| c.to_vec()).unwrap_or_default();
+    let result = layer_entities
+        .iter()
+        .enumerate()
+        .skip(1)
+        .try_for_each(|(i, &entity)| {
+            let (Some(layer), Some(built), Ok(t)) = (
+                description.layers.get_mut(i),
+                asset.layers.get(i),
+                layers.get(entity),
+            ) else {
+                return Ok(());
+            };
+            if *t == transform_from_placement(&built.placement) {
+                return Ok(());
+            }
+            layer.set_placement(&placement_from_transform(t)?)
+        })
+        .and_then(|()| description.save(&args.scene));
+    let message = match result {
+        Ok(()) => format!("saved {}", args.scene.display()),
+        Err(e) => format!("save failed: {e}"),
+    };
+    eprintln!("viewer: {message}");
+    control.saved = Some(message);
+}
+
 fn switch_settings(
     keys: Res<ButtonInput<KeyCode>>,
     mut control: ResMut<Control>,
@@ -659,7 +709,7 @@ fn update_hud(
          holes: intra {}  inter {}  exterior {}  |  filled {} + {}\n\
          [M] {:?} [O] {:?} [I] fill {} [L] {:?} [H] {:?}\n\
          [Tab] {} {}\n\
-         WASD RF move, arrows turn, Space path, Esc camera, F1 HUD{}",
+         WASD RF move, arrows turn, Space path, Esc camera, F1 HUD, F2 save{}{}",
         diagnostics
             .get(&FrameTimeDiagnosticsPlugin::FPS)
             .and_then(|d| d.smoothed())
@@ -692,6 +742,10 @@ fn update_hud(
             String::new()
         },
         registering,
+        control
+            .saved
+            .as_ref()
+            .map_or(String::new(), |m| format!("\n{m}")),
     );
 }
 

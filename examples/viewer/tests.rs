@@ -8,6 +8,7 @@ use bevy::asset::AssetPlugin;
 use bevy::ecs::change_detection::Tick;
 use bevy::image::ImagePlugin;
 use bevy::time::TimeUpdateStrategy;
+use bevy_layered_ibr::scene::SceneDescription;
 use bevy_layered_ibr::view::ViewSettings;
 use bevy_layered_ibr::vision;
 use glam::DVec3;
@@ -905,4 +906,43 @@ fn view_bytes(v: &Viewer) -> Vec<u8> {
         .0;
     let images = v.app.world().resource::<Assets<Image>>();
     images.get(handle).unwrap().data.clone().unwrap()
+}
+
+#[test]
+fn f2_saves_the_scene_with_the_moved_layer_and_keeps_the_others_as_written() {
+    let mut v = Viewer::new();
+    let dir = std::env::temp_dir().join(format!("ibr-viewer-save-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let target = dir.join("edited.ron");
+    std::fs::write(&target, "the previous file").unwrap();
+    v.app.world_mut().resource_mut::<Args>().scene = target.clone();
+    let (layer, _) = v.select("chelsea");
+    layer_step(&mut v, layer, &[KeyCode::KeyD]);
+    layer_step(&mut v, layer, &[KeyCode::KeyZ]);
+    let moved = v.layer_transform(layer);
+    v.frame(&[KeyCode::F2]);
+    let saved = v.control().saved.clone().unwrap();
+    assert!(saved.starts_with("saved "), "{saved}");
+    assert!(v.hud_text().ends_with(&saved), "the HUD shows {saved:?}");
+
+    let original = v.scene().description.clone();
+    let text = std::fs::read_to_string(&target).unwrap();
+    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
+    let back = SceneDescription::parse(&text, &target, assets).unwrap();
+    assert_eq!(back.layers.len(), original.layers.len());
+    for (a, b) in back.layers.iter().zip(&original.layers) {
+        if a.name == "chelsea" {
+            let want = placement_from_transform(&moved).unwrap();
+            let got = a.placement().unwrap();
+            assert!(got.rotation.abs_diff_eq(want.rotation, 1e-9));
+            assert!(got.translation.abs_diff_eq(want.translation, 1e-9));
+            assert!((got.scale - want.scale).abs() < 1e-9);
+            assert_eq!(a.pivot, b.pivot, "the pivot is kept");
+            assert_ne!(a.pose, b.pose);
+        } else {
+            assert_eq!(a, b, "layer {:?} is saved as written", a.name);
+        }
+    }
+    assert_eq!(back.camera_path, original.camera_path);
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -86,6 +86,7 @@ mod build;
 mod files;
 mod path;
 mod photographs;
+mod save;
 mod schema;
 mod validate;
 
@@ -93,4 +94,5 @@ pub use build::*;
 pub use files::*;
 pub use path::*;
 pub use photographs::*;
+pub use save::*;
 pub use schema::*;
