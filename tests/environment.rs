@@ -2317,4 +2317,55 @@ fn completion_fills_every_pixel_and_raises_the_whole_frame_psnr() {
             );
         }
     }
+#[test]
+fn the_restricted_inverse_search_equals_the_whole_walk() {
+    use bevy_layered_ibr::composite::LayerDrawing;
+    use bevy_layered_ibr::fill::interlayer::{fill_inverse, fill_inverse_unrestricted};
+    let scene = standard_scene();
+    let env = build(&scene, &reference_cameras());
+    // The interlayer holes of a few views, unfilled, then filled by both walks.
+    let views = [
+        novel_camera(),
+        camera_at(
+            DVec3::new(-0.3, 0.2, -0.4),
+            DMat3::from_rotation_y(-2.0f64.to_radians()),
+        ),
+        camera_at(
+            DVec3::new(0.5, -0.1, 0.3),
+            DMat3::from_rotation_x(2.0f64.to_radians()),
+        ),
+    ];
+    let ids = env.layer_ids();
+    let max = ids.iter().copied().max().unwrap() as usize;
+    let drawings: Vec<&[LayerDrawing]> = (0..=max).map(|id| env.drawings(id as LayerId)).collect();
+    let mut filled_any = 0;
+    for cam in views {
+        let s = ViewSettings {
+            extend_unseen: false,
+            ..settings(RenderMethod::Cached, InterlayerFill::Off)
+        };
+        let mut r = EnvironmentRenderer::new();
+        let out = r.render(&env, &cam, W, H, &s).unwrap();
+        let mask: Vec<bool> = (0..out.frame.len())
+            .map(|i| out.holes.kind(i) == Some(HoleKind::Interlayer) && !out.frame.is_covered(i))
+            .collect();
+        for tolerance in [0.5, 0.75, 1.5] {
+            let (mut a, mut b) = (out.frame.clone(), out.frame.clone());
+            let sa =
+                fill_inverse(&mut a, &mask, &cam, env.composite(), &drawings, tolerance).unwrap();
+            let sb = fill_inverse_unrestricted(
+                &mut b,
+                &mask,
+                &cam,
+                env.composite(),
+                &drawings,
+                tolerance,
+            )
+            .unwrap();
+            assert!(a == b, "tolerance {tolerance}");
+            assert_eq!(sa, sb);
+            filled_any += sa.filled;
+        }
+    }
+    assert!(filled_any > 100, "{filled_any}");
 }

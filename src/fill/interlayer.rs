@@ -19,6 +19,7 @@ use glam::{DVec2, DVec3};
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, NO_LAYER};
+use crate::parallel::{task_count, task_pool};
 use crate::transfer::TransferMap;
 
 use crate::composite::{CachedComposite, LayerDrawing, PixelRect};
@@ -198,6 +199,12 @@ pub fn fill_forward(
 /// `tolerance` (view pixels, at least 0.5) widens every footprint's half extent to at least
 /// that much: 0.5 is the forward method's own footprint, larger values accept samples that land
 /// a little off (inexact geometry).
+///
+/// Cost: per hole pixel, the stretch of each epipolar line that passes within a pixel of the
+/// rectangle holding the layer's unexposed samples in that reference (layers that hide nothing
+/// there are skipped); hole pixels are searched in parallel bands on the task pool. The walk
+/// visits the same line pixels as a walk over the layer's whole drawing, so the result is the
+/// same ([`fill_inverse_unrestricted`], `tests/environment.rs`).
 pub fn fill_inverse(
     frame: &mut Frame,
     hole: &[bool],
@@ -205,6 +212,125 @@ pub fn fill_inverse(
     composite: &CachedComposite,
     drawings: &[&[LayerDrawing]],
     tolerance: f64,
+) -> Result<InterlayerStats> {
+    inverse(frame, hole, camera, composite, drawings, tolerance, true)
+}
+
+/// [`fill_inverse`] walking every epipolar line over the whole of each layer's drawing: the
+/// plain reference the restricted walk is tested against.
+#[doc(hidden)]
+pub fn fill_inverse_unrestricted(
+    frame: &mut Frame,
+    hole: &[bool],
+    camera: &Camera,
+    composite: &CachedComposite,
+    drawings: &[&[LayerDrawing]],
+    tolerance: f64,
+) -> Result<InterlayerStats> {
+    inverse(frame, hole, camera, composite, drawings, tolerance, false)
+}
+
+/// Side of the square tiles of [`Hidden`], as a shift.
+const TILE_SHIFT: u32 = 3;
+
+/// Where one layer hides samples in one reference: the rectangle around them and, on tiles of
+/// `1 << TILE_SHIFT` pixels, which tiles a line pixel may be in for the one-pixel ring the walk
+/// tests around it to reach one of them (the tiles holding one, grown by a tile).
+struct Hidden {
+    /// The samples' rectangle grown by the ring, for clipping the walk.
+    rect: PixelRect,
+    /// Tiles per row of the reference.
+    columns: usize,
+    rows: usize,
+    /// Per tile, whether a line pixel there may reach an unexposed sample (all `true` for the
+    /// unrestricted walk).
+    reach: Vec<bool>,
+}
+
+impl Hidden {
+    /// Whether the ring around line pixel `(x, y)` may hold an unexposed sample. Pixels beyond
+    /// the reference are clamped to it: their ring reaches at most its border tiles.
+    #[inline]
+    fn reaches(&self, x: i64, y: i64) -> bool {
+        let size = 1i64 << TILE_SHIFT;
+        let tx = (x.clamp(0, self.columns as i64 * size - 1) >> TILE_SHIFT) as usize;
+        let ty = (y.clamp(0, self.rows as i64 * size - 1) >> TILE_SHIFT) as usize;
+        self.reach[ty * self.columns + tx]
+    }
+
+    /// The tiles of the unexposed samples `list` (indices into a `width x height` reference,
+    /// increasing), grown by one tile.
+    fn new(list: &[u32], width: u32, height: u32) -> Option<Hidden> {
+        let (first, last) = (*list.first()? as usize, *list.last()? as usize);
+        let rw = width as usize;
+        let columns = rw.div_ceil(1 << TILE_SHIFT);
+        let rows = (height as usize).div_ceil(1 << TILE_SHIFT);
+        let mut has = vec![false; columns * rows];
+        let (mut x0, mut x1) = (usize::MAX, 0);
+        for &i in list {
+            let (x, y) = (i as usize % rw, i as usize / rw);
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            has[(y >> TILE_SHIFT) * columns + (x >> TILE_SHIFT)] = true;
+        }
+        let mut reach = vec![false; columns * rows];
+        for ty in 0..rows {
+            for tx in 0..columns {
+                if has[ty * columns + tx] {
+                    for y in ty.saturating_sub(1)..(ty + 2).min(rows) {
+                        for x in tx.saturating_sub(1)..(tx + 2).min(columns) {
+                            reach[y * columns + x] = true;
+                        }
+                    }
+                }
+            }
+        }
+        let grow = |v: usize| v.saturating_sub(1) as u32;
+        Some(Hidden {
+            rect: PixelRect {
+                x0: grow(x0),
+                y0: grow(first / rw),
+                x1: (x1 + 2) as u32,
+                y1: (last / rw + 2) as u32,
+            },
+            columns,
+            rows,
+            reach,
+        })
+    }
+
+    /// Everywhere in `bounds` (the unrestricted walk).
+    fn everywhere(bounds: PixelRect) -> Hidden {
+        Hidden {
+            rect: bounds,
+            columns: 1,
+            rows: 1,
+            reach: vec![true],
+        }
+    }
+}
+
+/// What the search of one hole pixel reads.
+struct Search<'a> {
+    composite: &'a CachedComposite,
+    drawings: &'a [&'a [LayerDrawing]],
+    maps: Vec<(TransferMap, glam::DMat3)>,
+    /// `hidden[k][layer]`: where the layer has unexposed samples in reference `k` (`None`: it
+    /// hides nothing there). With `restrict` off, everywhere in the drawing's bounds.
+    hidden: Vec<Vec<Option<Hidden>>>,
+    widen: f64,
+    fw: usize,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn inverse(
+    frame: &mut Frame,
+    hole: &[bool],
+    camera: &Camera,
+    composite: &CachedComposite,
+    drawings: &[&[LayerDrawing]],
+    tolerance: f64,
+    restrict: bool,
 ) -> Result<InterlayerStats> {
     check_mask(frame, hole)?;
     if !(tolerance.is_finite() && tolerance >= 0.0) {
@@ -227,20 +353,104 @@ pub fn fill_inverse(
             Ok((m, m.b().inverse()))
         })
         .collect::<Result<_>>()?;
-    let fw = frame.width() as usize;
-    let widen = (tolerance - 0.5).max(0.0);
-    for t in 0..frame.len() {
-        if !hole[t] {
-            continue;
+    let hidden = composite
+        .views
+        .iter()
+        .enumerate()
+        .map(|(k, view)| {
+            drawings
+                .iter()
+                .enumerate()
+                .map(|(layer, d)| {
+                    let bounds = d.get(k)?.bounds?;
+                    if !restrict {
+                        return Some(Hidden::everywhere(bounds));
+                    }
+                    let list = composite.unexposed.get(layer)?.get(k)?;
+                    Hidden::new(list, view.frame.width(), view.frame.height())
+                })
+                .collect()
+        })
+        .collect();
+    let search = Search {
+        composite,
+        drawings,
+        maps,
+        hidden,
+        widen: (tolerance - 0.5).max(0.0),
+        fw: frame.width() as usize,
+    };
+    // Bands of whole rows: each task owns its rows of the frame and reads only those.
+    let fw = search.fw;
+    let rows = frame.height() as usize;
+    let per = rows.div_ceil(task_count(rows)) * fw;
+    let results = {
+        let search = &search;
+        let (color, depth, layer) = (&mut frame.color, &mut frame.depth, &mut frame.layer);
+        task_pool().scope(|scope| {
+            for (band, ((c, d), l)) in color
+                .chunks_mut(per)
+                .zip(depth.chunks_mut(per))
+                .zip(layer.chunks_mut(per))
+                .enumerate()
+            {
+                let first = band * per;
+                let hole = &hole[first..first + c.len()];
+                scope.spawn(async move { search.band(first, hole, c, d, l) });
+            }
+        })
+    };
+    for (work, filled) in results {
+        stats.work += work;
+        stats.filled += filled;
+    }
+    Ok(stats)
+}
+
+impl Search<'_> {
+    /// Fills the hole pixels `first..first + hole.len()` of the frame, whose colour, depth and
+    /// layer are the slices given; returns (samples tested, pixels filled).
+    fn band(
+        &self,
+        first: usize,
+        hole: &[bool],
+        color: &mut [[u8; 4]],
+        depth: &mut [f32],
+        layer: &mut [LayerId],
+    ) -> (usize, usize) {
+        let (mut work, mut filled) = (0, 0);
+        for j in 0..hole.len() {
+            if !hole[j] {
+                continue;
+            }
+            let t = first + j;
+            let ceiling = if layer[j] == NO_LAYER {
+                f32::INFINITY
+            } else {
+                depth[j] * (1.0 + CEILING_MARGIN)
+            };
+            if let Some((best, c)) = self.pixel(t, ceiling, &mut work) {
+                color[j] = c;
+                depth[j] = best.depth;
+                layer[j] = best.layer;
+                filled += 1;
+            }
         }
-        let (tx, ty) = ((t % fw) as i64, (t / fw) as i64);
+        (work, filled)
+    }
+
+    /// The frontmost unexposed sample whose footprint covers hole pixel `t`, nearer than
+    /// `ceiling`, and its colour.
+    fn pixel(&self, t: usize, ceiling: f32, work: &mut usize) -> Option<(Candidate, [u8; 4])> {
+        let (tx, ty) = ((t % self.fw) as i64, (t / self.fw) as i64);
         let p = DVec2::new(tx as f64 + 0.5, ty as f64 + 0.5);
         let mut best = Candidate {
-            depth: ceiling(frame, t),
+            depth: ceiling,
             ..Candidate::NONE
         };
         let mut color = [0u8; 4];
-        for (k, (map, b_inv)) in maps.iter().enumerate() {
+        let composite = self.composite;
+        for (k, (map, b_inv)) in self.maps.iter().enumerate() {
             let Some(comp) = composite.views.get(k) else {
                 continue;
             };
@@ -248,12 +458,15 @@ pub fn fill_inverse(
             // Reference points that land on p: x(rho) ~ B^-1 p - rho B^-1 b4.
             let at_infinity = *b_inv * p.extend(1.0);
             let toward_centre = *b_inv * map.b4();
-            for layer_drawings in drawings.iter() {
+            for (li, layer_drawings) in self.drawings.iter().enumerate() {
                 let Some(drawing) = layer_drawings.get(k) else {
                     continue;
                 };
                 let (Some(bounds), Some((zmin, zmax))) = (drawing.bounds, drawing.depth_range)
                 else {
+                    continue;
+                };
+                let Some(Some(hidden)) = self.hidden.get(k).and_then(|h| h.get(li)) else {
                     continue;
                 };
                 let Some((a, b)) = epipolar_segment(
@@ -271,14 +484,24 @@ pub fn fill_inverse(
                     continue;
                 };
                 let steps = ((b - a).abs().max_element().ceil() as usize).max(1);
+                // The steps whose pixel (or the ring around it) can reach the hidden
+                // rectangle: the same points of the line as the whole walk, fewer of them.
+                let Some((t0, t1)) = clip_params(a, b, hidden.rect) else {
+                    continue;
+                };
+                let s0 = ((t0 * steps as f64).floor() as usize).saturating_sub(1);
+                let s1 = ((t1 * steps as f64).ceil() as usize + 1).min(steps);
                 let mut last = (i64::MIN, i64::MIN);
-                for s in 0..=steps {
+                for s in s0..=s1 {
                     let q = a + (b - a) * (s as f64 / steps as f64);
                     let (qx, qy) = (q.x.floor() as i64, q.y.floor() as i64);
                     if (qx, qy) == last {
                         continue;
                     }
                     last = (qx, qy);
+                    if !hidden.reaches(qx, qy) {
+                        continue;
+                    }
                     // The line is only known to pixel precision: test its pixel and the ring
                     // around it.
                     for oy in -1..=1i64 {
@@ -300,15 +523,15 @@ pub fn fill_inverse(
                             if l == NO_LAYER || !composite.is_unexposed(k, i, l) {
                                 continue;
                             }
-                            stats.work += 1;
+                            *work += 1;
                             let Some((z, [x0, x1, y0, y1])) = footprint(map, drawing, x, y) else {
                                 continue;
                             };
-                            let inside = if widen > 0.0 {
+                            let inside = if self.widen > 0.0 {
                                 let c = DVec2::new((x0 + x1) as f64 * 0.5, (y0 + y1) as f64 * 0.5);
                                 let h = DVec2::new(
-                                    (x1 - x0) as f64 * 0.5 + widen,
-                                    (y1 - y0) as f64 * 0.5 + widen,
+                                    (x1 - x0) as f64 * 0.5 + self.widen,
+                                    (y1 - y0) as f64 * 0.5 + self.widen,
                                 );
                                 (p - c).abs().cmple(h).all()
                             } else {
@@ -329,14 +552,8 @@ pub fn fill_inverse(
                 }
             }
         }
-        if best.layer != NO_LAYER {
-            frame.color[t] = color;
-            frame.depth[t] = best.depth;
-            frame.layer[t] = best.layer;
-            stats.filled += 1;
-        }
+        (best.layer != NO_LAYER).then_some((best, color))
     }
-    Ok(stats)
 }
 
 fn check_mask(frame: &Frame, hole: &[bool]) -> Result<()> {
@@ -395,6 +612,14 @@ fn transfer_pixel(map: &TransferMap, d: &LayerDrawing, x: u32, y: u32) -> Option
 
 /// Clips the segment `a`-`b` to a pixel rectangle (Liang–Barsky), or `None` if it misses.
 fn clip_segment(a: DVec2, b: DVec2, r: PixelRect) -> Option<(DVec2, DVec2)> {
+    let (t0, t1) = clip_params(a, b, r)?;
+    let d = b - a;
+    Some((a + d * t0, a + d * t1))
+}
+
+/// The parameters `0 <= t0 <= t1 <= 1` of the part of `a + t (b - a)` inside a pixel rectangle
+/// (Liang–Barsky), or `None` if it misses.
+fn clip_params(a: DVec2, b: DVec2, r: PixelRect) -> Option<(f64, f64)> {
     let d = b - a;
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
     let lo = DVec2::new(r.x0 as f64, r.y0 as f64);
@@ -418,5 +643,5 @@ fn clip_segment(a: DVec2, b: DVec2, r: PixelRect) -> Option<(DVec2, DVec2)> {
             }
         }
     }
-    (t0 <= t1).then(|| (a + d * t0, a + d * t1))
+    (t0 <= t1).then_some((t0, t1))
 }
