@@ -2317,6 +2317,8 @@ fn completion_fills_every_pixel_and_raises_the_whole_frame_psnr() {
             );
         }
     }
+}
+
 #[test]
 fn the_restricted_inverse_search_equals_the_whole_walk() {
     use bevy_layered_ibr::composite::LayerDrawing;
@@ -2340,10 +2342,11 @@ fn the_restricted_inverse_search_equals_the_whole_walk() {
     let drawings: Vec<&[LayerDrawing]> = (0..=max).map(|id| env.drawings(id as LayerId)).collect();
     let mut filled_any = 0;
     for cam in views {
-        let s = ViewSettings {
+        let mut s = ViewSettings {
             extend_unseen: false,
             ..settings(RenderMethod::Cached, InterlayerFill::Off)
         };
+        s.render.completion = false;
         let mut r = EnvironmentRenderer::new();
         let out = r.render(&env, &cam, W, H, &s).unwrap();
         let mask: Vec<bool> = (0..out.frame.len())
