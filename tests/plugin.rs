@@ -79,15 +79,8 @@ fn card(depth: f64, seed: f64) -> LayerSource {
 }
 
 fn app() -> App {
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        AssetPlugin::default(),
-        ImagePlugin::default(),
-    ))
-    .add_plugins(LayeredIbrPlugin::default());
-    app.update();
-    app
+    // Bevy's default asset folder: these tests build their layers in code.
+    testing::headless_app(AssetPlugin::default().file_path)
 }
 
 fn view_settings() -> ViewSettings {
@@ -901,57 +894,22 @@ fn providers_and_inactive_views() {
 }
 
 /// Loads a scene asset headless, waiting (bounded) for the asset task pool.
-/// What the [`SceneSpawned`] event on a scene entity said, recorded by its observer.
-#[derive(Component)]
-struct SpawnedEvent {
-    layers: Vec<Entity>,
-    failed: bool,
-}
-
 fn load_scene(app: &mut App, path: &str) -> (Entity, Handle<IbrSceneAsset>) {
-    let handle: Handle<IbrSceneAsset> = app.world().resource::<AssetServer>().load(path.to_owned());
-    let scene = app
-        .world_mut()
-        .spawn(IbrScene(handle.clone()))
-        .observe(|spawned: On<SceneSpawned>, mut commands: Commands| {
-            commands.entity(spawned.entity).insert(SpawnedEvent {
-                layers: spawned.layers.clone(),
-                failed: spawned.error.is_some(),
-            });
-        })
-        .id();
-    for _ in 0..2000 {
-        app.update();
-        if let Some(event) = app.world().get::<SpawnedEvent>(scene) {
-            // The event came with the layers in place: the scene entity's children, in order,
-            // or none and the entity's error when the asset failed.
-            let failed = app.world().get::<LayerError>(scene).is_some();
-            assert_eq!(event.failed, failed);
-            let children = app.world().get::<Children>(scene).map(|c| c.to_vec());
-            assert_eq!(event.layers, children.unwrap_or_default());
-            assert!(app.world().get::<IbrSceneSpawned>(scene).is_some());
-            app.update();
-            return (scene, handle);
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    panic!("the scene {path} did not load in 20 s");
+    let spawned = testing::spawn_scene(app, path, Duration::from_secs(20)).unwrap();
+    let scene = spawned.entity;
+    // The event came with the layers in place: the scene entity's children, in order, or none
+    // and the entity's error when the asset failed.
+    let failed = app.world().get::<LayerError>(scene).is_some();
+    assert_eq!(spawned.error.is_some(), failed);
+    let children = app.world().get::<Children>(scene).map(|c| c.to_vec());
+    assert_eq!(spawned.layers, children.unwrap_or_default());
+    assert!(app.world().get::<IbrSceneSpawned>(scene).is_some());
+    let handle = app.world().get::<IbrScene>(scene).unwrap().0.clone();
+    (scene, handle)
 }
 
 fn scene_app() -> App {
-    let mut app = App::new();
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/assets");
-    app.add_plugins((
-        MinimalPlugins,
-        AssetPlugin {
-            file_path: root.into(),
-            ..Default::default()
-        },
-        ImagePlugin::default(),
-    ))
-    .add_plugins(LayeredIbrPlugin::default());
-    app.update();
-    app
+    testing::headless_app(concat!(env!("CARGO_MANIFEST_DIR"), "/assets"))
 }
 
 /// A scene loaded as an asset and spawned renders exactly what the library builds from the file.
@@ -1288,30 +1246,20 @@ fn photographs_scene_dir() -> PathBuf {
 }
 
 fn photographs_app(dir: &Path) -> App {
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        AssetPlugin {
-            file_path: dir.to_string_lossy().into_owned(),
-            ..Default::default()
-        },
-        ImagePlugin::default(),
-    ))
-    .add_plugins(LayeredIbrPlugin::default())
-    .init_resource::<Finished>()
-    .init_resource::<Observed>()
-    .add_systems(Update, collect_finished)
-    .add_observer(
-        |done: On<RegistrationFinished>,
-         registrations: Query<&IbrRegistration>,
-         mut seen: ResMut<Observed>| {
-            let ended = registrations
-                .get(done.entity)
-                .is_ok_and(|r| !r.is_running());
-            seen.0.push((done.entity, done.result.is_ok(), ended));
-        },
-    );
-    app.update();
+    let mut app = testing::headless_app(dir);
+    app.init_resource::<Finished>()
+        .init_resource::<Observed>()
+        .add_systems(Update, collect_finished)
+        .add_observer(
+            |done: On<RegistrationFinished>,
+             registrations: Query<&IbrRegistration>,
+             mut seen: ResMut<Observed>| {
+                let ended = registrations
+                    .get(done.entity)
+                    .is_ok_and(|r| !r.is_running());
+                seen.0.push((done.entity, done.result.is_ok(), ended));
+            },
+        );
     app
 }
 

@@ -73,6 +73,7 @@ mod reflect;
 mod registration;
 mod scene_asset;
 mod stats;
+pub mod testing;
 mod views;
 
 use std::path::PathBuf;
