@@ -6,9 +6,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Duration;
 
-use bevy::asset::AssetPlugin;
 use bevy::ecs::schedule::SingleThreadedExecutor;
-use bevy::image::ImagePlugin;
 use bevy::prelude::*;
 use bevy_layered_ibr::plugin::*;
 
@@ -79,16 +77,7 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn steady_frames_of(file: &str) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        AssetPlugin {
-            file_path: concat!(env!("CARGO_MANIFEST_DIR"), "/assets").into(),
-            ..Default::default()
-        },
-        ImagePlugin::default(),
-    ))
-    .add_plugins(LayeredIbrPlugin::default());
+    let mut app = testing::headless_app(concat!(env!("CARGO_MANIFEST_DIR"), "/assets"));
     // One thread runs PostUpdate, so that between the two markers only the view rendering runs.
     app.edit_schedule(PostUpdate, |s| {
         s.set_executor(SingleThreadedExecutor::new());
@@ -104,16 +93,10 @@ fn steady_frames_of(file: &str) {
                 .before(IbrSystems::Diagnostics),
         ),
     );
-    app.update();
-    let handle: Handle<IbrSceneAsset> = app.world().resource::<AssetServer>().load(file.to_owned());
-    let scene = app.world_mut().spawn(IbrScene(handle.clone())).id();
-    for _ in 0..2000 {
-        app.update();
-        if app.world().get::<IbrSceneSpawned>(scene).is_some() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let scene = testing::spawn_scene(&mut app, file, Duration::from_secs(20))
+        .unwrap()
+        .entity;
+    let handle = app.world().get::<IbrScene>(scene).unwrap().0.clone();
     let (view, transform) = app
         .world()
         .resource::<Assets<IbrSceneAsset>>()

@@ -6,8 +6,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use bevy::asset::AssetPlugin;
-use bevy::image::ImagePlugin;
 use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use bevy_layered_ibr::composite::Environment;
@@ -271,35 +269,17 @@ fn a_missing_model_or_video_frame_fails_only_its_layer() {
 }
 
 fn scene_app() -> App {
-    let mut app = App::new();
-    app.add_plugins((
-        MinimalPlugins,
-        AssetPlugin {
-            file_path: assets().to_string_lossy().into_owned(),
-            ..Default::default()
-        },
-        ImagePlugin::default(),
-    ))
-    .add_plugins(LayeredIbrPlugin::default())
+    let mut app = testing::headless_app(assets());
     // Time stands still while the scene loads.
-    .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::ZERO));
-    app.update();
+    app.insert_resource(TimeUpdateStrategy::ManualDuration(Duration::ZERO));
     app
 }
 
 /// Loads a scene asset headless, waiting (bounded) for the asset task pool.
 fn load_scene(app: &mut App, path: &str) -> Entity {
-    let handle: Handle<IbrSceneAsset> = app.world().resource::<AssetServer>().load(path.to_owned());
-    let scene = app.world_mut().spawn(IbrScene(handle)).id();
-    for _ in 0..3000 {
-        app.update();
-        if app.world().get::<IbrSceneSpawned>(scene).is_some() {
-            app.update();
-            return scene;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    panic!("the scene {path} did not load in 30 s");
+    testing::spawn_scene(app, path, Duration::from_secs(30))
+        .unwrap()
+        .entity
 }
 
 fn layer_entities(app: &mut App) -> Vec<(Entity, String, bool)> {
