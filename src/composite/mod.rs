@@ -3,7 +3,7 @@
 //! The first layer is the background and fixes the reference viewpoints (two for an image pair,
 //! one for a single image with depth). Every layer is drawn into each of them; the drawings are
 //! merged by depth into the [`CachedComposite`], and novel views are transferred from it with
-//! their holes filled by type ([`EnvironmentRenderer`]).
+//! their holes filled by type ([`EnvironmentRenderer`](crate::view::EnvironmentRenderer)).
 //!
 //! Layers are reference views with depth ([`LayerSource::Views`]: a depth image, an image pair,
 //! one frame of a video, [`LayerSource::video`]), cut-outs with a depth profile

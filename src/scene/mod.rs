@@ -66,9 +66,10 @@
 //!
 //! `Option` fields may be written without `Some(...)` (RON's `implicit_some` is on).
 //!
-//! [`SceneDescription::build_environment`] turns a scene into an [`Environment`]: the
+//! [`SceneDescription::build_environment`] turns a scene into an [`Environment`](crate::composite::Environment): the
 //! background must build, every other layer that fails to load or to draw is reported by name
-//! and left out. `output` may choose the [`RenderMethod`] and the [`InterlayerFill`] along with
+//! and left out. `output` may choose the [`RenderMethod`](crate::view::RenderMethod) and the
+//! [`InterlayerFill`](crate::view::InterlayerFill) along with
 //! the renderer's settings. A `Photographs` layer ([`PhotographsDescription`]) is registered
 //! while the environment is built (a few seconds for a 741x500 pair, at once from its cache the
 //! next time) and its accuracy is reported in [`SceneEnvironment::registrations`].

@@ -125,7 +125,7 @@ pub enum LayerSourceDescription {
 }
 
 /// A layer made of two photographs of a static scene and nothing else: the registration
-/// pipeline ([`register_files_with_progress`]) finds the dense matches, the fundamental matrix,
+/// pipeline ([`register_files_with_progress`](crate::registration::register_files_with_progress)) finds the dense matches, the fundamental matrix,
 /// the focal length (where the pair determines it) and the relative pose, and the layer is the
 /// image pair with that correspondence, like [`LayerSourceDescription::ImagePair`].
 ///
@@ -139,7 +139,7 @@ pub enum LayerSourceDescription {
 /// given: `focal` (square pixels, principal points at the image centres) or `intrinsics1`
 /// (and `intrinsics2`, default the same) for a calibrated pair. A rectified or near-parallel
 /// pair does not determine the focal length; without a hint the registration then assumes a
-/// field of view and says so ([`FocalEstimate::NotRecoverable`]).
+/// field of view and says so ([`FocalEstimate::NotRecoverable`](crate::registration::FocalEstimate::NotRecoverable)).
 ///
 /// ```ron
 /// source: Photographs((
@@ -179,7 +179,7 @@ pub struct PhotographsDescription {
     pub settings: PairSettings,
 }
 
-/// A 3-D model layer: a `.gltf` or `.glb` file read by [`Model::load`].
+/// A 3-D model layer: a `.gltf` or `.glb` file read by [`Model::load`](crate::layer::model::Model::load).
 ///
 /// The model keeps its own units and axes (glTF's y up turned into the vision axes, see
 /// [`crate::layer::model`]): at the identity pose its origin is the background's first camera
@@ -228,7 +228,7 @@ impl VideoLayerDescription {
     }
 }
 
-/// A cut-out layer: one image, a mask and a depth profile (see [`CutOut`]).
+/// A cut-out layer: one image, a mask and a depth profile (see [`CutOut`](crate::layer::cutout::CutOut)).
 ///
 /// The mask is the image's alpha channel, or a separate file: its alpha channel where that is
 /// not opaque everywhere, else its grey level; pixels at or above `alpha_threshold` belong to
