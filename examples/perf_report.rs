@@ -47,41 +47,30 @@ const SIZES: [(u32, u32); 2] = [(1280, 720), (1920, 1080)];
 /// The scene the ratios are measured on (the paper's Figure 7 experiment).
 const RATIO_SCENE: &str = "twelve_layers.ron";
 
+/// One-run performance report of every bundled scene (see the module docs).
+#[derive(clap::Parser, Debug)]
+#[command(name = "perf_report")]
+struct Cli {
+    /// Render N frames evenly spaced along each camera path (default: every frame).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    frames: Option<u32>,
+    /// Where to write the markdown table (default: docs/perf.md of this crate).
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+}
+
 fn main() -> ExitCode {
-    let mut frames: Option<u32> = None;
-    let mut out = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/perf.md"));
-    let mut args = std::env::args().skip(1);
-    while let Some(a) = args.next() {
-        match a.as_str() {
-            "--frames" => match args.next().and_then(|n| n.parse().ok()) {
-                Some(n) if n > 0 => frames = Some(n),
-                _ => return usage("--frames needs a positive number"),
-            },
-            "--out" => match args.next() {
-                Some(p) => out = PathBuf::from(p),
-                None => return usage("--out needs a path"),
-            },
-            "-h" | "--help" => {
-                println!("{USAGE}");
-                return ExitCode::SUCCESS;
-            }
-            other => return usage(&format!("unknown argument {other:?}")),
-        }
-    }
-    match run(frames, &out) {
+    let cli = <Cli as clap::Parser>::parse();
+    let out = cli
+        .out
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/perf.md")));
+    match run(cli.frames, &out) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("perf_report: {e}");
             ExitCode::from(1)
         }
     }
-}
-
-const USAGE: &str = "usage: perf_report [--frames N] [--out FILE]\n\n  --frames N  render N frames evenly spaced along each camera path (default: every frame)\n  --out FILE  where to write the markdown table (default: docs/perf.md of this crate)\n  -h, --help  this text";
-
-fn usage(msg: &str) -> ExitCode {
-    eprintln!("perf_report: {msg}\n\n{USAGE}");
-    ExitCode::from(2)
 }
 
 /// Medians and tails of a set of durations, in milliseconds.

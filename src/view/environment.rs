@@ -702,14 +702,21 @@ fn merge_by_depth(out: &mut Frame, layer: &Frame, rect: PixelRect) {
 /// across layers.
 fn extend_unseen(out: &mut RenderedView, tolerance: f32, todo: &mut Vec<(u16, u32)>) -> usize {
     // `todo` is the renderer's, so its capacity is reused from frame to frame.
+    // Only the interlayer components' pixels are visited: work per hole pixel, not per frame
+    // pixel. Sorted by (distance, pixel), the order does not depend on how they were listed.
     todo.clear();
-    todo.extend(
-        (0..out.frame.len())
-            .filter(|&i| {
-                out.frame.layer[i] == NO_LAYER && out.holes.kind(i) == Some(HoleKind::Interlayer)
-            })
-            .filter_map(|i| out.holes.anchor(i).map(|(_, d)| (d, i as u32))),
-    );
+    for c in out.holes.components() {
+        if c.kind != HoleKind::Interlayer {
+            continue;
+        }
+        todo.extend(
+            out.holes
+                .component_pixels(c)
+                .iter()
+                .filter(|&&i| out.frame.layer[i as usize] == NO_LAYER)
+                .filter_map(|&i| out.holes.anchor(i as usize).map(|(_, d)| (d, i))),
+        );
+    }
     todo.sort_unstable();
     let f = &mut out.frame;
     let (w, h) = (f.width() as i64, f.height() as i64);
