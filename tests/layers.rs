@@ -622,3 +622,89 @@ fn a_sixteen_bit_depth_png_gives_metric_depth_and_zero_means_uncovered() {
     // by up to ~1.3e-5 here; a pixel's error would be 1e-2.
     assert!((z - zl(xl)).abs() < 3e-5, "{z} vs {}", zl(xl));
 }
+
+/// An exact rectified pair: a textured wall at Z = 10 and a card at Z = 4 in front of it, both
+/// views ray-cast with their own depth (camera Z, the same as world Z for this pair).
+fn exact_pair_view(camera: &Camera, w: u32, h: u32) -> (ColorImage, ScalarMap) {
+    let kinv = camera.intrinsics.inverse_matrix();
+    let o = camera.center();
+    let (mut px, mut zs) = (Vec::new(), Vec::new());
+    for y in 0..h {
+        for x in 0..w {
+            let d = kinv * DVec3::new(x as f64 + 0.5, y as f64 + 0.5, 1.0);
+            let card = o + d * (4.0 / d.z);
+            let (p, z) = if (-0.5..0.3).contains(&card.x) && (-0.4..0.4).contains(&card.y) {
+                (card, 4.0)
+            } else {
+                (o + d * (10.0 / d.z), 10.0)
+            };
+            let v = 128.0 + 100.0 * (3.0 * p.x).sin() * (2.0 * p.y + z).cos();
+            px.push([v as u8, (z * 20.0) as u8, 255 - v as u8, 255]);
+            zs.push(z as f32);
+        }
+    }
+    (
+        ColorImage::new(w, h, px).unwrap(),
+        ScalarMap::new(w, h, zs).unwrap(),
+    )
+}
+
+#[test]
+fn a_second_view_with_its_own_depth_keeps_what_only_it_sees() {
+    let (w, h) = (120, 80);
+    let k = Intrinsics::new(100.0, DVec2::new(60.0, 40.0));
+    let left = Camera::new(k, Pose::IDENTITY);
+    let right = Camera::new(
+        k,
+        Pose::from_center(DMat3::IDENTITY, DVec3::new(0.4, 0.0, 0.0)),
+    );
+    let (c1, z1) = exact_pair_view(&left, w, h);
+    let (c2, z2) = exact_pair_view(&right, w, h);
+    let layer = DepthLayer::new(c1, z1, left).unwrap();
+    let carried = layer
+        .second_view(&c2, &right, 0, &MeshSettings::default())
+        .unwrap();
+    let own = layer.second_view_with_depth(&c2, &z2, &right, 0).unwrap();
+    // Its own depth, exactly, at every pixel: nothing of view 2 is discarded.
+    for i in 0..own.frame.len() {
+        assert!(own.frame.is_covered(i));
+        assert_eq!(own.frame.depth[i], z2.values[i]);
+        assert_eq!(own.frame.color[i], c2.pixels[i]);
+    }
+    // Carried from view 1, the strip beyond view 1's field of view (f b / Z = 4 px of the wall,
+    // 80 rows) and the wall the card hides from view 1 (f b (1/4 - 1/10) = 6 px beside the
+    // card, 20 rows: 0.8 tall at Z = 4) are lost: 440 pixels, give or take the rounding at
+    // the edges.
+    let lost = (0..own.frame.len())
+        .filter(|&i| !carried.frame.is_covered(i))
+        .count();
+    assert!(
+        (4 * 80 + 6 * 20 - 20..=4 * 80 + 6 * 20 + 60).contains(&lost),
+        "{lost} pixels uncovered"
+    );
+    // Where view 1 sees the surface too, the carried depth is the surface's (within a pixel of
+    // the card's silhouette, either surface).
+    let mut agree = 0;
+    let mut both = 0;
+    for i in 0..own.frame.len() {
+        if carried.frame.is_covered(i) {
+            both += 1;
+            if (carried.frame.depth[i] / own.frame.depth[i] - 1.0).abs() < 0.01 {
+                agree += 1;
+            }
+        }
+    }
+    assert!(agree * 100 >= both * 98, "{agree} of {both}");
+    // A depth map of another size than its image is an error naming it.
+    let small = ScalarMap::new(w - 1, h, vec![10.0; ((w - 1) * h) as usize]).unwrap();
+    let err = layer
+        .second_view_with_depth(&c2, &small, &right, 0)
+        .unwrap_err();
+    assert!(matches!(err, IbrError::SizeMismatch { .. }), "{err:?}");
+    assert!(err.to_string().contains("second view"), "{err}");
+    // So is a camera with a NaN or one at view 1's centre.
+    let mut nan = right;
+    nan.pose.translation.y = f64::NAN;
+    assert!(layer.second_view_with_depth(&c2, &z2, &nan, 0).is_err());
+    assert!(layer.second_view_with_depth(&c2, &z2, &left, 0).is_err());
+}

@@ -330,3 +330,58 @@ fn layer_poses_are_similarities() {
         other => panic!("{other:?}"),
     }
 }
+
+/// The bundled pair with a depth map given for the second view too.
+fn second_view_scene(color2: &str) -> String {
+    format!(
+        r#"(
+    layers: [
+        (
+            name: "bike",
+            source: DepthImage(
+                color: "motorcycle/left.png",
+                depth: (path: "motorcycle/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086)),
+                intrinsics: {GOOD_K},
+                second_view: (
+                    color: "{color2}",
+                    depth: (path: "motorcycle/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086)),
+                ),
+            ),
+        ),
+    ],
+    camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
+)"#
+    )
+}
+
+#[test]
+fn a_second_view_takes_its_own_depth_map_from_the_scene() {
+    // The bundle has no right disparity; the left one stands in for it (any map of the right
+    // size): view 2's depth must be that map's, not view 1's carried over.
+    let scene = parse(&second_view_scene("motorcycle/right.png")).unwrap();
+    let layers = scene.build_layers().unwrap();
+    let v2 = &layers[0].views[1];
+    let disp = bevy_layered_ibr::io::load_pfm_map(
+        assets().join("motorcycle/disp_left.pfm"),
+        &Default::default(),
+    )
+    .unwrap();
+    let mut covered = 0;
+    for (i, &d) in disp.values.iter().enumerate() {
+        let z = 994.978 * 0.193001 / (d as f64 + 31.086);
+        if d.is_finite() && z > 0.0 {
+            assert!(v2.frame.is_covered(i));
+            assert!((v2.frame.depth[i] as f64 / z - 1.0).abs() < 1e-5);
+            covered += 1;
+        } else {
+            assert!(!v2.frame.is_covered(i));
+        }
+    }
+    assert!(covered > disp.values.len() / 2);
+    // A depth map of another size than the second image: the layer, the view and both files.
+    let bad = parse(&second_view_scene("cutouts/coin_00.png")).unwrap();
+    let err = bad.build_layers().unwrap_err().to_string();
+    for word in ["bike", "second view", "disp_left.pfm", "coin_00.png"] {
+        assert!(err.contains(word), "{word:?} not in {err}");
+    }
+}

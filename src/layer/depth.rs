@@ -8,7 +8,11 @@
 //! A second reference view can come from a second photograph of the same scene (for a rectified
 //! stereo pair, the right image): its depth is the first view's depth forward-mapped into it with
 //! a Z-test ([`crate::layer::splat`]), so the pixels of view 2 that view 1 also sees get a depth
-//! and the rest (what view 1 does not see) stay uncovered.
+//! and the rest (what view 1 does not see) stay uncovered. Where the data has a depth (or
+//! disparity) map for the second view too (Middlebury and most multi-view data ship one per
+//! view), [`DepthLayer::second_view_with_depth`] takes it: view 2's depth is then its own, and
+//! what only view 2 sees (the strip beside view 1's field of view, the disocclusions) reaches
+//! the renderer.
 
 use std::path::Path;
 
@@ -179,6 +183,37 @@ impl DepthLayer {
             mesh,
         )?;
         ReferenceView::new(*camera, covered_frame(color, &depth2, id)?)
+    }
+}
+
+impl DepthLayer {
+    /// A second reference view with its own depth: `color` seen by `camera` (in the layer's
+    /// frame), `depth` the camera-space Z of `camera` per pixel (`+inf` or any invalid value
+    /// where unknown: uncovered). Fails when `depth` and `color` differ in size, for an invalid
+    /// camera, or for one at the first camera's centre.
+    pub fn second_view_with_depth(
+        &self,
+        color: &ColorImage,
+        depth: &ScalarMap,
+        camera: &Camera,
+        id: LayerId,
+    ) -> Result<ReferenceView> {
+        camera.validate()?;
+        if (camera.center() - self.camera.center()).length() < 1e-12 {
+            return Err(IbrError::Degenerate(
+                "the second reference camera is at the centre of the first one".into(),
+            ));
+        }
+        if (depth.width, depth.height) != (color.width, color.height) {
+            return Err(IbrError::SizeMismatch {
+                what: "depth map of the second view".into(),
+                got_w: depth.width,
+                got_h: depth.height,
+                want_w: color.width,
+                want_h: color.height,
+            });
+        }
+        ReferenceView::new(*camera, covered_frame(color, &depth.values, id)?)
     }
 }
 

@@ -15,7 +15,7 @@ use crate::io::{
 };
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
 use crate::layer::cutout::{CutOut, DepthProfile};
-use crate::layer::depth::{DepthKind, DepthLayer};
+use crate::layer::depth::{DepthKind, DepthLayer, disparity_map_to_depth};
 use crate::layer::model::Model;
 use crate::layer::video::VideoClip;
 use crate::limits::{LAYER_BYTES_PER_PIXEL, Limits};
@@ -129,7 +129,10 @@ impl SceneDescription {
                 ..
             } => {
                 let mut files = vec![color.clone(), depth.path.clone()];
-                files.extend(second_view.iter().map(|sv| sv.color.clone()));
+                if let Some(sv) = second_view {
+                    files.push(sv.color.clone());
+                    files.extend(sv.depth.iter().map(|d| d.path.clone()));
+                }
                 files
             }
             LayerSourceDescription::ImagePair {
@@ -425,7 +428,43 @@ impl SceneDescription {
                             )
                         })?,
                     };
-                    views.push(d.second_view(&color2, &cam2, id, mesh)?);
+                    let view2 = match &sv.depth {
+                        Some(dd) => {
+                            let (bytes, dpath2) = files.read(self, &dd.path)?;
+                            let map2 = budget.scalar_map(
+                                &bytes,
+                                &dpath2,
+                                &encoding(dd.scale, dd.invalid),
+                            )?;
+                            if (map2.width, map2.height) != (color2.width, color2.height) {
+                                let e = IbrError::SizeMismatch {
+                                    what: format!(
+                                        "depth map {} of the second view (for colour image {})",
+                                        dpath2.display(),
+                                        path2.display()
+                                    ),
+                                    got_w: map2.width,
+                                    got_h: map2.height,
+                                    want_w: color2.width,
+                                    want_h: color2.height,
+                                };
+                                return Err(self.layer_error(index, e));
+                            }
+                            let depth2 = match dd.kind {
+                                DepthKind::Depth => map2,
+                                DepthKind::Disparity { baseline, doffs } => disparity_map_to_depth(
+                                    &map2,
+                                    &cam2.intrinsics,
+                                    baseline,
+                                    doffs,
+                                )?,
+                            };
+                            d.second_view_with_depth(&color2, &depth2, &cam2, id)
+                        }
+                        None => d.second_view(&color2, &cam2, id, mesh),
+                    };
+                    // Names the layer; the message names the view and the file.
+                    views.push(view2.map_err(|e| self.layer_error(index, e))?);
                 }
                 LayerSource::views(views)
             }

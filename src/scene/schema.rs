@@ -303,6 +303,12 @@ pub struct SecondViewDescription {
     /// Its camera; absent: the rectified right camera of a disparity map.
     #[serde(default)]
     pub camera: Option<CameraDescription>,
+    /// Its own depth or disparity map (of the second image's size; a disparity is converted
+    /// with the second camera's focal length, `Z = f * baseline / (d + doffs)`). Absent: the
+    /// first view's depth is carried into it, and what the first view does not see stays
+    /// uncovered.
+    #[serde(default)]
+    pub depth: Option<DepthMapDescription>,
 }
 
 /// A camera relative to a layer's first reference camera.

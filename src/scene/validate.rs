@@ -164,6 +164,20 @@ impl SceneDescription {
                         }
                         None => {}
                     }
+                    if let Some(d2) = &sv.depth {
+                        encoding(d2.scale, d2.invalid).validate()?;
+                        if let DepthKind::Disparity { baseline, doffs } = d2.kind {
+                            ensure_finite(
+                                "second view's disparity baseline / doffs",
+                                &[baseline, doffs],
+                            )?;
+                            if baseline <= 0.0 {
+                                return Err(IbrError::Invalid(format!(
+                                    "second view's stereo baseline must be positive, got {baseline}"
+                                )));
+                            }
+                        }
+                    }
                 }
             }
             LayerSourceDescription::ImagePair {
