@@ -48,7 +48,29 @@ pub const CEILING_MARGIN: f32 = 0.05;
 #[derive(Clone, Debug, Default)]
 pub struct InterlayerScratch {
     best: Vec<Candidate>,
+    /// One layer's unexposed samples in one reference, transferred (in list order).
+    landed: Vec<Landed>,
 }
+
+/// An unexposed sample transferred into the view: the candidate, its colour and the footprint
+/// `[x0, x1, y0, y1]` it covers (`cand.layer == NO_LAYER`: it lands nowhere).
+#[derive(Clone, Copy, Debug)]
+struct Landed {
+    cand: Candidate,
+    color: [u8; 4],
+    rect: [i64; 4],
+}
+
+impl Landed {
+    const NOWHERE: Landed = Landed {
+        cand: Candidate::NONE,
+        color: [0; 4],
+        rect: [0; 4],
+    };
+}
+
+/// Unexposed samples transferred per task of [`fill_forward`].
+const FORWARD_CHUNK: usize = 4096;
 
 /// The depth a sample must be nearer than to fill hole pixel `t`.
 #[inline]
@@ -155,28 +177,56 @@ pub fn fill_forward(
             else {
                 continue;
             };
-            for &idx in list {
-                let (x, y) = (idx % rw, idx / rw);
-                stats.work += 1;
-                let Some((z, [x0, x1, y0, y1])) = footprint(&map, drawing, x, y) else {
+            stats.work += list.len();
+            // The footprints are computed in parallel (most of the work), then written in list
+            // order, so the frame is the same as one pass over the list.
+            scratch.landed.clear();
+            scratch.landed.resize(list.len(), Landed::NOWHERE);
+            let land = |chunk: &[u32], out: &mut [Landed]| {
+                for (&idx, o) in chunk.iter().zip(out.iter_mut()) {
+                    let (x, y) = (idx % rw, idx / rw);
+                    let (Some((z, rect)), Some(s)) =
+                        (footprint(&map, drawing, x, y), drawing.local_index(x, y))
+                    else {
+                        continue;
+                    };
+                    *o = Landed {
+                        cand: Candidate {
+                            depth: z,
+                            reference: k as u16,
+                            layer: drawing.frame.layer[s],
+                            pixel: idx,
+                        },
+                        color: drawing.frame.color[s],
+                        rect,
+                    };
+                }
+            };
+            if list.len() <= FORWARD_CHUNK {
+                land(list, &mut scratch.landed);
+            } else {
+                task_pool().scope(|scope| {
+                    for (chunk, out) in list
+                        .chunks(FORWARD_CHUNK)
+                        .zip(scratch.landed.chunks_mut(FORWARD_CHUNK))
+                    {
+                        scope.spawn(async move { land(chunk, out) });
+                    }
+                });
+            }
+            for l in &scratch.landed {
+                let cand = l.cand;
+                if cand.layer == NO_LAYER {
                     continue;
-                };
-                let Some(s) = drawing.local_index(x, y) else {
-                    continue;
-                };
-                let cand = Candidate {
-                    depth: z,
-                    reference: k as u16,
-                    layer: drawing.frame.layer[s],
-                    pixel: idx,
-                };
+                }
+                let [x0, x1, y0, y1] = l.rect;
                 for ty in y0.max(0)..y1.min(fh) {
                     for tx in x0.max(0)..x1.min(fw) {
                         let t = (ty * fw + tx) as usize;
                         if hole[t] && cand.beats(&scratch.best[t]) {
                             scratch.best[t] = cand;
-                            frame.color[t] = drawing.frame.color[s];
-                            frame.depth[t] = z;
+                            frame.color[t] = l.color;
+                            frame.depth[t] = cand.depth;
                             frame.layer[t] = cand.layer;
                         }
                     }
