@@ -386,6 +386,25 @@ fn a_sparse_accessor_of_four_billion_elements_is_refused_before_allocating() {
 }
 
 #[test]
+fn a_position_attribute_naming_a_missing_accessor_is_an_error_not_a_panic() {
+    // Found by the mutation tests below: gltf-json 1.4's validation indexed the accessors with
+    // it and panicked.
+    let text = gltf_text(
+        r#"{"byteLength":36,"uri":"data:application/octet-stream;base64,AAAA"}"#,
+        TRIANGLE_ACCESSOR,
+        TRIANGLE_VIEW,
+    )
+    .replace(r#""POSITION":0"#, r#""POSITION":7"#);
+    let e = Model::from_slice(text.as_bytes(), Path::new(""), Path::new("p.gltf")).unwrap_err();
+    let (p, reason) = bad_file(&e);
+    assert_eq!(p, Path::new("p.gltf"));
+    assert!(
+        reason.contains("accessor 7, which does not exist"),
+        "{reason}"
+    );
+}
+
+#[test]
 fn gltf_vertex_index_and_texture_limits_apply() {
     let b64 = |bytes: &[u8]| {
         // Base64 by hand (the crate decodes it; the test only needs to encode 36 bytes).
@@ -552,4 +571,282 @@ fn a_clip_with_more_frames_than_allowed_is_refused() {
     let e = VideoClip::load(&path).unwrap_err();
     assert!(e.to_string().contains("leaves the folder"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+// ---- Degenerate input: an error naming layer, file and field, never an empty frame --------
+
+/// A one-layer scene whose background is a 6x4 depth image with `depth` values everywhere.
+fn depth_scene(dir: &Path, depth: f32, intrinsics: &str, pose: &str) -> PathBuf {
+    write_rgba(&dir.join("c.png"), 6, 4);
+    let img = FloatImage::new(6, 4, 1, vec![depth; 24]).unwrap();
+    std::fs::write(dir.join("d.pfm"), encode_pfm(&img)).unwrap();
+    let text = format!(
+        r#"(
+    layers: [
+        (name: "wall", source: DepthImage(color: "c.png", depth: (path: "d.pfm"), intrinsics: {intrinsics})),
+        (name: "card", source: CutOut((image: "c.png", depth: 2.0)){pose}),
+    ],
+    camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
+)"#
+    );
+    let path = dir.join("scene.ron");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+const K: &str = "(focal: 5.0, principal: (3.0, 2.0))";
+
+#[test]
+fn a_background_without_a_usable_depth_is_an_error_naming_its_file() {
+    let dir = scratch("no-depth");
+    for depth in [f32::NAN, 0.0, -2.0, f32::INFINITY] {
+        let scene = SceneDescription::load(depth_scene(&dir, depth, K, "")).unwrap();
+        let e = scene.build_environment().unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("d.pfm"), "{depth}: {text}");
+        assert!(text.contains("would draw nothing"), "{depth}: {text}");
+    }
+    // The same scene with a usable depth builds and draws both layers.
+    let scene = SceneDescription::load(depth_scene(&dir, 4.0, K, "")).unwrap();
+    let built = scene.build_environment().unwrap();
+    assert!(built.failures.is_empty(), "{:?}", built.failures);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn meaningless_focal_lengths_and_rotations_name_the_layer_and_the_field() {
+    let dir = scratch("numbers");
+    for (focal, field) in [
+        ("1e-300", "intrinsics.focal"),
+        ("1e300", "intrinsics.focal"),
+    ] {
+        let k = format!("(focal: {focal}, principal: (3.0, 2.0))");
+        let e = SceneDescription::load(depth_scene(&dir, 4.0, &k, "")).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("layer 0 (\"wall\")") && text.contains(field),
+            "{text}"
+        );
+    }
+    let e = SceneDescription::load(depth_scene(
+        &dir,
+        4.0,
+        K,
+        ", pose: (rotation_deg: (0.0, 1e308, 0.0))",
+    ))
+    .unwrap_err();
+    let text = e.to_string();
+    assert!(
+        text.contains("layer 1 (\"card\")") && text.contains("pose.rotation_deg"),
+        "{text}"
+    );
+    let path = depth_scene(&dir, 4.0, K, "");
+    let text = std::fs::read_to_string(&path).unwrap().replace(
+        "(position: (0.0, 0.0, 0.0))",
+        "(position: (0.0, 0.0, 0.0), rotation_deg: (1e308, 0.0, 0.0))",
+    );
+    let e = SceneDescription::parse(&text, &path, &dir).unwrap_err();
+    assert!(e.to_string().contains("keyframe 0 rotation_deg"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_video_frame_whose_depth_is_all_nan_names_the_file_and_the_cause() {
+    let dir = scratch("clip-nan");
+    write_rgba(&dir.join("c.png"), 4, 4);
+    let img = FloatImage::new(4, 4, 1, vec![f32::NAN; 16]).unwrap();
+    std::fs::write(dir.join("nan.pfm"), encode_pfm(&img)).unwrap();
+    let path = dir.join("clip.ron");
+    std::fs::write(
+        &path,
+        r#"(frame_rate: 10.0, intrinsics: (focal: 4.0, principal: (2.0, 2.0)), frames: [(color: "c.png", depth: "nan.pfm")])"#,
+    )
+    .unwrap();
+    let clip = VideoClip::load(&path).unwrap();
+    let e = clip.frame(0).unwrap_err();
+    let text = e.to_string();
+    assert!(
+        text.contains("nan.pfm")
+            && text.contains("no pixel of the depth map")
+            && text.contains("frame 0"),
+        "{text}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+// ---- Mutated inputs: every reader returns, never panics, never allocates past the limits ----
+
+mod mutated {
+    use super::*;
+    use bevy_layered_ibr::io::{MapEncoding, decode_scalar_map_with};
+    use bevy_layered_ibr::layer::video::VideoDescription;
+    use proptest::prelude::*;
+
+    /// Small limits, so that a mutated header that passes them still decodes quickly.
+    fn small() -> Limits {
+        Limits {
+            image_pixels: 1 << 16,
+            image_bytes: 1 << 22,
+            gltf_vertices: 1 << 16,
+            gltf_indices: 1 << 16,
+            gltf_accessor_elements: 1 << 16,
+            texture_pixels: 1 << 16,
+            ..Limits::default()
+        }
+    }
+
+    /// `bytes` with each `(position, value)` written over it (positions wrap), cut to at most
+    /// `keep` bytes.
+    fn mutate(mut bytes: Vec<u8>, edits: &[(usize, u8)], keep: usize) -> Vec<u8> {
+        if !bytes.is_empty() {
+            for &(i, v) in edits {
+                let n = bytes.len();
+                bytes[i % n] = v;
+            }
+        }
+        bytes.truncate(keep);
+        bytes
+    }
+
+    fn png() -> Vec<u8> {
+        let mut out = Vec::new();
+        image::RgbaImage::from_fn(9, 7, |x, y| {
+            image::Rgba([x as u8 * 20, y as u8 * 30, 7, 200])
+        })
+        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
+        out
+    }
+
+    fn jpeg() -> Vec<u8> {
+        let mut out = Vec::new();
+        image::RgbImage::from_fn(16, 9, |x, y| image::Rgb([x as u8 * 9, y as u8 * 20, 99]))
+            .write_to(
+                &mut std::io::Cursor::new(&mut out),
+                image::ImageFormat::Jpeg,
+            )
+            .unwrap();
+        out
+    }
+
+    fn pfm() -> Vec<u8> {
+        encode_pfm(&FloatImage::new(5, 3, 1, (0..15).map(|v| v as f32).collect()).unwrap())
+    }
+
+    const SCENE: &str = r#"(
+    layers: [
+        (name: "bg", source: CutOut((image: "bg.png", depth: 3.0, focal: 20.0))),
+        (name: "c", source: CutOut((image: "c.png", depth: 2.0)), pose: (translation: (0.1, 0.0, 0.0), rotation_deg: (0.0, 10.0, 0.0), scale: 0.5), pivot: (0.0, 0.0, 2.0)),
+    ],
+    camera_path: (keyframes: [(position: (0.0, 0.0, 0.0), frames: 3), (position: (0.1, 0.0, 0.0))], size: (64, 48)),
+)"#;
+
+    const CLIP: &str = r#"(frame_rate: 10.0, intrinsics: (focal: 4.0, principal: (2.0, 2.0)), depth: (kind: Depth, scale: 0.001, invalid: Some(0)), frames: [(color: "c.png", depth: "d.png", camera: LookAt(eye: (0.0, 0.0, -2.0), target: (0.0, 0.0, 0.0), down: (0.0, 1.0, 0.0)))])"#;
+
+    fn gltf() -> String {
+        let data: String = {
+            const T: &[u8; 64] =
+                b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+            let mut bytes = triangle_bytes();
+            bytes.extend_from_slice(&[0, 0, 1, 0, 2, 0]);
+            bytes
+                .chunks(3)
+                .flat_map(|c| {
+                    let n = (c[0] as u32) << 16 | (c[1] as u32) << 8 | c[2] as u32;
+                    (0..4).map(move |k| T[(n >> (18 - 6 * k) & 63) as usize] as char)
+                })
+                .collect()
+        };
+        gltf_text(
+            &format!(r#"{{"byteLength":42,"uri":"data:application/octet-stream;base64,{data}"}}"#),
+            &format!(
+                r#"{TRIANGLE_ACCESSOR},{{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}}"#
+            ),
+            r#"{"buffer":0,"byteLength":36},{"buffer":0,"byteOffset":36,"byteLength":6}"#,
+        )
+        .replace(
+            r#"{"attributes":{"POSITION":0}}"#,
+            r#"{"attributes":{"POSITION":0},"indices":1,"mode":4}"#,
+        )
+    }
+
+    fn edits() -> impl Strategy<Value = (Vec<(usize, u8)>, usize)> {
+        (
+            proptest::collection::vec((any::<usize>(), any::<u8>()), 0..12),
+            any::<usize>(),
+        )
+    }
+
+    proptest! {
+        // 400 cases a target in `cargo test`; a longer run:
+        // BROKEN_INPUT_CASES=20000 cargo test --release --test broken_inputs mutated
+        #![proptest_config(ProptestConfig::with_cases(
+            std::env::var("BROKEN_INPUT_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(400)
+        ))]
+
+        #[test]
+        fn images_and_maps((e, keep) in edits(), which in 0..3usize) {
+            let original = [png(), jpeg(), pfm()][which].clone();
+            let keep = keep % (original.len() + 8);
+            let bytes = mutate(original, &e, keep);
+            let limits = small();
+            if let Ok(img) = decode_color_with(&bytes, "m", &limits) {
+                prop_assert!(img.width as u64 * img.height as u64 <= limits.image_pixels);
+            }
+            if let Ok(map) = decode_scalar_map_with(&bytes, "m", &MapEncoding::default(), &limits) {
+                prop_assert!(map.width as u64 * map.height as u64 <= limits.image_pixels);
+            }
+            let _ = decode_pfm_with(&bytes, "m", &limits);
+        }
+
+        #[test]
+        fn scene_and_clip_text((e, keep) in edits(), which in 0..2usize) {
+            let original = [SCENE, CLIP][which].as_bytes().to_vec();
+            let keep = keep % (original.len() + 8);
+            let text = String::from_utf8_lossy(&mutate(original, &e, keep)).into_owned();
+            if which == 0 {
+                if let Ok(scene) = SceneDescription::parse_with(&text, "m.ron", "", &small()) {
+                    // A scene that validates has frames and a size within the limits.
+                    prop_assert!(scene.camera_path.frame_count_u64() <= Limits::default().path_frames);
+                    let _ = scene.to_ron();
+                }
+            } else {
+                let _ = VideoDescription::parse(&text, Path::new("m.ron"));
+            }
+        }
+
+        #[test]
+        fn gltf_documents((e, keep) in edits()) {
+            let original = gltf().into_bytes();
+            let keep = keep % (original.len() + 8);
+            let bytes = mutate(original, &e, keep);
+            if let Ok(m) = Model::from_slice_with(&bytes, Path::new(""), Path::new("m.gltf"), &small()) {
+                prop_assert!(m.vertex_count() as u64 <= small().gltf_vertices);
+            }
+        }
+    }
+
+    #[test]
+    fn the_unmutated_inputs_are_accepted() {
+        let limits = small();
+        assert_eq!(decode_color_with(&png(), "p", &limits).unwrap().width, 9);
+        assert_eq!(decode_color_with(&jpeg(), "j", &limits).unwrap().width, 16);
+        assert_eq!(decode_pfm_with(&pfm(), "f", &limits).unwrap().width, 5);
+        assert_eq!(
+            SceneDescription::parse_with(SCENE, "s", "", &limits)
+                .unwrap()
+                .frame_count(),
+            4
+        );
+        assert_eq!(
+            VideoDescription::parse(CLIP, Path::new("c"))
+                .unwrap()
+                .frames
+                .len(),
+            1
+        );
+        let m = Model::from_slice_with(gltf().as_bytes(), Path::new(""), Path::new("m"), &limits)
+            .unwrap();
+        assert_eq!(m.triangle_count(), 1);
+    }
 }

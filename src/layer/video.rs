@@ -500,6 +500,13 @@ impl VideoClip {
                 invalid: d.invalid,
             };
             let map = load_scalar_map_with(&path, &encoding, &self.limits).map_err(frame_err)?;
+            if map.valid_count() == 0 {
+                // Otherwise reported later as a frame "behind the cameras", naming no file.
+                return Err(frame_err(IbrError::bad_file(
+                    &path,
+                    "no pixel of the depth map has a valid value (all NaN, infinite or invalid)",
+                )));
+            }
             self.check_size(index, "depth map", &path, (map.width, map.height))?;
             let depth = match d.kind {
                 DepthKind::Depth => map,

@@ -407,6 +407,7 @@ impl SceneDescription {
                         want_h: color.height,
                     });
                 }
+                let (map_w, map_h) = (map.width, map.height);
                 let d = match depth.kind {
                     DepthKind::Depth => {
                         DepthLayer::new(color, map, Camera::new(*intrinsics, Pose::IDENTITY))?
@@ -415,7 +416,24 @@ impl SceneDescription {
                         DepthLayer::from_disparity(color, &map, *intrinsics, baseline, doffs)?
                     }
                 };
-                let mut views = vec![d.reference_view(id)?];
+                let first = d.reference_view(id)?;
+                // A layer with no usable depth draws nothing: say so instead of a blank frame.
+                if first.frame.covered_count() == 0 {
+                    return Err(IbrError::bad_file(
+                        &depth_path,
+                        format!(
+                            "no pixel of the {}x{} {} map is usable (every value is NaN, infinite, \
+                             invalid, or gives a depth that is not positive): the layer would draw nothing",
+                            map_w,
+                            map_h,
+                            match depth.kind {
+                                DepthKind::Depth => "depth",
+                                DepthKind::Disparity { .. } => "disparity",
+                            }
+                        ),
+                    ));
+                }
+                let mut views = vec![first];
                 if let Some(sv) = second_view {
                     let (bytes, path2) = files.read(self, &sv.color)?;
                     let color2 = budget.color(&bytes, &path2)?;

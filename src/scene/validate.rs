@@ -133,6 +133,7 @@ impl SceneDescription {
 
     pub(super) fn validate_layer(&self, i: usize, layer: &LayerDescription) -> Result<()> {
         layer.pose.to_placement()?;
+        check_rotation("pose.rotation_deg", &layer.pose.rotation_deg)?;
         match &layer.source {
             LayerSourceDescription::DepthImage {
                 depth,
@@ -141,7 +142,7 @@ impl SceneDescription {
                 mesh,
                 ..
             } => {
-                intrinsics.validate()?;
+                check_intrinsics("intrinsics", intrinsics)?;
                 encoding(depth.scale, depth.invalid).validate()?;
                 if let DepthKind::Disparity { baseline, doffs } = depth.kind {
                     ensure_finite("disparity baseline / doffs", &[baseline, doffs])?;
@@ -187,7 +188,11 @@ impl SceneDescription {
                 settings,
                 ..
             } => {
-                intrinsics1.validate()?;
+                check_intrinsics("intrinsics1", intrinsics1)?;
+                if let Some(k) = &camera2.intrinsics {
+                    check_intrinsics("camera2.intrinsics", k)?;
+                }
+                check_rotation("camera2.rotation_deg", &camera2.rotation_deg)?;
                 camera2.camera(*intrinsics1)?;
                 encoding(correspondence.scale, correspondence.invalid).validate()?;
                 settings.mesh.validate()?;
@@ -209,6 +214,7 @@ impl SceneDescription {
                 }
                 if let Some(f) = c.focal {
                     ensure_finite("cut-out focal", &[f])?;
+                    check_focal("focal", f)?;
                     if !(f > 0.0) {
                         return Err(IbrError::Invalid(format!(
                             "cut-out focal length must be positive, got {f}"
@@ -251,6 +257,7 @@ impl SceneDescription {
                 &format!("keyframe {i}"),
                 &[&k.position[..], &k.rotation_deg[..]].concat(),
             )?;
+            check_rotation(&format!("keyframe {i} rotation_deg"), &k.rotation_deg)?;
             if k.frames == 0 {
                 return Err(IbrError::Invalid(format!(
                     "keyframe {i} has frames: 0 (at least 1)"
@@ -261,8 +268,42 @@ impl SceneDescription {
             check_size(w, h)?;
         }
         if let Some(k) = &path.intrinsics {
-            k.validate()?;
+            check_intrinsics("intrinsics", k)?;
         }
         Ok(())
     }
+}
+
+/// Focal lengths (in pixels) a camera can have: beyond these the transfer's products overflow
+/// or vanish in f32 and every pixel lands nowhere (1e-300 or 1e300 are typos, not lenses).
+pub const FOCAL_RANGE_PX: (f64, f64) = (1e-3, 1e9);
+
+/// The largest rotation angle, in degrees, a scene may give: beyond it an f64 angle no longer
+/// resolves a fraction of a degree, and no real pose needs more than a few turns.
+pub const MAX_ROTATION_DEG: f64 = 1e6;
+
+fn check_focal(field: &str, focal: f64) -> Result<()> {
+    let (lo, hi) = FOCAL_RANGE_PX;
+    if !(lo..=hi).contains(&focal) {
+        return Err(IbrError::Invalid(format!(
+            "{field} {focal:e} is not a usable focal length (it must be within {lo:e}..={hi:e} pixels)"
+        )));
+    }
+    Ok(())
+}
+
+fn check_intrinsics(field: &str, k: &crate::camera::Intrinsics) -> Result<()> {
+    k.validate()
+        .map_err(|e| IbrError::Invalid(format!("{field}: {e}")))?;
+    check_focal(&format!("{field}.focal"), k.focal)?;
+    check_focal(&format!("{field}.focal * aspect"), k.focal * k.aspect)
+}
+
+fn check_rotation(field: &str, deg: &[f64; 3]) -> Result<()> {
+    if let Some(a) = deg.iter().find(|a| !(a.abs() <= MAX_ROTATION_DEG)) {
+        return Err(IbrError::Invalid(format!(
+            "{field}: an angle of {a:e} degrees is meaningless (at most {MAX_ROTATION_DEG:e})"
+        )));
+    }
+    Ok(())
 }

@@ -164,9 +164,33 @@ impl Model {
         source: &Path,
         limits: &Limits,
     ) -> Result<Model> {
-        let gltf = ::gltf::Gltf::from_slice(bytes)
-            .map_err(|e| IbrError::bad_file(source, format!("not a valid glTF 2.0 file: {e}")))?;
-        Loader::read(&gltf, base_dir, source, limits)
+        let invalid = |e: ::gltf::Error| {
+            IbrError::bad_file(source, format!("not a valid glTF 2.0 file: {e}"))
+        };
+        let ::gltf::Gltf { document, blob } =
+            ::gltf::Gltf::from_slice_without_validation(bytes).map_err(invalid)?;
+        let json = document.into_json();
+        // gltf-json 1.4's validation indexes the accessors with a primitive's POSITION index
+        // unchecked (a panic, found by tests/broken_inputs.rs): check it before validating.
+        for (m, mesh) in json.meshes.iter().enumerate() {
+            for (p, prim) in mesh.primitives.iter().enumerate() {
+                for (semantic, index) in &prim.attributes {
+                    if index.value() >= json.accessors.len() {
+                        return Err(IbrError::bad_file(
+                            source,
+                            format!(
+                                "mesh {m} primitive {p}: attribute {semantic:?} refers to accessor {}, \
+                                 which does not exist ({} accessors)",
+                                index.value(),
+                                json.accessors.len()
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        let document = ::gltf::Document::from_json(json).map_err(invalid)?;
+        Loader::read(&::gltf::Gltf { document, blob }, base_dir, source, limits)
     }
 
     /// The file the model was read from.
