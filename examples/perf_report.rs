@@ -2,8 +2,13 @@
 //! the ratios that make times from a shared machine comparable.
 //!
 //! ```sh
-//! cargo run --release --example perf_report -- [--frames N] [--out docs/perf.md]
+//! cargo run --release --example perf_report -- [--frames N] [--scene NAME]... [--no-ratios] [--out docs/perf.md]
 //! ```
+//!
+//! `--scene` limits the table to the named scenes of `assets/` (file names, e.g.
+//! `twelve_layers.ron`; the ratios are measured only when their scene is among them), and
+//! `--no-ratios` leaves the ratio table out: with both, two builds of the library can be timed
+//! alternately on one scene by a script (`tools/perf_alternate.sh`).
 //!
 //! For each scene of `assets/*.ron` at 1280x720 and 1920x1080 it renders the camera path (every
 //! frame, or `N` frames evenly spaced along it) with the scene's own settings and prints, per
@@ -57,6 +62,12 @@ struct Cli {
     /// Where to write the markdown table (default: docs/perf.md of this crate).
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
+    /// Only these scenes of `assets/` (file name, e.g. `twelve_layers.ron`; repeatable).
+    #[arg(long, value_name = "NAME")]
+    scene: Vec<String>,
+    /// Leave out the ratio table.
+    #[arg(long)]
+    no_ratios: bool,
 }
 
 fn main() -> ExitCode {
@@ -64,7 +75,7 @@ fn main() -> ExitCode {
     let out = cli
         .out
         .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/perf.md")));
-    match run(cli.frames, &out) {
+    match run(cli.frames, &cli.scene, cli.no_ratios, &out) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("perf_report: {e}");
@@ -305,15 +316,23 @@ fn load_average() -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
-fn run(frames: Option<u32>, out: &Path) -> Result<(), String> {
+fn run(frames: Option<u32>, only: &[String], no_ratios: bool, out: &Path) -> Result<(), String> {
     let t0 = Instant::now();
     let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
     let mut scenes: Vec<PathBuf> = std::fs::read_dir(&assets)
         .map_err(|e| format!("{}: {e}", assets.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|e| e == "ron"))
+        .filter(|p| {
+            only.is_empty()
+                || p.file_name()
+                    .is_some_and(|n| only.iter().any(|o| n.to_string_lossy() == *o))
+        })
         .collect();
     scenes.sort();
+    if scenes.is_empty() {
+        return Err(format!("no scene of {} matches {only:?}", assets.display()));
+    }
     let load_before = load_average();
     let mut md = String::new();
     let _ = writeln!(md, "# Performance report\n");
@@ -321,7 +340,21 @@ fn run(frames: Option<u32>, out: &Path) -> Result<(), String> {
         md,
         "Made by `cargo run --release --example perf_report{}` in one process: {}; load average \
          (1, 5, 15 min) {load_before} at the start.\n",
-        frames.map_or(String::new(), |n| format!(" -- --frames {n}")),
+        {
+            let mut args: Vec<String> = frames
+                .map(|n| format!("--frames {n}"))
+                .into_iter()
+                .collect();
+            args.extend(only.iter().map(|s| format!("--scene {s}")));
+            if no_ratios {
+                args.push("--no-ratios".into());
+            }
+            if args.is_empty() {
+                String::new()
+            } else {
+                format!(" -- {}", args.join(" "))
+            }
+        },
         machine()
     );
     let _ = writeln!(
@@ -384,7 +417,7 @@ fn run(frames: Option<u32>, out: &Path) -> Result<(), String> {
                 holes[2],
             );
         }
-        if l.name == RATIO_SCENE {
+        if l.name == RATIO_SCENE && !no_ratios {
             ratio_scene = Some((l, picked));
         }
     }
