@@ -13,9 +13,10 @@
 //! Shift is faster, Space plays the camera path or pauses it (the keys above wait while it
 //! plays), Home goes back to its start. Tab selects the next layer (then WASD/RF move it, arrows
 //! turn it, Z/X roll it, +/- or the wheel scale it; Esc goes back to the camera). O transfer
-//! order, I intralayer fill, L interlayer fill (forward/inverse/off), M cached/direct, H hole
-//! overlay, F1 HUD, F2 saves the scene with the layers where they were moved (written to a
-//! temporary file and renamed over the scene file, so the previous file is never lost).
+//! order, I intralayer fill, L interlayer fill (forward / inverse / inverse into the layers' own
+//! views / off), M cached/direct, H hole overlay, F1 HUD, F2 saves the scene with the layers
+//! where they were moved (written to a temporary file and renamed over the scene file, so the
+//! previous file is never lost).
 //! `cargo test --release` checks every binding headless (`viewer/tests.rs`).
 //!
 //! Photographs layers (`assets/motorcycle_photos.ron`) are registered in the background while the
@@ -610,7 +611,8 @@ fn switch_settings(
         let s = &mut view.settings.interlayer;
         *s = match *s {
             InterlayerFill::Forward => InterlayerFill::Inverse,
-            InterlayerFill::Inverse => InterlayerFill::Off,
+            InterlayerFill::Inverse => InterlayerFill::InverseLayers,
+            InterlayerFill::InverseLayers => InterlayerFill::Off,
             InterlayerFill::Off => InterlayerFill::Forward,
         };
     }

@@ -448,7 +448,11 @@ fn the_interlayer_fill_restores_the_disoccluded_texture_of_the_right_layer() {
     let cam = novel_camera();
     let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
     let inner = interior(&truth);
-    for method in [InterlayerFill::Forward, InterlayerFill::Inverse] {
+    for method in [
+        InterlayerFill::Forward,
+        InterlayerFill::Inverse,
+        InterlayerFill::InverseLayers,
+    ] {
         let mut r = EnvironmentRenderer::new();
         let s = ViewSettings {
             extend_unseen: false,
@@ -2367,6 +2371,118 @@ fn the_restricted_inverse_search_equals_the_whole_walk() {
             .unwrap();
             assert!(a == b, "tolerance {tolerance}");
             assert_eq!(sa, sb);
+            filled_any += sa.filled;
+        }
+    }
+    assert!(filled_any > 100, "{filled_any}");
+}
+
+/// Views that disocclude both layers behind the green card, for the inverse-mapping tests.
+fn disoccluding_views() -> [Camera; 3] {
+    [
+        novel_camera(),
+        camera_at(
+            DVec3::new(-0.3, 0.2, -0.4),
+            DMat3::from_rotation_y(-2.0f64.to_radians()),
+        ),
+        camera_at(
+            DVec3::new(0.5, -0.1, 0.3),
+            DMat3::from_rotation_x(2.0f64.to_radians()),
+        ),
+    ]
+}
+
+#[test]
+fn inverse_mapping_into_the_layers_own_views_scores_within_a_db_of_the_forward_fill() {
+    let scene = standard_scene();
+    let env = build(&scene, &reference_cameras());
+    // The third view disoccludes only silhouette pixels.
+    for cam in &disoccluding_views()[..2] {
+        let cam = *cam;
+        let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+        let inner = interior(&truth);
+        let render = |fill| {
+            let mut s = ViewSettings {
+                extend_unseen: false,
+                ..settings(RenderMethod::Cached, fill)
+            };
+            s.render.completion = false;
+            let mut r = EnvironmentRenderer::new();
+            r.render(&env, &cam, W, H, &s).unwrap();
+            (
+                r.output().frame.clone(),
+                r.output().holes.clone(),
+                r.stats(),
+            )
+        };
+        let (fwd, holes, sf) = render(InterlayerFill::Forward);
+        let (own, _, so) = render(InterlayerFill::InverseLayers);
+        let (comp, _, _) = render(InterlayerFill::Inverse);
+        // The disocclusions away from silhouettes, where the truth is one layer's texture.
+        let region: Vec<bool> = (0..truth.len())
+            .map(|i| holes.kind(i) == Some(HoleKind::Interlayer) && inner[i])
+            .collect();
+        let n = count(&region);
+        assert!(n > 100, "{n} interlayer pixels to score");
+        let score = |f: &Frame| psnr(&colors(f), &truth.color, Some(&region)).unwrap();
+        let (pf, po, pc) = (score(&fwd), score(&own), score(&comp));
+        let right = (0..truth.len())
+            .filter(|&i| region[i] && own.layer[i] == truth.layer[i])
+            .count();
+        eprintln!(
+            "{n} interlayer pixels: forward {pf:.2} dB ({} filled), inverse into the layers' \
+             views {po:.2} dB ({} filled, {right} of the right layer), inverse into the \
+             composite {pc:.2} dB",
+            sf.interlayer.filled, so.interlayer.filled
+        );
+        assert!(po > pf - 1.0, "{po} dB against the forward fill's {pf} dB");
+        assert!(po > 30.0, "{po} dB");
+        assert!(right * 100 >= n * 98, "{right} of {n} from the right layer");
+        assert!(so.interlayer.filled * 100 >= sf.interlayer.filled * 98);
+        // Only the interlayer holes differ.
+        for i in 0..truth.len() {
+            if holes.kind(i) != Some(HoleKind::Interlayer) {
+                assert_eq!(fwd.color[i], own.color[i], "pixel {i}");
+            }
+        }
+    }
+}
+
+#[test]
+fn the_epipolar_walk_into_the_layers_views_equals_testing_every_sample() {
+    use bevy_layered_ibr::fill::layer_inverse::{
+        fill_inverse_layers, fill_inverse_layers_everywhere,
+    };
+    let scene = standard_scene();
+    let env = build(&scene, &reference_cameras());
+    let ids = env.layer_ids();
+    let max = ids.iter().copied().max().unwrap() as usize;
+    let placed: Vec<&[ReferenceView]> = (0..=max)
+        .map(|id| env.placed_views(id as LayerId))
+        .collect();
+    let mut filled_any = 0;
+    for cam in disoccluding_views() {
+        let mut s = ViewSettings {
+            extend_unseen: false,
+            ..settings(RenderMethod::Cached, InterlayerFill::Off)
+        };
+        s.render.completion = false;
+        let mut r = EnvironmentRenderer::new();
+        let out = r.render(&env, &cam, W, H, &s).unwrap();
+        let mask: Vec<bool> = (0..out.frame.len())
+            .map(|i| out.holes.kind(i) == Some(HoleKind::Interlayer) && !out.frame.is_covered(i))
+            .collect();
+        for tolerance in [0.5, 0.75, 1.5] {
+            let (mut a, mut b) = (out.frame.clone(), out.frame.clone());
+            let sa = fill_inverse_layers(&mut a, &mask, &cam, &placed, tolerance).unwrap();
+            let sb =
+                fill_inverse_layers_everywhere(&mut b, &mask, &cam, &placed, tolerance).unwrap();
+            let differ = (0..a.len())
+                .filter(|&i| a.color[i] != b.color[i] || a.layer[i] != b.layer[i])
+                .count();
+            assert_eq!(differ, 0, "tolerance {tolerance}: {differ} pixels differ");
+            assert!(a == b, "tolerance {tolerance}");
+            assert_eq!(sa.filled, sb.filled);
             filled_any += sa.filled;
         }
     }

@@ -855,14 +855,16 @@ fn o_i_l_m_h_switch_the_view_settings() {
         }
     }
 
-    // L cycles the interlayer fill forward -> inverse -> off -> forward.
+    // L cycles the interlayer fill forward -> inverse -> inverse into the layers' own views ->
+    // off -> forward.
     let next = |f| match f {
         InterlayerFill::Forward => InterlayerFill::Inverse,
-        InterlayerFill::Inverse => InterlayerFill::Off,
+        InterlayerFill::Inverse => InterlayerFill::InverseLayers,
+        InterlayerFill::InverseLayers => InterlayerFill::Off,
         InterlayerFill::Off => InterlayerFill::Forward,
     };
     let mut fill = start.interlayer;
-    for _ in 0..3 {
+    for _ in 0..4 {
         fill = next(fill);
         let expected = with(&|s| s.interlayer = fill);
         assert_eq!(press(&mut v, KeyCode::KeyL), (expected, ViewOverlay::Off));

@@ -26,7 +26,7 @@ use crate::composite::{CachedComposite, LayerDrawing, PixelRect};
 
 /// Largest footprint (in view pixels, per axis) one forward-mapped sample may cover: larger
 /// stretches are depth discontinuities within the layer, not surface.
-const MAX_FOOTPRINT: f64 = 6.0;
+pub(super) const MAX_FOOTPRINT: f64 = 6.0;
 
 /// Pixels filled by an interlayer method.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -620,7 +620,7 @@ fn check_mask(frame: &Frame, hole: &[bool]) -> Result<()> {
 /// The reference points `h(rho) = at_infinity - rho toward_centre` for `rho` in
 /// `[rho0, rho1]` that are in front of the reference (third coordinate positive), as the image
 /// segment between its ends.
-fn epipolar_segment(
+pub(super) fn epipolar_segment(
     at_infinity: DVec3,
     toward_centre: DVec3,
     rho0: f64,
@@ -669,7 +669,7 @@ fn clip_segment(a: DVec2, b: DVec2, r: PixelRect) -> Option<(DVec2, DVec2)> {
 
 /// The parameters `0 <= t0 <= t1 <= 1` of the part of `a + t (b - a)` inside a pixel rectangle
 /// (Liang–Barsky), or `None` if it misses.
-fn clip_params(a: DVec2, b: DVec2, r: PixelRect) -> Option<(f64, f64)> {
+pub(super) fn clip_params(a: DVec2, b: DVec2, r: PixelRect) -> Option<(f64, f64)> {
     let d = b - a;
     let (mut t0, mut t1) = (0.0f64, 1.0f64);
     let lo = DVec2::new(r.x0 as f64, r.y0 as f64);

@@ -5,6 +5,8 @@
 //!   layer around them;
 //! - [`interlayer`]: disocclusions between layers, from the original layers' hidden pixels by
 //!   forward or inverse mapping;
+//! - [`layer_inverse`]: the same holes by inverse mapping into the layers' own views (their
+//!   images and depth), not their drawings into the composite;
 //! - [`completion`]: whatever is still empty (beyond the references, out of the EWA's reach,
 //!   unseen by every layer), from the farther side of the hole.
 //!
@@ -14,3 +16,4 @@ pub mod completion;
 pub mod crack;
 pub mod ewa;
 pub mod interlayer;
+pub mod layer_inverse;

@@ -40,6 +40,7 @@ use crate::transfer::TransferMap;
 
 use crate::composite::{Environment, LayerDrawing, PixelRect};
 use crate::fill::interlayer::{InterlayerScratch, InterlayerStats, fill_forward, fill_inverse};
+use crate::fill::layer_inverse::fill_inverse_layers;
 
 /// How a novel view is produced.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -73,8 +74,13 @@ pub enum InterlayerFill {
     /// Forward mapping of the layers' unexposed pixels.
     #[default]
     Forward,
-    /// Inverse mapping by epipolar search.
+    /// Inverse mapping by epipolar search in the layers' drawings into the composite's
+    /// reference viewpoints (the data the forward fill transfers: on exact data the two agree).
     Inverse,
+    /// Inverse mapping by epipolar search in each layer's own reference views (its images and
+    /// depth), as the paper describes it ([`crate::fill::layer_inverse`]): free of the
+    /// composite's resampling, but every error of the layer's own depth shows in the hole.
+    InverseLayers,
 }
 
 /// Settings of an environment view.
@@ -465,6 +471,18 @@ impl EnvironmentRenderer {
                 &drawings,
                 settings.inverse_tolerance,
             )?,
+            InterlayerFill::InverseLayers => {
+                let placed: Vec<&[ReferenceView]> = (0..=max)
+                    .map(|id| env.placed_views(id as LayerId))
+                    .collect();
+                fill_inverse_layers(
+                    &mut out.frame,
+                    &self.mask,
+                    camera,
+                    &placed,
+                    settings.inverse_tolerance,
+                )?
+            }
             InterlayerFill::Off => InterlayerStats::default(),
         };
         Ok(())
