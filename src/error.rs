@@ -91,6 +91,19 @@ pub enum IbrError {
         /// The limit.
         limit: u64,
     },
+    /// A layer of a scene that failed (for the background, the whole scene fails with it): the
+    /// scene, the layer (`layer 0 (background "wall")`) and the error, kept as it was so it can
+    /// still be matched ([`IbrError::innermost`]).
+    #[error("scene {scene}: {layer}: {source}")]
+    Layer {
+        /// The scene file.
+        scene: PathBuf,
+        /// The layer, as errors name it ([`crate::scene::layer_label`]).
+        layer: String,
+        /// What went wrong.
+        #[source]
+        source: Box<IbrError>,
+    },
     /// A scene description that does not parse or refers to something that does not exist.
     #[error("scene {path}: {reason}")]
     Scene {
@@ -110,6 +123,14 @@ impl IbrError {
         IbrError::Io {
             path: path.into(),
             source,
+        }
+    }
+
+    /// The error inside any [`IbrError::Layer`] wrappers.
+    pub fn innermost(&self) -> &IbrError {
+        match self {
+            IbrError::Layer { source, .. } => source.innermost(),
+            e => e,
         }
     }
 

@@ -122,9 +122,10 @@ impl Limits {
 /// Which folders a scene's or a model's files may come from.
 ///
 /// A relative path resolves against the folder of the file that names it and must stay inside
-/// it once `.` and `..` are applied (a symbolic link inside the folder is followed: placing it
-/// there is the user's choice). Paths may also point inside one of [`FileAccess::roots`]; an
-/// absolute path elsewhere needs [`FileAccess::absolute`].
+/// it once `.` and `..` are applied, and again once the file system resolves its symbolic links
+/// (both the folder and the file are canonicalized): a link inside the folder that points out of
+/// it is refused like a `..` escape. Paths may also point inside one of [`FileAccess::roots`];
+/// an absolute path elsewhere, or any path at all, needs [`FileAccess::absolute`].
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FileAccess {
@@ -145,7 +146,8 @@ impl FileAccess {
 
     /// Where `file`, as written in `naming` (a scene or a model in folder `base`), is, with `.`
     /// and `..` applied ([`normalize`]); fails with [`IbrError::BadFile`] naming `naming` when it
-    /// leaves the allowed folders.
+    /// leaves the allowed folders, lexically or through a symbolic link. A file that does not
+    /// exist is only checked lexically (its reader then reports it missing, by its path).
     pub fn resolve(&self, naming: &Path, base: &Path, file: &Path) -> Result<PathBuf> {
         let joined = if file.is_absolute() {
             file.to_path_buf()
@@ -167,7 +169,9 @@ impl FileAccess {
         if allowed {
             // The path that was checked is the one opened (`a/..` is not resolved through the
             // file system, where `a` may be a link or missing).
-            Ok(normalize(&joined))
+            let checked = normalize(&joined);
+            self.check_links(naming, base, file, &checked)?;
+            Ok(checked)
         } else {
             let reason = if file.is_absolute() {
                 format!(
@@ -187,6 +191,38 @@ impl FileAccess {
             };
             Err(IbrError::bad_file(naming, reason))
         }
+    }
+}
+
+impl FileAccess {
+    /// Fails when `checked` (inside the allowed folders lexically) exists and its canonical
+    /// form, every symbolic link resolved, is in none of them: the base folder (for a relative
+    /// `file`) or a root, both canonicalized too (a folder reached through a link is compared by
+    /// where it really is).
+    fn check_links(&self, naming: &Path, base: &Path, file: &Path, checked: &Path) -> Result<()> {
+        let Ok(real) = std::fs::canonicalize(checked) else {
+            // Missing (or unreadable): nothing is read through it; the reader says why.
+            return Ok(());
+        };
+        let folder = if base.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            base
+        };
+        let inside = |dir: &Path| std::fs::canonicalize(dir).is_ok_and(|d| real.starts_with(d));
+        if (!file.is_absolute() && inside(folder)) || self.roots.iter().any(|r| inside(r)) {
+            return Ok(());
+        }
+        Err(IbrError::bad_file(
+            naming,
+            format!(
+                "the path {} leads through a symbolic link to {}, outside the folder {} (add the \
+                 folder it points to to FileAccess::roots, or set FileAccess::absolute)",
+                file.display(),
+                real.display(),
+                folder.display()
+            ),
+        ))
     }
 }
 
@@ -219,20 +255,9 @@ pub fn normalize(path: &Path) -> PathBuf {
 /// open handle, so a FIFO put in its place in between cannot block either. At most
 /// `max_bytes + 1` bytes are read, so a file that grows while it is read cannot exhaust memory.
 pub fn read_regular_file(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
-    let meta = std::fs::metadata(path).map_err(|e| IbrError::io(path, e))?;
-    check_regular(path, &meta)?;
-    Limits::check(path, "the file", "file_bytes", meta.len(), max_bytes)?;
-    let mut options = std::fs::OpenOptions::new();
-    options.read(true);
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::OpenOptionsExt;
-        options.custom_flags(libc::O_NONBLOCK);
-    }
-    let file = options.open(path).map_err(|e| IbrError::io(path, e))?;
-    let meta = file.metadata().map_err(|e| IbrError::io(path, e))?;
-    check_regular(path, &meta)?;
-    let mut bytes = Vec::with_capacity(meta.len().min(max_bytes) as usize);
+    let file = open_regular_file(path, max_bytes)?;
+    let len = file.metadata().map_err(|e| IbrError::io(path, e))?.len();
+    let mut bytes = Vec::with_capacity(len.min(max_bytes) as usize);
     file.take(max_bytes.saturating_add(1))
         .read_to_end(&mut bytes)
         .map_err(|e| IbrError::io(path, e))?;
@@ -244,6 +269,36 @@ pub fn read_regular_file(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
         max_bytes,
     )?;
     Ok(bytes)
+}
+
+/// Opens a file for reading when it is a regular file of at most `max_bytes` (its length when
+/// opened: [`read_regular_file`] also caps what it reads), checked before opening and again
+/// through the open handle; on Unix it is opened non-blocking, so nothing put in its place in
+/// between can block.
+pub fn open_regular_file(path: &Path, max_bytes: u64) -> Result<std::fs::File> {
+    check_regular_path(path, max_bytes)?;
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    let file = options.open(path).map_err(|e| IbrError::io(path, e))?;
+    let meta = file.metadata().map_err(|e| IbrError::io(path, e))?;
+    check_regular(path, &meta)?;
+    Limits::check(path, "the file", "file_bytes", meta.len(), max_bytes)?;
+    Ok(file)
+}
+
+/// Fails unless `path` (symbolic links followed) is a regular file of at most `max_bytes`,
+/// without opening it: [`IbrError::Io`] when it cannot be found, [`IbrError::BadFile`] for a
+/// FIFO, device, socket or directory, [`IbrError::Limit`] when it is too long. For readers that
+/// open files themselves (an asset source).
+pub fn check_regular_path(path: &Path, max_bytes: u64) -> Result<()> {
+    let meta = std::fs::metadata(path).map_err(|e| IbrError::io(path, e))?;
+    check_regular(path, &meta)?;
+    Limits::check(path, "the file", "file_bytes", meta.len(), max_bytes)
 }
 
 /// [`read_regular_file`] as UTF-8 text.

@@ -1009,6 +1009,14 @@ fn a_scene_with_a_missing_file_keeps_its_other_layers() {
     );
     std::fs::write(dir.join("broken.ibr.ron"), text).unwrap();
     let mut app = App::new();
+    // The background's absolute paths are allowed by naming their folder.
+    let limits = bevy_layered_ibr::limits::Limits {
+        files: bevy_layered_ibr::limits::FileAccess {
+            roots: vec![assets.into()],
+            absolute: false,
+        },
+        ..Default::default()
+    };
     app.add_plugins((
         MinimalPlugins,
         AssetPlugin {
@@ -1017,7 +1025,10 @@ fn a_scene_with_a_missing_file_keeps_its_other_layers() {
         },
         ImagePlugin::default(),
     ))
-    .add_plugins(LayeredIbrPlugin::default());
+    .add_plugins(LayeredIbrPlugin {
+        limits,
+        ..Default::default()
+    });
     app.update();
     let (scene, handle) = load_scene(&mut app, "broken.ibr.ron");
     let (view, transform) = app

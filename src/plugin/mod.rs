@@ -166,6 +166,9 @@ pub struct LayeredIbrPlugin {
     /// beside them). Default: the `file_path` of the app's `AssetPlugin` when it was added
     /// before this plugin, else Bevy's default asset folder.
     pub asset_root: Option<PathBuf>,
+    /// What the scene loader reads: sizes, budgets and where files may come from
+    /// ([`Limits`](crate::limits::Limits); default [`Limits::default`](crate::limits::Limits::default)).
+    pub limits: crate::limits::Limits,
 }
 
 impl Default for LayeredIbrPlugin {
@@ -174,6 +177,7 @@ impl Default for LayeredIbrPlugin {
             schedule: PostUpdate.intern(),
             scene_loader: true,
             asset_root: None,
+            limits: crate::limits::Limits::default(),
         }
     }
 }
@@ -232,6 +236,7 @@ impl Plugin for LayeredIbrPlugin {
             app.add_plugins(IbrScenePlugin {
                 schedule,
                 asset_root,
+                limits: self.limits.clone(),
             });
         } else {
             // The layer systems read scene assets; keep the asset type registered.

@@ -15,6 +15,7 @@
 //! [`IbrSource::Photographs`] and is registered on the async compute pool
 //! ([`IbrRegistration`](super::IbrRegistration)) while the rest of the scene renders.
 
+use std::cell::Cell;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -31,14 +32,19 @@ use bevy::ecs::schedule::InternedScheduleLabel;
 use bevy::log::error;
 use bevy::reflect::std_traits::ReflectDefault;
 use bevy::reflect::{Reflect, TypePath};
+use bevy::tasks::futures_lite::AsyncReadExt;
 use bevy::transform::components::Transform;
 
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::composite::{Environment, LayerSource};
 use crate::error::{IbrError, Result};
 use crate::layer::video::{Playback, VideoClip};
+use crate::limits::{Limits, check_regular_path};
 use crate::placement::Placement;
-use crate::scene::{LayerSourceDescription, PhotographsDescription, SceneDescription, SceneFiles};
+use crate::scene::{
+    LayerSourceDescription, PhotographsDescription, SceneDescription, SceneFiles, SceneUsage,
+    layer_label,
+};
 use crate::view::ViewSettings;
 
 use super::IbrSystems;
@@ -54,6 +60,9 @@ pub struct IbrScenePlugin {
     /// filesystem rather than through the asset reader: video clips, a glTF's external files,
     /// and the photographs of a photographs layer (registered, with the cache beside them).
     pub asset_root: Option<PathBuf>,
+    /// What the loader reads: bytes per file, image and scene budgets, where files may come
+    /// from ([`Limits::files`], checked against `asset_root`).
+    pub limits: Limits,
 }
 
 impl Plugin for IbrScenePlugin {
@@ -67,6 +76,7 @@ impl Plugin for IbrScenePlugin {
         app.init_asset::<IbrSceneAsset>()
             .register_asset_loader(IbrSceneLoader {
                 asset_root: self.asset_root.clone(),
+                limits: self.limits.clone(),
             })
             .add_systems(self.schedule, spawn_scenes.in_set(IbrSystems::SpawnScenes));
     }
@@ -171,9 +181,17 @@ impl IbrSceneAsset {
 }
 
 /// Loads `.ibr.ron` scene files (any RON scene when loaded as `Handle<IbrSceneAsset>`).
+///
+/// Everything is read under the plugin's [`Limits`]: the scene text and each layer file at most
+/// [`Limits::file_bytes`], images checked from their headers against the image, layer and scene
+/// budgets (counted over the whole scene), paths kept inside the scene's folder (lexically and
+/// through symbolic links, against the asset root). Before a layer file is asked of the asset
+/// source, its file under the asset root, when there is one, must be a regular file: a FIFO or
+/// a device is refused, not opened.
 #[derive(TypePath)]
 pub struct IbrSceneLoader {
     asset_root: Option<PathBuf>,
+    limits: Limits,
 }
 
 impl AssetLoader for IbrSceneLoader {
@@ -189,11 +207,13 @@ impl AssetLoader for IbrSceneLoader {
     ) -> Result<IbrSceneAsset> {
         let scene_path = ctx.path().clone_owned();
         let shown = PathBuf::from(scene_path.to_string());
+        let cap = self.limits.file_bytes;
         let mut bytes = Vec::new();
-        reader
+        AsyncReadExt::take(reader, cap.saturating_add(1))
             .read_to_end(&mut bytes)
             .await
             .map_err(|e| IbrError::io(&shown, e))?;
+        Limits::check(&shown, "the file", "file_bytes", bytes.len() as u64, cap)?;
         let text = std::str::from_utf8(&bytes)
             .map_err(|e| IbrError::bad_file(&shown, format!("not UTF-8 text: {e}")))?;
         let base = scene_path
@@ -201,7 +221,8 @@ impl AssetLoader for IbrSceneLoader {
             .parent()
             .map(Path::to_path_buf)
             .unwrap_or_default();
-        let description = SceneDescription::parse(text, &shown, base)?;
+        let description = SceneDescription::parse_with(text, &shown, base, &self.limits)?;
+        let usage = Cell::new(SceneUsage::default());
         let mut layers = Vec::with_capacity(description.layers.len());
         for i in 0..description.layers.len() {
             let layer = &description.layers[i];
@@ -215,16 +236,16 @@ impl AssetLoader for IbrSceneLoader {
             let built = match &layer.source {
                 // Registered by the plugin on the async compute pool once the layer is spawned,
                 // so that the scene (and the other layers) do not wait for it.
-                LayerSourceDescription::Photographs(_) => {
-                    description.local_photographs(i, &files).and_then(|p| {
+                LayerSourceDescription::Photographs(_) => description
+                    .local_photographs_counted(i, &files, &usage)
+                    .and_then(|p| {
                         photographs = Some(p);
                         Err(IbrError::Invalid(
                             "a photographs layer is registered by the plugin once spawned (see \
                              SceneLayer::photographs)"
                                 .into(),
                         ))
-                    })
-                }
+                    }),
                 LayerSourceDescription::Video(v) => {
                     description.load_video_with(i, &files).and_then(|clip| {
                         let clip = Arc::new(clip);
@@ -234,17 +255,18 @@ impl AssetLoader for IbrSceneLoader {
                     })
                 }
                 _ => match files.read_all(ctx, &scene_path, &description, i).await {
-                    Ok(()) => description.layer_source_with(i, &mut files),
+                    Ok(()) => description.layer_source_counted(i, &mut files, &usage),
                     Err(e) => Err(e),
                 },
             };
             let source = built.map_err(|e| {
                 let e = match e {
                     // Already names the scene and the layer.
-                    e @ IbrError::Scene { .. } => e,
-                    e => IbrError::Scene {
-                        path: shown.clone(),
-                        reason: format!("layer {i} ({:?}): {e}", layer.name),
+                    e @ (IbrError::Scene { .. } | IbrError::Layer { .. }) => e,
+                    e => IbrError::Layer {
+                        scene: shown.clone(),
+                        layer: layer_label(i, &layer.name),
+                        source: Box::new(e),
                     },
                 };
                 if photographs.is_none() {
@@ -303,10 +325,18 @@ impl AssetFiles {
                 scene_path.resolve_embed(&AssetPath::from_path(&file))
             };
             let shown = PathBuf::from(path.to_string());
+            let cap = scene.limits.file_bytes;
+            match check_regular_path(&self.local_checked(scene, &file)?, cap) {
+                // Not on the filesystem under the asset root: another kind of asset source
+                // (or missing), which reports it itself.
+                Ok(()) | Err(IbrError::Io { .. }) => {}
+                Err(e) => return Err(e),
+            }
             let bytes = ctx
                 .read_asset_bytes(path)
                 .await
                 .map_err(|e| IbrError::bad_file(&shown, format!("cannot read: {e}")))?;
+            Limits::check(&shown, "the file", "file_bytes", bytes.len() as u64, cap)?;
             self.read.insert(file, (bytes, shown));
         }
         Ok(())
@@ -327,6 +357,16 @@ impl SceneFiles for AssetFiles {
 
     fn local(&self, scene: &SceneDescription, file: &Path) -> PathBuf {
         self.asset_root.join(scene.resolve(file))
+    }
+
+    fn local_checked(&self, scene: &SceneDescription, file: &Path) -> Result<PathBuf> {
+        // The scene's folder as it is on the filesystem, so that symbolic links are resolved
+        // where they really are.
+        scene.limits.files.resolve(
+            &scene.source_path,
+            &self.asset_root.join(&scene.base_dir),
+            file,
+        )
     }
 }
 

@@ -20,7 +20,8 @@ use super::{
     register_pair_with_progress,
 };
 use crate::error::{IbrError, Result};
-use crate::io::{ColorImage, decode_color};
+use crate::io::{ColorImage, decode_color_with};
+use crate::limits::{Limits, read_regular_file};
 
 const MAGIC: &[u8] = b"bevy_layered_ibr registration 1\n";
 /// Name of the cache folder created beside image 1.
@@ -176,10 +177,6 @@ pub fn decode(bytes: &[u8], key: u64) -> Option<PairRegistration> {
     })
 }
 
-fn read(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| IbrError::io(path, e))
-}
-
 /// Writes an entry atomically (temporary file, then rename).
 fn write_entry(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     if let Some(dir) = path.parent() {
@@ -214,14 +211,27 @@ pub fn register_files_with_progress(
     settings: &RegistrationSettings,
     progress: &dyn Fn(Progress),
 ) -> Result<(ColorImage, ColorImage, PairRegistration, CacheStatus)> {
+    register_files_with_limits(path1, path2, settings, &Limits::default(), progress)
+}
+
+/// [`register_files_with_progress`] reading the images and the cache entry under `limits`
+/// (regular files only, at most [`Limits::file_bytes`], decoded within the image limits).
+pub fn register_files_with_limits(
+    path1: impl AsRef<Path>,
+    path2: impl AsRef<Path>,
+    settings: &RegistrationSettings,
+    limits: &Limits,
+    progress: &dyn Fn(Progress),
+) -> Result<(ColorImage, ColorImage, PairRegistration, CacheStatus)> {
     let (p1, p2) = (path1.as_ref(), path2.as_ref());
     settings.validate()?;
+    let read = |p: &Path| read_regular_file(p, limits.file_bytes);
     let (b1, b2) = (read(p1)?, read(p2)?);
-    let img1 = decode_color(&b1, p1)?;
-    let img2 = decode_color(&b2, p2)?;
+    let img1 = decode_color_with(&b1, p1, limits)?;
+    let img2 = decode_color_with(&b2, p2, limits)?;
     let key = cache_key(&b1, &b2, settings)?;
     let entry = cache_path(p1, p2, key);
-    if let Ok(bytes) = std::fs::read(&entry)
+    if let Ok(bytes) = read(&entry)
         && let Some(reg) = decode(&bytes, key)
         && (reg.flow.forward.width, reg.flow.forward.height)
             == (img1.width as usize, img1.height as usize)

@@ -67,7 +67,9 @@ use std::time::Instant;
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
-pub use cache::{CacheStatus, register_files, register_files_with_progress};
+pub use cache::{
+    CacheStatus, register_files, register_files_with_limits, register_files_with_progress,
+};
 pub use flow::{FlowField, FlowSettings, LevelTiming};
 pub use pair::{FocalEstimate, FundamentalSource, GeometrySettings, PairGeometry};
 pub use solve::Robust;

@@ -18,7 +18,7 @@ use crate::layer::cutout::{CutOut, DepthProfile};
 use crate::layer::depth::{DepthKind, DepthLayer, disparity_map_to_depth};
 use crate::layer::model::Model;
 use crate::layer::video::VideoClip;
-use crate::limits::{LAYER_BYTES_PER_PIXEL, Limits};
+use crate::limits::{LAYER_BYTES_PER_PIXEL, Limits, read_regular_file};
 use crate::placement::Placement;
 use crate::registration::Progress;
 
@@ -37,7 +37,7 @@ pub struct LayerFailure {
 
 impl std::fmt::Display for LayerFailure {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "layer {} ({:?}): {}", self.index, self.name, self.error)
+        write!(f, "{}: {}", layer_label(self.index, &self.name), self.error)
     }
 }
 
@@ -324,13 +324,49 @@ impl SceneDescription {
         index: usize,
         files: &mut dyn SceneFiles,
     ) -> Result<LayerSource> {
-        let scene = Cell::default();
-        self.source_with(index, files, self.background_focal(), &|_| (), &scene)
+        self.layer_source_counted(index, files, &Cell::default())
+    }
+
+    /// [`SceneDescription::layer_source_with`] with the images the layer reads added to
+    /// `usage`, the scene's running total against [`Limits::scene_pixels`] and
+    /// [`Limits::scene_bytes`]: give every layer of one scene the same cell (what
+    /// [`SceneDescription::build_environment`] does). Nothing is added when the layer fails.
+    pub fn layer_source_counted(
+        &self,
+        index: usize,
+        files: &mut dyn SceneFiles,
+        usage: &Cell<SceneUsage>,
+    ) -> Result<LayerSource> {
+        let before = usage.get();
+        self.source_with(index, files, self.background_focal(), &|_| (), usage)
             .map(|(source, _)| source)
+            .inspect_err(|_| usage.set(before))
+    }
+
+    /// [`SceneDescription::local_photographs`] with both photographs checked against the
+    /// limits from their headers and counted into `usage` (see
+    /// [`SceneDescription::layer_source_counted`]): regular files only, at most
+    /// [`Limits::file_bytes`], within the image, layer and scene budgets.
+    pub fn local_photographs_counted(
+        &self,
+        index: usize,
+        files: &dyn SceneFiles,
+        usage: &Cell<SceneUsage>,
+    ) -> Result<PhotographsDescription> {
+        let before = usage.get();
+        let budget = Budget::new(&self.limits, usage);
+        let p = self.local_photographs(index, files)?;
+        for path in [&p.image1, &p.image2] {
+            read_regular_file(path, self.limits.file_bytes)
+                .and_then(|bytes| budget.charge(&bytes, path))
+                .inspect_err(|_| usage.set(before))?;
+        }
+        Ok(p)
     }
 
     /// Layer `index`'s photographs as a description whose paths are on the local filesystem
-    /// (where the registration reads them and keeps its cache).
+    /// (where the registration reads them and keeps its cache), each refused unless it is
+    /// inside the folders [`Limits::files`] allows ([`SceneFiles::local_checked`]).
     pub fn local_photographs(
         &self,
         index: usize,
@@ -345,8 +381,8 @@ impl SceneDescription {
         self.validate_layer(index, layer)
             .map_err(|e| self.layer_error(index, e))?;
         let mut local = (**p).clone();
-        local.image1 = files.local(self, &p.image1);
-        local.image2 = files.local(self, &p.image2);
+        local.image1 = files.local_checked(self, &p.image1)?;
+        local.image2 = files.local_checked(self, &p.image2)?;
         Ok(local)
     }
 
@@ -358,8 +394,18 @@ impl SceneDescription {
         files: &dyn SceneFiles,
         progress: &dyn Fn(Progress),
     ) -> Result<(LayerSource, RegistrationReport)> {
-        let p = self.local_photographs(index, files)?;
-        let (views, report) = p.register(index as LayerId, progress)?;
+        self.register_photographs_counted(index, files, progress, &Cell::default())
+    }
+
+    fn register_photographs_counted(
+        &self,
+        index: usize,
+        files: &dyn SceneFiles,
+        progress: &dyn Fn(Progress),
+        usage: &Cell<SceneUsage>,
+    ) -> Result<(LayerSource, RegistrationReport)> {
+        let p = self.local_photographs_counted(index, files, usage)?;
+        let (views, report) = p.register_with(index as LayerId, &self.limits, progress)?;
         Ok((LayerSource::views(views), report))
     }
 
@@ -371,7 +417,7 @@ impl SceneDescription {
         files: &mut dyn SceneFiles,
         background_focal: Option<f64>,
         progress: &dyn Fn(Progress),
-        scene_usage: &Cell<Usage>,
+        scene_usage: &Cell<SceneUsage>,
     ) -> Result<(LayerSource, Option<RegistrationReport>)> {
         let budget = Budget::new(&self.limits, scene_usage);
         let layer = self.layer_at(index)?;
@@ -531,7 +577,8 @@ impl SceneDescription {
                 LayerSource::views(pair.reference_views(id)?.into())
             }
             LayerSourceDescription::Photographs(_) => {
-                let (source, report) = self.register_photographs(index, files, progress)?;
+                let (source, report) =
+                    self.register_photographs_counted(index, files, progress, scene_usage)?;
                 return Ok((source, Some(report)));
             }
             LayerSourceDescription::CutOut(_) => LayerSource::CutOut(Arc::new(self.cutout(
@@ -572,8 +619,9 @@ impl SceneDescription {
         };
         self.validate_layer(index, layer)
             .map_err(|e| self.layer_error(index, e))?;
-        self.resolve_checked(&v.clip)
-            .and_then(|_| VideoClip::load_with(files.local(self, &v.clip), &self.limits))
+        files
+            .local_checked(self, &v.clip)
+            .and_then(|clip| VideoClip::load_with(clip, &self.limits))
             .map_err(|e| self.layer_error(index, e))
     }
 
@@ -609,16 +657,27 @@ impl SceneDescription {
                 });
             }
         };
-        let (background, report) = self.source_with(
-            0,
-            files,
-            self.background_focal(),
-            &|p| progress(0, p),
-            &scene_usage,
-        )?;
+        // The background fixes the reference views: its failure is the scene's, named so.
+        let background_error = |e: IbrError| match e {
+            e @ (IbrError::Scene { .. } | IbrError::Layer { .. }) => e,
+            e => IbrError::Layer {
+                scene: self.source_path.clone(),
+                layer: layer_label(0, &first.name),
+                source: Box::new(e),
+            },
+        };
+        let (background, report) = self
+            .source_with(
+                0,
+                files,
+                self.background_focal(),
+                &|p| progress(0, p),
+                &scene_usage,
+            )
+            .map_err(background_error)?;
         record(0, report);
         let mut environment =
-            Environment::new(first.name.clone(), background).map_err(|e| self.layer_error(0, e))?;
+            Environment::new(first.name.clone(), background).map_err(background_error)?;
         // Cut-outs without a focal length take the background's, also where the scene does not
         // give it (photographs).
         let background_focal = environment
@@ -666,7 +725,7 @@ impl SceneDescription {
                 continue;
             };
             if index == 0 {
-                return Err(self.error(format!("layer 0 ({:?}): {error}", first.name)));
+                return Err(self.error(format!("{}: {error}", layer_label(0, &first.name))));
             }
             failures.push(LayerFailure {
                 index,
@@ -691,9 +750,11 @@ impl SceneDescription {
     }
 }
 
-/// Pixels and estimated bytes the images read so far take.
-#[derive(Clone, Copy, Debug, Default)]
-pub(super) struct Usage {
+/// Pixels and estimated bytes the images a scene's layers read so far take: the running total
+/// checked against [`Limits::scene_pixels`] and [`Limits::scene_bytes`] (see
+/// [`SceneDescription::layer_source_counted`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SceneUsage {
     pixels: u64,
     bytes: u64,
 }
@@ -702,12 +763,12 @@ pub(super) struct Usage {
 /// headers before each is decoded.
 pub(super) struct Budget<'a> {
     limits: &'a Limits,
-    scene: &'a Cell<Usage>,
-    layer: Cell<Usage>,
+    scene: &'a Cell<SceneUsage>,
+    layer: Cell<SceneUsage>,
 }
 
 impl<'a> Budget<'a> {
-    fn new(limits: &'a Limits, scene: &'a Cell<Usage>) -> Self {
+    fn new(limits: &'a Limits, scene: &'a Cell<SceneUsage>) -> Self {
         Budget {
             limits,
             scene,
@@ -719,7 +780,7 @@ impl<'a> Budget<'a> {
     fn charge(&self, bytes: &[u8], path: &Path) -> Result<()> {
         let header = probe_image(bytes, path, self.limits)?;
         let pixels = header.pixels();
-        let add = |u: Usage| Usage {
+        let add = |u: SceneUsage| SceneUsage {
             pixels: u.pixels.saturating_add(pixels),
             bytes: u
                 .bytes

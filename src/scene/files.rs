@@ -21,6 +21,13 @@ pub trait SceneFiles {
     fn read(&mut self, scene: &SceneDescription, file: &Path) -> Result<(Vec<u8>, PathBuf)>;
     /// Where `file` (as the scene writes it) is on the local filesystem.
     fn local(&self, scene: &SceneDescription, file: &Path) -> PathBuf;
+    /// [`SceneFiles::local`], refused with an error naming the scene when `file` leaves the
+    /// folders the scene's [`Limits::files`](crate::limits::Limits) allows (lexically or through
+    /// a symbolic link; see [`FileAccess::resolve`](crate::limits::FileAccess::resolve)).
+    fn local_checked(&self, scene: &SceneDescription, file: &Path) -> Result<PathBuf> {
+        scene.resolve_checked(file)?;
+        Ok(self.local(scene, file))
+    }
 }
 
 /// The files of a scene on the filesystem, relative to [`SceneDescription::base_dir`] and
@@ -38,5 +45,9 @@ impl SceneFiles for SceneDirectory {
 
     fn local(&self, scene: &SceneDescription, file: &Path) -> PathBuf {
         scene.resolve(file)
+    }
+
+    fn local_checked(&self, scene: &SceneDescription, file: &Path) -> Result<PathBuf> {
+        scene.resolve_checked(file)
     }
 }

@@ -97,3 +97,4 @@ pub use path::*;
 pub use photographs::*;
 pub use save::*;
 pub use schema::*;
+pub use validate::*;

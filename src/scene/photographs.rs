@@ -9,9 +9,10 @@ use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result, ensure_finite};
 use crate::frame::{LayerId, ReferenceView};
 use crate::layer::correspondence::{CorrespondenceLayer, PairSettings};
+use crate::limits::{Limits, open_regular_file};
 use crate::registration::{
     CacheStatus, FocalEstimate, PairGeometry, Progress, RegistrationSettings,
-    register_files_with_progress,
+    register_files_with_limits,
 };
 
 use super::*;
@@ -97,10 +98,16 @@ impl PhotographsDescription {
         if let Some(k1) = self.intrinsics1 {
             s.geometry.intrinsics = Some([k1, self.intrinsics2.unwrap_or(k1)]);
         } else if let Some(f) = self.focal {
-            let (w, h) = image::image_dimensions(&self.image1).map_err(|e| match e {
-                image::ImageError::IoError(io) => IbrError::io(&self.image1, io),
-                other => IbrError::bad_file(&self.image1, other.to_string()),
-            })?;
+            // Opened as a regular file only: a FIFO's `open` would block here.
+            let file = open_regular_file(&self.image1, Limits::default().file_bytes)?;
+            let (w, h) = image::ImageReader::new(std::io::BufReader::new(file))
+                .with_guessed_format()
+                .map_err(|e| IbrError::io(&self.image1, e))?
+                .into_dimensions()
+                .map_err(|e| match e {
+                    image::ImageError::IoError(io) => IbrError::io(&self.image1, io),
+                    other => IbrError::bad_file(&self.image1, other.to_string()),
+                })?;
             let k = Intrinsics::new(f, DVec2::new(w as f64 / 2.0, h as f64 / 2.0));
             s.geometry.intrinsics = Some([k, k]);
         }
@@ -110,7 +117,8 @@ impl PhotographsDescription {
     /// Registers the photographs (or reads the registration from the cache beside `image1`)
     /// and builds the layer's two reference views, covered pixels tagged `id`, camera 2 at
     /// `baseline` from camera 1. `progress` is called on this thread (see
-    /// [`register_files_with_progress`]). The paths are used as they are (resolve them first).
+    /// [`register_files_with_limits`]). The paths are used as they are (resolve them first),
+    /// under the default [`Limits`].
     ///
     /// Errors name the photographs: [`IbrError::Io`] or [`IbrError::BadFile`] for a missing or
     /// bad file, [`IbrError::SizeMismatch`] for photographs of different sizes,
@@ -119,6 +127,17 @@ impl PhotographsDescription {
     pub fn register(
         &self,
         id: LayerId,
+        progress: &dyn Fn(Progress),
+    ) -> Result<(Vec<ReferenceView>, RegistrationReport)> {
+        self.register_with(id, &Limits::default(), progress)
+    }
+
+    /// [`PhotographsDescription::register`] reading the photographs under `limits` (see
+    /// [`register_files_with_limits`]).
+    pub fn register_with(
+        &self,
+        id: LayerId,
+        limits: &Limits,
         progress: &dyn Fn(Progress),
     ) -> Result<(Vec<ReferenceView>, RegistrationReport)> {
         let start = Instant::now();
@@ -132,7 +151,7 @@ impl PhotographsDescription {
         };
         let settings = self.registration_settings()?;
         let (img1, img2, reg, cache) =
-            register_files_with_progress(p1, p2, &settings, progress).map_err(name_both)?;
+            register_files_with_limits(p1, p2, &settings, limits, progress).map_err(name_both)?;
         let size = (img1.width, img1.height);
         let (c1, c2) = reg.cameras();
         let c2 = Camera::new(

@@ -74,7 +74,7 @@ impl SceneDescription {
 
     pub(super) fn layer_error(&self, i: usize, e: IbrError) -> IbrError {
         let name = self.layers.get(i).map_or("?", |l| l.name.as_str());
-        self.error(format!("layer {i} ({name:?}): {e}"))
+        self.error(format!("{}: {e}", layer_label(i, name)))
     }
 
     /// Checks every number and setting of the scene without reading its files.
@@ -271,6 +271,16 @@ impl SceneDescription {
             check_intrinsics("intrinsics", k)?;
         }
         Ok(())
+    }
+}
+
+/// How errors name layer `index` called `name`: `layer 3 ("card")`, and for the background
+/// `layer 0 (background "wall")`, so that a failure that stops the whole scene says why it does.
+pub fn layer_label(index: usize, name: &str) -> String {
+    if index == 0 {
+        format!("layer 0 (background {name:?})")
+    } else {
+        format!("layer {index} ({name:?})")
     }
 }
 
