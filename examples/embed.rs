@@ -92,17 +92,18 @@ fn setup(mut commands: Commands, server: Res<AssetServer>) {
         Sprite::from_color(Color::srgb(0.9, 0.7, 0.2), Vec2::new(40.0, 60.0)),
         Transform::from_xyz(-300.0, -205.0, 1.0),
     ));
-    // The IBR environment: the scene's background, and a cut-out made of an image asset.
-    commands
+    // The IBR environment: the scene (its entity is the environment) and a cut-out made of an
+    // image asset, added to it.
+    let scene = commands
         .spawn(IbrScene(server.load("motorcycle.ron")))
-        .observe(add_view);
+        .observe(add_view)
+        .id();
     commands.spawn((
         FollowsPlayer,
-        IbrLayer::from_image(
-            "logo",
-            ImageCutOut::new(server.load("cutouts/logo.png"), 2.0),
-        ),
+        Name::new("logo"),
+        IbrLayer::from_image(ImageCutOut::new(server.load("cutouts/logo.png"), 2.0)),
         Transform::default(),
+        LayerOf(scene),
     ));
     // The UI panel the view will be shown in.
     commands
@@ -137,7 +138,7 @@ fn setup(mut commands: Commands, server: Res<AssetServer>) {
     ));
 }
 
-/// Once the scene's layers are spawned, a view from its first camera-path pose.
+/// Once the scene's layers are spawned, a view of it from its first camera-path pose.
 fn add_view(
     spawned: On<SceneSpawned>,
     mut commands: Commands,
@@ -149,7 +150,7 @@ fn add_view(
         .ok()
         .and_then(|s| assets.get(&s.0));
     if let Some((view, transform)) = asset.and_then(|a| a.view(Some((360, 243)), 0)) {
-        commands.spawn((view, transform));
+        commands.spawn((view, transform, ViewOf(spawned.entity)));
     }
 }
 

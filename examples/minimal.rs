@@ -28,10 +28,10 @@ fn main() {
 
 fn setup(mut commands: Commands, server: Res<AssetServer>) {
     commands.spawn(Camera2d);
-    // The scene's layers are spawned as children once it has loaded...
+    // The scene entity is an environment; its layers are spawned once it has loaded...
     commands
         .spawn(IbrScene(server.load("motorcycle.ron")))
-        // ...then a view from the first pose of its camera path joins them.
+        // ...then a view of it from the first pose of its camera path.
         .observe(
             |spawned: On<SceneSpawned>,
              mut commands: Commands,
@@ -42,7 +42,7 @@ fn setup(mut commands: Commands, server: Res<AssetServer>) {
                     .ok()
                     .and_then(|s| assets.get(&s.0));
                 if let Some(view) = asset.and_then(|a| a.view(None, 0)) {
-                    commands.spawn(view);
+                    commands.spawn((view, ViewOf(spawned.entity)));
                 }
             },
         );

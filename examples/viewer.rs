@@ -158,21 +158,23 @@ fn add_viewer(app: &mut App, args: Args, scene_file: String) {
         .insert_resource(args)
         .init_resource::<Control>()
         .add_systems(Startup, setup)
+        .add_observer(background_registered)
+        .add_observer(show_view)
         .add_systems(
             Update,
             (
-                spawn_view_when_loaded,
                 select_layer,
                 move_camera,
                 move_layer,
                 switch_settings,
                 save_scene,
                 fit_sprite,
-                update_hud,
                 screenshot_and_exit,
             )
                 .chain(),
-        );
+        )
+        // The HUD shows this frame's render, so it runs after the plugin's stages.
+        .add_systems(PostUpdate, update_hud.after(IbrSystems::Diagnostics));
 }
 
 #[derive(Resource)]
@@ -210,7 +212,12 @@ fn setup(
 ) {
     commands.spawn((Camera2d, DebandDither::Disabled));
     control.scene = server.load(file.0.clone());
-    control.scene_entity = Some(commands.spawn(IbrScene(control.scene.clone())).id());
+    control.scene_entity = Some(
+        commands
+            .spawn(IbrScene(control.scene.clone()))
+            .observe(scene_spawned)
+            .id(),
+    );
     control.hud_visible = args.hud;
     commands.spawn((
         Hud,
@@ -236,29 +243,17 @@ fn setup(
     ));
 }
 
-// A Bevy system: its parameters are what it reads.
-#[allow(clippy::too_many_arguments)]
-fn spawn_view_when_loaded(
+/// The scene has spawned (an observer on the scene entity): the view is spawned now, or, for a
+/// photographs background, once it is registered ([`background_registered`]).
+fn scene_spawned(
+    spawned: On<SceneSpawned>,
     mut commands: Commands,
     mut control: ResMut<Control>,
     scenes: Res<Assets<IbrSceneAsset>>,
-    spawned: Query<Option<&LayerError>, With<IbrSceneSpawned>>,
-    mut images: ResMut<Assets<Image>>,
     args: Res<Args>,
-    env: Res<IbrEnvironment>,
-    background: Query<&IbrRegistration, With<Background>>,
     mut exit: MessageWriter<AppExit>,
 ) {
-    if control.view.is_some() {
-        return;
-    }
-    let Some(scene_entity) = control.scene_entity else {
-        return;
-    };
-    let Ok(error) = spawned.get(scene_entity) else {
-        return;
-    };
-    if let Some(e) = error {
+    if let Some(e) = &spawned.error {
         eprintln!("viewer: {e}");
         exit.write(AppExit::error());
         return;
@@ -266,34 +261,59 @@ fn spawn_view_when_loaded(
     let Some(asset) = scenes.get(&control.scene) else {
         return;
     };
-    let view = asset.view(args.size, args.frame).or_else(|| {
-        // A photographs background has cameras once it is registered.
-        env.environment()
-            .and_then(|e| asset.view_in(e, args.size, args.frame))
-    });
-    let Some((view, transform)) = view else {
-        let registering = asset
-            .layers
-            .first()
-            .is_some_and(|l| l.photographs.is_some());
-        if let Some(e) = background.iter().find_map(IbrRegistration::error) {
-            eprintln!("viewer: the background did not register: {e}");
-        } else if registering {
-            // Still registering: the HUD shows the progress.
-            return;
-        } else {
-            eprintln!("viewer: the scene's background layer did not load");
-        }
+    if let Some((view, transform)) = asset.view(args.size, args.frame) {
+        spawn_view(&mut commands, &mut control, asset, &args, view, transform);
+    } else if asset.layers.first().is_none_or(|l| l.photographs.is_none()) {
+        eprintln!("viewer: the scene's background layer did not load");
         exit.write(AppExit::error());
+    }
+    // Otherwise the background registers on the async pool; the HUD shows the progress.
+}
+
+/// A photographs layer finished registering (an observer): when it is the background and no
+/// view exists yet, the view is made from the cameras the registration found.
+fn background_registered(
+    finished: On<RegistrationFinished>,
+    mut commands: Commands,
+    mut control: ResMut<Control>,
+    scenes: Res<Assets<IbrSceneAsset>>,
+    args: Res<Args>,
+    background: Query<&IbrRegistration, With<Background>>,
+    mut exit: MessageWriter<AppExit>,
+) {
+    let Ok(registration) = background.get(finished.entity) else {
         return;
     };
-    let image = images.add(new_view_image(view.width, view.height, view.background));
-    // An odd size would put pixel centres on window pixel edges.
-    let offset = Vec3::new(
-        (view.width % 2) as f32 * 0.5,
-        -((view.height % 2) as f32 * 0.5),
-        0.0,
-    );
+    if control.view.is_some() {
+        return;
+    }
+    let view = scenes.get(&control.scene).and_then(|asset| {
+        let source = registration.source()?;
+        Some((asset, asset.view_with(source, args.size, args.frame)?))
+    });
+    match (&finished.result, view) {
+        (Ok(_), Some((asset, (view, transform)))) => {
+            spawn_view(&mut commands, &mut control, asset, &args, view, transform)
+        }
+        (Err(e), _) => {
+            eprintln!("viewer: the background did not register: {e}");
+            exit.write(AppExit::error());
+        }
+        (Ok(_), None) => {
+            eprintln!("viewer: the registered background has no reference view");
+            exit.write(AppExit::error());
+        }
+    }
+}
+
+fn spawn_view(
+    commands: &mut Commands,
+    control: &mut Control,
+    asset: &IbrSceneAsset,
+    args: &Args,
+    view: IbrView,
+    transform: Transform,
+) {
     println!(
         "viewer: {} layers, view {}x{} at frame {} of the camera path",
         asset.layers.len(),
@@ -302,14 +322,32 @@ fn spawn_view_when_loaded(
         args.frame
     );
     control.path_time = args.frame as f32;
-    control.view = Some(
-        commands
-            .spawn((view, transform, IbrViewImage(image.clone())))
-            .id(),
+    let mut entity = commands.spawn((view, transform));
+    if let Some(scene) = control.scene_entity {
+        entity.insert(ViewOf(scene));
+    }
+    control.view = Some(entity.id());
+}
+
+/// Shows a view on a sprite as soon as it is spawned (an observer): the plugin has given it its
+/// image then.
+fn show_view(
+    added: On<Add, IbrView>,
+    mut commands: Commands,
+    views: Query<(&IbrView, &IbrViewImage)>,
+) {
+    let Ok((view, image)) = views.get(added.entity) else {
+        return;
+    };
+    // An odd size would put pixel centres on window pixel edges.
+    let offset = Vec3::new(
+        (view.width % 2) as f32 * 0.5,
+        -((view.height % 2) as f32 * 0.5),
+        0.0,
     );
     commands.spawn((
         ViewSprite,
-        Sprite::from_image(image),
+        Sprite::from_image(image.0.clone()),
         Transform::from_translation(offset),
     ));
 }
@@ -318,8 +356,11 @@ fn select_layer(
     keys: Res<ButtonInput<KeyCode>>,
     mut control: ResMut<Control>,
     layers: Query<(Entity, &IbrLayerId, &Transform), (With<IbrLayer>, Without<Background>)>,
-    env: Res<IbrEnvironment>,
+    environments: Query<&IbrEnvironment>,
 ) {
+    let Some(env) = control.scene_entity.and_then(|e| environments.get(e).ok()) else {
+        return;
+    };
     if keys.just_pressed(KeyCode::Escape) {
         control.selected = None;
     }
@@ -336,7 +377,7 @@ fn select_layer(
         None => all.first(),
         Some(i) => all.get(i + 1),
     };
-    control.selected = next.map(|&(id, e, t)| (e, layer_pivot(&env, id, &t)));
+    control.selected = next.map(|&(id, e, t)| (e, layer_pivot(env, id, &t)));
 }
 
 /// The middle of a layer's covered pixels, in the layer's own Bevy frame: turns and scaling
@@ -531,15 +572,15 @@ fn move_layer(
     }
 }
 
-/// F2: writes the scene file with each moved layer's pose (layers are the scene entity's
-/// children in the scene's order; one whose `Transform` is still the scene's keeps its pose as
+/// F2: writes the scene file with each moved layer's pose (the scene entity's layers are in the
+/// scene's order; one whose `Transform` is still the scene's keeps its pose as
 /// written, the background is never moved).
 fn save_scene(
     keys: Res<ButtonInput<KeyCode>>,
     args: Res<Args>,
     mut control: ResMut<Control>,
     scenes: Res<Assets<IbrSceneAsset>>,
-    children: Query<&Children>,
+    scene_layers: Query<&EnvironmentLayers>,
     layers: Query<&Transform, With<IbrLayer>>,
 ) {
     if !keys.just_pressed(KeyCode::F2) {
@@ -549,7 +590,10 @@ fn save_scene(
         return;
     };
     let mut description = asset.description.clone();
-    let layer_entities = children.get(root).map(|c| c.to_vec()).unwrap_or_default();
+    let layer_entities = scene_layers
+        .get(root)
+        .map(|c| c.to_vec())
+        .unwrap_or_default();
     let result = layer_entities
         .iter()
         .enumerate()
@@ -664,8 +708,8 @@ fn update_hud(
     control: Res<Control>,
     stats: Res<IbrStats>,
     views: Query<(&IbrView, &IbrViewOutput)>,
-    layers: Query<(&IbrLayer, Option<&LayerError>)>,
-    registrations: Query<(&IbrLayer, &IbrRegistration)>,
+    layers: Query<(&Name, Option<&LayerError>), With<IbrLayer>>,
+    registrations: Query<(&Name, &IbrRegistration)>,
     mut hud: Query<&mut Text, With<Hud>>,
 ) {
     if !control.hud_visible {
@@ -682,7 +726,7 @@ fn update_hud(
             let stage = r.stage.map_or("starting".into(), |s| format!("{s:?}"));
             format!(
                 "\nregistering \"{}\": {:.0} % ({stage})",
-                l.name,
+                l.as_str(),
                 100.0 * r.fraction
             )
         })
@@ -700,8 +744,8 @@ fn update_hud(
         .selected
         .and_then(|(e, _)| layers.get(e).ok())
         .map(|(l, err)| match err {
-            Some(e) => format!("layer \"{}\": {e}", l.name),
-            None => format!("layer \"{}\"", l.name),
+            Some(e) => format!("layer \"{}\": {e}", l.as_str()),
+            None => format!("layer \"{}\"", l.as_str()),
         })
         .unwrap_or_else(|| "camera".into());
     let failed = layers.iter().filter(|(_, e)| e.is_some()).count();

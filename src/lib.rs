@@ -90,11 +90,11 @@ pub mod prelude {
     pub use crate::holes::HoleKind;
     pub use crate::placement::Placement;
     pub use crate::plugin::{
-        Background, IbrEnvironment, IbrLayer, IbrLayerId, IbrRegistration, IbrScene, IbrSceneAsset,
-        IbrSceneSpawned, IbrSource, IbrStats, IbrStatsPlugin, IbrSystems, IbrView, IbrViewImage,
-        IbrViewOutput, ImageCutOut, LayerError, LayeredIbrPlugin, ReferenceIndex,
-        RegistrationFinished, SceneSpawned, SourceProvider, ViewOverlay, ibr_task_pool_options,
-        new_view_image,
+        Background, DefaultEnvironment, EnvironmentLayers, EnvironmentViews, IbrEnvironment,
+        IbrLayer, IbrLayerId, IbrRegistration, IbrScene, IbrSceneAsset, IbrSceneSpawned, IbrSource,
+        IbrStats, IbrStatsPlugin, IbrSystems, IbrView, IbrViewImage, IbrViewOutput, ImageCutOut,
+        LayerError, LayerOf, LayeredIbrPlugin, ReferenceIndex, RegistrationFinished, SceneSpawned,
+        SourceProvider, ViewOf, ViewOverlay, ibr_task_pool_options, new_view_image,
     };
     pub use crate::scene::{PhotographsDescription, SceneDescription};
     pub use crate::view::{InterlayerFill, RenderMethod, RenderSettings, ViewSettings};

@@ -107,7 +107,11 @@ fn headless(env: &mut Environment, camera: &vision::Camera, settings: &ViewSetti
 }
 
 fn ibr_env(app: &App) -> &IbrEnvironment {
-    app.world().resource::<IbrEnvironment>()
+    testing::only_environment(app.world()).expect("the app has one environment")
+}
+
+fn layer_id(app: &App, layer: Entity) -> Option<u16> {
+    app.world().get::<IbrLayerId>(layer).map(|id| id.0)
 }
 
 fn stats(app: &App) -> &IbrStats {
@@ -115,9 +119,8 @@ fn stats(app: &App) -> &IbrStats {
 }
 
 fn draws(app: &App, layer: Entity) -> u64 {
-    let state = ibr_env(app);
-    let id = state.layer_id(layer).expect("layer is in the environment");
-    state.environment().unwrap().draw_count(id)
+    let id = layer_id(app, layer).expect("layer is in the environment");
+    ibr_env(app).environment().unwrap().draw_count(id)
 }
 
 fn differing_pixels(a: &[u8], b: &[u8]) -> usize {
@@ -133,16 +136,21 @@ fn composite_is_rebuilt_only_for_changed_layers() {
     let mut app = app();
     let bg = app
         .world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background))
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background))
         .id();
     let front = app
         .world_mut()
-        .spawn((IbrLayer::new("card", card(2.5, 1.0)), Transform::IDENTITY))
+        .spawn((
+            Name::new("card"),
+            IbrLayer::new(card(2.5, 1.0)),
+            Transform::IDENTITY,
+        ))
         .id();
     let side = app
         .world_mut()
         .spawn((
-            IbrLayer::new("side card", card(3.0, 2.0)),
+            Name::new("side card"),
+            IbrLayer::new(card(3.0, 2.0)),
             Transform::from_xyz(-0.6, 0.3, 0.0),
         ))
         .id();
@@ -187,7 +195,8 @@ fn composite_is_rebuilt_only_for_changed_layers() {
     let third = app
         .world_mut()
         .spawn((
-            IbrLayer::new("third", card(4.0, 3.0)),
+            Name::new("third"),
+            IbrLayer::new(card(4.0, 3.0)),
             Transform::from_xyz(0.5, -0.4, 0.0),
         ))
         .id();
@@ -200,7 +209,7 @@ fn composite_is_rebuilt_only_for_changed_layers() {
     );
 
     // A layer is removed: the composite is merged again without redrawing anyone.
-    let side_id = ibr_env(&app).layer_id(side).unwrap();
+    let side_id = layer_id(&app, side).unwrap();
     app.world_mut().despawn(side);
     app.update();
     assert_eq!(stats(&app).composite_rebuilds, 4);
@@ -234,12 +243,16 @@ fn composite_is_rebuilt_only_for_changed_layers() {
 fn view_pixels_equal_the_headless_render() {
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
     // Bevy axes: right 0.25, up 0.125, toward the viewer 0.5 (dyadic: exact in f32).
     let card_transform = Transform::from_xyz(0.25, 0.125, 0.5);
     let card_e = app
         .world_mut()
-        .spawn((IbrLayer::new("card", card(2.5, 1.0)), card_transform))
+        .spawn((
+            Name::new("card"),
+            IbrLayer::new(card(2.5, 1.0)),
+            card_transform,
+        ))
         .id();
     // The view: right 0.0625, up 0.03125, forward 0.25.
     let view = spawn_view(&mut app, Transform::from_xyz(0.0625, 0.03125, -0.25));
@@ -294,14 +307,14 @@ fn view_pixels_equal_the_headless_render() {
 fn rotated_and_scaled_layers_match_the_library() {
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
     let t = Transform {
         translation: Vec3::new(0.1, -0.05, 0.3),
         rotation: Quat::from_rotation_y(0.2) * Quat::from_rotation_x(-0.1),
         scale: Vec3::splat(1.2),
     };
     app.world_mut()
-        .spawn((IbrLayer::new("card", card(2.5, 1.0)), t));
+        .spawn((Name::new("card"), IbrLayer::new(card(2.5, 1.0)), t));
     let view_t = Transform::from_xyz(0.05, 0.0, 0.0).with_rotation(Quat::from_rotation_y(0.03));
     let view = spawn_view(&mut app, view_t);
     app.update();
@@ -335,12 +348,13 @@ fn rotated_and_scaled_layers_match_the_library() {
 fn reference_index_selects_the_source() {
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
     let frames = vec![card(2.5, 1.0), card(2.0, 5.0), card(3.5, 9.0)];
     let layer = app
         .world_mut()
         .spawn((
-            IbrLayer::indexed("video", frames.clone()),
+            Name::new("video"),
+            IbrLayer::indexed(frames.clone()),
             ReferenceIndex(0),
         ))
         .id();
@@ -394,16 +408,21 @@ fn reference_index_selects_the_source() {
 fn a_failing_layer_gets_an_error_and_the_others_render() {
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
     let good = app
         .world_mut()
-        .spawn((IbrLayer::new("card", card(2.5, 1.0)), Transform::IDENTITY))
+        .spawn((
+            Name::new("card"),
+            IbrLayer::new(card(2.5, 1.0)),
+            Transform::IDENTITY,
+        ))
         .id();
     // Behind the reference cameras: drawing it fails inside the environment.
     let behind = app
         .world_mut()
         .spawn((
-            IbrLayer::new("behind", card(2.0, 4.0)),
+            Name::new("behind"),
+            IbrLayer::new(card(2.0, 4.0)),
             Transform::from_xyz(0.0, 0.0, 10.0),
         ))
         .id();
@@ -411,7 +430,8 @@ fn a_failing_layer_gets_an_error_and_the_others_render() {
     let squashed = app
         .world_mut()
         .spawn((
-            IbrLayer::new("squashed", card(3.0, 6.0)),
+            Name::new("squashed"),
+            IbrLayer::new(card(3.0, 6.0)),
             Transform::from_scale(Vec3::new(1.0, 0.5, 1.0)),
         ))
         .id();
@@ -419,14 +439,18 @@ fn a_failing_layer_gets_an_error_and_the_others_render() {
     let nan = app
         .world_mut()
         .spawn((
-            IbrLayer::new("nan", card(3.0, 7.0)),
+            Name::new("nan"),
+            IbrLayer::new(card(3.0, 7.0)),
             Transform::from_xyz(f32::NAN, 0.0, 0.0),
         ))
         .id();
     // A source with no view at all.
     let empty = app
         .world_mut()
-        .spawn(IbrLayer::new("empty", LayerSource::views(vec![])))
+        .spawn((
+            Name::new("empty"),
+            IbrLayer::new(LayerSource::views(vec![])),
+        ))
         .id();
     let view = spawn_view(&mut app, Transform::IDENTITY);
     app.update();
@@ -475,7 +499,7 @@ fn background_problems_do_not_panic() {
     // Layers but no background: the view shows its background colour and reports why.
     let card_e = app
         .world_mut()
-        .spawn(IbrLayer::new("card", card(2.5, 1.0)))
+        .spawn((Name::new("card"), IbrLayer::new(card(2.5, 1.0))))
         .id();
     app.update();
     let bytes = image_bytes(&app, view);
@@ -491,7 +515,7 @@ fn background_problems_do_not_panic() {
     // A background arrives: everything is drawn.
     let bg = app
         .world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background))
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background))
         .id();
     app.update();
     assert!(
@@ -506,7 +530,11 @@ fn background_problems_do_not_panic() {
     // A second background is refused; the first stays.
     let second = app
         .world_mut()
-        .spawn((IbrLayer::new("plane 2", background()), Background))
+        .spawn((
+            Name::new("plane 2"),
+            IbrLayer::new(background()),
+            Background,
+        ))
         .id();
     app.update();
     let e = &app.world().get::<LayerError>(second).unwrap().0;
@@ -516,7 +544,7 @@ fn background_problems_do_not_panic() {
     app.world_mut().entity_mut(second).remove::<Background>();
     app.update();
     assert!(app.world().get::<LayerError>(second).is_none());
-    assert!(ibr_env(&app).layer_id(second).is_some());
+    assert!(layer_id(&app, second).is_some());
 
     // A background whose source is bad: error on it, views show their background colour.
     app.world_mut().get_mut::<IbrLayer>(bg).unwrap().source =
@@ -549,9 +577,12 @@ fn background_problems_do_not_panic() {
 fn two_views_render_at_once() {
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
-    app.world_mut()
-        .spawn((IbrLayer::new("card", card(2.5, 1.0)), Transform::IDENTITY));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
+    app.world_mut().spawn((
+        Name::new("card"),
+        IbrLayer::new(card(2.5, 1.0)),
+        Transform::IDENTITY,
+    ));
     // A stereo pair 6.25 cm apart; the right one fills interlayer holes by inverse mapping and
     // the left one by the direct method.
     let left = spawn_view(&mut app, Transform::from_xyz(-0.03125, 0.0, 0.0));
@@ -619,9 +650,12 @@ fn two_views_render_at_once() {
 fn hole_overlay_paints_hole_kinds() {
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
-    app.world_mut()
-        .spawn((IbrLayer::new("card", card(1.5, 1.0)), Transform::IDENTITY));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
+    app.world_mut().spawn((
+        Name::new("card"),
+        IbrLayer::new(card(1.5, 1.0)),
+        Transform::IDENTITY,
+    ));
     // Far to the side: the card uncovers the plane (interlayer holes) and the view sees past the
     // references' border (exterior holes).
     let view = app
@@ -675,9 +709,12 @@ fn views_have_their_image_at_spawn_and_frame_work_reaches_bevy_diagnostics() {
 
     // Far to the side of a card: interlayer and exterior holes.
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
-    app.world_mut()
-        .spawn((IbrLayer::new("card", card(1.5, 1.0)), Transform::IDENTITY));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
+    app.world_mut().spawn((
+        Name::new("card"),
+        IbrLayer::new(card(1.5, 1.0)),
+        Transform::IDENTITY,
+    ));
     app.update();
     // The first render wrote into that image.
     assert_eq!(app.world().get::<IbrViewImage>(view).unwrap().0, handle);
@@ -730,7 +767,7 @@ fn plugin_types_are_registered_for_reflection() {
 
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
     let view = spawn_view(&mut app, Transform::IDENTITY);
     app.update();
     assert_eq!(stats(&app).frame.views, 1);
@@ -796,7 +833,7 @@ fn plugin_types_are_registered_for_reflection() {
 fn user_images_are_written_in_place_and_resized() {
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
     let handle = app
         .world_mut()
         .resource_mut::<Assets<Image>>()
@@ -856,11 +893,12 @@ fn providers_and_inactive_views() {
     }
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
     let layer = app
         .world_mut()
         .spawn((
-            IbrLayer::provided("provided", Arc::new(Depths)),
+            Name::new("provided"),
+            IbrLayer::provided(Arc::new(Depths)),
             ReferenceIndex(1),
         ))
         .id();
@@ -901,7 +939,10 @@ fn load_scene(app: &mut App, path: &str) -> (Entity, Handle<IbrSceneAsset>) {
     // and the entity's error when the asset failed.
     let failed = app.world().get::<LayerError>(scene).is_some();
     assert_eq!(spawned.error.is_some(), failed);
-    let children = app.world().get::<Children>(scene).map(|c| c.to_vec());
+    let children = app
+        .world()
+        .get::<EnvironmentLayers>(scene)
+        .map(|c| c.to_vec());
     assert_eq!(spawned.layers, children.unwrap_or_default());
     assert!(app.world().get::<IbrSceneSpawned>(scene).is_some());
     let handle = app.world().get::<IbrScene>(scene).unwrap().0.clone();
@@ -935,7 +976,11 @@ fn scene_matches_the_library(file: &str, size: (u32, u32), frame: u32) {
     let path = format!("{}/assets/{file}", env!("CARGO_MANIFEST_DIR"));
     let desc = SceneDescription::load(&path).unwrap();
     let built = desc.build_environment().unwrap();
-    let children: Vec<Entity> = app.world().get::<Children>(scene).unwrap().to_vec();
+    let children: Vec<Entity> = app
+        .world()
+        .get::<EnvironmentLayers>(scene)
+        .unwrap()
+        .to_vec();
     assert_eq!(children.len(), desc.layers.len());
     for (i, &child) in children.iter().enumerate() {
         let failed = built.failures.iter().any(|f| f.index == i);
@@ -944,11 +989,7 @@ fn scene_matches_the_library(file: &str, size: (u32, u32), frame: u32) {
             failed,
             "layer {i}"
         );
-        assert_eq!(
-            ibr_env(&app).layer_id(child),
-            built.layer_ids[i],
-            "layer {i}"
-        );
+        assert_eq!(layer_id(&app, child), built.layer_ids[i], "layer {i}");
     }
     let mut r = EnvironmentRenderer::new();
     let out = r
@@ -1041,7 +1082,11 @@ fn a_scene_with_a_missing_file_keeps_its_other_layers() {
     let v = app.world_mut().spawn((view, transform)).id();
     app.update();
     app.update();
-    let children: Vec<Entity> = app.world().get::<Children>(scene).unwrap().to_vec();
+    let children: Vec<Entity> = app
+        .world()
+        .get::<EnvironmentLayers>(scene)
+        .unwrap()
+        .to_vec();
     assert_eq!(children.len(), 2);
     assert!(app.world().get::<LayerError>(children[0]).is_none());
     let e = app
@@ -1053,10 +1098,13 @@ fn a_scene_with_a_missing_file_keeps_its_other_layers() {
     let out = app.world().get::<IbrViewOutput>(v).unwrap();
     assert!(out.error.is_none());
     assert!(out.rendered().unwrap().frame.covered_count() > 160 * 120 / 2);
-    // Despawning the scene removes its layers.
+    // The scene is the environment: despawning it despawns its layers and its view.
     app.world_mut().despawn(scene);
     app.update();
-    assert!(ibr_env(&app).environment().is_none());
+    assert!(testing::only_environment(app.world()).is_none());
+    for e in children.iter().chain([&v]) {
+        assert!(app.world().get_entity(*e).is_err(), "{e} is despawned");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -1076,7 +1124,8 @@ fn image_assets_become_cut_out_layers() {
     let layer = app
         .world_mut()
         .spawn((
-            IbrLayer::from_image("logo", ImageCutOut::new(logo.clone(), 3.0)),
+            Name::new("logo"),
+            IbrLayer::from_image(ImageCutOut::new(logo.clone(), 3.0)),
             Transform::from_xyz(0.25, 0.0, 0.0),
         ))
         .id();
@@ -1093,7 +1142,7 @@ fn image_assets_become_cut_out_layers() {
     // The image loads on the asset pool: the layer waits without an error, then appears.
     for _ in 0..2000 {
         app.update();
-        if ibr_env(&app).layer_id(layer).is_some() {
+        if layer_id(&app, layer).is_some() {
             break;
         }
         assert!(app.world().get::<LayerError>(layer).is_none());
@@ -1144,9 +1193,9 @@ fn image_assets_become_cut_out_layers() {
     // A handle to an image nobody loads is an error, not an endless wait.
     let orphan = app
         .world_mut()
-        .spawn(IbrLayer::from_image(
-            "orphan",
-            ImageCutOut::new(Handle::default(), 3.0),
+        .spawn((
+            Name::new("orphan"),
+            IbrLayer::from_image(ImageCutOut::new(Handle::default(), 3.0)),
         ))
         .id();
     app.update();
@@ -1160,8 +1209,12 @@ fn an_edited_scene_asset_redraws_its_layers() {
     let n = asset_layers(&app, &handle) as u64;
     app.update();
     assert_eq!(stats(&app).layer_draws, n);
-    let children: Vec<Entity> = app.world().get::<Children>(scene).unwrap().to_vec();
-    let id1 = ibr_env(&app).layer_id(children[1]).unwrap();
+    let children: Vec<Entity> = app
+        .world()
+        .get::<EnvironmentLayers>(scene)
+        .unwrap()
+        .to_vec();
+    let id1 = layer_id(&app, children[1]).unwrap();
     let before = ibr_env(&app).environment().unwrap().drawings(id1)[0]
         .frame
         .clone();
@@ -1317,7 +1370,11 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
     let camera = asset.camera(Some(size), 0).unwrap();
     let settings = view.settings;
     let v = app.world_mut().spawn((view, transform)).id();
-    let children: Vec<Entity> = app.world().get::<Children>(scene).unwrap().to_vec();
+    let children: Vec<Entity> = app
+        .world()
+        .get::<EnvironmentLayers>(scene)
+        .unwrap()
+        .to_vec();
     let (photos, broken, logo) = (children[1], children[2], children[3]);
 
     let (fractions, rendered) = run_registrations(&mut app, photos, v);
@@ -1405,7 +1462,7 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
         |env: &Environment, id: Option<u16>| id.and_then(|id| env.layer_name(id).map(String::from));
     for (i, &child) in children.iter().enumerate() {
         assert_eq!(
-            name(plugin_env, ibr_env(&app).layer_id(child)),
+            name(plugin_env, layer_id(&app, child)),
             name(&built.environment, built.layer_ids[i]),
             "layer {i}"
         );
@@ -1427,7 +1484,11 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
     drop(app);
     let mut again = photographs_app(&dir);
     let (scene2, _) = load_scene(&mut again, "photos.ibr.ron");
-    let children2: Vec<Entity> = again.world().get::<Children>(scene2).unwrap().to_vec();
+    let children2: Vec<Entity> = again
+        .world()
+        .get::<EnvironmentLayers>(scene2)
+        .unwrap()
+        .to_vec();
     let (view, transform) = again
         .world()
         .resource::<Assets<IbrSceneAsset>>()
@@ -1468,7 +1529,11 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
     std::fs::write(dir.join("photos_background.ibr.ron"), text).unwrap();
     let mut bg_app = photographs_app(&dir);
     let (scene3, handle3) = load_scene(&mut bg_app, "photos_background.ibr.ron");
-    let children3: Vec<Entity> = bg_app.world().get::<Children>(scene3).unwrap().to_vec();
+    let children3: Vec<Entity> = bg_app
+        .world()
+        .get::<EnvironmentLayers>(scene3)
+        .unwrap()
+        .to_vec();
     let asset = bg_app
         .world()
         .resource::<Assets<IbrSceneAsset>>()
@@ -1478,7 +1543,7 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
     for _ in 0..2000 {
         bg_app.update();
         assert!(bg_app.world().get::<LayerError>(children3[1]).is_none());
-        if ibr_env(&bg_app).layer_id(children3[1]).is_some() {
+        if layer_id(&bg_app, children3[1]).is_some() {
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -1513,7 +1578,7 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
 fn an_unchanged_view_is_neither_rendered_nor_written_again() {
     let mut app = app();
     app.world_mut()
-        .spawn((IbrLayer::new("plane", background()), Background));
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
     let view = spawn_view(&mut app, Transform::from_xyz(0.0625, 0.03125, -0.25));
     app.update();
     let rendered = image_bytes(&app, view);
@@ -1554,4 +1619,198 @@ fn an_unchanged_view_is_neither_rendered_nor_written_again() {
     let moved = image_bytes(&app, view);
     assert_ne!(moved, marker);
     assert_ne!(moved, rendered);
+}
+
+/// The library's render of a plane (texture `seed`) with a card at `card_x` (Bevy axes, the
+/// card's own texture `card_seed`), seen by a view at the background's first camera.
+fn headless_card_scene(seed: f64, card_x: f32, card_seed: f64) -> Vec<u8> {
+    let bg = {
+        let right =
+            vision::Camera::new(k(), Pose::new(DMat3::IDENTITY, DVec3::new(-0.2, 0.0, 0.0)));
+        LayerSource::views(vec![
+            plane_view(vision::Camera::new(k(), Pose::IDENTITY), 5.0, seed),
+            plane_view(right, 5.0, seed),
+        ])
+    };
+    let mut env = Environment::new("plane", bg).unwrap();
+    let placement =
+        bevy_layered_ibr::plugin::placement_from_transform(&Transform::from_xyz(card_x, 0.0, 0.0))
+            .unwrap();
+    env.add_layer("card", card(2.5, card_seed), placement)
+        .unwrap();
+    let camera = vision::Camera::new(k(), Pose::IDENTITY);
+    headless(&mut env, &camera, &view_settings())
+}
+
+/// An environment entity with a plane of texture `seed`, a card of texture `card_seed` and a
+/// view at the first reference camera: (environment, card, view).
+fn spawn_environment(app: &mut App, seed: f64, card_seed: f64) -> (Entity, Entity, Entity) {
+    let world = app.world_mut();
+    let env = world
+        .spawn((Name::new("environment"), IbrEnvironment::default()))
+        .id();
+    let right = vision::Camera::new(k(), Pose::new(DMat3::IDENTITY, DVec3::new(-0.2, 0.0, 0.0)));
+    let bg = LayerSource::views(vec![
+        plane_view(vision::Camera::new(k(), Pose::IDENTITY), 5.0, seed),
+        plane_view(right, 5.0, seed),
+    ]);
+    world.spawn((
+        Name::new("plane"),
+        IbrLayer::new(bg),
+        Background,
+        LayerOf(env),
+    ));
+    let card_e = world
+        .spawn((
+            Name::new("card"),
+            IbrLayer::new(card(2.5, card_seed)),
+            LayerOf(env),
+        ))
+        .id();
+    let view = world
+        .spawn((
+            IbrView::new(k(), W, H).with_settings(view_settings()),
+            ViewOf(env),
+        ))
+        .id();
+    (env, card_e, view)
+}
+
+fn generation(app: &App, env: Entity) -> u64 {
+    app.world().get::<IbrEnvironment>(env).unwrap().generation()
+}
+
+#[test]
+fn two_environments_in_one_app_render_independently() {
+    let mut app = app();
+    let (env_a, card_a, view_a) = spawn_environment(&mut app, 0.0, 1.0);
+    let (env_b, card_b, view_b) = spawn_environment(&mut app, 2.0, 3.0);
+    app.update();
+    // Each view shows its own environment exactly, and the two differ.
+    let a = image_bytes(&app, view_a);
+    let b = image_bytes(&app, view_b);
+    assert_eq!(differing_pixels(&a, &headless_card_scene(0.0, 0.0, 1.0)), 0);
+    assert_eq!(differing_pixels(&b, &headless_card_scene(2.0, 0.0, 3.0)), 0);
+    assert!(differing_pixels(&a, &b) > (W * H / 2) as usize);
+    // Both use layer ids from 0 in their own composite.
+    assert_eq!(layer_id(&app, card_a), Some(1));
+    assert_eq!(layer_id(&app, card_b), Some(1));
+    let env_of = |app: &App, e| testing::environment_of(app.world(), e).map(|s| s as *const _);
+    assert_eq!(env_of(&app, card_a), env_of(&app, env_a));
+    assert_eq!(env_of(&app, view_b), env_of(&app, env_b));
+
+    // Moving A's card redraws A only: B's composite is not merged, its card not drawn, its
+    // image not touched.
+    let (gen_a, gen_b) = (generation(&app, env_a), generation(&app, env_b));
+    let draws_b = {
+        let s = app.world().get::<IbrEnvironment>(env_b).unwrap();
+        s.environment().unwrap().draw_count(1)
+    };
+    app.world_mut()
+        .get_mut::<Transform>(card_a)
+        .unwrap()
+        .translation
+        .x = 0.25;
+    app.update();
+    assert_eq!(generation(&app, env_a), gen_a + 1);
+    assert_eq!(generation(&app, env_b), gen_b);
+    let s = app.world().get::<IbrEnvironment>(env_b).unwrap();
+    assert_eq!(s.environment().unwrap().draw_count(1), draws_b);
+    assert_eq!(stats(&app).last_rebuild.redrawn, 1);
+    let moved = image_bytes(&app, view_a);
+    assert_eq!(
+        differing_pixels(&moved, &headless_card_scene(0.0, 0.25, 1.0)),
+        0
+    );
+    assert!(differing_pixels(&moved, &a) > 100);
+    assert_eq!(image_bytes(&app, view_b), b);
+}
+
+#[test]
+fn despawned_and_moved_layers_leave_their_composite() {
+    let mut app = app();
+    let (env_a, card_a, view_a) = spawn_environment(&mut app, 0.0, 1.0);
+    let (env_b, card_b, view_b) = spawn_environment(&mut app, 2.0, 3.0);
+    app.update();
+    let plane_only = |app: &App, env: Entity| {
+        let s = app.world().get::<IbrEnvironment>(env).unwrap();
+        s.environment().unwrap().layer_ids()
+    };
+    // Despawned: its id is freed at once (an observer), the composite merged without it.
+    let gen_b = generation(&app, env_b);
+    app.world_mut().despawn(card_b);
+    assert_eq!(
+        app.world().get::<IbrEnvironment>(env_b).unwrap().entity(1),
+        None
+    );
+    app.update();
+    assert_eq!(plane_only(&app, env_b), vec![0]);
+    assert_eq!(generation(&app, env_b), gen_b + 1);
+    let bg_b = headless_card_scene(2.0, 0.0, 3.0);
+    let plane_b = image_bytes(&app, view_b);
+    assert!(differing_pixels(&plane_b, &bg_b) > 300, "the card is gone");
+    // Only the plane is left: the view shows no pixel of layer 1.
+    let out = app.world().get::<IbrViewOutput>(view_b).unwrap();
+    assert!(out.rendered().unwrap().frame.layer.iter().all(|&l| l != 1));
+
+    // Moved to B by a new LayerOf: it leaves A and joins B, drawn there with B's frame.
+    app.world_mut().entity_mut(card_a).insert(LayerOf(env_b));
+    app.update();
+    assert_eq!(plane_only(&app, env_a), vec![0]);
+    assert_eq!(plane_only(&app, env_b), vec![0, 1]);
+    let a_alone = image_bytes(&app, view_a);
+    let out = app.world().get::<IbrViewOutput>(view_a).unwrap();
+    assert!(out.rendered().unwrap().frame.layer.iter().all(|&l| l != 1));
+    assert!(differing_pixels(&a_alone, &headless_card_scene(0.0, 0.0, 1.0)) > 300);
+    assert_eq!(
+        differing_pixels(
+            &image_bytes(&app, view_b),
+            &headless_card_scene(2.0, 0.0, 1.0)
+        ),
+        0
+    );
+    assert_eq!(
+        app.world().get::<IbrEnvironment>(env_b).unwrap().entity(1),
+        Some(card_a)
+    );
+
+    // Despawning an environment despawns its layers and views; the other keeps rendering.
+    let gen_b = generation(&app, env_b);
+    let b_before = image_bytes(&app, view_b);
+    app.world_mut().despawn(env_a);
+    app.update();
+    assert!(app.world().get_entity(view_a).is_err());
+    assert_eq!(generation(&app, env_b), gen_b);
+    assert_eq!(image_bytes(&app, view_b), b_before);
+    assert_eq!(stats(&app).frame.views, 1);
+}
+
+#[test]
+fn unattached_layers_and_views_join_one_default_environment() {
+    let mut app = app();
+    let plane = app
+        .world_mut()
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background))
+        .id();
+    let view = spawn_view(&mut app, Transform::IDENTITY);
+    app.update();
+    let env = app.world().get::<LayerOf>(plane).unwrap().0;
+    assert_eq!(app.world().get::<ViewOf>(view).unwrap().0, env);
+    assert!(app.world().get::<DefaultEnvironment>(env).is_some());
+    // A second scene-less layer joins the same default environment, even beside another
+    // environment.
+    let (_other, _, _) = spawn_environment(&mut app, 2.0, 3.0);
+    let card_e = app
+        .world_mut()
+        .spawn((Name::new("card"), IbrLayer::new(card(2.5, 1.0))))
+        .id();
+    app.update();
+    assert_eq!(app.world().get::<LayerOf>(card_e).unwrap().0, env);
+    assert_eq!(
+        differing_pixels(
+            &image_bytes(&app, view),
+            &headless_card_scene(0.0, 0.0, 1.0)
+        ),
+        0
+    );
 }

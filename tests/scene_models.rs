@@ -285,19 +285,22 @@ fn load_scene(app: &mut App, path: &str) -> Entity {
 fn layer_entities(app: &mut App) -> Vec<(Entity, String, bool)> {
     let mut q = app
         .world_mut()
-        .query::<(Entity, &IbrLayer, Option<&LayerError>)>();
+        .query_filtered::<(Entity, &Name, Option<&LayerError>), With<IbrLayer>>();
     let mut v: Vec<_> = q
         .iter(app.world())
-        .map(|(e, l, err)| (e, l.name.clone(), err.is_none()))
+        .map(|(e, name, err)| (e, name.as_str().to_owned(), err.is_none()))
         .collect();
     v.sort_by_key(|(e, ..)| *e);
     v
 }
 
 fn draws(app: &App, layer: Entity) -> u64 {
-    let state = app.world().resource::<IbrEnvironment>();
-    let id = state.layer_id(layer).expect("layer is in the environment");
-    state.environment().unwrap().draw_count(id)
+    let state = testing::environment_of(app.world(), layer).unwrap();
+    let id = app
+        .world()
+        .get::<IbrLayerId>(layer)
+        .expect("layer is in the environment");
+    state.environment().unwrap().draw_count(id.0)
 }
 
 #[test]
@@ -308,8 +311,8 @@ fn plugin_loads_model_layers() {
     assert_eq!(layers.len(), 3);
     for (entity, name, ok) in &layers {
         assert!(ok, "layer {name} has an error");
-        let state = app.world().resource::<IbrEnvironment>();
-        let id = state.layer_id(*entity).unwrap();
+        let state = testing::environment_of(app.world(), *entity).unwrap();
+        let id = app.world().get::<IbrLayerId>(*entity).unwrap().0;
         let env = state.environment().unwrap();
         assert_eq!(env.model(id).is_some(), name != "motorcycle", "{name}");
         assert_eq!(env.draw_count(id), 1, "{name}");

@@ -78,7 +78,7 @@ impl Viewer {
             std::thread::sleep(Duration::from_millis(2));
         }
         // The whole composite is built: nothing waits for a rebuild.
-        assert!(!viewer.app.world().resource::<IbrEnvironment>().is_dirty());
+        assert!(!viewer.environment().is_dirty());
         viewer
     }
 
@@ -159,7 +159,13 @@ impl Viewer {
     }
 
     fn name(&self, layer: Entity) -> &str {
-        &self.app.world().get::<IbrLayer>(layer).unwrap().name
+        self.app.world().get::<Name>(layer).unwrap().as_str()
+    }
+
+    /// The scene's environment (the scene entity is it).
+    fn environment(&self) -> &IbrEnvironment {
+        let scene = self.control().scene_entity.expect("the scene is spawned");
+        self.app.world().get::<IbrEnvironment>(scene).unwrap()
     }
 
     fn selected(&self) -> Option<&str> {
@@ -168,8 +174,7 @@ impl Viewer {
 
     /// The layers Tab can select (all but the background), in the order of their ids.
     fn selectable(&self) -> Vec<Entity> {
-        let world = self.app.world();
-        let env = world.resource::<IbrEnvironment>();
+        let env = self.environment();
         let mut layers: Vec<(u16, Entity)> = env
             .environment()
             .unwrap()
@@ -204,11 +209,10 @@ impl Viewer {
 
     /// How many times each selectable layer has been drawn into the composite.
     fn draws(&self) -> Vec<u64> {
-        let env = self.app.world().resource::<IbrEnvironment>();
-        let e = env.environment().unwrap();
+        let e = self.environment().environment().unwrap();
         self.selectable()
             .into_iter()
-            .map(|l| e.draw_count(env.layer_id(l).unwrap()))
+            .map(|l| e.draw_count(self.app.world().get::<IbrLayerId>(l).unwrap().0))
             .collect()
     }
 

@@ -24,6 +24,7 @@ use crate::view::RenderedView;
 use crate::view::{EnvironmentRenderer, ViewSettings, ViewStats};
 
 use super::convert::camera_pose_from_transform;
+use super::environment::LayerSync;
 use super::scene_asset::IbrSceneAsset;
 
 /// Sources that hold several items (the frames of a video, the poses of a model) and hand out
@@ -158,8 +159,10 @@ impl From<LayerSource> for IbrSource {
     }
 }
 
-/// A layer of the environment: a source, placed by the entity's [`Transform`] and selected by its
-/// [`ReferenceIndex`].
+/// A layer of an environment: a source, placed by the entity's [`Transform`] and selected by its
+/// [`ReferenceIndex`]. Its environment is the one its [`LayerOf`](super::LayerOf) names (the
+/// default environment without one); its name in messages is the entity's `Name` when it has
+/// one.
 ///
 /// The `Transform` is the layer's pose relative to the background, in Bevy's axes (y up, -Z
 /// forward) of the background's first reference camera: the identity leaves the layer where its
@@ -167,51 +170,48 @@ impl From<LayerSource> for IbrSource {
 /// local transform (a parent's transform does not apply), and the background's own `Transform` is
 /// ignored: the background defines the frame.
 ///
-/// Changing the component (its source or name), the `Transform` or the `ReferenceIndex` redraws
-/// this layer, and only it, into the cached composite.
+/// Changing the component (its source), the `Transform` or the `ReferenceIndex` redraws
+/// this layer, and only it, into its environment's cached composite.
 #[derive(Component, Clone, Debug, Reflect)]
 #[reflect(Component, Clone, Debug)]
-#[require(Transform, ReferenceIndex)]
+#[require(Transform, ReferenceIndex, LayerSync)]
 pub struct IbrLayer {
-    /// A name for messages.
-    pub name: String,
     /// Where its pixels come from.
     pub source: IbrSource,
 }
 
 impl IbrLayer {
     /// A layer with one source.
-    pub fn new(name: impl Into<String>, source: impl Into<IbrSource>) -> Self {
+    pub fn new(source: impl Into<IbrSource>) -> Self {
         IbrLayer {
-            name: name.into(),
             source: source.into(),
         }
     }
 
     /// A layer whose [`ReferenceIndex`] selects one of `sources`.
-    pub fn indexed(name: impl Into<String>, sources: Vec<LayerSource>) -> Self {
-        IbrLayer::new(name, IbrSource::Indexed(sources.into()))
+    pub fn indexed(sources: Vec<LayerSource>) -> Self {
+        IbrLayer::new(IbrSource::Indexed(sources.into()))
     }
 
     /// A layer whose sources come from `provider`.
-    pub fn provided(name: impl Into<String>, provider: Arc<dyn SourceProvider>) -> Self {
-        IbrLayer::new(name, IbrSource::Provider(provider))
+    pub fn provided(provider: Arc<dyn SourceProvider>) -> Self {
+        IbrLayer::new(IbrSource::Provider(provider))
     }
 
     /// A cut-out layer made of an image asset.
-    pub fn from_image(name: impl Into<String>, cutout: ImageCutOut) -> Self {
-        IbrLayer::new(name, IbrSource::Image(cutout))
+    pub fn from_image(cutout: ImageCutOut) -> Self {
+        IbrLayer::new(IbrSource::Image(cutout))
     }
 
     /// A layer made of two photographs, registered in the background (see
     /// [`IbrSource::Photographs`]).
-    pub fn from_photographs(name: impl Into<String>, photographs: PhotographsDescription) -> Self {
-        IbrLayer::new(name, IbrSource::Photographs(Box::new(photographs)))
+    pub fn from_photographs(photographs: PhotographsDescription) -> Self {
+        IbrLayer::new(IbrSource::Photographs(Box::new(photographs)))
     }
 
     /// Layer `layer` of a scene asset.
-    pub fn from_scene(name: impl Into<String>, scene: Handle<IbrSceneAsset>, layer: usize) -> Self {
-        IbrLayer::new(name, IbrSource::Scene { scene, layer })
+    pub fn from_scene(scene: Handle<IbrSceneAsset>, layer: usize) -> Self {
+        IbrLayer::new(IbrSource::Scene { scene, layer })
     }
 }
 
@@ -260,7 +260,8 @@ pub enum ViewOverlay {
     Holes,
 }
 
-/// A virtual camera onto the environment, rendered every frame into its [`IbrViewImage`].
+/// A virtual camera onto an environment (the one its [`ViewOf`](super::ViewOf) names, the
+/// default environment without one), rendered every frame into its [`IbrViewImage`].
 ///
 /// Its pose is the entity's [`Transform`], in the same frame as the layers': relative to the
 /// background's first reference camera, in Bevy's axes. The identity `Transform` therefore
@@ -375,6 +376,11 @@ pub struct IbrViewOutput {
     #[reflect(ignore)]
     pub(crate) renderer: EnvironmentRenderer,
     pub(crate) rendered: bool,
+    /// The last render reused the frame before it (nothing it depends on changed).
+    pub(crate) reused: bool,
+    /// Where this frame's render is in [`IbrStats::views`](super::IbrStats::views), until the
+    /// upload stage writes it.
+    pub(crate) stats_slot: Option<usize>,
     /// Pixel counts of the last render (holes by kind, filled pixels).
     pub stats: ViewStats,
     /// Transfer and fill time of the last render.

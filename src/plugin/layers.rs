@@ -1,7 +1,10 @@
-//! Layer entities to the [`Environment`]: which layers exist, where they are, what they show;
-//! and the change-driven rebuild of the cached composite.
+//! Layer entities to their environment's [`Environment`]: which layers exist, where they are,
+//! what they show; and the change-driven rebuild of each environment's cached composite.
+//!
+//! Which layers an environment holds is Bevy's [`EnvironmentLayers`] list; leaving is handled
+//! by the observers in [`environment`](super::environment). The sync looks at the layers of an
+//! environment only, so two environments never touch each other's composite.
 
-use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -21,12 +24,16 @@ use crate::placement::Placement;
 use super::IbrSystems;
 use super::components::{Background, IbrLayer, IbrLayerId, IbrSource, LayerError, ReferenceIndex};
 use super::convert::placement_from_transform;
+use super::environment::{
+    EnvironmentLayers, IbrEnvironment, LayerOf, LayerSync, attach_to_default, background_removed,
+    layer_left, layer_removed,
+};
 use super::registration::IbrRegistration;
 use super::scene_asset::{IbrScene, IbrSceneAsset, IbrSceneSpawned};
 use super::stats::IbrStats;
 
-/// Keeps the [`IbrEnvironment`] in step with the layer entities
-/// ([`IbrSystems::SyncLayers`]) and redraws changed layers ([`IbrSystems::RebuildComposite`]).
+/// Keeps every [`IbrEnvironment`] in step with its layer entities ([`IbrSystems::SyncLayers`])
+/// and redraws changed layers ([`IbrSystems::RebuildComposite`]).
 pub struct IbrLayersPlugin {
     /// The schedule the systems run in.
     pub schedule: InternedScheduleLabel,
@@ -35,93 +42,32 @@ pub struct IbrLayersPlugin {
 impl Plugin for IbrLayersPlugin {
     fn build(&self, app: &mut App) {
         super::configure_sets(app, self.schedule);
-        app.init_resource::<IbrEnvironment>()
-            .init_resource::<IbrStats>()
+        app.init_resource::<IbrStats>()
+            .add_observer(layer_left)
+            .add_observer(layer_removed)
+            .add_observer(background_removed)
             .add_systems(
                 self.schedule,
                 (
+                    // Its commands (the relationships) are applied before the sync runs.
+                    attach_to_default.in_set(IbrSystems::SyncLayers),
                     sync_layers
                         .run_if(layers_need_sync)
+                        .after(attach_to_default)
                         .in_set(IbrSystems::SyncLayers),
                     rebuild_composite
-                        .run_if(|env: Res<IbrEnvironment>| env.dirty)
+                        .run_if(|envs: Query<&IbrEnvironment>| envs.iter().any(|e| e.dirty))
                         .in_set(IbrSystems::RebuildComposite),
                 ),
             );
     }
 }
 
-/// What the plugin tracks of one layer entity.
-#[derive(Debug, Default)]
-struct Tracked {
-    /// Its id in the environment, while it is part of it.
-    id: Option<LayerId>,
-    /// Its source is an asset that is still loading.
-    pending: bool,
-    /// It carries a [`LayerError`] the plugin inserted.
-    failed: bool,
-    /// Try it again at the next sync even if nothing of it changed (the frame changed).
-    retry: bool,
-    /// The last error logged for it, so that a layer failing every frame logs once.
-    last_error: Option<String>,
-}
-
-/// The environment built from the layer entities, and which entity is which layer.
-#[derive(Resource, Default)]
-pub struct IbrEnvironment {
-    env: Option<Environment>,
-    background: Option<Entity>,
-    tracked: HashMap<Entity, Tracked>,
-    /// Layers changed since the last [`Environment::update`].
-    dirty: bool,
-    /// Some layer waits for an asset: sync again every frame until it arrives.
-    pending: bool,
-    /// Composite merges so far.
-    generation: u64,
-    /// Log "no background" only once until one appears.
-    warned_no_background: bool,
-}
-
-impl IbrEnvironment {
-    /// The environment, once a background layer exists and its source loaded.
-    pub fn environment(&self) -> Option<&Environment> {
-        self.env.as_ref()
-    }
-
-    /// The background layer's entity.
-    pub fn background(&self) -> Option<Entity> {
-        self.background
-    }
-
-    /// The environment's id for a layer entity (while it is part of the environment).
-    pub fn layer_id(&self, entity: Entity) -> Option<LayerId> {
-        self.tracked.get(&entity).and_then(|t| t.id)
-    }
-
-    /// The entity of the layer with environment id `id`.
-    pub fn entity(&self, id: LayerId) -> Option<Entity> {
-        self.tracked
-            .iter()
-            .find(|(_, t)| t.id == Some(id))
-            .map(|(e, _)| *e)
-    }
-
-    /// How many times the composite has been merged (it changes whenever any layer was redrawn
-    /// or removed).
-    pub fn generation(&self) -> u64 {
-        self.generation
-    }
-
-    /// Whether layer changes wait for the next composite rebuild.
-    pub fn is_dirty(&self) -> bool {
-        self.dirty
-    }
-}
-
-/// True when a layer was added, changed, or removed, or an asset a layer may wait for changed.
+/// True when a layer was added, changed, or moved, an environment lost a layer or its
+/// background, or an asset a layer may wait for changed.
 #[allow(clippy::type_complexity)]
 fn layers_need_sync(
-    state: Res<IbrEnvironment>,
+    environments: Query<&IbrEnvironment>,
     changed: Query<
         (),
         (
@@ -130,29 +76,39 @@ fn layers_need_sync(
                 Changed<IbrLayer>,
                 Changed<Transform>,
                 Changed<ReferenceIndex>,
+                Changed<LayerOf>,
                 Added<Background>,
             )>,
         ),
     >,
-    mut removed_layers: RemovedComponents<IbrLayer>,
-    mut removed_backgrounds: RemovedComponents<Background>,
     mut scene_events: MessageReader<AssetEvent<IbrSceneAsset>>,
 ) -> bool {
-    // Every reader must advance, so nothing is short-circuited.
-    let removed = removed_layers.read().count() + removed_backgrounds.read().count();
+    // The reader must advance, so nothing is short-circuited before it.
     let events = scene_events.read().count();
-    state.pending || !changed.is_empty() || removed > 0 || events > 0
+    events > 0 || !changed.is_empty() || environments.iter().any(|e| e.pending || e.needs_sync)
 }
 
 /// One layer entity as the sync sees it this run.
 struct Row<'a> {
     entity: Entity,
+    name: Option<&'a Name>,
     layer: &'a IbrLayer,
     transform: &'a Transform,
     index: usize,
+    is_background: bool,
     registration: Option<&'a IbrRegistration>,
+    /// Its [`IbrLayerId`] component, as the last sync left it.
+    shown_id: Option<LayerId>,
     source_changed: bool,
     pose_changed: bool,
+}
+
+impl Row<'_> {
+    /// The layer's name in the environment's messages: its `Name`, else the entity.
+    fn display_name(&self) -> String {
+        self.name
+            .map_or_else(|| self.entity.to_string(), |n| n.as_str().to_owned())
+    }
 }
 
 /// What resolving a layer's source gave.
@@ -161,25 +117,33 @@ enum Resolved {
     Pending,
 }
 
-#[allow(clippy::too_many_arguments, clippy::type_complexity)]
-fn sync_layers(
-    mut commands: Commands,
-    mut state: ResMut<IbrEnvironment>,
-    layers: Query<(
-        Entity,
-        Ref<IbrLayer>,
-        Ref<Transform>,
-        Ref<ReferenceIndex>,
+/// The layer entities' components the sync reads.
+type LayerQuery<'w, 's> = Query<
+    'w,
+    's,
+    (
+        Ref<'static, IbrLayer>,
+        Ref<'static, Transform>,
+        Ref<'static, ReferenceIndex>,
         Has<Background>,
-        Option<Ref<IbrRegistration>>,
-    )>,
+        Option<Ref<'static, IbrRegistration>>,
+        Option<&'static Name>,
+        Option<&'static IbrLayerId>,
+    ),
+>;
+
+#[allow(clippy::too_many_arguments)]
+fn sync_layers(
+    commands: Commands,
+    mut environments: Query<(Entity, &mut IbrEnvironment, Option<&EnvironmentLayers>)>,
+    layers: LayerQuery,
+    syncs: Query<&'static mut LayerSync>,
     scenes: Res<Assets<IbrSceneAsset>>,
     loading_scenes: Query<(), (With<IbrScene>, Without<IbrSceneSpawned>)>,
     images: Option<Res<Assets<Image>>>,
     asset_server: Option<Res<AssetServer>>,
     mut scene_events: MessageReader<AssetEvent<IbrSceneAsset>>,
 ) {
-    let state = &mut *state;
     let changed_scenes: Vec<AssetId<IbrSceneAsset>> = scene_events
         .read()
         .filter_map(|e| match e {
@@ -191,43 +155,80 @@ fn sync_layers(
             | AssetEvent::Unused { .. } => None,
         })
         .collect();
-    let mut resolver = Resolver {
+    let resolver = Resolver {
         scenes: &scenes,
         images: images.as_deref(),
         server: asset_server.as_deref(),
         background_focal: None,
     };
+    let mut cx = SyncContext {
+        commands,
+        syncs,
+        resolver,
+        scenes_loading: !loading_scenes.is_empty(),
+    };
+    for (env_entity, mut state, members) in &mut environments {
+        let members = members.map_or(&[][..], |m| &**m);
+        let rows = rows_of(env_entity, members, &layers, &cx.syncs, &changed_scenes);
+        let state = &mut *state;
+        state.needs_sync = false;
+        sync_environment(env_entity, state, &rows, &mut cx);
+    }
+}
 
-    let mut rows: Vec<Row> = Vec::new();
-    let mut backgrounds: Vec<Entity> = Vec::new();
-    for (entity, layer, transform, index, is_background, registration) in &layers {
-        let is_new = !state.tracked.contains_key(&entity);
+/// What the sync of every environment shares.
+struct SyncContext<'w, 's, 'r> {
+    commands: Commands<'w, 's>,
+    syncs: Query<'w, 's, &'static mut LayerSync>,
+    resolver: Resolver<'r>,
+    /// Some scene entity waits for its asset (its layers are not spawned yet).
+    scenes_loading: bool,
+}
+
+/// The layers of one environment, new ones in a stable order: a scene's layers in the order of
+/// its description (so they get the ids the library gives them), then the others by entity.
+fn rows_of<'a>(
+    env_entity: Entity,
+    members: &[Entity],
+    layers: &'a LayerQuery,
+    syncs: &Query<&mut LayerSync>,
+    changed_scenes: &[AssetId<IbrSceneAsset>],
+) -> Vec<Row<'a>> {
+    let mut rows: Vec<Row> = Vec::with_capacity(members.len());
+    for &entity in members {
+        let Ok((layer, transform, index, is_background, registration, name, shown_id)) =
+            layers.get(entity)
+        else {
+            // Not (or no longer) a layer.
+            continue;
+        };
+        let Ok(sync) = syncs.get(entity) else {
+            continue;
+        };
+        let is_new = sync.env != Some(env_entity);
         let scene_changed = match &layer.source {
             IbrSource::Scene { scene, .. } => changed_scenes.contains(&scene.id()),
             _ => false,
         };
-        let pending = state.tracked.get(&entity).is_some_and(|t| t.pending);
         let registration_changed = registration.as_ref().is_some_and(|r| r.is_changed());
         rows.push(Row {
             entity,
-            layer: layer.into_inner(),
-            transform: transform.into_inner(),
-            index: index.0,
-            registration: registration.map(|r| r.into_inner()),
+            name,
             source_changed: is_new
                 || layer.is_changed()
                 || index.is_changed()
                 || scene_changed
                 || registration_changed
-                || pending,
+                || sync.pending,
             pose_changed: is_new || transform.is_changed(),
+            layer: layer.into_inner(),
+            transform: transform.into_inner(),
+            index: index.0,
+            is_background,
+            registration: registration.map(|r| r.into_inner()),
+            shown_id: shown_id.map(|i| i.0),
         });
-        if is_background {
-            backgrounds.push(entity);
-        }
     }
-    // New layers take ids in a stable order: a scene's layers in the order of its description
-    // (so they get the ids the library gives them), then the others by entity.
     rows.sort_by_key(|r| {
         let scene_index = match &r.layer.source {
             IbrSource::Scene { layer, .. } => *layer,
@@ -235,31 +236,33 @@ fn sync_layers(
         };
         (scene_index, r.entity)
     });
-    backgrounds.sort();
+    rows
+}
 
-    // Layers that are gone.
-    let mut present: Vec<Entity> = rows.iter().map(|r| r.entity).collect();
-    present.sort_unstable();
-    let gone: Vec<Entity> = state
-        .tracked
-        .keys()
-        .filter(|e| present.binary_search(e).is_err())
-        .copied()
-        .collect();
-    for entity in gone {
-        if let Some(t) = state.tracked.remove(&entity) {
-            if let (Some(id), Some(env)) = (t.id, state.env.as_mut())
-                && id != 0
-            {
-                // The id exists (it came from this environment), so this cannot fail.
-                let _ = env.remove_layer(id);
-                state.dirty = true;
-            }
-            if let Ok(mut e) = commands.get_entity(entity) {
-                e.try_remove_if::<(IbrLayerId, LayerError)>(|| true);
-            }
+/// Hands one environment's added and changed layers to its [`Environment`].
+fn sync_environment(
+    env_entity: Entity,
+    state: &mut IbrEnvironment,
+    rows: &[Row],
+    cx: &mut SyncContext<'_, '_, '_>,
+) {
+    // Layers seen for the first time join this environment (ids come below).
+    for row in rows {
+        if let Ok(mut t) = cx.syncs.get_mut(row.entity)
+            && t.env != Some(env_entity)
+        {
+            *t = LayerSync {
+                env: Some(env_entity),
+                ..LayerSync::default()
+            };
         }
     }
+    let mut backgrounds: Vec<Entity> = rows
+        .iter()
+        .filter(|r| r.is_background)
+        .map(|r| r.entity)
+        .collect();
+    backgrounds.sort();
 
     // The background: the one marked layer (the current one wins when several are marked).
     let background = match state.background {
@@ -267,106 +270,116 @@ fn sync_layers(
         _ => backgrounds.first().copied(),
     };
     for &extra in backgrounds.iter().filter(|&&b| Some(b) != background) {
-        let e = IbrError::SecondBackground;
-        let t = state.tracked.entry(extra).or_default();
-        set_error(&mut commands, extra, t, e);
+        let Ok(mut t) = cx.syncs.get_mut(extra) else {
+            continue;
+        };
+        set_error(&mut cx.commands, extra, &mut t, IbrError::SecondBackground);
         // Tried again as an ordinary layer once it loses the marker.
         t.retry = true;
-        if let (Some(id), Some(env)) = (t.id.take(), state.env.as_mut()) {
-            let _ = env.remove_layer(id);
-            state.dirty = true;
-        }
+        remove_from(state, &mut t);
     }
-    let mut rebuilt = false;
     if background != state.background {
         // A new frame: every layer is drawn again into the new background's views.
         state.env = None;
+        state.entities.clear();
         state.background = background;
-        for t in state.tracked.values_mut() {
-            t.id = None;
-            t.retry = true;
+        for row in rows {
+            if let Ok(mut t) = cx.syncs.get_mut(row.entity) {
+                t.id = None;
+                t.retry = true;
+            }
         }
         state.dirty = true;
     }
     let Some(background) = background else {
         // Layers spawned before their scene's background has loaded are expected to wait.
-        if !state.warned_no_background && !rows.is_empty() && loading_scenes.is_empty() {
-            warn!("bevy_layered_ibr: no IbrLayer has the Background marker; nothing is rendered");
+        if !state.warned_no_background && !rows.is_empty() && !cx.scenes_loading {
+            warn!(
+                "bevy_layered_ibr: environment {env_entity}: no IbrLayer has the Background \
+                 marker; nothing is rendered"
+            );
             state.warned_no_background = true;
         }
         state.pending = false;
-        for row in &rows {
-            state.tracked.entry(row.entity).or_default().retry = true;
+        for row in rows {
+            if let Ok(mut t) = cx.syncs.get_mut(row.entity) {
+                t.retry = true;
+            }
         }
+        show_ids(rows, cx);
         return;
     };
     state.warned_no_background = false;
-    if let Some(row) = rows.iter().find(|r| r.entity == background) {
-        let t = state.tracked.entry(background).or_default();
-        if row.source_changed || t.retry {
-            t.retry = false;
-            match resolver.resolve(row.layer, row.index, row.registration) {
-                Ok(Resolved::Pending) => t.pending = true,
-                Ok(Resolved::Ready(source)) => {
-                    t.pending = false;
-                    let replaced = match state.env.as_mut() {
-                        Some(env) => env.set_source(0, source.clone()).is_ok(),
-                        None => false,
-                    };
-                    if replaced {
-                        state.dirty = true;
-                    } else {
-                        match Environment::new(row.layer.name.clone(), source) {
-                            Ok(env) => {
-                                state.env = Some(env);
-                                t.id = Some(0);
-                                rebuilt = true;
-                                state.dirty = true;
-                                commands.entity(background).try_insert(IbrLayerId(0));
-                            }
-                            Err(e) => {
-                                state.env = None;
-                                t.id = None;
-                                set_error(&mut commands, background, t, e);
-                            }
+    let mut rebuilt = false;
+    if let Some(row) = rows.iter().find(|r| r.entity == background)
+        && let Ok(mut t) = cx.syncs.get_mut(background)
+        && (row.source_changed || t.retry)
+    {
+        t.retry = false;
+        match cx.resolver.resolve(row.layer, row.index, row.registration) {
+            Ok(Resolved::Pending) => t.pending = true,
+            Ok(Resolved::Ready(source)) => {
+                t.pending = false;
+                let replaced = match state.env.as_mut() {
+                    Some(env) => env.set_source(0, source.clone()).is_ok(),
+                    None => false,
+                };
+                if replaced {
+                    state.dirty = true;
+                } else {
+                    match Environment::new(row.display_name(), source) {
+                        Ok(env) => {
+                            state.env = Some(env);
+                            state.entities.clear();
+                            state.bind(0, background);
+                            t.id = Some(0);
+                            rebuilt = true;
+                            state.dirty = true;
+                        }
+                        Err(e) => {
+                            state.env = None;
+                            t.id = None;
+                            set_error(&mut cx.commands, background, &mut t, e);
                         }
                     }
                 }
-                Err(e) => {
-                    t.pending = false;
-                    state.env = None;
-                    t.id = None;
-                    set_shared_error(&mut commands, background, t, e);
-                }
+            }
+            Err(e) => {
+                t.pending = false;
+                state.env = None;
+                t.id = None;
+                set_shared_error(&mut cx.commands, background, &mut t, e);
             }
         }
-        if rebuilt {
-            for (e, t) in state.tracked.iter_mut() {
-                if *e != background {
-                    t.id = None;
-                    t.retry = true;
-                }
+    }
+    if rebuilt {
+        for row in rows.iter().filter(|r| r.entity != background) {
+            if let Ok(mut t) = cx.syncs.get_mut(row.entity) {
+                t.id = None;
+                t.retry = true;
             }
         }
     }
 
-    resolver.background_focal = state
+    cx.resolver.background_focal = state
         .env
         .as_ref()
         .and_then(|e| e.reference_cameras().first())
         .map(|c| c.intrinsics.focal);
-    let mut pending = state.tracked.get(&background).is_some_and(|t| t.pending);
+    let mut pending = cx.syncs.get(background).is_ok_and(|t| t.pending);
     for row in rows.iter().filter(|r| r.entity != background) {
         if backgrounds.contains(&row.entity) {
             continue;
         }
-        let t = state.tracked.entry(row.entity).or_default();
-        let Some(env) = state.env.as_mut() else {
+        let Ok(mut t) = cx.syncs.get_mut(row.entity) else {
+            continue;
+        };
+        if state.env.is_none() {
             // No frame to draw into yet; the layer is added once the background exists.
             t.id = None;
             t.retry = true;
             continue;
-        };
+        }
         if !(t.retry || row.source_changed || row.pose_changed) {
             continue;
         }
@@ -374,13 +387,13 @@ fn sync_layers(
         let placement = match placement_from_transform(row.transform) {
             Ok(p) => p,
             Err(e) => {
-                remove_from(env, t, &mut state.dirty);
-                set_error(&mut commands, row.entity, t, e);
+                remove_from(state, &mut t);
+                set_error(&mut cx.commands, row.entity, &mut t, e);
                 continue;
             }
         };
         let source = if t.id.is_none() || row.source_changed {
-            match resolver.resolve(row.layer, row.index, row.registration) {
+            match cx.resolver.resolve(row.layer, row.index, row.registration) {
                 Ok(Resolved::Ready(s)) => {
                     t.pending = false;
                     Some(s)
@@ -392,37 +405,59 @@ fn sync_layers(
                 }
                 Err(e) => {
                     t.pending = false;
-                    remove_from(env, t, &mut state.dirty);
-                    set_shared_error(&mut commands, row.entity, t, e);
+                    remove_from(state, &mut t);
+                    set_shared_error(&mut cx.commands, row.entity, &mut t, e);
                     continue;
                 }
             }
         } else {
             None
         };
+        let Some(env) = state.env.as_mut() else {
+            continue;
+        };
         match (t.id, source) {
             (Some(id), source) => {
                 if let Err(e) = apply_changes(env, id, placement, source, row.pose_changed) {
-                    remove_from(env, t, &mut state.dirty);
-                    set_error(&mut commands, row.entity, t, e);
+                    remove_from(state, &mut t);
+                    set_error(&mut cx.commands, row.entity, &mut t, e);
                     continue;
                 }
                 state.dirty = true;
             }
-            (None, Some(source)) => {
-                match env.add_layer(row.layer.name.clone(), source, placement) {
-                    Ok(id) => {
-                        t.id = Some(id);
-                        state.dirty = true;
-                        commands.entity(row.entity).try_insert(IbrLayerId(id));
-                    }
-                    Err(e) => set_error(&mut commands, row.entity, t, e),
+            (None, Some(source)) => match env.add_layer(row.display_name(), source, placement) {
+                Ok(id) => {
+                    t.id = Some(id);
+                    state.bind(id, row.entity);
+                    state.dirty = true;
                 }
-            }
+                Err(e) => set_error(&mut cx.commands, row.entity, &mut t, e),
+            },
             (None, None) => {}
         }
     }
     state.pending = pending;
+    show_ids(rows, cx);
+}
+
+/// Gives each layer the [`IbrLayerId`] it has now, or takes it away.
+fn show_ids(rows: &[Row], cx: &mut SyncContext<'_, '_, '_>) {
+    for row in rows {
+        let id = cx.syncs.get(row.entity).ok().and_then(|t| t.id);
+        if id == row.shown_id {
+            continue;
+        }
+        if let Ok(mut e) = cx.commands.get_entity(row.entity) {
+            match id {
+                Some(id) => {
+                    e.try_insert(IbrLayerId(id));
+                }
+                None => {
+                    e.try_remove::<IbrLayerId>();
+                }
+            }
+        }
+    }
 }
 
 fn apply_changes(
@@ -441,20 +476,25 @@ fn apply_changes(
     Ok(())
 }
 
-fn remove_from(env: &mut Environment, t: &mut Tracked, dirty: &mut bool) {
-    if let Some(id) = t.id.take()
-        && id != 0
-    {
-        let _ = env.remove_layer(id);
-        *dirty = true;
+/// Takes the layer out of the composite (it keeps its place in the environment's layers and
+/// joins again once it is fixed).
+fn remove_from(state: &mut IbrEnvironment, t: &mut LayerSync) {
+    if let Some(id) = t.id.take() {
+        state.unbind(id);
+        if id != 0
+            && let Some(env) = state.env.as_mut()
+        {
+            let _ = env.remove_layer(id);
+            state.dirty = true;
+        }
     }
 }
 
-fn set_error(commands: &mut Commands, entity: Entity, t: &mut Tracked, e: IbrError) {
+fn set_error(commands: &mut Commands, entity: Entity, t: &mut LayerSync, e: IbrError) {
     set_shared_error(commands, entity, t, Arc::new(e));
 }
 
-fn set_shared_error(commands: &mut Commands, entity: Entity, t: &mut Tracked, e: Arc<IbrError>) {
+fn set_shared_error(commands: &mut Commands, entity: Entity, t: &mut LayerSync, e: Arc<IbrError>) {
     let message = e.to_string();
     if t.last_error.as_deref() != Some(message.as_str()) {
         error!("bevy_layered_ibr: layer {entity}: {message}");
@@ -580,47 +620,48 @@ impl Resolver<'_> {
     }
 }
 
-/// Redraws the changed layers and re-merges the composite; failures become [`LayerError`]s.
+/// Redraws the changed layers of every changed environment and re-merges its composite;
+/// failures become [`LayerError`]s.
 fn rebuild_composite(
     mut commands: Commands,
-    mut state: ResMut<IbrEnvironment>,
+    mut environments: Query<&mut IbrEnvironment>,
+    mut syncs: Query<&mut LayerSync>,
     mut stats: ResMut<IbrStats>,
 ) {
-    let state = &mut *state;
-    state.dirty = false;
-    let Some(env) = state.env.as_mut() else {
-        return;
-    };
-    let start = Instant::now();
-    let report = env.update();
-    let elapsed = start.elapsed();
-    let entity_of = |tracked: &HashMap<Entity, Tracked>, id: LayerId| {
-        tracked
-            .iter()
-            .find(|(_, t)| t.id == Some(id))
-            .map(|(e, _)| *e)
-    };
-    for &id in &report.redrawn {
-        if let Some(entity) = entity_of(&state.tracked, id)
-            && let Some(t) = state.tracked.get_mut(&entity)
-            && t.failed
-        {
-            t.failed = false;
-            t.last_error = None;
-            if let Ok(mut e) = commands.get_entity(entity) {
-                e.try_remove_if::<LayerError>(|| true);
+    for mut state in &mut environments {
+        if !state.dirty {
+            continue;
+        }
+        let state = &mut *state;
+        state.dirty = false;
+        let Some(env) = state.env.as_mut() else {
+            continue;
+        };
+        let start = Instant::now();
+        let report = env.update();
+        let elapsed = start.elapsed();
+        for &id in &report.redrawn {
+            if let Some(entity) = state.entity(id)
+                && let Ok(mut t) = syncs.get_mut(entity)
+                && t.failed
+            {
+                t.failed = false;
+                t.last_error = None;
+                if let Ok(mut e) = commands.get_entity(entity) {
+                    e.try_remove::<LayerError>();
+                }
             }
         }
-    }
-    for (id, e) in &report.failed {
-        if let Some(entity) = entity_of(&state.tracked, *id)
-            && let Some(t) = state.tracked.get_mut(&entity)
-        {
-            set_shared_error(&mut commands, entity, t, e.clone());
+        for (id, e) in &report.failed {
+            if let Some(entity) = state.entity(*id)
+                && let Ok(mut t) = syncs.get_mut(entity)
+            {
+                set_shared_error(&mut commands, entity, &mut t, e.clone());
+            }
         }
+        if report.merged {
+            state.generation += 1;
+        }
+        stats.record_rebuild(elapsed, &report);
     }
-    if report.merged {
-        state.generation += 1;
-    }
-    stats.record_rebuild(elapsed, &report);
 }

@@ -2,19 +2,23 @@
 //! every frame into dynamic images.
 //!
 //! ```text
-//! layer entities                       IbrEnvironment (resource)
-//!   IbrLayer + Transform        ─sync─▶   Environment: one slot per layer, placement, source
+//! layer entities                       environment entity: IbrEnvironment
+//!   IbrLayer + Transform + Name ─sync─▶   Environment: one slot per layer, placement, source
 //!   + ReferenceIndex (+ Background)        │ only changed layers are redrawn
-//!                                          ▼ RebuildComposite (only when something changed)
+//!   + LayerOf(environment)                 ▼ RebuildComposite (only when something changed)
 //!                                        cached composite
 //! view entities                            │ every frame, every view
 //!   IbrView + Transform         ◀─render─  transfer, classify, fill (rows over ComputeTaskPool)
-//!   IbrViewImage (Handle<Image>) ◀─write─  bytes copied into the existing image
+//!   + ViewOf(environment)                  │ RenderViews
+//!   IbrViewImage (Handle<Image>) ◀─write─  bytes copied into the existing image (Upload)
 //! ```
+//!
+//! An app may have several environments, each an entity (see [`environment`]); a layer or view
+//! that names none joins the default one, so a one-scene app names nothing.
 //!
 //! Everything runs in [`PostUpdate`] by default (see [`LayeredIbrPlugin::schedule`]) in the
 //! chained sets of [`IbrSystems`] (scenes spawn, registrations advance, videos play, layers
-//! synchronise, the composite is rebuilt, views render), so game systems in `Update` that move layers or views are seen in
+//! synchronise, composites are rebuilt, views render, images are written), so game systems in `Update` that move layers or views are seen in
 //! the same frame. Errors stay in the ECS: a layer that fails gets a [`LayerError`] component and a
 //! log line, a view that fails keeps its error in [`IbrViewOutput::error`] and shows its
 //! background colour; the other layers and views keep rendering.
@@ -67,6 +71,7 @@
 
 mod components;
 mod convert;
+pub mod environment;
 mod layers;
 mod playback;
 mod reflect;
@@ -89,7 +94,10 @@ pub use convert::{
     camera_pose_from_transform, placement_from_transform, transform_from_camera_pose,
     transform_from_placement,
 };
-pub use layers::{IbrEnvironment, IbrLayersPlugin};
+pub use environment::{
+    DefaultEnvironment, EnvironmentLayers, EnvironmentViews, IbrEnvironment, LayerOf, ViewOf,
+};
+pub use layers::IbrLayersPlugin;
 pub use playback::{VideoFrames, VideoPlayback, VideoPlaybackPlugin};
 pub use registration::{
     IbrRegistration, IbrRegistrationPlugin, RegistrationFinished, RegistrationStatus,
@@ -118,14 +126,20 @@ pub enum IbrSystems {
     /// [`VideoPlayback`] advances the reference index of video layers, so a frame change is
     /// drawn in the same update.
     Playback,
-    /// Added, changed and removed layer entities are handed to the environment. Runs only when
-    /// a layer changed (or an asset a layer waits for did).
+    /// Layers and views that name no environment join the default one; added, changed and
+    /// moved layer entities are handed to their environment. The sync runs only when a layer
+    /// changed (or an asset a layer waits for did).
     SyncLayers,
-    /// The changed layers are redrawn into the background's reference views and the composite
-    /// merged again. Runs only when something changed.
+    /// The changed layers are redrawn into their background's reference views and the
+    /// composite merged again, per environment. Runs only when something changed.
     RebuildComposite,
-    /// Every active view is rendered and written into its image.
+    /// Every active view is rendered (transfer and hole filling) from its environment.
     RenderViews,
+    /// Every view rendered this frame is written into its image (a view whose render reused its
+    /// last frame is not written again). A system that post-processes the image's bytes runs
+    /// after this set; one that must see the rendered frame before it is written runs between
+    /// `RenderViews` and this set (through [`IbrViewOutput::rendered`]).
+    Upload,
     /// The frame's times and hole counts are published to Bevy's diagnostics (see
     /// [`IbrStatsPlugin`]).
     Diagnostics,
@@ -145,6 +159,7 @@ fn configure_sets(app: &mut App, schedule: InternedScheduleLabel) {
             IbrSystems::SyncLayers,
             IbrSystems::RebuildComposite,
             IbrSystems::RenderViews,
+            IbrSystems::Upload,
             IbrSystems::Diagnostics,
         )
             .chain(),

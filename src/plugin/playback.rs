@@ -52,16 +52,17 @@ impl VideoPlayback {
         VideoPlayback(Playback::for_clip(clip))
     }
 
-    /// A layer entity's components for `clip` played by `playback`: the layer (its frames as a
-    /// provider), the reference index of the current frame, and the playback.
+    /// A layer entity's components for `clip` played by `playback`: its name, the layer (its
+    /// frames as a provider), the reference index of the current frame, and the playback.
     pub fn layer(
         name: impl Into<String>,
         clip: Arc<VideoClip>,
         playback: Playback,
-    ) -> (IbrLayer, ReferenceIndex, VideoPlayback) {
+    ) -> (Name, IbrLayer, ReferenceIndex, VideoPlayback) {
         let index = ReferenceIndex(playback.index());
         (
-            IbrLayer::provided(name, Arc::new(VideoFrames(clip))),
+            Name::new(name.into()),
+            IbrLayer::provided(Arc::new(VideoFrames(clip))),
             index,
             VideoPlayback(playback),
         )

@@ -8,10 +8,10 @@
 //! use bevy::prelude::*;
 //! use bevy_layered_ibr::plugin::*;
 //!
-//! fn show_progress(layers: Query<(&IbrLayer, &IbrRegistration)>) {
-//!     for (layer, r) in &layers {
+//! fn show_progress(layers: Query<(&Name, &IbrRegistration)>) {
+//!     for (name, r) in &layers {
 //!         if r.is_running() {
-//!             println!("{}: {:?} {:.0} %", layer.name, r.stage, 100.0 * r.fraction);
+//!             println!("{name}: {:?} {:.0} %", r.stage, 100.0 * r.fraction);
 //!         }
 //!     }
 //! }
@@ -131,6 +131,11 @@ impl IbrRegistration {
         }
     }
 
+    /// The layer's reference views, once finished.
+    pub fn source(&self) -> Option<&LayerSource> {
+        self.source.as_ref()
+    }
+
     /// The photographs this registration is of.
     pub fn description(&self) -> &PhotographsDescription {
         &self.description
@@ -206,13 +211,15 @@ fn drive_registrations(
     mut layers: Query<(
         Entity,
         &IbrLayer,
+        Option<&Name>,
         Option<&mut IbrRegistration>,
         Option<&mut RegistrationTask>,
     )>,
     mut finished: MessageWriter<RegistrationFinished>,
     mut stats: ResMut<IbrStats>,
 ) {
-    for (entity, layer, registration, task) in &mut layers {
+    for (entity, layer, name, registration, task) in &mut layers {
+        let name = || name.map_or_else(|| entity.to_string(), |n| n.as_str().to_owned());
         let IbrSource::Photographs(description) = &layer.source else {
             if registration.is_some() || task.is_some() {
                 // No longer a photographs layer: forget (and cancel) its registration.
@@ -250,7 +257,7 @@ fn drive_registrations(
         commands.entity(entity).try_remove::<RegistrationTask>();
         let result = match outcome {
             Ok((views, report)) => {
-                info!("bevy_layered_ibr: layer {:?}: {report}", layer.name);
+                info!("bevy_layered_ibr: layer {:?}: {report}", name());
                 stats.registrations.finished += 1;
                 if report.from_cache() {
                     stats.registrations.cache_hits += 1;
@@ -272,7 +279,7 @@ fn drive_registrations(
         };
         let event = RegistrationFinished {
             entity,
-            name: layer.name.clone(),
+            name: name(),
             result,
         };
         finished.write(event.clone());

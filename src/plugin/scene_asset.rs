@@ -26,7 +26,6 @@ use bevy::asset::io::Reader;
 use bevy::asset::{
     Asset, AssetApp, AssetPath, AssetServer, Assets, Handle, LoadContext, LoadState,
 };
-use bevy::ecs::hierarchy::ChildOf;
 use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::InternedScheduleLabel;
 use bevy::log::error;
@@ -50,6 +49,7 @@ use crate::view::ViewSettings;
 use super::IbrSystems;
 use super::components::{Background, IbrLayer, IbrSource, IbrView, LayerError};
 use super::convert::{transform_from_camera_pose, transform_from_placement};
+use super::environment::{IbrEnvironment, LayerOf};
 use super::playback::{VideoPlayback, VideoPlaybackPlugin};
 
 /// Registers [`IbrSceneAsset`] and its loader, and spawns the layers of [`IbrScene`] entities.
@@ -114,17 +114,7 @@ impl IbrSceneAsset {
     /// Size and calibration of the background's first reference view (`None` when the
     /// background failed to build).
     pub fn background_view(&self) -> Option<((u32, u32), Intrinsics)> {
-        match self.layers.first()?.source.as_ref().ok()? {
-            LayerSource::Views(v) => {
-                let first = v.first()?;
-                Some((
-                    (first.frame.width(), first.frame.height()),
-                    first.camera.intrinsics,
-                ))
-            }
-            LayerSource::CutOut(c) => Some(((c.width, c.height), c.camera().intrinsics)),
-            LayerSource::Model(_) => None,
-        }
+        first_view(self.layers.first()?.source.as_ref().ok()?)
     }
 
     /// The virtual camera at `frame` of the scene's camera path (world to camera, vision axes).
@@ -142,8 +132,8 @@ impl IbrSceneAsset {
     }
 
     /// [`IbrSceneAsset::view`] with the background's size and calibration taken from
-    /// `environment` (the plugin's [`IbrEnvironment`](super::IbrEnvironment), once its
-    /// background is built), so that it also works for a registered photographs background.
+    /// `environment` (the scene entity's [`IbrEnvironment`], once its background is built), so
+    /// that it also works for a registered photographs background.
     pub fn view_in(
         &self,
         environment: &Environment,
@@ -152,6 +142,19 @@ impl IbrSceneAsset {
     ) -> Option<(IbrView, Transform)> {
         let k = environment.reference_cameras().first()?.intrinsics;
         Some(self.view_for(environment.reference_size(), k, size, frame))
+    }
+
+    /// [`IbrSceneAsset::view`] with the background's size and calibration taken from
+    /// `background`, the background layer's source: for a photographs background, the source its
+    /// registration made ([`IbrRegistration::source`](super::IbrRegistration::source)).
+    pub fn view_with(
+        &self,
+        background: &LayerSource,
+        size: Option<(u32, u32)>,
+        frame: u32,
+    ) -> Option<(IbrView, Transform)> {
+        let (bg_size, bg_k) = first_view(background)?;
+        Some(self.view_for(bg_size, bg_k, size, frame))
     }
 
     fn view_for(
@@ -177,6 +180,21 @@ impl IbrSceneAsset {
     pub fn camera(&self, size: Option<(u32, u32)>, frame: u32) -> Option<Camera> {
         let (view, transform) = self.view(size, frame)?;
         view.camera(&transform).ok()
+    }
+}
+
+/// Size and calibration of a layer source's first reference view (`None` for a model).
+fn first_view(source: &LayerSource) -> Option<((u32, u32), Intrinsics)> {
+    match source {
+        LayerSource::Views(v) => {
+            let first = v.first()?;
+            Some((
+                (first.frame.width(), first.frame.height()),
+                first.camera.intrinsics,
+            ))
+        }
+        LayerSource::CutOut(c) => Some(((c.width, c.height), c.camera().intrinsics)),
+        LayerSource::Model(_) => None,
     }
 }
 
@@ -370,13 +388,15 @@ impl SceneFiles for AssetFiles {
     }
 }
 
-/// Spawns a loaded scene's layers as children of this entity: one [`IbrLayer`] per scene layer,
-/// its `Transform` from the scene's pose, the first one the [`Background`]. Layer poses are read
-/// as local transforms: this entity's own `Transform` does not move them. Despawning it removes
-/// the layers; editing or reloading the asset redraws them.
+/// A scene's environment: this entity is an [`IbrEnvironment`] (a required component), and
+/// once the asset has loaded it gets the scene's layers, one [`IbrLayer`] entity per scene layer
+/// with [`LayerOf`] this entity, the scene's layer name as its `Name`, its `Transform` from the
+/// scene's pose, the first one the [`Background`]. Layer poses are read as local transforms:
+/// this entity's own `Transform` does not move them. Despawning it despawns the layers (and the
+/// views of it); editing or reloading the asset redraws them.
 #[derive(Component, Clone, Debug, Default, Reflect)]
 #[reflect(Component, Clone, Debug, Default)]
-#[require(Transform)]
+#[require(Transform, IbrEnvironment)]
 pub struct IbrScene(pub Handle<IbrSceneAsset>);
 
 /// Triggered on an [`IbrScene`] entity once its layers are spawned, or its asset failed (then
@@ -416,9 +436,10 @@ fn spawn_scenes(
                     },
                 };
                 let mut e = commands.spawn((
-                    IbrLayer::new(layer.name.clone(), source),
+                    Name::new(layer.name.clone()),
+                    IbrLayer::new(source),
                     transform_from_placement(&layer.placement),
-                    ChildOf(entity),
+                    LayerOf(entity),
                 ));
                 if let Some((clip, playback)) = &layer.video {
                     // Its frames come from the clip, selected by the playback's index.

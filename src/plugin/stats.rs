@@ -165,7 +165,6 @@ impl IbrStats {
     pub(crate) fn record_view(&mut self, view: ViewFrameStats) {
         let f = &mut self.frame;
         f.render += view.render;
-        f.upload += view.upload;
         f.views += 1;
         let h = &view.stats.render.holes;
         f.holes.intralayer += h.intralayer;
@@ -176,6 +175,16 @@ impl IbrStats {
         }
         // Capacity is kept from frame to frame: no allocation once the view count is stable.
         self.views.push(view);
+    }
+}
+
+impl IbrStats {
+    /// Adds the image write time of the view recorded at `slot` of [`IbrStats::views`].
+    pub(crate) fn record_upload(&mut self, slot: usize, upload: Duration) {
+        self.frame.upload += upload;
+        if let Some(view) = self.views.get_mut(slot) {
+            view.upload = upload;
+        }
     }
 }
 

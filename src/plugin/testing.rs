@@ -21,12 +21,16 @@ use std::time::{Duration, Instant};
 use bevy::MinimalPlugins;
 use bevy::app::App;
 use bevy::asset::{AssetPlugin, AssetServer, Handle};
+use bevy::ecs::entity::Entity;
 use bevy::ecs::observer::On;
+use bevy::ecs::world::World;
 use bevy::image::ImagePlugin;
 
 use crate::error::{IbrError, Result};
 
-use super::{IbrScene, IbrSceneAsset, LayeredIbrPlugin, SceneSpawned};
+use super::{
+    IbrEnvironment, IbrScene, IbrSceneAsset, LayerOf, LayeredIbrPlugin, SceneSpawned, ViewOf,
+};
 
 /// An app with `MinimalPlugins`, an `AssetPlugin` reading `asset_folder`, `ImagePlugin` and
 /// [`LayeredIbrPlugin`], updated once (so `Startup` has run).
@@ -78,4 +82,23 @@ pub fn spawn_scene(app: &mut App, path: &str, timeout: Duration) -> Result<Scene
         // The asset loads on Bevy's IO pool meanwhile.
         std::thread::sleep(Duration::from_millis(5));
     }
+}
+
+/// The app's environment when it has exactly one (the usual case of a test: one scene, or
+/// layers that name no environment).
+pub fn only_environment(world: &World) -> Option<&IbrEnvironment> {
+    world.try_query::<&IbrEnvironment>()?.single(world).ok()
+}
+
+/// The environment of `entity`: its own when it is one, else the one its [`LayerOf`] or
+/// [`ViewOf`] names.
+pub fn environment_of(world: &World, entity: Entity) -> Option<&IbrEnvironment> {
+    let e = world.get_entity(entity).ok()?;
+    let target = match (e.get::<LayerOf>(), e.get::<ViewOf>()) {
+        _ if e.contains::<IbrEnvironment>() => entity,
+        (Some(of), _) => of.0,
+        (None, Some(of)) => of.0,
+        (None, None) => return None,
+    };
+    world.get::<IbrEnvironment>(target)
 }

@@ -1,4 +1,6 @@
-//! Every frame, every active view: transfer the composite, fill the holes, write the image.
+//! Every frame, every active view: transfer its environment's composite and fill the holes
+//! ([`IbrSystems::RenderViews`]), then write the result into the view's image
+//! ([`IbrSystems::Upload`]).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -17,10 +19,11 @@ use super::IbrSystems;
 use super::components::{
     IbrView, IbrViewImage, IbrViewOutput, VIEW_IMAGE_FORMAT, ViewOverlay, new_view_image,
 };
-use super::layers::IbrEnvironment;
+use super::environment::{IbrEnvironment, ViewOf};
 use super::stats::{IbrStats, ViewFrameStats};
 
-/// Renders every [`IbrView`] into its image ([`IbrSystems::RenderViews`]).
+/// Renders every [`IbrView`] ([`IbrSystems::RenderViews`]) and writes it into its image
+/// ([`IbrSystems::Upload`]).
 pub struct IbrViewsPlugin {
     /// The schedule the systems run in.
     pub schedule: InternedScheduleLabel,
@@ -31,50 +34,39 @@ impl Plugin for IbrViewsPlugin {
         super::configure_sets(app, self.schedule);
         app.init_resource::<IbrStats>().add_systems(
             self.schedule,
-            render_views
-                .run_if(any_with_component::<IbrView>)
-                .in_set(IbrSystems::RenderViews),
+            (
+                render_views
+                    .run_if(any_with_component::<IbrView>)
+                    .in_set(IbrSystems::RenderViews),
+                upload_views
+                    .run_if(any_with_component::<IbrView>)
+                    .in_set(IbrSystems::Upload),
+            ),
         );
     }
 }
 
+/// Transfers and fills every active view from its environment's composite.
 fn render_views(
-    state: Res<IbrEnvironment>,
+    environments: Query<&IbrEnvironment>,
     mut views: Query<(
         Entity,
-        Ref<IbrView>,
+        &IbrView,
         &Transform,
-        &mut IbrViewImage,
+        Option<&ViewOf>,
         &mut IbrViewOutput,
     )>,
-    mut images: ResMut<Assets<Image>>,
     mut stats: ResMut<IbrStats>,
 ) {
-    for (entity, view, transform, mut image, mut output) in &mut views {
+    for (entity, view, transform, of, mut output) in &mut views {
         if !view.active {
             continue;
         }
         let output = &mut *output;
         let start = Instant::now();
-        let result = render_one(&state, &view, transform, output);
+        let state = of.and_then(|of| environments.get(of.0).ok());
+        let result = render_one(state, view, transform, output);
         let render = start.elapsed();
-
-        // An unchanged view (same environment, camera, size and settings: the renderer reused
-        // its last frame) whose image already holds that frame is not written again, so the
-        // image is not marked modified and not uploaded.
-        let unchanged = result.is_ok()
-            && output.renderer.stats().reused
-            && output.rendered
-            && !view.is_changed()
-            && !image.is_changed()
-            && images.get(&image.0).is_some();
-        let start = Instant::now();
-        let written = if unchanged {
-            Ok(())
-        } else {
-            write_image(&mut images, &mut image, &view, output, result.is_ok())
-        };
-        let upload = start.elapsed();
 
         let ok = result.is_ok();
         match result {
@@ -91,28 +83,64 @@ fn render_views(
                 output.stats = Default::default();
             }
         }
-        if let Err(e) = written {
-            warn!("bevy_layered_ibr: view {entity}: {e}");
-        }
+        // Whether the image still shows this render: the renderer reused its last frame, which
+        // was written (the upload stage decides with the view's and image's own changes).
+        output.reused = ok && output.rendered && output.renderer.stats().reused;
         output.rendered = ok;
         output.render_time = render;
-        output.upload_time = upload;
+        output.upload_time = Default::default();
+        output.stats_slot = Some(stats.views.len());
         stats.record_view(ViewFrameStats {
             entity,
             render,
-            upload,
+            upload: Default::default(),
             stats: output.stats,
             ok,
         });
     }
 }
 
+/// Writes every view rendered this frame into its image.
+fn upload_views(
+    mut views: Query<(Entity, Ref<IbrView>, Mut<IbrViewImage>, &mut IbrViewOutput)>,
+    mut images: ResMut<Assets<Image>>,
+    mut stats: ResMut<IbrStats>,
+) {
+    for (entity, view, mut image, mut output) in &mut views {
+        let Some(slot) = output.stats_slot.take() else {
+            continue;
+        };
+        // An unchanged view (same environment, camera, size and settings: the renderer reused
+        // its last frame) whose image already holds that frame is not written again, so the
+        // image is not marked modified and not uploaded.
+        let unchanged = output.reused
+            && !view.is_changed()
+            && !image.is_changed()
+            && images.get(&image.0).is_some();
+        let start = Instant::now();
+        let written = if unchanged {
+            Ok(())
+        } else {
+            write_image(&mut images, &mut image, &view, &output, output.rendered)
+        };
+        let upload = start.elapsed();
+        if let Err(e) = written {
+            warn!("bevy_layered_ibr: view {entity}: {e}");
+        }
+        output.upload_time = upload;
+        stats.record_upload(slot, upload);
+    }
+}
+
 fn render_one(
-    state: &IbrEnvironment,
+    state: Option<&IbrEnvironment>,
     view: &IbrView,
     transform: &Transform,
     output: &mut IbrViewOutput,
 ) -> Result<()> {
+    let state = state.ok_or_else(|| {
+        IbrError::Invalid("the view's ViewOf names no entity with an IbrEnvironment".into())
+    })?;
     let env = state.environment().ok_or_else(|| {
         IbrError::Invalid("no environment: no background layer has loaded".into())
     })?;
