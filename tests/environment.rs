@@ -1943,20 +1943,30 @@ mod scenes {
         for (file, layers, frame) in [
             ("multilayer.ron", 6, 6),
             ("twelve_layers.ron", 12, 10),
-            ("motorcycle.ron", 1, 6),
+            // Turned and raised, the view reaches beyond both references (the left view's
+            // unknown border columns, once exterior holes nearer the left camera, get a depth
+            // by the occlusion rule).
+            ("motorcycle.ron", 1, 21),
         ] {
             let s = SceneDescription::load(assets().join(file)).unwrap();
             let built = s.build_environment().unwrap();
             assert!(built.failures.is_empty(), "{file}: {:?}", built.failures);
             let env = &built.environment;
             assert_eq!(env.layer_ids().len(), layers, "{file}");
-            // Every layer shows somewhere in the composite.
-            let shown: Vec<LayerId> = env
-                .composite()
+            // Every layer is drawn into the composite: shown somewhere, or hidden there (the
+            // coin behind the engine, which the engine's pixels cover in both references once
+            // their unknown disparities get a depth).
+            let composite = env.composite();
+            let shown: Vec<LayerId> = composite
                 .views
                 .iter()
                 .flat_map(|v| v.frame.layer.iter().copied())
                 .filter(|&l| l != NO_LAYER)
+                .chain(env.layer_ids().into_iter().filter(|&l| {
+                    composite.unexposed[l as usize]
+                        .iter()
+                        .any(|u| !u.is_empty())
+                }))
                 .collect::<std::collections::BTreeSet<_>>()
                 .into_iter()
                 .collect();

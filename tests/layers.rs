@@ -708,3 +708,195 @@ fn a_second_view_with_its_own_depth_keeps_what_only_it_sees() {
     assert!(layer.second_view_with_depth(&c2, &z2, &nan, 0).is_err());
     assert!(layer.second_view_with_depth(&c2, &z2, &left, 0).is_err());
 }
+
+/// An exact rectified pair: a textured wall slanted in depth (Z = 10 + 0.5 X) and a card at
+/// Z = 4 in front of it. Returns colour, camera-space depth (camera Z = world Z: no rotation,
+/// centres at Z = 0) and, per pixel, the world point hit.
+fn slanted_pair_view(camera: &Camera, w: u32, h: u32) -> (ColorImage, ScalarMap, Vec<DVec3>) {
+    let kinv = camera.intrinsics.inverse_matrix();
+    let o = camera.center();
+    let (mut px, mut zs, mut hits) = (Vec::new(), Vec::new(), Vec::new());
+    for y in 0..h {
+        for x in 0..w {
+            let d = kinv * DVec3::new(x as f64 + 0.5, y as f64 + 0.5, 1.0);
+            let card = o + d * (4.0 / d.z);
+            let p = if (-0.5..0.3).contains(&card.x) && (-0.4..0.4).contains(&card.y) {
+                card
+            } else {
+                o + d * ((10.0 + 0.5 * o.x - o.z) / (d.z - 0.5 * d.x))
+            };
+            px.push(slanted_pair_color(p));
+            zs.push(p.z as f32);
+            hits.push(p);
+        }
+    }
+    (
+        ColorImage::new(w, h, px).unwrap(),
+        ScalarMap::new(w, h, zs).unwrap(),
+        hits,
+    )
+}
+
+/// The texture of [`slanted_pair_view`]'s surfaces at world point `p`: smooth enough that a
+/// resampled pixel is close to the exact one.
+fn slanted_pair_color(p: DVec3) -> [u8; 4] {
+    let v = 128.0 + 90.0 * (2.0 * p.x).sin() * (1.5 * p.y + p.z).cos();
+    [v as u8, (p.z * 20.0) as u8, 255 - v as u8, 255]
+}
+
+#[test]
+fn what_only_view_2_sees_reaches_the_view_with_the_farther_surface_depth() {
+    use bevy_layered_ibr::layer::depth::SecondView;
+    use bevy_layered_ibr::layer::occlusion::Confidence;
+    use bevy_layered_ibr::metrics::psnr;
+    use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
+
+    let (w, h) = (120, 80);
+    let k = Intrinsics::new(100.0, DVec2::new(60.0, 40.0));
+    let left = Camera::new(k, Pose::IDENTITY);
+    let right = Camera::new(
+        k,
+        Pose::from_center(DMat3::IDENTITY, DVec3::new(0.4, 0.0, 0.0)),
+    );
+    let (c1, z1, _) = slanted_pair_view(&left, w, h);
+    let (c2, z2, _) = slanted_pair_view(&right, w, h);
+    let layer = DepthLayer::new(c1, z1.clone(), left).unwrap();
+    let second = SecondView {
+        color: &c2,
+        camera: right,
+        depth: None,
+    };
+    let filled = layer
+        .views(0, Some(second), &MeshSettings::default())
+        .unwrap();
+    let off = MeshSettings {
+        occlusion_fill: false,
+        ..MeshSettings::default()
+    };
+    let carried = layer.views(0, Some(second), &off).unwrap();
+    // View 1 has a depth everywhere: nothing to infer there.
+    assert_eq!(filled[0].counts().measured, (w * h) as usize);
+    // View 2: the strip beyond view 1's field of view (f b / Z: about 3 px of the wall at its
+    // right edge, 80 rows) and the wall beside the card that the card hides from view 1
+    // (f b (1/4 - 1/Z): about 6 px, 20 rows) are inferred, with the wall's depth.
+    let counts = filled[1].counts();
+    assert_eq!(counts.none, 0);
+    assert_eq!(counts.inferred, carried[1].counts().none);
+    assert!(counts.inferred > 2 * 80 + 5 * 20, "{counts:?}");
+    let mut worst: f64 = 0.0;
+    for (i, c) in filled[1].confidence.iter().enumerate() {
+        if *c == Confidence::Inferred {
+            // On the wall (the farther surface), to 1/Z extended linearly: exact for a plane,
+            // up to f32 rounding.
+            assert!(z2.values[i] > 6.0, "pixel {i} is on the card");
+            worst = worst.max((filled[1].view.frame.depth[i] / z2.values[i] - 1.0).abs() as f64);
+        }
+    }
+    assert!(worst < 1e-3, "inferred depth off by {worst}");
+
+    // A view beyond view 2 (0.15 further right): its pixels whose surface point view 2 sees
+    // and view 1 does not.
+    let virt = Camera::new(
+        k,
+        Pose::from_center(DMat3::IDENTITY, DVec3::new(0.55, 0.0, 0.0)),
+    );
+    let (exact, exact_z, hits) = slanted_pair_view(&virt, w, h);
+    let sees = |cam: &Camera, z: &ScalarMap, p: DVec3| {
+        let q = cam.project(p)?;
+        let (x, y) = (q.x.floor(), q.y.floor());
+        let inside = x >= 0.0 && y >= 0.0 && x < w as f64 && y < h as f64;
+        let zc = cam.pose.transform_point(p).z;
+        inside
+            .then(|| (z.values[(y as u32 * w + x as u32) as usize] as f64 / zc - 1.0).abs() < 0.01)
+    };
+    let strip: Vec<bool> = hits
+        .iter()
+        .map(|&p| sees(&right, &z2, p) == Some(true) && sees(&left, &z1, p) != Some(true))
+        .collect();
+    let n_strip = strip.iter().filter(|&&s| s).count();
+    assert!(n_strip > 2 * 80 + 5 * 20, "{n_strip}");
+    let mut renderer = ViewRenderer::new();
+    let settings = RenderSettings::default();
+    let mut render = |views: &[bevy_layered_ibr::layer::depth::ConfidentView]| {
+        let refs: Vec<&ReferenceView> = views.iter().map(|v| &v.view).collect();
+        renderer
+            .render(&refs, &virt, w, h, &settings)
+            .unwrap()
+            .frame
+            .clone()
+    };
+    let with_rule = render(&filled);
+    let without = render(&carried);
+    let on = psnr(&with_rule.color, &exact.pixels, Some(&strip)).unwrap();
+    let before = psnr(&without.color, &exact.pixels, Some(&strip)).unwrap();
+    // The strip is drawn from view 2's own pixels, at the wall's depth.
+    let mut depth_ok = 0;
+    for i in (0..strip.len()).filter(|&i| strip[i]) {
+        if with_rule.is_covered(i) && (with_rule.depth[i] / exact_z.values[i] - 1.0).abs() < 0.01 {
+            depth_ok += 1;
+        }
+    }
+    println!(
+        "strip: {n_strip} px, PSNR {on:.2} dB with the rule, {before:.2} dB without; depth within 1 % at {depth_ok}"
+    );
+    assert!(depth_ok * 100 >= n_strip * 98, "{depth_ok} of {n_strip}");
+    assert!(on > 30.0, "{on}");
+    assert!(on > before + 3.0, "{on} vs {before}");
+}
+
+#[test]
+fn invalid_depth_inside_a_plane_gets_the_plane_back() {
+    use bevy_layered_ibr::layer::occlusion::Confidence;
+    // The slanted wall alone, seen by the left camera, with blocks of invalid depth (NaN,
+    // +inf, 0 and negative: a matcher's unknown pixels) inside it.
+    let (w, h) = (120, 80);
+    let k = Intrinsics::new(100.0, DVec2::new(60.0, 40.0));
+    let left = Camera::new(k, Pose::IDENTITY);
+    let kinv = k.inverse_matrix();
+    let truth: Vec<f32> = (0..w * h)
+        .map(|i| {
+            let d = kinv * DVec3::new((i % w) as f64 + 0.5, (i / w) as f64 + 0.5, 1.0);
+            (10.0 / (d.z - 0.5 * d.x) * d.z) as f32
+        })
+        .collect();
+    let mut holes = truth.clone();
+    let bad = [f32::NAN, f32::INFINITY, 0.0, -3.0];
+    for (b, (x0, y0)) in [(10u32, 10u32), (50, 30), (90, 60), (30, 55)]
+        .iter()
+        .enumerate()
+    {
+        for y in *y0..y0 + 8 {
+            for x in *x0..x0 + 12 {
+                holes[(y * w + x) as usize] = bad[b];
+            }
+        }
+    }
+    let color = texture(w, h);
+    let layer = DepthLayer::new(color, ScalarMap::new(w, h, holes).unwrap(), left).unwrap();
+    let views = layer.views(3, None, &MeshSettings::default()).unwrap();
+    let v = &views[0];
+    assert_eq!(v.counts().inferred, 4 * 8 * 12);
+    for (i, &t) in truth.iter().enumerate() {
+        assert!(v.view.frame.is_covered(i) && v.view.frame.layer[i] == 3);
+        if v.confidence[i] == Confidence::Inferred {
+            // 1/Z interpolated along the row between the two sides of the gap: exact for a
+            // plane, up to f32 rounding.
+            let err = (v.view.frame.depth[i] / t - 1.0).abs();
+            assert!(err < 1e-5, "pixel {i}: {err}");
+        }
+    }
+    // Never where the layer has no colour: a transparent pixel stays uncovered.
+    let mut clear = texture(w, h);
+    clear.pixels[(12 * w + 15) as usize][3] = 0;
+    let mut holes = truth.clone();
+    holes[(12 * w + 15) as usize] = f32::INFINITY;
+    let layer = DepthLayer::new(clear, ScalarMap::new(w, h, holes).unwrap(), left).unwrap();
+    let v = &layer.views(3, None, &MeshSettings::default()).unwrap()[0];
+    assert!(!v.view.frame.is_covered((12 * w + 15) as usize));
+    assert_eq!(v.counts().inferred, 0);
+    // A layer whose every depth is invalid is an error naming the view.
+    let none = ScalarMap::new(w, h, vec![f32::INFINITY; (w * h) as usize]).unwrap();
+    let layer = DepthLayer::new(texture(w, h), none, left).unwrap();
+    let err = layer.views(3, None, &MeshSettings::default()).unwrap_err();
+    assert!(err.to_string().contains("view 1"), "{err}");
+}

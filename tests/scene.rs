@@ -71,14 +71,32 @@ fn the_bundled_scene_builds_both_reference_views() {
     assert!((p0.center()).length() < 1e-12 && p0.rotation.abs_diff_eq(DMat3::IDENTITY, 1e-12));
     assert!(scene.camera_path.pose_at(24).center().length() > 0.1);
 
-    // The pair description of the same data gives the same cameras and depths.
+    // Every pixel of both photographs reaches the renderer: the occlusion rule gives the
+    // unknown disparities of view 1 and what view 1 does not see of view 2 a depth.
+    for v in views {
+        assert_eq!(v.frame.covered_count(), v.frame.len());
+    }
+
+    // The pair description of the same data gives the same cameras and depths (without the
+    // occlusion rule, which image pairs do not apply).
+    let mut measured = scene.clone();
+    if let LayerSourceDescription::DepthImage { mesh, .. } = &mut measured.layers[0].source {
+        mesh.occlusion_fill = false;
+    }
+    let measured_views = &measured.build_layers().unwrap()[0].views;
     let pair = SceneDescription::load(assets().join("motorcycle_pair.ron")).unwrap();
     let pair_views = &pair.build_layers().unwrap()[0].views;
     assert!(matches!(
         pair.layers[0].source,
         LayerSourceDescription::ImagePair { .. }
     ));
-    for (a, b) in pair_views.iter().zip(views) {
+    for ((a, b), filled) in pair_views.iter().zip(measured_views).zip(views) {
+        // The rule only adds pixels: the measured and carried ones are unchanged.
+        for i in 0..b.frame.len() {
+            if b.frame.is_covered(i) {
+                assert_eq!(b.frame.depth[i], filled.frame.depth[i]);
+            }
+        }
         assert!(
             a.camera
                 .pose
@@ -366,7 +384,7 @@ fn a_second_view_takes_its_own_depth_map_from_the_scene() {
         &Default::default(),
     )
     .unwrap();
-    let mut covered = 0;
+    let (mut covered, mut inferred) = (0, 0);
     for (i, &d) in disp.values.iter().enumerate() {
         let z = 994.978 * 0.193001 / (d as f64 + 31.086);
         if d.is_finite() && z > 0.0 {
@@ -374,10 +392,14 @@ fn a_second_view_takes_its_own_depth_map_from_the_scene() {
             assert!((v2.frame.depth[i] as f64 / z - 1.0).abs() < 1e-5);
             covered += 1;
         } else {
-            assert!(!v2.frame.is_covered(i));
+            // No depth in the map: one by the occlusion rule (a reference view holds finite,
+            // positive depths only; the rule's values are tested on exact geometry).
+            assert!(v2.frame.is_covered(i));
+            inferred += 1;
         }
     }
     assert!(covered > disp.values.len() / 2);
+    assert!(inferred > 0);
     // A depth map of another size than the second image: the layer, the view and both files.
     let bad = parse(&second_view_scene("cutouts/coin_00.png")).unwrap();
     let err = bad.build_layers().unwrap_err().to_string();

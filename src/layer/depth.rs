@@ -3,7 +3,9 @@
 //! The layer's first reference view is the image itself: the camera at the layer origin
 //! ([`Pose::IDENTITY`]) with the given intrinsics, each pixel covered where its depth is valid.
 //! Invalid depths (non-finite, zero or negative, or a disparity with `d + doffs <= 0`) and fully
-//! transparent pixels are simply uncovered; a NaN in the intrinsics or in a pose is an error.
+//! transparent pixels are uncovered in [`DepthLayer::reference_view`] (what was measured);
+//! [`DepthLayer::views`] gives the invalid ones with colour a depth by the occlusion rule. A NaN
+//! in the intrinsics or in a pose is an error.
 //!
 //! A second reference view can come from a second photograph of the same scene (for a rectified
 //! stereo pair, the right image): its depth is the first view's depth forward-mapped into it with
@@ -13,6 +15,12 @@
 //! view), [`DepthLayer::second_view_with_depth`] takes it: view 2's depth is then its own, and
 //! what only view 2 sees (the strip beside view 1's field of view, the disocclusions) reaches
 //! the renderer.
+//!
+//! [`DepthLayer::views`] builds both views for rendering: the pixels that have colour but no
+//! depth (invalid in a map, or in view 2 not seen by view 1 when its depth is carried) get one by
+//! the stereo occlusion rule ([`crate::layer::occlusion`]) unless
+//! [`MeshSettings::occlusion_fill`] is off, and each pixel's [`Confidence`] says where its depth
+//! came from.
 
 use std::path::Path;
 
@@ -21,10 +29,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result, ensure_finite};
-use crate::frame::{LayerId, ReferenceView};
+use crate::frame::{LayerId, NO_LAYER, ReferenceView};
 use crate::io::{
     ColorImage, MapEncoding, ScalarMap, disparity_to_depth, load_color, load_scalar_map,
 };
+use crate::layer::occlusion::{Confidence, ConfidenceCounts, EpipolarLines, fill_occluded};
 use crate::layer::splat::{MeshSettings, covered_frame, forward_depth};
 
 /// What the values of a depth map mean.
@@ -214,6 +223,160 @@ impl DepthLayer {
             });
         }
         ReferenceView::new(*camera, covered_frame(color, &depth.values, id)?)
+    }
+}
+
+/// A reference view and how each of its pixels got its depth.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfidentView {
+    /// The view, covered wherever a depth is known or inferred.
+    pub view: ReferenceView,
+    /// Per pixel (row-major), where its depth came from.
+    pub confidence: Vec<Confidence>,
+}
+
+impl ConfidentView {
+    /// How many pixels have each confidence.
+    pub fn counts(&self) -> ConfidenceCounts {
+        ConfidenceCounts::of(&self.confidence)
+    }
+}
+
+/// The second photograph of a depth layer, for [`DepthLayer::views`].
+#[derive(Clone, Copy, Debug)]
+pub struct SecondView<'a> {
+    /// Its colour.
+    pub color: &'a ColorImage,
+    /// Its camera, in the layer's frame.
+    pub camera: Camera,
+    /// Its own depth (camera-space Z of `camera`, same size as `color`), or `None` to carry
+    /// view 1's depth into it.
+    pub depth: Option<&'a ScalarMap>,
+}
+
+impl DepthLayer {
+    /// The layer's reference views for rendering: view 1 (its own image) and, given `second`,
+    /// view 2 with its own depth or with view 1's carried into it (as
+    /// [`DepthLayer::second_view_with_depth`] and [`DepthLayer::second_view`]). With
+    /// [`MeshSettings::occlusion_fill`] on, the pixels of each view that have colour and no depth
+    /// then get one by the stereo occlusion rule along the epipolar lines toward the other view
+    /// (the rows for a layer with one view), marked [`Confidence::Inferred`]. Fails when a view's
+    /// own map has no valid depth at a pixel with colour (the layer would draw nothing there),
+    /// and as the two methods above do.
+    pub fn views(
+        &self,
+        id: LayerId,
+        second: Option<SecondView<'_>>,
+        mesh: &MeshSettings,
+    ) -> Result<Vec<ConfidentView>> {
+        mesh.validate()?;
+        let (w, h) = (self.color.width, self.color.height);
+        let mut first = self.reference_view(id)?;
+        if first.frame.covered_count() == 0 {
+            return Err(IbrError::Invalid(
+                "view 1 has no valid depth at any pixel with colour: the layer would draw nothing"
+                    .into(),
+            ));
+        }
+        let toward = second.map(|s| s.camera);
+        let lines1 = toward.as_ref().map_or(Some(EpipolarLines::ROWS), |c| {
+            EpipolarLines::between(&self.camera, c, w, h)
+        });
+        let mut confidence: Vec<Confidence> = measured(&first);
+        if mesh.occlusion_fill
+            && let Some(lines) = lines1
+        {
+            infer(&mut first, &self.color, &mut confidence, lines, mesh);
+        }
+        let mut views = vec![ConfidentView {
+            view: first,
+            confidence,
+        }];
+        let Some(s) = second else {
+            return Ok(views);
+        };
+        let (mut view2, mut confidence2) = match s.depth {
+            Some(depth) => {
+                let v = self.second_view_with_depth(s.color, depth, &s.camera, id)?;
+                if v.frame.covered_count() == 0 {
+                    return Err(IbrError::Invalid(
+                        "view 2 has no valid depth at any pixel with colour: its depth map \
+                         holds no usable value"
+                            .into(),
+                    ));
+                }
+                let c = measured(&v);
+                (v, c)
+            }
+            None => {
+                let v = self.second_view(s.color, &s.camera, id, mesh)?;
+                let c = measured(&v)
+                    .into_iter()
+                    .map(|c| match c {
+                        Confidence::Measured => Confidence::Carried,
+                        c => c,
+                    })
+                    .collect();
+                (v, c)
+            }
+        };
+        if mesh.occlusion_fill
+            && let Some(lines) =
+                EpipolarLines::between(&s.camera, &self.camera, s.color.width, s.color.height)
+        {
+            infer(&mut view2, s.color, &mut confidence2, lines, mesh);
+        }
+        views.push(ConfidentView {
+            view: view2,
+            confidence: confidence2,
+        });
+        Ok(views)
+    }
+}
+
+/// [`Confidence::Measured`] where `view` is covered, else [`Confidence::None`].
+fn measured(view: &ReferenceView) -> Vec<Confidence> {
+    view.frame
+        .layer
+        .iter()
+        .map(|&l| {
+            if l == NO_LAYER {
+                Confidence::None
+            } else {
+                Confidence::Measured
+            }
+        })
+        .collect()
+}
+
+/// Gives the uncovered pixels of `view` that have colour in `color` a depth by the occlusion
+/// rule along `lines`, covering them with their colour and marking them inferred.
+fn infer(
+    view: &mut ReferenceView,
+    color: &ColorImage,
+    confidence: &mut [Confidence],
+    lines: EpipolarLines,
+    mesh: &MeshSettings,
+) {
+    let frame = &mut view.frame;
+    let (w, h) = (frame.width(), frame.height());
+    let mut depth: Vec<f32> = frame
+        .depth
+        .iter()
+        .zip(&frame.layer)
+        .map(|(&z, &l)| if l == NO_LAYER { f32::INFINITY } else { z })
+        .collect();
+    let has_color: Vec<bool> = color.pixels.iter().map(|c| c[3] > 0).collect();
+    let filled = fill_occluded(&mut depth, w, h, &has_color, lines, mesh.max_depth_ratio);
+    let id = frame.layer.iter().copied().find(|&l| l != NO_LAYER);
+    let Some(id) = id else { return };
+    for (i, f) in filled.into_iter().enumerate() {
+        if f {
+            frame.color[i] = color.pixels[i];
+            frame.depth[i] = depth[i];
+            frame.layer[i] = id;
+            confidence[i] = Confidence::Inferred;
+        }
     }
 }
 

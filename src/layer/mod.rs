@@ -10,5 +10,6 @@ pub mod correspondence;
 pub mod cutout;
 pub mod depth;
 pub mod model;
+pub mod occlusion;
 pub mod splat;
 pub mod video;

@@ -28,6 +28,11 @@ pub struct MeshSettings {
     pub max_depth_ratio: f64,
     /// Longest edge a triangle may have in the target image, in pixels.
     pub max_edge_px: f64,
+    /// Whether the pixels that have colour but no depth (invalid in the map, or not seen by the
+    /// view the depth is carried from) get one by the stereo occlusion rule
+    /// ([`crate::layer::occlusion`]), so that their colour reaches the view. Off leaves them
+    /// uncovered.
+    pub occlusion_fill: bool,
 }
 
 impl Default for MeshSettings {
@@ -35,6 +40,7 @@ impl Default for MeshSettings {
         MeshSettings {
             max_depth_ratio: 1.05,
             max_edge_px: 2.5,
+            occlusion_fill: true,
         }
     }
 }

@@ -15,7 +15,7 @@ use crate::io::{
 };
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
 use crate::layer::cutout::{CutOut, DepthProfile};
-use crate::layer::depth::{DepthKind, DepthLayer, disparity_map_to_depth};
+use crate::layer::depth::{DepthKind, DepthLayer, SecondView, disparity_map_to_depth};
 use crate::layer::model::Model;
 use crate::layer::video::VideoClip;
 use crate::limits::{LAYER_BYTES_PER_PIXEL, Limits, read_regular_file};
@@ -462,24 +462,23 @@ impl SceneDescription {
                         DepthLayer::from_disparity(color, &map, *intrinsics, baseline, doffs)?
                     }
                 };
-                let first = d.reference_view(id)?;
+                let kind_name = match depth.kind {
+                    DepthKind::Depth => "depth",
+                    DepthKind::Disparity { .. } => "disparity",
+                };
                 // A layer with no usable depth draws nothing: say so instead of a blank frame.
-                if first.frame.covered_count() == 0 {
-                    return Err(IbrError::bad_file(
+                if d.reference_view(id)?.frame.covered_count() == 0 {
+                    let e = IbrError::bad_file(
                         &depth_path,
                         format!(
-                            "no pixel of the {}x{} {} map is usable (every value is NaN, infinite, \
-                             invalid, or gives a depth that is not positive): the layer would draw nothing",
-                            map_w,
-                            map_h,
-                            match depth.kind {
-                                DepthKind::Depth => "depth",
-                                DepthKind::Disparity { .. } => "disparity",
-                            }
+                            "view 1: no pixel of the {map_w}x{map_h} {kind_name} map is usable \
+                             (every value is NaN, infinite, invalid, or gives a depth that is not \
+                             positive): the layer would draw nothing"
                         ),
-                    ));
+                    );
+                    return Err(self.layer_error(index, e));
                 }
-                let mut views = vec![first];
+                let mut second = None;
                 if let Some(sv) = second_view {
                     let (bytes, path2) = files.read(self, &sv.color)?;
                     let color2 = budget.color(&bytes, &path2)?;
@@ -492,7 +491,7 @@ impl SceneDescription {
                             )
                         })?,
                     };
-                    let view2 = match &sv.depth {
+                    let depth2 = match &sv.depth {
                         Some(dd) => {
                             let (bytes, dpath2) = files.read(self, &dd.path)?;
                             let map2 = budget.scalar_map(
@@ -514,6 +513,7 @@ impl SceneDescription {
                                 };
                                 return Err(self.layer_error(index, e));
                             }
+                            let (map2_w, map2_h) = (map2.width, map2.height);
                             let depth2 = match dd.kind {
                                 DepthKind::Depth => map2,
                                 DepthKind::Disparity { baseline, doffs } => disparity_map_to_depth(
@@ -523,13 +523,46 @@ impl SceneDescription {
                                     doffs,
                                 )?,
                             };
-                            d.second_view_with_depth(&color2, &depth2, &cam2, id)
+                            let usable = depth2
+                                .values
+                                .iter()
+                                .zip(&color2.pixels)
+                                .any(|(&z, c)| z.is_finite() && z > 0.0 && c[3] > 0);
+                            if !usable {
+                                let e = IbrError::bad_file(
+                                    &dpath2,
+                                    format!(
+                                        "view 2: no pixel of the {}x{} {} map is usable where \
+                                         {} has colour: the second view would draw nothing",
+                                        map2_w,
+                                        map2_h,
+                                        match dd.kind {
+                                            DepthKind::Depth => "depth",
+                                            DepthKind::Disparity { .. } => "disparity",
+                                        },
+                                        path2.display()
+                                    ),
+                                );
+                                return Err(self.layer_error(index, e));
+                            }
+                            Some(depth2)
                         }
-                        None => d.second_view(&color2, &cam2, id, mesh),
+                        None => None,
                     };
-                    // Names the layer; the message names the view and the file.
-                    views.push(view2.map_err(|e| self.layer_error(index, e))?);
+                    second = Some((color2, cam2, depth2));
                 }
+                let views = d.views(
+                    id,
+                    second.as_ref().map(|(color, camera, depth)| SecondView {
+                        color,
+                        camera: *camera,
+                        depth: depth.as_ref(),
+                    }),
+                    mesh,
+                );
+                // Names the layer; the message names the view.
+                let views = views.map_err(|e| self.layer_error(index, e))?;
+                let views: Vec<ReferenceView> = views.into_iter().map(|v| v.view).collect();
                 LayerSource::views(views)
             }
             LayerSourceDescription::ImagePair {

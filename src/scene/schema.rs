@@ -92,7 +92,9 @@ pub enum LayerSourceDescription {
         /// A second reference view of the same layer.
         #[serde(default)]
         second_view: Option<SecondViewDescription>,
-        /// How the depth is carried into the second view.
+        /// How the depth is carried into the second view, and whether pixels with colour but no
+        /// depth get one by the stereo occlusion rule ([`MeshSettings::occlusion_fill`], on by
+        /// default).
         #[serde(default)]
         mesh: MeshSettings,
     },
