@@ -13,13 +13,22 @@
 //! renders is reported. Progress goes to stderr.
 //!
 //! - Figure 3: a view of `assets/multilayer.ron` and the same view with the camera rolled.
-//! - Figure 4: the holes of a view at 320x240, then the forward-mapping and the inverse-mapping
-//!   interlayer fills (completion off, so that only the interlayer fill closes those holes),
-//!   with the interlayer stage's time and frames/s of each.
+//! - Figure 4: the holes of a view at 320x240, then the forward-mapping fill and the two
+//!   inverse-mapping fills (into the composite's drawings, and into the layers' own views) of
+//!   the interlayer holes (completion off, so that only the interlayer fill closes those
+//!   holes), with the interlayer stage's time and frames/s of each.
 //! - Figure 5: `assets/figure5.ron` (background alone, then with its two models, from three
-//!   frames of its path).
+//!   frames of its path), and `assets/figure5_photos.ron`, the same with the background
+//!   registered from its two photographs.
+//! - Figure 6: `assets/figure6.ron`, a painting with a depth map made by
+//!   `tools/make_painting_depth.py`, alone and with two cut-outs in front, from three frames.
 //! - Figure 7: `assets/twelve_layers.ron`, original and side view, and a bar chart of the cached
 //!   composite against the direct method over the first 1, 4, 8 and 12 layers at two sizes.
+//! - Self-calibration: `assets/leuven_photos.ron`, an unrectified pair whose focal length the
+//!   registration recovers, printed beside OpenCV's calibration of it.
+//!
+//! Photographs layers are registered on the first run (tens of seconds) and read from their
+//! `.ibr-cache` after.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -28,10 +37,14 @@ use std::time::Instant;
 
 use bevy_layered_ibr::camera::{Camera, Pose, rotation};
 use bevy_layered_ibr::composite::Environment;
+use bevy_layered_ibr::frame::LayerId;
 use bevy_layered_ibr::holes::HoleKind;
-use bevy_layered_ibr::io::write_png_rgba_bytes;
 use bevy_layered_ibr::metrics::psnr;
-use bevy_layered_ibr::scene::SceneDescription;
+use bevy_layered_ibr::registration::evaluate::{
+    ReferenceCalibration, rotation_angle_deg, translation_angle_deg,
+};
+use bevy_layered_ibr::registration::{FocalEstimate, Progress, Stage};
+use bevy_layered_ibr::scene::{LayerRegistration, SceneDescription, SceneDirectory};
 use bevy_layered_ibr::view::{
     EnvironmentRenderer, InterlayerFill, RenderMethod, StageTimes, ViewSettings,
 };
@@ -106,8 +119,30 @@ impl Picture {
         }
     }
 
+    /// Writes the picture as an RGB PNG (the panels are opaque), compressed as far as the
+    /// encoder goes: the gallery's pictures are committed.
     fn save(&self, path: &Path) -> Result<(), Error> {
-        write_png_rgba_bytes(path, self.width, self.height, &self.rgba)?;
+        use image::ImageEncoder as _;
+        use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+        let rgb: Vec<u8> = self
+            .rgba
+            .chunks_exact(4)
+            .flat_map(|c| [c[0], c[1], c[2]])
+            .collect();
+        let file = std::fs::File::create(path)
+            .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+        PngEncoder::new_with_quality(
+            std::io::BufWriter::new(file),
+            CompressionType::Best,
+            FilterType::Adaptive,
+        )
+        .write_image(
+            &rgb,
+            self.width,
+            self.height,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         Ok(())
     }
 }
@@ -126,6 +161,26 @@ fn strip(panels: &[Picture]) -> Picture {
     s
 }
 
+/// The panels in rows of `columns`, each row a [`strip`], the rows `GAP` apart, on white.
+fn grid(panels: Vec<Picture>, columns: usize) -> Picture {
+    let mut rows = Vec::new();
+    let mut it = panels.into_iter().peekable();
+    while it.peek().is_some() {
+        let row: Vec<Picture> = it.by_ref().take(columns.max(1)).collect();
+        rows.push(strip(&row));
+    }
+    let width = rows.iter().map(|r| r.width).max().unwrap_or(1);
+    let height =
+        rows.iter().map(|r| r.height).sum::<u32>() + GAP * (rows.len() as u32).saturating_sub(1);
+    let mut g = Picture::filled(width.max(1), height.max(1), [255; 4]);
+    let mut y = 0;
+    for r in &rows {
+        g.blit(r, 0, y);
+        y += r.height + GAP;
+    }
+    g
+}
+
 /// A scene built for rendering, perhaps with only its first layers.
 struct Loaded {
     scene: SceneDescription,
@@ -134,6 +189,8 @@ struct Loaded {
     background: [u8; 4],
     /// Layers drawn (those that loaded).
     drawn: usize,
+    /// What the registration of each photographs layer found.
+    registrations: Vec<LayerRegistration>,
 }
 
 fn asset(name: &str) -> PathBuf {
@@ -149,10 +206,25 @@ fn load(name: &str, keep: Option<usize>) -> Result<Loaded, Error> {
         scene.layers.truncate(n.max(1));
     }
     let t = Instant::now();
-    let built = scene.build_environment()?;
+    // Photographs layers register here (or read their cache), with progress on stderr.
+    let progress = |index: usize, p: Progress| {
+        eprint!(
+            "\r  {name}: registering layer {index}: {:>3.0} % ({:?})          ",
+            100.0 * p.fraction,
+            p.stage
+        );
+        if p.stage == Stage::Done {
+            eprintln!();
+        }
+    };
+    let built = scene.build_environment_with(&mut SceneDirectory, &progress)?;
     for f in &built.failures {
         eprintln!("  {name}: skipping {f}");
     }
+    for reg in &built.registrations {
+        eprintln!("  {name}: layer {:?}: {}", reg.name, reg.report);
+    }
+    let registrations = built.registrations;
     let output = scene.output_settings();
     let env = built.environment;
     let drawn = env
@@ -171,6 +243,7 @@ fn load(name: &str, keep: Option<usize>) -> Result<Loaded, Error> {
         env,
         scene,
         drawn,
+        registrations,
     })
 }
 
@@ -206,6 +279,9 @@ struct Rendered {
     seconds: f64,
     times: StageTimes,
     interlayer_mask: Vec<bool>,
+    /// The rendered frame's layer and depth per pixel.
+    layer: Vec<LayerId>,
+    depth: Vec<f32>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -264,6 +340,8 @@ fn render(
             ..times
         },
         interlayer_mask: mask,
+        layer: view.frame.layer.clone(),
+        depth: view.frame.depth.clone(),
     })
 }
 
@@ -312,18 +390,13 @@ fn run(out: &Path, repeats: usize) -> Result<(), Error> {
     figure3(&mut g, repeats)?;
     figure4(&mut g, repeats)?;
     figure5(&mut g, repeats)?;
+    figure6(&mut g, repeats)?;
     figure7(&mut g, repeats)?;
+    self_calibration(&mut g, repeats)?;
 
     let _ = writeln!(
         g.md,
-        "\n## Not regenerated here\n\n\
-         - **Figure 6** (a Monet painting as a background with a hand-made depth map, cut-outs in\n\
-         front): no public-domain painting and depth map are bundled yet.\n\
-         - **Self-calibration** (an unrectified pair whose focal length is recovered, not given):\n\
-         not part of this gallery yet.\n\
-         - **Figure 5 from photographs alone**: the background here is the Middlebury pair with\n\
-         its ground-truth disparity, not a registration of the two photographs.\n\n\
-         The whole run took {:.1} s.",
+        "\nThe whole run took {:.1} s.",
         t0.elapsed().as_secs_f64()
     );
     let page = out.join("FIGURES.md");
@@ -404,9 +477,11 @@ fn figure4(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
     forward.render.completion = false;
     let mut inverse = forward;
     inverse.interlayer = InterlayerFill::Inverse;
+    let mut layers = forward;
+    layers.interlayer = InterlayerFill::InverseLayers;
 
     // The frame of the path (eight evenly spaced candidates) that opens the most interlayer
-    // holes shows the two fills best.
+    // holes shows the fills best.
     let count = l.scene.frame_count().max(1);
     let mut best = (0u32, 0usize);
     for k in 0..8u32.min(count) {
@@ -420,37 +495,69 @@ fn figure4(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
     }
     let frame = best.0;
     let camera = l.path_camera(frame, SIZE);
-    let fwd = render(&mut r, &l, &camera, SIZE, &forward, repeats)?;
-    eprintln!(
-        "  frame {frame}: forward {:.1} ms (interlayer {:.2} ms)",
-        fwd.seconds * 1e3,
-        fwd.times.interlayer.as_secs_f64() * 1e3
-    );
-    let inv = render(&mut r, &l, &camera, SIZE, &inverse, repeats)?;
-    eprintln!(
-        "  frame {frame}: inverse {:.1} ms (interlayer {:.2} ms)",
-        inv.seconds * 1e3,
-        inv.times.interlayer.as_secs_f64() * 1e3
-    );
+    let mut timed = |name: &str, settings: &ViewSettings| -> Result<Rendered, Error> {
+        let v = render(&mut r, &l, &camera, SIZE, settings, repeats)?;
+        eprintln!(
+            "  frame {frame}: {name} {:.1} ms (interlayer {:.2} ms)",
+            v.seconds * 1e3,
+            v.times.interlayer.as_secs_f64() * 1e3
+        );
+        Ok(v)
+    };
+    let fwd = timed("forward", &forward)?;
+    let inv = timed("inverse into the composite", &inverse)?;
+    let own = timed("inverse into the layers' own views", &layers)?;
     let to_rgba4 = |p: &Picture| -> Vec<[u8; 4]> {
         p.rgba
             .chunks_exact(4)
             .map(|c| [c[0], c[1], c[2], c[3]])
             .collect()
     };
-    let agreement = if fwd.interlayer_mask.iter().any(|&m| m) {
+    let against_forward = |other: &Rendered| {
+        if !fwd.interlayer_mask.iter().any(|&m| m) {
+            return "no interlayer pixels".to_string();
+        }
         match psnr(
             &to_rgba4(&fwd.picture),
-            &to_rgba4(&inv.picture),
+            &to_rgba4(&other.picture),
             Some(&fwd.interlayer_mask),
         ) {
             Ok(p) if p.is_finite() => format!("{p:.1} dB"),
             Ok(_) => "identical".to_string(),
             Err(e) => format!("not computed ({e})"),
         }
-    } else {
-        "no interlayer pixels".to_string()
     };
+    let (agree_inv, agree_own) = (against_forward(&inv), against_forward(&own));
+    // Where (d) departs from (b): interlayer pixels more than 40 levels apart in a channel.
+    let is_far = |other: &Rendered, i: usize| {
+        let (a, b) = (
+            &fwd.picture.rgba[i * 4..i * 4 + 3],
+            &other.picture.rgba[i * 4..i * 4 + 3],
+        );
+        fwd.interlayer_mask[i] && (0..3).any(|c| a[c].abs_diff(b[c]) > 40)
+    };
+    // Of (d)'s far pixels, those showing the same layer as (b), nearer.
+    let same_nearer = (0..fwd.layer.len())
+        .filter(|&i| is_far(&own, i) && own.layer[i] == fwd.layer[i] && own.depth[i] < fwd.depth[i])
+        .count();
+    let far_apart = |other: &Rendered| {
+        let far = fwd
+            .interlayer_mask
+            .iter()
+            .enumerate()
+            .filter(|&(i, &m)| {
+                let (a, b) = (
+                    &fwd.picture.rgba[i * 4..i * 4 + 3],
+                    &other.picture.rgba[i * 4..i * 4 + 3],
+                );
+                m && (0..3).any(|c| a[c].abs_diff(b[c]) > 40)
+            })
+            .count();
+        (far, fwd.interlayer_mask.iter().filter(|&&m| m).count())
+    };
+    let (far_inv, far_own) = (far_apart(&inv), far_apart(&own));
+    let stage = [&fwd, &inv, &own].map(|v| v.times.interlayer.as_secs_f64() * 1e3);
+    let seconds = [&fwd, &inv, &own].map(|v| v.seconds);
     let _ = writeln!(
         g.md,
         "\n## Figure 4: interlayer holes, forward against inverse mapping\n\n\
@@ -462,47 +569,76 @@ fn figure4(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
          frames, the one with the most interlayer hole pixels: {}) at {}x{}. (a) The holes the\n\
          transfer left, before any filling: intralayer yellow, interlayer magenta, exterior blue,\n\
          covered pixels grey; (b) `ViewSettings::interlayer = InterlayerFill::Forward`;\n\
-         (c) `InterlayerFill::Inverse`. Both with `RenderSettings::completion = false`, so that\n\
-         what the interlayer fill leaves shows in the scene's background colour; otherwise the\n\
-         scene's settings.",
+         (c) `InterlayerFill::Inverse`, the epipolar search in the layers' drawings into the\n\
+         composite's reference views (the data (b) transfers, so (b) and (c) agree by\n\
+         construction); (d) `InterlayerFill::InverseLayers`, the paper's inverse mapping: the\n\
+         epipolar search in each layer's own views (its image and depth at its own resolution).\n\
+         All with `RenderSettings::completion = false`, so that what the interlayer fill leaves\n\
+         shows in the scene's background colour; otherwise the scene's settings.",
         best.1, SIZE.0, SIZE.1
     );
     g.picture(
-        &strip(&[fwd.holes, fwd.picture, inv.picture]),
+        &grid(vec![fwd.holes, fwd.picture, inv.picture, own.picture], 2),
         "fig4_interlayer.png",
-        "Figure 4 analogue: holes before filling, forward mapping, inverse mapping",
+        "Figure 4 analogue: holes before filling, forward mapping, inverse mapping into the \
+         composite, inverse mapping into the layers' own views",
     )?;
     let fps = |s: f64| if s > 0.0 { 1.0 / s } else { f64::INFINITY };
     let ratio = |a: f64, b: f64| if b > 0.0 { a / b } else { f64::NAN };
     let _ = writeln!(
         g.md,
         "| | paper | ours |\n|---|---|---|\n\
-         | frames/s, forward mapping | 2.5 | {:.1} |\n\
-         | frames/s, inverse mapping | 0.9 | {:.1} |\n\
-         | forward / inverse frames/s | 2.8 | {:.2} |\n\
-         | interlayer stage, forward | not given | {:.2} ms |\n\
-         | interlayer stage, inverse | not given | {:.2} ms |\n\
-         | PSNR against an exact render | not given | none: this scene has no exact render |\n\
-         | PSNR of inverse against forward, interlayer pixels | not given | {agreement} |\n\n\
-         The last row measures how far the two fills differ where the holes were, not which is\n\
-         right.",
-        fps(fwd.seconds),
-        fps(inv.seconds),
-        ratio(fps(fwd.seconds), fps(inv.seconds)),
-        fwd.times.interlayer.as_secs_f64() * 1e3,
-        inv.times.interlayer.as_secs_f64() * 1e3,
+         | frames/s, forward mapping (b) | 2.5 | {:.1} |\n\
+         | frames/s, inverse mapping into the composite (c) | | {:.1} |\n\
+         | frames/s, inverse mapping into the layers (d) | 0.9 | {:.1} |\n\
+         | forward / inverse frames/s | 2.8 | {:.2} (c), {:.2} (d) |\n\
+         | interlayer stage: (b), (c), (d) | not given | {:.2}, {:.2}, {:.2} ms |\n\
+         | PSNR of (c) against (b), interlayer pixels | not given | {agree_inv} |\n\
+         | PSNR of (d) against (b), interlayer pixels | not given | {agree_own} |\n\
+         | interlayer pixels more than 40 levels from (b) | | {} of {} (c), {} of {} (d) |\n\n\
+         The PSNR rows measure how far the fills differ where the holes were, not which is\n\
+         right: this scene has no exact render. (d) takes any sample of a layer's own views\n\
+         that lands on the hole pixel, frontmost first, where (b) and (c) take only the samples\n\
+         the composite hides. Of its {} pixels far from (b), {same_nearer} show the same layer\n\
+         as (b), nearer: a sample of the layer's own view beside a depth step (here along the\n\
+         motorcycle's front fork) whose footprint reaches across the step into the hole, so the\n\
+         edge spreads into the disocclusion: the edge blur the paper describes.\n\n\
+         Against an exact render, on a ray-cast layered scene (a textured slanted plane and two\n\
+         cut-out cards, both references ray-cast), the\n\
+         test `inverse_mapping_into_the_layers_own_views_scores_within_a_db_of_the_forward_fill`\n\
+         (`tests/environment.rs`, `cargo test --release --test environment -- --nocapture`)\n\
+         scores the disoccluded pixels of two views; it asserts (d) within 1 dB of (b).",
+        fps(seconds[0]),
+        fps(seconds[1]),
+        fps(seconds[2]),
+        ratio(fps(seconds[0]), fps(seconds[1])),
+        ratio(fps(seconds[0]), fps(seconds[2])),
+        stage[0],
+        stage[1],
+        stage[2],
+        far_inv.0,
+        far_inv.1,
+        far_own.0,
+        far_own.1,
+        far_own.0,
     );
     Ok(())
 }
 
-/// Figure 5: an image-based background with 3-D model layers in front of and behind it.
-fn figure5(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
-    eprintln!("figure 5: models with an image-based background (assets/figure5.ron)");
-    let background = load("figure5.ron", Some(1))?;
-    let l = load("figure5.ron", None)?;
+/// Labelled frame times of a figure.
+type Times = Vec<(String, f64)>;
+
+/// The background of `scene` alone at the first of `frames`, then the whole scene at each
+/// of them: the panels, the frame times, and the whole scene as loaded.
+fn layered_panels(
+    scene: &str,
+    frames_of: impl Fn(u32) -> Vec<u32>,
+    repeats: usize,
+) -> Result<(Vec<Picture>, Times, Loaded), Error> {
+    let background = load(scene, Some(1))?;
+    let l = load(scene, None)?;
     let size = l.panel_size();
-    let count = l.scene.frame_count().max(1);
-    let frames = [0, count / 4, count / 2];
+    let frames = frames_of(l.scene.frame_count().max(1));
     let mut r = EnvironmentRenderer::new();
     let alone = render(
         &mut r,
@@ -513,7 +649,7 @@ fn figure5(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
         repeats,
     )?;
     let mut panels = vec![alone.picture];
-    let mut times = Vec::new();
+    let mut times = vec![("background alone".to_string(), alone.seconds)];
     for &f in &frames {
         let v = render(
             &mut r,
@@ -523,9 +659,31 @@ fn figure5(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
             &l.settings,
             repeats,
         )?;
-        times.push((f, v.seconds));
+        times.push((format!("frame {f}, all layers"), v.seconds));
         panels.push(v.picture);
     }
+    Ok((panels, times, l))
+}
+
+fn times_table(g: &mut Gallery, times: &[(String, f64)]) {
+    let _ = writeln!(g.md, "| | paper | ours |\n|---|---|---|");
+    for (what, s) in times {
+        let _ = writeln!(
+            g.md,
+            "| frame time, {what} | not given | {:.1} ms |",
+            s * 1e3
+        );
+    }
+}
+
+/// Figure 5: an image-based background with 3-D model layers in front of and behind it, the
+/// background from a pair with ground-truth disparity, then registered from the photographs.
+fn figure5(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
+    eprintln!("figure 5: models with an image-based background (assets/figure5.ron)");
+    let frames_of = |count: u32| vec![0, count / 4, count / 2];
+    let (panels, times, l) = layered_panels("figure5.ron", frames_of, repeats)?;
+    let size = l.panel_size();
+    let frames = frames_of(l.scene.frame_count().max(1));
     let _ = writeln!(
         g.md,
         "\n## Figure 5: 3-D models with an image-based background\n\n\
@@ -540,23 +698,188 @@ fn figure5(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
         size.0, size.1, frames[0], frames[0], frames[1], frames[2]
     );
     g.picture(
-        &strip(&panels),
+        &grid(panels, 2),
         "fig5_models.png",
         "Figure 5 analogue: background alone, then with two glTF models from three frames",
     )?;
-    let _ = writeln!(g.md, "| | paper | ours |\n|---|---|---|");
+    times_table(g, &times);
+
+    eprintln!("figure 5 from the photographs alone (assets/figure5_photos.ron)");
+    // Two panels keep the gallery small: the background alone and the middle frame.
+    let (panels, times, l) = layered_panels("figure5_photos.ron", |c| vec![c / 4], repeats)?;
     let _ = writeln!(
         g.md,
-        "| frame time, background alone | not given | {:.1} ms |",
-        alone.seconds * 1e3
+        "\n### The background registered from the two photographs alone\n\n\
+         **Here:** `assets/figure5_photos.ron`, the same models and camera path (the background\n\
+         alone at frame {f}, then the whole scene at frame {f}), with the\n\
+         background a `Photographs` layer: the two Motorcycle photographs and their calibration,\n\
+         no disparity map. The registration (hierarchical spline-based flow, RANSAC `F`, pose)\n\
+         finds the correspondence that the layer's depth comes from: this is the paper's\n\
+         setting, where the background wriggles where the correspondence is wrong.",
+        f = l.scene.frame_count().max(1) / 4
     );
-    for (f, s) in times {
+    for reg in &l.registrations {
+        let r = &reg.report;
         let _ = writeln!(
             g.md,
-            "| frame time, frame {f} with models | not given | {:.1} ms |",
-            s * 1e3
+            "\nRegistration of `{}` in this run ({}): {:.1} % of the pixels have a reliable \
+             match; `F` from {} of {} samples, Sampson RMS {:.3} px.",
+            reg.name,
+            if r.from_cache() {
+                "read from its cache"
+            } else {
+                "computed"
+            },
+            100.0 * r.reliable_share,
+            r.geometry.inliers,
+            r.geometry.samples,
+            r.geometry.sampson_rms
         );
     }
+    g.picture(
+        &grid(panels, 2),
+        "fig5_photos.png",
+        "Figure 5 analogue with the background registered from the photographs: background \
+         alone, then with two glTF models",
+    )?;
+    times_table(g, &times);
+    Ok(())
+}
+
+/// Figure 6: a painting with a hand-made depth map as the background, cut-outs in front.
+fn figure6(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
+    eprintln!("figure 6: a painting with a hand-made depth map (assets/figure6.ron)");
+    let frames_of = |count: u32| vec![0, count / 3, 2 * count / 3];
+    let (panels, times, l) = layered_panels("figure6.ron", frames_of, repeats)?;
+    let size = l.panel_size();
+    let frames = frames_of(l.scene.frame_count().max(1));
+    let _ = writeln!(
+        g.md,
+        "\n## Figure 6: a painting as the background, cut-outs in front\n\n\
+         **Paper:** (a) a Monet painting as the background, \"just a single layer with depth\";\n\
+         (b) a cut-out added, at another viewpoint; (c, d) another cut-out jumping out of the\n\
+         painting's bush, at other viewpoints. The gaps are the depth discontinuities within the\n\
+         painting's layer.\n\n\
+         **Here:** `assets/figure6.ron` at {}x{}: Van Gogh's *The Starry Night* (public domain;\n\
+         the digitised image is from a Debian package, see `assets/painting/README.md`) with a\n\
+         depth map made by hand by `tools/make_painting_depth.py` (a far sky, a level ground up\n\
+         to the hills, the cypress as a vertical plane), and two cut-outs from\n\
+         `assets/cutouts/` in front of it: a cat over the village, a coin with a bump profile in\n\
+         the sky. (a) The painting alone at frame {}; (b-d) with the cut-outs, frames {}, {} and\n\
+         {} of the path. The scene's settings (completion on: the gaps the painting's depth\n\
+         steps open are filled from their farther side).",
+        size.0, size.1, frames[0], frames[0], frames[1], frames[2]
+    );
+    g.picture(
+        &grid(panels, 2),
+        "fig6_painting.png",
+        "Figure 6 analogue: a painting with a hand-made depth map alone, then with two \
+         cut-outs from three viewpoints",
+    )?;
+    times_table(g, &times);
+    Ok(())
+}
+
+/// The self-calibration scene: an unrectified pair whose focal length is recovered.
+fn self_calibration(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
+    eprintln!("self-calibration (assets/leuven_photos.ron)");
+    let l = load("leuven_photos.ron", None)?;
+    let reference = ReferenceCalibration::load(asset("opencv/leuven_calibration.ron"))?;
+    let size = l.panel_size();
+    let count = l.scene.frame_count().max(1);
+    let frames = [0, count / 3, 2 * count / 3];
+    let mut r = EnvironmentRenderer::new();
+    let mut panels = Vec::new();
+    let mut times = Vec::new();
+    for &f in &frames {
+        let v = render(
+            &mut r,
+            &l,
+            &l.path_camera(f, size),
+            size,
+            &l.settings,
+            repeats,
+        )?;
+        times.push((format!("frame {f}"), v.seconds));
+        panels.push(v.picture);
+    }
+    let _ = writeln!(
+        g.md,
+        "\n## Self-calibration: a focal length recovered from two photographs\n\n\
+         **Paper:** the image-based layers come from two photographs whose camera geometry is\n\
+         \"known or computed\"; real images need correspondence and camera geometry recovered\n\
+         from them.\n\n\
+         **Here:** `assets/leuven_photos.ron`: two unrectified photographs of a street in Leuven\n\
+         (OpenCV's sample, `assets/opencv/README.md`) as a `Photographs` layer with no\n\
+         calibration at all. The registration recovers `F`, the focal length (equal focal\n\
+         lengths, principal points at the image centres: Kruppa's equations, refined by the\n\
+         reprojection error) and the pose; the layer is rendered from frames {}, {} and {} of the\n\
+         scene's path at {}x{} (in units of the baseline).",
+        frames[0], frames[1], frames[2], size.0, size.1
+    );
+    g.picture(
+        &grid(panels, 2),
+        "selfcal_leuven.png",
+        "Self-calibration: the Leuven pair rendered with its recovered focal length, three \
+         frames",
+    )?;
+    let _ = writeln!(
+        g.md,
+        "| | reference | recovered in this run |\n|---|---|---|"
+    );
+    for reg in &l.registrations {
+        let rep = &reg.report;
+        let geo = &rep.geometry;
+        let kref = reference.intrinsics1.focal;
+        let focal = match &geo.focal {
+            FocalEstimate::Recovered {
+                focal,
+                uncertainty,
+                reprojection_rms,
+                ..
+            } => format!(
+                "{focal:.1} +- {uncertainty:.1} px ({:+.1} %; reprojection RMS \
+                 {reprojection_rms:.3} px)",
+                100.0 * (focal / kref - 1.0)
+            ),
+            FocalEstimate::Known { focal } => format!("{focal:.1} px (given, not recovered)"),
+            FocalEstimate::NotRecoverable { reason, assumed } => {
+                format!("not recoverable ({reason}); {assumed:.1} px assumed")
+            }
+        };
+        let _ = writeln!(
+            g.md,
+            "| focal length | {kref:.1} px (OpenCV's calibration, `essential_mat_data.txt`) \
+             | {focal} |"
+        );
+        if let Some(pose) = reference.pose {
+            let _ = writeln!(
+                g.md,
+                "| pose of camera 2 | OpenCV's `recoverPose` on SIFT matches | rotation {:.2} \
+                 deg from it, translation direction {:.2} deg |",
+                rotation_angle_deg(&geo.pose.rotation, &pose.rotation),
+                translation_angle_deg(geo.pose.translation, pose.translation)
+            );
+        }
+        let _ = writeln!(
+            g.md,
+            "| reliable matches | | {:.1} % of the pixels |\n\
+             | `F` | | {} of {} samples inliers, Sampson RMS {:.3} px |\n\
+             | registration | | {:.2} s ({}) |",
+            100.0 * rep.reliable_share,
+            geo.inliers,
+            geo.samples,
+            geo.sampson_rms,
+            rep.registration_seconds,
+            if rep.from_cache() {
+                "the recorded time: read from its cache"
+            } else {
+                "computed in this run"
+            }
+        );
+    }
+    let _ = writeln!(g.md);
+    times_table(g, &times);
     Ok(())
 }
 
@@ -767,6 +1090,30 @@ mod tests {
         assert_eq!(at(&s, 2, 0), [255; 4]);
         assert_eq!(at(&s, 2 + GAP, 0), BLUE);
         assert_eq!(at(&s, 2 + GAP + 2, 1), BLUE);
+    }
+
+    #[test]
+    fn grid_puts_rows_of_panels_one_under_the_other() {
+        const RED: [u8; 4] = [255, 0, 0, 255];
+        const BLUE: [u8; 4] = [0, 0, 255, 255];
+        const GREEN: [u8; 4] = [0, 255, 0, 255];
+        let g = grid(
+            vec![
+                Picture::filled(2, 2, RED),
+                Picture::filled(3, 1, BLUE),
+                Picture::filled(1, 3, GREEN),
+            ],
+            2,
+        );
+        // Two rows: red and blue (2 high), then green alone (3 high).
+        assert_eq!((g.width, g.height), (2 + GAP + 3, 2 + GAP + 3));
+        assert_eq!(at(&g, 1, 1), RED);
+        assert_eq!(at(&g, 2 + GAP, 0), BLUE);
+        assert_eq!(at(&g, 2 + GAP, 1), [255; 4]);
+        assert_eq!(at(&g, 0, 2), [255; 4]);
+        assert_eq!(at(&g, 0, 2 + GAP), GREEN);
+        assert_eq!(at(&g, 0, 2 + GAP + 2), GREEN);
+        assert_eq!(at(&g, 1, 2 + GAP), [255; 4]);
     }
 
     /// Rows of `p` in column `x` that have colour `c`.

@@ -1947,6 +1947,7 @@ mod scenes {
             // unknown border columns, once exterior holes nearer the left camera, get a depth
             // by the occlusion rule).
             ("motorcycle.ron", 1, 21),
+            ("figure6.ron", 3, 8),
         ] {
             let s = SceneDescription::load(assets().join(file)).unwrap();
             let built = s.build_environment().unwrap();

@@ -408,24 +408,30 @@ impl Search<'_> {
             };
             let (a, b) = (a + (b - a) * t0, a + (b - a) * t1);
             let steps = ((b - a).abs().max_element().ceil() as usize).max(1);
-            let mut last = (i64::MIN, i64::MIN);
+            // Far from any pixel, and far enough from overflow for the ring test below.
+            let mut last = (i64::MIN / 4, i64::MIN / 4);
             for s in 0..=steps {
                 let q = a + (b - a) * (s as f64 / steps as f64);
                 let (qx, qy) = (q.x.floor() as i64, q.y.floor() as i64);
                 if (qx, qy) == last {
                     continue;
                 }
-                last = (qx, qy);
                 // The line is only known to pixel precision: test its pixel and the ring
-                // around it.
+                // around it, less the part of the ring around the line pixel before. The line
+                // moves monotonically in x and in y, so a pixel of an earlier ring that is in
+                // this one is in the ring before too: every sample near the line is tested
+                // once.
+                let (px, py) = last;
                 for oy in -ring..=ring {
                     for ox in -ring..=ring {
                         let (x, y) = (qx + ox, qy + oy);
-                        if x >= 0 && y >= 0 {
+                        let tested = (x - px).abs() <= ring && (y - py).abs() <= ring;
+                        if x >= 0 && y >= 0 && !tested {
                             self.test(src, x as u32, y as u32, p, reach, &mut best, work);
                         }
                     }
                 }
+                last = (qx, qy);
             }
         }
         (best.layer != NO_LAYER).then_some(best)
