@@ -2,7 +2,8 @@
 //!
 //! ```sh
 //! cargo run --release --example render -- [SCENE] [--out DIR] [--frames A..B] [--size WxH]
-//!     [--method cached|direct] [--interlayer forward|inverse|off] [--order mcmillan|zbuffer]
+//!     [--method cached|direct] [--interlayer forward|inverse|inverse-layers|off]
+//!     [--order mcmillan|zbuffer]
 //! ```
 //!
 //! The scene's layers are placed in one [`Environment`]: the first is the background, whose
@@ -119,8 +120,13 @@ struct Cli {
     #[arg(long, value_name = "cached|direct", value_parser = parse_method)]
     method: Option<RenderMethod>,
     /// How interlayer holes are filled: forward mapping of the layers' hidden pixels, inverse
-    /// mapping by epipolar search, or off (default: the scene's, else forward).
-    #[arg(long, value_name = "forward|inverse|off", value_parser = parse_interlayer)]
+    /// mapping by epipolar search in the composite's drawings (inverse) or in the layers' own
+    /// views (inverse-layers), or off (default: the scene's, else forward).
+    #[arg(
+        long,
+        value_name = "forward|inverse|inverse-layers|off",
+        value_parser = parse_interlayer
+    )]
     interlayer: Option<InterlayerFill>,
     /// Visibility order of the transfer: mcmillan (McMillan-Bishop painter order) or zbuffer
     /// (default: the scene's, else zbuffer).
@@ -146,6 +152,7 @@ fn parse_interlayer(s: &str) -> Result<InterlayerFill, String> {
         &[
             ("forward", InterlayerFill::Forward),
             ("inverse", InterlayerFill::Inverse),
+            ("inverse-layers", InterlayerFill::InverseLayers),
             ("off", InterlayerFill::Off),
         ],
     )

@@ -2499,3 +2499,29 @@ fn the_epipolar_walk_into_the_layers_views_equals_testing_every_sample() {
     }
     assert!(filled_any > 100, "{filled_any}");
 }
+
+#[test]
+fn inverse_mapping_into_the_layers_views_refuses_a_bad_mask_or_tolerance() {
+    use bevy_layered_ibr::fill::layer_inverse::fill_inverse_layers;
+    let scene = standard_scene();
+    let env = build(&scene, &reference_cameras());
+    let placed: Vec<&[ReferenceView]> = env
+        .layer_ids()
+        .iter()
+        .map(|&id| env.placed_views(id))
+        .collect();
+    let cam = novel_camera();
+    let mut frame = Frame::new(W, H).unwrap();
+    let short = vec![true; frame.len() - 1];
+    let e = fill_inverse_layers(&mut frame, &short, &cam, &placed, 0.75).unwrap_err();
+    assert!(e.to_string().contains("hole mask"), "{e}");
+    let mask = vec![true; frame.len()];
+    for tolerance in [-1.0, f64::NAN, f64::INFINITY] {
+        let e = fill_inverse_layers(&mut frame, &mask, &cam, &placed, tolerance).unwrap_err();
+        assert!(e.to_string().contains("tolerance"), "{tolerance}: {e}");
+    }
+    // A huge tolerance is searched a bounded ring away from the line: it returns.
+    let stats = fill_inverse_layers(&mut frame, &mask, &cam, &placed, 1e12).unwrap();
+    assert_eq!(stats.hole_pixels, frame.len());
+    assert!(stats.filled > 0);
+}
