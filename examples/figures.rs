@@ -39,6 +39,7 @@ use bevy_layered_ibr::camera::{Camera, Pose, rotation};
 use bevy_layered_ibr::composite::Environment;
 use bevy_layered_ibr::frame::LayerId;
 use bevy_layered_ibr::holes::HoleKind;
+use bevy_layered_ibr::io::{ColorImage, load_color};
 use bevy_layered_ibr::metrics::psnr;
 use bevy_layered_ibr::registration::evaluate::{
     ReferenceCalibration, rotation_angle_deg, translation_angle_deg,
@@ -116,6 +117,27 @@ impl Picture {
             let src = y as usize * p.width as usize * 4;
             let dst = ((y0 + y) as usize * self.width as usize + x0 as usize) * 4;
             self.rgba[dst..dst + w * 4].copy_from_slice(&p.rgba[src..src + w * 4]);
+        }
+    }
+
+    /// `image` resized to `size` (bilinear), opaque.
+    fn scaled(image: &ColorImage, size: (u32, u32)) -> Picture {
+        let bytes: Vec<u8> = image
+            .pixels
+            .iter()
+            .flat_map(|p| [p[0], p[1], p[2], 255])
+            .collect();
+        let small = image::RgbaImage::from_raw(image.width, image.height, bytes).map(|i| {
+            image::imageops::resize(&i, size.0, size.1, image::imageops::FilterType::Triangle)
+        });
+        match small {
+            Some(s) => Picture {
+                width: size.0,
+                height: size.1,
+                rgba: s.into_raw(),
+            },
+            // A ColorImage always holds width x height pixels.
+            None => Picture::filled(size.0, size.1, [0, 0, 0, 255]),
         }
     }
 
@@ -787,9 +809,14 @@ fn self_calibration(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
     let reference = ReferenceCalibration::load(asset("opencv/leuven_calibration.ron"))?;
     let size = l.panel_size();
     let count = l.scene.frame_count().max(1);
-    let frames = [0, count / 3, 2 * count / 3];
+    // A view between the two photographs, and the view from camera 2 (the path's farthest).
+    let frames = [count / 4, count / 2];
     let mut r = EnvironmentRenderer::new();
+    // The two photographs as they were given, then views of the layer made from them.
     let mut panels = Vec::new();
+    for photo in ["opencv/leuvenA.jpg", "opencv/leuvenB.jpg"] {
+        panels.push(Picture::scaled(&load_color(asset(photo))?, size));
+    }
     let mut times = Vec::new();
     for &f in &frames {
         let v = render(
@@ -813,15 +840,19 @@ fn self_calibration(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
          (OpenCV's sample, `assets/opencv/README.md`) as a `Photographs` layer with no\n\
          calibration at all. The registration recovers `F`, the focal length (equal focal\n\
          lengths, principal points at the image centres: Kruppa's equations, refined by the\n\
-         reprojection error) and the pose; the layer is rendered from frames {}, {} and {} of the\n\
-         scene's path at {}x{} (in units of the baseline).",
-        frames[0], frames[1], frames[2], size.0, size.1
+         reprojection error) and the pose. Top: the two photographs; bottom: the layer rendered\n\
+         from frames {} and {} of the scene's path at {}x{} (from camera 1 toward camera 2 as\n\
+         the registration placed it, then from there: compare it with the second photograph). Only\n\
+         the pixels with a reliable match have a depth (the share is in the table below: the\n\
+         pair's wide baseline and 25 degrees of rotation leave much of it unmatched); what\n\
+         completion fills from the farther side shows as streaks.",
+        frames[0], frames[1], size.0, size.1
     );
     g.picture(
         &grid(panels, 2),
         "selfcal_leuven.png",
-        "Self-calibration: the Leuven pair rendered with its recovered focal length, three \
-         frames",
+        "Self-calibration: the two Leuven photographs, then the layer made from them with its \
+         recovered focal length from two frames",
     )?;
     let _ = writeln!(
         g.md,
