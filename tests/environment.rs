@@ -2525,3 +2525,59 @@ fn inverse_mapping_into_the_layers_views_refuses_a_bad_mask_or_tolerance() {
     assert_eq!(stats.hole_pixels, frame.len());
     assert!(stats.filled > 0);
 }
+
+#[test]
+fn the_fast_forward_fill_equals_the_plain_pass() {
+    use bevy_layered_ibr::composite::LayerDrawing;
+    use bevy_layered_ibr::fill::interlayer::{
+        InterlayerScratch, fill_forward, fill_forward_reference,
+    };
+    let scene = standard_scene();
+    let env = build(&scene, &reference_cameras());
+    let views = [
+        novel_camera(),
+        wide_camera(),
+        camera_at(
+            DVec3::new(-0.3, 0.2, -0.4),
+            DMat3::from_rotation_y(-2.0f64.to_radians()),
+        ),
+    ];
+    let ids = env.layer_ids();
+    let max = ids.iter().copied().max().unwrap() as usize;
+    let drawings: Vec<&[LayerDrawing]> = (0..=max).map(|id| env.drawings(id as LayerId)).collect();
+    // One scratch for every call: entries a call leaves must not leak into the next.
+    let mut scratch = InterlayerScratch::default();
+    let mut filled_any = 0;
+    for cam in views {
+        let mut s = ViewSettings {
+            extend_unseen: false,
+            ..settings(RenderMethod::Cached, InterlayerFill::Off)
+        };
+        s.render.completion = false;
+        let mut r = EnvironmentRenderer::new();
+        let out = r.render(&env, &cam, W, H, &s).unwrap();
+        let holes: Vec<bool> = (0..out.frame.len())
+            .map(|i| out.holes.kind(i) == Some(HoleKind::Interlayer) && !out.frame.is_covered(i))
+            .collect();
+        // The same with every fifth covered pixel marked too: those keep their sample unless a
+        // nearer one arrives (the ceiling).
+        let with_covered: Vec<bool> = (0..out.frame.len())
+            .map(|i| holes[i] || (out.frame.is_covered(i) && i % 5 == 0))
+            .collect();
+        for mask in [&holes, &with_covered] {
+            for serial in [false, true] {
+                bevy_layered_ibr::parallel::set_serial(serial);
+                let (mut a, mut b) = (out.frame.clone(), out.frame.clone());
+                let sa = fill_forward(&mut a, mask, &cam, env.composite(), &drawings, &mut scratch);
+                bevy_layered_ibr::parallel::set_serial(false);
+                let sa = sa.unwrap();
+                let sb =
+                    fill_forward_reference(&mut b, mask, &cam, env.composite(), &drawings).unwrap();
+                assert!(a == b, "serial {serial}");
+                assert_eq!(sa, sb);
+                filled_any += sa.filled;
+            }
+        }
+    }
+    assert!(filled_any > 100, "{filled_any}");
+}

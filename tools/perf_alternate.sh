@@ -18,7 +18,7 @@ for k in $(seq 1 "$rounds"); do
     for side in a b; do
         bin=$a
         [ "$side" = b ] && bin=$b
-        "$bin" --scene "$scene" --frames "$frames" --no-ratios --out "$out/$side-$k.md" >/dev/null
+        "$bin" --scene "$scene" --frames "$frames" --no-ratios --out "$out/$side-$k.md" >/dev/null 2>&1
         grep "^| $scene" "$out/$side-$k.md" | sed "s/^/$side $k /"
     done
 done

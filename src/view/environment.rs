@@ -279,8 +279,9 @@ impl EnvironmentRenderer {
                 self.render_view(&refs, camera, width, height, settings)?;
                 self.times = self.view.output().times;
                 let t = Instant::now();
-                self.interlayer_mask();
-                self.fill_interlayer(env, camera, settings)?;
+                if self.interlayer_mask() {
+                    self.fill_interlayer(env, camera, settings)?;
+                }
                 self.times.interlayer = t.elapsed();
                 if settings.interlayer != InterlayerFill::Off {
                     let t = Instant::now();
@@ -431,13 +432,21 @@ impl EnvironmentRenderer {
             .render_uncompleted(refs, camera, width, height, &settings.render)
     }
 
-    /// Marks the interlayer hole pixels (the EWA fill leaves them empty).
-    fn interlayer_mask(&mut self) {
+    /// Marks the interlayer hole pixels (the EWA fill leaves them empty), visiting only
+    /// those; returns whether there is one.
+    fn interlayer_mask(&mut self) -> bool {
         let out = self.view.output();
         self.mask.clear();
-        self.mask.extend((0..out.frame.len()).map(|i| {
-            out.holes.kind(i) == Some(HoleKind::Interlayer) && out.frame.layer[i] == NO_LAYER
-        }));
+        self.mask.resize(out.frame.len(), false);
+        let mut any = false;
+        for p in out.holes.pixels_of_kind(HoleKind::Interlayer) {
+            let p = p as usize;
+            if out.frame.layer.get(p) == Some(&NO_LAYER) {
+                self.mask[p] = true;
+                any = true;
+            }
+        }
+        any
     }
 
     fn fill_interlayer(
@@ -446,7 +455,7 @@ impl EnvironmentRenderer {
         camera: &Camera,
         settings: &ViewSettings,
     ) -> Result<()> {
-        if settings.interlayer == InterlayerFill::Off || !self.mask.contains(&true) {
+        if settings.interlayer == InterlayerFill::Off {
             return Ok(());
         }
         let out = self.view.output_mut();

@@ -24,6 +24,10 @@ use crate::transfer::TransferMap;
 
 use crate::composite::{CachedComposite, LayerDrawing, PixelRect};
 
+mod forward;
+
+pub use forward::{InterlayerScratch, fill_forward, fill_forward_reference};
+
 /// Largest footprint (in view pixels, per axis) one forward-mapped sample may cover: larger
 /// stretches are depth discontinuities within the layer, not surface.
 pub(super) const MAX_FOOTPRINT: f64 = 6.0;
@@ -43,34 +47,6 @@ pub struct InterlayerStats {
 /// is replaced only by a sample nearer than its depth times `1 + CEILING_MARGIN`: a sample
 /// behind that surface is hidden by it.
 pub const CEILING_MARGIN: f32 = 0.05;
-
-/// Reusable buffers for interlayer filling.
-#[derive(Clone, Debug, Default)]
-pub struct InterlayerScratch {
-    best: Vec<Candidate>,
-    /// One layer's unexposed samples in one reference, transferred (in list order).
-    landed: Vec<Landed>,
-}
-
-/// An unexposed sample transferred into the view: the candidate, its colour and the footprint
-/// `[x0, x1, y0, y1]` it covers (`cand.layer == NO_LAYER`: it lands nowhere).
-#[derive(Clone, Copy, Debug)]
-struct Landed {
-    cand: Candidate,
-    color: [u8; 4],
-    rect: [i64; 4],
-}
-
-impl Landed {
-    const NOWHERE: Landed = Landed {
-        cand: Candidate::NONE,
-        color: [0; 4],
-        rect: [0; 4],
-    };
-}
-
-/// Unexposed samples transferred per task of [`fill_forward`].
-const FORWARD_CHUNK: usize = 4096;
 
 /// The depth a sample must be nearer than to fill hole pixel `t`.
 #[inline]
@@ -114,14 +90,24 @@ impl Candidate {
 /// clipped to the view.
 #[inline]
 fn footprint(map: &TransferMap, d: &LayerDrawing, x: u32, y: u32) -> Option<(f32, [i64; 4])> {
-    let (p, z) = transfer_pixel(map, d, x, y)?;
+    let own = transfer_pixel(map, d, x, y)?;
+    spread(
+        own,
+        [
+            transfer_pixel(map, d, x + 1, y),
+            transfer_pixel(map, d, x, y + 1),
+        ],
+    )
+}
+
+/// [`footprint`] from the transfers of the sample and of its right and lower neighbours.
+#[inline]
+fn spread((p, z): (DVec2, f64), neighbours: [Option<(DVec2, f64)>; 2]) -> Option<(f32, [i64; 4])> {
     let mut half = DVec2::splat(0.5);
-    for (nx, ny) in [(x + 1, y), (x, y + 1)] {
-        if let Some((q, _)) = transfer_pixel(map, d, nx, ny) {
-            let dq = (q - p).abs();
-            if dq.x < MAX_FOOTPRINT && dq.y < MAX_FOOTPRINT {
-                half = half.max(dq * 0.5 + DVec2::splat(0.05));
-            }
+    for (q, _) in neighbours.into_iter().flatten() {
+        let dq = (q - p).abs();
+        if dq.x < MAX_FOOTPRINT && dq.y < MAX_FOOTPRINT {
+            half = half.max(dq * 0.5 + DVec2::splat(0.05));
         }
     }
     Some((
@@ -133,113 +119,6 @@ fn footprint(map: &TransferMap, d: &LayerDrawing, x: u32, y: u32) -> Option<(f32
             (p.y + half.y).round() as i64,
         ],
     ))
-}
-
-/// Forward mapping. `hole[i]` marks the interlayer hole pixels of `frame`; those that a layer's
-/// unexposed sample covers get that sample's colour, depth and layer (nearest wins). A hole
-/// pixel already covered keeps its sample unless a nearer one arrives (see [`CEILING_MARGIN`]).
-///
-/// `drawings[layer]` are the layer's drawings into the composite's reference views (empty for
-/// an absent layer), as [`Environment::drawings`](crate::composite::Environment::drawings) gives them.
-pub fn fill_forward(
-    frame: &mut Frame,
-    hole: &[bool],
-    camera: &Camera,
-    composite: &CachedComposite,
-    drawings: &[&[LayerDrawing]],
-    scratch: &mut InterlayerScratch,
-) -> Result<InterlayerStats> {
-    check_mask(frame, hole)?;
-    let mut stats = InterlayerStats {
-        hole_pixels: hole.iter().filter(|&&h| h).count(),
-        ..Default::default()
-    };
-    if stats.hole_pixels == 0 {
-        return Ok(stats);
-    }
-    // Only hole entries are read; the others keep whatever an earlier call left.
-    scratch.best.resize(frame.len(), Candidate::NONE);
-    for (t, b) in scratch.best.iter_mut().enumerate() {
-        if hole[t] {
-            *b = Candidate {
-                depth: ceiling(frame, t),
-                ..Candidate::NONE
-            };
-        }
-    }
-    let (fw, fh) = (frame.width() as i64, frame.height() as i64);
-    for (k, reference) in composite.views.iter().enumerate() {
-        let map = TransferMap::new(&reference.camera, camera)?;
-        let rw = reference.frame.width();
-        for (layer, lists) in composite.unexposed.iter().enumerate() {
-            let (Some(list), Some(drawing)) =
-                (lists.get(k), drawings.get(layer).and_then(|d| d.get(k)))
-            else {
-                continue;
-            };
-            stats.work += list.len();
-            // The footprints are computed in parallel (most of the work), then written in list
-            // order, so the frame is the same as one pass over the list.
-            scratch.landed.clear();
-            scratch.landed.resize(list.len(), Landed::NOWHERE);
-            let land = |chunk: &[u32], out: &mut [Landed]| {
-                for (&idx, o) in chunk.iter().zip(out.iter_mut()) {
-                    let (x, y) = (idx % rw, idx / rw);
-                    let (Some((z, rect)), Some(s)) =
-                        (footprint(&map, drawing, x, y), drawing.local_index(x, y))
-                    else {
-                        continue;
-                    };
-                    *o = Landed {
-                        cand: Candidate {
-                            depth: z,
-                            reference: k as u16,
-                            layer: drawing.frame.layer[s],
-                            pixel: idx,
-                        },
-                        color: drawing.frame.color[s],
-                        rect,
-                    };
-                }
-            };
-            if list.len() <= FORWARD_CHUNK {
-                land(list, &mut scratch.landed);
-            } else {
-                task_pool().scope(|scope| {
-                    for (chunk, out) in list
-                        .chunks(FORWARD_CHUNK)
-                        .zip(scratch.landed.chunks_mut(FORWARD_CHUNK))
-                    {
-                        scope.spawn(async move { land(chunk, out) });
-                    }
-                });
-            }
-            for l in &scratch.landed {
-                let cand = l.cand;
-                if cand.layer == NO_LAYER {
-                    continue;
-                }
-                let [x0, x1, y0, y1] = l.rect;
-                for ty in y0.max(0)..y1.min(fh) {
-                    for tx in x0.max(0)..x1.min(fw) {
-                        let t = (ty * fw + tx) as usize;
-                        if hole[t] && cand.beats(&scratch.best[t]) {
-                            scratch.best[t] = cand;
-                            frame.color[t] = l.color;
-                            frame.depth[t] = cand.depth;
-                            frame.layer[t] = cand.layer;
-                        }
-                    }
-                }
-            }
-        }
-    }
-    stats.filled = hole
-        .iter()
-        .zip(&scratch.best)
-        .filter(|&(&h, b)| h && b.layer != NO_LAYER)
-        .count();
-    Ok(stats)
 }
 
 /// Inverse mapping. For each interlayer hole pixel, walk its epipolar line in every reference
