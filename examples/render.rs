@@ -337,6 +337,9 @@ fn run(args: &Args) -> Result<(), Failure> {
             s.render.completed,
             s.render.empty,
         );
+        if let Some(warning) = s.warning() {
+            eprintln!("warning: frame #{f}: {warning}");
+        }
     }
     let n = (end - first) as f64;
     eprintln!(

@@ -41,7 +41,7 @@ use std::path::Path;
 use image::{DynamicImage, ImageError, ImageFormat, ImageReader};
 
 use crate::error::{IbrError, Result};
-use crate::frame::{MAX_DIMENSION, check_size};
+use crate::frame::{Frame, MAX_DIMENSION, NO_LAYER, check_size};
 use crate::limits::{Limits, read_regular_file};
 
 /// Zlib (and so PNG) cannot expand data by much more than this factor; a PNG header claiming a
@@ -241,6 +241,37 @@ impl MapEncoding {
         }
         Ok(())
     }
+}
+
+/// Depths (camera Z) beyond this are at infinity for the renderer, which draws them at this
+/// depth: the transfer multiplies each depth in `f32` (largest finite value 3.4e38) by
+/// image-plane terms of up to about 1.6e16 (16384 pixels times the widest focal-length ratio
+/// the scene checks allow, 1e9 / 1e-3 pixels), so a larger depth would overflow and the sample
+/// would land nowhere.
+pub const MAX_DEPTH: f32 = 1e20;
+
+/// Fails with [`IbrError::BadFile`] naming `file` (the depth or disparity map of `view`) when
+/// `frame` covers some pixel and every covered pixel is at or beyond [`MAX_DEPTH`]: such a view
+/// has no parallax and no position, and a layer of it would draw one flat card of colour.
+pub fn check_not_at_infinity(frame: &Frame, file: &Path, view: &str) -> Result<()> {
+    let mut covered = frame
+        .depth
+        .iter()
+        .zip(&frame.layer)
+        .filter(|(_, l)| **l != NO_LAYER)
+        .peekable();
+    if covered.peek().is_some() && covered.all(|(d, _)| *d >= MAX_DEPTH) {
+        return Err(IbrError::bad_file(
+            file,
+            format!(
+                "{view}: every usable pixel of the {}x{} map gives a depth of {MAX_DEPTH:e} or \
+                 more (at infinity): the layer would have no parallax and no position",
+                frame.width(),
+                frame.height()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Depth (camera Z, in the units of `baseline`) of a rectified-stereo disparity:

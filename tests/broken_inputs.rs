@@ -700,3 +700,6 @@ mod mutated;
 
 #[path = "broken_inputs/paths.rs"]
 mod paths;
+
+#[path = "broken_inputs/degenerate.rs"]
+mod degenerate;

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, NO_LAYER};
-use crate::io::ColorImage;
+use crate::io::{ColorImage, MAX_DEPTH};
 
 /// When neighbouring samples count as one surface (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -65,7 +65,8 @@ impl MeshSettings {
 }
 
 /// A frame of `color` covered where `depth` is finite and positive and the pixel is not fully
-/// transparent, every covered pixel tagged `id`. `depth` must have one value per pixel.
+/// transparent, every covered pixel tagged `id`, depths beyond [`MAX_DEPTH`] drawn at it.
+/// `depth` must have one value per pixel.
 pub(crate) fn covered_frame(color: &ColorImage, depth: &[f32], id: LayerId) -> Result<Frame> {
     if id == NO_LAYER {
         return Err(IbrError::Invalid(format!(
@@ -76,7 +77,8 @@ pub(crate) fn covered_frame(color: &ColorImage, depth: &[f32], id: LayerId) -> R
     for (i, (&c, &z)) in color.pixels.iter().zip(depth).enumerate() {
         if z.is_finite() && z > 0.0 && c[3] > 0 {
             frame.color[i] = c;
-            frame.depth[i] = z;
+            // Farther is at infinity, and would overflow the transfer's f32 products.
+            frame.depth[i] = z.min(MAX_DEPTH);
             frame.layer[i] = id;
         }
     }

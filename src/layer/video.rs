@@ -62,7 +62,10 @@ use serde::{Deserialize, Serialize};
 use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result};
 use crate::frame::ReferenceView;
-use crate::io::{ColorImage, MapEncoding, load_color_with, load_scalar_map_with, probe_image};
+use crate::io::{
+    ColorImage, MapEncoding, check_not_at_infinity, load_color_with, load_scalar_map_with,
+    probe_image,
+};
 use crate::layer::correspondence::{
     CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap, PairSettings,
 };
@@ -516,7 +519,9 @@ impl VideoClip {
                 }
             };
             let layer = DepthLayer::new(color, depth, camera).map_err(frame_err)?;
-            vec![layer.reference_view(0).map_err(frame_err)?]
+            let view = layer.reference_view(0).map_err(frame_err)?;
+            check_not_at_infinity(&view.frame, &path, "the frame's view").map_err(frame_err)?;
+            vec![view]
         } else if let Some(rel) = &f.correspondence {
             let path = self.base_dir.join(rel);
             let partner = if index == 0 { 1 } else { index - 1 };

@@ -71,8 +71,15 @@ fn render_views(
         let ok = result.is_ok();
         match result {
             Ok(()) => {
+                let stats = output.renderer.stats();
+                // Once when the view starts seeing nothing, not every frame.
+                if let Some(warning) = stats.warning()
+                    && !(output.rendered && output.stats.sees_nothing())
+                {
+                    warn!("bevy_layered_ibr: view {entity}: {warning}");
+                }
                 output.error = None;
-                output.stats = output.renderer.stats();
+                output.stats = stats;
             }
             Err(e) => {
                 let message = e.to_string();

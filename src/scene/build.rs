@@ -10,8 +10,8 @@ use crate::composite::{Environment, LayerSource};
 use crate::error::{IbrError, Result};
 use crate::frame::{LayerId, NO_LAYER, ReferenceView};
 use crate::io::{
-    ColorImage, FloatImage, MapEncoding, ScalarMap, decode_color_with, decode_pfm_with,
-    decode_scalar_map_with, probe_image,
+    ColorImage, FloatImage, MapEncoding, ScalarMap, check_not_at_infinity, decode_color_with,
+    decode_pfm_with, decode_scalar_map_with, probe_image,
 };
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
 use crate::layer::cutout::{CutOut, DepthProfile};
@@ -152,6 +152,40 @@ impl SceneDescription {
             LayerSourceDescription::Model(m) => vec![m.path.clone()],
             LayerSourceDescription::Photographs(_) | LayerSourceDescription::Video(_) => vec![],
         }
+    }
+
+    /// Fails, naming layer `index`, the view and its file, when a depth layer's view draws
+    /// nothing usable: every depth of a view at infinity ([`check_not_at_infinity`]), or a second
+    /// view without its own depth that no sample of view 1 reaches (behind its camera, at its
+    /// centre, outside its image). `second` is the second view's colour image and own depth map.
+    fn check_views_reach(
+        &self,
+        index: usize,
+        views: &[ReferenceView],
+        depth_path: &Path,
+        second: Option<&(PathBuf, Option<PathBuf>)>,
+    ) -> Result<()> {
+        let checked = views
+            .first()
+            .map_or(Ok(()), |v| {
+                check_not_at_infinity(&v.frame, depth_path, "view 1")
+            })
+            .and_then(|()| match (views.get(1), second) {
+                (Some(v), Some((_, Some(own)))) => check_not_at_infinity(&v.frame, own, "view 2"),
+                (Some(v), Some((color, None))) if v.frame.covered_count() == 0 => {
+                    Err(IbrError::bad_file(
+                        depth_path,
+                        format!(
+                            "view 2 ({}): no pixel of this map puts a sample in front of the \
+                             second camera and inside its image",
+                            color.display()
+                        ),
+                    ))
+                }
+                (Some(v), _) => check_not_at_infinity(&v.frame, depth_path, "view 2"),
+                _ => Ok(()),
+            });
+        checked.map_err(|e| self.in_layer(index, e))
     }
 
     /// Reads layer `index`'s files and builds its reference views.
@@ -479,6 +513,8 @@ impl SceneDescription {
                     return Err(self.layer_error(index, e));
                 }
                 let mut second = None;
+                // The second view's colour image and own depth map, for the checks below.
+                let mut second_files: Option<(PathBuf, Option<PathBuf>)> = None;
                 if let Some(sv) = second_view {
                     let (bytes, path2) = files.read(self, &sv.color)?;
                     let color2 = budget.color(&bytes, &path2)?;
@@ -545,9 +581,13 @@ impl SceneDescription {
                                 );
                                 return Err(self.layer_error(index, e));
                             }
+                            second_files = Some((path2.clone(), Some(dpath2)));
                             Some(depth2)
                         }
-                        None => None,
+                        None => {
+                            second_files = Some((path2.clone(), None));
+                            None
+                        }
                     };
                     second = Some((color2, cam2, depth2));
                 }
@@ -563,6 +603,7 @@ impl SceneDescription {
                 // Names the layer; the message names the view.
                 let views = views.map_err(|e| self.layer_error(index, e))?;
                 let views: Vec<ReferenceView> = views.into_iter().map(|v| v.view).collect();
+                self.check_views_reach(index, &views, &depth_path, second_files.as_ref())?;
                 LayerSource::views(views)
             }
             LayerSourceDescription::ImagePair {
@@ -691,14 +732,7 @@ impl SceneDescription {
             }
         };
         // The background fixes the reference views: its failure is the scene's, named so.
-        let background_error = |e: IbrError| match e {
-            e @ (IbrError::Scene { .. } | IbrError::Layer { .. }) => e,
-            e => IbrError::Layer {
-                scene: self.source_path.clone(),
-                layer: layer_label(0, &first.name),
-                source: Box::new(e),
-            },
-        };
+        let background_error = |e: IbrError| self.in_layer(0, e);
         let (background, report) = self
             .source_with(
                 0,

@@ -72,6 +72,18 @@ impl SceneDescription {
         }
     }
 
+    /// `e` as [`IbrError::Layer`] of layer `i` (kept as it is when it already names the scene).
+    pub(super) fn in_layer(&self, i: usize, e: IbrError) -> IbrError {
+        match e {
+            e @ (IbrError::Scene { .. } | IbrError::Layer { .. }) => e,
+            e => IbrError::Layer {
+                scene: self.source_path.clone(),
+                layer: layer_label(i, self.layers.get(i).map_or("?", |l| l.name.as_str())),
+                source: Box::new(e),
+            },
+        }
+    }
+
     pub(super) fn layer_error(&self, i: usize, e: IbrError) -> IbrError {
         let name = self.layers.get(i).map_or("?", |l| l.name.as_str());
         self.error(format!("{}: {e}", layer_label(i, name)))

@@ -146,6 +146,24 @@ pub struct ViewStats {
     pub reused: bool,
 }
 
+impl ViewStats {
+    /// Whether the render drew nothing of any layer: no reference sample landed in the view and
+    /// no model fragment was drawn (the camera looks away from the layers, they are all behind
+    /// it, or its focal length puts them outside the image), so the frame is only the
+    /// background colour. See [`ViewStats::warning`].
+    pub fn sees_nothing(&self) -> bool {
+        self.render.covered == 0 && self.model_fragments == 0
+    }
+
+    /// The warning to show for this render, if any: [`ViewStats::sees_nothing`].
+    pub fn warning(&self) -> Option<&'static str> {
+        self.sees_nothing().then_some(
+            "the camera sees nothing: no sample of any layer lands in the view (it looks away \
+             from the layers, or they are behind it); the frame is only the background colour",
+        )
+    }
+}
+
 /// What the last successful render was of: the same key renders the same frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct RenderKey {
