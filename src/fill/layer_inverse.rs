@@ -63,11 +63,11 @@ struct Source<'a> {
 /// sample nearer than its depth times `1 + CEILING_MARGIN` arrives, as with the other fills.
 ///
 /// A sample's footprint is the one the forward fill gives it: it spans half the distance to
-/// where its right and lower neighbours in its own view land, at least half a pixel, each
-/// stretch under [`MAX_FOOTPRINT`] pixels. `tolerance` (view pixels, at least 0.5) widens every
-/// footprint's half extent to at least that much, to accept samples that land a little off;
-/// the walk then tests `ceil(tolerance - 0.5)` pixels more either side of each line pixel (at
-/// most 8 in all).
+/// where its right and lower neighbours in its own view land, at least half a pixel, counting
+/// only stretches under 6 pixels (the forward fill's bound: longer ones are depth steps).
+/// `tolerance` (view pixels, at least 0.5) widens every footprint's half extent to at least
+/// that much, to accept samples that land a little off; the walk then tests
+/// `ceil(tolerance - 0.5)` pixels more either side of each line pixel (at most 8 in all).
 pub fn fill_inverse_layers(
     frame: &mut Frame,
     hole: &[bool],
