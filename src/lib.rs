@@ -44,6 +44,7 @@
 pub mod camera;
 pub mod composite;
 pub mod cpu;
+pub mod drawing;
 pub mod error;
 pub mod fill;
 pub mod frame;
@@ -59,6 +60,7 @@ pub mod plugin;
 pub mod raster;
 pub mod registration;
 pub mod scene;
+pub mod single_view;
 pub mod transfer;
 pub mod view;
 

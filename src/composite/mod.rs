@@ -16,12 +16,11 @@
 //! that fails (an empty mask, a pose behind the cameras, a NaN) keeps its error and is left out;
 //! the others still render.
 
-mod drawing;
 mod source;
 
 use std::sync::Arc;
 
-pub use drawing::{CachedComposite, LayerDrawing, PixelRect};
+pub use crate::drawing::{CachedComposite, LayerDrawing, PixelRect};
 use source::Content;
 pub use source::LayerSource;
 

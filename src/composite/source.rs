@@ -11,10 +11,10 @@ use crate::holes::HoleMap;
 use crate::layer::cutout::CutOut;
 use crate::layer::model::{Model, ModelRenderer};
 use crate::layer::video::VideoClip;
+use crate::single_view::{RenderSettings, ViewRenderer};
 use crate::transfer::{TransferMap, TransferOrder};
-use crate::view::{RenderSettings, ViewRenderer};
 
-use super::drawing::{LayerDrawing, PixelRect};
+use crate::drawing::{LayerDrawing, PixelRect};
 use crate::placement::Placement;
 
 /// The source of a layer: the data its reference index selected.

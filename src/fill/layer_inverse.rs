@@ -28,7 +28,7 @@ use super::interlayer::{
     CEILING_MARGIN, InterlayerStats, MAX_FOOTPRINT, clip_params, epipolar_segment,
 };
 use crate::camera::Camera;
-use crate::composite::PixelRect;
+use crate::drawing::PixelRect;
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::parallel::{task_count, task_pool};

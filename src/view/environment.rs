@@ -30,12 +30,12 @@ use std::time::Instant;
 
 use glam::DVec2;
 
-use super::single::{RenderSettings, RenderStats, RenderedView, StageTimes, ViewRenderer};
 use crate::camera::Camera;
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView, check_size};
 use crate::holes::{HoleKind, HoleMap, classify};
 use crate::layer::model::ModelRenderer;
+use crate::single_view::{RenderSettings, RenderStats, RenderedView, StageTimes, ViewRenderer};
 use crate::transfer::TransferMap;
 
 use crate::composite::{Environment, LayerDrawing, PixelRect};

@@ -1,10 +1,13 @@
-//! Novel views: the per-view pipeline of one set of reference views ([`ViewRenderer`]: transfer,
-//! classification, intralayer fill) and of a whole environment ([`EnvironmentRenderer`]: the
-//! cached composite or the direct method, then the interlayer fill).
+//! Novel views of a whole environment ([`EnvironmentRenderer`]: the cached composite or the
+//! direct method, then the interlayer fill). The pipeline of one set of reference views it runs
+//! ([`ViewRenderer`]: transfer, classification, intralayer fill) lives upstream in
+//! [`single_view`](crate::single_view), since the composite draws depth layers with it too; it is
+//! re-exported here.
 
 mod environment;
-mod single;
 
+pub(crate) use crate::single_view::validate_virtual;
+pub use crate::single_view::{
+    MapSource, RenderSettings, RenderStats, RenderedView, StageTimes, ViewRenderer,
+};
 pub use environment::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings, ViewStats};
-pub(crate) use single::validate_virtual;
-pub use single::{MapSource, RenderSettings, RenderStats, RenderedView, StageTimes, ViewRenderer};

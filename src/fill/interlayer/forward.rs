@@ -8,7 +8,7 @@ use super::{
     transfer_pixel,
 };
 use crate::camera::Camera;
-use crate::composite::{CachedComposite, LayerDrawing};
+use crate::drawing::{CachedComposite, LayerDrawing};
 use crate::error::Result;
 use crate::frame::{Frame, LayerId, NO_LAYER};
 use crate::parallel::{task_count, task_pool};

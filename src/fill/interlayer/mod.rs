@@ -22,7 +22,7 @@ use crate::frame::{Frame, LayerId, NO_LAYER};
 use crate::parallel::{task_count, task_pool};
 use crate::transfer::TransferMap;
 
-use crate::composite::{CachedComposite, LayerDrawing, PixelRect};
+use crate::drawing::{CachedComposite, LayerDrawing, PixelRect};
 
 mod forward;
 

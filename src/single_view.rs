@@ -1,5 +1,7 @@
-//! The per-view pipeline: forward transfer, hole classification, intralayer EWA fill, and the
-//! completion of what is still empty ([`crate::fill::completion`]).
+//! The per-view pipeline of one set of reference views: forward transfer, hole classification,
+//! intralayer EWA fill, and the completion of what is still empty ([`crate::fill::completion`]).
+//! The composite draws depth layers into its reference viewpoints with it, and
+//! [`view`](crate::view) renders novel views with it (and re-exports it).
 //!
 //! A [`ViewRenderer`] belongs to one view (a window, an offscreen target, a frame of a headless
 //! render). It owns every buffer the pipeline needs and reuses them: once the target size is

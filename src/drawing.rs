@@ -1,5 +1,6 @@
-//! The cached composite: every layer drawn into the background's reference viewpoints and merged
-//! by depth (paper: "we first create cached reference composite images using depth ordering").
+//! The data of the cached composite, read by the interlayer fill and built by
+//! [`composite`](crate::composite) (which re-exports it): every layer drawn into the background's
+//! reference viewpoints and merged by depth (paper: "we first create cached reference composite images using depth ordering").
 //!
 //! Each layer keeps its own drawing per reference viewpoint (a [`LayerDrawing`]), so moving one
 //! layer redraws only that layer and re-merges; the merge itself only visits each layer's
