@@ -2581,3 +2581,47 @@ fn the_fast_forward_fill_equals_the_plain_pass() {
     }
     assert!(filled_any > 100, "{filled_any}");
 }
+
+#[test]
+fn inverse_mapping_into_the_layers_views_holds_when_the_view_moves_along_its_axis() {
+    // Moving along the optical axis changes every depth a lot (by 2 units against depths of 5
+    // to 10): the search must bound the epipolar line by the layers' depths in the view, not
+    // in their reference views.
+    let scene = standard_scene();
+    let env = build(&scene, &reference_cameras());
+    for z in [-2.0, 2.0] {
+        let cam = camera_at(DVec3::new(0.1, -0.4, z), DMat3::IDENTITY);
+        let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+        let inner = interior(&truth);
+        let render = |fill| {
+            let mut s = ViewSettings {
+                extend_unseen: false,
+                ..settings(RenderMethod::Cached, fill)
+            };
+            s.render.completion = false;
+            let mut r = EnvironmentRenderer::new();
+            r.render(&env, &cam, W, H, &s).unwrap();
+            (
+                r.output().frame.clone(),
+                r.output().holes.clone(),
+                r.stats(),
+            )
+        };
+        let (fwd, holes, sf) = render(InterlayerFill::Forward);
+        let (own, _, so) = render(InterlayerFill::InverseLayers);
+        let region: Vec<bool> = (0..truth.len())
+            .map(|i| holes.kind(i) == Some(HoleKind::Interlayer) && inner[i])
+            .collect();
+        let n = count(&region);
+        assert!(n > 80, "z {z}: {n} interlayer pixels to score");
+        let pf = psnr(&colors(&fwd), &truth.color, Some(&region)).unwrap();
+        let po = psnr(&colors(&own), &truth.color, Some(&region)).unwrap();
+        eprintln!(
+            "z {z}: {n} interlayer pixels, forward {pf:.2} dB ({} filled), inverse into the \
+             layers' views {po:.2} dB ({} filled)",
+            sf.interlayer.filled, so.interlayer.filled
+        );
+        assert!(po > pf - 1.0, "z {z}: {po} dB against {pf} dB");
+        assert!(so.interlayer.filled >= sf.interlayer.filled, "z {z}");
+    }
+}
