@@ -176,6 +176,11 @@ pub(super) fn exterior(g: Grid, map: &mut HoleMap) {
 /// Stage 3 of the classification: every crack pixel 8-adjacent to an interlayer component
 /// joins it (the first such neighbour's, decided on the labelling before any pixel moves);
 /// crack components left empty go, and the pixel lists, bounds and counts follow.
+///
+/// Cost: the crack pixels' neighbours, then only the components that lost or gained a pixel
+/// are listed again (their pixels filtered and merged with the tips they gain, bounds and
+/// largest distance recomputed); the others' lists are copied, and relabelled where an emptied
+/// component before them shifts their index.
 pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
     if map.counts.interlayer == 0 {
         return;
@@ -185,8 +190,10 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
         distance,
         components,
         pixels,
-        runs,
         frontier: tips,
+        keys,
+        moved,
+        changed,
         parent: into,
         offsets: remap,
         counts,
@@ -197,9 +204,12 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
     for c in components.iter().filter(|c| c.crack) {
         for &p in &pixels[c.pixels.0 as usize..c.pixels.1 as usize] {
             let mut target = None;
+            // Its own component (a crack's, intralayer) is most neighbours: no lookup for it.
+            let own = label[p as usize];
             g.each_neighbour(p, |q| {
                 let l = label[q];
                 if target.is_none()
+                    && l != own
                     && l < CRACK
                     && components[l as usize].kind == HoleKind::Interlayer
                 {
@@ -215,11 +225,23 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
     if tips.is_empty() {
         return;
     }
+    // The tips by joining component, then pixel (row-major), for the merges below.
+    keys.clear();
+    keys.extend(
+        tips.iter()
+            .zip(into.iter())
+            .map(|(&p, &t)| (t as u64) << 32 | p as u64),
+    );
+    keys.sort_unstable();
+    changed.clear();
+    changed.resize(components.len(), false);
     for (&p, &t) in tips.iter().zip(into.iter()) {
         let from = label[p as usize] as usize;
         label[p as usize] = t;
         components[from].pixel_count -= 1;
         components[t as usize].pixel_count += 1;
+        changed[from] = true;
+        changed[t as usize] = true;
     }
     counts.intralayer -= tips.len();
     counts.interlayer += tips.len();
@@ -234,46 +256,64 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
             counts.components[c.kind.index()] -= 1;
         }
     }
-    let mut at = 0u32;
+    // The pixel lists again, row-major within each component, into `moved`.
+    moved.clear();
+    let mut gained = keys.iter().peekable();
     let mut slot = 0;
     for k in 0..components.len() {
+        let old = components[k].pixels;
+        let list = &pixels[old.0 as usize..old.1 as usize];
         if components[k].pixel_count == 0 {
             continue;
         }
+        let start = moved.len() as u32;
         let mut c = components[k].clone();
-        c.pixels = (at, at);
-        c.bounds = [u32::MAX, u32::MAX, 0, 0];
-        c.max_distance = 0;
-        at += c.pixel_count;
+        if changed[k] {
+            // Its own pixels that stayed, merged with the tips it gains (both row-major).
+            let kk = k as u32;
+            let mut tips_in = std::iter::from_fn(|| {
+                gained
+                    .next_if(|&&key| (key >> 32) as u32 == kk)
+                    .map(|&key| key as u32)
+            })
+            .peekable();
+            for &p in list.iter().filter(|&&p| label[p as usize] == kk) {
+                while let Some(t) = tips_in.next_if(|&t| t < p) {
+                    moved.push(t);
+                }
+                moved.push(p);
+            }
+            moved.extend(tips_in);
+            c.bounds = [u32::MAX, u32::MAX, 0, 0];
+            c.max_distance = 0;
+            for &p in &moved[start as usize..] {
+                let (x, y) = g.xy(p);
+                let b = &mut c.bounds;
+                b[0] = b[0].min(x);
+                b[1] = b[1].min(y);
+                b[2] = b[2].max(x);
+                b[3] = b[3].max(y);
+                c.max_distance = c.max_distance.max(match distance[p as usize] {
+                    0 => u16::MAX,
+                    d => d,
+                });
+            }
+            let [x0, y0, x1, y1] = c.bounds;
+            c.touches_border = x0 == 0 || y0 == 0 || x1 == g.w - 1 || y1 == g.h - 1;
+        } else {
+            moved.extend_from_slice(list);
+        }
+        c.pixels = (start, moved.len() as u32);
+        let new = remap[k];
+        // Where the index stays, its gained tips hold it already.
+        if new != k as u32 {
+            for &p in &moved[start as usize..] {
+                label[p as usize] = new;
+            }
+        }
         components[slot] = c;
         slot += 1;
     }
     components.truncate(slot);
-    // The pixel lists again, row-major within each component, with bounds and distances.
-    let (w, h) = (g.w, g.h);
-    // The runs of the labelling cover the hole pixels in row-major order.
-    for run in runs.iter() {
-        let y = run.y;
-        for x in run.x0..run.x1 {
-            let p = y * w + x;
-            let l = &mut label[p as usize];
-            *l = remap[*l as usize];
-            let c = &mut components[*l as usize];
-            pixels[c.pixels.1 as usize] = p;
-            c.pixels.1 += 1;
-            let b = &mut c.bounds;
-            b[0] = b[0].min(x);
-            b[1] = b[1].min(y);
-            b[2] = b[2].max(x);
-            b[3] = b[3].max(y);
-            c.max_distance = c.max_distance.max(match distance[p as usize] {
-                0 => u16::MAX,
-                d => d,
-            });
-        }
-    }
-    for c in components.iter_mut() {
-        let [x0, y0, x1, y1] = c.bounds;
-        c.touches_border = x0 == 0 || y0 == 0 || x1 == w - 1 || y1 == h - 1;
-    }
+    std::mem::swap(pixels, moved);
 }

@@ -252,6 +252,9 @@ pub struct HoleMap {
     firsts: Vec<u32>,
     sets: Vec<LayerPair>,
     offsets: Vec<u32>,
+    /// [`join_tips`]' new pixel lists (swapped with `pixels`) and changed components.
+    moved: Vec<u32>,
+    changed: Vec<bool>,
     exterior_margin: u16,
     counts: HoleCounts,
 }
@@ -291,6 +294,8 @@ impl HoleMap {
             firsts: Vec::new(),
             sets: Vec::new(),
             offsets: Vec::new(),
+            moved: Vec::new(),
+            changed: Vec::new(),
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
             counts: HoleCounts::default(),
         }

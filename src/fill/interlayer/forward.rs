@@ -65,18 +65,21 @@ impl<'a> HoleTiles<'a> {
     #[inline]
     fn reachable(&self, p: DVec2) -> bool {
         let r = FOOTPRINT_REACH;
-        let (x, y) = (p.x.floor(), p.y.floor());
         // Far outside (or NaN): the clamps below would wrongly pull it to the border tiles.
-        if !(x > -r
-            && y > -r
-            && x < ((self.columns << HOLE_TILE_SHIFT) as f64) + r
-            && y < ((self.rows << HOLE_TILE_SHIFT) as f64) + r)
+        if !(p.x > -r - 1.0
+            && p.y > -r - 1.0
+            && p.x < ((self.columns << HOLE_TILE_SHIFT) as f64) + r
+            && p.y < ((self.rows << HOLE_TILE_SHIFT) as f64) + r)
         {
             return false;
         }
-        let tile = |v: f64, n: i64| ((v as i64).max(0) >> HOLE_TILE_SHIFT).min(n - 1);
-        let (tx0, tx1) = (tile(x - r, self.columns), tile(x + r, self.columns));
-        let (ty0, ty1) = (tile(y - r, self.rows), tile(y + r, self.rows));
+        // Truncation instead of `floor` (a library call on baseline x86-64): the pixel is the
+        // truncated value or the one before, so one more pixel each side covers both.
+        let (x, y) = (p.x as i64, p.y as i64);
+        let reach = r as i64 + 1;
+        let tile = |v: i64, n: i64| (v.max(0) >> HOLE_TILE_SHIFT).min(n - 1);
+        let (tx0, tx1) = (tile(x - reach, self.columns), tile(x + reach, self.columns));
+        let (ty0, ty1) = (tile(y - reach, self.rows), tile(y + reach, self.rows));
         (ty0..=ty1).any(|ty| (tx0..=tx1).any(|tx| self.tiles[(ty * self.columns + tx) as usize]))
     }
 }
@@ -113,13 +116,12 @@ const FORWARD_CHUNK: usize = 1024;
 /// `drawings[layer]` are the layer's drawings into the composite's reference views (empty for
 /// an absent layer), as [`Environment::drawings`](crate::composite::Environment::drawings) gives them.
 ///
-/// Cost: one transfer per unexposed sample plus one per neighbour that is not itself the next
-/// sample of its row, computed for all layers and references together in chunks on the task
-/// pool; then the footprints are written in bands of view rows, each task reading every landed
-/// sample's rectangle but writing only its rows. The winner of a hole pixel is the least of
-/// its candidates by `(depth, reference, layer, pixel)`, a total order, so neither split
-/// changes a bit of the frame: [`fill_forward_reference`], one plain pass over the lists, is
-/// what it is tested against (`tests/environment.rs`).
+/// Cost: one transfer per unexposed sample; its two neighbours too (one when the right one is
+/// the next sample of the list) only where the sample lands within reach of an 8x8 tile of the
+/// view holding a hole pixel, which few do; the lists of all layers and references are
+/// transferred together, cut into one range per task of the pool. The footprints are then
+/// written in list order, in one pass. The result is the same bits as
+/// [`fill_forward_reference`], one plain pass over the lists (`tests/environment.rs`).
 pub fn fill_forward(
     frame: &mut Frame,
     hole: &[bool],
@@ -171,18 +173,21 @@ pub fn fill_forward(
         }
     }
     stats.work = total;
-    // 1. Every sample's footprint, in parallel chunks of each list, into `landed` in the order
-    // of the lists (reference, then layer, then list order).
+    // 1. Every sample's footprint into `landed`, in the order of the lists (reference, then
+    // layer, then list order): the concatenated lists cut into one range per task (few tasks,
+    // each wakes a thread), a range spanning lists where they are short.
     landed.clear();
     landed.resize(total, Landed::NOWHERE);
     {
-        let (maps, tiles) = (&maps[..], &tiles);
+        let (maps, tiles, jobs) = (&maps[..], &tiles, &jobs[..]);
         let chunk = total
             .div_ceil(task_count(total.div_ceil(FORWARD_CHUNK)))
             .max(1);
-        task_pool().scope(|scope| {
-            let mut rest = &mut landed[..];
-            for &(k, layer) in jobs.iter() {
+        let range = |first: usize, out: &mut [Landed]| {
+            // `at`: where job `(k, layer)`'s list starts in the concatenation.
+            let mut at = 0;
+            let end = first + out.len();
+            for &(k, layer) in jobs {
                 let (Some(list), Some(drawing), Some(map), Some(view)) = (
                     composite.unexposed[layer].get(k),
                     drawings[layer].get(k),
@@ -191,41 +196,47 @@ pub fn fill_forward(
                 ) else {
                     continue;
                 };
-                let rw = view.frame.width();
-                let (mine, after) = std::mem::take(&mut rest).split_at_mut(list.len());
-                rest = after;
-                for (part, out) in list.chunks(chunk).zip(mine.chunks_mut(chunk)) {
-                    scope.spawn(async move { land(map, drawing, k, rw, part, tiles, out) });
+                let (a, b) = (first.max(at), end.min(at + list.len()));
+                if a < b {
+                    let rw = view.frame.width();
+                    land(
+                        map,
+                        drawing,
+                        k,
+                        rw,
+                        &list[a - at..b - at],
+                        tiles,
+                        &mut out[a - first..b - first],
+                    );
+                }
+                at += list.len();
+                if at >= end {
+                    break;
                 }
             }
-        });
+        };
+        if total <= chunk {
+            range(0, landed);
+        } else {
+            task_pool().scope(|scope| {
+                for (i, out) in landed.chunks_mut(chunk).enumerate() {
+                    let range = &range;
+                    scope.spawn(async move { range(i * chunk, out) });
+                }
+            });
+        }
     }
-    // 2. The footprints written, in bands of view rows.
-    let fw = frame.width() as usize;
-    let rows = frame.height() as usize;
-    let per_rows = rows.div_ceil(task_count(rows));
-    let per = per_rows * fw;
-    {
-        let landed = &landed[..];
-        let (color, depth, layer) = (&mut frame.color, &mut frame.depth, &mut frame.layer);
-        task_pool().scope(|scope| {
-            for (band, (((c, d), l), b)) in color
-                .chunks_mut(per)
-                .zip(depth.chunks_mut(per))
-                .zip(layer.chunks_mut(per))
-                .zip(best.chunks_mut(per))
-                .enumerate()
-            {
-                let first = band * per;
-                let hole = &hole[first..first + c.len()];
-                let y0 = (band * per_rows) as i64;
-                let y1 = y0 + (c.len() / fw.max(1)) as i64;
-                scope.spawn(async move {
-                    write_band(landed, fw as i64, (y0, y1), hole, (c, d, l, b));
-                });
-            }
-        });
-    }
+    // 2. The footprints written where they beat what a hole pixel has, in list order. Few
+    // samples reach a hole (the others were left out above): one pass, no task to wake.
+    let fw = frame.width() as i64;
+    let rows = frame.height() as i64;
+    write_band(
+        landed,
+        fw,
+        (0, rows),
+        hole,
+        (&mut frame.color, &mut frame.depth, &mut frame.layer, best),
+    );
     stats.filled = holes
         .iter()
         .filter(|&&t| best[t as usize].layer != NO_LAYER)
