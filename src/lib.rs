@@ -46,6 +46,7 @@ pub mod composite;
 pub mod cpu;
 pub mod drawing;
 pub mod error;
+pub mod exact;
 pub mod fill;
 pub mod frame;
 pub mod geometry;
