@@ -510,7 +510,13 @@ impl Ctx<'_> {
             return Err(false);
         }
         // Target depth of the preimage on the local plane: g_z / rho with g = B u + rho b4.
-        let depth_at_u = || (k.c0.z * u.x + k.c1.z * u.y + k.c2.z + rho_u * k.b4.z) / rho_u;
+        let depth_at_u = (k.c0.z * u.x + k.c1.z * u.y + k.c2.z + rho_u * k.b4.z) / rho_u;
+        if !(depth_at_u > 0.0 && depth_at_u.is_finite()) {
+            // The local plane passes behind the view's camera there (a surface seen edge-on):
+            // no preimage that the view can show (found by tests/invariants.rs).
+            return Err(false);
+        }
+        let depth_at_u = || depth_at_u;
         let magnified = k00 * k00 + k01 * k01 <= 1.0 && k10 * k10 + k11 * k11 <= 1.0;
         if self.s.bilinear_when_magnified
             && magnified
