@@ -26,7 +26,7 @@ pub struct PixelRect {
 
 impl PixelRect {
     /// The bounding box of the covered pixels of `frame`, or `None` if nothing is covered.
-    pub fn of_covered(frame: &Frame) -> Option<PixelRect> {
+    pub(crate) fn of_covered(frame: &Frame) -> Option<PixelRect> {
         let w = frame.width() as usize;
         let mut r: Option<PixelRect> = None;
         for (y, row) in frame.layer.chunks_exact(w).enumerate() {
@@ -85,7 +85,7 @@ impl LayerDrawing {
     }
 
     /// Wraps a drawing of the rectangle that starts at reference pixel `origin`.
-    pub fn with_origin(frame: Frame, origin: (u32, u32)) -> Self {
+    pub(crate) fn with_origin(frame: Frame, origin: (u32, u32)) -> Self {
         let bounds = PixelRect::of_covered(&frame).map(|r| PixelRect {
             x0: r.x0 + origin.0,
             y0: r.y0 + origin.1,
@@ -210,7 +210,7 @@ impl CachedComposite {
     /// rectangles (the old and the new bounds of every layer that changed). The result equals a
     /// full [`CachedComposite::merge`] of `drawings`; without a previous merge of the same
     /// cameras and size, that is what it does.
-    pub fn merge_within(
+    pub(crate) fn merge_within(
         &mut self,
         cameras: &[crate::camera::Camera],
         size: (u32, u32),
@@ -261,7 +261,7 @@ impl CachedComposite {
     /// Whether layer `layer`'s drawing into reference `k` covers reference pixel `i` and the
     /// composite does not show it there.
     #[inline]
-    pub fn is_unexposed(&self, k: usize, i: usize, layer: LayerId) -> bool {
+    pub(crate) fn is_unexposed(&self, k: usize, i: usize, layer: LayerId) -> bool {
         self.views
             .get(k)
             .and_then(|v| v.frame.layer.get(i))

@@ -42,6 +42,6 @@ pub fn is_serial() -> bool {
 }
 
 /// How many pieces to cut `rows` rows into for the pool: a few per thread, for balance.
-pub fn task_count(rows: usize) -> usize {
+pub(crate) fn task_count(rows: usize) -> usize {
     (task_pool().thread_num().max(1) * 4).clamp(1, rows.max(1))
 }

@@ -54,7 +54,8 @@ pub struct RenderSettings {
     /// [`RenderSettings::crack_fill`]).
     pub intralayer_fill: bool,
     /// Whether magnification cracks ([`HoleMap::is_crack`]) are filled linearly across the
-    /// crack ([`CrackFill`]) before the EWA fills the other intralayer holes: a speed option.
+    /// crack ([`fill::crack`](crate::fill::crack)) before the EWA fills the other intralayer
+    /// holes: a speed option.
     /// Off by default: every intralayer hole goes to the EWA, as in the paper, which resamples
     /// the reference and is the more accurate (`tests/transfer.rs`,
     /// `the_crack_fill_closes_the_cracks_and_leaves_the_rest_to_the_ewa`, measures both on a
@@ -496,7 +497,7 @@ impl ViewRenderer {
     }
 
     /// The last render's result, for a later stage that fills more (the interlayer fill).
-    pub fn output_mut(&mut self) -> &mut RenderedView {
+    pub(crate) fn output_mut(&mut self) -> &mut RenderedView {
         &mut self.out
     }
 }

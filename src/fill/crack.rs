@@ -4,7 +4,7 @@
 //! one or two pixels between them: intralayer holes that [`classify`](crate::holes::classify)
 //! marks as cracks ([`HoleMap::is_crack`]: a short run of hole pixels along a row, column or,
 //! where cracks cross, a diagonal, with one layer at both ends at continuous depth). The surface
-//! continues across such a crack, so [`CrackFill`] interpolates each crack pixel linearly
+//! continues across such a crack, so the crack fill interpolates each crack pixel linearly
 //! between the two pixels that end it ([`crack_ends`]), the nearer weighing more: a few
 //! operations where the EWA kernel costs a resampling of the reference. The other intralayer
 //! holes (disocclusions inside a layer, wider gaps) are left to the EWA fill.
@@ -18,7 +18,7 @@ type Estimate = (u32, [u8; 4], f32, LayerId);
 
 /// The crack filler with its reusable buffers.
 #[derive(Clone, Debug, Default)]
-pub struct CrackFill {
+pub(crate) struct CrackFill {
     /// One list of estimates per band of hole pixels.
     bands: Vec<Vec<Estimate>>,
 }

@@ -10,7 +10,7 @@ pub(super) fn encode(lut: &[u8; ENCODE_SIZE], v: f32) -> u8 {
 }
 
 /// The sRGB transfer function, linear to encoded, both in `[0, 1]`.
-pub fn linear_to_srgb(v: f32) -> f32 {
+pub(crate) fn linear_to_srgb(v: f32) -> f32 {
     if v <= 0.003_130_8 {
         12.92 * v
     } else {

@@ -181,7 +181,7 @@ impl Texture {
     /// Samples with a level of detail `lod = log2(texels per pixel)`: the magnification filter
     /// at `lod <= 0` (or without mipmaps), otherwise bilinear in the two nearest levels,
     /// blended.
-    pub fn sample_lod(&self, uv: Vec2, lod: f32) -> Vec4 {
+    pub(crate) fn sample_lod(&self, uv: Vec2, lod: f32) -> Vec4 {
         if !self.mipmaps || !(lod > 0.0) {
             return self.sample(uv);
         }
@@ -224,7 +224,7 @@ impl Texture {
 
     /// The level of detail of a sample whose texture coordinates change by `(du/dx, dv/dx)`
     /// and `(du/dy, dv/dy)` per pixel: log2 of the longer footprint side, in texels.
-    pub fn lod(&self, dx: Vec2, dy: Vec2) -> f32 {
+    pub(crate) fn lod(&self, dx: Vec2, dy: Vec2) -> f32 {
         let size = Vec2::new(self.width() as f32, self.height() as f32);
         let (a, b) = ((dx * size).length_squared(), (dy * size).length_squared());
         0.5 * a.max(b).max(1e-12).log2()

@@ -228,7 +228,7 @@ impl ForwardTransfer {
     }
 
     /// The number of target pixels of the last run.
-    pub fn target_len(&self) -> usize {
+    pub(crate) fn target_len(&self) -> usize {
         self.vis.len()
     }
 
