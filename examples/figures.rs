@@ -443,7 +443,12 @@ fn layered_panels(
     repeats: usize,
 ) -> Result<(Vec<Picture>, Times, Loaded), Error> {
     let background = load(scene, Some(1))?;
-    let l = load(scene, None)?;
+    let mut l = load(scene, None)?;
+    // A photographs background registers in the first load and is read from its cache in the
+    // second: report the registration that ran.
+    if !background.registrations.is_empty() {
+        l.registrations = background.registrations.clone();
+    }
     let size = l.panel_size();
     let frames = frames_of(l.scene.frame_count().max(1));
     let mut r = EnvironmentRenderer::new();

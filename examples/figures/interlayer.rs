@@ -140,9 +140,10 @@ pub(super) fn figure4(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
          right: this scene has no exact render. (d) takes any sample of a layer's own views\n\
          that lands on the hole pixel, frontmost first, where (b) and (c) take only the samples\n\
          the composite hides. Of its {} pixels far from (b), {same_nearer} show the same layer\n\
-         as (b), nearer: a sample of the layer's own view beside a depth step (here along the\n\
-         motorcycle's front fork) whose footprint reaches across the step into the hole, so the\n\
-         edge spreads into the disocclusion: the edge blur the paper describes.\n\n\
+         as (b) at a nearer depth: a sample of that layer's own view that the composite shows\n\
+         elsewhere (forward mapping transfers only the hidden ones) and whose footprint,\n\
+         stretched across a depth step, covers the hole pixel: the edge spreads into the\n\
+         disocclusion, the edge blur the paper describes.\n\n\
          Against an exact render, on a ray-cast layered scene (a textured slanted plane and two\n\
          cut-out cards, both references ray-cast), the\n\
          test `inverse_mapping_into_the_layers_own_views_scores_within_a_db_of_the_forward_fill`\n\
