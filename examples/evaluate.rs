@@ -29,8 +29,9 @@
 //!
 //! Pixel classes (from the exact geometry, never from the renderer; see
 //! [`bevy_layered_ibr::exact::PixelClasses`]): *all*, *seen*, *disoccluded* (inside some
-//! reference's field of view, hidden in all), *outside* (outside every reference) and the
-//! *silhouette* band (within 2 px of a boundary between surfaces). For Motorcycle, *seen* are
+//! reference's field of view, hidden in all; also scored without the silhouette band, where a
+//! pixel's surface depends on where exactly an edge falls), *outside* (outside every reference)
+//! and the *silhouette* band (within 2 px of a boundary between surfaces). For Motorcycle, *seen* are
 //! the right pixels the left ground truth reaches (its valid disparities forward-mapped with a
 //! z-test) and *unseen* the rest; the other classes need geometry the pair does not give.
 
@@ -78,21 +79,28 @@ fn main() -> ExitCode {
 type Image = Vec<[u8; 4]>;
 
 /// The classes a row reports, in table order.
-const CLASSES: [&str; 5] = ["all", "seen", "disoccluded", "outside", "silhouette"];
+const CLASSES: [&str; 6] = [
+    "all",
+    "seen",
+    "disoccluded",
+    "disoccluded off the band",
+    "outside",
+    "silhouette",
+];
 
 /// One scored pipeline on one scene.
 struct Row {
     scene: String,
     pipeline: &'static str,
     /// PSNR per class of [`CLASSES`] (`None`: not scored or an empty class).
-    psnr: [Option<f64>; 5],
+    psnr: [Option<f64>; 6],
     ssim: Option<f64>,
 }
 
 /// What one scene gives: its rows, its pixel counts per class and a picture strip.
 struct Scored {
     rows: Vec<Row>,
-    counts: [usize; 5],
+    counts: [usize; 6],
     strip: Option<(String, u32, u32, Vec<[u8; 4]>)>,
     notes: Vec<String>,
 }
@@ -142,15 +150,15 @@ fn run(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
     writeln!(md, "## Pixels per class\n")?;
     writeln!(
         md,
-        "| scene | all | seen | disoccluded | outside | silhouette |"
+        "| scene | all | seen | disoccluded | disoccluded off the band | outside | silhouette |"
     )?;
-    writeln!(md, "|---|---|---|---|---|---|")?;
+    writeln!(md, "|---|---|---|---|---|---|---|")?;
     for s in &all {
         let c = s.counts;
         writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {} |",
-            s.rows[0].scene, c[0], c[1], c[2], c[3], c[4]
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            s.rows[0].scene, c[0], c[1], c[2], c[3], c[4], c[5]
         )?;
     }
     writeln!(md, "\n## Targets of issue 13\n\n{targets}")?;
@@ -280,10 +288,19 @@ fn analytic(w: u32, h: u32, layered: bool) -> Result<Scored, Box<dyn std::error:
     let (default, paper) = render_both(&env, &virt, w, h)?;
     let base = baseline(&refs, &virt, w, h);
     let orc = oracle(&classes, &refs);
+    // The disoccluded pixels away from the silhouette band, where a pixel's layer is not
+    // decided by where exactly a silhouette falls.
+    let off_band: Vec<bool> = classes
+        .disoccluded
+        .iter()
+        .zip(&classes.silhouette)
+        .map(|(&d, &s)| d && !s)
+        .collect();
     let masks = [
         &classes.all,
         &classes.seen,
         &classes.disoccluded,
+        &off_band,
         &classes.outside,
         &classes.silhouette,
     ];
@@ -356,8 +373,8 @@ fn score_rows(
     orc: &[[u8; 4]],
     base: &[[u8; 4]],
 ) -> Result<Vec<Row>, Box<dyn std::error::Error>> {
-    let score = |img: &[[u8; 4]], only: Option<usize>| -> [Option<f64>; 5] {
-        let mut out = [None; 5];
+    let score = |img: &[[u8; 4]], only: Option<usize>| -> [Option<f64>; 6] {
+        let mut out = [None; 6];
         for (k, m) in masks.iter().enumerate() {
             if only.is_some_and(|o| o != k) {
                 continue;
@@ -565,7 +582,7 @@ fn motorcycle(root: &Path) -> Result<Scored, Box<dyn std::error::Error>> {
         .collect();
     let none = vec![false; seen.len()];
     // Columns: all, seen, (unseen in the disoccluded column), outside and silhouette unknown.
-    let masks = [&all, &seen, &unseen, &none, &none];
+    let masks = [&all, &seen, &unseen, &none, &none, &none];
     let rows = score_rows(
         "Motorcycle right from left (unseen in the disoccluded column)",
         &truth,
@@ -590,6 +607,7 @@ fn motorcycle(root: &Path) -> Result<Scored, Box<dyn std::error::Error>> {
             all.len(),
             PixelClasses::count(&seen),
             PixelClasses::count(&unseen),
+            0,
             0,
             0,
         ],
@@ -678,14 +696,14 @@ fn table(all: &[Scored]) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "| scene | pipeline | all | SSIM | seen | disoccluded | outside | silhouette |"
+        "| scene | pipeline | all | SSIM | seen | disoccluded | disoccluded off the band | outside | silhouette |"
     );
-    let _ = writeln!(t, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(t, "|---|---|---|---|---|---|---|---|---|");
     for s in all {
         for r in &s.rows {
             let _ = writeln!(
                 t,
-                "| {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 r.scene,
                 r.pipeline,
                 fmt(r.psnr[0]),
@@ -694,10 +712,11 @@ fn table(all: &[Scored]) -> String {
                 fmt(r.psnr[2]),
                 fmt(r.psnr[3]),
                 fmt(r.psnr[4]),
+                fmt(r.psnr[5]),
             );
         }
     }
-    debug_assert_eq!(CLASSES.len(), 5);
+    debug_assert_eq!(CLASSES.len(), 6);
     t
 }
 
@@ -730,9 +749,11 @@ fn targets(all: &[Scored], side: &(usize, usize, usize)) -> String {
         if name.contains("layered")
             && let (Some(dis), Some(seen)) = (get(s, "default", 2), get(s, "default", 1))
         {
+            let off = get(s, "default", 3).map_or("-".into(), |v| format!("{v:.2}"));
             let _ = writeln!(
                 t,
-                "- {name}: disoccluded {dis:.2} dB against seen {seen:.2} (target within 1.5 dB: {})",
+                "- {name}: disoccluded {dis:.2} dB against seen {seen:.2} (target within 1.5 dB: \
+                 {}); off the silhouette band the disoccluded pixels score {off} dB",
                 yes(dis >= seen - 1.5)
             );
         }
