@@ -3,7 +3,7 @@
 //! layer, and the plugin's `VideoPlayback` steps a video layer at the clip's frame rate,
 //! redrawing only that layer.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use bevy::prelude::*;
@@ -17,9 +17,7 @@ use bevy_layered_ibr::view::EnvironmentRenderer;
 use bevy_layered_ibr::vision;
 use glam::{DVec2, DVec3};
 
-fn assets() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
-}
+use super::support::{self, assets};
 
 fn scene(file: &str) -> SceneDescription {
     SceneDescription::load(assets().join(file)).unwrap()
@@ -277,9 +275,7 @@ fn scene_app() -> App {
 
 /// Loads a scene asset headless, waiting (bounded) for the asset task pool.
 fn load_scene(app: &mut App, path: &str) -> Entity {
-    testing::spawn_scene(app, path, Duration::from_secs(30))
-        .unwrap()
-        .entity
+    support::load_scene(app, path).0
 }
 
 fn layer_entities(app: &mut App) -> Vec<(Entity, String, bool)> {
