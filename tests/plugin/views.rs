@@ -216,6 +216,12 @@ fn plugin_types_are_registered_for_reflection() {
         (TypeId::of::<IbrScene>(), "IbrScene"),
         (TypeId::of::<IbrSceneSpawned>(), "IbrSceneSpawned"),
         (TypeId::of::<VideoPlayback>(), "VideoPlayback"),
+        (TypeId::of::<IbrEnvironment>(), "IbrEnvironment"),
+        (TypeId::of::<LayerOf>(), "LayerOf"),
+        (TypeId::of::<EnvironmentLayers>(), "EnvironmentLayers"),
+        (TypeId::of::<ViewOf>(), "ViewOf"),
+        (TypeId::of::<EnvironmentViews>(), "EnvironmentViews"),
+        (TypeId::of::<DefaultEnvironment>(), "DefaultEnvironment"),
     ] {
         assert!(
             registry.get_type_data::<ReflectComponent>(id).is_some(),
@@ -406,4 +412,49 @@ fn an_unchanged_view_is_neither_rendered_nor_written_again() {
     let moved = image_bytes(&app, view);
     assert_ne!(moved, marker);
     assert_ne!(moved, rendered);
+}
+
+/// What a system between `RenderViews` and `Upload` saw: whether the view had rendered, and
+/// whether its image already held that render.
+#[derive(Resource, Default)]
+struct BetweenStages(Vec<(bool, bool)>);
+
+fn between_render_and_upload(
+    views: Query<(&IbrViewOutput, &IbrViewImage)>,
+    images: Res<Assets<Image>>,
+    mut seen: ResMut<BetweenStages>,
+) {
+    for (output, image) in &views {
+        let rendered = output.rendered();
+        let written = match (rendered, images.get(&image.0).and_then(|i| i.data.as_ref())) {
+            (Some(r), Some(bytes)) => r.frame.to_rgba8([0, 0, 0, 255]) == *bytes,
+            _ => false,
+        };
+        seen.0.push((rendered.is_some(), written));
+    }
+}
+
+#[test]
+fn a_system_between_render_and_upload_sees_the_frame_before_the_image_has_it() {
+    let mut app = app();
+    app.init_resource::<BetweenStages>().add_systems(
+        PostUpdate,
+        between_render_and_upload
+            .after(IbrSystems::RenderViews)
+            .before(IbrSystems::Upload),
+    );
+    app.world_mut()
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background));
+    let view = spawn_view(&mut app, Transform::from_xyz(0.0625, 0.0, 0.0));
+    app.update();
+    // The frame is rendered, and the image still shows the background colour it got at spawn.
+    assert_eq!(
+        app.world().resource::<BetweenStages>().0,
+        vec![(true, false)]
+    );
+    // After the upload stage the image holds exactly that frame.
+    let out = app.world().get::<IbrViewOutput>(view).unwrap();
+    let want = out.rendered().unwrap().frame.to_rgba8([0, 0, 0, 255]);
+    assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);
+    assert!(stats(&app).views[0].upload > Duration::ZERO);
 }
