@@ -440,7 +440,23 @@ fn decode_image(bytes: &[u8], path: &Path, limits: &Limits) -> Result<DynamicIma
     probe_image(bytes, path, limits)?;
     let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
     reader.limits(decoder_limits(Some(limits.image_bytes)));
-    reader.decode().map_err(|e| image_error(path, e))
+    // A decoder can panic on a corrupt stream (zune-jpeg 0.5, image's JPEG decoder, unwraps in
+    // its AVX2 IDCT: found by the fuzz target `jpeg`, kept in tests/fuzz_regressions/jpeg/).
+    // That is this file's error, not the application's; the reader is dropped with it.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || reader.decode())) {
+        Ok(decoded) => decoded.map_err(|e| image_error(path, e)),
+        Err(panic) => {
+            let what = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            Err(IbrError::bad_file(
+                path,
+                format!("the {format:?} decoder failed on this corrupt file (it panicked: {what})"),
+            ))
+        }
+    }
 }
 
 /// Reads a colour PNG or JPEG (any bit depth, grey or colour, with or without alpha) as RGBA8.

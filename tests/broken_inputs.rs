@@ -703,3 +703,48 @@ mod paths;
 
 #[path = "broken_inputs/degenerate.rs"]
 mod degenerate;
+
+// ---- Fuzz regressions: every kept input through its fuzz target ----------------------------
+
+#[test]
+fn a_jpeg_that_panics_its_decoder_is_an_error_naming_the_file() {
+    // Found by the fuzz target `jpeg`: zune-jpeg unwraps a None in its AVX2 IDCT.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fuzz_regressions/jpeg/zune-idct-avx2-unwrap.jpg");
+    let bytes = std::fs::read(&path).unwrap();
+    // The panic is in the decoder's AVX2 path; elsewhere the file may decode or fail otherwise.
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        let e = decode_color(&bytes, &path).unwrap_err();
+        let (p, reason) = bad_file(&e);
+        assert_eq!(p, path);
+        assert!(
+            reason.starts_with("the Jpeg decoder failed on this corrupt file (it panicked: "),
+            "{reason}"
+        );
+    }
+    let _ = decode_color(&bytes, &path);
+}
+
+#[path = "../fuzz/src/targets.rs"]
+mod fuzz_targets;
+
+#[test]
+fn fuzz_regression_inputs_run_through_their_targets() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions");
+    let mut ran = Vec::new();
+    for (name, target) in fuzz_targets::TARGETS {
+        let Ok(dir) = std::fs::read_dir(root.join(name)) else {
+            continue;
+        };
+        let mut files: Vec<PathBuf> = dir.map(|e| e.unwrap().path()).collect();
+        files.sort();
+        for file in files {
+            // No panic, no allocation past the targets' limits, no hang.
+            target(&std::fs::read(&file).unwrap());
+            ran.push(file);
+        }
+    }
+    // The two kept so far, at least: a folder that went missing must not pass unnoticed.
+    assert!(ran.len() >= 2, "{ran:?}");
+}
