@@ -2583,7 +2583,7 @@ fn the_fast_forward_fill_equals_the_plain_pass() {
 }
 
 #[test]
-fn inverse_mapping_into_the_layers_views_holds_when_the_view_moves_along_its_axis() {
+fn inverse_mappings_hold_when_the_view_moves_along_its_axis() {
     // Moving along the optical axis changes every depth a lot (by 2 units against depths of 5
     // to 10): the search must bound the epipolar line by the layers' depths in the view, not
     // in their reference views.
@@ -2609,6 +2609,7 @@ fn inverse_mapping_into_the_layers_views_holds_when_the_view_moves_along_its_axi
         };
         let (fwd, holes, sf) = render(InterlayerFill::Forward);
         let (own, _, so) = render(InterlayerFill::InverseLayers);
+        let (comp, _, sc) = render(InterlayerFill::Inverse);
         let region: Vec<bool> = (0..truth.len())
             .map(|i| holes.kind(i) == Some(HoleKind::Interlayer) && inner[i])
             .collect();
@@ -2621,7 +2622,18 @@ fn inverse_mapping_into_the_layers_views_holds_when_the_view_moves_along_its_axi
              layers' views {po:.2} dB ({} filled)",
             sf.interlayer.filled, so.interlayer.filled
         );
+        let pc = psnr(&colors(&comp), &truth.color, Some(&region)).unwrap();
+        eprintln!(
+            "z {z}: inverse into the composite {pc:.2} dB ({} filled)",
+            sc.interlayer.filled
+        );
         assert!(po > pf - 1.0, "z {z}: {po} dB against {pf} dB");
         assert!(so.interlayer.filled >= sf.interlayer.filled, "z {z}");
+        // The composite's search bounds its lines by view depths too (a bound by the
+        // drawings' reference depths scored 20.4 dB here).
+        assert!(
+            pc > pf - 1.0,
+            "z {z}: composite inverse {pc} dB against {pf} dB"
+        );
     }
 }

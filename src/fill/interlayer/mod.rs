@@ -247,6 +247,9 @@ struct Search<'a> {
     /// `hidden[k][layer]`: where the layer has unexposed samples in reference `k` (`None`: it
     /// hides nothing there). With `restrict` off, everywhere in the drawing's bounds.
     hidden: Vec<Vec<Option<Hidden>>>,
+    /// `rho[k][layer]`: the range of inverse view depth the layer's drawing in reference `k`
+    /// can land at ([`view_rho_range`]).
+    rho: Vec<Vec<Option<(f64, f64)>>>,
     widen: f64,
     fw: usize,
 }
@@ -301,11 +304,23 @@ fn inverse(
                 .collect()
         })
         .collect();
+    let rho = composite
+        .views
+        .iter()
+        .enumerate()
+        .map(|(k, _)| {
+            drawings
+                .iter()
+                .map(|d| view_rho_range(&maps.get(k)?.0, d.get(k)?))
+                .collect()
+        })
+        .collect();
     let search = Search {
         composite,
         drawings,
         maps,
         hidden,
+        rho,
         widen: (tolerance - 0.5).max(0.0),
         fw: frame.width() as usize,
     };
@@ -391,19 +406,16 @@ impl Search<'_> {
                 let Some(drawing) = layer_drawings.get(k) else {
                     continue;
                 };
-                let (Some(bounds), Some((zmin, zmax))) = (drawing.bounds, drawing.depth_range)
+                let (Some(bounds), Some(Some((rho0, rho1)))) =
+                    (drawing.bounds, self.rho.get(k).and_then(|r| r.get(li)))
                 else {
                     continue;
                 };
                 let Some(Some(hidden)) = self.hidden.get(k).and_then(|h| h.get(li)) else {
                     continue;
                 };
-                let Some((a, b)) = epipolar_segment(
-                    at_infinity,
-                    toward_centre,
-                    1.0 / zmax as f64,
-                    1.0 / zmin as f64,
-                ) else {
+                let Some((a, b)) = epipolar_segment(at_infinity, toward_centre, *rho0, *rho1)
+                else {
                     continue;
                 };
                 // One pixel more at both ends: samples at the ends of the depth range may land
@@ -483,6 +495,39 @@ impl Search<'_> {
         }
         (best.layer != NO_LAYER).then_some((best, color))
     }
+}
+
+/// The range of the line parameter `rho` over which a drawing's samples can land in the view.
+///
+/// The parameter of [`epipolar_segment`] is the inverse depth *in the view* (`h(rho)` is the
+/// reference point whose transfer lands on the hole pixel at view depth `1 / rho`), so the
+/// drawing's depths in its reference bound it only when the view has about the reference's
+/// depths: a view moved along its optical axis would cut off the near or far part of the line.
+/// A sample's view depth, `Z_ref (B x)_3 + b4_3`, is affine in the reference pixel and linear
+/// in the reference depth, so over the drawing's rectangle and depth range its extremes lie at
+/// the eight corners of that box: a conservative range, the same for the restricted walk and
+/// its plain reference. `None` when the whole box is behind the view.
+fn view_rho_range(map: &TransferMap, d: &LayerDrawing) -> Option<(f64, f64)> {
+    let (bounds, (zmin, zmax)) = (d.bounds?, d.depth_range?);
+    let (b3, b4z) = (map.b().row(2), map.b4().z);
+    let (mut near, mut far) = (f64::INFINITY, f64::NEG_INFINITY);
+    for x in [bounds.x0, bounds.x1] {
+        for y in [bounds.y0, bounds.y1] {
+            let along = b3.dot(glam::DVec3::new(x as f64, y as f64, 1.0));
+            for z in [zmin as f64, zmax as f64] {
+                let zv = z * along + b4z;
+                near = near.min(zv);
+                far = far.max(zv);
+            }
+        }
+    }
+    if !(far > 0.0) || !near.is_finite() || !far.is_finite() {
+        return None;
+    }
+    // Samples may come arbitrarily close to the view's camera plane when the box straddles it:
+    // walk up to a depth a millionth of the farthest (the segment is clipped to the drawing).
+    let near = near.max(far * 1e-6);
+    Some((1.0 / far, 1.0 / near))
 }
 
 fn check_mask(frame: &Frame, hole: &[bool]) -> Result<()> {
