@@ -76,6 +76,26 @@ fn the_bundled_scene_builds_both_reference_views() {
     for v in views {
         assert_eq!(v.frame.covered_count(), v.frame.len());
     }
+    // The layer says which depths were inferred: view 1's unknown disparities, and in view 2
+    // what view 1's depth does not reach.
+    let valid = bevy_layered_ibr::io::load_pfm_map(
+        assets().join("motorcycle/disp_left.pfm"),
+        &Default::default(),
+    )
+    .unwrap()
+    .values
+    .iter()
+    .filter(|d| d.is_finite() && **d + 31.086 > 0.0)
+    .count();
+    let c = &layers[0].confidence;
+    assert_eq!(c.len(), 2);
+    assert_eq!((c[0].measured, c[0].carried, c[0].none), (valid, 0, 0));
+    assert_eq!(c[0].inferred, views[0].frame.len() - valid);
+    assert_eq!((c[1].measured, c[1].none), (0, 0));
+    assert!(
+        c[1].carried > views[1].frame.len() / 2 && c[1].inferred > 0,
+        "{c:?}"
+    );
 
     // The pair description of the same data gives the same cameras and depths (without the
     // occlusion rule, which image pairs do not apply).

@@ -17,6 +17,7 @@ use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, Co
 use crate::layer::cutout::{CutOut, DepthProfile};
 use crate::layer::depth::{DepthKind, DepthLayer, SecondView, disparity_map_to_depth};
 use crate::layer::model::Model;
+use crate::layer::occlusion::ConfidenceCounts;
 use crate::layer::video::VideoClip;
 use crate::limits::{LAYER_BYTES_PER_PIXEL, Limits, read_regular_file};
 use crate::placement::Placement;
@@ -65,6 +66,9 @@ pub struct BuiltLayer {
     pub id: LayerId,
     /// One or two reference views in the layer's own frame, covered pixels tagged `id`.
     pub views: Vec<ReferenceView>,
+    /// For a depth-image layer, per view, how many pixels have a measured, carried or inferred
+    /// depth ([`crate::layer::occlusion::Confidence`]); empty for other kinds.
+    pub confidence: Vec<ConfidenceCounts>,
     /// Where the layer sits relative to the background.
     pub placement: Placement,
 }
@@ -207,7 +211,18 @@ impl SceneDescription {
             ));
         }
         let id = index as LayerId;
-        let views = match self.layer_source_with(index, files)? {
+        let mut confidence = Vec::new();
+        let source = self
+            .source_with_confidence(
+                index,
+                files,
+                self.background_focal(),
+                &|_| (),
+                &Cell::default(),
+                &mut confidence,
+            )?
+            .0;
+        let views = match source {
             LayerSource::Views(views) => {
                 let mut views = views.to_vec();
                 // A video frame's pixels carry the clip's ids.
@@ -239,6 +254,7 @@ impl SceneDescription {
             name: layer.name.clone(),
             id,
             views,
+            confidence,
             placement: layer.placement()?,
         })
     }
@@ -453,6 +469,28 @@ impl SceneDescription {
         progress: &dyn Fn(Progress),
         scene_usage: &Cell<SceneUsage>,
     ) -> Result<(LayerSource, Option<RegistrationReport>)> {
+        let mut unused = Vec::new();
+        self.source_with_confidence(
+            index,
+            files,
+            background_focal,
+            progress,
+            scene_usage,
+            &mut unused,
+        )
+    }
+
+    /// [`SceneDescription::source_with`], also giving, for a depth-image layer, how each of
+    /// its views' pixels got its depth (`confidence` is left as it is for other kinds).
+    fn source_with_confidence(
+        &self,
+        index: usize,
+        files: &mut dyn SceneFiles,
+        background_focal: Option<f64>,
+        progress: &dyn Fn(Progress),
+        scene_usage: &Cell<SceneUsage>,
+        confidence: &mut Vec<ConfidenceCounts>,
+    ) -> Result<(LayerSource, Option<RegistrationReport>)> {
         let budget = Budget::new(&self.limits, scene_usage);
         let layer = self.layer_at(index)?;
         self.validate_layer(index, layer)
@@ -602,6 +640,7 @@ impl SceneDescription {
                 );
                 // Names the layer; the message names the view.
                 let views = views.map_err(|e| self.layer_error(index, e))?;
+                *confidence = views.iter().map(|v| v.counts()).collect();
                 let views: Vec<ReferenceView> = views.into_iter().map(|v| v.view).collect();
                 self.check_views_reach(index, &views, &depth_path, second_files.as_ref())?;
                 LayerSource::views(views)
