@@ -203,6 +203,46 @@ pub(crate) fn attach_to_default(
     }
 }
 
+/// Marks a layer whose [`LayerOf`] names an entity without an [`IbrEnvironment`] (it then
+/// carries a [`LayerError`](super::LayerError) saying so).
+#[derive(Component, Clone, Copy, Debug, Default, Reflect)]
+#[reflect(Component, Clone, Debug, Default)]
+pub(crate) struct NotAnEnvironment;
+
+/// Layers whose `LayerOf` was set or changed since the last check.
+type NewlyRelated<'w, 's> = Query<
+    'w,
+    's,
+    (Entity, &'static LayerOf, Has<NotAnEnvironment>),
+    (With<IbrLayer>, Changed<LayerOf>),
+>;
+
+/// A layer whose `LayerOf` names no environment is an error on the layer (it would otherwise
+/// wait without a word); fixing the relationship takes the error away.
+pub(crate) fn check_layer_targets(
+    mut commands: Commands,
+    layers: NewlyRelated,
+    environments: Query<(), With<IbrEnvironment>>,
+) {
+    for (layer, of, marked) in &layers {
+        let valid = environments.contains(of.0);
+        if valid && marked {
+            commands
+                .entity(layer)
+                .try_remove::<(NotAnEnvironment, super::LayerError)>();
+        } else if !valid {
+            let e = crate::error::IbrError::Invalid(format!(
+                "the layer's LayerOf names entity {}, which has no IbrEnvironment",
+                of.0
+            ));
+            bevy::log::error!("bevy_layered_ibr: layer {layer}: {e}");
+            commands
+                .entity(layer)
+                .try_insert((NotAnEnvironment, super::LayerError(std::sync::Arc::new(e))));
+        }
+    }
+}
+
 /// Takes a layer out of the environment that holds it: its id is freed and the composite
 /// re-merged at the next rebuild.
 fn detach(

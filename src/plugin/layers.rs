@@ -26,7 +26,7 @@ use super::components::{Background, IbrLayer, IbrLayerId, IbrSource, LayerError,
 use super::convert::placement_from_transform;
 use super::environment::{
     EnvironmentLayers, IbrEnvironment, LayerOf, LayerSync, attach_to_default, background_removed,
-    layer_left, layer_removed,
+    check_layer_targets, layer_left, layer_removed,
 };
 use super::registration::IbrRegistration;
 use super::scene_asset::{IbrScene, IbrSceneAsset, IbrSceneSpawned};
@@ -51,6 +51,9 @@ impl Plugin for IbrLayersPlugin {
                 (
                     // Its commands (the relationships) are applied before the sync runs.
                     attach_to_default.in_set(IbrSystems::SyncLayers),
+                    check_layer_targets
+                        .after(attach_to_default)
+                        .in_set(IbrSystems::SyncLayers),
                     sync_layers
                         .run_if(layers_need_sync)
                         .after(attach_to_default)

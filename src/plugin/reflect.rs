@@ -78,6 +78,7 @@ pub(super) fn register_types(app: &mut App) {
         .register_type::<EnvironmentViews>()
         .register_type::<DefaultEnvironment>()
         .register_type::<environment::LayerSync>()
+        .register_type::<environment::NotAnEnvironment>()
         .register_type::<ViewOverlay>()
         .register_type::<IbrView>()
         .register_type::<IbrViewImage>()

@@ -196,3 +196,40 @@ fn unattached_layers_and_views_join_one_default_environment() {
         0
     );
 }
+
+#[test]
+fn a_layer_of_an_entity_that_is_no_environment_has_an_error_until_fixed() {
+    let mut app = app();
+    let (env, _, view) = spawn_environment(&mut app, 0.0, 1.0);
+    let nothing = app.world_mut().spawn(Name::new("not an environment")).id();
+    let stray = app
+        .world_mut()
+        .spawn((
+            Name::new("stray"),
+            IbrLayer::new(card(2.0, 5.0)),
+            LayerOf(nothing),
+        ))
+        .id();
+    app.update();
+    let e = app
+        .world()
+        .get::<LayerError>(stray)
+        .expect("an error")
+        .to_string();
+    assert!(
+        e.contains(&nothing.to_string()) && e.contains("IbrEnvironment"),
+        "{e}"
+    );
+    // The environment renders without it.
+    let alone = image_bytes(&app, view);
+    assert_eq!(
+        differing_pixels(&alone, &headless_card_scene(0.0, 0.0, 1.0)),
+        0
+    );
+    // Pointed at the environment, it joins it and the error is gone.
+    app.world_mut().entity_mut(stray).insert(LayerOf(env));
+    app.update();
+    assert!(app.world().get::<LayerError>(stray).is_none());
+    assert!(layer_id(&app, stray).is_some());
+    assert!(differing_pixels(&image_bytes(&app, view), &alone) > 100);
+}
