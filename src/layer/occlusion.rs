@@ -154,6 +154,34 @@ pub fn fill_occluded(
     }
     let valid: Vec<bool> = depth.iter().map(|&z| z.is_finite() && z > 0.0).collect();
     let ln_ratio = max_depth_ratio.max(1.0).ln();
+    let out = match lines {
+        EpipolarLines::Parallel(d) if d == DVec2::X || d == -DVec2::X => {
+            by_rows(depth, &valid, w, h, has_color, d.x > 0.0, ln_ratio)
+        }
+        _ => by_marching(depth, &valid, w, h, has_color, lines, ln_ratio),
+    };
+    for (i, z) in out {
+        if z.is_finite() && z > 0.0 {
+            depth[i] = z;
+            filled[i] = true;
+        }
+    }
+    filled
+}
+
+/// The rule's depths for general lines: a march from every pixel to its neighbours, one pixel
+/// a step. Costs the gap's length per pixel, so `O(n * width)` for a map that is mostly invalid;
+/// also the plain reference [`by_rows`] is tested against.
+fn by_marching(
+    depth: &[f32],
+    valid: &[bool],
+    w: usize,
+    h: usize,
+    has_color: &[bool],
+    lines: EpipolarLines,
+    ln_ratio: f64,
+) -> Vec<(usize, f32)> {
+    let n = w * h;
     let mut out = Vec::new();
     for i in 0..n {
         if valid[i] || !has_color[i] {
@@ -163,19 +191,97 @@ pub fn fill_occluded(
         let Some(d) = lines.direction(p) else {
             continue;
         };
-        let a = march(depth, &valid, w, h, p, d, ln_ratio);
-        let b = march(depth, &valid, w, h, p, -d, ln_ratio);
+        let a = march(depth, valid, w, h, p, d, ln_ratio);
+        let b = march(depth, valid, w, h, p, -d, ln_ratio);
         if let Some(inv) = occlusion_rule(a, b, ln_ratio) {
             out.push((i, (1.0 / inv) as f32));
         }
     }
-    for (i, z) in out {
-        if z.is_finite() && z > 0.0 {
-            depth[i] = z;
-            filled[i] = true;
+    out
+}
+
+/// The rule's depths when the lines are the rows (a rectified pair, or a layer with one view):
+/// each run of invalid pixels finds its two neighbours once, so the cost is one pass over the
+/// map whatever the gaps' lengths. The same values as [`by_marching`] (`+X` when `rightward`,
+/// else `-X`, is the direction whose neighbour comes first), tested bit for bit.
+fn by_rows(
+    depth: &[f32],
+    valid: &[bool],
+    w: usize,
+    h: usize,
+    has_color: &[bool],
+    rightward: bool,
+    ln_ratio: f64,
+) -> Vec<(usize, f32)> {
+    let mut out = Vec::new();
+    for y in 0..h {
+        let row = y * w;
+        let mut x = 0;
+        while x < w {
+            if valid[row + x] {
+                x += 1;
+                continue;
+            }
+            let start = x;
+            while x < w && !valid[row + x] {
+                x += 1;
+            }
+            // The run start..x: its neighbours at start - 1 and x, with their surfaces' slopes.
+            let left =
+                (start > 0).then(|| row_surface(depth, valid, row, w, start - 1, -1, ln_ratio));
+            let right = (x < w).then(|| row_surface(depth, valid, row, w, x, 1, ln_ratio));
+            for px in start..x {
+                if !has_color[row + px] {
+                    continue;
+                }
+                let l = left.map(|(inv, slope)| Neighbour {
+                    t: (px - (start - 1)) as f64,
+                    inv,
+                    slope,
+                });
+                let r = right.map(|(inv, slope)| Neighbour {
+                    t: (x - px) as f64,
+                    inv,
+                    slope,
+                });
+                let (a, b) = if rightward { (r, l) } else { (l, r) };
+                if let Some(inv) = occlusion_rule(a, b, ln_ratio) {
+                    out.push((row + px, (1.0 / inv) as f32));
+                }
+            }
         }
     }
-    filled
+    out
+}
+
+/// A valid pixel's inverse depth and the slope of its surface's `1/Z` per pixel, measured over
+/// up to [`SLOPE_SPAN`] further valid pixels of the same surface in direction `step` along the
+/// row, as [`march`] measures it.
+fn row_surface(
+    depth: &[f32],
+    valid: &[bool],
+    row: usize,
+    w: usize,
+    first: usize,
+    step: isize,
+    ln_ratio: f64,
+) -> (f64, f64) {
+    let inv = 1.0 / depth[row + first] as f64;
+    let (mut slope, mut last_inv) = (0.0, inv);
+    let mut x = first as isize;
+    for k in 1..=SLOPE_SPAN {
+        x += step;
+        if x < 0 || x >= w as isize || !valid[row + x as usize] {
+            break;
+        }
+        let inv_i = 1.0 / depth[row + x as usize] as f64;
+        if (inv_i / last_inv).ln().abs() > ln_ratio {
+            break;
+        }
+        slope = (inv_i - inv) / k as f64;
+        last_inv = inv_i;
+    }
+    (inv, slope)
 }
 
 /// The inverse depth the rule gives a pixel with neighbours `a` and `b` (either may be missing).
@@ -297,6 +403,59 @@ mod tests {
         assert_eq!(filled.iter().filter(|&&f| f).count(), 28);
         for (z, t) in depth.iter().zip(&truth) {
             assert!((z / t - 1.0).abs() < 1e-5, "{z} vs {t}");
+        }
+    }
+
+    #[test]
+    fn the_row_pass_equals_the_march_bit_for_bit() {
+        // Random maps: surfaces at several depths and slopes, gaps of every length, pixels
+        // without colour, in both row directions.
+        let (w, h) = (97usize, 23usize);
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for round in 0..40 {
+            let mut depth = vec![0.0f32; w * h];
+            let mut z = 2.0f32;
+            let mut slope = 0.0f32;
+            for (i, d) in depth.iter_mut().enumerate() {
+                let r = next();
+                if i % w == 0 || r % 23 == 0 {
+                    z = 1.0 + (next() % 1000) as f32 / 100.0;
+                    slope = ((next() % 200) as f32 - 100.0) / 5000.0;
+                }
+                z = (z + slope).max(0.5);
+                let gap = (round % 4 + 2) as u64;
+                *d = match r % (7 * gap) {
+                    0 => f32::NAN,
+                    1..=3 => f32::INFINITY,
+                    4 => -1.0,
+                    _ => z,
+                };
+            }
+            // Long gaps too.
+            let y = round % h;
+            for x in 10..(10 + round * 2).min(w) {
+                depth[y * w + x] = f32::INFINITY;
+            }
+            let has_color: Vec<bool> = (0..w * h).map(|_| next() % 11 != 0).collect();
+            let valid: Vec<bool> = depth.iter().map(|&z| z.is_finite() && z > 0.0).collect();
+            for (rightward, lines) in [
+                (true, EpipolarLines::ROWS),
+                (false, EpipolarLines::Parallel(-DVec2::X)),
+            ] {
+                let fast = by_rows(&depth, &valid, w, h, &has_color, rightward, 1.05f64.ln());
+                let plain = by_marching(&depth, &valid, w, h, &has_color, lines, 1.05f64.ln());
+                assert_eq!(fast.len(), plain.len(), "round {round}");
+                for (f, p) in fast.iter().zip(&plain) {
+                    assert_eq!(f.0, p.0, "round {round}");
+                    assert_eq!(f.1.to_bits(), p.1.to_bits(), "round {round} pixel {}", f.0);
+                }
+            }
         }
     }
 
