@@ -25,13 +25,13 @@
 use glam::{DMat3, DVec2};
 
 use super::interlayer::{
-    CEILING_MARGIN, InterlayerStats, MAX_FOOTPRINT, clip_params, epipolar_segment,
+    CEILING_MARGIN, InterlayerStats, MAX_FOOTPRINT, check_mask, clip_params, epipolar_segment,
+    in_row_bands,
 };
 use crate::camera::Camera;
 use crate::drawing::PixelRect;
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
-use crate::parallel::{task_count, task_pool};
 use crate::transfer::TransferMap;
 
 /// The widest ring (pixels either side of an epipolar line pixel) the walk tests: a tolerance
@@ -100,13 +100,7 @@ fn inverse(
     tolerance: f64,
     walk: bool,
 ) -> Result<InterlayerStats> {
-    if hole.len() != frame.len() {
-        return Err(IbrError::Invalid(format!(
-            "interlayer hole mask has {} entries for a frame of {} pixels",
-            hole.len(),
-            frame.len()
-        )));
-    }
+    check_mask(frame, hole)?;
     if !(tolerance.is_finite() && tolerance >= 0.0) {
         return Err(IbrError::Invalid(format!(
             "inverse mapping tolerance {tolerance} must be finite and not negative"
@@ -132,29 +126,11 @@ fn inverse(
         fw: frame.width() as usize,
         walk,
     };
-    let fw = search.fw;
-    let rows = frame.height() as usize;
-    let per = rows.div_ceil(task_count(rows)) * fw;
-    let results = {
-        let search = &search;
-        let (color, depth, layer) = (&mut frame.color, &mut frame.depth, &mut frame.layer);
-        task_pool().scope(|scope| {
-            for (band, ((c, d), l)) in color
-                .chunks_mut(per)
-                .zip(depth.chunks_mut(per))
-                .zip(layer.chunks_mut(per))
-                .enumerate()
-            {
-                let first = band * per;
-                let hole = &hole[first..first + c.len()];
-                scope.spawn(async move { search.band(first, hole, c, d, l) });
-            }
-        })
-    };
-    for (work, filled) in results {
-        stats.work += work;
-        stats.filled += filled;
-    }
+    let (work, filled) = in_row_bands(frame, hole, |first, hole, c, d, l| {
+        search.band(first, hole, c, d, l)
+    });
+    stats.work += work;
+    stats.filled += filled;
     Ok(stats)
 }
 

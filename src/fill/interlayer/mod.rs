@@ -324,31 +324,42 @@ fn inverse(
         widen: (tolerance - 0.5).max(0.0),
         fw: frame.width() as usize,
     };
-    // Bands of whole rows: each task owns its rows of the frame and reads only those.
-    let fw = search.fw;
-    let rows = frame.height() as usize;
-    let per = rows.div_ceil(task_count(rows)) * fw;
-    let results = {
-        let search = &search;
-        let (color, depth, layer) = (&mut frame.color, &mut frame.depth, &mut frame.layer);
-        task_pool().scope(|scope| {
-            for (band, ((c, d), l)) in color
-                .chunks_mut(per)
-                .zip(depth.chunks_mut(per))
-                .zip(layer.chunks_mut(per))
-                .enumerate()
-            {
-                let first = band * per;
-                let hole = &hole[first..first + c.len()];
-                scope.spawn(async move { search.band(first, hole, c, d, l) });
-            }
-        })
-    };
-    for (work, filled) in results {
-        stats.work += work;
-        stats.filled += filled;
-    }
+    let (work, filled) = in_row_bands(frame, hole, |first, hole, c, d, l| {
+        search.band(first, hole, c, d, l)
+    });
+    stats.work += work;
+    stats.filled += filled;
     Ok(stats)
+}
+
+/// Runs `band` over bands of whole rows of `frame` on the task pool: each call gets the index of
+/// its first pixel, its part of `hole` and its rows' colour, depth and layer slices (it owns
+/// those rows and reads only them), and returns (samples tested, pixels filled), summed here.
+/// Shared by the inverse fills.
+pub(super) fn in_row_bands<F>(frame: &mut Frame, hole: &[bool], band: F) -> (usize, usize)
+where
+    F: Fn(usize, &[bool], &mut [[u8; 4]], &mut [f32], &mut [LayerId]) -> (usize, usize) + Sync,
+{
+    let fw = frame.width() as usize;
+    let rows = frame.height() as usize;
+    let per = (rows.div_ceil(task_count(rows)) * fw).max(1);
+    let band = &band;
+    let (color, depth, layer) = (&mut frame.color, &mut frame.depth, &mut frame.layer);
+    let results = task_pool().scope(|scope| {
+        for (k, ((c, d), l)) in color
+            .chunks_mut(per)
+            .zip(depth.chunks_mut(per))
+            .zip(layer.chunks_mut(per))
+            .enumerate()
+        {
+            let first = k * per;
+            let hole = &hole[first..first + c.len()];
+            scope.spawn(async move { band(first, hole, c, d, l) });
+        }
+    });
+    results
+        .into_iter()
+        .fold((0, 0), |(w, f), (dw, df)| (w + dw, f + df))
 }
 
 impl Search<'_> {
@@ -530,7 +541,7 @@ fn view_rho_range(map: &TransferMap, d: &LayerDrawing) -> Option<(f64, f64)> {
     Some((1.0 / far, 1.0 / near))
 }
 
-fn check_mask(frame: &Frame, hole: &[bool]) -> Result<()> {
+pub(super) fn check_mask(frame: &Frame, hole: &[bool]) -> Result<()> {
     if hole.len() != frame.len() {
         return Err(IbrError::Invalid(format!(
             "interlayer hole mask has {} entries for a frame of {} pixels",
