@@ -25,7 +25,7 @@ pub mod essential;
 pub mod focal;
 pub mod fundamental;
 mod linalg;
-pub mod normalize;
+pub(crate) mod normalize;
 pub mod trifocal;
 
 pub use epipolar::{
@@ -37,7 +37,7 @@ pub use focal::{FocalFit, bougnoux, kruppa_equal_focal, refine_focal};
 pub use fundamental::{
     RansacFit, RansacOptions, fundamental_8point, fundamental_ransac, sampson_distance,
 };
-pub use normalize::{apply_normalization, hartley_normalization};
+pub(crate) use normalize::{apply_normalization, hartley_normalization};
 pub use trifocal::{Trifocal, Triplet, perpendicular_line, projective_depth};
 
 /// A point match: pixel coordinates in image 1 and image 2.

@@ -2,11 +2,12 @@
 //! image 1 to image 2, estimated coarse to fine on Gaussian pyramids, with a per-pixel
 //! confidence and a left-right consistency check.
 //!
-//! At every level the motion is a [`Grid`] of control displacements (bilinear in between), found
-//! by [`optimise`] on a robust brightness-constancy term plus smoothness; the next finer level
-//! starts from the coarser field scaled by two. At the coarsest level an exhaustive search for
-//! the best global translation gives the start, so that motions larger than a few coarse pixels
-//! (a camera pan) are still caught.
+//! At every level the motion is a spline grid of control displacements (bilinear in between),
+//! found by Levenberg–Marquardt (the crate-internal `solve` module) on a robust
+//! brightness-constancy term plus smoothness; the next finer level starts from the coarser field
+//! scaled by two. At the coarsest level an exhaustive search for the best global translation
+//! gives the start, so that motions larger than a few coarse pixels (a camera pan) are still
+//! caught.
 
 use std::time::Instant;
 

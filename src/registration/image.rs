@@ -136,19 +136,6 @@ impl Gray {
             values,
         }
     }
-
-    /// Mean and standard deviation of the values.
-    pub fn mean_std(&self) -> (f32, f32) {
-        let n = self.values.len().max(1) as f64;
-        let m = self.values.iter().map(|v| *v as f64).sum::<f64>() / n;
-        let v = self
-            .values
-            .iter()
-            .map(|x| (*x as f64 - m).powi(2))
-            .sum::<f64>()
-            / n;
-        (m as f32, v.sqrt() as f32)
-    }
 }
 
 /// What the matcher compares at one pyramid level: the data channel (luma with its local mean

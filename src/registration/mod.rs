@@ -1,6 +1,6 @@
 //! Image layers from two photographs with no ground truth: the paper's steps 1(a) to 1(c).
 //!
-//! 0. *Match distinct corners* ([`sparse`]): Shi–Tomasi corners with sub-pixel refinement,
+//! 0. *Match distinct corners* ([`SparseSettings`]): Shi–Tomasi corners with sub-pixel refinement,
 //!    normalised cross-correlation with mutual and ratio checks, RANSAC `F`, guided matching.
 //!    These matches reach any distance and ignore repeats of a pattern, which coarse-to-fine
 //!    flow cannot; where they give a geometry they start the dense stage.
@@ -55,11 +55,11 @@ pub mod cache;
 pub mod epipolar;
 pub mod evaluate;
 pub mod flow;
-pub mod image;
+pub(crate) mod image;
 pub mod pair;
-pub mod solve;
-pub mod sparse;
-pub mod spline;
+pub(crate) mod solve;
+pub(crate) mod sparse;
+pub(crate) mod spline;
 pub mod undistort;
 
 use std::time::Instant;

@@ -115,18 +115,6 @@ impl<const D: usize> Grid<D> {
         }
         g
     }
-
-    /// The same field resampled onto another spacing of the same level.
-    pub fn respaced(&self, spacing: usize) -> Self {
-        let mut g = Grid::zeros(self.width, self.height, spacing);
-        let s = g.spacing as f32;
-        for j in 0..g.ny {
-            for i in 0..g.nx {
-                g.values[j * g.nx + i] = self.eval(i as f32 * s + 0.5, j as f32 * s + 0.5);
-            }
-        }
-        g
-    }
 }
 
 #[cfg(test)]

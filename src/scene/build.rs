@@ -381,7 +381,7 @@ impl SceneDescription {
     /// `usage`, the scene's running total against [`Limits::scene_pixels`] and
     /// [`Limits::scene_bytes`]: give every layer of one scene the same cell (what
     /// [`SceneDescription::build_environment`] does). Nothing is added when the layer fails.
-    pub fn layer_source_counted(
+    pub(crate) fn layer_source_counted(
         &self,
         index: usize,
         files: &mut dyn SceneFiles,
@@ -397,7 +397,7 @@ impl SceneDescription {
     /// limits from their headers and counted into `usage` (see
     /// [`SceneDescription::layer_source_counted`]): regular files only, at most
     /// [`Limits::file_bytes`], within the image, layer and scene budgets.
-    pub fn local_photographs_counted(
+    pub(crate) fn local_photographs_counted(
         &self,
         index: usize,
         files: &dyn SceneFiles,
@@ -860,7 +860,7 @@ impl SceneDescription {
 /// checked against [`Limits::scene_pixels`] and [`Limits::scene_bytes`] (see
 /// [`SceneDescription::layer_source_counted`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct SceneUsage {
+pub(crate) struct SceneUsage {
     pixels: u64,
     bytes: u64,
 }
