@@ -36,6 +36,9 @@ pub struct ForwardTransfer {
     /// [`row_bounds`] of each reference (z-buffer only).
     pub(super) bounds: Vec<Vec<[f32; 2]>>,
     pub(super) splat_scratch: Vec<SplatScratch>,
+    /// Set up every splatted cell per sample ([`SplatJob::splat_cell`], the plain reference)
+    /// instead of by the vectorised row pass ([`SplatJob::row_cells`]); the same bits (tested).
+    pub(super) plain_cells: bool,
 }
 
 impl ForwardTransfer {
@@ -113,6 +116,7 @@ impl ForwardTransfer {
             maps,
             settings: *settings,
             target,
+            plain_cells: self.plain_cells,
         };
         match settings.order {
             TransferOrder::ZBuffer => {
@@ -292,6 +296,14 @@ pub(crate) struct SplatScratch {
     pub(super) color: Vec<u32>,
     /// Whether `color` holds the pixel's colour (1) or [`SplatJob::color`] must compute it (0).
     pub(super) fast: Vec<u32>,
+    /// The pixel's cell as [`SplatJob::row_cells`] set it up: the inverse Jacobian
+    /// `[k00, k01, k10, k11]`, and the target pixels its image can hold (columns `cx0..cx1`,
+    /// `cx1 = i32::MIN` for no cell; rows `cy0..cy1`, before clipping to a band).
+    pub(super) ck: [Vec<f32>; 4],
+    pub(super) cx0: Vec<i32>,
+    pub(super) cx1: Vec<i32>,
+    pub(super) cy0: Vec<i32>,
+    pub(super) cy1: Vec<i32>,
 }
 
 impl SplatScratch {
@@ -305,6 +317,13 @@ impl SplatScratch {
         self.wxy.resize(w, 0);
         self.color.resize(w, 0);
         self.fast.resize(w, 0);
+        for k in &mut self.ck {
+            k.resize(w, 0.0);
+        }
+        self.cx0.resize(w, 0);
+        self.cx1.resize(w, i32::MIN);
+        self.cy0.resize(w, 0);
+        self.cy1.resize(w, 0);
     }
 }
 
@@ -331,6 +350,9 @@ pub(super) struct SplatJob<'a> {
     pub(super) bounds: &'a [[f32; 2]],
     /// For a later reference, what the earlier ones left in the target.
     pub(super) prior: Option<Prior<'a>>,
+    /// Cells set up by [`SplatJob::splat_cell`], the plain reference, instead of
+    /// [`SplatJob::row_cells`].
+    pub(super) plain_cells: bool,
 }
 
 /// The target as the earlier references left it (the rows the splat writes, indexed like its
@@ -619,100 +641,6 @@ impl SplatJob<'_> {
         bilinear_taps(f, layer, depth, tol, x0, y0, wx, wy)
     }
 
-    /// Splats the cell of reference pixel `(x, y)` (its square to the next column and row, see
-    /// [`TransferSettings::splat_cells`]) into the band's pixels: every target pixel centre `p`
-    /// whose preimage `u = (x, y) + 1/2 + J^-1 (p - m)` lies in the cell gets the cell's bilinear
-    /// colour at `u`, where the sample's key wins the depth test (all four corners on the
-    /// sample's surface, else nothing is splatted). `J` is the transfer's Jacobian at the sample
-    /// at its depth, as for the sample's own pixel.
-    #[inline(never)]
-    pub(super) fn splat_cell(
-        &self,
-        x: usize,
-        y: usize,
-        [mx, my, hz]: [f32; 3],
-        out: BandPixels<'_>,
-    ) {
-        let f = self.frame;
-        let (w, h) = (f.width() as usize, f.height() as usize);
-        if x + 1 >= w || y + 1 >= h {
-            return;
-        }
-        let i = y * w + x;
-        let (Some(l), Some(d), Some(c)) = (
-            f.layer.get(i..i + w + 2),
-            f.depth.get(i..i + w + 2),
-            f.color.get(i..i + w + 2),
-        ) else {
-            return;
-        };
-        let (layer, depth) = (l[0], d[0]);
-        let tol = self.tolerance * depth;
-        if !cell_on_surface(l, d, w, layer, depth, tol) || !(hz > 0.0) {
-            return;
-        }
-        let k = &self.kernel;
-        // J at fixed depth where the row pass found the sample lands.
-        let [a00, a10, a01, a11] = k.jacobian(mx, my, depth / hz);
-        let det = a00 * a11 - a01 * a10;
-        // Plain comparisons: no NaN can reach here but `f32::min` would still test for it.
-        let lo = |a: f32, b: f32| if a < b { a } else { b };
-        let hi = |a: f32, b: f32| if a > b { a } else { b };
-        let stretch = hi(hi(a00.abs(), a01.abs()), hi(a10.abs(), a11.abs()));
-        if !(det > 0.0) || !(stretch <= CELL_MAX_STRETCH) {
-            return;
-        }
-        let idet = 1.0 / det;
-        let (k00, k01, k10, k11) = (a11 * idet, -a01 * idet, -a10 * idet, a00 * idet);
-        // The target pixels whose centres the cell's image (a parallelogram from m) can hold.
-        let (x_lo, x_hi) = (
-            mx + lo(a00, 0.0) + lo(a01, 0.0),
-            mx + hi(a00, 0.0) + hi(a01, 0.0),
-        );
-        let (y_lo, y_hi) = (
-            my + lo(a10, 0.0) + lo(a11, 0.0),
-            my + hi(a10, 0.0) + hi(a11, 0.0),
-        );
-        let tw = self.target.width as i32;
-        let px0 = ceil_i32(x_lo - 0.5).max(0);
-        let px1 = ceil_i32(x_hi - 0.5).min(tw);
-        let py0 = ceil_i32(y_lo - 0.5).max(out.rows.start as i32);
-        let py1 = ceil_i32(y_hi - 0.5).min(out.rows.end as i32);
-        let key = pack_key(hz, x as u32, y as u32);
-        let c32 = u32::from_le_bytes;
-        let taps = [c32(c[0]), c32(c[1]), c32(c[w]), c32(c[w + 1])];
-        let lo = out.rows.start * tw as usize;
-        let n = out
-            .vis
-            .len()
-            .min(out.colors.len())
-            .min(out.depth.len())
-            .min(out.layer.len());
-        let (vis, colors) = (&mut out.vis[..n], &mut out.colors[..n]);
-        let (depths, layers) = (&mut out.depth[..n], &mut out.layer[..n]);
-        // The preimage's cell coordinates (a, b) step by K's first column along a target row.
-        let mut qy = py0 as f32 + 0.5 - my;
-        let qx = px0 as f32 + 0.5 - mx;
-        for py in py0..py1 {
-            let row = (py as usize * tw as usize).wrapping_sub(lo);
-            let (mut a, mut b) = (k00 * qx + k01 * qy, k10 * qx + k11 * qy);
-            for px in px0..px1 {
-                let t = row.wrapping_add(px as usize);
-                let inside = (0.0..1.0).contains(&a) && (0.0..1.0).contains(&b);
-                if inside && t < n && (layers[t] == NO_LAYER || key < vis[t]) {
-                    let (wx, wy) = (round_small(a * 256.0) as u32, round_small(b * 256.0) as u32);
-                    vis[t] = key;
-                    colors[t] = blend(taps, wx, wy).to_le_bytes();
-                    depths[t] = hz;
-                    layers[t] = layer;
-                }
-                a += k00;
-                b += k10;
-            }
-            qy += 1.0;
-        }
-    }
-
     /// [`SplatJob::color`] out of line, for the few samples the vector colour pass leaves
     /// (silhouettes, the image border): the splat loop stays small.
     #[inline(never)]
@@ -819,11 +747,33 @@ impl SplatJob<'_> {
             if vector_colors {
                 self.row_colors(y as u32, s);
             }
+            let prepared = cells && !self.plain_cells;
+            if prepared {
+                self.row_cells(y as u32, s);
+            }
             let (ti, z) = (&s.ti[..w], &s.z[..w]);
             let (x0, y0, wxy) = (&s.x0[..w], &s.y0[..w], &s.wxy[..w]);
             let (row_colors, fast) = (&s.color[..w], &s.fast[..w]);
+            let (cx0, cx1, cy0, cy1) = (&s.cx0[..w], &s.cx1[..w], &s.cy0[..w], &s.cy1[..w]);
+            let (band_lo, band_hi) = (band.start as i32, band.end as i32);
             for x in 0..w {
-                if cells && wxy[x] >> 31 != 0 && ti[x] != u32::MAX {
+                if prepared {
+                    // The cell's rows within the band; most cells of a row that reaches
+                    // the band lie in it, the others cost this test.
+                    let (py0, py1) = (cy0[x].max(band_lo), cy1[x].min(band_hi));
+                    if cx1[x] > cx0[x] && py1 > py0 {
+                        let out = BandPixels {
+                            rows: band.clone(),
+                            vis: &mut *vis,
+                            colors: &mut *colors,
+                            depth: &mut *depth_out,
+                            layer: &mut *layer_out,
+                        };
+                        let k = [s.ck[0][x], s.ck[1][x], s.ck[2][x], s.ck[3][x]];
+                        let tbox = [cx0[x], cx1[x], py0, py1];
+                        self.cell_pixels(x, y, [s.tx[x], s.ty[x], z[x]], k, tbox, out);
+                    }
+                } else if cells && wxy[x] >> 31 != 0 && ti[x] != u32::MAX {
                     let out = BandPixels {
                         rows: band.clone(),
                         vis: &mut *vis,

@@ -85,6 +85,7 @@
 //! Per target pixel the key of the winning sample stays, with the reference that won it, and
 //! [`ForwardTransfer::sample`] gives them back to the EWA fill.
 
+mod cells;
 mod forward;
 mod map;
 mod painter;
@@ -217,6 +218,99 @@ mod tests {
         assert!(e.length() < 1e-9, "{e}");
         assert!(m.epipole().z * p.epipole().z > 0.0);
         assert!(TransferMap::from_projective(DMat3::ZERO, DVec3::X).is_err());
+    }
+
+    /// A reference with a box in front of a sloped background, a second layer and a hole
+    /// column, seen magnified (a cell's image covers about 2 to 9 target pixels).
+    fn magnified_reference() -> ReferenceView {
+        let (w, h) = (80u32, 60u32);
+        let k = crate::camera::Intrinsics::new(70.0, DVec2::new(40.0, 30.0));
+        let mut frame = Frame::new(w, h).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let i = frame.index(x, y);
+                let in_box = (25..50).contains(&x) && (15..40).contains(&y);
+                let hole = (62..65).contains(&x) && (5..50).contains(&y);
+                frame.depth[i] = if in_box {
+                    2.0 + 0.004 * y as f32
+                } else {
+                    3.0 + 0.01 * x as f32 + 0.005 * y as f32
+                };
+                frame.layer[i] = if hole {
+                    NO_LAYER
+                } else if in_box {
+                    1
+                } else {
+                    0
+                };
+                let v = (x * 29 + y * 83) as u8;
+                frame.color[i] = [v, v.wrapping_mul(5), (y * 7) as u8, 255 - x as u8];
+            }
+        }
+        ReferenceView::new(Camera::new(k, crate::camera::Pose::IDENTITY), frame).unwrap()
+    }
+
+    /// The cells set up by the vectorised row pass (`SplatJob::row_cells`) splat the same
+    /// pixels with the same bits as the plain per-sample set-up (`SplatJob::splat_cell`), for
+    /// magnified views from several places, with one and two references, on both kernel
+    /// copies; and they do splat: without cells far fewer pixels are covered.
+    #[test]
+    fn prepared_cells_equal_the_plain_cell_splat() {
+        let view = magnified_reference();
+        let (tw, th) = (200u32, 150u32);
+        let tk = crate::camera::Intrinsics::new(150.0, DVec2::new(100.0, 75.0));
+        let mut splatted = 0;
+        for (i, c) in [
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(0.08, -0.03, 0.2),
+            DVec3::new(-0.1, 0.05, 0.4),
+            DVec3::new(0.02, 0.1, -0.1),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let r = crate::camera::rotation(DVec3::new(0.3, 1.0, -0.2), 0.03 * i as f64);
+            let cam = Camera::new(tk, crate::camera::Pose::from_center(r, c));
+            let map = TransferMap::new(&view.camera, &cam).unwrap();
+            let second = crate::camera::Pose::from_center(
+                crate::camera::rotation(DVec3::Y, 0.02),
+                DVec3::new(0.1, 0.0, 0.0),
+            );
+            let view2 = ReferenceView::new(
+                Camera::new(view.camera.intrinsics, second),
+                view.frame.clone(),
+            )
+            .unwrap();
+            let map2 = TransferMap::new(&view2.camera, &cam).unwrap();
+            let refs: [(&[&ReferenceView], &[TransferMap]); 2] =
+                [(&[&view], &[map]), (&[&view, &view2], &[map, map2])];
+            for (views, maps) in refs {
+                for baseline in [false, true] {
+                    crate::cpu::set_baseline_kernels(baseline);
+                    let mut out = [(); 3].map(|_| Frame::new(tw, th).unwrap());
+                    let mut transfers = [(); 3].map(|_| ForwardTransfer::new());
+                    transfers[1].plain_cells = true;
+                    for (k, (t, f)) in transfers.iter_mut().zip(&mut out).enumerate() {
+                        let settings = TransferSettings {
+                            splat_cells: k < 2,
+                            ..TransferSettings::default()
+                        };
+                        t.run(f, views, maps, &settings).unwrap();
+                    }
+                    crate::cpu::set_baseline_kernels(false);
+                    assert_eq!(out[0].color, out[1].color, "camera {i}");
+                    assert_eq!(out[0].depth, out[1].depth, "camera {i}");
+                    assert_eq!(out[0].layer, out[1].layer, "camera {i}");
+                    for p in 0..out[0].len() {
+                        assert_eq!(transfers[0].sample(p), transfers[1].sample(p), "{i} {p}");
+                    }
+                    let covered = |f: &Frame| f.layer.iter().filter(|&&l| l != NO_LAYER).count();
+                    assert!(covered(&out[0]) > covered(&out[2]) + 1000, "camera {i}");
+                    splatted += covered(&out[0]) - covered(&out[2]);
+                }
+            }
+        }
+        assert!(splatted > 50_000, "{splatted}");
     }
 
     /// The z-buffer takes its colours from the vectorised row pass (on CPUs with AVX2), the

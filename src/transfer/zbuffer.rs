@@ -83,6 +83,8 @@ pub(super) struct Pass<'a> {
     pub(super) maps: &'a [TransferMap],
     pub(super) settings: TransferSettings,
     pub(super) target: Target,
+    /// [`SplatJob::plain_cells`] for every job.
+    pub(super) plain_cells: bool,
 }
 
 /// The target's per-pixel buffers, or one band of rows of them.
@@ -189,6 +191,7 @@ impl Pass<'_> {
             tolerance: self.settings.depth_tolerance,
             bounds,
             prior,
+            plain_cells: self.plain_cells,
         })
     }
 
