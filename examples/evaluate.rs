@@ -225,6 +225,7 @@ fn scene_for(w: u32) -> (ExactScene, Intrinsics) {
             z0: 10.0,
             slope: 0.05,
             texture: tex(1.6, [0.0, 2.1, 4.2], [150.0, 120.0, 100.0]),
+            step: None,
         },
         cards: vec![
             card(

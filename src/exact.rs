@@ -1,9 +1,12 @@
 //! Exact analytic scenes: textured planes ray-cast from any camera, for tests and the quality
 //! benchmark (`examples/evaluate.rs`).
 //!
-//! A scene is a background plane `Z = z0 + slope X` (world), textured in world `(X, Y)`, and flat
-//! cards (a masked image at a depth in its own camera, placed by a [`Placement`], so turned cards
-//! are slanted in depth), textured in their own pixel coordinates. [`ExactScene::cast`] gives
+//! A scene is a background plane `Z = z0 + slope X` (world), textured in world `(X, Y)`,
+//! optionally with a raised [`Step`] of the same layer, and flat cards (a masked image at a depth
+//! in its own camera, placed by a [`Placement`], so turned cards are slanted in depth), textured in
+//! their own pixel coordinates. Surfaces are textured by a [`Pattern`]: a smooth colour
+//! [`Texture`], or a [`ChannelTexture`] in one colour channel, with which a pixel that blends two
+//! surfaces of different channels shows two channels and is caught. [`ExactScene::cast`] gives
 //! the exact view from a camera: per pixel the colour of the nearest surface hit at the ray
 //! through the pixel centre, its camera-space Z and the surface's id (0 the background, `k + 1`
 //! card `k`). The scene gives the renderer's two kinds of input: *flat*
@@ -27,6 +30,13 @@ use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::layer::cutout::CutOut;
 use crate::placement::Placement;
 
+/// A colour as a function of surface coordinates: what textures the surfaces of an
+/// [`ExactScene`].
+pub trait Pattern: Copy {
+    /// The colour at `(u, v)`.
+    fn color(&self, u: f64, v: f64) -> [u8; 4];
+}
+
 /// A smooth colour texture: around a base colour, two octaves of sines (period `period` and
 /// `period / 4`) per channel, each channel with its own phase.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -39,9 +49,8 @@ pub struct Texture {
     pub base: [f64; 3],
 }
 
-impl Texture {
-    /// The colour at `(u, v)`.
-    pub fn color(&self, u: f64, v: f64) -> [u8; 4] {
+impl Pattern for Texture {
+    fn color(&self, u: f64, v: f64) -> [u8; 4] {
         let w = std::f64::consts::TAU / self.period;
         let mut c = [0u8, 0, 0, 255];
         for (k, ch) in c.iter_mut().take(3).enumerate() {
@@ -56,22 +65,59 @@ impl Texture {
     }
 }
 
-/// The background plane `Z = z0 + slope X` (world), textured in world `(X, Y)`.
+/// A smooth texture in one colour channel, the others 0: `128 + 90 (sin(a) cos(b) + 0.3
+/// sin(c))` with `a`, `b`, `c` linear in `(u, v)` at period `period`, clamped to `1..=255` so
+/// that a covered pixel is never black in its channel.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Plane {
+pub struct ChannelTexture {
+    /// The channel: 0 red, 1 green, 2 blue (a larger number is blue).
+    pub channel: usize,
+    /// Period, in the coordinates the texture is evaluated at.
+    pub period: f64,
+}
+
+impl Pattern for ChannelTexture {
+    fn color(&self, u: f64, v: f64) -> [u8; 4] {
+        let w = std::f64::consts::TAU / self.period;
+        let s = (w * u).sin() * (0.8 * w * v + 0.4).cos() + 0.3 * (0.6 * w * (u + v)).sin();
+        let mut c = [0u8, 0, 0, 255];
+        c[self.channel.min(2)] = (128.0 + 90.0 * s).round().clamp(1.0, 255.0) as u8;
+        c
+    }
+}
+
+/// A raised fronto-parallel rectangle of the background layer: world `X` in `min.x..max.x`,
+/// `Y` in `min.y..max.y`, at world depth `Z = z` (a step inside one layer, nearer than the plane
+/// where it is in front of it), textured like the plane in world `(X, Y)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step {
+    /// The corner of least `X` and `Y`.
+    pub min: DVec2,
+    /// The corner of greatest `X` and `Y` (not included).
+    pub max: DVec2,
+    /// Its world depth.
+    pub z: f64,
+}
+
+/// The background plane `Z = z0 + slope X` (world), textured in world `(X, Y)`, with an optional
+/// [`Step`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Plane<T: Pattern = Texture> {
     /// Depth at `X = 0`.
     pub z0: f64,
     /// `dZ / dX`.
     pub slope: f64,
     /// Its texture, in world units.
-    pub texture: Texture,
+    pub texture: T,
+    /// A raised rectangle of the same layer, if any.
+    pub step: Option<Step>,
 }
 
 /// A flat card: a `width x height` image with an elliptic (`round`) or square mask, at `depth`
 /// in its own camera (focal `focal`, principal point at the image centre), placed by
 /// `placement`; textured in its pixel coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Card {
+pub struct Card<T: Pattern = Texture> {
     /// Image width in pixels.
     pub width: u32,
     /// Image height in pixels.
@@ -83,12 +129,12 @@ pub struct Card {
     /// Focal length of its own camera.
     pub focal: f64,
     /// Its texture, in its pixel coordinates.
-    pub texture: Texture,
+    pub texture: T,
     /// Where it sits in the world.
     pub placement: Placement,
 }
 
-impl Card {
+impl<T: Pattern> Card<T> {
     /// Whether card pixel coordinates `(u, v)` fall on the card (decided per pixel, at its
     /// centre, as the cut-out's mask is).
     pub fn inside(&self, u: f64, v: f64) -> bool {
@@ -107,14 +153,29 @@ impl Card {
         }
     }
 
-    /// The card as a cut-out layer (alpha 0 outside the mask).
+    /// The card as a cut-out layer: its texture, alpha 0 outside the mask.
     pub fn cutout(&self) -> Result<CutOut> {
+        self.cutout_masking(None)
+    }
+
+    /// The card as a cut-out layer whose pixels outside the mask are `outside` with alpha 0:
+    /// give a colour the scene never shows (white where every texture is one channel), and a
+    /// renderer that lets a masked pixel through is caught by its colour.
+    pub fn cutout_with_outside(&self, outside: [u8; 4]) -> Result<CutOut> {
+        self.cutout_masking(Some([outside[0], outside[1], outside[2], 0]))
+    }
+
+    fn cutout_masking(&self, outside: Option<[u8; 4]>) -> Result<CutOut> {
         let mut px = Vec::with_capacity((self.width * self.height) as usize);
         for j in 0..self.height {
             for i in 0..self.width {
                 let (u, v) = (i as f64 + 0.5, j as f64 + 0.5);
                 let mut c = self.texture.color(u, v);
-                c[3] = if self.inside(u, v) { 255 } else { 0 };
+                if self.inside(u, v) {
+                    c[3] = 255;
+                } else {
+                    c = outside.unwrap_or([c[0], c[1], c[2], 0]);
+                }
                 px.push(c);
             }
         }
@@ -143,14 +204,14 @@ impl Card {
 
 /// A background plane and cards in front of it.
 #[derive(Clone, Debug, PartialEq)]
-pub struct ExactScene {
+pub struct ExactScene<T: Pattern = Texture> {
     /// The background (surface 0).
-    pub background: Plane,
+    pub background: Plane<T>,
     /// The cards (card `k` is surface `k + 1`).
-    pub cards: Vec<Card>,
+    pub cards: Vec<Card<T>>,
 }
 
-impl ExactScene {
+impl<T: Pattern> ExactScene<T> {
     /// The exact `w x h` view from `camera` of the surfaces for which `include(id)` holds:
     /// colour, camera-space Z and surface id per pixel (uncovered where no surface is hit).
     /// Fails for a size [`Frame::new`] refuses.
@@ -176,11 +237,25 @@ impl ExactScene {
                     }
                 };
                 if include(0) {
+                    let b = &self.background;
                     // n . X = z0 with n = (-slope, 0, 1).
-                    let s = (self.background.z0 - n.dot(o)) / n.dot(d);
+                    let s = (b.z0 - n.dot(o)) / n.dot(d);
                     if s > 0.0 && s.is_finite() {
                         let p = o + d * s;
-                        offer(s, self.background.texture.color(p.x, p.y), 0);
+                        offer(s, b.texture.color(p.x, p.y), 0);
+                    }
+                    if let Some(step) = b.step {
+                        let s = (step.z - o.z) / d.z;
+                        let p = o + d * s;
+                        if s > 0.0
+                            && s.is_finite()
+                            && p.x >= step.min.x
+                            && p.x < step.max.x
+                            && p.y >= step.min.y
+                            && p.y < step.max.y
+                        {
+                            offer(s, b.texture.color(p.x, p.y), 0);
+                        }
                     }
                 }
                 for (k, card) in self.cards.iter().enumerate() {
@@ -408,6 +483,7 @@ mod tests {
                 z0: 10.0,
                 slope: 0.0,
                 texture: tex,
+                step: None,
             },
             cards: vec![Card {
                 width: 20,

@@ -3,13 +3,14 @@
 //! The scenes are textured planes at known depths: a background plane (layer 0, seen by one or
 //! two reference cameras) and planar cut-out layers placed in front of it. Each layer's texture
 //! lives in one colour channel only (background red, first cut-out green, second blue), so a
-//! pixel that blends two layers shows two channels and is caught. The ray-caster below computes
-//! the true view from any camera; it shares nothing with the code under test but the camera
-//! model.
+//! pixel that blends two layers shows two channels and is caught. The ray-caster of
+//! `bevy_layered_ibr::exact` computes the true view from any camera; it shares nothing with the
+//! code under test but the camera model.
 
 use std::sync::Arc;
 
 use bevy_layered_ibr::composite::{Environment, LayerSource};
+use bevy_layered_ibr::exact::{self, ChannelTexture, ExactScene, Plane, Step};
 use bevy_layered_ibr::holes::HoleKind;
 use bevy_layered_ibr::layer::cutout::{CutOut, DepthProfile};
 use bevy_layered_ibr::metrics::psnr;
@@ -19,175 +20,14 @@ use bevy_layered_ibr::vision::*;
 use glam::{DMat3, DQuat, DVec2, DVec3};
 
 // ---------------------------------------------------------------------------------------------
-// The scene and its ray-caster.
+// The scene: the exact ray-caster's, every layer textured in one channel of its own.
 
-/// A smooth texture in one channel: `128 + 90 sin(a) cos(b)`-like, of period `period` in
-/// whatever coordinates it is evaluated at.
-#[derive(Clone, Copy, Debug)]
-struct Texture {
-    channel: usize,
-    period: f64,
-}
+type Scene = ExactScene<ChannelTexture>;
+type Card = exact::Card<ChannelTexture>;
 
-impl Texture {
-    fn color(&self, u: f64, v: f64) -> [u8; 4] {
-        let w = std::f64::consts::TAU / self.period;
-        let s = (w * u).sin() * (0.8 * w * v + 0.4).cos() + 0.3 * (0.6 * w * (u + v)).sin();
-        let mut c = [0u8, 0, 0, 255];
-        c[self.channel] = (128.0 + 90.0 * s).round().clamp(1.0, 255.0) as u8;
-        c
-    }
-}
-
-/// The background: the plane `Z = z0 + slope * X` (world), textured in world `(X, Y)`, and
-/// optionally a raised fronto-parallel rectangle of the same layer (a step inside one layer).
-#[derive(Clone, Copy, Debug)]
-struct Background {
-    z0: f64,
-    slope: f64,
-    texture: Texture,
-    /// `(x0, y0, x1, y1, z)`: a rectangle of the background layer nearer than the plane.
-    step: Option<(f64, f64, f64, f64, f64)>,
-}
-
-/// A flat cut-out: a `w x h` image with an elliptic or square mask, at `depth` in its own
-/// camera (focal `focal`, principal point at the image centre), placed by `placement`.
-#[derive(Clone, Copy, Debug)]
-struct Card {
-    w: u32,
-    h: u32,
-    round: bool,
-    depth: f64,
-    focal: f64,
-    texture: Texture,
-    placement: Placement,
-}
-
-impl Card {
-    fn inside(&self, u: f64, v: f64) -> bool {
-        let (iu, iv) = (u.floor(), v.floor());
-        if iu < 0.0 || iv < 0.0 || iu >= self.w as f64 || iv >= self.h as f64 {
-            return false;
-        }
-        // The mask is decided per pixel, at its centre.
-        let (cu, cv) = (iu + 0.5, iv + 0.5);
-        if self.round {
-            let (a, b) = (self.w as f64 / 2.0 - 0.5, self.h as f64 / 2.0 - 0.5);
-            let (x, y) = (
-                (cu - self.w as f64 / 2.0) / a,
-                (cv - self.h as f64 / 2.0) / b,
-            );
-            x * x + y * y <= 1.0
-        } else {
-            cu >= 2.0 && cv >= 2.0 && cu <= self.w as f64 - 2.0 && cv <= self.h as f64 - 2.0
-        }
-    }
-
-    fn cutout(&self) -> CutOut {
-        let mut px = Vec::with_capacity((self.w * self.h) as usize);
-        for j in 0..self.h {
-            for i in 0..self.w {
-                let (u, v) = (i as f64 + 0.5, j as f64 + 0.5);
-                let mut c = self.texture.color(u, v);
-                c[3] = if self.inside(u, v) { 255 } else { 0 };
-                if c[3] == 0 {
-                    // What is outside the mask must never show: make it loud.
-                    c = [255, 255, 255, 0];
-                }
-                px.push(c);
-            }
-        }
-        CutOut::new(self.w, self.h, px, self.depth, self.focal).unwrap()
-    }
-
-    /// Where a world ray `o + s d` meets the card: `(s, u, v)`.
-    fn hit(&self, o: DVec3, d: DVec3) -> Option<(f64, f64, f64)> {
-        let p = &self.placement;
-        let rt = p.rotation.transpose();
-        let ol = rt * (o - p.translation) / p.scale;
-        let dl = rt * d / p.scale;
-        if dl.z.abs() < 1e-12 {
-            return None;
-        }
-        let s = (self.depth - ol.z) / dl.z;
-        if s.is_nan() || s <= 1e-9 {
-            return None;
-        }
-        let x = ol + dl * s;
-        let u = self.focal * x.x / x.z + self.w as f64 / 2.0;
-        let v = self.focal * x.y / x.z + self.h as f64 / 2.0;
-        self.inside(u, v).then_some((s, u, v))
-    }
-}
-
-#[derive(Clone, Debug)]
-struct Scene {
-    background: Background,
-    cards: Vec<Card>,
-}
-
-/// A ray-cast view: colour, camera depth and layer per pixel.
-struct Truth {
-    frame: Frame,
-}
-
-impl Scene {
-    /// Ray-casts the layers `layers` (0 = background, `k` = card `k - 1`) from `camera`.
-    fn cast(&self, camera: &Camera, w: u32, h: u32, layers: &[LayerId]) -> Truth {
-        let mut frame = Frame::new(w, h).unwrap();
-        let o = camera.center();
-        let kinv = camera.intrinsics.inverse_matrix();
-        let rt = camera.pose.rotation.transpose();
-        for y in 0..h {
-            for x in 0..w {
-                let d = rt * (kinv * DVec3::new(x as f64 + 0.5, y as f64 + 0.5, 1.0));
-                let mut best: Option<(f64, [u8; 4], LayerId)> = None;
-                let mut offer = |s: f64, c: [u8; 4], l: LayerId| {
-                    if best.is_none_or(|b| s < b.0) {
-                        best = Some((s, c, l));
-                    }
-                };
-                if layers.contains(&0) {
-                    let b = &self.background;
-                    // n . X = z0 with n = (-slope, 0, 1).
-                    let n = DVec3::new(-b.slope, 0.0, 1.0);
-                    let s = (b.z0 - n.dot(o)) / n.dot(d);
-                    if s > 0.0 {
-                        let p = o + d * s;
-                        offer(s, b.texture.color(p.x, p.y), 0);
-                    }
-                    if let Some((x0, y0, x1, y1, z)) = b.step {
-                        let s = (z - o.z) / d.z;
-                        let p = o + d * s;
-                        if s > 0.0 && p.x >= x0 && p.x < x1 && p.y >= y0 && p.y < y1 {
-                            offer(s, b.texture.color(p.x, p.y), 0);
-                        }
-                    }
-                }
-                for (k, card) in self.cards.iter().enumerate() {
-                    let id = k as LayerId + 1;
-                    if !layers.contains(&id) {
-                        continue;
-                    }
-                    if let Some((s, u, v)) = card.hit(o, d) {
-                        offer(s, card.texture.color(u, v), id);
-                    }
-                }
-                if let Some((s, c, l)) = best {
-                    let i = frame.index(x, y);
-                    frame.color[i] = c;
-                    frame.depth[i] = camera.depth_of(o + d * s) as f32;
-                    frame.layer[i] = l;
-                }
-            }
-        }
-        Truth { frame }
-    }
-
-    fn all_layers(&self) -> Vec<LayerId> {
-        (0..=self.cards.len() as LayerId).collect()
-    }
-}
+/// What a cut-out has outside its mask: white, which no one-channel texture shows, so that a
+/// masked pixel that reaches a view is caught.
+const LOUD: [u8; 4] = [255, 255, 255, 0];
 
 // ---------------------------------------------------------------------------------------------
 // The standard scene.
@@ -212,20 +52,20 @@ fn reference_cameras() -> [Camera; 2] {
     ]
 }
 
-fn red() -> Texture {
-    Texture {
+fn red() -> ChannelTexture {
+    ChannelTexture {
         channel: 0,
         period: 1.1,
     }
 }
-fn green() -> Texture {
-    Texture {
+fn green() -> ChannelTexture {
+    ChannelTexture {
         channel: 1,
         period: 13.0,
     }
 }
-fn blue() -> Texture {
-    Texture {
+fn blue() -> ChannelTexture {
+    ChannelTexture {
         channel: 2,
         period: 11.0,
     }
@@ -235,7 +75,7 @@ fn blue() -> Texture {
 /// turned 20 degrees at depth ~8 that the green one partly hides in the first reference.
 fn standard_scene() -> Scene {
     Scene {
-        background: Background {
+        background: Plane {
             z0: 10.0,
             slope: 0.05,
             texture: red(),
@@ -243,8 +83,8 @@ fn standard_scene() -> Scene {
         },
         cards: vec![
             Card {
-                w: 48,
-                h: 40,
+                width: 48,
+                height: 40,
                 round: true,
                 depth: 5.0,
                 focal: F,
@@ -252,8 +92,8 @@ fn standard_scene() -> Scene {
                 placement: Placement::new(DQuat::IDENTITY, DVec3::new(-0.3, 0.1, 0.0), 1.0),
             },
             Card {
-                w: 40,
-                h: 40,
+                width: 40,
+                height: 40,
                 round: false,
                 depth: 8.0,
                 focal: F,
@@ -281,7 +121,7 @@ fn about_centre(rotation: DQuat, depth: f64, centre: DVec3) -> Placement {
 fn background_source(scene: &Scene, cameras: &[Camera]) -> LayerSource {
     let views = cameras
         .iter()
-        .map(|c| ReferenceView::new(*c, scene.cast(c, W, H, &[0]).frame).unwrap())
+        .map(|c| ReferenceView::new(*c, scene.cast(c, W, H, |id| id == 0).unwrap()).unwrap())
         .collect();
     LayerSource::views(views)
 }
@@ -292,7 +132,7 @@ fn build(scene: &Scene, cameras: &[Camera]) -> Environment {
         let id = env
             .add_layer(
                 format!("card {k}"),
-                LayerSource::CutOut(Arc::new(card.cutout())),
+                LayerSource::CutOut(Arc::new(card.cutout_with_outside(LOUD).unwrap())),
                 card.placement,
             )
             .unwrap();
@@ -397,7 +237,7 @@ fn the_filled_view_beats_the_unfilled_one_and_matches_the_ray_caster() {
     let refs = reference_cameras();
     let env = build(&scene, &refs);
     let cam = novel_camera();
-    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let truth = scene.cast(&cam, W, H, |_| true).unwrap();
     let mut r = EnvironmentRenderer::new();
     r.render(
         &env,
@@ -446,7 +286,7 @@ fn the_interlayer_fill_restores_the_disoccluded_texture_of_the_right_layer() {
     let refs = reference_cameras();
     let env = build(&scene, &refs);
     let cam = novel_camera();
-    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let truth = scene.cast(&cam, W, H, |_| true).unwrap();
     let inner = interior(&truth);
     for method in [
         InterlayerFill::Forward,
@@ -670,15 +510,19 @@ fn holes_are_classified_by_the_layers_around_them() {
     // disoccluded above the card (bordered by the card and the background: interlayer), and,
     // on the left, what the reference never saw (exterior).
     let scene = Scene {
-        background: Background {
+        background: Plane {
             z0: 10.0,
             slope: 0.0,
             texture: red(),
-            step: Some((0.8, -1.8, 2.6, -0.8, 8.0)),
+            step: Some(Step {
+                min: DVec2::new(0.8, -1.8),
+                max: DVec2::new(2.6, -0.8),
+                z: 8.0,
+            }),
         },
         cards: vec![Card {
-            w: 40,
-            h: 30,
+            width: 40,
+            height: 30,
             round: false,
             depth: 5.0,
             focal: F,
@@ -692,7 +536,7 @@ fn holes_are_classified_by_the_layers_around_them() {
         DVec3::new(0.0, -0.6, 0.0),
         DMat3::from_rotation_y(-6f64.to_radians()),
     );
-    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let truth = scene.cast(&cam, W, H, |_| true).unwrap();
     let mut r = EnvironmentRenderer::new();
     let view = r
         .render(
@@ -821,15 +665,15 @@ fn interlayer_holes_are_the_true_disocclusions_between_layers() {
     // references' samples spread and leave cracks everywhere, which run into the disocclusions),
     // and a card magnified 1.25x by moving toward it, and 1.7x by zooming in too.
     let magnified = Scene {
-        background: Background {
+        background: Plane {
             z0: 10.0,
             slope: 0.0,
             texture: red(),
             step: None,
         },
         cards: vec![Card {
-            w: 50,
-            h: 40,
+            width: 50,
+            height: 40,
             round: false,
             depth: 3.0,
             focal: F,
@@ -865,7 +709,7 @@ fn interlayer_holes_are_the_true_disocclusions_between_layers() {
     let refs = reference_cameras();
     for (name, scene, (cam, w, h)) in cases {
         let env = build(&scene, &refs);
-        let truth = scene.cast(&cam, w, h, &scene.all_layers()).frame;
+        let truth = scene.cast(&cam, w, h, |_| true).unwrap();
         let mut r = EnvironmentRenderer::new();
         let view = r
             .render(&env, &cam, w, h, &ViewSettings::default())
@@ -933,7 +777,7 @@ fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
     let k = Intrinsics::new(100.0, DVec2::new(W as f64 / 2.0, H as f64 / 2.0));
     let reference = Camera::new(k, Pose::IDENTITY);
     let scene = Scene {
-        background: Background {
+        background: Plane {
             z0: 10.0,
             slope: 0.0,
             texture: red(),
@@ -941,8 +785,8 @@ fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
         },
         cards: vec![
             Card {
-                w: 36,
-                h: 30,
+                width: 36,
+                height: 30,
                 round: true,
                 depth: 5.0,
                 focal: 100.0,
@@ -950,8 +794,8 @@ fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
                 placement: Placement::new(DQuat::IDENTITY, DVec3::new(-0.4, 0.2, 0.0), 1.0),
             },
             Card {
-                w: 30,
-                h: 30,
+                width: 30,
+                height: 30,
                 round: false,
                 depth: 4.0,
                 focal: 100.0,
@@ -961,7 +805,7 @@ fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
         ],
     };
     let view_of = |layer: LayerId| {
-        let f = scene.cast(&reference, W, H, &[layer]).frame;
+        let f = scene.cast(&reference, W, H, |id| id == layer).unwrap();
         LayerSource::views(vec![ReferenceView::new(reference, f).unwrap()])
     };
     let mut env = Environment::new("background", view_of(0)).unwrap();
@@ -1009,7 +853,7 @@ fn composite_then_transfer_equals_direct_where_no_resampling_differs() {
         let differ = (0..a.len())
             .filter(|&i| a.layer[i] != b.layer[i] || (a.is_covered(i) && a.color[i] != b.color[i]))
             .count();
-        let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+        let truth = scene.cast(&cam, W, H, |_| true).unwrap();
         // Judged where a layer gave the colour; completion's guesses (the band beyond the
         // reference) are the same in both methods but not exact.
         let mut judged: Vec<bool> = (0..truth.len()).map(|i| a.is_covered(i)).collect();
@@ -1053,7 +897,7 @@ fn direct_layer_by_layer_matches_the_ray_caster() {
     let refs = reference_cameras();
     let env = build(&scene, &refs);
     let cam = novel_camera();
-    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let truth = scene.cast(&cam, W, H, |_| true).unwrap();
     let seen: Vec<bool> = (0..truth.len())
         .map(|i| truth.is_covered(i) && seen_by_references(&truth, &cam, i, &refs))
         .collect();
@@ -1125,8 +969,8 @@ fn direct_layer_by_layer_matches_the_ray_caster() {
 /// nearer than both at depth 4, card 3 behind both at depth 7, before a background at 10.
 fn overlapping_scene() -> Scene {
     let card = |w, h, round, depth, texture, x, y| Card {
-        w,
-        h,
+        width: w,
+        height: h,
         round,
         depth,
         focal: F,
@@ -1134,7 +978,7 @@ fn overlapping_scene() -> Scene {
         placement: Placement::new(DQuat::IDENTITY, DVec3::new(x, y, 0.0), 1.0),
     };
     Scene {
-        background: Background {
+        background: Plane {
             z0: 10.0,
             slope: 0.0,
             texture: red(),
@@ -1148,7 +992,7 @@ fn overlapping_scene() -> Scene {
                 44,
                 false,
                 7.0,
-                Texture {
+                ChannelTexture {
                     channel: 1,
                     period: 7.0,
                 },
@@ -1165,10 +1009,10 @@ fn direct_merge_keeps_the_nearer_layer_whatever_the_ids() {
     let refs = reference_cameras();
     let env = build(&scene, &refs);
     let cam = novel_camera();
-    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let truth = scene.cast(&cam, W, H, |_| true).unwrap();
     // The pixels where two or more cards overlap in the true view.
     let alone: Vec<Frame> = (1..=3)
-        .map(|l| scene.cast(&cam, W, H, &[l]).frame)
+        .map(|l| scene.cast(&cam, W, H, |id| id == l).unwrap())
         .collect();
     let overlap: Vec<bool> = (0..truth.len())
         .map(|i| alone.iter().filter(|f| f.is_covered(i)).count() >= 2)
@@ -1219,13 +1063,13 @@ fn direct_shows_what_is_behind_the_hole_of_a_ring() {
     let refs = reference_cameras();
     let mut env = Environment::new("background", background_source(&scene, &refs)).unwrap();
     let card = Card {
-        w: 60,
-        h: 60,
+        width: 60,
+        height: 60,
         round: false,
         ..scene.cards[0]
     };
     let in_hole = |u: f64, v: f64, r: f64| (u - 30.0).powi(2) + (v - 30.0).powi(2) < r * r;
-    let mut cutout = card.cutout();
+    let mut cutout = card.cutout_with_outside(LOUD).unwrap();
     for j in 0..60 {
         for i in 0..60 {
             if in_hole(i as f64 + 0.5, j as f64 + 0.5, 12.0) {
@@ -1259,7 +1103,7 @@ fn direct_shows_what_is_behind_the_hole_of_a_ring() {
             card.hit(o, d).is_some_and(|(_, u, v)| in_hole(u, v, 10.5))
         })
         .collect();
-    let background = scene.cast(&cam, W, H, &[0]).frame;
+    let background = scene.cast(&cam, W, H, |id| id == 0).unwrap();
     for method in [RenderMethod::Cached, RenderMethod::Direct] {
         let mut r = EnvironmentRenderer::new();
         let f = r
@@ -1364,7 +1208,7 @@ fn a_bad_layer_does_not_stop_the_others_in_direct() {
 
     let mut env = build(&scene, &refs);
     let card = scene.cards[0];
-    let mut empty = card.cutout();
+    let mut empty = card.cutout_with_outside(LOUD).unwrap();
     empty.pixels.iter_mut().for_each(|p| p[3] = 0);
     let behind = Placement::new(DQuat::IDENTITY, DVec3::new(0.0, 0.0, -20.0), 1.0);
     let mut nan = card.placement;
@@ -1374,8 +1218,8 @@ fn a_bad_layer_does_not_stop_the_others_in_direct() {
     let mut failing = vec![];
     for (name, c, p) in [
         ("empty mask", empty, card.placement),
-        ("behind", card.cutout(), behind),
-        ("NaN", card.cutout(), nan),
+        ("behind", card.cutout_with_outside(LOUD).unwrap(), behind),
+        ("NaN", card.cutout_with_outside(LOUD).unwrap(), nan),
     ] {
         failing.push(
             env.add_layer(name, LayerSource::CutOut(Arc::new(c)), p)
@@ -1385,7 +1229,7 @@ fn a_bad_layer_does_not_stop_the_others_in_direct() {
     let aside = env
         .add_layer(
             "beside",
-            LayerSource::CutOut(Arc::new(card.cutout())),
+            LayerSource::CutOut(Arc::new(card.cutout_with_outside(LOUD).unwrap())),
             beside,
         )
         .unwrap();
@@ -1510,14 +1354,14 @@ fn a_removed_layer_leaves_the_composite_and_its_id_is_reused() {
     without
         .add_layer(
             "placeholder",
-            LayerSource::CutOut(Arc::new(scene.cards[0].cutout())),
+            LayerSource::CutOut(Arc::new(scene.cards[0].cutout_with_outside(LOUD).unwrap())),
             scene.cards[0].placement,
         )
         .unwrap();
     without
         .add_layer(
             "card 1",
-            LayerSource::CutOut(Arc::new(scene.cards[1].cutout())),
+            LayerSource::CutOut(Arc::new(scene.cards[1].cutout_with_outside(LOUD).unwrap())),
             scene.cards[1].placement,
         )
         .unwrap();
@@ -1530,7 +1374,7 @@ fn a_removed_layer_leaves_the_composite_and_its_id_is_reused() {
     let id = env
         .add_layer(
             "again",
-            LayerSource::CutOut(Arc::new(scene.cards[0].cutout())),
+            LayerSource::CutOut(Arc::new(scene.cards[0].cutout_with_outside(LOUD).unwrap())),
             scene.cards[0].placement,
         )
         .unwrap();
@@ -1556,7 +1400,7 @@ fn a_bad_layer_is_reported_and_the_rest_renders() {
         .clone();
 
     let card = scene.cards[0];
-    let mut empty = card.cutout();
+    let mut empty = card.cutout_with_outside(LOUD).unwrap();
     empty.pixels.iter_mut().for_each(|p| p[3] = 0);
     let behind = Placement::new(DQuat::IDENTITY, DVec3::new(0.0, 0.0, -20.0), 1.0);
     let mut nan_rotation = card.placement;
@@ -1569,11 +1413,31 @@ fn a_bad_layer_is_reported_and_the_rest_renders() {
     };
     let bad: Vec<(&str, CutOut, Placement)> = vec![
         ("empty mask", empty, card.placement),
-        ("behind the cameras", card.cutout(), behind),
-        ("scale 0", card.cutout(), scaled(0.0)),
-        ("negative scale", card.cutout(), scaled(-1.0)),
-        ("NaN rotation", card.cutout(), nan_rotation),
-        ("NaN translation", card.cutout(), nan_translation),
+        (
+            "behind the cameras",
+            card.cutout_with_outside(LOUD).unwrap(),
+            behind,
+        ),
+        (
+            "scale 0",
+            card.cutout_with_outside(LOUD).unwrap(),
+            scaled(0.0),
+        ),
+        (
+            "negative scale",
+            card.cutout_with_outside(LOUD).unwrap(),
+            scaled(-1.0),
+        ),
+        (
+            "NaN rotation",
+            card.cutout_with_outside(LOUD).unwrap(),
+            nan_rotation,
+        ),
+        (
+            "NaN translation",
+            card.cutout_with_outside(LOUD).unwrap(),
+            nan_translation,
+        ),
     ];
     let mut env = build(&scene, &refs);
     let mut ids = vec![];
@@ -1648,7 +1512,7 @@ fn profiles_shape_the_drawn_depth() {
     let mut env = build(&scene, &refs);
     let card = scene.cards[0];
     // A bump: nearer in the middle than at the rim, by the depth scale.
-    let mut bump = card.cutout();
+    let mut bump = card.cutout_with_outside(LOUD).unwrap();
     bump.profile = DepthProfile::Bump;
     bump.depth_scale = 1.0;
     let at_centre = Placement::new(DQuat::IDENTITY, DVec3::new(0.0, 0.0, -1.0), 1.0);
@@ -1656,7 +1520,7 @@ fn profiles_shape_the_drawn_depth() {
         .add_layer("bump", LayerSource::CutOut(Arc::new(bump)), at_centre)
         .unwrap();
     // The background's relief (slope 0.05 in X) under a card at depth 3.
-    let mut follow = card.cutout();
+    let mut follow = card.cutout_with_outside(LOUD).unwrap();
     follow.profile = DepthProfile::Background;
     follow.depth = 3.0;
     follow.depth_scale = 1.0;
@@ -1693,7 +1557,7 @@ fn profiles_shape_the_drawn_depth() {
     );
     // Changing the background redraws the follower too.
     let other = Scene {
-        background: Background {
+        background: Plane {
             slope: -0.05,
             ..scene.background
         },
@@ -1718,15 +1582,15 @@ fn a_magnified_layer_shows_no_farther_layer_through_its_cracks() {
     // cracks are the card's own intralayer holes, so the background's hidden pixels behind the
     // card must not show through.
     let scene = Scene {
-        background: Background {
+        background: Plane {
             z0: 10.0,
             slope: 0.0,
             texture: red(),
             step: None,
         },
         cards: vec![Card {
-            w: 50,
-            h: 40,
+            width: 50,
+            height: 40,
             round: false,
             depth: 3.0,
             focal: F,
@@ -1737,7 +1601,7 @@ fn a_magnified_layer_shows_no_farther_layer_through_its_cracks() {
     let refs = reference_cameras();
     let env = build(&scene, &refs);
     let cam = camera_at(DVec3::new(0.1, -0.05, 0.6), DMat3::IDENTITY);
-    let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+    let truth = scene.cast(&cam, W, H, |_| true).unwrap();
     let card: Vec<bool> = interior(&truth)
         .iter()
         .zip(&truth.layer)
@@ -2029,7 +1893,7 @@ mod models {
         let (lo, hi) = model.bounds();
         eprintln!("box bounds {lo} .. {hi}");
         let scene = Scene {
-            background: Background {
+            background: Plane {
                 z0: 10.0,
                 slope: 0.0,
                 texture: red(),
@@ -2100,7 +1964,7 @@ mod models {
                 &mut truth_box,
             )
             .unwrap();
-        let truth = scene.cast(&cam, W, H, &[0]).frame;
+        let truth = scene.cast(&cam, W, H, |id| id == 0).unwrap();
         // The true view: the box where it is, else the background.
         let mut want = truth.clone();
         for i in 0..want.len() {
@@ -2282,7 +2146,7 @@ fn completion_fills_every_pixel_and_raises_the_whole_frame_psnr() {
     let env = build(&scene, &refs);
     for method in [RenderMethod::Cached, RenderMethod::Direct] {
         for cam in [novel_camera(), wide_camera()] {
-            let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+            let truth = scene.cast(&cam, W, H, |_| true).unwrap();
             let whole: Vec<bool> = (0..truth.len()).map(|i| truth.is_covered(i)).collect();
             let mut r = EnvironmentRenderer::new();
             let mut s = settings(method, InterlayerFill::Forward);
@@ -2410,7 +2274,7 @@ fn inverse_mapping_into_the_layers_own_views_scores_within_a_db_of_the_forward_f
     // The third view disoccludes only silhouette pixels.
     for cam in &disoccluding_views()[..2] {
         let cam = *cam;
-        let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+        let truth = scene.cast(&cam, W, H, |_| true).unwrap();
         let inner = interior(&truth);
         let render = |fill| {
             let mut s = ViewSettings {
@@ -2591,7 +2455,7 @@ fn inverse_mappings_hold_when_the_view_moves_along_its_axis() {
     let env = build(&scene, &reference_cameras());
     for z in [-2.0, 2.0] {
         let cam = camera_at(DVec3::new(0.1, -0.4, z), DMat3::IDENTITY);
-        let truth = scene.cast(&cam, W, H, &scene.all_layers()).frame;
+        let truth = scene.cast(&cam, W, H, |_| true).unwrap();
         let inner = interior(&truth);
         let render = |fill| {
             let mut s = ViewSettings {
