@@ -5,6 +5,7 @@
 //! Nothing reachable from user data panics.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 /// Errors of the library.
 #[derive(Debug, thiserror::Error)]
@@ -92,17 +93,18 @@ pub enum IbrError {
         limit: u64,
     },
     /// A layer of a scene that failed (for the background, the whole scene fails with it): the
-    /// scene, the layer (`layer 0 (background "wall")`) and the error, kept as it was so it can
-    /// still be matched ([`IbrError::innermost`]).
+    /// scene, the layer (`layer 0 (background "wall")`, `layer 2 ("logo")`) and the error, kept
+    /// as it was so it can still be matched ([`IbrError::innermost`]). Every error about one
+    /// layer of a scene (its numbers, its files, its draw) has this shape.
     #[error("scene {scene}: {layer}: {source}")]
     Layer {
         /// The scene file.
         scene: PathBuf,
         /// The layer, as errors name it ([`crate::scene::layer_label`]).
         layer: String,
-        /// What went wrong.
+        /// What went wrong (shared: the environment keeps a failed layer's draw error too).
         #[source]
-        source: Box<IbrError>,
+        source: Arc<IbrError>,
     },
     /// A scene description that does not parse or refers to something that does not exist.
     #[error("scene {path}: {reason}")]

@@ -28,15 +28,14 @@ fn scratch(name: &str) -> PathBuf {
 /// The limit error's file, setting and value (inside the layer that failed, if named); anything
 /// else fails the test.
 fn limit(e: IbrError) -> (PathBuf, &'static str, u64, u64) {
-    match e {
-        IbrError::Layer { source, .. } => limit(*source),
+    match e.innermost() {
         IbrError::Limit {
             file,
             setting,
             value,
             limit,
             ..
-        } => (file, setting, value, limit),
+        } => (file.clone(), setting, *value, *limit),
         other => panic!("expected a limit error, got {other}"),
     }
 }
@@ -495,10 +494,24 @@ fn layer_and_scene_pixel_budgets_count_every_image_read() {
     let failed: Vec<usize> = built.failures.iter().map(|f| f.index).collect();
     assert_eq!(failed, vec![3, 4]);
     for f in &built.failures {
-        let IbrError::Limit { setting, value, .. } = &*f.error else {
+        // The layer's error, with the limit inside.
+        let IbrError::Layer { layer, source, .. } = &*f.error else {
             panic!("{f}");
         };
-        assert_eq!((*setting, *value), ("scene_pixels", 256 + 3 * 128));
+        assert_eq!(*layer, format!("layer {} (\"c\")", f.index));
+        let IbrError::Limit {
+            file,
+            setting,
+            value,
+            ..
+        } = &**source
+        else {
+            panic!("{f}");
+        };
+        assert_eq!(
+            (file.as_path(), *setting, *value),
+            (dir.join("c.png").as_path(), "scene_pixels", 256 + 3 * 128)
+        );
     }
     // A mask counts for its layer too: image and mask of 128 pixels each over a layer
     // limit of 200.

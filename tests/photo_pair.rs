@@ -6,6 +6,7 @@
 //! (`.ibr-cache/` beside image 1) is never written into the checkout.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use bevy_layered_ibr::error::IbrError;
 use bevy_layered_ibr::io::{MapEncoding, load_color, load_pfm_map, write_png_rgba};
@@ -228,6 +229,24 @@ fn photos_scene(
     SceneDescription::parse(&text, "photos.ron", dir)
 }
 
+/// The cause inside an error of `photos.ron`'s only layer, checking that the error names it.
+fn photos_cause<T: std::fmt::Debug>(r: Result<T, IbrError>) -> Arc<IbrError> {
+    match r {
+        Err(IbrError::Layer {
+            scene,
+            layer,
+            source,
+        }) => {
+            assert_eq!(
+                (scene.as_path(), layer.as_str()),
+                (Path::new("photos.ron"), "layer 0 (background \"photos\")")
+            );
+            source
+        }
+        other => panic!("expected the photographs layer's error, got {other:?}"),
+    }
+}
+
 #[test]
 fn bad_photographs_are_clear_errors_naming_the_files() {
     let dir = temp_dir("bad");
@@ -260,31 +279,35 @@ fn bad_photographs_are_clear_errors_naming_the_files() {
     write_png_rgba(dir.join("noise2.png"), w, h, &noise(2)).unwrap();
 
     // Different sizes.
-    let e = photos_scene(&dir, "a.png", "narrow.png", "")
-        .unwrap()
-        .build_layer(0)
-        .unwrap_err();
+    let e = photos_cause(
+        photos_scene(&dir, "a.png", "narrow.png", "")
+            .unwrap()
+            .build_layer(0),
+    );
     println!("{e}");
-    assert!(matches!(e, IbrError::SizeMismatch { .. }), "{e:?}");
-    assert!(e.to_string().contains("narrow.png"), "{e}");
+    assert!(
+        matches!(&*e, IbrError::SizeMismatch { what, got_w, want_w, .. }
+            if what.contains("narrow.png") && (*got_w, *want_w) == (w - 8, w)),
+        "{e:?}"
+    );
     // A missing file: the resolved path.
-    match photos_scene(&dir, "a.png", "nope.png", "")
-        .unwrap()
-        .build_layer(0)
-    {
-        Err(IbrError::Io { path, .. }) => assert_eq!(path, dir.join("nope.png")),
+    let e = photos_cause(
+        photos_scene(&dir, "a.png", "nope.png", "")
+            .unwrap()
+            .build_layer(0),
+    );
+    match &*e {
+        IbrError::Io { path, .. } => assert_eq!(*path, dir.join("nope.png")),
         other => panic!("{other:?}"),
     }
     // Textureless and unrelated photographs: no geometry, and both files named.
     for (a, b) in [("grey1.png", "grey2.png"), ("noise1.png", "noise2.png")] {
-        let e = photos_scene(&dir, a, b, "")
-            .unwrap()
-            .build_layer(0)
-            .unwrap_err();
+        let e = photos_cause(photos_scene(&dir, a, b, "").unwrap().build_layer(0));
         println!("{e}");
-        let text = e.to_string();
-        assert!(text.contains(a) && text.contains(b), "{text}");
-        assert!(matches!(e, IbrError::Degenerate(_)), "{e:?}");
+        match &*e {
+            IbrError::Degenerate(text) => assert!(text.contains(a) && text.contains(b), "{text}"),
+            other => panic!("{other:?}"),
+        }
     }
     // Nothing failed was cached.
     assert!(!dir.join(".ibr-cache").exists());
@@ -303,15 +326,8 @@ fn bad_photographs_are_clear_errors_naming_the_files() {
             "intrinsics1",
         ),
     ] {
-        match photos_scene(&dir, "a.png", "a.png", extra) {
-            Err(IbrError::Scene { reason, .. }) => {
-                assert!(
-                    reason.contains(what) && reason.contains("photos"),
-                    "{reason}"
-                )
-            }
-            other => panic!("{extra}: {other:?}"),
-        }
+        let reason = photos_cause(photos_scene(&dir, "a.png", "a.png", extra)).to_string();
+        assert!(reason.contains(what), "{extra}: {reason}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -354,11 +370,27 @@ fn a_bad_photographs_layer_leaves_the_rest_of_the_environment() {
     assert_eq!(built.failures.len(), 1);
     let f = &built.failures[0];
     assert_eq!((f.index, f.name.as_str()), (1, "flat photos"));
-    let text = f.to_string();
-    assert!(
-        text.contains("flat1.png") && text.contains("flat2.png"),
-        "{text}"
+    // The layer's error: the scene and the layer, then why, naming both photographs.
+    let IbrError::Layer {
+        scene,
+        layer,
+        source,
+    } = &*f.error
+    else {
+        panic!("expected the layer's error, got {:?}", f.error);
+    };
+    assert_eq!(
+        (scene.as_path(), layer.as_str()),
+        (Path::new("env.ron"), "layer 1 (\"flat photos\")")
     );
+    match &**source {
+        IbrError::Degenerate(text) => assert!(
+            text.contains("flat1.png") && text.contains("flat2.png"),
+            "{text}"
+        ),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(f.to_string(), format!("scene env.ron: {layer}: {source}"));
     assert!(built.registrations.is_empty());
     // The cut-out after it is drawn.
     assert_eq!(built.layer_ids[1], None);

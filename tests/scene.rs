@@ -2,14 +2,16 @@
 //! camera paths, and building the bundled scenes' reference views.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-use bevy_layered_ibr::camera::Intrinsics;
+use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose};
 use bevy_layered_ibr::error::IbrError;
 use bevy_layered_ibr::layer::depth::DepthKind;
 use bevy_layered_ibr::scene::{
     CameraPath, Interpolation, Keyframe, LayerPose, LayerSourceDescription, SceneDescription,
     rotation_from_degrees,
 };
+use bevy_layered_ibr::view::EnvironmentRenderer;
 use glam::{DMat3, DVec2, DVec3};
 
 fn assets() -> PathBuf {
@@ -42,6 +44,7 @@ fn parse(text: &str) -> Result<SceneDescription, IbrError> {
     SceneDescription::parse(text, "test.ron", assets())
 }
 
+/// The reason of an error about the scene as a whole (its syntax, its camera path).
 fn scene_reason(r: Result<SceneDescription, IbrError>) -> String {
     match r {
         Err(IbrError::Scene { path, reason }) => {
@@ -51,6 +54,39 @@ fn scene_reason(r: Result<SceneDescription, IbrError>) -> String {
         other => panic!("expected a scene error, got {other:?}"),
     }
 }
+
+/// The cause inside an error about one layer of `test.ron`, checking that it names `layer`.
+fn layer_cause<T: std::fmt::Debug>(r: Result<T, IbrError>, layer: &str) -> Arc<IbrError> {
+    match r {
+        Err(e) => layer_cause_of(&e, layer),
+        Ok(v) => panic!("expected an error of {layer}, got {v:?}"),
+    }
+}
+
+/// [`layer_cause`] of an error kept by reference (a scene's layer failure).
+fn layer_cause_of(e: &IbrError, layer: &str) -> Arc<IbrError> {
+    match e {
+        IbrError::Layer {
+            scene,
+            layer: named,
+            source,
+        } => {
+            assert_eq!(
+                (scene.as_path(), named.as_str()),
+                (Path::new("test.ron"), layer)
+            );
+            source.clone()
+        }
+        other => panic!("expected an error of {layer}, got {other:?}"),
+    }
+}
+
+/// [`layer_cause`] of the background, "bike", as its message.
+fn bike_reason(r: Result<SceneDescription, IbrError>) -> String {
+    layer_cause(r, BIKE).to_string()
+}
+
+const BIKE: &str = "layer 0 (background \"bike\")";
 
 #[test]
 fn the_bundled_scene_builds_both_reference_views() {
@@ -189,29 +225,30 @@ fn parse_errors_carry_the_file_and_position() {
 
 #[test]
 fn bad_numbers_in_a_scene_are_named() {
+    // A layer's bad number is that layer's error (the layer, then the field and the problem).
     let nan_k = "(focal: NaN, principal: (311.193, 254.877))";
-    let reason = scene_reason(parse(&scene_text("", "", nan_k)));
+    let cause = layer_cause(parse(&scene_text("", "", nan_k)), BIKE);
     assert!(
-        reason.contains("\"bike\"") && reason.contains("non-finite"),
-        "{reason}"
+        matches!(&*cause, IbrError::Invalid(m) if m.starts_with("intrinsics: non-finite")),
+        "{cause:?}"
     );
     let inf_k = "(focal: 994.978, principal: (inf, 254.877))";
-    assert!(scene_reason(parse(&scene_text("", "", inf_k))).contains("non-finite"));
-    let reason = scene_reason(parse(&scene_text("", ", scale: 0.0", GOOD_K)));
+    assert!(bike_reason(parse(&scene_text("", "", inf_k))).contains("non-finite"));
+    let reason = bike_reason(parse(&scene_text("", ", scale: 0.0", GOOD_K)));
     assert!(
         reason.contains("scale") && reason.contains("positive"),
         "{reason}"
     );
     // The background's pose must be the identity; a pose's scale must be positive.
-    let reason = scene_reason(parse(&scene_text(
+    let reason = bike_reason(parse(&scene_text(
         "pose: (translation: (1.0, 0.0, 0.0)),",
         "",
         GOOD_K,
     )));
     assert!(reason.contains("background"), "{reason}");
-    let reason = scene_reason(parse(&scene_text("pose: (scale: 0.0),", "", GOOD_K)));
+    let reason = bike_reason(parse(&scene_text("pose: (scale: 0.0),", "", GOOD_K)));
     assert!(reason.contains("scale must be positive"), "{reason}");
-    let reason = scene_reason(parse(&scene_text(
+    let reason = bike_reason(parse(&scene_text(
         "pose: (rotation_deg: (NaN, 0.0, 0.0)),",
         "",
         GOOD_K,
@@ -219,8 +256,14 @@ fn bad_numbers_in_a_scene_are_named() {
     assert!(reason.contains("non-finite"), "{reason}");
     // A disparity map needs a positive baseline.
     let zero_b = scene_text("", "", GOOD_K).replace("baseline: 0.193001", "baseline: 0.0");
-    assert!(scene_reason(parse(&zero_b)).contains("baseline"));
-    // Empty scenes and keyframes with no frames.
+    assert!(bike_reason(parse(&zero_b)).contains("baseline"));
+    // The message reads as before: the scene, the layer, the problem.
+    let text = parse(&zero_b).unwrap_err().to_string();
+    assert!(
+        text.starts_with(&format!("scene test.ron: {BIKE}: ")),
+        "{text}"
+    );
+    // Empty scenes and keyframes with no frames are the scene's, not a layer's.
     assert!(
         scene_reason(parse(
             "(layers: [], camera_path: (keyframes: [(frames: 3)]))"
@@ -236,11 +279,16 @@ fn bad_numbers_in_a_scene_are_named() {
 fn missing_layer_files_name_the_resolved_path() {
     let text = scene_text("", "", GOOD_K).replace("motorcycle/left.png", "motorcycle/nope.png");
     let scene = parse(&text).unwrap();
-    match scene.build_layer(0) {
-        Err(IbrError::Io { path, .. }) => assert_eq!(path, assets().join("motorcycle/nope.png")),
+    let cause = layer_cause(scene.build_layer(0), BIKE);
+    match &*cause {
+        IbrError::Io { path, .. } => assert_eq!(*path, assets().join("motorcycle/nope.png")),
         other => panic!("{other:?}"),
     }
-    assert!(scene.build_layer(1).is_err());
+    // There is no layer 1: the scene's error.
+    assert!(matches!(
+        scene.build_layer(1),
+        Err(IbrError::Scene { reason, .. }) if reason == "no layer 1"
+    ));
 }
 
 fn path(keyframes: Vec<Keyframe>, interpolation: Interpolation, looped: bool) -> CameraPath {
@@ -422,8 +470,99 @@ fn a_second_view_takes_its_own_depth_map_from_the_scene() {
     assert!(inferred > 0);
     // A depth map of another size than the second image: the layer, the view and both files.
     let bad = parse(&second_view_scene("cutouts/coin_00.png")).unwrap();
-    let err = bad.build_layers().unwrap_err().to_string();
-    for word in ["bike", "second view", "disp_left.pfm", "coin_00.png"] {
-        assert!(err.contains(word), "{word:?} not in {err}");
+    let cause = layer_cause(bad.build_layers(), BIKE);
+    let IbrError::SizeMismatch { what, .. } = &*cause else {
+        panic!("expected a size mismatch, got {cause:?}");
+    };
+    for word in ["second view", "disp_left.pfm", "coin_00.png"] {
+        assert!(what.contains(word), "{word:?} not in {what}");
     }
+}
+
+/// The bundled pair as background, then `layers` (RON layer entries), in `test.ron`.
+fn scene_with_layers(layers: &str) -> SceneDescription {
+    parse(&scene_text("", "", GOOD_K).replace(
+        "    ],\n    camera_path:",
+        &format!("{layers}\n    ],\n    camera_path:"),
+    ))
+    .unwrap()
+}
+
+const LOGO: &str = r#"        (
+            name: "logo",
+            source: CutOut((image: "cutouts/logo.png", depth: 3.0)),
+            pose: (translation: (0.2, 0.0, 0.0)),
+        ),"#;
+
+#[test]
+fn a_good_layer_after_broken_ones_is_rendered_as_if_they_were_not_there() {
+    // Layer 1 names a missing image, layer 2 a depth map of another size than its colour.
+    let broken = r#"        (
+            name: "missing",
+            source: CutOut((image: "cutouts/nope.png", depth: 2.0)),
+        ),
+        (
+            name: "odd depth",
+            source: DepthImage(
+                color: "cutouts/coin_00.png",
+                depth: (path: "motorcycle/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086)),
+                intrinsics: (focal: 994.978, principal: (311.193, 254.877)),
+            ),
+        ),"#;
+    let scene = scene_with_layers(&format!("{broken}\n{LOGO}"));
+    let built = scene.build_environment().unwrap();
+    let failed: Vec<(usize, &str)> = built
+        .failures
+        .iter()
+        .map(|f| (f.index, f.name.as_str()))
+        .collect();
+    assert_eq!(failed, [(1, "missing"), (2, "odd depth")]);
+    // Each failure is its layer's error, with the file and the problem inside.
+    let missing = layer_cause_of(&built.failures[0].error, "layer 1 (\"missing\")");
+    assert!(
+        matches!(&*missing, IbrError::Io { path, .. } if *path == assets().join("cutouts/nope.png")),
+        "{missing:?}"
+    );
+    let odd = layer_cause_of(&built.failures[1].error, "layer 2 (\"odd depth\")");
+    assert!(
+        matches!(&*odd, IbrError::SizeMismatch { what, .. }
+            if what.contains("disp_left.pfm") && what.contains("coin_00.png")),
+        "{odd:?}"
+    );
+    assert_eq!(
+        built.failures[0].to_string(),
+        format!("scene test.ron: layer 1 (\"missing\"): {}", missing)
+    );
+    assert_eq!(&built.layer_ids[..3], &[Some(0), None, None]);
+    let logo = built.layer_ids[3].unwrap();
+
+    // The same scene without the broken layers renders the same view, pixel for pixel.
+    let alone = scene_with_layers(LOGO).build_environment().unwrap();
+    assert!(alone.failures.is_empty(), "{:?}", alone.failures);
+    let logo_alone = alone.layer_ids[1].unwrap();
+    let env = &built.environment;
+    let camera = env.reference_cameras()[0];
+    let moved = Camera::new(
+        camera.intrinsics,
+        Pose::new(DMat3::IDENTITY, DVec3::new(-0.05, 0.02, 0.0)).compose(&camera.pose),
+    );
+    let (w, h) = env.reference_size();
+    let settings = scene.output_settings().view_settings();
+    let mut r1 = EnvironmentRenderer::new();
+    let a = r1.render(env, &moved, w, h, &settings).unwrap();
+    let mut r2 = EnvironmentRenderer::new();
+    let b = r2
+        .render(&alone.environment, &moved, w, h, &settings)
+        .unwrap();
+    let logo_pixels = a.frame.layer.iter().filter(|&&l| l == logo).count();
+    assert!(logo_pixels > 1000, "{logo_pixels}");
+    assert_eq!(a.frame.color, b.frame.color);
+    assert_eq!(a.frame.depth, b.frame.depth);
+    let renamed: Vec<_> = b
+        .frame
+        .layer
+        .iter()
+        .map(|&l| if l == logo_alone { logo } else { l })
+        .collect();
+    assert_eq!(a.frame.layer, renamed);
 }

@@ -284,7 +284,7 @@ impl AssetLoader for IbrSceneLoader {
                     e => IbrError::Layer {
                         scene: shown.clone(),
                         layer: layer_label(i, &layer.name),
-                        source: Box::new(e),
+                        source: Arc::new(e),
                     },
                 };
                 if photographs.is_none() {

@@ -32,13 +32,16 @@ pub struct LayerFailure {
     pub index: usize,
     /// Its name in the scene.
     pub name: String,
-    /// Why.
+    /// Why: an [`IbrError::Layer`] naming the scene and this layer, with the cause inside.
     pub error: Arc<IbrError>,
 }
 
 impl std::fmt::Display for LayerFailure {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: {}", layer_label(self.index, &self.name), self.error)
+        match &*self.error {
+            e @ IbrError::Layer { .. } => write!(f, "{e}"),
+            e => write!(f, "{}: {e}", layer_label(self.index, &self.name)),
+        }
     }
 }
 
@@ -199,9 +202,14 @@ impl SceneDescription {
 
     /// [`SceneDescription::build_layer`] with the files read through `files`.
     pub fn build_layer_with(&self, index: usize, files: &mut dyn SceneFiles) -> Result<BuiltLayer> {
+        self.built_layer(index, files)
+            .map_err(|e| self.in_layer(index, e))
+    }
+
+    fn built_layer(&self, index: usize, files: &mut dyn SceneFiles) -> Result<BuiltLayer> {
         let layer = self.layer_at(index)?;
         if let LayerSourceDescription::Model(_) = &layer.source {
-            return Err(self.layer_error(
+            return Err(self.in_layer(
                 index,
                 IbrError::Invalid(
                     "a 3-D model layer has no reference views of its own: it is rasterized \
@@ -244,7 +252,7 @@ impl SceneDescription {
                 vec![cutout.reference_view(id, background.as_ref())?]
             }
             LayerSource::Model(_) => {
-                return Err(self.layer_error(
+                return Err(self.in_layer(
                     index,
                     IbrError::Invalid("a 3-D model layer has no reference views".into()),
                 ));
@@ -290,6 +298,7 @@ impl SceneDescription {
             background_focal,
             &Budget::new(&self.limits, &scene),
         )
+        .map_err(|e| self.in_layer(index, e))
     }
 
     fn cutout(
@@ -301,10 +310,10 @@ impl SceneDescription {
     ) -> Result<CutOut> {
         let layer = self.layer_at(index)?;
         let LayerSourceDescription::CutOut(c) = &layer.source else {
-            return Err(self.layer_error(index, IbrError::Invalid("not a cut-out layer".into())));
+            return Err(self.in_layer(index, IbrError::Invalid("not a cut-out layer".into())));
         };
         let focal = c.focal.or(background_focal).ok_or_else(|| {
-            self.layer_error(
+            self.in_layer(
                 index,
                 IbrError::Invalid("the cut-out needs a focal length".into()),
             )
@@ -409,6 +418,7 @@ impl SceneDescription {
         for path in [&p.image1, &p.image2] {
             read_regular_file(path, self.limits.file_bytes)
                 .and_then(|bytes| budget.charge(&bytes, path))
+                .map_err(|e| self.in_layer(index, e))
                 .inspect_err(|_| usage.set(before))?;
         }
         Ok(p)
@@ -424,15 +434,18 @@ impl SceneDescription {
     ) -> Result<PhotographsDescription> {
         let layer = self.layer_at(index)?;
         let LayerSourceDescription::Photographs(p) = &layer.source else {
-            return Err(
-                self.layer_error(index, IbrError::Invalid("not a photographs layer".into()))
-            );
+            return Err(self.in_layer(index, IbrError::Invalid("not a photographs layer".into())));
         };
         self.validate_layer(index, layer)
-            .map_err(|e| self.layer_error(index, e))?;
+            .map_err(|e| self.in_layer(index, e))?;
         let mut local = (**p).clone();
-        local.image1 = files.local_checked(self, &p.image1)?;
-        local.image2 = files.local_checked(self, &p.image2)?;
+        let local_checked = |path| {
+            files
+                .local_checked(self, path)
+                .map_err(|e| self.in_layer(index, e))
+        };
+        local.image1 = local_checked(&p.image1)?;
+        local.image2 = local_checked(&p.image2)?;
         Ok(local)
     }
 
@@ -455,7 +468,9 @@ impl SceneDescription {
         usage: &Cell<SceneUsage>,
     ) -> Result<(LayerSource, RegistrationReport)> {
         let p = self.local_photographs_counted(index, files, usage)?;
-        let (views, report) = p.register_with(index as LayerId, &self.limits, progress)?;
+        let (views, report) = p
+            .register_with(index as LayerId, &self.limits, progress)
+            .map_err(|e| self.in_layer(index, e))?;
         Ok((LayerSource::views(views), report))
     }
 
@@ -481,8 +496,29 @@ impl SceneDescription {
     }
 
     /// [`SceneDescription::source_with`], also giving, for a depth-image layer, how each of
-    /// its views' pixels got its depth (`confidence` is left as it is for other kinds).
+    /// its views' pixels got its depth (`confidence` is left as it is for other kinds). Every
+    /// error is the layer's ([`IbrError::Layer`]).
     fn source_with_confidence(
+        &self,
+        index: usize,
+        files: &mut dyn SceneFiles,
+        background_focal: Option<f64>,
+        progress: &dyn Fn(Progress),
+        scene_usage: &Cell<SceneUsage>,
+        confidence: &mut Vec<ConfidenceCounts>,
+    ) -> Result<(LayerSource, Option<RegistrationReport>)> {
+        self.read_source(
+            index,
+            files,
+            background_focal,
+            progress,
+            scene_usage,
+            confidence,
+        )
+        .map_err(|e| self.in_layer(index, e))
+    }
+
+    fn read_source(
         &self,
         index: usize,
         files: &mut dyn SceneFiles,
@@ -494,7 +530,7 @@ impl SceneDescription {
         let budget = Budget::new(&self.limits, scene_usage);
         let layer = self.layer_at(index)?;
         self.validate_layer(index, layer)
-            .map_err(|e| self.layer_error(index, e))?;
+            .map_err(|e| self.in_layer(index, e))?;
         let id = index as LayerId;
         let source = match &layer.source {
             LayerSourceDescription::DepthImage {
@@ -548,7 +584,7 @@ impl SceneDescription {
                              positive): the layer would draw nothing"
                         ),
                     );
-                    return Err(self.layer_error(index, e));
+                    return Err(self.in_layer(index, e));
                 }
                 let mut second = None;
                 // The second view's colour image and own depth map, for the checks below.
@@ -559,7 +595,7 @@ impl SceneDescription {
                     let cam2 = match &sv.camera {
                         Some(c) => c.camera(*intrinsics)?,
                         None => d.rectified_second_camera().ok_or_else(|| {
-                            self.layer_error(
+                            self.in_layer(
                                 index,
                                 IbrError::Invalid("second_view needs a camera".into()),
                             )
@@ -585,7 +621,7 @@ impl SceneDescription {
                                     want_w: color2.width,
                                     want_h: color2.height,
                                 };
-                                return Err(self.layer_error(index, e));
+                                return Err(self.in_layer(index, e));
                             }
                             let (map2_w, map2_h) = (map2.width, map2.height);
                             let depth2 = match dd.kind {
@@ -617,7 +653,7 @@ impl SceneDescription {
                                         path2.display()
                                     ),
                                 );
-                                return Err(self.layer_error(index, e));
+                                return Err(self.in_layer(index, e));
                             }
                             second_files = Some((path2.clone(), Some(dpath2)));
                             Some(depth2)
@@ -639,7 +675,7 @@ impl SceneDescription {
                     mesh,
                 );
                 // Names the layer; the message names the view.
-                let views = views.map_err(|e| self.layer_error(index, e))?;
+                let views = views.map_err(|e| self.in_layer(index, e))?;
                 *confidence = views.iter().map(|v| v.counts()).collect();
                 let views: Vec<ReferenceView> = views.into_iter().map(|v| v.view).collect();
                 self.check_views_reach(index, &views, &depth_path, second_files.as_ref())?;
@@ -706,12 +742,12 @@ impl SceneDescription {
                 let local = files.local(self, &m.path);
                 let base = local.parent().map(Path::to_path_buf).unwrap_or_default();
                 let model = Model::from_slice_with(&bytes, &base, &shown, &self.limits)
-                    .map_err(|e| self.layer_error(index, e))?;
+                    .map_err(|e| self.in_layer(index, e))?;
                 LayerSource::Model(Arc::new(model))
             }
             LayerSourceDescription::Video(v) => {
                 let clip = self.load_video_with(index, files)?;
-                LayerSource::video(&clip, v.frame).map_err(|e| self.layer_error(index, e))?
+                LayerSource::video(&clip, v.frame).map_err(|e| self.in_layer(index, e))?
             }
         };
         Ok((source, None))
@@ -728,14 +764,14 @@ impl SceneDescription {
     pub fn load_video_with(&self, index: usize, files: &dyn SceneFiles) -> Result<VideoClip> {
         let layer = self.layer_at(index)?;
         let LayerSourceDescription::Video(v) = &layer.source else {
-            return Err(self.layer_error(index, IbrError::Invalid("not a video layer".into())));
+            return Err(self.in_layer(index, IbrError::Invalid("not a video layer".into())));
         };
         self.validate_layer(index, layer)
-            .map_err(|e| self.layer_error(index, e))?;
+            .map_err(|e| self.in_layer(index, e))?;
         files
             .local_checked(self, &v.clip)
             .and_then(|clip| VideoClip::load_with(clip, &self.limits))
-            .map_err(|e| self.layer_error(index, e))
+            .map_err(|e| self.in_layer(index, e))
     }
 
     /// Builds the scene's [`Environment`] and draws it once. The background must build (it
@@ -795,7 +831,7 @@ impl SceneDescription {
         let fail = |index: usize, error: IbrError| LayerFailure {
             index,
             name: self.layers[index].name.clone(),
-            error: Arc::new(error),
+            error: Arc::new(self.in_layer(index, error)),
         };
         for (index, layer) in self.layers.iter().enumerate().skip(1) {
             let added = self
@@ -830,13 +866,14 @@ impl SceneDescription {
             let Some(index) = layer_ids.iter().position(|&l| l == Some(id)) else {
                 continue;
             };
+            let error = self.in_layer_shared(index, error);
             if index == 0 {
-                return Err(self.error(format!("{}: {error}", layer_label(0, &first.name))));
+                return Err(error);
             }
             failures.push(LayerFailure {
                 index,
                 name: self.layers[index].name.clone(),
-                error,
+                error: Arc::new(error),
             });
         }
         failures.sort_by_key(|f| f.index);

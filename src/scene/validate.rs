@@ -1,6 +1,7 @@
 //! Reading a scene file and checking it before anything is loaded.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use crate::error::{IbrError, Result, ensure_finite};
 use crate::frame::{NO_LAYER, check_size};
@@ -76,17 +77,17 @@ impl SceneDescription {
     pub(super) fn in_layer(&self, i: usize, e: IbrError) -> IbrError {
         match e {
             e @ (IbrError::Scene { .. } | IbrError::Layer { .. }) => e,
-            e => IbrError::Layer {
-                scene: self.source_path.clone(),
-                layer: layer_label(i, self.layers.get(i).map_or("?", |l| l.name.as_str())),
-                source: Box::new(e),
-            },
+            e => self.in_layer_shared(i, Arc::new(e)),
         }
     }
 
-    pub(super) fn layer_error(&self, i: usize, e: IbrError) -> IbrError {
-        let name = self.layers.get(i).map_or("?", |l| l.name.as_str());
-        self.error(format!("{}: {e}", layer_label(i, name)))
+    /// [`SceneDescription::in_layer`] for an error the environment keeps too (a draw failure).
+    pub(super) fn in_layer_shared(&self, i: usize, e: Arc<IbrError>) -> IbrError {
+        IbrError::Layer {
+            scene: self.source_path.clone(),
+            layer: layer_label(i, self.layers.get(i).map_or("?", |l| l.name.as_str())),
+            source: e,
+        }
     }
 
     /// Checks every number and setting of the scene without reading its files.
@@ -110,10 +111,10 @@ impl SceneDescription {
         }
         for (i, layer) in self.layers.iter().enumerate() {
             self.validate_layer(i, layer)
-                .map_err(|e| self.layer_error(i, e))?;
+                .map_err(|e| self.in_layer(i, e))?;
         }
         if !self.layers[0].pose.is_identity() {
-            return Err(self.layer_error(
+            return Err(self.in_layer(
                 0,
                 IbrError::Invalid(
                     "the background fixes the environment frame: its pose must be the identity"

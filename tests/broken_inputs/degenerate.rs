@@ -34,8 +34,8 @@ fn wall(dir: &Path, values: &[f32], kind: &str, extra: &str) -> PathBuf {
 /// The background's error: the layer it names and the bad-file error inside.
 fn background_failure(scene: &Path) -> (String, PathBuf, String) {
     match SceneDescription::load(scene).unwrap().build_environment() {
-        Err(IbrError::Layer { layer, source, .. }) => match *source {
-            IbrError::BadFile { path, reason } => (layer, path, reason),
+        Err(IbrError::Layer { layer, source, .. }) => match &*source {
+            IbrError::BadFile { path, reason } => (layer, path.clone(), reason.clone()),
             other => panic!("expected a bad-file error, got {other}"),
         },
         Err(other) => panic!("expected the background's error, got {other}"),
