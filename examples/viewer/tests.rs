@@ -36,7 +36,14 @@ impl Viewer {
 
     fn with_hud(hud: bool) -> Viewer {
         let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
-        let scene = assets.join("multilayer.ron");
+        Viewer::open(&assets, "multilayer.ron", hud)
+    }
+
+    /// The viewer on the scene `scene_file` of the asset folder `assets`, updated until its view
+    /// has rendered.
+    fn open(assets: &Path, scene_file: &str, hud: bool) -> Viewer {
+        let assets = assets.to_path_buf();
+        let scene = assets.join(scene_file);
         assert!(scene.is_file(), "the tests need {}", scene.display());
         let mut app = App::new();
         app.add_plugins((
@@ -65,7 +72,7 @@ impl Viewer {
             screenshot: None,
             exit_after: None,
         };
-        add_viewer(&mut app, args, "multilayer.ron".into());
+        add_viewer(&mut app, args, scene_file.into());
         let mut viewer = Viewer { app };
         // Loading runs on Bevy's task pools: update until the view has rendered.
         let start = std::time::Instant::now();
@@ -950,5 +957,71 @@ fn f2_saves_the_scene_with_the_moved_layer_and_keeps_the_others_as_written() {
         }
     }
     assert_eq!(back.camera_path, original.camera_path);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A photographs background: its cameras are known only once it is registered, so the viewer's
+/// `SceneSpawned` observer spawns no view and its `RegistrationFinished` observer does, from the
+/// registered source; the view's sprite shows the image the plugin made at spawn, and that image
+/// holds the rendered frame.
+#[test]
+fn a_photographs_background_gets_its_view_when_its_registration_finishes() {
+    // A fresh folder, so that the registration cache never lands in the checkout.
+    let dir = std::env::temp_dir().join(format!("ibr-viewer-photos-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("motorcycle")).unwrap();
+    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets");
+    for f in ["left.png", "right.png"] {
+        std::fs::copy(
+            assets.join("motorcycle").join(f),
+            dir.join("motorcycle").join(f),
+        )
+        .unwrap();
+    }
+    std::fs::copy(
+        assets.join("motorcycle_photos.ron"),
+        dir.join("motorcycle_photos.ron"),
+    )
+    .unwrap();
+    let v = Viewer::open(&dir, "motorcycle_photos.ron", false);
+
+    let asset = v.scene();
+    assert!(
+        asset.view(Some(SIZE), START_FRAME).is_none(),
+        "a photographs background has no view before it is registered"
+    );
+    let world = v.app.world();
+    let scene = v.control().scene_entity.unwrap();
+    let background = v.environment().background().expect("the background joined");
+    assert!(world.get::<Background>(background).is_some());
+    let registration = world.get::<IbrRegistration>(background).unwrap();
+    assert!(!registration.is_running());
+    assert!(registration.error().is_none());
+    let source = registration
+        .source()
+        .expect("the registration made a source");
+
+    // The view is the one the registered cameras give, attached to the scene.
+    let view = v.view_entity();
+    assert_eq!(world.get::<ViewOf>(view).map(|o| o.0), Some(scene));
+    let (want, transform) = asset.view_with(source, Some(SIZE), START_FRAME).unwrap();
+    assert_eq!((v.view().width, v.view().height), SIZE);
+    assert_eq!(v.view().intrinsics, want.intrinsics);
+    assert_transform_eq(&v.view_transform(), &transform, "the view");
+    assert_eq!(v.control().path_time, START_FRAME as f32);
+
+    // One sprite shows the view's image, and the image holds the frame the plugin rendered.
+    let image = world.get::<IbrViewImage>(view).unwrap().0.clone();
+    let mut sprites = v
+        .app
+        .world()
+        .try_query_filtered::<&Sprite, With<ViewSprite>>()
+        .unwrap();
+    let shown: Vec<_> = sprites.iter(world).map(|s| s.image.clone()).collect();
+    assert_eq!(shown, vec![image]);
+    let rendered = v.output().and_then(IbrViewOutput::rendered).unwrap();
+    assert!(rendered.frame.covered_count() > rendered.frame.len() / 2);
+    let background_colour = asset.description.output_settings().background;
+    assert_eq!(view_bytes(&v), rendered.frame.to_rgba8(background_colour));
     std::fs::remove_dir_all(&dir).unwrap();
 }
