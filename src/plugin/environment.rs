@@ -12,6 +12,15 @@
 //! the app's only environment, else a new one the plugin spawns (with a `Name` and the
 //! [`DefaultEnvironment`] marker).
 //!
+//! The choice is made when an entity is attached and not revisited, which matters once an app
+//! has several environments: while it has one, an unattached layer joins that one; spawned after
+//! a second environment exists, the next unattached layer joins a new default environment
+//! instead of either (which shows nothing until it has a [`Background`] layer). The plugin never
+//! moves a layer that has a [`LayerOf`]. So an app with more than one environment should give
+//! every layer and view its [`LayerOf`] / [`ViewOf`]; `tests/plugin/environments.rs`
+//! (`an_unattached_layer_joins_the_only_environment_else_a_default_one_not_a_named_one`) shows
+//! both cases.
+//!
 //! ```no_run
 //! use bevy::prelude::*;
 //! use bevy_layered_ibr::prelude::*;

@@ -14,7 +14,10 @@
 //! ```
 //!
 //! An app may have several environments, each an entity (see [`environment`]); a layer or view
-//! that names none joins the default one, so a one-scene app names nothing.
+//! that names none joins the default one, so a one-scene app names nothing. With several
+//! environments, name one for every layer and view: an unattached one joins the app's only
+//! environment while there is one, and a separate default environment once there are two
+//! (see [`environment`] for the rule).
 //!
 //! Everything runs in [`PostUpdate`] by default (see [`LayeredIbrPlugin::schedule`]) in the
 //! chained sets of [`IbrSystems`] (scenes spawn, registrations advance, videos play, layers

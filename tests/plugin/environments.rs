@@ -233,3 +233,59 @@ fn a_layer_of_an_entity_that_is_no_environment_has_an_error_until_fixed() {
     assert!(layer_id(&app, stray).is_some());
     assert!(differing_pixels(&image_bytes(&app, view), &alone) > 100);
 }
+
+#[test]
+fn an_unattached_layer_joins_the_only_environment_else_a_default_one_not_a_named_one() {
+    let mut app = app();
+    let (env_a, _, view_a) = spawn_environment(&mut app, 0.0, 1.0);
+    app.update();
+    // With one environment in the app, an unattached layer joins it.
+    let early = app
+        .world_mut()
+        .spawn((Name::new("early"), IbrLayer::new(card(2.0, 5.0))))
+        .id();
+    app.update();
+    assert_eq!(app.world().get::<LayerOf>(early).unwrap().0, env_a);
+    assert!(app.world().get::<DefaultEnvironment>(env_a).is_none());
+
+    // Beside two environments, neither is the default: an unattached layer and view join a new
+    // default environment, and neither named one sees them.
+    let (env_b, _, view_b) = spawn_environment(&mut app, 2.0, 3.0);
+    app.update();
+    let before = |app: &App| {
+        [(env_a, view_a), (env_b, view_b)]
+            .map(|(env, view)| (generation(app, env), image_bytes(app, view)))
+    };
+    let named = before(&app);
+    let stray = app
+        .world_mut()
+        .spawn((Name::new("stray"), IbrLayer::new(card(2.0, 7.0))))
+        .id();
+    let stray_view = app
+        .world_mut()
+        .spawn(IbrView::new(k(), W, H).with_settings(view_settings()))
+        .id();
+    app.update();
+    let default = app.world().get::<LayerOf>(stray).unwrap().0;
+    assert!(default != env_a && default != env_b);
+    assert!(app.world().get::<DefaultEnvironment>(default).is_some());
+    assert!(app.world().get::<IbrEnvironment>(default).is_some());
+    assert_eq!(app.world().get::<ViewOf>(stray_view).unwrap().0, default);
+    assert_eq!(
+        app.world()
+            .get::<EnvironmentLayers>(default)
+            .unwrap()
+            .to_vec(),
+        vec![stray]
+    );
+    for env in [env_a, env_b] {
+        let layers = app.world().get::<EnvironmentLayers>(env).unwrap();
+        assert!(!layers.contains(&stray));
+        let views = app.world().get::<EnvironmentViews>(env).unwrap();
+        assert!(!views.contains(&stray_view));
+    }
+    // The named environments are untouched: no rebuild, the same pixels.
+    assert_eq!(before(&app), named);
+    // The layer that joined the only environment stays there.
+    assert_eq!(app.world().get::<LayerOf>(early).unwrap().0, env_a);
+}
