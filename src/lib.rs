@@ -44,7 +44,7 @@
 pub mod camera;
 pub mod composite;
 pub mod cpu;
-pub mod drawing;
+pub(crate) mod drawing;
 pub mod error;
 pub mod exact;
 pub mod fill;
@@ -61,7 +61,7 @@ pub mod plugin;
 pub mod raster;
 pub mod registration;
 pub mod scene;
-pub mod single_view;
+pub(crate) mod single_view;
 pub mod transfer;
 pub mod view;
 

@@ -1,8 +1,8 @@
 //! Novel views of a whole environment ([`EnvironmentRenderer`]: the cached composite or the
 //! direct method, then the interlayer fill). The pipeline of one set of reference views it runs
 //! ([`ViewRenderer`]: transfer, classification, intralayer fill) lives upstream in
-//! [`single_view`](crate::single_view), since the composite draws depth layers with it too; it is
-//! re-exported here.
+//! the crate-internal `single_view` module, since the composite draws depth layers with it too;
+//! its public types are re-exported here.
 
 mod environment;
 
