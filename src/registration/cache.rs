@@ -65,7 +65,11 @@ impl Fnv {
 }
 
 /// The cache key of two images' bytes and the settings.
-pub fn cache_key(bytes1: &[u8], bytes2: &[u8], settings: &RegistrationSettings) -> Result<u64> {
+pub(crate) fn cache_key(
+    bytes1: &[u8],
+    bytes2: &[u8],
+    settings: &RegistrationSettings,
+) -> Result<u64> {
     let text = ron::to_string(settings)
         .map_err(|e| IbrError::Invalid(format!("registration settings: {e}")))?;
     let mut h = Fnv::new();
@@ -78,7 +82,7 @@ pub fn cache_key(bytes1: &[u8], bytes2: &[u8], settings: &RegistrationSettings) 
 }
 
 /// Where the entry of this pair and key lives.
-pub fn cache_path(path1: &Path, path2: &Path, key: u64) -> PathBuf {
+pub(crate) fn cache_path(path1: &Path, path2: &Path, key: u64) -> PathBuf {
     let stem = |p: &Path| {
         p.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -126,7 +130,7 @@ fn read_field(bytes: &[u8], w: usize, h: usize) -> Option<FlowField> {
 }
 
 /// The bytes of an entry.
-pub fn encode(reg: &PairRegistration, key: u64) -> Result<Vec<u8>> {
+pub(crate) fn encode(reg: &PairRegistration, key: u64) -> Result<Vec<u8>> {
     let f = &reg.flow.forward;
     let meta = Meta {
         key,
@@ -148,7 +152,7 @@ pub fn encode(reg: &PairRegistration, key: u64) -> Result<Vec<u8>> {
 }
 
 /// Reads an entry's bytes back; `None` unless they are a complete entry of this key.
-pub fn decode(bytes: &[u8], key: u64) -> Option<PairRegistration> {
+pub(crate) fn decode(bytes: &[u8], key: u64) -> Option<PairRegistration> {
     let rest = bytes.strip_prefix(MAGIC)?;
     let len = u64::from_le_bytes(rest.get(..8)?.try_into().ok()?) as usize;
     let text = std::str::from_utf8(rest.get(8..8usize.checked_add(len)?)?).ok()?;

@@ -16,8 +16,9 @@
 //!    focal length comes from Kruppa's equations refined on the reprojection error (or a clear
 //!    [`FocalEstimate::NotRecoverable`] for rectified and near-parallel pairs), then the
 //!    relative pose.
-//! 3. Optionally *register again along the epipolar lines* ([`epipolar`]): one unknown per
-//!    pixel instead of two, so no match drifts off its line.
+//! 3. Optionally *register again along the epipolar lines*
+//!    ([`GeometrySettings::epipolar_pass`]): one unknown per pixel instead of two, so no match
+//!    drifts off its line.
 //! 4. The trilinear tensor of the pair ([`PairGeometry::tensor`]) and the
 //!    [`CorrespondenceMap`] the correspondence layer turns into depth
 //!    ([`PairRegistration::layer`]); unreliable pixels are holes (`None`).
@@ -52,7 +53,7 @@
 //! ```
 
 pub mod cache;
-pub mod epipolar;
+pub(crate) mod epipolar;
 pub mod evaluate;
 pub mod flow;
 pub(crate) mod image;

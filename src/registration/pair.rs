@@ -239,7 +239,7 @@ impl PairGeometry {
 }
 
 /// Confident matches of `flow` on a grid, in pixel-centre coordinates.
-pub fn sample_matches(flow: &FlowField, s: &GeometrySettings) -> Vec<Match> {
+pub(crate) fn sample_matches(flow: &FlowField, s: &GeometrySettings) -> Vec<Match> {
     let mut out = Vec::new();
     let (w, h) = (flow.width, flow.height);
     let mut stride = s.sample_stride.max(1);
@@ -342,7 +342,7 @@ fn split_half(inliers: &[Match]) -> f64 {
 
 /// The fundamental matrix from dense matches, with the checks that refuse undetermined
 /// geometry. Returns `F`, the inlier matches and the statistics.
-pub fn fundamental_from_flow(
+pub(crate) fn fundamental_from_flow(
     flow: &FlowField,
     s: &GeometrySettings,
 ) -> Result<(DMat3, Vec<Match>, [f64; 5])> {
@@ -368,7 +368,7 @@ pub enum FundamentalSource {
 /// the sparse inliers plus the flow samples within the threshold of the sparse `F` (flow that
 /// slid along the epipolar lines, as on a repetitive pattern, still lies on them and helps), with
 /// the same checks. Errors as [`fundamental_from_flow`] (the dense error when both fail).
-pub fn fundamental_from_flow_and_sparse(
+pub(crate) fn fundamental_from_flow_and_sparse(
     flow: &FlowField,
     sparse: Option<&super::sparse::SparseMatches>,
     s: &GeometrySettings,
@@ -584,8 +584,9 @@ fn refine_pose(start: Pose, k1: &Intrinsics, k2: &Intrinsics, matches: &[Match])
     pose
 }
 
-/// [`calibrate`] reports the focal length as not recoverable when either principal point lies
-/// closer than this fraction of the image diagonal to the epipolar line of the other's. At that
+/// The registration reports the focal length as [`FocalEstimate::NotRecoverable`] when either
+/// principal point lies closer than this fraction of the image diagonal to the epipolar line of
+/// the other's. At that
 /// line the configuration is degenerate (the optical axes are coplanar with the baseline: the
 /// module docs of [`crate::geometry::focal`]); the principal points are assumed at the image
 /// centres, and a real one is commonly a few percent of the diagonal off, so closer than that
@@ -611,7 +612,7 @@ fn closed_form_focal(f: &DMat3, p1: DVec2, p2: DVec2) -> Option<f64> {
 }
 
 /// The focal length, calibrations and pose for `F` and its inlier matches.
-pub fn calibrate(
+pub(crate) fn calibrate(
     f: &DMat3,
     inliers: &[Match],
     size1: (u32, u32),
