@@ -59,6 +59,7 @@ pub mod parallel;
 pub mod placement;
 pub mod plugin;
 pub mod raster;
+pub mod references;
 pub mod registration;
 pub mod scene;
 pub(crate) mod single_view;

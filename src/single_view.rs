@@ -40,6 +40,7 @@ use crate::fill::crack::CrackFill;
 use crate::fill::ewa::{EwaFill, EwaSettings, FillStats};
 use crate::frame::{Frame, ReferenceView, check_size};
 use crate::holes::{DEFAULT_EXTERIOR_MARGIN, HoleCounts, HoleKind, HoleMap, classify};
+use crate::references::{ReferenceMerge, ReferenceSettings, blend_angular, focus_depth, select};
 use crate::transfer::{ForwardTransfer, Resample, TransferMap, TransferOrder, TransferSettings};
 
 /// Parameters of one view's render.
@@ -84,16 +85,22 @@ pub struct RenderSettings {
     /// side of their hole ([`crate::fill::completion`]). On by default; off is the paper's
     /// behaviour: they show the background colour.
     pub completion: bool,
+    /// How many of the reference views each render uses (the nearest to the view, see
+    /// [`crate::references`]; default 2) and how those that see one surface are merged (the
+    /// z-test by default, or weighted by angular proximity).
+    pub references: ReferenceSettings,
 }
 
 /// Where the per-frame transfer maps of [`ViewRenderer::render`] come from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum MapSource {
     /// The paper's way: the references are taken in consecutive pairs (`0, 1`, `2, 3`, ...; the
-    /// background pair of a composite, or each layer's pair), and each reference's map comes
+    /// background pair of a composite, or each layer's pair; of the references a render
+    /// selected, [`RenderSettings::references`]), and each reference's map comes
     /// from the trilinear tensor of its pair updated for the virtual camera
-    /// ([`TransferMap::by_tensor`]). A reference without a partner (an odd last one) or whose
-    /// partner shares its centre uses [`MapSource::Calibrated`].
+    /// ([`TransferMap::by_tensor`]). An odd last one of three or more pairs with the one before
+    /// it. A single reference, or one whose partner shares its centre, uses
+    /// [`MapSource::Calibrated`].
     #[default]
     Tensor,
     /// Straight from the calibrated cameras ([`TransferMap::new`]): the same map up to rounding.
@@ -116,6 +123,7 @@ impl Default for RenderSettings {
             maps: MapSource::default(),
             splat_cells: t.splat_cells,
             completion: true,
+            references: ReferenceSettings::default(),
         }
     }
 }
@@ -154,6 +162,11 @@ pub struct RenderStats {
     pub completed: usize,
     /// Pixels left empty by the whole pipeline: they show the background colour.
     pub empty: usize,
+    /// Reference views the render transferred ([`RenderSettings::references`]).
+    pub references: usize,
+    /// Covered pixels whose colour is the angular blend of two or more references
+    /// ([`ReferenceMerge::Angular`]; 0 with the z-test).
+    pub blended: usize,
 }
 
 /// Wall-clock time of each stage of the last render, measured around each stage with
@@ -291,6 +304,8 @@ pub struct ViewRenderer {
     cracks: CrackFill,
     ewa: EwaFill,
     sources: Vec<TransferMap>,
+    /// The indices of the references the last render selected.
+    selected: Vec<usize>,
 }
 
 impl Default for ViewRenderer {
@@ -316,13 +331,17 @@ impl ViewRenderer {
             cracks: CrackFill::new(),
             ewa: EwaFill::new(),
             sources: Vec::new(),
+            selected: Vec::new(),
         }
     }
 
-    /// Renders `references` (merged in this order: earlier ones have priority, see
-    /// [`TransferSettings::merge_margin`]) into a `width x height` view from `camera`, each
-    /// reference's map from its pair's trilinear tensor or from the cameras as
-    /// [`RenderSettings::maps`] says.
+    /// Renders `references` into a `width x height` view from `camera`: the
+    /// [`ReferenceSettings::count`] nearest to the view ([`crate::references::select`]; all of
+    /// them when there are no more), merged in their order in `references` (earlier ones have
+    /// priority, see [`TransferSettings::merge_margin`]), each reference's map from its pair's
+    /// trilinear tensor or from the cameras as [`RenderSettings::maps`] says. With
+    /// [`ReferenceMerge::Angular`] the pixels two or more of them see on one surface are then
+    /// blended by angular proximity ([`crate::references`]).
     ///
     /// Fails for an invalid camera (NaN, not a rotation), a size of 0 or over
     /// [`MAX_DIMENSION`](crate::frame::MAX_DIMENSION), or invalid settings.
@@ -335,11 +354,29 @@ impl ViewRenderer {
         settings: &RenderSettings,
     ) -> Result<&RenderedView> {
         validate_virtual(camera)?;
+        settings.references.validate()?;
+        let count = settings.references.count;
+        // Only a list longer than the count is scored (and only then is a list allocated).
+        let chosen: Option<Vec<&ReferenceView>> = (references.len() > count).then(|| {
+            select(
+                references,
+                camera,
+                focus_depth(references),
+                count,
+                &mut self.selected,
+            );
+            self.selected.iter().map(|&i| references[i]).collect()
+        });
+        if chosen.is_none() {
+            self.selected.clear();
+            self.selected.extend(0..references.len());
+        }
+        let used = chosen.as_deref().unwrap_or(references);
         let mut maps = std::mem::take(&mut self.sources);
         maps.clear();
-        for (i, r) in references.iter().enumerate() {
-            let partner = references
-                .get(i ^ 1)
+        for (i, r) in used.iter().enumerate() {
+            let partner = partner(i, used.len())
+                .map(|p| used[p])
                 .filter(|_| settings.maps == MapSource::Tensor);
             let by_tensor =
                 partner.and_then(|p| TransferMap::by_tensor(&r.camera, &p.camera, camera).ok());
@@ -347,15 +384,29 @@ impl ViewRenderer {
                 Ok(m) => maps.push(m),
                 Err(e) => {
                     self.sources = maps;
-                    return Err(IbrError::Invalid(format!("reference view {i}: {e}")));
+                    let n = self.selected.get(i).copied().unwrap_or(i);
+                    return Err(IbrError::Invalid(format!("reference view {n}: {e}")));
                 }
             }
         }
-        let result = self.render_maps_inner(references, &maps, width, height, settings);
+        let result = self.render_maps_inner(used, &maps, width, height, settings);
+        if result.is_ok() && settings.references.merge == ReferenceMerge::Angular {
+            let t = Instant::now();
+            let out = &mut self.out;
+            out.stats.blended =
+                blend_angular(&mut out.frame, used, camera, settings.depth_tolerance);
+            out.times.transfer += t.elapsed();
+        }
         self.sources = maps;
         result?;
         self.finish(settings);
         Ok(&self.out)
+    }
+
+    /// The indices (into the `references` of the last [`ViewRenderer::render`]) of the
+    /// reference views it selected and transferred, in increasing order.
+    pub fn selected(&self) -> &[usize] {
+        &self.selected
     }
 
     /// [`ViewRenderer::render`] without the completion: the stage a caller that fills more
@@ -473,6 +524,8 @@ impl ViewRenderer {
             unfilled: fill.unfilled,
             completed: 0,
             empty: 0,
+            references: references.len(),
+            blended: 0,
         };
         Ok(())
     }
@@ -509,4 +562,15 @@ pub(crate) fn validate_virtual(camera: &Camera) -> Result<()> {
         IbrError::Invalid(m) => IbrError::Invalid(format!("virtual camera: {m}")),
         e => e,
     })
+}
+
+/// The partner of reference `i` of `n` in the tensor's pairs: its neighbour in the pair
+/// `(2k, 2k + 1)`, and for an odd last one of three or more the one before it (so that every
+/// reference of a selection gets a tensor). `None` for a single reference.
+fn partner(i: usize, n: usize) -> Option<usize> {
+    if i ^ 1 < n {
+        Some(i ^ 1)
+    } else {
+        i.checked_sub(1)
+    }
 }

@@ -1,9 +1,11 @@
 //! A new environment composed of independent layers (paper: "Compositing for multi-layered IBR").
 //!
 //! The first layer is the background and fixes the reference viewpoints (two for an image pair,
-//! one for a single image with depth). Every layer is drawn into each of them; the drawings are
-//! merged by depth into the [`CachedComposite`], and novel views are transferred from it with
-//! their holes filled by type ([`EnvironmentRenderer`](crate::view::EnvironmentRenderer)).
+//! one for a single image with depth, as many as a list of views has). Every layer is drawn into
+//! each of them; the drawings are merged by depth into the [`CachedComposite`], and novel views
+//! are transferred from it with their holes filled by type
+//! ([`EnvironmentRenderer`](crate::view::EnvironmentRenderer)), each from the composite views
+//! nearest to it ([`crate::references`]).
 //!
 //! Layers are reference views with depth ([`LayerSource::Views`]: a depth image, an image pair,
 //! one frame of a video, [`LayerSource::video`]), cut-outs with a depth profile
@@ -83,7 +85,9 @@ static NEXT_ENVIRONMENT: std::sync::atomic::AtomicU64 = std::sync::atomic::Atomi
 
 impl Environment {
     /// An environment whose background (layer 0) is `background`. Its reference views fix the
-    /// reference viewpoints: they must all have the same size.
+    /// reference viewpoints (one or more, see [`crate::references`]): they must all have the
+    /// same size, valid cameras, and no two the same centre
+    /// ([`check_cameras`](crate::references::check_cameras)).
     pub fn new(name: impl Into<String>, background: LayerSource) -> Result<Self> {
         let views = background.background_views()?;
         let first = &views[0];
@@ -99,6 +103,7 @@ impl Environment {
                 });
             }
         }
+        source::check_views(&views)?;
         let cameras = views.iter().map(|v| v.camera).collect();
         let mut env = Environment {
             layers: vec![],
@@ -191,6 +196,7 @@ impl Environment {
                     "a new background source must have the same reference views and size".into(),
                 ));
             }
+            source::check_views(&views)?;
             self.cameras = views.iter().map(|v| v.camera).collect();
         }
         let slot = self.slot_mut(id)?;

@@ -67,15 +67,12 @@ impl LayerSource {
                 ));
             }
         };
-        match views.len() {
-            0 => Err(IbrError::Invalid(
+        if views.is_empty() {
+            return Err(IbrError::Invalid(
                 "the background layer has no reference view".into(),
-            )),
-            1 | 2 => Ok(views),
-            n => Err(IbrError::Invalid(format!(
-                "the background layer has {n} reference views; it must have one or two"
-            ))),
+            ));
         }
+        Ok(views)
     }
 
     /// The source's views in its own frame, with every covered pixel tagged `id`. `placed`
@@ -107,6 +104,7 @@ impl LayerSource {
         if views.is_empty() {
             return Err(IbrError::Invalid("layer has no reference view".into()));
         }
+        check_views(&views)?;
         for v in &mut views {
             v.frame
                 .layer
@@ -116,6 +114,13 @@ impl LayerSource {
         }
         Ok(views)
     }
+}
+
+/// [`check_cameras`](crate::references::check_cameras) for a source's views: any number of
+/// them, each with a valid camera, no two from one point.
+pub(crate) fn check_views(views: &[ReferenceView]) -> Result<()> {
+    let cameras: Vec<Camera> = views.iter().map(|v| v.camera).collect();
+    crate::references::check_cameras(&cameras)
 }
 
 /// What a layer is: a source of views (or a cut-out), or a 3-D model drawn by rasterization.
