@@ -115,3 +115,20 @@ macro_rules! dispatch {
 }
 
 pub(crate) use dispatch;
+
+/// Asks the CPU to bring `s[i]` into its caches (no effect where `i` is out of bounds, or on
+/// other architectures): for loops whose loads are scattered over buffers larger than the
+/// caches, issued some iterations ahead so that the load later finds its line there. It
+/// changes no value.
+#[inline(always)]
+pub(crate) fn prefetch<T>(s: &[T], i: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(v) = s.get(i) {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: SSE, the only feature `_mm_prefetch` needs, is part of the x86-64 baseline;
+        // a prefetch reads nothing the program sees and never faults.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>((v as *const T).cast()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (s, i);
+}

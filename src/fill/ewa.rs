@@ -161,6 +161,9 @@ pub struct FillStats {
     pub unfilled: usize,
 }
 
+/// How many hole pixels ahead [`Ctx::fill_pixels`] prefetches.
+const PREFETCH: usize = 16;
+
 const LUT_SIZE: usize = 512;
 /// The weight of the kernel's centre in the integer table.
 const LUT_ONE: u32 = 4096;
@@ -188,6 +191,9 @@ pub struct EwaFill {
     lut_cutoff: f32,
     /// [`Ctx::extrapolate`]'s weights (from `lut`).
     spread: Spread,
+    /// Set up every hole pixel's anchor afresh (the plain reference) instead of reusing the
+    /// set-up of the pixel before when both have one anchor; the same bits (tested).
+    plain: bool,
 }
 
 /// The largest window radius of [`Ctx::extrapolate`].
@@ -233,6 +239,28 @@ struct Ctx<'a> {
     /// `floor(2^42 / w) + 1` for the frame's width `w`: `(p * row_inv) >> 42 = p / w` exactly
     /// for `p < 2^28` and `w <= 2^14` (the frame size limit).
     row_inv: u64,
+    /// [`EwaFill::plain`].
+    plain: bool,
+}
+
+/// What the fill of a hole pixel takes from its anchor alone, the same for every pixel with
+/// that anchor (see [`Ctx::anchored`]): the local surface of the anchor's reference sample
+/// and the transfer's inverse Jacobian on it.
+#[derive(Clone, Copy)]
+struct Anchored<'a> {
+    f: &'a Frame,
+    map: &'a TransferMap,
+    layer: LayerId,
+    /// The reference sample's pixel centre, inverse depth and inverse-depth gradient.
+    xs: f32,
+    ys: f32,
+    rho_s: f32,
+    gx: f32,
+    gy: f32,
+    /// Where the sample lands in the view.
+    m: Vec2,
+    /// `J^-1`, view to reference.
+    kinv: [f32; 4],
 }
 
 impl EwaFill {
@@ -311,6 +339,7 @@ impl EwaFill {
             spread: &self.spread,
             unit_mass: std::f32::consts::TAU * (1.0 - (-0.5 * c2).exp()),
             row_inv: (1u64 << 42) / frame.width().max(1) as u64 + 1,
+            plain: self.plain,
         };
         if !pixels.is_empty() {
             let tasks = task_count(pixels.len().div_ceil(256));
@@ -403,15 +432,36 @@ impl Ctx<'_> {
         fn fill_pixels / fill_pixels_wide = fill_pixels_body(&self, out: &mut [Fill], px: &[u32])
     }
 
+    /// Hole pixels come row by row, and the pixels of a hole's run on one row mostly share
+    /// their anchor: its set-up ([`Ctx::anchored`]) is reused from the pixel before then.
     #[inline(always)]
     fn fill_pixels_body(&self, out: &mut [Fill], px: &[u32]) {
-        for (o, &p) in out.iter_mut().zip(px) {
-            *o = self.fill_pixel(p as usize);
+        let mut last: Option<(usize, Option<Anchored<'_>>)> = None;
+        for (j, (o, &p)) in out.iter_mut().zip(px).enumerate() {
+            // The hole pixels are sparse in buffers larger than the caches, and each one's
+            // loads depend on the one before (pixel, anchor, sample): the first two are
+            // prefetched, for pixels PREFETCH and PREFETCH / 2 ahead.
+            if let Some(&q) = px.get(j + PREFETCH) {
+                self.holes.prefetch_anchor(q as usize);
+            }
+            if let Some(a) = px
+                .get(j + PREFETCH / 2)
+                .and_then(|&q| self.holes.stored_anchor(q as usize))
+            {
+                self.transfer.prefetch_sample(a);
+                crate::cpu::prefetch(&self.frame.layer, a);
+            }
+            *o = self.fill_pixel(p as usize, &mut last);
         }
     }
 
+    /// Fills hole pixel `p`; `last` is the anchor of the pixel before and its set-up.
     #[inline(always)]
-    fn fill_pixel(&self, p: usize) -> Fill {
+    fn fill_pixel<'b>(
+        &'b self,
+        p: usize,
+        last: &mut Option<(usize, Option<Anchored<'b>>)>,
+    ) -> Fill {
         let none = Fill::default();
         let Some((a, dist)) = self.holes.anchor(p) else {
             return none;
@@ -419,43 +469,47 @@ impl Ctx<'_> {
         if dist as u32 > self.s.max_radius {
             return none;
         }
-        let (Some((r, sx, sy)), Some(&layer)) =
-            (self.transfer.sample_xy(a), self.frame.layer.get(a))
-        else {
-            return none;
+        let anchored = match *last {
+            Some((la, an)) if la == a && !self.plain => an,
+            _ => {
+                let an = self.anchored(a);
+                *last = Some((a, an));
+                an
+            }
         };
-        let (Some(view), Some(map)) = (self.views.get(r), self.maps.get(r)) else {
+        let Some(an) = anchored else {
             return none;
         };
         // `p / w` by a multiplication (see `row_inv`).
         let py = ((p as u64 * self.row_inv) >> 42) as usize;
         let px = p - py * self.frame.width() as usize;
         let x = Vec2::new(px as f32 + 0.5, py as f32 + 0.5);
-        match self.sample_reference(view, map, (sx as usize, sy as usize), layer, x) {
+        match self.sample_reference(&an, x) {
             Ok(f) => f,
-            Err(true) => self.extrapolate(p, layer, dist),
+            Err(true) => self.extrapolate(p, an.layer, dist),
             Err(false) => none,
         }
     }
 
-    /// The EWA sum over reference pixels around the preimage of `x` on the anchor's surface.
-    /// `Err(true)`: the preimage is in the reference but not enough of the kernel lies on that
-    /// surface; `Err(false)`: no preimage in the reference.
+    /// The set-up of the fill around anchor `a` (see [`Anchored`]); `None` where it has no
+    /// sample, or the transfer there has no inverse (no hole pixel it anchors is filled).
     #[inline(always)]
-    fn sample_reference(
-        &self,
-        view: &ReferenceView,
-        map: &TransferMap,
-        (sx, sy): (usize, usize),
-        layer: LayerId,
-        x: Vec2,
-    ) -> std::result::Result<Fill, bool> {
+    fn anchored(&self, a: usize) -> Option<Anchored<'_>> {
+        let (Some((r, sx, sy)), Some(&layer)) =
+            (self.transfer.sample_xy(a), self.frame.layer.get(a))
+        else {
+            return None;
+        };
+        let (Some(view), Some(map)) = (self.views.get(r), self.maps.get(r)) else {
+            return None;
+        };
+        let (sx, sy) = (sx as usize, sy as usize);
         let f = &view.frame;
         let rw = f.width() as usize;
         let rh = f.height() as usize;
         let s = sy * rw + sx;
         let (Some(&ds), true) = (f.depth.get(s), sx < rw && sy < rh) else {
-            return Err(false);
+            return None;
         };
         let tol = self.s.depth_tolerance;
         let rho_s = 1.0 / ds;
@@ -486,7 +540,7 @@ impl Ctx<'_> {
         let (xs, ys) = (sx as f32 + 0.5, sy as f32 + 0.5);
         let h = k.point(k.row_start(ys), xs, ds);
         if !(h.z > 0.0) {
-            return Err(false);
+            return None;
         }
         let m = Vec2::new(h.x / h.z, h.y / h.z);
         // One reciprocal each for g_z and det J (divisions are the slow part of this setup).
@@ -498,11 +552,47 @@ impl Ctx<'_> {
         let j11 = (k.c1.y - m.y * k.c1.z + gy * py) * igz;
         let det = j00 * j11 - j01 * j10;
         if !(det.abs() > 1e-12) || !det.is_finite() {
-            return Err(false);
+            return None;
         }
-        // K = J^-1 (target to reference), and the hole pixel's preimage by the affine map.
+        // K = J^-1 (target to reference).
         let idet = 1.0 / det;
-        let (k00, k01, k10, k11) = (j11 * idet, -j01 * idet, -j10 * idet, j00 * idet);
+        let kinv = [j11 * idet, -j01 * idet, -j10 * idet, j00 * idet];
+        Some(Anchored {
+            f,
+            map,
+            layer,
+            xs,
+            ys,
+            rho_s,
+            gx,
+            gy,
+            m,
+            kinv,
+        })
+    }
+
+    /// The EWA sum over reference pixels around the preimage of `x` on the anchor's surface
+    /// `an`. `Err(true)`: the preimage is in the reference but not enough of the kernel lies on
+    /// that surface; `Err(false)`: no preimage in the reference.
+    #[inline(always)]
+    fn sample_reference(&self, an: &Anchored<'_>, x: Vec2) -> std::result::Result<Fill, bool> {
+        let Anchored {
+            f,
+            map,
+            layer,
+            xs,
+            ys,
+            rho_s,
+            gx,
+            gy,
+            m,
+            kinv: [k00, k01, k10, k11],
+        } = *an;
+        let rw = f.width() as usize;
+        let rh = f.height() as usize;
+        let tol = self.s.depth_tolerance;
+        let k = map.kernel();
+        // The hole pixel's preimage by the affine map.
         let d = x - m;
         let u = Vec2::new(xs + k00 * d.x + k01 * d.y, ys + k10 * d.x + k11 * d.y);
         let rho_u = rho_s + gx * (u.x - xs) + gy * (u.y - ys);
@@ -683,5 +773,105 @@ impl Ctx<'_> {
             layer,
             how: FROM_TARGET,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Camera, Intrinsics, Pose, rotation};
+    use crate::frame::NO_LAYER;
+    use crate::holes::classify;
+    use crate::transfer::TransferSettings;
+    use glam::{DVec2, DVec3};
+
+    /// Reusing an anchor's set-up along a row gives the same bits as setting it up for every
+    /// hole pixel: magnified views without cell splats (cracks the EWA sum fills), a step within
+    /// the background (disocclusions of one layer) and a column the reference does not see
+    /// (extrapolated from the view), two layers, one and two references.
+    #[test]
+    fn anchor_reuse_equals_the_per_pixel_set_up() {
+        let (w, h) = (90u32, 70u32);
+        let k = Intrinsics::new(80.0, DVec2::new(45.0, 35.0));
+        let mut frame = Frame::new(w, h).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let i = frame.index(x, y);
+                let in_box = (30..55).contains(&x) && (20..45).contains(&y);
+                let unseen = (70..73).contains(&x) && (10..60).contains(&y);
+                frame.depth[i] = if in_box {
+                    2.0 + 0.003 * x as f32
+                } else if x < 15 {
+                    3.0
+                } else {
+                    3.6 + 0.004 * y as f32
+                };
+                frame.layer[i] = if unseen {
+                    NO_LAYER
+                } else if in_box {
+                    1
+                } else {
+                    0
+                };
+                let v = (x * 31 + y * 67) as u8;
+                frame.color[i] = [v, v.wrapping_mul(7), (x * 3) as u8, 200];
+            }
+        }
+        let first = ReferenceView::new(Camera::new(k, Pose::IDENTITY), frame.clone()).unwrap();
+        let second_pose = Pose::from_center(rotation(DVec3::Y, -0.02), DVec3::new(0.12, 0.0, 0.0));
+        let second = ReferenceView::new(Camera::new(k, second_pose), frame).unwrap();
+        let tk = Intrinsics::new(130.0, DVec2::new(80.0, 60.0));
+        let settings = TransferSettings {
+            splat_cells: false,
+            ..TransferSettings::default()
+        };
+        let (mut filled, mut extrapolated) = (0, 0);
+        for (i, c) in [
+            DVec3::new(0.1, 0.0, 0.1),
+            DVec3::new(-0.15, 0.05, 0.3),
+            DVec3::new(0.05, -0.1, -0.2),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let cam = Camera::new(
+                tk,
+                Pose::from_center(rotation(DVec3::X, 0.02 * i as f64), c),
+            );
+            let maps = [
+                TransferMap::new(&first.camera, &cam).unwrap(),
+                TransferMap::new(&second.camera, &cam).unwrap(),
+            ];
+            let views = [&first, &second];
+            for refs in 1..=2 {
+                let mut view = Frame::new(160, 120).unwrap();
+                let mut transfer = ForwardTransfer::new();
+                transfer
+                    .run(&mut view, &views[..refs], &maps[..refs], &settings)
+                    .unwrap();
+                let mut holes = HoleMap::new();
+                classify(&view, &mut holes);
+                let mut out = [view.clone(), view];
+                let mut stats = [FillStats::default(); 2];
+                for (k, (o, st)) in out.iter_mut().zip(&mut stats).enumerate() {
+                    let mut ewa = EwaFill::new();
+                    ewa.plain = k == 1;
+                    let ewa_settings = EwaSettings::default();
+                    *st = ewa
+                        .fill(o, &holes, &transfer, &views[..refs], &ewa_settings)
+                        .unwrap();
+                }
+                assert_eq!(stats[0], stats[1], "camera {i}, {refs} references");
+                assert_eq!(out[0].color, out[1].color, "camera {i}, {refs} references");
+                assert_eq!(out[0].depth, out[1].depth, "camera {i}, {refs} references");
+                assert_eq!(out[0].layer, out[1].layer, "camera {i}, {refs} references");
+                filled += stats[0].filled;
+                extrapolated += stats[0].extrapolated;
+            }
+        }
+        assert!(
+            filled > 5_000 && extrapolated > 100,
+            "{filled} {extrapolated}"
+        );
     }
 }

@@ -332,6 +332,21 @@ impl HoleMap {
         &self.components
     }
 
+    /// Prefetches what [`HoleMap::anchor`] reads of pixel `i` (see [`crate::cpu::prefetch`]).
+    #[inline(always)]
+    pub(crate) fn prefetch_anchor(&self, i: usize) {
+        crate::cpu::prefetch(&self.label, i);
+        crate::cpu::prefetch(&self.distance, i);
+        crate::cpu::prefetch(&self.anchor, i);
+    }
+
+    /// The anchor stored for pixel `i`, without the checks of [`HoleMap::anchor`]
+    /// (meaningful only where that gives one): for prefetching.
+    #[inline(always)]
+    pub(crate) fn stored_anchor(&self, i: usize) -> Option<usize> {
+        self.anchor.get(i).map(|&a| a as usize)
+    }
+
     /// The component pixel `i` belongs to, or `None` if it is covered (or out of range).
     #[inline]
     pub fn component_of(&self, i: usize) -> Option<usize> {

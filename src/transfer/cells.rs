@@ -172,7 +172,9 @@ impl SplatJob<'_> {
     /// inverse Jacobian `[k00, k01, k10, k11]` from the landing point `(mx, my)`, lies in the
     /// cell of reference pixel `(x, y)` get its bilinear colour there where the sample wins the
     /// depth test. The caller checked that the cell lies on one surface.
-    #[inline(never)]
+    // Inlined: its arguments then stay in registers (passed in memory, the arrays were
+    // stored as scalars and loaded as vectors, which stalls).
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub(super) fn cell_pixels(
         &self,

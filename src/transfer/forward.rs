@@ -231,6 +231,16 @@ impl ForwardTransfer {
         Some((r, x, y))
     }
 
+    /// Prefetches what [`ForwardTransfer::sample`] reads of target pixel `i` (see
+    /// [`crate::cpu::prefetch`]).
+    #[inline(always)]
+    pub(crate) fn prefetch_sample(&self, i: usize) {
+        cpu::prefetch(&self.vis, i);
+        if self.widths.len() > 1 {
+            cpu::prefetch(&self.reference, i);
+        }
+    }
+
     /// The number of target pixels of the last run.
     pub(crate) fn target_len(&self) -> usize {
         self.vis.len()
