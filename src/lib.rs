@@ -98,7 +98,7 @@ pub mod prelude {
         IbrLayer, IbrLayerId, IbrRegistration, IbrScene, IbrSceneAsset, IbrSceneSpawned, IbrSource,
         IbrStats, IbrStatsPlugin, IbrSystems, IbrView, IbrViewImage, IbrViewOutput, ImageCutOut,
         LayerError, LayerOf, LayeredIbrPlugin, ReferenceIndex, RegistrationFinished, SceneSpawned,
-        SourceProvider, ViewOf, ViewOverlay, ibr_task_pool_options, new_view_image,
+        SourceProvider, ViewFailed, ViewOf, ViewOverlay, ibr_task_pool_options, new_view_image,
     };
     pub use crate::scene::{PhotographsDescription, SceneDescription};
     pub use crate::view::{InterlayerFill, RenderMethod, RenderSettings, ViewSettings};

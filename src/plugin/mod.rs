@@ -23,8 +23,9 @@
 //! chained sets of [`IbrSystems`] (scenes spawn, registrations advance, videos play, layers
 //! synchronise, composites are rebuilt, views render, images are written), so game systems in `Update` that move layers or views are seen in
 //! the same frame. Errors stay in the ECS: a layer that fails gets a [`LayerError`] component and a
-//! log line, a view that fails keeps its error in [`IbrViewOutput::error`] and shows its
-//! background colour; the other layers and views keep rendering.
+//! log line, a view that fails keeps its error in [`IbrViewOutput::error`] (and gets a
+//! [`ViewFailed`] event when the error is new) and shows its background colour; the other layers
+//! and views keep rendering.
 //!
 //! A layer made of two photographs ([`IbrSource::Photographs`], or a scene's `Photographs`
 //! layer) is registered on Bevy's `AsyncComputeTaskPool` while everything else renders: its
@@ -112,7 +113,7 @@ pub use scene_asset::{
 pub use stats::{
     FrameStats, IbrStats, IbrStatsPlugin, RebuildStats, RegistrationCounts, ViewFrameStats,
 };
-pub use views::IbrViewsPlugin;
+pub use views::{IbrViewsPlugin, ViewFailed};
 
 /// The plugin's system sets, one a stage, in the order they run (chained) in
 /// [`LayeredIbrPlugin::schedule`]. The sub-plugins order themselves through these sets only; a

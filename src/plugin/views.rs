@@ -46,8 +46,21 @@ impl Plugin for IbrViewsPlugin {
     }
 }
 
+/// Triggered on a view entity when its render fails with another error than in its last frame
+/// (so once when it starts failing, not every frame), for an observer to react without polling
+/// [`IbrViewOutput::error`], which holds the error while it lasts. The view shows its background
+/// colour meanwhile and renders again as soon as the cause is gone.
+#[derive(EntityEvent, Clone, Debug)]
+pub struct ViewFailed {
+    /// The view entity.
+    pub entity: Entity,
+    /// Why it failed.
+    pub error: Arc<IbrError>,
+}
+
 /// Transfers and fills every active view from its environment's composite.
 fn render_views(
+    mut commands: Commands,
     environments: Query<&IbrEnvironment>,
     mut views: Query<(
         Entity,
@@ -83,10 +96,15 @@ fn render_views(
             }
             Err(e) => {
                 let message = e.to_string();
+                let error = Arc::new(e);
                 if output.error.as_ref().map(|e| e.to_string()) != Some(message.clone()) {
                     error!("bevy_layered_ibr: view {entity}: {message}");
+                    commands.trigger(ViewFailed {
+                        entity,
+                        error: error.clone(),
+                    });
                 }
-                output.error = Some(Arc::new(e));
+                output.error = Some(error);
                 output.stats = Default::default();
             }
         }

@@ -458,3 +458,66 @@ fn a_system_between_render_and_upload_sees_the_frame_before_the_image_has_it() {
     assert_eq!(differing_pixels(&image_bytes(&app, view), &want), 0);
     assert!(stats(&app).views[0].upload > Duration::ZERO);
 }
+
+/// The `ViewFailed` events an observer saw: the view and the error's text.
+#[derive(Resource, Default)]
+struct Failures(Vec<(Entity, String)>);
+
+#[test]
+fn a_failing_view_triggers_view_failed_once_per_new_error() {
+    let mut app = app();
+    app.init_resource::<Failures>().add_observer(
+        |failed: On<ViewFailed>, mut seen: ResMut<Failures>| {
+            seen.0.push((failed.entity, failed.error.to_string()));
+        },
+    );
+    let failures = |app: &App| app.world().resource::<Failures>().0.clone();
+    let error = |app: &App, view: Entity| {
+        let output = app.world().get::<IbrViewOutput>(view).unwrap();
+        output.error.as_ref().map(|e| e.to_string())
+    };
+    // A view of an entity that is no environment fails in every frame, with the same error: one
+    // event, carrying the error the view keeps.
+    let nothing = app.world_mut().spawn(Name::new("not an environment")).id();
+    let view = app
+        .world_mut()
+        .spawn((
+            IbrView::new(k(), W, H).with_settings(view_settings()),
+            ViewOf(nothing),
+        ))
+        .id();
+    for _ in 0..3 {
+        app.update();
+    }
+    let first = error(&app, view).expect("the view fails");
+    assert!(first.contains("IbrEnvironment"), "{first}");
+    assert_eq!(failures(&app), vec![(view, first.clone())]);
+
+    // Pointed at an environment with a background, it renders: no error, no event.
+    let plane = app
+        .world_mut()
+        .spawn((Name::new("plane"), IbrLayer::new(background()), Background))
+        .id();
+    app.update();
+    let env = app.world().get::<LayerOf>(plane).unwrap().0;
+    app.world_mut().entity_mut(view).insert(ViewOf(env));
+    app.update();
+    app.update();
+    assert_eq!(error(&app, view), None);
+    let output = app.world().get::<IbrViewOutput>(view).unwrap();
+    assert!(output.rendered().is_some());
+    assert_eq!(failures(&app).len(), 1);
+
+    // A camera it cannot place (a NaN position) is a new error: one more event, with it.
+    app.world_mut()
+        .get_mut::<Transform>(view)
+        .unwrap()
+        .translation
+        .x = f32::NAN;
+    for _ in 0..3 {
+        app.update();
+    }
+    let second = error(&app, view).expect("the view fails again");
+    assert_ne!(second, first);
+    assert_eq!(failures(&app), vec![(view, first), (view, second)]);
+}
