@@ -1,0 +1,768 @@
+//! Completion: a value for every pixel the other fills left empty.
+//!
+//! After the transfer, the EWA fill of intralayer holes and the interlayer fill, some pixels
+//! still hold no sample: the band a view sees beyond every reference's field of view (exterior
+//! holes), intralayer holes the EWA could not reach (farther than its radius from a sample, or
+//! whose preimage leaves the reference image), and interlayer pixels no layer saw. The paper
+//! leaves them at the background colour; a user sees a black band. Completion gives each such
+//! pixel a value taken from the *farther* side of the hole, as depth-image-based rendering
+//! systems do (a hole next to a silhouette shows what is behind the silhouette, so the near
+//! side's colour is the wrong guess).
+//!
+//! # The rule
+//! The empty pixels split into holes (4-connected). Each hole is filled in two steps:
+//! 1. **Which side is behind.** Every pixel of the hole looks for the nearest covered pixel
+//!    along its row and column in the four directions; among those, the ones within
+//!    `tolerance · z_max` of the farthest are the side the pixel shows. The nearest depth any
+//!    pixel of the hole keeps this way is the hole's *cut*: samples nearer than the cut (beyond
+//!    the tolerance) are in front of everything the hole shows (the silhouette beside a
+//!    disocclusion) and take no part in its fill.
+//! 2. **A 2-D fill from that side** ([`pyramid`]): a pull-push pyramid over the hole's
+//!    bounding box widened by [`MARGIN`] pixels, with the box's covered pixels at or beyond the
+//!    cut as samples. Pull halves the box level by level, each coarse cell the mean of its
+//!    children on the farthest surface among them; push gives each empty cell, coarsest level
+//!    first, the bilinear mean of its four nearest coarser cells on the farthest surface among
+//!    them. "One surface" at a level whose cells lie `2^k` pixels apart means within
+//!    `tolerance · 2^k` (relative): a surface slanted in depth stays one surface at coarse
+//!    levels, a depth edge steeper than that stays an edge. A pixel deep in a hole thus gets a
+//!    smooth blend of the hole's rim, wider the deeper it lies, in every direction at once: no
+//!    streak along rows or columns (the four-direction rule alone repeats one rim pixel along a
+//!    whole line), and no mean across a depth edge. Colour and depth are filled alike; a pixel
+//!    takes the layer of the cell of largest weight.
+//!
+//! Each hole is filled from the frame as the other fills left it (never from another hole's
+//! completion), so the holes are independent and the result depends neither on their order
+//! nor on the number of threads. A frame with no sample at all stays empty: nothing in any
+//! direction is known.
+//!
+//! # Cost
+//! Work is proportional to the empty pixels and their neighbourhood: [`CompletionFill::fill`]
+//! takes the row-major list of pixels that may be empty (the hole pixels of the classification,
+//! a superset of what the fills left), keeps the ones still empty, joins their runs along rows
+//! into holes, finds each pixel's four candidates by two sweeps over that list and one walk
+//! over its runs, and computes only the pyramid cells the hole's pixels read (a cell of level
+//! `k` where the level below is still empty there, with the cells under it): a hole's box is
+//! never scanned whole. The holes are shared out among the tasks of
+//! [`crate::parallel::task_pool`]. No per-frame clearing of a frame-sized buffer: the per-pixel
+//! candidate arrays are written before they are read, at empty pixels only.
+//! [`complete_reference`] is the plain version (flood fill, walks along the four directions,
+//! every level of each pyramid built whole, one thread) the fast one is tested against.
+
+mod pyramid;
+mod reference;
+
+use crate::frame::{Frame, LayerId, NO_LAYER};
+use crate::parallel::task_pool;
+use pyramid::{BoxRect, Cell, Pyramid};
+pub use reference::complete_reference;
+
+/// The colour the hole picture ([`RenderedView::hole_picture`](crate::view::RenderedView::hole_picture))
+/// paints completed pixels with.
+pub const COMPLETION_COLOR: [u8; 4] = [0, 200, 90, 255];
+
+/// How many pixels a hole's box reaches beyond the hole on every side: the rim its fill is
+/// taken from. A wider rim averages out more of the rim's texture; a narrower one follows the
+/// rim more closely.
+pub const MARGIN: usize = 2;
+
+/// No candidate in that direction.
+const NONE: u32 = u32::MAX;
+
+/// A run of empty pixels along a row.
+#[derive(Clone, Copy, Debug)]
+struct Run {
+    /// Its first pixel's position in the list of empty pixels.
+    first: u32,
+    len: u32,
+    y: u32,
+    x0: u32,
+}
+
+/// One hole: its bounding box (inclusive-exclusive), its cut and its pixel count.
+#[derive(Clone, Copy, Debug)]
+struct Hole {
+    x0: u32,
+    y0: u32,
+    x1: u32,
+    y1: u32,
+    cut: f32,
+    pixels: u32,
+    /// Whether its box held a sample, so that its pixels got a value.
+    filled: bool,
+}
+
+/// Completion with its scratch, reused from frame to frame.
+#[derive(Clone, Debug, Default)]
+pub struct CompletionFill {
+    /// The empty pixels, row-major.
+    todo: Vec<u32>,
+    /// Per pixel (written at empty pixels only): the nearest covered pixel above / below.
+    up: Vec<u32>,
+    down: Vec<u32>,
+    /// The runs of `todo` along rows, row-major.
+    runs: Vec<Run>,
+    /// Union-find over runs, then each run's hole.
+    parent: Vec<u32>,
+    holes: Vec<Hole>,
+    /// Runs grouped by hole: `by_hole[start[h]..start[h + 1]]`.
+    by_hole: Vec<u32>,
+    start: Vec<u32>,
+    /// One pyramid and one result list per task.
+    tasks: Vec<Task>,
+    /// The pyramid of a hole too large for one task, shared by all for the sampling.
+    big: Pyramid,
+    /// Every pixel completed by the last [`CompletionFill::fill`], row-major.
+    completed: Vec<u32>,
+}
+
+/// A task's scratch: its pyramid and the values it found (position in `todo`, value).
+#[derive(Clone, Debug, Default)]
+struct Task {
+    pyramid: Pyramid,
+    found: Vec<(u32, Sample)>,
+    /// The holes it filled.
+    filled: Vec<u32>,
+}
+
+/// What the tasks read of the holes.
+struct Holes<'a> {
+    holes: &'a [Hole],
+    runs: &'a [Run],
+    by_hole: &'a [u32],
+    start: &'a [u32],
+    w: usize,
+    h: usize,
+    tolerance: f32,
+}
+
+impl Holes<'_> {
+    /// The runs of hole `hole`.
+    fn runs_of(&self, hole: usize) -> &[u32] {
+        &self.by_hole[self.start[hole] as usize..self.start[hole + 1] as usize]
+    }
+
+    /// Builds hole `hole`'s pyramid; false when its box holds no sample.
+    fn build(&self, frame: &Frame, hole: usize, pyramid: &mut Pyramid) -> bool {
+        let rect = box_of(&self.holes[hole], self.w, self.h);
+        let floor = floor_of(self.holes[hole].cut, self.tolerance);
+        let pixels = self.runs_of(hole).iter().flat_map(|&r| {
+            let run = self.runs[r as usize];
+            let (y, x0) = (run.y as usize - rect.y, run.x0 as usize - rect.x);
+            (x0..x0 + run.len as usize).map(move |x| (x, y))
+        });
+        pyramid.build(frame, rect, floor, self.tolerance, pixels)
+    }
+
+    /// The values of the pixels of `runs` (runs of hole `hole`, whose pyramid is built).
+    fn sample(&self, hole: usize, runs: &[u32], pyramid: &Pyramid, out: &mut Vec<(u32, Sample)>) {
+        let rect = box_of(&self.holes[hole], self.w, self.h);
+        for &r in runs {
+            let run = self.runs[r as usize];
+            let (y, x0) = (run.y as usize - rect.y, run.x0 as usize - rect.x);
+            for k in 0..run.len as usize {
+                let cell = pyramid.sample(x0 + k, y, self.tolerance);
+                out.push((run.first + k as u32, Sample::from_cell(cell)));
+            }
+        }
+    }
+}
+
+/// One completed pixel's value.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Sample {
+    color: [u8; 4],
+    depth: f32,
+    layer: LayerId,
+}
+
+impl Sample {
+    /// A pixel's value from a pushed cell.
+    fn from_cell(c: Cell) -> Sample {
+        Sample {
+            // Rounded half away from zero, as `f32::round` on these non-negative values.
+            color: c.color.map(|v| (v.clamp(0.0, 255.0) + 0.5) as u8),
+            depth: c.depth,
+            layer: c.layer,
+        }
+    }
+}
+
+/// The depth below which samples take no part in a hole's fill, from the hole's cut.
+#[inline]
+fn floor_of(cut: f32, tolerance: f32) -> f32 {
+    cut - tolerance * cut.abs()
+}
+
+/// The nearest depth among `cands` (pixel index or [`NONE`]) that lies on the farthest surface
+/// among them; `+inf` without a candidate.
+#[inline]
+fn kept_nearest(frame: &Frame, cands: [u32; 4], tolerance: f32) -> f32 {
+    let mut z_max = f32::NEG_INFINITY;
+    for &c in &cands {
+        if c != NONE {
+            z_max = z_max.max(frame.depth[c as usize]);
+        }
+    }
+    let floor = z_max - tolerance * z_max.abs();
+    let mut z_min = f32::INFINITY;
+    for &c in &cands {
+        if c != NONE {
+            let z = frame.depth[c as usize];
+            if z >= floor {
+                z_min = z_min.min(z);
+            }
+        }
+    }
+    z_min
+}
+
+/// The box a hole's fill reads: its bounding box widened by [`MARGIN`], clipped to the frame.
+fn box_of(hole: &Hole, w: usize, h: usize) -> BoxRect {
+    let x = (hole.x0 as usize).saturating_sub(MARGIN);
+    let y = (hole.y0 as usize).saturating_sub(MARGIN);
+    let x1 = (hole.x1 as usize + MARGIN).min(w);
+    let y1 = (hole.y1 as usize + MARGIN).min(h);
+    BoxRect {
+        x,
+        y,
+        w: x1 - x,
+        h: y1 - y,
+    }
+}
+
+impl CompletionFill {
+    /// Empty scratch.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Gives every empty pixel of `frame` a value (see the module documentation) and returns
+    /// how many it filled. `maybe_empty` lists, in row-major order, every pixel that may be empty
+    /// (pixels not in it are taken as covered and never written; the hole pixels of the frame's
+    /// classification, [`HoleMap::hole_pixels_by_row`](crate::holes::HoleMap::hole_pixels_by_row),
+    /// serve). `tolerance` is the relative depth difference within which two neighbouring
+    /// samples count as one surface. Indices out of the frame are skipped.
+    pub fn fill(&mut self, frame: &mut Frame, maybe_empty: &[u32], tolerance: f32) -> usize {
+        let n = frame.len();
+        self.completed.clear();
+        self.todo.clear();
+        self.todo.extend(
+            maybe_empty
+                .iter()
+                .copied()
+                .filter(|&p| (p as usize) < n && frame.layer[p as usize] == NO_LAYER),
+        );
+        // A frame with no sample has nothing to extend.
+        if self.todo.is_empty() || self.todo.len() == n {
+            return 0;
+        }
+        if self.up.len() < n {
+            self.up.resize(n, NONE);
+            self.down.resize(n, NONE);
+        }
+        let tolerance = tolerance.max(0.0);
+        self.find_runs(frame.width() as usize);
+        self.join_runs();
+        self.cut_holes(frame, tolerance);
+        self.fill_holes(frame, tolerance);
+        // Written after every hole is done: no hole reads another's completion.
+        for t in &self.tasks {
+            for &(k, s) in &t.found {
+                let i = self.todo[k as usize] as usize;
+                frame.color[i] = s.color;
+                frame.depth[i] = s.depth;
+                frame.layer[i] = s.layer;
+            }
+        }
+        // Row-major: the runs in order, those of the holes that had a sample to fill from.
+        for (r, run) in self.runs.iter().enumerate() {
+            if self.holes[self.parent[r] as usize].filled {
+                let k = run.first as usize;
+                self.completed
+                    .extend_from_slice(&self.todo[k..k + run.len as usize]);
+            }
+        }
+        self.completed.len()
+    }
+
+    /// Forgets the last fill's list of completed pixels.
+    pub fn clear(&mut self) {
+        self.completed.clear();
+    }
+
+    /// The pixels the last [`CompletionFill::fill`] completed.
+    pub fn completed(&self) -> &[u32] {
+        &self.completed
+    }
+
+    /// Fills the holes on the task pool; each task's values go to its own list.
+    fn fill_holes(&mut self, frame: &Frame, tolerance: f32) {
+        let pieces = task_pool().thread_num().max(1) * 2;
+        if self.tasks.len() < pieces {
+            self.tasks.resize_with(pieces, Task::default);
+        }
+        for t in &mut self.tasks {
+            t.found.clear();
+            t.filled.clear();
+        }
+        // A hole larger than a task's share is built on its own and sampled by every task;
+        // the others are shared out whole, in consecutive groups of about a share each.
+        let share = self.todo.len().div_ceil(pieces).max(1);
+        let (mut small, mut big) = (Vec::new(), Vec::new());
+        for (h, hole) in self.holes.iter().enumerate() {
+            if hole.pixels as usize > share {
+                big.push(h);
+            } else {
+                small.push(h);
+            }
+        }
+        let mut groups: Vec<&[usize]> = Vec::with_capacity(pieces);
+        let (mut first, mut acc) = (0, 0usize);
+        for (k, &h) in small.iter().enumerate() {
+            acc += self.holes[h].pixels as usize;
+            if acc >= share && groups.len() + 1 < pieces {
+                groups.push(&small[first..k + 1]);
+                (first, acc) = (k + 1, 0);
+            }
+        }
+        groups.push(&small[first..]);
+        let (w, h) = (frame.width() as usize, frame.height() as usize);
+        let ctx = Holes {
+            holes: &self.holes,
+            runs: &self.runs,
+            by_hole: &self.by_hole,
+            start: &self.start,
+            w,
+            h,
+            tolerance,
+        };
+        let ctx = &ctx;
+        task_pool().scope(|scope| {
+            for (group, task) in groups.into_iter().zip(self.tasks.iter_mut()) {
+                scope.spawn(async move {
+                    for &hole in group {
+                        if ctx.build(frame, hole, &mut task.pyramid) {
+                            ctx.sample(hole, ctx.runs_of(hole), &task.pyramid, &mut task.found);
+                            task.filled.push(hole as u32);
+                        }
+                    }
+                });
+            }
+        });
+        let mut big_filled = Vec::new();
+        for hole in big {
+            if !ctx.build(frame, hole, &mut self.big) {
+                continue;
+            }
+            big_filled.push(hole);
+            let mine = ctx.runs_of(hole);
+            let pyramid = &self.big;
+            let per = mine.len().div_ceil(pieces).max(1);
+            task_pool().scope(|scope| {
+                for (part, task) in mine.chunks(per).zip(self.tasks.iter_mut()) {
+                    scope.spawn(async move { ctx.sample(hole, part, pyramid, &mut task.found) });
+                }
+            });
+        }
+        for hole in big_filled {
+            self.holes[hole].filled = true;
+        }
+        for t in &self.tasks {
+            for &hole in &t.filled {
+                self.holes[hole as usize].filled = true;
+            }
+        }
+    }
+
+    /// Cuts `todo` into runs along rows.
+    fn find_runs(&mut self, w: usize) {
+        self.runs.clear();
+        let mut k = 0;
+        while k < self.todo.len() {
+            let start = self.todo[k] as usize;
+            let y = start / w;
+            let mut end = k + 1;
+            while end < self.todo.len()
+                && self.todo[end] as usize == self.todo[end - 1] as usize + 1
+                && self.todo[end] as usize / w == y
+            {
+                end += 1;
+            }
+            self.runs.push(Run {
+                first: k as u32,
+                len: (end - k) as u32,
+                y: y as u32,
+                x0: (start - y * w) as u32,
+            });
+            k = end;
+        }
+    }
+
+    /// Joins runs that touch across consecutive rows into holes (union-find, the smaller run
+    /// index the root), then numbers the holes in the order of their first run, records their
+    /// bounding boxes and groups their runs.
+    fn join_runs(&mut self) {
+        let m = self.runs.len();
+        self.parent.clear();
+        self.parent.extend(0..m as u32);
+        let mut prev = 0..0;
+        let mut r = 0;
+        while r < m {
+            let y = self.runs[r].y;
+            let mut e = r;
+            while e < m && self.runs[e].y == y {
+                e += 1;
+            }
+            if prev.end > prev.start && self.runs[prev.start].y + 1 == y {
+                let (mut i, mut j) = (prev.start, r);
+                while i < prev.end && j < e {
+                    let (a, b) = (self.runs[i], self.runs[j]);
+                    let (a1, b1) = (a.x0 + a.len, b.x0 + b.len);
+                    if a.x0 < b1 && b.x0 < a1 {
+                        union(&mut self.parent, i as u32, j as u32);
+                    }
+                    if a1 <= b1 {
+                        i += 1;
+                    } else {
+                        j += 1;
+                    }
+                }
+            }
+            prev = r..e;
+            r = e;
+        }
+        // Every run points at its root (never later than itself)...
+        for r in 0..m {
+            self.parent[r] = find(&mut self.parent, r as u32);
+        }
+        // ... then at its hole, numbered in order: a root is numbered before the runs under it.
+        self.holes.clear();
+        for r in 0..m {
+            let root = self.parent[r] as usize;
+            let hole = if root == r {
+                self.holes.push(Hole {
+                    x0: u32::MAX,
+                    y0: u32::MAX,
+                    x1: 0,
+                    y1: 0,
+                    cut: f32::INFINITY,
+                    pixels: 0,
+                    filled: false,
+                });
+                (self.holes.len() - 1) as u32
+            } else {
+                self.parent[root]
+            };
+            self.parent[r] = hole;
+            let run = self.runs[r];
+            let b = &mut self.holes[hole as usize];
+            b.x0 = b.x0.min(run.x0);
+            b.x1 = b.x1.max(run.x0 + run.len);
+            b.y0 = b.y0.min(run.y);
+            b.y1 = b.y1.max(run.y + 1);
+            b.pixels += run.len;
+        }
+        // Group runs by hole (counting sort, run order kept).
+        self.start.clear();
+        self.start.resize(self.holes.len() + 1, 0);
+        for r in 0..m {
+            self.start[self.parent[r] as usize + 1] += 1;
+        }
+        for h in 0..self.holes.len() {
+            self.start[h + 1] += self.start[h];
+        }
+        self.by_hole.clear();
+        self.by_hole.resize(m, 0);
+        let mut next: Vec<u32> = self.start[..self.holes.len()].to_vec();
+        for r in 0..m {
+            let h = self.parent[r] as usize;
+            self.by_hole[next[h] as usize] = r as u32;
+            next[h] += 1;
+        }
+    }
+
+    /// Each hole's cut: the nearest depth a pixel of it keeps among its four candidates.
+    fn cut_holes(&mut self, frame: &Frame, tolerance: f32) {
+        let w = frame.width() as usize;
+        let h = frame.height() as usize;
+        let layer = &frame.layer;
+        // Above: row-major order, so the pixel above an empty pixel was visited first.
+        for &p in &self.todo {
+            let i = p as usize;
+            self.up[i] = if i < w {
+                NONE
+            } else if layer[i - w] != NO_LAYER {
+                (i - w) as u32
+            } else {
+                self.up[i - w]
+            };
+        }
+        for &p in self.todo.iter().rev() {
+            let i = p as usize;
+            self.down[i] = if i / w + 1 >= h {
+                NONE
+            } else if layer[i + w] != NO_LAYER {
+                (i + w) as u32
+            } else {
+                self.down[i + w]
+            };
+        }
+        for (r, run) in self.runs.iter().enumerate() {
+            let (y, x0) = (run.y as usize, run.x0 as usize);
+            let x1 = x0 + run.len as usize;
+            let left = if x0 > 0 {
+                (y * w + x0 - 1) as u32
+            } else {
+                NONE
+            };
+            let right = if x1 < w { (y * w + x1) as u32 } else { NONE };
+            let hole = &mut self.holes[self.parent[r] as usize];
+            for x in x0..x1 {
+                let i = y * w + x;
+                let z = kept_nearest(frame, [left, right, self.up[i], self.down[i]], tolerance);
+                hole.cut = hole.cut.min(z);
+            }
+        }
+    }
+}
+
+/// The root of `x`, halving the path on the way.
+fn find(parent: &mut [u32], mut x: u32) -> u32 {
+    while parent[x as usize] != x {
+        let g = parent[parent[x as usize] as usize];
+        parent[x as usize] = g;
+        x = g;
+    }
+    x
+}
+
+/// Joins the sets of `a` and `b`, the smaller root becoming the root.
+fn union(parent: &mut [u32], a: u32, b: u32) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    let (lo, hi) = (ra.min(rb), ra.max(rb));
+    parent[hi as usize] = lo;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(w: u32, h: u32) -> Frame {
+        Frame::new(w, h).unwrap()
+    }
+
+    fn set(f: &mut Frame, x: u32, y: u32, c: u8, z: f32, l: LayerId) {
+        let i = f.index(x, y);
+        f.color[i] = [c, c, c, 255];
+        f.depth[i] = z;
+        f.layer[i] = l;
+    }
+
+    /// Completes `f` with every pixel listed as possibly empty.
+    fn complete(c: &mut CompletionFill, f: &mut Frame) -> usize {
+        let all: Vec<u32> = (0..f.len() as u32).collect();
+        c.fill(f, &all, 0.05)
+    }
+
+    #[test]
+    fn a_hole_between_two_surfaces_takes_the_farther_one() {
+        // Near foreground (layer 1, z = 1) left of x = 15, far background (layer 0, z = 5) right
+        // of it; a hole across the edge, bordered by both on every side but the right.
+        let (w, h) = (40, 30);
+        let mut f = frame(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                if (10..26).contains(&x) && (8..22).contains(&y) {
+                    continue;
+                }
+                if x < 15 {
+                    set(&mut f, x, y, 200, 1.0, 1);
+                } else {
+                    set(&mut f, x, y, 40, 5.0, 0);
+                }
+            }
+        }
+        let mut c = CompletionFill::new();
+        assert_eq!(complete(&mut c, &mut f), 16 * 14);
+        for y in 8..22 {
+            for x in 10..26 {
+                let i = f.index(x, y);
+                assert_eq!(f.color[i], [40, 40, 40, 255], "({x}, {y})");
+                assert_eq!(f.layer[i], 0);
+                assert_eq!(f.depth[i], 5.0);
+            }
+        }
+    }
+
+    #[test]
+    fn a_hole_in_a_smooth_gradient_is_filled_with_the_gradient() {
+        // Red rises by 2 a column and 1 a row, green falls by 1 a column, on one plane.
+        let value = |x: u32, y: u32| [(2 * x + y) as f32, (120 - x) as f32];
+        let (w, h) = (64, 48);
+        let mut f = frame(w, h);
+        let hole = |x: u32, y: u32| (24..40).contains(&x) && (18..30).contains(&y);
+        for y in 0..h {
+            for x in 0..w {
+                if !hole(x, y) {
+                    let v = value(x, y);
+                    let i = f.index(x, y);
+                    f.color[i] = [v[0] as u8, v[1] as u8, 0, 255];
+                    f.depth[i] = 3.0;
+                    f.layer[i] = 0;
+                }
+            }
+        }
+        let mut c = CompletionFill::new();
+        assert_eq!(complete(&mut c, &mut f), 16 * 12);
+        let mut worst = 0.0f32;
+        for y in 18..30 {
+            for x in 24..40 {
+                let i = f.index(x, y);
+                let v = value(x, y);
+                worst = worst
+                    .max((f.color[i][0] as f32 - v[0]).abs())
+                    .max((f.color[i][1] as f32 - v[1]).abs());
+                assert_eq!(f.depth[i], 3.0);
+            }
+        }
+        // The hole spans about 40 levels of red; a fill that repeats the rim or takes one mean is off
+        // by more than 10 somewhere.
+        assert!(worst <= GRADIENT_TOLERANCE, "worst error {worst}");
+    }
+
+    /// Largest error (8-bit levels) of a filled 16x12 hole in the gradient of
+    /// `a_hole_in_a_smooth_gradient_is_filled_with_the_gradient`.
+    const GRADIENT_TOLERANCE: f32 = 2.0;
+
+    #[test]
+    fn a_band_beyond_the_rim_shows_no_streak() {
+        // The frame's left 24 columns are empty; the rim is dark but for one bright pixel. The
+        // four-direction rule repeats that pixel along its row (a streak); the fill must spread
+        // it and let it fade with the distance from the rim.
+        let (w, h) = (64, 33);
+        let mut f = frame(w, h);
+        for y in 0..h {
+            for x in 24..w {
+                set(
+                    &mut f,
+                    x,
+                    y,
+                    if (x, y) == (24, 16) { 255 } else { 0 },
+                    2.0,
+                    0,
+                );
+            }
+        }
+        let mut c = CompletionFill::new();
+        complete(&mut c, &mut f);
+        let at = |x: u32, y: u32| f.color[f.index(x, y)][0];
+        assert!(at(23, 16) > 0, "the bright pixel reaches its neighbour");
+        for x in 0..16 {
+            assert!(at(x, 16) <= at(23, 16), "no brighter far away");
+        }
+        assert!(
+            at(4, 16) * 4 <= at(23, 16),
+            "{} vs {}",
+            at(4, 16),
+            at(23, 16)
+        );
+        // Spread across rows, not along its own row only.
+        assert!(at(12, 12) > 0 && at(12, 20) > 0);
+    }
+
+    #[test]
+    fn every_pixel_of_a_frame_with_one_sample_is_filled() {
+        let mut f = frame(7, 5);
+        set(&mut f, 3, 2, 77, 3.0, 2);
+        let mut c = CompletionFill::new();
+        assert_eq!(complete(&mut c, &mut f), 34);
+        assert!(f.layer.iter().all(|&l| l == 2));
+        assert!(f.color.iter().all(|&c| c == [77, 77, 77, 255]));
+        assert_eq!(c.completed().len(), 34);
+    }
+
+    #[test]
+    fn an_empty_frame_stays_empty_and_covered_pixels_are_never_written() {
+        let mut f = frame(4, 4);
+        let mut c = CompletionFill::new();
+        assert_eq!(complete(&mut c, &mut f), 0);
+        assert!(f.layer.iter().all(|&l| l == NO_LAYER));
+        set(&mut f, 1, 1, 9, 1.0, 0);
+        // A list that omits some empty pixels leaves them alone.
+        let list: Vec<u32> = (0..8).collect();
+        let n = c.fill(&mut f, &list, 0.05);
+        assert_eq!(n, 7);
+        assert_eq!(f.covered_count(), 8);
+    }
+
+    /// A deterministic pseudo-random frame: surfaces at a few depths, holes in blobs and a
+    /// border band.
+    fn random_frame(w: u32, h: u32, seed: u64) -> Frame {
+        let mut s = seed;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        let mut f = frame(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let r = next();
+                let band = x < 3 || y + 2 >= h;
+                let blob = ((x / 5 + y / 4) as u64 + (r >> 60)).is_multiple_of(5);
+                if band || blob || r.is_multiple_of(7) {
+                    continue;
+                }
+                let layer = ((x / 9 + y / 7) % 3) as LayerId;
+                let z = 1.0 + layer as f32 * 2.0 + (r >> 40) as f32 / (1u64 << 24) as f32 * 0.02;
+                let i = f.index(x, y);
+                f.color[i] = [(r >> 8) as u8, (r >> 16) as u8, (r >> 24) as u8, 255];
+                f.depth[i] = z;
+                f.layer[i] = layer;
+            }
+        }
+        f
+    }
+
+    #[test]
+    fn the_fast_fill_matches_the_plain_reference() {
+        // The last frame's band is one large hole among many small ones; it is filled on the
+        // pool and on one thread.
+        for (w, h, seed) in [
+            (37, 23, 1),
+            (64, 48, 7),
+            (5, 90, 3),
+            (90, 4, 11),
+            (400, 300, 5),
+        ] {
+            let mut base = random_frame(w, h, seed);
+            if w >= 400 {
+                for y in 0..h {
+                    for x in 0..w {
+                        if x < 300 && y > 20 {
+                            let i = base.index(x, y);
+                            base.layer[i] = NO_LAYER;
+                        }
+                    }
+                }
+            }
+            let holes: Vec<u32> = (0..base.len() as u32)
+                .filter(|&p| base.layer[p as usize] == NO_LAYER)
+                .collect();
+            let mut fast = base.clone();
+            let mut serial = base.clone();
+            let mut plain = base.clone();
+            let n = CompletionFill::new().fill(&mut fast, &holes, 0.05);
+            crate::parallel::set_serial(true);
+            let s = CompletionFill::new().fill(&mut serial, &holes, 0.05);
+            crate::parallel::set_serial(false);
+            let m = complete_reference(&mut plain, 0.05);
+            assert_eq!(n, m, "{w}x{h}");
+            assert_eq!(s, m, "{w}x{h}");
+            assert_eq!(n, holes.len(), "{w}x{h}: every hole filled");
+            assert!(fast == plain, "{w}x{h}: fast and plain differ");
+            assert!(serial == plain, "{w}x{h}: one thread and plain differ");
+        }
+    }
+}

@@ -1,0 +1,374 @@
+//! The depth-aware pull-push pyramid over one hole's box (see the parent module for the rule).
+//!
+//! Level 0 is the frame inside the box (read in place, never copied); level `k + 1` halves
+//! level `k` (rounded up). *Pull* gives a coarse cell the mean of its valid children (up to
+//! 2x2) on the farthest surface among them; *push*, from the coarsest level down, gives every
+//! invalid cell the bilinear mean of its four nearest coarser cells on the farthest surface
+//! among them (the weights of the others are dropped and the rest renormalised). A coarse cell
+//! therefore never mixes two surfaces, and a pixel never blends a nearer surface into a farther
+//! one. Only the cells a hole's pixels read, directly or through the levels above, are
+//! computed ([`Pyramid`]).
+
+use crate::frame::{Frame, LayerId, NO_LAYER};
+
+/// One cell of a level: the mean colour and depth of the samples it stands for, the layer of
+/// its first farthest one, and whether it stands for any sample.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(super) struct Cell {
+    pub color: [f32; 4],
+    pub depth: f32,
+    pub layer: LayerId,
+    pub valid: bool,
+}
+
+impl Cell {
+    /// The frame's pixel `i` as a sample, if it holds one at or beyond `floor`.
+    #[inline]
+    pub fn from_frame(frame: &Frame, i: usize, floor: f32) -> Cell {
+        let layer = frame.layer[i];
+        let depth = frame.depth[i];
+        if layer == NO_LAYER || depth < floor {
+            return Cell::default();
+        }
+        Cell {
+            color: frame.color[i].map(f32::from),
+            depth,
+            layer,
+            valid: true,
+        }
+    }
+}
+
+/// A hole's box in the frame: its first pixel and its size.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct BoxRect {
+    pub x: usize,
+    pub y: usize,
+    pub w: usize,
+    pub h: usize,
+}
+
+/// The weighted mean of the valid `items` on the farthest surface among them: those within
+/// `tolerance · z_max` of the largest depth. Its layer is the first kept item's of largest
+/// weight. Invalid (a cell standing for no sample) when no item is valid. Shared by the pull
+/// (weights 1), the push (bilinear weights) and the plain reference.
+#[inline]
+pub(super) fn farthest_mean(items: &[(Cell, f32)], tolerance: f32) -> Cell {
+    let mut z_max = f32::NEG_INFINITY;
+    for (c, _) in items {
+        if c.valid {
+            z_max = z_max.max(c.depth);
+        }
+    }
+    if z_max == f32::NEG_INFINITY {
+        return Cell::default();
+    }
+    let floor = z_max - tolerance * z_max.abs();
+    let (mut acc, mut wsum, mut zsum) = ([0.0f32; 4], 0.0f32, 0.0f32);
+    let (mut layer, mut best) = (NO_LAYER, f32::NEG_INFINITY);
+    for &(c, w) in items {
+        if !c.valid || c.depth < floor {
+            continue;
+        }
+        for (a, v) in acc.iter_mut().zip(c.color) {
+            *a += w * v;
+        }
+        wsum += w;
+        zsum += w * c.depth;
+        if w > best {
+            best = w;
+            layer = c.layer;
+        }
+    }
+    let inv = 1.0 / wsum;
+    Cell {
+        color: acc.map(|v| v * inv),
+        depth: zsum / wsum,
+        layer,
+        valid: true,
+    }
+}
+
+/// The tolerance for comparing cells `2^k` pixels apart: `tolerance` per pixel of distance, so
+/// that a surface slanted in depth stays one surface at coarse levels, while an edge whose depth
+/// step exceeds the slope the tolerance allows between neighbours is still an edge there.
+#[inline]
+pub(super) fn level_tolerance(tolerance: f32, k: usize) -> f32 {
+    tolerance * (1u64 << k.min(62)) as f32
+}
+
+/// The two coarse cells (index, weight) that bilinear interpolation at fine index `x` reads on
+/// an axis of `coarse` cells: the coarse centre of fine pixel `x` is at `x / 2 - 0.25`, so the
+/// weights are always 1/4 and 3/4; indices past the edges are clamped.
+#[inline]
+pub(super) fn taps(x: usize, coarse: usize) -> [(usize, f32); 2] {
+    let last = coarse - 1;
+    let c = x / 2;
+    if x.is_multiple_of(2) {
+        [(c.saturating_sub(1).min(last), 0.25), (c.min(last), 0.75)]
+    } else {
+        [(c.min(last), 0.75), ((c + 1).min(last), 0.25)]
+    }
+}
+
+/// The push value at fine `(x, y)` from the coarse level `coarse` (`cw` cells a row, `ch`
+/// rows), every cell of which is valid.
+#[inline]
+pub(super) fn interpolate(
+    coarse: &[Cell],
+    cw: usize,
+    ch: usize,
+    x: usize,
+    y: usize,
+    tolerance: f32,
+) -> Cell {
+    let (ty, tx) = (taps(y, ch), taps(x, cw));
+    let mut items = [(Cell::default(), 0.0); 4];
+    for (k, &(cy, wy)) in ty.iter().enumerate() {
+        for (l, &(cx, wx)) in tx.iter().enumerate() {
+            items[k * 2 + l] = (coarse[cy * cw + cx], wy * wx);
+        }
+    }
+    farthest_mean(&items, tolerance)
+}
+
+/// The pull value of coarse cell `(cx, cy)` from its children, read by `child(x, y)` in a fine
+/// level of `fw` x `fh` cells, in row-major order.
+#[inline]
+pub(super) fn pull_cell(
+    child: impl Fn(usize, usize) -> Cell,
+    fw: usize,
+    fh: usize,
+    cx: usize,
+    cy: usize,
+    tolerance: f32,
+) -> Cell {
+    let mut items = [(Cell::default(), 1.0); 4];
+    for dy in 0..2 {
+        for dx in 0..2 {
+            let (x, y) = (2 * cx + dx, 2 * cy + dy);
+            if x < fw && y < fh {
+                items[dy * 2 + dx].0 = child(x, y);
+            }
+        }
+    }
+    farthest_mean(&items, tolerance)
+}
+
+/// One level (1 and up) of the pyramid, reused from hole to hole. Only the cells a hole needs
+/// are computed; `pulled` and `needed` hold the number of the hole they were last computed or
+/// listed for, so nothing is cleared between holes.
+#[derive(Clone, Debug, Default)]
+struct Level {
+    w: usize,
+    h: usize,
+    cells: Vec<Cell>,
+    pulled: Vec<u32>,
+    needed: Vec<u32>,
+    /// The cells the push needs at this level (listed once each).
+    list: Vec<u32>,
+}
+
+/// The pyramid of one hole's box, computed only where the hole needs it.
+///
+/// A pixel of the hole reads four cells of level 1; an invalid cell of level `k` reads four of
+/// level `k + 1`. Those cells (and, for their pull, the cells under them) are all the fill
+/// computes: cells far from the hole, or under a level already valid there, are never touched.
+/// The values are those of the whole pyramid ([`super::complete_reference`] builds it whole).
+#[derive(Clone, Debug, Default)]
+pub(super) struct Pyramid {
+    /// `levels[j]` is level `j + 1`.
+    levels: Vec<Level>,
+    /// How many levels the current box has.
+    used: usize,
+    /// The number of the current hole (never 0, so fresh stamps never match).
+    epoch: u32,
+}
+
+/// What a pull reads: the frame's box and the depth below which samples are left out.
+#[derive(Clone, Copy)]
+struct Source<'a> {
+    frame: &'a Frame,
+    rect: BoxRect,
+    floor: f32,
+    tolerance: f32,
+}
+
+impl Pyramid {
+    /// Computes, for the pixels `pixels` of the box `rect` of `frame` (box coordinates), every
+    /// cell their fill reads, samples nearer than `floor` left out. Returns false when the box
+    /// holds no sample (nothing to fill from); then [`Pyramid::sample`] must not be called.
+    pub fn build(
+        &mut self,
+        frame: &Frame,
+        rect: BoxRect,
+        floor: f32,
+        tolerance: f32,
+        pixels: impl Iterator<Item = (usize, usize)>,
+    ) -> bool {
+        self.next_epoch();
+        let epoch = self.epoch;
+        self.used = 0;
+        let (mut w, mut h) = (rect.w, rect.h);
+        while w > 1 || h > 1 {
+            (w, h) = (w.div_ceil(2), h.div_ceil(2));
+            if self.levels.len() <= self.used {
+                self.levels.push(Level::default());
+            }
+            let l = &mut self.levels[self.used];
+            (l.w, l.h) = (w, h);
+            if l.cells.len() < w * h {
+                l.cells.resize(w * h, Cell::default());
+                l.pulled.resize(w * h, 0);
+                l.needed.resize(w * h, 0);
+            }
+            l.list.clear();
+            self.used += 1;
+        }
+        if self.used == 0 {
+            return false;
+        }
+        let src = Source {
+            frame,
+            rect,
+            floor,
+            tolerance,
+        };
+        // The level-1 cells the pixels read.
+        for (x, y) in pixels {
+            need_taps(&mut self.levels[0], epoch, x, y);
+        }
+        // Up: pull every listed cell; the invalid ones list the cells they read one level up.
+        let mut j = 0;
+        loop {
+            let mut any_invalid = false;
+            for t in 0..self.levels[j].list.len() {
+                let c = self.levels[j].list[t] as usize;
+                let (x, y) = (c % self.levels[j].w, c / self.levels[j].w);
+                let cell = pull(&mut self.levels[..=j], j, x, y, &src, epoch);
+                if !cell.valid {
+                    if j + 1 >= self.used {
+                        // The top cell is empty: no sample in the whole box.
+                        return false;
+                    }
+                    any_invalid = true;
+                    need_taps(&mut self.levels[j + 1], epoch, x, y);
+                }
+            }
+            if !any_invalid {
+                break;
+            }
+            j += 1;
+        }
+        // Down: every listed invalid cell from the level above, coarsest first; the cells it
+        // reads there are listed, so already final.
+        for k in (0..j).rev() {
+            let (fine, coarse) = self.levels.split_at_mut(k + 1);
+            let (fine, coarse) = (&mut fine[k], &coarse[0]);
+            // Level k + 1 from level k + 2, whose cells lie 2^(k + 2) pixels apart.
+            let tol = level_tolerance(tolerance, k + 2);
+            for &c in &fine.list {
+                let c = c as usize;
+                if !fine.cells[c].valid {
+                    let (x, y) = (c % fine.w, c / fine.w);
+                    fine.cells[c] = interpolate(&coarse.cells, coarse.w, coarse.h, x, y, tol);
+                }
+            }
+        }
+        true
+    }
+
+    /// The value of the box's pixel `(x, y)` (box coordinates, one of the pixels given to the
+    /// last [`Pyramid::build`], which returned true), from level 1.
+    #[inline]
+    pub fn sample(&self, x: usize, y: usize, tolerance: f32) -> Cell {
+        let l = &self.levels[0];
+        interpolate(&l.cells, l.w, l.h, x, y, level_tolerance(tolerance, 1))
+    }
+
+    fn next_epoch(&mut self) {
+        self.epoch = self.epoch.wrapping_add(1);
+        if self.epoch == 0 {
+            // Wrapped: old stamps could match again.
+            for l in &mut self.levels {
+                l.pulled.fill(0);
+                l.needed.fill(0);
+            }
+            self.epoch = 1;
+        }
+    }
+}
+
+/// Lists, at `level`, the four cells bilinear interpolation at finer `(x, y)` reads.
+#[inline]
+fn need_taps(level: &mut Level, epoch: u32, x: usize, y: usize) {
+    for (cy, _) in taps(y, level.h) {
+        for (cx, _) in taps(x, level.w) {
+            let c = cy * level.w + cx;
+            if level.needed[c] != epoch {
+                level.needed[c] = epoch;
+                level.list.push(c as u32);
+            }
+        }
+    }
+}
+
+/// The pull value of cell `(x, y)` of `levels[j]` (level `j + 1`), computing the cells under it
+/// that are not computed yet for this hole.
+fn pull(levels: &mut [Level], j: usize, x: usize, y: usize, src: &Source, epoch: u32) -> Cell {
+    let c = y * levels[j].w + x;
+    if levels[j].pulled[c] == epoch {
+        return levels[j].cells[c];
+    }
+    // Level j + 1 from level j, whose cells lie 2^j pixels apart.
+    let tol = level_tolerance(src.tolerance, j);
+    let cell = if j == 0 {
+        let fw = src.frame.width() as usize;
+        let r = src.rect;
+        pull_cell(
+            |x, y| Cell::from_frame(src.frame, (r.y + y) * fw + r.x + x, src.floor),
+            r.w,
+            r.h,
+            x,
+            y,
+            tol,
+        )
+    } else {
+        let below = &mut levels[..j];
+        let (fw, fh) = (below[j - 1].w, below[j - 1].h);
+        let mut items = [(Cell::default(), 1.0); 4];
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let (cx, cy) = (2 * x + dx, 2 * y + dy);
+                if cx < fw && cy < fh {
+                    items[dy * 2 + dx].0 = pull(below, j - 1, cx, cy, src, epoch);
+                }
+            }
+        }
+        farthest_mean(&items, tol)
+    };
+    levels[j].cells[c] = cell;
+    levels[j].pulled[c] = epoch;
+    cell
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn taps_interpolate_a_linear_ramp_exactly_inside() {
+        // Coarse cell c covers fine pixels 2c and 2c + 1, its centre at 2c + 1: the ramp
+        // v(c) = 2c + 1 must give fine pixel x its own centre, x + 0.5.
+        for x in 1..15 {
+            let t = taps(x, 8);
+            let v: f32 = t.iter().map(|&(c, w)| w * (2.0 * c as f32 + 1.0)).sum();
+            assert!((v - (x as f32 + 0.5)).abs() < 1e-6, "x {x}: {v}");
+        }
+        // Clamped at the edges, the weights still sum to 1.
+        for x in [0, 15] {
+            let s: f32 = taps(x, 8).iter().map(|t| t.1).sum();
+            assert_eq!(s, 1.0);
+        }
+    }
+}
