@@ -393,3 +393,239 @@ fn bad_reference_lists_are_refused_naming_the_view() {
     assert!(e.contains("reference views 1 and 3"), "{e}");
     assert_eq!(env.drawings(0).len(), 2);
 }
+
+// ---------------------------------------------------------------------------------------------
+// The scene format: a `views:` list on a depth-image layer.
+
+/// A fresh folder for one test's files.
+fn folder(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("ibr-references-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Writes `view.frame` as `{stem}.png` (alpha 0 where uncovered) and `{stem}.pfm` (its depth,
+/// +inf where uncovered).
+fn write_view(dir: &std::path::Path, stem: &str, view: &ReferenceView) {
+    use bevy_layered_ibr::io::{FloatImage, write_pfm, write_png_rgba};
+    let f = &view.frame;
+    let color: Vec<[u8; 4]> = (0..f.len())
+        .map(|i| if f.is_covered(i) { f.color[i] } else { [0; 4] })
+        .collect();
+    write_png_rgba(
+        dir.join(format!("{stem}.png")),
+        f.width(),
+        f.height(),
+        &color,
+    )
+    .unwrap();
+    let depth = FloatImage {
+        width: f.width(),
+        height: f.height(),
+        channels: 1,
+        data: (0..f.len())
+            .map(|i| {
+                if f.is_covered(i) {
+                    f.depth[i]
+                } else {
+                    f32::INFINITY
+                }
+            })
+            .collect(),
+    };
+    write_pfm(dir.join(format!("{stem}.pfm")), &depth).unwrap();
+}
+
+/// A scene whose background is view 1 (`view1.png`, `view1.pfm`) with `views` after it.
+fn scene_with_views(views: &str) -> String {
+    format!(
+        r#"(
+    layers: [
+        (
+            name: "wall",
+            source: DepthImage(
+                color: "view1.png",
+                depth: (path: "view1.pfm"),
+                intrinsics: (focal: 200.0, principal: (80.0, 60.0)),
+                views: [{views}],
+            ),
+        ),
+    ],
+    camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
+)"#
+    )
+}
+
+/// The four surrounding views written to a folder: view 1 is the left camera, so the scene's
+/// positions are relative to it.
+fn four_views(name: &str) -> (std::path::PathBuf, Vec<ReferenceView>, String) {
+    let dir = folder(name);
+    let scene = scene();
+    let cameras = surrounding();
+    let refs: Vec<ReferenceView> = cameras
+        .iter()
+        .map(|c| scene.flat_view(c, W, H).unwrap())
+        .collect();
+    for (k, r) in refs.iter().enumerate() {
+        write_view(&dir, &format!("view{}", k + 1), r);
+    }
+    let origin = cameras[0].center();
+    let views: Vec<String> = cameras[1..]
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            let p = c.center() - origin;
+            format!(
+                "(color: \"view{n}.png\", camera: (position: ({}, {}, {})), depth: (path: \"view{n}.pfm\"))",
+                p.x,
+                p.y,
+                p.z,
+                n = k + 2
+            )
+        })
+        .collect();
+    (dir, refs, views.join(", "))
+}
+
+#[test]
+fn a_scene_lists_any_number_of_views_and_round_trips() {
+    let (dir, refs, views) = four_views("round-trip");
+    let text = scene_with_views(&views);
+    let scene = SceneDescription::parse(&text, "four.ron", &dir).unwrap();
+    let again = SceneDescription::parse(&scene.to_ron().unwrap(), "four.ron", &dir).unwrap();
+    assert_eq!(again, scene);
+    assert!(scene.to_ron().unwrap().contains("views:"));
+    let built = scene.build_environment().unwrap();
+    let env = &built.environment;
+    assert_eq!(env.reference_cameras().len(), 4);
+    // The views are the ray-cast ones, moved into view 1's frame.
+    let origin = refs[0].camera.center();
+    for (got, want) in env.composite().views.iter().zip(&refs) {
+        assert!((got.camera.center() - (want.camera.center() - origin)).length() < 1e-12);
+        assert_eq!(got.frame.color, want.frame.color);
+        assert_eq!(got.frame.depth, want.frame.depth);
+    }
+    // Rendered with every view, it is the in-memory environment's render.
+    let view_at = |c: DVec3| camera_at(150.0, c);
+    let memory = scene_environment_in_memory(&refs, origin);
+    let (mut a, mut b) = (EnvironmentRenderer::new(), EnvironmentRenderer::new());
+    let s = with_references(4, ReferenceMerge::ZTest);
+    let v = view_at(DVec3::new(0.65, 0.02, 0.0));
+    let from_file = a.render(env, &v, W, H, &s).unwrap().frame.color.clone();
+    let in_memory = b.render(&memory, &v, W, H, &s).unwrap().frame.color.clone();
+    assert_eq!(from_file, in_memory);
+    // A scene without views writes none (the 2-view shorthand stays as it was).
+    let plain = SceneDescription::parse(&scene_with_views(""), "one.ron", &dir).unwrap();
+    assert!(!plain.to_ron().unwrap().contains("views:"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The flat environment of `refs` with every camera moved so that `origin` is the world origin.
+fn scene_environment_in_memory(refs: &[ReferenceView], origin: DVec3) -> Environment {
+    let moved: Vec<ReferenceView> = refs
+        .iter()
+        .map(|r| {
+            let mut r = r.clone();
+            r.camera.pose = Pose::from_center(DMat3::IDENTITY, r.camera.center() - origin);
+            r
+        })
+        .collect();
+    let mut env = Environment::new("wall", LayerSource::views(moved)).unwrap();
+    env.update();
+    env
+}
+
+/// The error of building the scene `views` gives, as text.
+fn build_error(dir: &std::path::Path, views: &str) -> String {
+    match SceneDescription::parse(&scene_with_views(views), "bad.ron", dir)
+        .and_then(|s| s.build_environment().map(|_| ()))
+    {
+        Err(e) => e.to_string(),
+        Ok(()) => panic!("{views}: built"),
+    }
+}
+
+#[test]
+fn bad_view_lists_in_a_scene_name_the_layer_the_view_and_the_file() {
+    let (dir, refs, _) = four_views("bad");
+    let layer = "layer 0 (background \"wall\")";
+    let v = |n: usize, pos: &str| {
+        format!(
+            "(color: \"view{n}.png\", camera: (position: {pos}), depth: (path: \"view{n}.pfm\"))"
+        )
+    };
+    // Two views with the same camera.
+    let e = build_error(
+        &dir,
+        &format!("{}, {}", v(2, "(1.2, 0.0, 0.0)"), v(3, "(1.2, 0.0, 0.0)")),
+    );
+    assert!(e.contains(layer), "{e}");
+    assert!(e.contains("view3.png"), "{e}");
+    assert!(
+        e.contains("reference views 2 and 3 are the same camera"),
+        "{e}"
+    );
+    // A third view at view 1's centre, turned.
+    let turned = "(color: \"view3.png\", camera: (position: (0.0, 0.0, 0.0), rotation_deg: (0.0, 10.0, 0.0)))";
+    let e = build_error(&dir, &format!("{}, {turned}", v(2, "(1.2, 0.0, 0.0)")));
+    assert!(e.contains(layer) && e.contains("view3.png"), "{e}");
+    assert!(
+        e.contains("reference views 1 and 3 have the same centre"),
+        "{e}"
+    );
+    // A depth map of another size than its image.
+    let small = Frame::new(W / 2, H / 2).unwrap();
+    write_view(
+        &dir,
+        "small",
+        &ReferenceView::new(refs[0].camera, small).unwrap(),
+    );
+    let e = build_error(
+        &dir,
+        &format!(
+            "{}, (color: \"view3.png\", camera: (position: (0.6, -0.45, 0.0)), depth: (path: \"small.pfm\"))",
+            v(2, "(1.2, 0.0, 0.0)")
+        ),
+    );
+    assert!(e.contains(layer), "{e}");
+    assert!(
+        e.contains("small.pfm of view 3 (for colour image") && e.contains("view3.png"),
+        "{e}"
+    );
+    assert!(e.contains("is 80x60, expected 160x120"), "{e}");
+    // NaN in a camera.
+    let e = build_error(
+        &dir,
+        &format!("{}, {}", v(2, "(1.2, 0.0, 0.0)"), v(3, "(NaN, 0.0, 0.0)")),
+    );
+    assert!(
+        e.contains("wall") && e.contains("view 3") && e.contains("view3.png"),
+        "{e}"
+    );
+    assert!(e.contains("non-finite"), "{e}");
+    // A third view without a camera.
+    let e = build_error(
+        &dir,
+        &format!("{}, (color: \"view3.png\")", v(2, "(1.2, 0.0, 0.0)")),
+    );
+    assert!(
+        e.contains("wall") && e.contains("view 3") && e.contains("view3.png"),
+        "{e}"
+    );
+    assert!(e.contains("a camera is needed"), "{e}");
+    // Both forms at once.
+    let both = scene_with_views(&v(2, "(1.2, 0.0, 0.0)")).replace(
+        "views: [",
+        "second_view: (color: \"view2.png\", camera: (position: (1.2, 0.0, 0.0))),\n                views: [",
+    );
+    let e = SceneDescription::parse(&both, "bad.ron", &dir)
+        .and_then(|s| s.build_environment().map(|_| ()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("wall") && e.contains("both second_view and views"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

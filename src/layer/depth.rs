@@ -15,6 +15,9 @@
 //! view), [`DepthLayer::second_view_with_depth`] takes it: view 2's depth is then its own, and
 //! what only view 2 sees (the strip beside view 1's field of view, the disocclusions) reaches
 //! the renderer.
+//! A layer may have more views still, each its own photograph and camera with or without its
+//! own depth ([`DepthLayer::views_of`]); the renderer uses the ones nearest to each view
+//! ([`crate::references`]).
 //!
 //! [`DepthLayer::views`] builds both views for rendering: the pixels that have colour but no
 //! depth (invalid in a map, or in view 2 not seen by view 1 when its depth is carried) get one by
@@ -269,7 +272,41 @@ impl DepthLayer {
         second: Option<SecondView<'_>>,
         mesh: &MeshSettings,
     ) -> Result<Vec<ConfidentView>> {
+        self.views_of(id, second.as_slice(), mesh)
+    }
+
+    /// [`DepthLayer::views`] with any number of further views: view 1, then `others` as views
+    /// 2, 3, ..., each with its own depth or view 1's carried into it. View 1's occlusion rule
+    /// runs along the epipolar lines toward view 2, each other view's toward view 1. With two or
+    /// more `others` the cameras are checked first
+    /// ([`check_cameras`](crate::references::check_cameras): valid, no two at one centre), and
+    /// an own depth map of another size than its image is an error naming the view.
+    pub fn views_of(
+        &self,
+        id: LayerId,
+        others: &[SecondView<'_>],
+        mesh: &MeshSettings,
+    ) -> Result<Vec<ConfidentView>> {
         mesh.validate()?;
+        if others.len() >= 2 {
+            let cameras: Vec<Camera> = std::iter::once(self.camera)
+                .chain(others.iter().map(|s| s.camera))
+                .collect();
+            crate::references::check_cameras(&cameras)?;
+            for (k, s) in others.iter().enumerate() {
+                if let Some(d) = s.depth
+                    && (d.width, d.height) != (s.color.width, s.color.height)
+                {
+                    return Err(IbrError::SizeMismatch {
+                        what: format!("depth map of view {}", k + 2),
+                        got_w: d.width,
+                        got_h: d.height,
+                        want_w: s.color.width,
+                        want_h: s.color.height,
+                    });
+                }
+            }
+        }
         let (w, h) = (self.color.width, self.color.height);
         let mut first = self.reference_view(id)?;
         if first.frame.covered_count() == 0 {
@@ -278,7 +315,7 @@ impl DepthLayer {
                     .into(),
             ));
         }
-        let toward = second.map(|s| s.camera);
+        let toward = others.first().map(|s| s.camera);
         let lines1 = toward.as_ref().map_or(Some(EpipolarLines::ROWS), |c| {
             EpipolarLines::between(&self.camera, c, w, h)
         });
@@ -292,44 +329,40 @@ impl DepthLayer {
             view: first,
             confidence,
         }];
-        let Some(s) = second else {
-            return Ok(views);
-        };
-        let (mut view2, mut confidence2) = match s.depth {
-            Some(depth) => {
-                let v = self.second_view_with_depth(s.color, depth, &s.camera, id)?;
-                if v.frame.covered_count() == 0 {
-                    return Err(IbrError::Invalid(
-                        "view 2 has no valid depth at any pixel with colour: its depth map \
-                         holds no usable value"
-                            .into(),
-                    ));
+        for (k, s) in others.iter().enumerate() {
+            let n = k + 2;
+            let (mut view, mut confidence) = match s.depth {
+                Some(depth) => {
+                    let v = self.second_view_with_depth(s.color, depth, &s.camera, id)?;
+                    if v.frame.covered_count() == 0 {
+                        return Err(IbrError::Invalid(format!(
+                            "view {n} has no valid depth at any pixel with colour: its depth map \
+                             holds no usable value"
+                        )));
+                    }
+                    let c = measured(&v);
+                    (v, c)
                 }
-                let c = measured(&v);
-                (v, c)
+                None => {
+                    let v = self.second_view(s.color, &s.camera, id, mesh)?;
+                    let c = measured(&v)
+                        .into_iter()
+                        .map(|c| match c {
+                            Confidence::Measured => Confidence::Carried,
+                            c => c,
+                        })
+                        .collect();
+                    (v, c)
+                }
+            };
+            if mesh.occlusion_fill
+                && let Some(lines) =
+                    EpipolarLines::between(&s.camera, &self.camera, s.color.width, s.color.height)
+            {
+                infer(&mut view, s.color, &mut confidence, lines, mesh);
             }
-            None => {
-                let v = self.second_view(s.color, &s.camera, id, mesh)?;
-                let c = measured(&v)
-                    .into_iter()
-                    .map(|c| match c {
-                        Confidence::Measured => Confidence::Carried,
-                        c => c,
-                    })
-                    .collect();
-                (v, c)
-            }
-        };
-        if mesh.occlusion_fill
-            && let Some(lines) =
-                EpipolarLines::between(&s.camera, &self.camera, s.color.width, s.color.height)
-        {
-            infer(&mut view2, s.color, &mut confidence2, lines, mesh);
+            views.push(ConfidentView { view, confidence });
         }
-        views.push(ConfidentView {
-            view: view2,
-            confidence: confidence2,
-        });
         Ok(views)
     }
 }

@@ -197,27 +197,41 @@ pub fn check_cameras(cameras: &[Camera]) -> Result<()> {
             e => e,
         })?;
     }
+    match coincident(cameras) {
+        Some((i, j)) => Err(coincident_error(cameras, i, j)),
+        None => Ok(()),
+    }
+}
+
+/// The first pair `(i, j)`, `i < j` (0-based), of `cameras` whose centres coincide (within
+/// [`COINCIDENT`] of the larger distance from the origin, or of 1).
+pub fn coincident(cameras: &[Camera]) -> Option<(usize, usize)> {
     for (i, a) in cameras.iter().enumerate() {
         for (j, b) in cameras.iter().enumerate().skip(i + 1) {
             let (ca, cb) = (a.center(), b.center());
             let scale = ca.length().max(cb.length()).max(1.0);
             if (ca - cb).length() <= COINCIDENT * scale {
-                let what = if a == b {
-                    "are the same camera"
-                } else {
-                    "have the same centre"
-                };
-                return Err(IbrError::Degenerate(format!(
-                    "reference views {} and {} {what} ({:?}): a layer's views must be taken from \
-                     distinct points",
-                    i + 1,
-                    j + 1,
-                    ca.to_array()
-                )));
+                return Some((i, j));
             }
         }
     }
-    Ok(())
+    None
+}
+
+/// The error for views `i` and `j` (0-based) of `cameras` at one centre, naming both 1-based.
+pub(crate) fn coincident_error(cameras: &[Camera], i: usize, j: usize) -> IbrError {
+    let what = if cameras[i] == cameras[j] {
+        "are the same camera"
+    } else {
+        "have the same centre"
+    };
+    IbrError::Degenerate(format!(
+        "reference views {} and {} {what} ({:?}): a layer's views must be taken from distinct \
+         points",
+        i + 1,
+        j + 1,
+        cameras[i].center().to_array()
+    ))
 }
 
 #[cfg(test)]

@@ -10,12 +10,12 @@ use crate::composite::{Environment, LayerSource};
 use crate::error::{IbrError, Result};
 use crate::frame::{LayerId, NO_LAYER, ReferenceView};
 use crate::io::{
-    ColorImage, FloatImage, MapEncoding, ScalarMap, check_not_at_infinity, decode_color_with,
-    decode_pfm_with, decode_scalar_map_with, probe_image,
+    ColorImage, FloatImage, MapEncoding, ScalarMap, decode_color_with, decode_pfm_with,
+    decode_scalar_map_with, probe_image,
 };
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
 use crate::layer::cutout::{CutOut, DepthProfile};
-use crate::layer::depth::{DepthKind, DepthLayer, SecondView, disparity_map_to_depth};
+use crate::layer::depth::{DepthKind, DepthLayer, SecondView};
 use crate::layer::model::Model;
 use crate::layer::occlusion::ConfidenceCounts;
 use crate::layer::video::VideoClip;
@@ -133,10 +133,11 @@ impl SceneDescription {
                 color,
                 depth,
                 second_view,
+                views,
                 ..
             } => {
                 let mut files = vec![color.clone(), depth.path.clone()];
-                if let Some(sv) = second_view {
+                for sv in second_view.iter().chain(views) {
                     files.push(sv.color.clone());
                     files.extend(sv.depth.iter().map(|d| d.path.clone()));
                 }
@@ -159,40 +160,6 @@ impl SceneDescription {
             LayerSourceDescription::Model(m) => vec![m.path.clone()],
             LayerSourceDescription::Photographs(_) | LayerSourceDescription::Video(_) => vec![],
         }
-    }
-
-    /// Fails, naming layer `index`, the view and its file, when a depth layer's view draws
-    /// nothing usable: every depth of a view at infinity ([`check_not_at_infinity`]), or a second
-    /// view without its own depth that no sample of view 1 reaches (behind its camera, at its
-    /// centre, outside its image). `second` is the second view's colour image and own depth map.
-    fn check_views_reach(
-        &self,
-        index: usize,
-        views: &[ReferenceView],
-        depth_path: &Path,
-        second: Option<&(PathBuf, Option<PathBuf>)>,
-    ) -> Result<()> {
-        let checked = views
-            .first()
-            .map_or(Ok(()), |v| {
-                check_not_at_infinity(&v.frame, depth_path, "view 1")
-            })
-            .and_then(|()| match (views.get(1), second) {
-                (Some(v), Some((_, Some(own)))) => check_not_at_infinity(&v.frame, own, "view 2"),
-                (Some(v), Some((color, None))) if v.frame.covered_count() == 0 => {
-                    Err(IbrError::bad_file(
-                        depth_path,
-                        format!(
-                            "view 2 ({}): no pixel of this map puts a sample in front of the \
-                             second camera and inside its image",
-                            color.display()
-                        ),
-                    ))
-                }
-                (Some(v), _) => check_not_at_infinity(&v.frame, depth_path, "view 2"),
-                _ => Ok(()),
-            });
-        checked.map_err(|e| self.in_layer(index, e))
     }
 
     /// Reads layer `index`'s files and builds its reference views.
@@ -538,8 +505,11 @@ impl SceneDescription {
                 depth,
                 intrinsics,
                 second_view,
+                views,
                 mesh,
             } => {
+                let listed =
+                    views::other_views(second_view, views).map_err(|e| self.in_layer(index, e))?;
                 let (bytes, color_path) = files.read(self, color)?;
                 let color = budget.color(&bytes, &color_path)?;
                 let (bytes, depth_path) = files.read(self, &depth.path)?;
@@ -586,99 +556,34 @@ impl SceneDescription {
                     );
                     return Err(self.in_layer(index, e));
                 }
-                let mut second = None;
-                // The second view's colour image and own depth map, for the checks below.
-                let mut second_files: Option<(PathBuf, Option<PathBuf>)> = None;
-                if let Some(sv) = second_view {
-                    let (bytes, path2) = files.read(self, &sv.color)?;
-                    let color2 = budget.color(&bytes, &path2)?;
-                    let cam2 = match &sv.camera {
-                        Some(c) => c.camera(*intrinsics)?,
-                        None => d.rectified_second_camera().ok_or_else(|| {
-                            self.in_layer(
-                                index,
-                                IbrError::Invalid("second_view needs a camera".into()),
-                            )
-                        })?,
-                    };
-                    let depth2 = match &sv.depth {
-                        Some(dd) => {
-                            let (bytes, dpath2) = files.read(self, &dd.path)?;
-                            let map2 = budget.scalar_map(
-                                &bytes,
-                                &dpath2,
-                                &encoding(dd.scale, dd.invalid),
-                            )?;
-                            if (map2.width, map2.height) != (color2.width, color2.height) {
-                                let e = IbrError::SizeMismatch {
-                                    what: format!(
-                                        "depth map {} of the second view (for colour image {})",
-                                        dpath2.display(),
-                                        path2.display()
-                                    ),
-                                    got_w: map2.width,
-                                    got_h: map2.height,
-                                    want_w: color2.width,
-                                    want_h: color2.height,
-                                };
-                                return Err(self.in_layer(index, e));
-                            }
-                            let (map2_w, map2_h) = (map2.width, map2.height);
-                            let depth2 = match dd.kind {
-                                DepthKind::Depth => map2,
-                                DepthKind::Disparity { baseline, doffs } => disparity_map_to_depth(
-                                    &map2,
-                                    &cam2.intrinsics,
-                                    baseline,
-                                    doffs,
-                                )?,
-                            };
-                            let usable = depth2
-                                .values
-                                .iter()
-                                .zip(&color2.pixels)
-                                .any(|(&z, c)| z.is_finite() && z > 0.0 && c[3] > 0);
-                            if !usable {
-                                let e = IbrError::bad_file(
-                                    &dpath2,
-                                    format!(
-                                        "view 2: no pixel of the {}x{} {} map is usable where \
-                                         {} has colour: the second view would draw nothing",
-                                        map2_w,
-                                        map2_h,
-                                        match dd.kind {
-                                            DepthKind::Depth => "depth",
-                                            DepthKind::Disparity { .. } => "disparity",
-                                        },
-                                        path2.display()
-                                    ),
-                                );
-                                return Err(self.in_layer(index, e));
-                            }
-                            second_files = Some((path2.clone(), Some(dpath2)));
-                            Some(depth2)
-                        }
-                        None => {
-                            second_files = Some((path2.clone(), None));
-                            None
-                        }
-                    };
-                    second = Some((color2, cam2, depth2));
+                let mut others = Vec::with_capacity(listed.len());
+                for (k, sv) in listed.into_iter().enumerate() {
+                    others.push(self.read_other_view(
+                        index,
+                        k + 2,
+                        sv,
+                        intrinsics,
+                        &d,
+                        files,
+                        &budget,
+                    )?);
                 }
-                let views = d.views(
-                    id,
-                    second.as_ref().map(|(color, camera, depth)| SecondView {
-                        color,
-                        camera: *camera,
-                        depth: depth.as_ref(),
-                    }),
-                    mesh,
-                );
+                self.check_distinct_views(index, &d.camera, &color_path, &others)?;
+                let seconds: Vec<SecondView> = others
+                    .iter()
+                    .map(|o| SecondView {
+                        color: &o.color,
+                        camera: o.camera,
+                        depth: o.depth.as_ref(),
+                    })
+                    .collect();
                 // Names the layer; the message names the view.
-                let views = views.map_err(|e| self.in_layer(index, e))?;
+                let views = d
+                    .views_of(id, &seconds, mesh)
+                    .map_err(|e| self.in_layer(index, e))?;
                 *confidence = views.iter().map(|v| v.counts()).collect();
                 let views: Vec<ReferenceView> = views.into_iter().map(|v| v.view).collect();
-                self.check_views_reach(index, &views, &depth_path, second_files.as_ref())?;
+                self.check_views_reach(index, &views, &depth_path, &others)?;
                 LayerSource::views(views)
             }
             LayerSourceDescription::ImagePair {
@@ -967,12 +872,17 @@ impl<'a> Budget<'a> {
         Ok(())
     }
 
-    fn color(&self, bytes: &[u8], path: &Path) -> Result<ColorImage> {
+    pub(super) fn color(&self, bytes: &[u8], path: &Path) -> Result<ColorImage> {
         self.charge(bytes, path)?;
         decode_color_with(bytes, path, self.limits)
     }
 
-    fn scalar_map(&self, bytes: &[u8], path: &Path, encoding: &MapEncoding) -> Result<ScalarMap> {
+    pub(super) fn scalar_map(
+        &self,
+        bytes: &[u8],
+        path: &Path,
+        encoding: &MapEncoding,
+    ) -> Result<ScalarMap> {
         self.charge(bytes, path)?;
         decode_scalar_map_with(bytes, path, encoding, self.limits)
     }

@@ -66,6 +66,12 @@
 //!
 //! `Option` fields may be written without `Some(...)` (RON's `implicit_some` is on).
 //!
+//! A depth-image layer may have more reference views than two: `views: [(color: "b.png",
+//! camera: (position: (0.5, 0.0, 0.0)), depth: (path: "b.pfm")), ...]` lists views 2, 3, ...,
+//! each with its camera relative to view 1 and optionally its own depth or disparity map
+//! (`second_view` is the shorthand for a list of one). Renders use the views nearest to each
+//! virtual view ([`RenderSettings::references`](crate::view::RenderSettings)).
+//!
 //! [`SceneDescription::build_environment`] turns a scene into an [`Environment`](crate::composite::Environment): the
 //! background must build, every other layer that fails to load or to draw is reported by name
 //! and left out. `output` may choose the [`RenderMethod`](crate::view::RenderMethod) and the
@@ -90,6 +96,7 @@ mod photographs;
 mod save;
 mod schema;
 mod validate;
+mod views;
 
 pub use build::*;
 pub use files::*;

@@ -92,6 +92,15 @@ pub enum LayerSourceDescription {
         /// A second reference view of the same layer.
         #[serde(default)]
         second_view: Option<SecondViewDescription>,
+        /// The layer's further reference views, views 2, 3, ... (view 1 is `color`, `depth` and
+        /// `intrinsics`): each a colour image, its camera (relative to view 1; required, except
+        /// for a lone second view of a disparity map, which defaults to the rectified right
+        /// camera) and optionally its own depth or disparity map. `second_view` is the shorthand
+        /// for a list of one; a layer gives one or the other. No two views may share a camera
+        /// centre. The renderer uses the views nearest to each virtual view
+        /// ([`RenderSettings::references`](crate::view::RenderSettings)).
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        views: Vec<SecondViewDescription>,
         /// How the depth is carried into the second view, and whether pixels with colour but no
         /// depth get one by the stereo occlusion rule ([`MeshSettings::occlusion_fill`], on by
         /// default).
@@ -296,7 +305,7 @@ pub struct CorrespondenceDescription {
     pub invalid: Option<u16>,
 }
 
-/// The second reference view of a depth-image layer.
+/// A further reference view of a depth-image layer (its `second_view`, or one of its `views`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SecondViewDescription {

@@ -152,9 +152,11 @@ impl SceneDescription {
                 depth,
                 intrinsics,
                 second_view,
+                views,
                 mesh,
                 ..
             } => {
+                super::views::validate_views(second_view, views, intrinsics, depth)?;
                 check_intrinsics("intrinsics", intrinsics)?;
                 encoding(depth.scale, depth.invalid).validate()?;
                 if let DepthKind::Disparity { baseline, doffs } = depth.kind {
