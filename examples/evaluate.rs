@@ -15,6 +15,13 @@
 //!   and back and turned, at 320x240 and 1280x720 (the same world, the focal length scaled with
 //!   the width). *Flat* input: each reference as one exact depth image. *Layered* input: the
 //!   background's two exact views plus one cut-out per card, placed exactly.
+//! - **N references** (the same world at 320x240, flat and layered): four reference cameras
+//!   around the virtual one (left, right, above, below; the virtual camera a little off their
+//!   middle, moved toward the scene and turned), so that each pair sees less of the view than
+//!   the four do. Rows: *default* (the default settings: the 2 references nearest to the
+//!   view), *4 references* (all four, z-test), *4, angular* (all four, angular weighting), and
+//!   the oracle and the baseline over all four. The notes give the pixels the transfer covers
+//!   from two and from four.
 //! - **Motorcycle** (the bundled Middlebury pair): the right view synthesised from the left image
 //!   and its ground-truth disparity alone, scored against the real right image.
 //!
@@ -114,6 +121,13 @@ fn run(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
             eprintln!("evaluate: analytic {w}x{h} {}", kind(layered));
             all.push(analytic(w, h, layered)?);
         }
+    }
+    for layered in [false, true] {
+        eprintln!(
+            "evaluate: analytic 320x240 {}, 4 references around",
+            kind(layered)
+        );
+        all.push(surrounded(320, 240, layered)?);
     }
     eprintln!("evaluate: motorcycle");
     all.push(motorcycle(root)?);
@@ -687,6 +701,118 @@ fn downsample2(img: &[[u8; 4]], w: u32, h: u32) -> Vec<[u8; 4]> {
         }
     }
     out
+}
+
+/// The analytic world seen from a virtual camera amid four references (see the module docs),
+/// rendered from the 2 nearest references (the default) and from all four.
+fn surrounded(w: u32, h: u32, layered: bool) -> Result<Scored, Box<dyn std::error::Error>> {
+    use bevy_layered_ibr::references::{ReferenceMerge, ReferenceSettings};
+    let (scene, mut k) = scene_for(w);
+    k.principal.y = h as f64 / 2.0;
+    // Reference 0 at the world origin: the layered input's placements are relative to the
+    // background's first camera.
+    let centre = DVec3::new(0.45, 0.0, 0.0);
+    let refs_cam: Vec<Camera> = [
+        DVec3::new(-0.45, 0.0, 0.0),
+        DVec3::new(0.45, 0.0, 0.0),
+        DVec3::new(0.0, -0.35, 0.0),
+        DVec3::new(0.0, 0.35, 0.0),
+    ]
+    .iter()
+    .map(|&d| Camera::new(k, Pose::from_center(DMat3::IDENTITY, centre + d)))
+    .collect();
+    let virt = Camera::new(
+        k,
+        Pose::from_center(
+            DMat3::from_rotation_y(1.5f64.to_radians())
+                * DMat3::from_rotation_x(-1.0f64.to_radians()),
+            centre + DVec3::new(0.05, 0.03, 0.1),
+        ),
+    );
+    let refs: Vec<ReferenceView> = refs_cam
+        .iter()
+        .map(|c| scene.flat_view(c, w, h))
+        .collect::<Result<_, _>>()?;
+    let truth = scene.cast(&virt, w, h, |_| true)?;
+    let classes = PixelClasses::new(&truth, &virt, &refs);
+    let env = if layered {
+        scene.layered_environment(&refs_cam, w, h)?
+    } else {
+        scene.flat_environment(&refs_cam, w, h)?
+    };
+    let name = format!("analytic {w}x{h} {}, 4 references around", kind(layered));
+    let mut r = EnvironmentRenderer::new();
+    let mut render = |count: usize, merge: ReferenceMerge| {
+        let mut s = ViewSettings::default();
+        s.render.references = ReferenceSettings { count, merge };
+        r.render(&env, &virt, w, h, &s)
+            .map(|out| (colors(&out.frame), out.stats.covered))
+    };
+    let (two, covered2) = render(2, ReferenceMerge::ZTest)?;
+    let (four, covered4) = render(4, ReferenceMerge::ZTest)?;
+    let (angular, _) = render(4, ReferenceMerge::Angular)?;
+    let base = baseline(&refs, &virt, w, h);
+    let orc = oracle(&classes, &refs);
+    let off_band: Vec<bool> = classes
+        .disoccluded
+        .iter()
+        .zip(&classes.silhouette)
+        .map(|(&d, &s)| d && !s)
+        .collect();
+    let masks = [
+        &classes.all,
+        &classes.seen,
+        &classes.disoccluded,
+        &off_band,
+        &classes.outside,
+        &classes.silhouette,
+    ];
+    let score = |img: &[[u8; 4]]| -> [Option<f64>; 6] {
+        let mut out = [None; 6];
+        for (k, m) in masks.iter().enumerate() {
+            out[k] = psnr(img, &truth.color, Some(m)).ok();
+        }
+        out
+    };
+    let mut rows = vec![];
+    for (pipeline, img) in [
+        ("default", &two),
+        ("4 references", &four),
+        ("4, angular", &angular),
+        ("baseline", &base),
+    ] {
+        rows.push(Row {
+            scene: name.clone(),
+            pipeline,
+            psnr: score(img),
+            ssim: Some(ssim(img, &truth.color, w, h)?),
+        });
+    }
+    let mut orc_psnr = [None; 6];
+    orc_psnr[1] = psnr(&orc, &truth.color, Some(&classes.seen)).ok();
+    rows.insert(
+        3,
+        Row {
+            scene: name.clone(),
+            pipeline: "oracle",
+            psnr: orc_psnr,
+            ssim: None,
+        },
+    );
+    let (p2, p4) = (rows[0].psnr[0], rows[1].psnr[0]);
+    let note = format!(
+        "{name}: the transfer covers {covered4} pixels from 4 references against {covered2} from \
+         the 2 nearest; whole frame {} dB against {} dB",
+        fmt(p4),
+        fmt(p2)
+    );
+    eprintln!("evaluate: {note}");
+    Ok(Scored {
+        rows,
+        counts: masks.map(|m| PixelClasses::count(m)),
+        strip: None,
+        notes: vec![note],
+    })
 }
 
 fn fmt(v: Option<f64>) -> String {
