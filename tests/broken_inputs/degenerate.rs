@@ -188,3 +188,56 @@ fn a_video_frame_at_infinity_names_the_file_and_the_frame() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_mostly_invalid_depth_map_of_an_unrectified_pair_is_filled_in_one_pass_per_line() {
+    use bevy_layered_ibr::camera::Intrinsics;
+    use bevy_layered_ibr::layer::occlusion::{EpipolarLines, fill_occluded};
+    use glam::DVec2;
+    // A 1600x1000 map (1.6 megapixels) with two valid depths a row, such as a sparse scan or a
+    // failed stereo match gives, for a view whose partner is turned and moved forward: the
+    // epipole lies beside the image, so the lines are neither rows nor parallel. The plain
+    // march from every pixel takes seconds here; the fill must finish and give every pixel
+    // with colour a depth from its line's neighbours (the timing is in the report, not here).
+    let (w, h) = (1600u32, 1000u32);
+    let k = Intrinsics::new(1200.0, DVec2::new(800.0, 500.0));
+    let view = Camera::new(k, Pose::IDENTITY);
+    let turn = DMat3::from_rotation_y(0.2);
+    let other = Camera::new(k, Pose::from_center(turn, DVec3::new(0.3, 0.05, 0.4)));
+    let lines = EpipolarLines::between(&view, &other, w, h).unwrap();
+    let EpipolarLines::Through(e) = lines else {
+        panic!("expected an epipole, got {lines:?}");
+    };
+    assert!(
+        !(0.0..w as f64).contains(&e.x) || !(0.0..h as f64).contains(&e.y),
+        "{e}"
+    );
+    let n = (w * h) as usize;
+    let mut depth = vec![f32::NAN; n];
+    let mut state = 0x5eed_u64;
+    for y in 0..h as usize {
+        for _ in 0..2 {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let x = (state >> 33) as usize % w as usize;
+            depth[y * w as usize + x] = 2.0 + (x % 7) as f32 * 0.25;
+        }
+    }
+    let measured: Vec<bool> = depth.iter().map(|z| z.is_finite()).collect();
+    let has_color = vec![true; n];
+    let filled = fill_occluded(&mut depth, w, h, &has_color, lines, 1.05);
+    let count = filled.iter().filter(|&&f| f).count();
+    // Nearly every pixel has a neighbour along its line: only lines that pass beside every
+    // valid pixel leave theirs empty.
+    assert!(count > n * 3 / 4, "{count} of {n}");
+    for i in 0..n {
+        assert!(!(filled[i] && measured[i]), "pixel {i} had a depth");
+        if filled[i] {
+            // Between the nearest and the farthest depth given.
+            assert!((2.0..=3.5).contains(&depth[i]), "pixel {i}: {}", depth[i]);
+        } else if !measured[i] {
+            assert!(depth[i].is_nan());
+        }
+    }
+}

@@ -25,6 +25,8 @@ use glam::{DVec2, DVec3};
 
 use crate::camera::Camera;
 
+mod lines;
+
 /// How a reference pixel's depth was obtained, from least to most trusted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 #[repr(u8)]
@@ -133,8 +135,10 @@ impl Neighbour {
 }
 
 /// Gives every pixel that has colour (`has_color[i]`) but no valid depth (`depth[i]` not finite
-/// and positive) a depth by the stereo occlusion rule (see the module docs), marching along
-/// `lines` from the pixel in both directions to the first pixel with a valid depth.
+/// and positive) a depth by the stereo occlusion rule (see the module docs), from the first
+/// pixel with a valid depth in both directions along `lines`: along rows in one pass a row, along
+/// other lines in one pass a line of a family covering the image (see `lines.rs`; the
+/// neighbours are those of a march from the pixel, or pixels next to them).
 /// `max_depth_ratio` (> 1) says when two depths lie on one surface. Only depths valid on entry
 /// are used as neighbours, so the result does not depend on the order pixels are visited.
 /// Returns the mask of the pixels it filled.
@@ -158,7 +162,7 @@ pub fn fill_occluded(
         EpipolarLines::Parallel(d) if d == DVec2::X || d == -DVec2::X => {
             by_rows(depth, &valid, w, h, has_color, d.x > 0.0, ln_ratio)
         }
-        _ => by_marching(depth, &valid, w, h, has_color, lines, ln_ratio),
+        _ => lines::by_lines(depth, &valid, w, h, has_color, lines, ln_ratio),
     };
     for (i, z) in out {
         if z.is_finite() && z > 0.0 {
@@ -171,7 +175,8 @@ pub fn fill_occluded(
 
 /// The rule's depths for general lines: a march from every pixel to its neighbours, one pixel
 /// a step. Costs the gap's length per pixel, so `O(n * width)` for a map that is mostly invalid;
-/// also the plain reference [`by_rows`] is tested against.
+/// kept as the plain reference [`by_rows`] and [`lines::by_lines`] are tested against.
+#[cfg_attr(not(test), allow(dead_code))]
 fn by_marching(
     depth: &[f32],
     valid: &[bool],
