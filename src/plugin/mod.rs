@@ -104,7 +104,8 @@ pub use environment::{
 pub use layers::IbrLayersPlugin;
 pub use playback::{VideoFrames, VideoPlayback, VideoPlaybackPlugin};
 pub use registration::{
-    IbrRegistration, IbrRegistrationPlugin, RegistrationFinished, RegistrationStatus,
+    IbrRegistration, IbrRegistrationPlugin, RegistrationFinished, RegistrationLimits,
+    RegistrationStatus,
 };
 pub use scene_asset::{
     IbrScene, IbrSceneAsset, IbrSceneLoader, IbrScenePlugin, IbrSceneSpawned, SceneLayer,
@@ -185,8 +186,9 @@ pub struct LayeredIbrPlugin {
     /// beside them). Default: the `file_path` of the app's `AssetPlugin` when it was added
     /// before this plugin, else Bevy's default asset folder.
     pub asset_root: Option<PathBuf>,
-    /// What the scene loader reads: sizes, budgets and where files may come from
-    /// ([`Limits`](crate::limits::Limits); default [`Limits::default`](crate::limits::Limits::default)).
+    /// What the scene loader and the registration of photographs layers read: sizes, budgets
+    /// and where files may come from ([`Limits`](crate::limits::Limits); default
+    /// [`Limits::default`](crate::limits::Limits::default)).
     pub limits: crate::limits::Limits,
 }
 
@@ -240,7 +242,10 @@ impl Plugin for LayeredIbrPlugin {
         app.add_plugins((
             IbrStatsPlugin { schedule },
             IbrLayersPlugin { schedule },
-            IbrRegistrationPlugin { schedule },
+            IbrRegistrationPlugin {
+                schedule,
+                limits: self.limits.clone(),
+            },
             IbrViewsPlugin { schedule },
         ));
         if self.scene_loader {

@@ -41,6 +41,7 @@ use bevy::tasks::{AsyncComputeTaskPool, Task, TaskPool};
 use crate::composite::LayerSource;
 use crate::error::{IbrError, Result};
 use crate::frame::ReferenceView;
+use crate::limits::Limits;
 use crate::registration::{Progress, Stage};
 use crate::scene::{PhotographsDescription, RegistrationReport};
 
@@ -53,12 +54,22 @@ use super::stats::IbrStats;
 pub struct IbrRegistrationPlugin {
     /// The schedule of the other IBR systems.
     pub schedule: InternedScheduleLabel,
+    /// What a registration reads: the photographs' file sizes and pixel counts (kept in the
+    /// [`RegistrationLimits`] resource).
+    pub limits: Limits,
 }
+
+/// The [`Limits`] photographs layers are registered under (from
+/// [`LayeredIbrPlugin::limits`](super::LayeredIbrPlugin::limits)); a registration started
+/// after a change reads under the new ones.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct RegistrationLimits(pub Limits);
 
 impl Plugin for IbrRegistrationPlugin {
     fn build(&self, app: &mut App) {
         super::configure_sets(app, self.schedule);
-        app.init_resource::<IbrStats>()
+        app.insert_resource(RegistrationLimits(self.limits.clone()))
+            .init_resource::<IbrStats>()
             .add_message::<RegistrationFinished>()
             .add_systems(
                 self.schedule,
@@ -179,10 +190,11 @@ struct RegistrationTask {
     progress: Arc<Mutex<Option<Progress>>>,
 }
 
-fn start(description: &PhotographsDescription) -> RegistrationTask {
+fn start(description: &PhotographsDescription, limits: &Limits) -> RegistrationTask {
     let progress = Arc::new(Mutex::new(None));
     let shared = progress.clone();
     let job = description.clone();
+    let limits = limits.clone();
     let pool = AsyncComputeTaskPool::get_or_init(TaskPool::default);
     let task = pool.spawn(async move {
         let report = |p: Progress| {
@@ -192,15 +204,14 @@ fn start(description: &PhotographsDescription) -> RegistrationTask {
         };
         // Nothing in the registration should panic; if it does, the layer gets an error
         // instead of a task that never finishes.
-        std::panic::catch_unwind(AssertUnwindSafe(|| job.register(0, &report))).unwrap_or_else(
-            |_| {
+        std::panic::catch_unwind(AssertUnwindSafe(|| job.register_with(0, &limits, &report)))
+            .unwrap_or_else(|_| {
                 Err(IbrError::Invalid(format!(
                     "the registration of {} and {} panicked",
                     job.image1.display(),
                     job.image2.display()
                 )))
-            },
-        )
+            })
     });
     RegistrationTask { task, progress }
 }
@@ -217,6 +228,7 @@ fn drive_registrations(
     )>,
     mut finished: MessageWriter<RegistrationFinished>,
     mut stats: ResMut<IbrStats>,
+    limits: Res<RegistrationLimits>,
 ) {
     for (entity, layer, name, registration, task) in &mut layers {
         let name = || name.map_or_else(|| entity.to_string(), |n| n.as_str().to_owned());
@@ -236,7 +248,7 @@ fn drive_registrations(
             // New, or other photographs: (re)start; the old task is dropped, which cancels it.
             commands.entity(entity).try_insert((
                 IbrRegistration::running((**description).clone()),
-                start(description),
+                start(description, &limits.0),
             ));
             stats.registrations.started += 1;
             continue;

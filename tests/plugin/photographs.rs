@@ -337,3 +337,75 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
     assert_eq!(stats(&bg_app).registrations.cache_hits, 1);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_registration_reads_under_the_plugins_limits() {
+    // Two photographs of 96x72 = 6912 pixels each, under a plugin limit of 6000 pixels an
+    // image: the registration refuses photograph 1 with the limit's error, before decoding it
+    // (the default limit allows 64 Mi pixels).
+    let dir = std::env::temp_dir().join(format!("ibr-plugin-photo-limits-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (w, h) = (96u32, 72u32);
+    let px: Vec<[u8; 4]> = (0..w * h)
+        .map(|i| [(i * 7 % 251) as u8, (i * 13 % 241) as u8, 90, 255])
+        .collect();
+    let (p1, p2) = (dir.join("one.png"), dir.join("two.png"));
+    bevy_layered_ibr::io::write_png_rgba(&p1, w, h, &px).unwrap();
+    bevy_layered_ibr::io::write_png_rgba(&p2, w, h, &px).unwrap();
+    let limits = bevy_layered_ibr::limits::Limits {
+        image_pixels: 6000,
+        ..Default::default()
+    };
+    let mut app = App::new();
+    app.add_plugins((
+        MinimalPlugins,
+        AssetPlugin::default(),
+        ImagePlugin::default(),
+    ))
+    .add_plugins(LayeredIbrPlugin {
+        limits,
+        ..Default::default()
+    });
+    app.update();
+    assert_eq!(
+        app.world().resource::<RegistrationLimits>().0.image_pixels,
+        6000
+    );
+    let layer = app
+        .world_mut()
+        .spawn(IbrLayer::from_photographs(
+            bevy_layered_ibr::scene::PhotographsDescription::new(&p1, &p2),
+        ))
+        .id();
+    let mut error = None;
+    for _ in 0..2000 {
+        app.update();
+        if let Some(e) = app
+            .world()
+            .get::<IbrRegistration>(layer)
+            .and_then(|r| r.error())
+        {
+            error = Some(e.clone());
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let error = error.expect("the registration did not fail in time");
+    match error.innermost() {
+        IbrError::Limit {
+            file,
+            setting,
+            value,
+            limit,
+            ..
+        } => assert_eq!(
+            (file.as_path(), *setting, *value, *limit),
+            (p1.as_path(), "image_pixels", (w * h) as u64, 6000)
+        ),
+        other => panic!("expected the limit's error, got {other}"),
+    }
+    // Nothing was registered, so nothing was cached.
+    assert!(!dir.join(".ibr-cache").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
