@@ -434,3 +434,138 @@ fn the_scene_module_docs_example_parses_with_its_photographs_layer() {
     assert_eq!(photos.baseline, 0.193001);
     assert_eq!(photos.given_focal(), Some(994.978));
 }
+
+/// The bundled scene `name` with the files it names copied into a fresh folder (so its
+/// photographs register from scratch: no cache from an earlier run is beside them, and none is
+/// written into the checkout).
+fn bundled_scene_cold(name: &str, files: &[&str]) -> (PathBuf, SceneDescription) {
+    let dir = temp_dir(&name.replace('.', "-"));
+    for f in files {
+        let to = dir.join(f);
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        std::fs::copy(assets().join(f), to).unwrap();
+    }
+    let text = std::fs::read_to_string(assets().join(name)).unwrap();
+    let scene = SceneDescription::parse(&text, name, &dir).unwrap();
+    (dir, scene)
+}
+
+/// Renders path frame `frame` of a built scene at the background's size, with the scene's
+/// settings: the frame and how many of its pixels were left empty.
+fn render_path_frame(
+    scene: &SceneDescription,
+    built: &bevy_layered_ibr::scene::SceneEnvironment,
+    frame: u32,
+) -> (usize, usize) {
+    use bevy_layered_ibr::camera::Camera;
+    use bevy_layered_ibr::view::EnvironmentRenderer;
+    let env = &built.environment;
+    let bg = env.reference_cameras()[0];
+    let size = env.reference_size();
+    let k = scene.camera_path.intrinsics_for(size, &bg.intrinsics, size);
+    let camera = Camera::new(k, scene.camera_path.pose_at(frame).compose(&bg.pose));
+    let settings = scene.output_settings().view_settings();
+    let mut r = EnvironmentRenderer::new();
+    let view = r.render(env, &camera, size.0, size.1, &settings).unwrap();
+    let pixels = view.frame.len();
+    let empty = (0..pixels).filter(|&i| !view.frame.is_covered(i)).count();
+    assert_eq!(empty, r.stats().render.empty);
+    (pixels, empty)
+}
+
+#[test]
+fn the_leuven_scene_recovers_the_calibrated_focal_length_and_pose_from_a_cold_cache() {
+    use bevy_layered_ibr::registration::evaluate::{
+        ReferenceCalibration, rotation_angle_deg, translation_angle_deg,
+    };
+    // What the gallery claims for assets/leuven_photos.ron (docs/FIGURES.md, self-calibration):
+    // the focal length recovered from the two photographs alone near OpenCV's calibration
+    // (651.4 px), and camera 2's pose near OpenCV's recoverPose.
+    let (dir, scene) = bundled_scene_cold(
+        "leuven_photos.ron",
+        &["opencv/leuvenA.jpg", "opencv/leuvenB.jpg"],
+    );
+    let built = scene.build_environment().unwrap();
+    assert!(built.failures.is_empty(), "{:?}", built.failures);
+    let report = &built.registrations[0].report;
+    assert!(
+        matches!(report.cache, CacheStatus::Written(_)),
+        "{:?}",
+        report.cache
+    );
+    let cal = ReferenceCalibration::load(assets().join("opencv/leuven_calibration.ron")).unwrap();
+    let g = &report.geometry;
+    let FocalEstimate::Recovered { focal, .. } = g.focal else {
+        panic!("focal length not recovered: {:?}", g.focal);
+    };
+    // Within 7 % (the gallery shows -5.4 %; the lens is not a pinhole, see
+    // tests/registration.rs), and the environment's cameras use it.
+    let rel = focal / cal.intrinsics1.focal - 1.0;
+    assert!(
+        rel.abs() < 0.07,
+        "focal {focal} against {}",
+        cal.intrinsics1.focal
+    );
+    let cameras = built.environment.reference_cameras();
+    assert!((cameras[0].intrinsics.focal - focal).abs() < 1e-9 * focal);
+    let reference = cal.pose.unwrap();
+    let rot = rotation_angle_deg(&g.pose.rotation, &reference.rotation);
+    let tra = translation_angle_deg(g.pose.translation, reference.translation);
+    assert!(
+        rot < 2.5 && tra < 2.0,
+        "rotation {rot} deg, translation {tra} deg"
+    );
+    // Camera 2 of the layer is that pose at the scene's baseline of 1.
+    let c2 = cameras[1].center() - cameras[0].center();
+    assert!((c2.length() - 1.0).abs() < 1e-6, "{c2}");
+    // A view between the two photographs has no empty pixel.
+    let (pixels, empty) = render_path_frame(&scene, &built, scene.frame_count() / 4);
+    assert_eq!(empty, 0, "{empty} of {pixels} pixels empty");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_figure5_photographs_scene_registers_with_the_gallerys_match_share_from_a_cold_cache() {
+    // What the gallery claims for assets/figure5_photos.ron (docs/FIGURES.md, Figure 5 from
+    // the photographs): about three quarters of the pixels with a reliable match and F from
+    // almost all its samples; both models drawn, and the path's views have no empty pixel.
+    let (dir, scene) = bundled_scene_cold(
+        "figure5_photos.ron",
+        &[
+            "motorcycle/left.png",
+            "motorcycle/right.png",
+            "models/caffeine.glb",
+            "models/BoxTextured.glb",
+        ],
+    );
+    let built = scene.build_environment().unwrap();
+    assert!(built.failures.is_empty(), "{:?}", built.failures);
+    assert_eq!(built.registrations.len(), 1);
+    let report = &built.registrations[0].report;
+    assert!(
+        matches!(report.cache, CacheStatus::Written(_)),
+        "{:?}",
+        report.cache
+    );
+    let g = &report.geometry;
+    assert!(report.reliable_share > 0.7, "{}", report.reliable_share);
+    assert!(g.inliers > 4000, "{} inliers", g.inliers);
+    assert!(
+        g.inliers as f64 > 0.95 * g.samples as f64,
+        "{} of {}",
+        g.inliers,
+        g.samples
+    );
+    assert!(g.sampson_rms < 0.3, "{}", g.sampson_rms);
+    // The calibration is given, so the layer's cameras are the given ones.
+    assert!(
+        matches!(g.focal, FocalEstimate::Known { .. }),
+        "{:?}",
+        g.focal
+    );
+    for frame in [0, scene.frame_count() / 4, scene.frame_count() / 2] {
+        let (pixels, empty) = render_path_frame(&scene, &built, frame);
+        assert_eq!(empty, 0, "frame {frame}: {empty} of {pixels} pixels empty");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
