@@ -52,7 +52,7 @@ mod pyramid;
 mod reference;
 
 use crate::frame::{Frame, LayerId, NO_LAYER};
-use crate::parallel::task_pool;
+use crate::parallel::{task_count, task_pool};
 use pyramid::{BoxRect, Cell, Pyramid};
 pub use reference::complete_reference;
 
@@ -103,14 +103,18 @@ pub struct CompletionFill {
     runs: Vec<Run>,
     /// Union-find over runs, then each run's hole.
     parent: Vec<u32>,
+    /// Each run's nearest kept depth (see [`CompletionFill::cut_holes`]).
+    run_cut: Vec<f32>,
     holes: Vec<Hole>,
     /// Runs grouped by hole: `by_hole[start[h]..start[h + 1]]`.
     by_hole: Vec<u32>,
     start: Vec<u32>,
     /// One pyramid and one result list per task.
     tasks: Vec<Task>,
-    /// The pyramid of a hole too large for one task, shared by all for the sampling.
-    big: Pyramid,
+    /// The pyramids of the holes too large for one task, shared by all for the sampling.
+    bigs: Vec<Pyramid>,
+    /// The holes whose box held a sample.
+    holes_filled: Vec<u32>,
     /// Every pixel completed by the last [`CompletionFill::fill`], row-major.
     completed: Vec<u32>,
 }
@@ -145,12 +149,12 @@ impl Holes<'_> {
     fn build(&self, frame: &Frame, hole: usize, pyramid: &mut Pyramid) -> bool {
         let rect = box_of(&self.holes[hole], self.w, self.h);
         let floor = floor_of(self.holes[hole].cut, self.tolerance);
-        let pixels = self.runs_of(hole).iter().flat_map(|&r| {
+        let runs = self.runs_of(hole).iter().map(|&r| {
             let run = self.runs[r as usize];
             let (y, x0) = (run.y as usize - rect.y, run.x0 as usize - rect.x);
-            (x0..x0 + run.len as usize).map(move |x| (x, y))
+            (y, x0, x0 + run.len as usize)
         });
-        pyramid.build(frame, rect, floor, self.tolerance, pixels)
+        pyramid.build(frame, rect, floor, self.tolerance, runs)
     }
 
     /// The values of the pixels of `runs` (runs of hole `hole`, whose pyramid is built).
@@ -305,6 +309,7 @@ impl CompletionFill {
             t.found.clear();
             t.filled.clear();
         }
+        self.holes_filled.clear();
         // A hole larger than a task's share is built on its own and sampled by every task;
         // the others are shared out whole, in consecutive groups of about a share each.
         let share = self.todo.len().div_ceil(pieces).max(1);
@@ -337,7 +342,12 @@ impl CompletionFill {
             tolerance,
         };
         let ctx = &ctx;
-        task_pool().scope(|scope| {
+        if self.bigs.len() < big.len() {
+            self.bigs.resize_with(big.len(), Pyramid::default);
+        }
+        // The small holes and the large holes' pyramids at once; then the large holes'
+        // pixels, each hole's runs shared among all tasks.
+        let built = task_pool().scope(|scope| {
             for (group, task) in groups.into_iter().zip(self.tasks.iter_mut()) {
                 scope.spawn(async move {
                     for &hole in group {
@@ -346,31 +356,32 @@ impl CompletionFill {
                             task.filled.push(hole as u32);
                         }
                     }
+                    None
                 });
             }
+            for (&hole, pyramid) in big.iter().zip(self.bigs.iter_mut()) {
+                scope.spawn(async move { Some(ctx.build(frame, hole, pyramid)) });
+            }
         });
-        let mut big_filled = Vec::new();
-        for hole in big {
-            if !ctx.build(frame, hole, &mut self.big) {
+        let built = built.into_iter().flatten();
+        for ((&hole, pyramid), ok) in big.iter().zip(&self.bigs).zip(built) {
+            if !ok {
                 continue;
             }
-            big_filled.push(hole);
             let mine = ctx.runs_of(hole);
-            let pyramid = &self.big;
             let per = mine.len().div_ceil(pieces).max(1);
             task_pool().scope(|scope| {
                 for (part, task) in mine.chunks(per).zip(self.tasks.iter_mut()) {
                     scope.spawn(async move { ctx.sample(hole, part, pyramid, &mut task.found) });
                 }
             });
-        }
-        for hole in big_filled {
-            self.holes[hole].filled = true;
+            self.holes_filled.push(hole as u32);
         }
         for t in &self.tasks {
-            for &hole in &t.filled {
-                self.holes[hole as usize].filled = true;
-            }
+            self.holes_filled.extend_from_slice(&t.filled);
+        }
+        for &hole in &self.holes_filled {
+            self.holes[hole as usize].filled = true;
         }
     }
 
@@ -507,21 +518,34 @@ impl CompletionFill {
                 self.down[i + w]
             };
         }
-        for (r, run) in self.runs.iter().enumerate() {
-            let (y, x0) = (run.y as usize, run.x0 as usize);
-            let x1 = x0 + run.len as usize;
-            let left = if x0 > 0 {
-                (y * w + x0 - 1) as u32
-            } else {
-                NONE
-            };
-            let right = if x1 < w { (y * w + x1) as u32 } else { NONE };
-            let hole = &mut self.holes[self.parent[r] as usize];
-            for x in x0..x1 {
-                let i = y * w + x;
-                let z = kept_nearest(frame, [left, right, self.up[i], self.down[i]], tolerance);
-                hole.cut = hole.cut.min(z);
+        // Each run's nearest kept depth, runs shared among the tasks; then each hole's.
+        self.run_cut.clear();
+        self.run_cut.resize(self.runs.len(), f32::INFINITY);
+        let (up, down) = (&self.up[..], &self.down[..]);
+        let per = self.runs.len().div_ceil(task_count(self.runs.len())).max(1);
+        task_pool().scope(|scope| {
+            for (runs, cuts) in self.runs.chunks(per).zip(self.run_cut.chunks_mut(per)) {
+                scope.spawn(async move {
+                    for (run, cut) in runs.iter().zip(cuts) {
+                        let (y, x0) = (run.y as usize, run.x0 as usize);
+                        let x1 = x0 + run.len as usize;
+                        let left = if x0 > 0 {
+                            (y * w + x0 - 1) as u32
+                        } else {
+                            NONE
+                        };
+                        let right = if x1 < w { (y * w + x1) as u32 } else { NONE };
+                        for i in y * w + x0..y * w + x1 {
+                            let z = kept_nearest(frame, [left, right, up[i], down[i]], tolerance);
+                            *cut = cut.min(z);
+                        }
+                    }
+                });
             }
+        });
+        for (r, &cut) in self.run_cut.iter().enumerate() {
+            let hole = &mut self.holes[self.parent[r] as usize];
+            hole.cut = hole.cut.min(cut);
         }
     }
 }

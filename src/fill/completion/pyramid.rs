@@ -195,8 +195,9 @@ struct Source<'a> {
 }
 
 impl Pyramid {
-    /// Computes, for the pixels `pixels` of the box `rect` of `frame` (box coordinates), every
-    /// cell their fill reads, samples nearer than `floor` left out. Returns false when the box
+    /// Computes, for the pixels of the box `rect` of `frame` given as runs `(y, x0, x1)` along
+    /// rows (box coordinates, `x0..x1`), every cell their fill reads, samples nearer than
+    /// `floor` left out. Returns false when the box
     /// holds no sample (nothing to fill from); then [`Pyramid::sample`] must not be called.
     pub fn build(
         &mut self,
@@ -204,7 +205,7 @@ impl Pyramid {
         rect: BoxRect,
         floor: f32,
         tolerance: f32,
-        pixels: impl Iterator<Item = (usize, usize)>,
+        runs: impl Iterator<Item = (usize, usize, usize)>,
     ) -> bool {
         self.next_epoch();
         let epoch = self.epoch;
@@ -234,9 +235,20 @@ impl Pyramid {
             floor,
             tolerance,
         };
-        // The level-1 cells the pixels read.
-        for (x, y) in pixels {
-            need_taps(&mut self.levels[0], epoch, x, y);
+        // The level-1 cells the pixels read: for a run, the cells between its ends' taps on
+        // the two rows its row reads.
+        for (y, x0, x1) in runs {
+            let l = &mut self.levels[0];
+            let (c0, c1) = (taps(x0, l.w)[0].0, taps(x1 - 1, l.w)[1].0);
+            for (cy, _) in taps(y, l.h) {
+                for cx in c0..=c1 {
+                    let c = cy * l.w + cx;
+                    if l.needed[c] != epoch {
+                        l.needed[c] = epoch;
+                        l.list.push(c as u32);
+                    }
+                }
+            }
         }
         // Up: pull every listed cell; the invalid ones list the cells they read one level up.
         let mut j = 0;
