@@ -442,6 +442,8 @@ impl ViewRenderer {
 
     /// [`ViewRenderer::render`] with the transfer maps given (for example from the trilinear
     /// tensor, [`TransferMap::from_tensor`]); `maps[i]` carries `references[i]` into the view.
+    /// Every reference is transferred ([`RenderSettings::references`] does not apply: there is
+    /// no virtual camera to score them against).
     pub fn render_with_maps(
         &mut self,
         references: &[&ReferenceView],
@@ -450,6 +452,9 @@ impl ViewRenderer {
         height: u32,
         settings: &RenderSettings,
     ) -> Result<&RenderedView> {
+        // Every reference given is used: the maps fix them (no selection, no angular merge).
+        self.selected.clear();
+        self.selected.extend(0..references.len());
         self.render_maps_inner(references, maps, width, height, settings)?;
         self.finish(settings);
         Ok(&self.out)

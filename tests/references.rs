@@ -163,6 +163,14 @@ fn the_renderer_transfers_only_the_selected_references() {
     assert_eq!(r.selected(), &[1]);
     r.render(&all, &view, W, H, &s(9)).unwrap();
     assert_eq!(r.selected(), &[0, 1, 2, 3]);
+    // Given maps, every reference is used, whatever the count.
+    let maps: Vec<TransferMap> = refs
+        .iter()
+        .map(|x| TransferMap::new(&x.camera, &view).unwrap())
+        .collect();
+    let out = r.render_with_maps(&all, &maps, W, H, &s(1)).unwrap();
+    assert_eq!(out.stats.references, 4);
+    assert_eq!(r.selected(), &[0, 1, 2, 3]);
     let e = r.render(&all, &view, W, H, &s(0)).unwrap_err();
     assert!(e.to_string().contains("references.count"), "{e}");
 }
