@@ -23,8 +23,11 @@ use crate::placement::Placement;
 /// same pixels without copying them.
 #[derive(Clone, Debug)]
 pub enum LayerSource {
-    /// Reference views with depth in the layer's own frame: a depth image (one view), an image
-    /// pair with correspondence (two), one frame of a video.
+    /// Reference views with depth in the layer's own frame: a depth image (one view or more),
+    /// an image pair with correspondence (two), one frame of a video. Any number of views, no
+    /// two from one point ([`check_cameras`](crate::references::check_cameras)); a layer is
+    /// drawn into each reference viewpoint from the two of its views nearest to that viewpoint
+    /// (the default [`ReferenceSettings`](crate::references::ReferenceSettings)).
     Views(Arc<[ReferenceView]>),
     /// A cut-out image with a depth profile.
     CutOut(Arc<CutOut>),
