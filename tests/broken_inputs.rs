@@ -739,6 +739,33 @@ fn a_jpeg_that_panics_its_decoder_is_an_error_naming_the_file() {
     let _ = decode_color(&bytes, &path);
 }
 
+#[test]
+fn a_gltf_image_without_a_source_is_a_bad_file() {
+    // The fuzz finding kept in tests/fuzz_regressions/gltf: the image's `bufferView` misspelt,
+    // and the same with the mimeType a buffer view needs removed instead.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions/gltf");
+    let bytes = std::fs::read(root.join("image-without-a-source.glb")).unwrap();
+    let path = Path::new("box.glb");
+    let e = Model::from_slice(&bytes, Path::new(""), path).unwrap_err();
+    assert_eq!(
+        bad_file(&e),
+        (path, "image 0 has neither a uri nor a bufferView")
+    );
+    // Same length, so the GLB's chunk lengths still hold.
+    let (from, to): (&[u8], &[u8]) = (
+        b"\"bufferVIew\":3,\"mimeType\"",
+        b"\"bufferView\":3,\"mimeTYpe\"",
+    );
+    let at = bytes.windows(from.len()).position(|w| w == from).unwrap();
+    let mut fixed = bytes.clone();
+    fixed[at..at + to.len()].copy_from_slice(to);
+    let e = Model::from_slice(&fixed, Path::new(""), path).unwrap_err();
+    assert_eq!(
+        bad_file(&e),
+        (path, "image 0 is in a bufferView but has no mimeType")
+    );
+}
+
 #[path = "../fuzz/src/targets.rs"]
 mod fuzz_targets;
 

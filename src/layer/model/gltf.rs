@@ -49,8 +49,26 @@ impl<'a> Loader<'a> {
             warnings: Vec::new(),
             baked: 0,
         };
+        loader.check_images(&gltf.document)?;
         loader.load_buffers(&gltf.document, gltf.blob.as_deref())?;
         loader.load(&gltf.document)
+    }
+
+    /// Fails unless every image has a source as glTF 2.0 requires (a `uri`, or a `bufferView`
+    /// with its `mimeType`): the gltf crate's `Image::source` unwraps them, and its validation
+    /// lets both through (found by the fuzz target `gltf`).
+    fn check_images(&self, doc: &::gltf::Document) -> Result<()> {
+        for (i, image) in doc.as_json().images.iter().enumerate() {
+            let problem = match (&image.buffer_view, &image.uri) {
+                (Some(_), _) if image.mime_type.is_none() => {
+                    "is in a bufferView but has no mimeType"
+                }
+                (None, None) => "has neither a uri nor a bufferView",
+                _ => continue,
+            };
+            return Err(self.bad(format!("image {i} {problem}")));
+        }
+        Ok(())
     }
 
     fn bad(&self, reason: impl Into<String>) -> IbrError {
