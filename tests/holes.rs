@@ -4,6 +4,7 @@ mod ibr_scenes;
 
 use bevy_layered_ibr::frame::NO_LAYER;
 use bevy_layered_ibr::holes::{HoleKind, HoleMap, classify};
+use bevy_layered_ibr::parallel::set_serial;
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use bevy_layered_ibr::vision::*;
 use glam::{DVec2, DVec3};
@@ -915,6 +916,80 @@ fn classify_equals_the_plain_reference_on_mosaics() {
         for holes in [3, 5, 6, 7] {
             let f = mosaic(w, h, holes, (w + holes) as u64);
             assert_like_reference(&f, &mut m, 2, &format!("mosaic {w}x{h} holes {holes}/8"));
+        }
+    }
+}
+
+/// Resets [`set_serial`] when dropped, so that a failing assertion does not leave the other tests
+/// of this binary on one thread.
+struct SerialGuard;
+
+impl Drop for SerialGuard {
+    fn drop(&mut self) {
+        set_serial(false);
+    }
+}
+
+/// [`assert_like_reference`] with the bands on the compute pool, then on the calling thread
+/// alone ([`set_serial`]): the bands of the scan and of the labelling join the same way on
+/// either.
+fn assert_like_reference_both_ways(f: &Frame, m: &mut HoleMap, margin: u16, what: &str) {
+    let _guard = SerialGuard;
+    for serial in [false, true] {
+        set_serial(serial);
+        assert_like_reference(f, m, margin, &format!("{what}, serial {serial}"));
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(16))]
+    #[test]
+    fn classify_equals_the_plain_reference_on_one_thread_and_on_the_pool(
+        w in 520u32..700, h in 505u32..560, seed in 0u64..u64::MAX, margin in 0u16..6,
+    ) {
+        let mut m = HoleMap::new();
+        let f = random_frame(w, h, seed);
+        assert_like_reference_both_ways(&f, &mut m, margin, &format!("{w}x{h} seed {seed}"));
+    }
+}
+
+/// The frames the bundled scenes' transfer leaves along their camera paths at 1280x720 (every
+/// fill off, so the frame is the classification's input): real cracks of magnified layers,
+/// disocclusions between twelve cut-outs and the exterior beyond the references, classified
+/// on the pool and on one thread like the plain reference.
+#[test]
+fn classify_equals_the_plain_reference_on_the_scenes_frames() {
+    use bevy_layered_ibr::scene::SceneDescription;
+    use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill};
+    let (w, h) = (1280, 720);
+    for name in ["twelve_layers.ron", "motorcycle.ron"] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("assets")
+            .join(name);
+        let desc = SceneDescription::load(&path).unwrap();
+        let env = desc.build_environment().unwrap().environment;
+        let mut settings = desc.output_settings().view_settings();
+        settings.render.intralayer_fill = false;
+        settings.render.crack_fill = false;
+        settings.render.completion = false;
+        settings.interlayer = InterlayerFill::Off;
+        settings.extend_unseen = false;
+        let margin = settings.render.exterior_margin;
+        let bg = env.reference_cameras()[0];
+        let k = desc
+            .camera_path
+            .intrinsics_for((w, h), &bg.intrinsics, env.reference_size());
+        let count = desc.frame_count().max(1);
+        let mut renderer = EnvironmentRenderer::new();
+        let mut m = HoleMap::new();
+        for frame in [0, count / 2, count - 1] {
+            let cam = Camera::new(k, desc.camera_path.pose_at(frame).compose(&bg.pose));
+            let out = renderer.render(&env, &cam, w, h, &settings).unwrap();
+            let f = out.frame.clone();
+            // The renderer classified this very frame: the test sees real holes.
+            assert!(out.holes.counts().total() > 0, "{name} frame {frame}");
+            assert_like_reference_both_ways(&f, &mut m, margin, &format!("{name} frame {frame}"));
+            assert_eq!(m.counts(), out.holes.counts(), "{name} frame {frame}");
         }
     }
 }

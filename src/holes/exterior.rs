@@ -177,65 +177,63 @@ pub(super) fn exterior(g: Grid, map: &mut HoleMap) {
 /// joins it (the first such neighbour's, decided on the labelling before any pixel moves);
 /// crack components left empty go, and the pixel lists, bounds and counts follow.
 ///
-/// Cost: the crack pixels' neighbours, then only the components that lost or gained a pixel
-/// are listed again (their pixels filtered and merged with the tips they gain, bounds and
-/// largest distance recomputed); the others' lists are copied, and relabelled where an emptied
-/// component before them shifts their index.
-pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
+/// Cost: the tips are found a band of rows at a time on the pool (each band's hole pixels in
+/// row-major order, reading only the labels: what a pixel joins does not depend on the others),
+/// then only the components that lost or gained a pixel are listed again (their pixels
+/// filtered and merged with the tips they gain, bounds and largest distance recomputed); the
+/// others' lists are copied, and relabelled where an emptied component before them shifts
+/// their index.
+pub(super) fn join_tips(g: Grid, map: &mut HoleMap, bands: usize) {
     if map.counts.interlayer == 0 {
         return;
+    }
+    {
+        let HoleMap {
+            label,
+            components,
+            bands: band_list,
+            ..
+        } = map;
+        let (label, components) = (&label[..], &components[..]);
+        let list = &mut band_list[..bands];
+        if bands == 1 {
+            for band in list.iter_mut() {
+                band_tips(g, label, components, band);
+            }
+        } else {
+            task_pool().scope(|scope| {
+                for band in list.iter_mut() {
+                    scope.spawn(async move { band_tips(g, label, components, band) });
+                }
+            });
+        }
     }
     let HoleMap {
         label,
         distance,
         components,
         pixels,
-        frontier: tips,
         keys,
         moved,
         changed,
-        parent: into,
         offsets: remap,
         counts,
+        bands: band_list,
         ..
     } = map;
-    tips.clear();
-    into.clear();
-    for c in components.iter().filter(|c| c.crack) {
-        for &p in &pixels[c.pixels.0 as usize..c.pixels.1 as usize] {
-            let mut target = None;
-            // Its own component (a crack's, intralayer) is most neighbours: no lookup for it.
-            let own = label[p as usize];
-            g.each_neighbour(p, |q| {
-                let l = label[q];
-                if target.is_none()
-                    && l != own
-                    && l < CRACK
-                    && components[l as usize].kind == HoleKind::Interlayer
-                {
-                    target = Some(l);
-                }
-            });
-            if let Some(t) = target {
-                tips.push(p);
-                into.push(t);
-            }
-        }
-    }
-    if tips.is_empty() {
-        return;
-    }
     // The tips by joining component, then pixel (row-major), for the merges below.
     keys.clear();
-    keys.extend(
-        tips.iter()
-            .zip(into.iter())
-            .map(|(&p, &t)| (t as u64) << 32 | p as u64),
-    );
+    for band in &band_list[..bands] {
+        keys.extend_from_slice(&band.tips);
+    }
+    if keys.is_empty() {
+        return;
+    }
     keys.sort_unstable();
     changed.clear();
     changed.resize(components.len(), false);
-    for (&p, &t) in tips.iter().zip(into.iter()) {
+    for &key in keys.iter() {
+        let (t, p) = ((key >> 32) as u32, key as u32);
         let from = label[p as usize] as usize;
         label[p as usize] = t;
         components[from].pixel_count -= 1;
@@ -243,8 +241,8 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
         changed[from] = true;
         changed[t as usize] = true;
     }
-    counts.intralayer -= tips.len();
-    counts.interlayer += tips.len();
+    counts.intralayer -= keys.len();
+    counts.interlayer += keys.len();
     // New component indices, without the emptied ones.
     remap.clear();
     let mut kept = 0u32;
@@ -316,4 +314,31 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap) {
     }
     components.truncate(slot);
     std::mem::swap(pixels, moved);
+}
+
+/// [`join_tips`] for one band: the crack pixels among its hole pixels that have an interlayer
+/// component among their 8-neighbours, as `(joined component << 32) | pixel` in `band.tips`.
+fn band_tips(g: Grid, label: &[u32], components: &[HoleComponent], band: &mut Band) {
+    band.tips.clear();
+    for &p in &band.holes {
+        let own = label[p as usize];
+        if !components.get(own as usize).is_some_and(|c| c.crack) {
+            continue;
+        }
+        let mut target = None;
+        // Its own component (a crack's, intralayer) is most neighbours: no lookup for it.
+        g.each_neighbour(p, |q| {
+            let l = label[q];
+            if target.is_none()
+                && l != own
+                && l < CRACK
+                && components[l as usize].kind == HoleKind::Interlayer
+            {
+                target = Some(l);
+            }
+        });
+        if let Some(t) = target {
+            band.tips.push((t as u64) << 32 | p as u64);
+        }
+    }
 }

@@ -218,6 +218,8 @@ struct Band {
     far: Vec<u32>,
     rim: Vec<u32>,
     runs: Vec<Run>,
+    /// Its crack pixels that join an interlayer component (see [`join_tips`]).
+    tips: Vec<u64>,
     /// The hole bits of rows `y - 2..=y + 2` around the row being scanned (see [`row_bits`]).
     bits: [Vec<u32>; 5],
 }
@@ -663,5 +665,5 @@ pub fn classify(frame: &Frame, map: &mut HoleMap) {
     // 4. Components: 8-connected pixels of one class (exterior, the cracks of one layer, the
     // rest), labelled on runs; then the crack pixels next to interlayer components join them.
     label_components(frame, g, map, per, bands);
-    join_tips(g, map);
+    join_tips(g, map, bands);
 }
