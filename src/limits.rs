@@ -204,6 +204,11 @@ impl FileAccess {
             // Missing (or unreadable): nothing is read through it; the reader says why.
             return Ok(());
         };
+        self.check_real(naming, base, file, &real)
+    }
+
+    /// Fails when `real` (a path with every link resolved) is in none of the allowed folders.
+    fn check_real(&self, naming: &Path, base: &Path, file: &Path, real: &Path) -> Result<()> {
         let folder = if base.as_os_str().is_empty() {
             Path::new(".")
         } else {
@@ -223,6 +228,35 @@ impl FileAccess {
                 folder.display()
             ),
         ))
+    }
+}
+
+impl FileAccess {
+    /// Fails, as [`FileAccess::resolve`] does for a link, when the file `opened` (opened by the
+    /// path `resolve` gave for `file`) is not inside the allowed folders: the check of the
+    /// path and the open are two steps, and a symbolic link swapped in between would be
+    /// followed by the open. On Linux the opened file's own path (`/proc/self/fd`) is checked,
+    /// so what is read is what was allowed; elsewhere only the path was checked.
+    pub fn confine_opened(
+        &self,
+        naming: &Path,
+        base: &Path,
+        file: &Path,
+        opened: &std::fs::File,
+    ) -> Result<()> {
+        if self.absolute {
+            return Ok(());
+        }
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            let link = PathBuf::from(format!("/proc/self/fd/{}", opened.as_raw_fd()));
+            if let Ok(real) = std::fs::read_link(&link) {
+                return self.check_real(naming, base, file, &real);
+            }
+        }
+        let _ = (naming, base, file, opened);
+        Ok(())
     }
 }
 
@@ -255,7 +289,12 @@ pub fn normalize(path: &Path) -> PathBuf {
 /// open handle, so a FIFO put in its place in between cannot block either. At most
 /// `max_bytes + 1` bytes are read, so a file that grows while it is read cannot exhaust memory.
 pub fn read_regular_file(path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
-    let file = open_regular_file(path, max_bytes)?;
+    read_opened_file(open_regular_file(path, max_bytes)?, path, max_bytes)
+}
+
+/// Reads a file [`open_regular_file`] opened from `path`, at most `max_bytes` (see
+/// [`read_regular_file`]).
+pub fn read_opened_file(file: std::fs::File, path: &Path, max_bytes: u64) -> Result<Vec<u8>> {
     let len = file.metadata().map_err(|e| IbrError::io(path, e))?.len();
     let mut bytes = Vec::with_capacity(len.min(max_bytes) as usize);
     file.take(max_bytes.saturating_add(1))

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::error::Result;
-use crate::limits::read_regular_file;
+use crate::limits::{open_regular_file, read_opened_file};
 
 use super::*;
 
@@ -39,7 +39,14 @@ pub struct SceneDirectory;
 impl SceneFiles for SceneDirectory {
     fn read(&mut self, scene: &SceneDescription, file: &Path) -> Result<(Vec<u8>, PathBuf)> {
         let path = scene.resolve_checked(file)?;
-        let bytes = read_regular_file(&path, scene.limits.file_bytes)?;
+        let max = scene.limits.file_bytes;
+        // Checked again once open: a link swapped in after the check is not read.
+        let opened = open_regular_file(&path, max)?;
+        scene
+            .limits
+            .files
+            .confine_opened(&scene.source_path, &scene.base_dir, file, &opened)?;
+        let bytes = read_opened_file(opened, &path, max)?;
         Ok((bytes, path))
     }
 

@@ -361,3 +361,43 @@ fn the_plugin_loader_reads_under_the_limits_and_only_regular_files_inside_the_fo
     assert!(e.contains("file_bytes") && e.contains("scene.ron"), "{e}");
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+#[test]
+fn the_opened_file_is_checked_not_only_its_path() {
+    // A link swapped in between the path's check and the open would be followed by the open:
+    // the opened file's own path is checked too (on Linux, where /proc shows it).
+    let dir = scratch("opened");
+    let inside = dir.join("scene");
+    std::fs::create_dir_all(&inside).unwrap();
+    std::fs::write(inside.join("a.png"), b"inside").unwrap();
+    std::fs::write(dir.join("outside.png"), b"outside").unwrap();
+    let access = FileAccess::default();
+    let naming = inside.join("s.ron");
+    let file = Path::new("a.png");
+    let ok = std::fs::File::open(inside.join("a.png")).unwrap();
+    assert!(access.confine_opened(&naming, &inside, file, &ok).is_ok());
+    // As if a.png had been swapped for a link to ../outside.png after the check.
+    let swapped = std::fs::File::open(dir.join("outside.png")).unwrap();
+    if cfg!(target_os = "linux") {
+        let e = access
+            .confine_opened(&naming, &inside, file, &swapped)
+            .unwrap_err();
+        let (path, reason) = bad_file(&e);
+        assert_eq!(path, naming.as_path());
+        assert!(
+            reason.contains(&canonical(&dir.join("outside.png")).display().to_string()),
+            "{reason}"
+        );
+        // Allowed once its folder is.
+        let roots = FileAccess {
+            roots: vec![dir.clone()],
+            absolute: false,
+        };
+        assert!(
+            roots
+                .confine_opened(&naming, &inside, file, &swapped)
+                .is_ok()
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
