@@ -17,7 +17,7 @@
 //!    pixel of the hole keeps this way is the hole's *cut*: samples nearer than the cut (beyond
 //!    the tolerance) are in front of everything the hole shows (the silhouette beside a
 //!    disocclusion) and take no part in its fill.
-//! 2. **A 2-D fill from that side** ([`pyramid`]): a pull-push pyramid over the hole's
+//! 2. **A 2-D fill from that side** (the `pyramid` module): a pull-push pyramid over the hole's
 //!    bounding box widened by [`MARGIN`] pixels, with the box's covered pixels at or beyond the
 //!    cut as samples. Pull halves the box level by level, each coarse cell the mean of its
 //!    children on the farthest surface among them; push gives each empty cell, coarsest level
