@@ -208,7 +208,8 @@ pub(super) fn self_calibration(g: &mut Gallery, repeats: usize) -> Result<(), Er
          the registration placed it, then from there: compare it with the second photograph). Only\n\
          the pixels with a reliable match have a depth (the share is in the table below: the\n\
          pair's wide baseline and 25 degrees of rotation leave much of it unmatched); what\n\
-         completion fills from the farther side shows as streaks.",
+         completion fills from the farther side shows as a blur of the matched pixels\n\
+         around it, blocky where they are sparse.",
         frames[0], frames[1], size.0, size.1
     );
     g.picture(
