@@ -43,7 +43,9 @@
 //! over its runs, and computes only the pyramid cells the hole's pixels read (a cell of level
 //! `k` where the level below is still empty there, with the cells under it): a hole's box is
 //! never scanned whole. The holes are shared out among the tasks of
-//! [`crate::parallel::task_pool`]. No per-frame clearing of a frame-sized buffer: the per-pixel
+//! [`crate::parallel::task_pool`]; a hole of more pixels than a task's share has its pyramid
+//! built level by level with each level's cells cut into bands on the pool, the same values
+//! as on one thread. No per-frame clearing of a frame-sized buffer: the per-pixel
 //! candidate arrays are written before they are read, at empty pixels only.
 //! [`complete_reference`] is the plain version (flood fill, walks along the four directions,
 //! every level of each pyramid built whole, one thread) the fast one is tested against.
@@ -145,8 +147,9 @@ impl Holes<'_> {
         &self.by_hole[self.start[hole] as usize..self.start[hole + 1] as usize]
     }
 
-    /// Builds hole `hole`'s pyramid; false when its box holds no sample.
-    fn build(&self, frame: &Frame, hole: usize, pyramid: &mut Pyramid) -> bool {
+    /// Builds hole `hole`'s pyramid, on the calling thread or (`parallel`, outside any task
+    /// of the pool) level by level on the pool; false when its box holds no sample.
+    fn build(&self, frame: &Frame, hole: usize, pyramid: &mut Pyramid, parallel: bool) -> bool {
         let rect = box_of(&self.holes[hole], self.w, self.h);
         let floor = floor_of(self.holes[hole].cut, self.tolerance);
         let runs = self.runs_of(hole).iter().map(|&r| {
@@ -154,7 +157,11 @@ impl Holes<'_> {
             let (y, x0) = (run.y as usize - rect.y, run.x0 as usize - rect.x);
             (y, x0, x0 + run.len as usize)
         });
-        pyramid.build(frame, rect, floor, self.tolerance, runs)
+        if parallel {
+            pyramid.build_parallel(frame, rect, floor, self.tolerance, runs)
+        } else {
+            pyramid.build(frame, rect, floor, self.tolerance, runs)
+        }
     }
 
     /// The values of the pixels of `runs` (runs of hole `hole`, whose pyramid is built).
@@ -345,29 +352,26 @@ impl CompletionFill {
         if self.bigs.len() < big.len() {
             self.bigs.resize_with(big.len(), Pyramid::default);
         }
-        // The small holes and the large holes' pyramids at once; then the large holes'
-        // pixels, each hole's runs shared among all tasks.
-        let built = task_pool().scope(|scope| {
+        // The small holes, a group per task; then each large hole's pyramid, level by level
+        // on the pool (one thread building it alone was most of the fill's time), and its
+        // pixels, its runs shared among all tasks.
+        task_pool().scope(|scope| {
             for (group, task) in groups.into_iter().zip(self.tasks.iter_mut()) {
                 scope.spawn(async move {
                     for &hole in group {
-                        if ctx.build(frame, hole, &mut task.pyramid) {
+                        if ctx.build(frame, hole, &mut task.pyramid, false) {
                             ctx.sample(hole, ctx.runs_of(hole), &task.pyramid, &mut task.found);
                             task.filled.push(hole as u32);
                         }
                     }
-                    None
                 });
             }
-            for (&hole, pyramid) in big.iter().zip(self.bigs.iter_mut()) {
-                scope.spawn(async move { Some(ctx.build(frame, hole, pyramid)) });
-            }
         });
-        let built = built.into_iter().flatten();
-        for ((&hole, pyramid), ok) in big.iter().zip(&self.bigs).zip(built) {
-            if !ok {
+        for (&hole, pyramid) in big.iter().zip(self.bigs.iter_mut()) {
+            if !ctx.build(frame, hole, pyramid, true) {
                 continue;
             }
+            let pyramid = &*pyramid;
             let mine = ctx.runs_of(hole);
             let per = mine.len().div_ceil(pieces).max(1);
             task_pool().scope(|scope| {

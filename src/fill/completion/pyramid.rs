@@ -10,6 +10,7 @@
 //! computed ([`Pyramid`]).
 
 use crate::frame::{Frame, LayerId, NO_LAYER};
+use crate::parallel::{task_count, task_pool};
 
 /// One cell of a level: the mean colour and depth of the samples it stands for, the layer of
 /// its first farthest one, and whether it stands for any sample.
@@ -167,6 +168,8 @@ struct Level {
     needed: Vec<u32>,
     /// The cells the push needs at this level (listed once each).
     list: Vec<u32>,
+    /// [`Pyramid::build_parallel`]'s cells to pull at this level in the current step.
+    todo: Vec<u32>,
 }
 
 /// The pyramid of one hole's box, computed only where the hole needs it.
@@ -183,6 +186,36 @@ pub(super) struct Pyramid {
     used: usize,
     /// The number of the current hole (never 0, so fresh stamps never match).
     epoch: u32,
+    /// [`Pyramid::build_parallel`]'s values of one level's `todo` or `list`, in their order.
+    vals: Vec<Cell>,
+}
+
+/// Below this many cells a level's step of [`Pyramid::build_parallel`] runs on the calling
+/// thread: a scope's start costs more than the cells.
+const MIN_PARALLEL_CELLS: usize = 2048;
+
+/// `vals[t] = value(items[t])` for every `t`, cut into bands on the task pool when `items` is
+/// long enough. Each value depends on its item alone, so the cut changes no bit.
+fn compute(items: &[u32], vals: &mut Vec<Cell>, value: impl Fn(usize) -> Cell + Sync) {
+    vals.clear();
+    vals.resize(items.len(), Cell::default());
+    if items.len() < MIN_PARALLEL_CELLS {
+        for (v, &c) in vals.iter_mut().zip(items) {
+            *v = value(c as usize);
+        }
+        return;
+    }
+    let per = items.len().div_ceil(task_count(items.len()));
+    let value = &value;
+    task_pool().scope(|scope| {
+        for (part, out) in items.chunks(per).zip(vals.chunks_mut(per)) {
+            scope.spawn(async move {
+                for (v, &c) in out.iter_mut().zip(part) {
+                    *v = value(c as usize);
+                }
+            });
+        }
+    });
 }
 
 /// What a pull reads: the frame's box and the depth below which samples are left out.
@@ -207,49 +240,16 @@ impl Pyramid {
         tolerance: f32,
         runs: impl Iterator<Item = (usize, usize, usize)>,
     ) -> bool {
-        self.next_epoch();
-        let epoch = self.epoch;
-        self.used = 0;
-        let (mut w, mut h) = (rect.w, rect.h);
-        while w > 1 || h > 1 {
-            (w, h) = (w.div_ceil(2), h.div_ceil(2));
-            if self.levels.len() <= self.used {
-                self.levels.push(Level::default());
-            }
-            let l = &mut self.levels[self.used];
-            (l.w, l.h) = (w, h);
-            if l.cells.len() < w * h {
-                l.cells.resize(w * h, Cell::default());
-                l.pulled.resize(w * h, 0);
-                l.needed.resize(w * h, 0);
-            }
-            l.list.clear();
-            self.used += 1;
-        }
-        if self.used == 0 {
+        if !self.start(rect, runs) {
             return false;
         }
+        let epoch = self.epoch;
         let src = Source {
             frame,
             rect,
             floor,
             tolerance,
         };
-        // The level-1 cells the pixels read: for a run, the cells between its ends' taps on
-        // the two rows its row reads.
-        for (y, x0, x1) in runs {
-            let l = &mut self.levels[0];
-            let (c0, c1) = (taps(x0, l.w)[0].0, taps(x1 - 1, l.w)[1].0);
-            for (cy, _) in taps(y, l.h) {
-                for cx in c0..=c1 {
-                    let c = cy * l.w + cx;
-                    if l.needed[c] != epoch {
-                        l.needed[c] = epoch;
-                        l.list.push(c as u32);
-                    }
-                }
-            }
-        }
         // Up: pull every listed cell; the invalid ones list the cells they read one level up.
         let mut j = 0;
         loop {
@@ -284,6 +284,164 @@ impl Pyramid {
                 if !fine.cells[c].valid {
                     let (x, y) = (c % fine.w, c / fine.w);
                     fine.cells[c] = interpolate(&coarse.cells, coarse.w, coarse.h, x, y, tol);
+                }
+            }
+        }
+        true
+    }
+
+    /// As [`Pyramid::build`], with each level's cells cut into bands on the task pool: the
+    /// same cells get the same values (each is a function of the cells under it alone), for a
+    /// hole large enough that one thread building its pyramid would leave the others idle.
+    /// Call it outside any task of the pool.
+    pub fn build_parallel(
+        &mut self,
+        frame: &Frame,
+        rect: BoxRect,
+        floor: f32,
+        tolerance: f32,
+        runs: impl Iterator<Item = (usize, usize, usize)>,
+    ) -> bool {
+        if !self.start(rect, runs) {
+            return false;
+        }
+        let epoch = self.epoch;
+        // Up, level by level as in `build`; but where `build` pulls the cells under a listed
+        // cell by recursion, here they are first listed, level by level down (`todo`), then
+        // pulled bottom up, each level's at once.
+        let mut j = 0;
+        loop {
+            for l in &mut self.levels[..j] {
+                l.todo.clear();
+            }
+            let top = &mut self.levels[j];
+            top.todo.clear();
+            for &c in &top.list {
+                if top.pulled[c as usize] != epoch {
+                    top.pulled[c as usize] = epoch;
+                    top.todo.push(c);
+                }
+            }
+            for i in (1..=j).rev() {
+                let (below, here) = self.levels.split_at_mut(i);
+                let (below, here) = (&mut below[i - 1], &here[0]);
+                for &c in &here.todo {
+                    let (x, y) = (c as usize % here.w, c as usize / here.w);
+                    for cy in 2 * y..(2 * y + 2).min(below.h) {
+                        for cx in 2 * x..(2 * x + 2).min(below.w) {
+                            let b = cy * below.w + cx;
+                            if below.pulled[b] != epoch {
+                                below.pulled[b] = epoch;
+                                below.todo.push(b as u32);
+                            }
+                        }
+                    }
+                }
+            }
+            for i in 0..=j {
+                let (below, here) = self.levels.split_at_mut(i);
+                let here = &mut here[0];
+                // Level i + 1 from level i, whose cells lie 2^i pixels apart.
+                let tol = level_tolerance(tolerance, i);
+                let hw = here.w;
+                if i == 0 {
+                    let fw = frame.width() as usize;
+                    compute(&here.todo, &mut self.vals, |c| {
+                        pull_cell(
+                            |x, y| Cell::from_frame(frame, (rect.y + y) * fw + rect.x + x, floor),
+                            rect.w,
+                            rect.h,
+                            c % hw,
+                            c / hw,
+                            tol,
+                        )
+                    });
+                } else {
+                    let b = &below[i - 1];
+                    compute(&here.todo, &mut self.vals, |c| {
+                        pull_cell(|x, y| b.cells[y * b.w + x], b.w, b.h, c % hw, c / hw, tol)
+                    });
+                }
+                for (&c, &v) in here.todo.iter().zip(&self.vals) {
+                    here.cells[c as usize] = v;
+                }
+            }
+            let mut any_invalid = false;
+            for t in 0..self.levels[j].list.len() {
+                let c = self.levels[j].list[t] as usize;
+                if !self.levels[j].cells[c].valid {
+                    if j + 1 >= self.used {
+                        // The top cell is empty: no sample in the whole box.
+                        return false;
+                    }
+                    any_invalid = true;
+                    let (x, y) = (c % self.levels[j].w, c / self.levels[j].w);
+                    need_taps(&mut self.levels[j + 1], epoch, x, y);
+                }
+            }
+            if !any_invalid {
+                break;
+            }
+            j += 1;
+        }
+        // Down, as in `build`, each level's listed cells at once.
+        for k in (0..j).rev() {
+            let (fine, coarse) = self.levels.split_at_mut(k + 1);
+            let (fine, coarse) = (&mut fine[k], &coarse[0]);
+            let tol = level_tolerance(tolerance, k + 2);
+            let cells = &fine.cells;
+            let fw = fine.w;
+            compute(&fine.list, &mut self.vals, |c| {
+                if cells[c].valid {
+                    cells[c]
+                } else {
+                    interpolate(&coarse.cells, coarse.w, coarse.h, c % fw, c / fw, tol)
+                }
+            });
+            for (&c, &v) in fine.list.iter().zip(&self.vals) {
+                fine.cells[c as usize] = v;
+            }
+        }
+        true
+    }
+
+    /// Starts a hole: a new epoch, the levels sized for `rect`, and level 1's list: the cells
+    /// the pixels of `runs` read. False when the box is a single pixel (no level).
+    fn start(&mut self, rect: BoxRect, runs: impl Iterator<Item = (usize, usize, usize)>) -> bool {
+        self.next_epoch();
+        let epoch = self.epoch;
+        self.used = 0;
+        let (mut w, mut h) = (rect.w, rect.h);
+        while w > 1 || h > 1 {
+            (w, h) = (w.div_ceil(2), h.div_ceil(2));
+            if self.levels.len() <= self.used {
+                self.levels.push(Level::default());
+            }
+            let l = &mut self.levels[self.used];
+            (l.w, l.h) = (w, h);
+            if l.cells.len() < w * h {
+                l.cells.resize(w * h, Cell::default());
+                l.pulled.resize(w * h, 0);
+                l.needed.resize(w * h, 0);
+            }
+            l.list.clear();
+            self.used += 1;
+        }
+        if self.used == 0 {
+            return false;
+        }
+        // The level-1 cells the pixels read: for a run, the cells between its ends' taps on
+        // the two rows its row reads.
+        for (y, x0, x1) in runs {
+            let l = &mut self.levels[0];
+            let (c0, c1) = (taps(x0, l.w)[0].0, taps(x1 - 1, l.w)[1].0);
+            for (cy, _) in taps(y, l.h) {
+                for cx in c0..=c1 {
+                    let c = cy * l.w + cx;
+                    if l.needed[c] != epoch {
+                        l.needed[c] = epoch;
+                        l.list.push(c as u32);
+                    }
                 }
             }
         }
@@ -367,6 +525,61 @@ fn pull(levels: &mut [Level], j: usize, x: usize, y: usize, src: &Source, epoch:
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_banded_build_gives_every_cell_the_one_thread_value() {
+        // Sparse samples on two surfaces (1 pixel in 40), so the push climbs several levels,
+        // in a box large enough that level 1's list is cut into bands.
+        let (w, h) = (240usize, 180usize);
+        let mut f = Frame::new(w as u32, h as u32).unwrap();
+        let mut s = 9u64;
+        for i in 0..w * h {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            if s.is_multiple_of(40) {
+                let layer = ((s >> 8) % 2) as LayerId;
+                f.color[i] = [(s >> 16) as u8, (s >> 24) as u8, (s >> 32) as u8, 255];
+                f.depth[i] = 1.0 + 3.0 * layer as f32 + (s >> 40) as f32 / (1u64 << 24) as f32;
+                f.layer[i] = layer;
+            }
+        }
+        let rect = BoxRect { x: 0, y: 0, w, h };
+        // Every empty pixel, as runs along rows.
+        let mut runs = Vec::new();
+        for y in 0..h {
+            let mut x = 0;
+            while x < w {
+                if f.layer[y * w + x] != NO_LAYER {
+                    x += 1;
+                    continue;
+                }
+                let x0 = x;
+                while x < w && f.layer[y * w + x] == NO_LAYER {
+                    x += 1;
+                }
+                runs.push((y, x0, x));
+            }
+        }
+        let (mut one, mut banded) = (Pyramid::default(), Pyramid::default());
+        assert!(one.build(&f, rect, 0.0, 0.05, runs.iter().copied()));
+        assert!(banded.build_parallel(&f, rect, 0.0, 0.05, runs.iter().copied()));
+        assert!(banded.levels[0].list.len() >= MIN_PARALLEL_CELLS);
+        assert!(!banded.levels[2].list.is_empty(), "the push reads level 3");
+        for &(y, x0, x1) in &runs {
+            for x in x0..x1 {
+                let (a, b) = (one.sample(x, y, 0.05), banded.sample(x, y, 0.05));
+                assert!(a.valid, "({x}, {y}) filled");
+                assert_eq!(
+                    a.color.map(f32::to_bits),
+                    b.color.map(f32::to_bits),
+                    "({x}, {y})"
+                );
+                assert_eq!(a.depth.to_bits(), b.depth.to_bits(), "({x}, {y})");
+                assert_eq!(a.layer, b.layer, "({x}, {y})");
+            }
+        }
+    }
 
     #[test]
     fn taps_interpolate_a_linear_ramp_exactly_inside() {
