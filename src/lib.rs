@@ -5,12 +5,12 @@
 //!
 //! A scene is made of independent *layers*: a photo pair of a static scene with dense
 //! correspondence, a cut-out image with a depth profile, a frame-indexable matted video, or a 3-D
-//! model. The first layer is the *background*; its two reference viewpoints are where every layer
-//! is drawn into a *cached composite*. Novel views come from that composite by pixel transfer with
+//! model. The first layer is the *background*; its reference viewpoints (two for an image pair, or
+//! any number of views with depth) are where every layer is drawn into a *cached composite*. Novel views come from that composite by pixel transfer with
 //! the trilinear tensor; the holes left behind are classified as *intralayer* (filled by Elliptical
 //! Weighted Average interpolation) or *interlayer* (filled from the original layers).
 //!
-//! The numerical core ([`camera`], [`geometry`], [`layer`], [`transfer`], [`holes`], [`fill`], [`composite`], [`view`]) knows nothing of Bevy's
+//! The numerical core ([`camera`], [`geometry`], [`layer`], [`transfer`], [`holes`], [`fill`], [`composite`], [`references`], [`view`]) knows nothing of Bevy's
 //! ECS and can be used on its own; [`vision`] glob-imports it. A Bevy app imports [`prelude`]
 //! beside Bevy's own.
 //!

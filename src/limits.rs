@@ -45,6 +45,9 @@ pub struct Limits {
     pub scene_bytes: u64,
     /// Layers in one scene (default 1024).
     pub scene_layers: u64,
+    /// Reference views of one layer, view 1 included (default 64): every pair of them is
+    /// compared for coincident cameras, and each is a whole image with its depth.
+    pub layer_views: u64,
     /// Pixels of one rendered view (default 7680 x 4320, 8K UHD).
     pub output_pixels: u64,
     /// Frames of a camera path (default 10 million).
@@ -74,6 +77,7 @@ impl Default for Limits {
             scene_pixels: 256 << 20,
             scene_bytes: 6 << 30,
             scene_layers: 1024,
+            layer_views: 64,
             output_pixels: 7680 * 4320,
             path_frames: 10_000_000,
             gltf_vertices: 16 << 20,

@@ -384,7 +384,8 @@ impl ViewRenderer {
                 Ok(m) => maps.push(m),
                 Err(e) => {
                     self.sources = maps;
-                    let n = self.selected.get(i).copied().unwrap_or(i);
+                    // Views are numbered from 1 in every message, as the scene numbers them.
+                    let n = self.selected.get(i).copied().unwrap_or(i) + 1;
                     return Err(IbrError::Invalid(format!("reference view {n}: {e}")));
                 }
             }

@@ -529,6 +529,42 @@ fn a_scene_lists_any_number_of_views_and_round_trips() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+#[test]
+fn a_layer_with_more_views_than_the_limit_is_refused_before_any_file_is_read() {
+    // Every pair of a layer's views is compared for coincident cameras and each is a whole
+    // image: a scene listing thousands of views must stop at the limit, naming it.
+    let (dir, _, views) = four_views("view-limit");
+    let text = scene_with_views(&views);
+    let limits = bevy_layered_ibr::limits::Limits {
+        layer_views: 3,
+        ..Default::default()
+    };
+    let e = SceneDescription::parse_with(&text, "many.ron", &dir, &limits)
+        .and_then(|s| s.validate())
+        .expect_err("4 views over a limit of 3")
+        .to_string();
+    assert!(
+        e.contains("layer_views") && e.contains("reference views") && e.contains("many.ron"),
+        "{e}"
+    );
+    // At the limit it loads.
+    let limits = bevy_layered_ibr::limits::Limits {
+        layer_views: 4,
+        ..Default::default()
+    };
+    let scene = SceneDescription::parse_with(&text, "many.ron", &dir, &limits).unwrap();
+    assert_eq!(
+        scene
+            .build_environment()
+            .unwrap()
+            .environment
+            .reference_cameras()
+            .len(),
+        4
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The flat environment of `refs` with every camera moved so that `origin` is the world origin.
 fn scene_environment_in_memory(refs: &[ReferenceView], origin: DVec3) -> Environment {
     let moved: Vec<ReferenceView> = refs

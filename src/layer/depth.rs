@@ -180,7 +180,7 @@ impl DepthLayer {
         mesh: &MeshSettings,
     ) -> Result<ReferenceView> {
         camera.validate()?;
-        if (camera.center() - self.camera.center()).length() < 1e-12 {
+        if crate::references::coincident(&[self.camera, *camera]).is_some() {
             return Err(IbrError::Degenerate(
                 "the second reference camera is at the centre of the first one".into(),
             ));
@@ -211,7 +211,7 @@ impl DepthLayer {
         id: LayerId,
     ) -> Result<ReferenceView> {
         camera.validate()?;
-        if (camera.center() - self.camera.center()).length() < 1e-12 {
+        if crate::references::coincident(&[self.camera, *camera]).is_some() {
             return Err(IbrError::Degenerate(
                 "the second reference camera is at the centre of the first one".into(),
             ));

@@ -1,6 +1,6 @@
 //! Layer kinds and the reference views they produce.
 //!
-//! Every layer ends up as one or two [`ReferenceView`](crate::frame::ReferenceView)s: a
+//! Every layer ends up as one or more [`ReferenceView`](crate::frame::ReferenceView)s: a
 //! calibrated camera, the colour it saw and the metric depth of each covered pixel, tagged with
 //! the layer's id. [`depth::DepthLayer`] builds them from one image with a depth or disparity
 //! map, [`correspondence::CorrespondenceLayer`] from an image pair with dense correspondence, and

@@ -67,7 +67,7 @@ pub struct BuiltLayer {
     pub name: String,
     /// Its id (its index in the scene; 0 is the background).
     pub id: LayerId,
-    /// One or two reference views in the layer's own frame, covered pixels tagged `id`.
+    /// Its reference views (one or more) in the layer's own frame, covered pixels tagged `id`.
     pub views: Vec<ReferenceView>,
     /// For a depth-image layer, per view, how many pixels have a measured, carried or inferred
     /// depth ([`crate::layer::occlusion::Confidence`]); empty for other kinds.

@@ -156,6 +156,13 @@ impl SceneDescription {
                 mesh,
                 ..
             } => {
+                Limits::check(
+                    &self.source_path,
+                    "the number of reference views of the layer",
+                    "layer_views",
+                    1 + u64::from(second_view.is_some()) + views.len() as u64,
+                    self.limits.layer_views,
+                )?;
                 super::views::validate_views(second_view, views, intrinsics, depth)?;
                 check_intrinsics("intrinsics", intrinsics)?;
                 encoding(depth.scale, depth.invalid).validate()?;

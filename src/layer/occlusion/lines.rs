@@ -1,13 +1,14 @@
 //! The occlusion rule along general epipolar lines (an unrectified pair) in one pass per line.
 //!
 //! The plain rule ([`super::by_marching`]) marches from every pixel to its two neighbours, so
-//! its cost is the gaps' length per pixel: seconds per megapixel on a mostly invalid map. Here
+//! its cost is the gaps' length per pixel, large on a mostly invalid map. Here
 //! the image is covered by a family of epipolar lines (through the epipole, or parallel when it
 //! is at infinity) spaced under a pixel apart wherever they cross the image, each pixel belongs
 //! to the line nearest its centre, and each line that has pixels is walked once through every
 //! pixel it crosses: each run of invalid pixels finds its two valid neighbours (and their
 //! surfaces' slopes) once for all its pixels, as [`super::by_rows`] does for rows. The cost is
-//! the total length of the lines, a few times the pixel count, whatever the gaps.
+//! the total length of the lines that hold pixels to fill, whatever the gaps; for an epipole
+//! far outside the image only the lines that cross it are kept.
 //!
 //! A pixel's line passes within 0.35 pixels of its centre, turned from the pixel's own
 //! epipolar line by under `0.35 / farthest corner distance` radians; a walk visits the digital
@@ -32,6 +33,29 @@ enum Family {
     Parallel { d: DVec2, s0: f64, count: usize },
     /// Lines through `e` at angles `j * step` (in `[0, pi)`: a line and its reverse are one).
     Through { e: DVec2, step: f64, count: usize },
+    /// Lines through a far epipole `e` at angles `a0 + j * step`, only over the angles under
+    /// which the image is seen from `e`: the whole half-turn would need a number of lines that
+    /// grows with the epipole's distance (billions for a camera moved almost purely sideways).
+    Span {
+        e: DVec2,
+        a0: f64,
+        step: f64,
+        count: usize,
+    },
+}
+
+/// Above this many lines over the half-turn the family keeps only the lines that cross the
+/// image ([`Family::Span`]); below it, the half-turn costs little and needs no angle bounds.
+const HALF_TURN_LINES: usize = 1 << 20;
+
+/// `a` wrapped into `(-pi, pi]`.
+fn wrap_angle(a: f64) -> f64 {
+    let t = a.rem_euclid(std::f64::consts::TAU);
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
 }
 
 impl Family {
@@ -59,7 +83,28 @@ impl Family {
                     .max(1.0);
                 // Angles SPACING / far apart (or closer): at most SPACING apart at the farthest
                 // corner, closer everywhere else.
-                let count = (std::f64::consts::PI * far / SPACING).ceil() as usize;
+                let half_turn = (std::f64::consts::PI * far / SPACING).ceil();
+                if half_turn > HALF_TURN_LINES as f64 {
+                    // So far an epipole is outside the image (the image is at most a few
+                    // thousand pixels across): the image is seen from it under an angle below
+                    // a half-turn, measured from the direction to the image's centre.
+                    let centre = DVec2::new(w as f64, h as f64) * 0.5 - e;
+                    let mid = centre.y.atan2(centre.x);
+                    let (lo, hi) = corners.iter().fold((f64::MAX, f64::MIN), |(lo, hi), c| {
+                        let v = *c - e;
+                        let a = wrap_angle(v.y.atan2(v.x) - mid);
+                        (lo.min(a), hi.max(a))
+                    });
+                    let step = SPACING / far;
+                    let count = (((hi - lo) / step).ceil() as usize).saturating_add(1);
+                    return Family::Span {
+                        e,
+                        a0: mid + lo,
+                        step,
+                        count,
+                    };
+                }
+                let count = half_turn as usize;
                 Family::Through {
                     e,
                     step: std::f64::consts::PI / count as f64,
@@ -71,7 +116,9 @@ impl Family {
 
     fn count(&self) -> usize {
         match *self {
-            Family::Parallel { count, .. } | Family::Through { count, .. } => count,
+            Family::Parallel { count, .. }
+            | Family::Through { count, .. }
+            | Family::Span { count, .. } => count,
         }
     }
 
@@ -90,6 +137,11 @@ impl Family {
                 let angle = v.y.atan2(v.x).rem_euclid(std::f64::consts::PI);
                 Some((angle / step).round() as usize % count)
             }
+            Family::Span { e, a0, step, count } => {
+                let v = c - e;
+                let j = (wrap_angle(v.y.atan2(v.x) - a0) / step).round();
+                Some((j.max(0.0) as usize).min(count - 1))
+            }
         }
     }
 
@@ -99,6 +151,10 @@ impl Family {
             Family::Parallel { d, s0, .. } => (d.perp() * (s0 + j as f64 * SPACING), d),
             Family::Through { e, step, .. } => {
                 let a = j as f64 * step;
+                (e, DVec2::new(a.cos(), a.sin()))
+            }
+            Family::Span { e, a0, step, .. } => {
+                let a = a0 + j as f64 * step;
                 (e, DVec2::new(a.cos(), a.sin()))
             }
         }
@@ -412,6 +468,68 @@ mod tests {
                 let tol = (gx + gy) / 0.2;
                 assert!(rel.abs() <= tol, "{lines:?} pixel {i}: {z} vs {}", truth[i]);
             }
+        }
+    }
+
+    #[test]
+    fn a_far_epipole_keeps_only_the_lines_that_cross_the_image_and_agrees_with_the_march() {
+        // An epipole a billion pixels away (a camera moved almost purely sideways) would need
+        // billions of lines over the half-turn; the family keeps the ones that cross the image
+        // (about its diagonal over the spacing), and the pass still agrees with the march.
+        let (w, h) = (83usize, 61usize);
+        let far = [
+            DVec2::new(41.5, -1e9),
+            DVec2::new(3e8, 2e8),
+            DVec2::new(-5e8, 30.0),
+        ];
+        for e in far {
+            let family = Family::new(EpipolarLines::Through(e), w, h);
+            assert!(matches!(family, Family::Span { .. }), "{e}");
+            let diagonal = ((w * w + h * h) as f64).sqrt();
+            assert!(
+                family.count() as f64 <= diagonal / SPACING + 2.0,
+                "{e}: {} lines",
+                family.count()
+            );
+        }
+        let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
+        for keep in [0.5, 0.1] {
+            let (mut pixels, mut filled, mut close, mut extra) = (0usize, 0, 0, 0);
+            for _ in 0..3 {
+                let (depth, has_color) = random_map(w, h, keep, &mut next);
+                let valid: Vec<bool> = depth.iter().map(|&z| z.is_finite() && z > 0.0).collect();
+                for e in far {
+                    let lines = EpipolarLines::Through(e);
+                    let ln = 1.05f64.ln();
+                    let fast = by_lines(&depth, &valid, w, h, &has_color, lines, ln);
+                    let plain = by_marching(&depth, &valid, w, h, &has_color, lines, ln);
+                    let mut reference = vec![None; w * h];
+                    for &(i, z) in &plain {
+                        reference[i] = Some(z);
+                    }
+                    pixels += plain.len();
+                    for (i, f) in fast {
+                        match reference[i] {
+                            Some(z) => {
+                                filled += 1;
+                                close += usize::from((f / z - 1.0).abs() < 0.05);
+                            }
+                            None => extra += 1,
+                        }
+                    }
+                }
+            }
+            let share = |k: usize| k as f64 / pixels.max(1) as f64;
+            eprintln!(
+                "far epipoles, keep {keep}: {pixels} pixels, filled {:.4}, within 5 % {:.4}, \
+                 {extra} more",
+                share(filled),
+                share(close)
+            );
+            assert!(pixels > 0);
+            assert!(share(filled) >= 0.99, "keep {keep}: {}", share(filled));
+            assert!(share(close) >= 0.74, "keep {keep}: {}", share(close));
+            assert!(share(extra) <= 0.005, "keep {keep}: {extra}");
         }
     }
 
