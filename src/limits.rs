@@ -240,7 +240,9 @@ impl FileAccess {
     /// path `resolve` gave for `file`) is not inside the allowed folders: the check of the
     /// path and the open are two steps, and a symbolic link swapped in between would be
     /// followed by the open. On Linux the opened file's own path (`/proc/self/fd`) is checked,
-    /// so what is read is what was allowed; elsewhere only the path was checked.
+    /// so what is read is what was allowed; on other Unix systems, or where `/proc` cannot be
+    /// read, the path is resolved again and must lead inside to the very file that was opened
+    /// (same device and inode); elsewhere only the path was checked.
     pub fn confine_opened(
         &self,
         naming: &Path,
@@ -259,7 +261,51 @@ impl FileAccess {
                 return self.check_real(naming, base, file, &real);
             }
         }
-        let _ = (naming, base, file, opened);
+        #[cfg(unix)]
+        {
+            self.confine_by_inode(naming, base, file, opened)
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = (naming, base, file, opened);
+            Ok(())
+        }
+    }
+
+    /// The check of [`FileAccess::confine_opened`] without `/proc`: the path, resolved now,
+    /// must be inside the allowed folders and name the file that was opened.
+    #[cfg(unix)]
+    fn confine_by_inode(
+        &self,
+        naming: &Path,
+        base: &Path,
+        file: &Path,
+        opened: &std::fs::File,
+    ) -> Result<()> {
+        use std::os::unix::fs::MetadataExt;
+        let path = if file.is_absolute() {
+            file.to_path_buf()
+        } else {
+            base.join(file)
+        };
+        let changed = || {
+            IbrError::bad_file(
+                naming,
+                format!(
+                    "{} changed between its check and its open (a link swapped in?)",
+                    file.display()
+                ),
+            )
+        };
+        let real = std::fs::canonicalize(&path).map_err(|_| changed())?;
+        self.check_real(naming, base, file, &real)?;
+        let (now, held) = (
+            std::fs::metadata(&real).map_err(|_| changed())?,
+            opened.metadata().map_err(|_| changed())?,
+        );
+        if (now.dev(), now.ino()) != (held.dev(), held.ino()) {
+            return Err(changed());
+        }
         Ok(())
     }
 }
@@ -389,6 +435,42 @@ fn special_kind(_ft: &std::fs::FileType) -> &'static str {
 
 #[cfg(test)]
 mod tests {
+    #[cfg(unix)]
+    #[test]
+    fn without_proc_the_opened_file_must_be_the_one_the_path_names_now() {
+        let dir = std::env::temp_dir().join(format!("ibr-limits-inode-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let inside = dir.join("scene");
+        std::fs::create_dir_all(&inside).unwrap();
+        std::fs::write(inside.join("a.png"), b"inside").unwrap();
+        std::fs::write(inside.join("b.png"), b"other").unwrap();
+        std::fs::write(dir.join("outside.png"), b"outside").unwrap();
+        let access = FileAccess::default();
+        let naming = inside.join("s.ron");
+        let file = Path::new("a.png");
+        let ok = std::fs::File::open(inside.join("a.png")).unwrap();
+        assert!(access.confine_by_inode(&naming, &inside, file, &ok).is_ok());
+        // A handle to another file (outside, or inside but not the one named) is refused.
+        for other in [dir.join("outside.png"), inside.join("b.png")] {
+            let swapped = std::fs::File::open(&other).unwrap();
+            let e = access
+                .confine_by_inode(&naming, &inside, file, &swapped)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("changed between its check and its open"), "{e}");
+            assert!(e.contains("s.ron"), "{e}");
+        }
+        // A name that now leads outside through a link is refused by the folder check.
+        std::os::unix::fs::symlink(dir.join("outside.png"), inside.join("c.png")).unwrap();
+        let through = std::fs::File::open(inside.join("c.png")).unwrap();
+        let e = access
+            .confine_by_inode(&naming, &inside, Path::new("c.png"), &through)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("outside the folder"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     use super::*;
 
     #[test]
