@@ -6,7 +6,7 @@
 //! each hot kernel is compiled twice, the second time with the x86-64-v3 features enabled, and
 //! the wider copy runs when the CPU reports those features. Both copies are the same source:
 //! Rust does not contract `a * b + c` into a fused multiply-add on its own, so they round
-//! alike and produce the same bits (`tests/transfer.rs` checks the renders agree).
+//! alike and produce the same bits (`tests/pipeline/transfer.rs` checks the renders agree).
 //!
 //! On other architectures, or with `RUSTFLAGS="-C target-cpu=..."` that already enables the
 //! features, the one copy built runs.

@@ -31,7 +31,7 @@ pub fn task_pool() -> &'static TaskPool {
 
 /// Runs every later stage on the calling thread only (`true`) or on Bevy's compute pool again
 /// (`false`, the default). Process-wide; the renders give the same pixels either way
-/// (`tests/environment.rs`, `serial_and_parallel_renders_agree`, checks it).
+/// (`tests/pipeline/environment.rs`, `serial_and_parallel_renders_agree`, checks it).
 pub fn set_serial(serial: bool) {
     SERIAL.store(serial, Ordering::Relaxed);
 }

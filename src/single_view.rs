@@ -58,7 +58,7 @@ pub struct RenderSettings {
     /// crack ([`fill::crack`](crate::fill::crack)) before the EWA fills the other intralayer
     /// holes: a speed option.
     /// Off by default: every intralayer hole goes to the EWA, as in the paper, which resamples
-    /// the reference and is the more accurate (`tests/transfer.rs`,
+    /// the reference and is the more accurate (`tests/pipeline/transfer.rs`,
     /// `the_crack_fill_closes_the_cracks_and_leaves_the_rest_to_the_ewa`, measures both on a
     /// textured surface seen magnified against the exact render), but costs a kernel
     /// per pixel where the crack fill costs a few operations, and where a view magnifies most

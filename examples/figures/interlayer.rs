@@ -147,7 +147,7 @@ pub(super) fn figure4(g: &mut Gallery, repeats: usize) -> Result<(), Error> {
          Against an exact render, on a ray-cast layered scene (a textured slanted plane and two\n\
          cut-out cards, both references ray-cast), the\n\
          test `inverse_mapping_into_the_layers_own_views_scores_within_a_db_of_the_forward_fill`\n\
-         (`tests/environment.rs`, `cargo test --release --test environment -- --nocapture`)\n\
+         (`tests/pipeline/environment.rs`, `cargo test --release --test pipeline environment:: -- --nocapture`)\n\
          scores the disoccluded pixels of two views; it asserts (d) within 1 dB of (b).",
         fps(seconds[0]),
         fps(seconds[1]),

@@ -2,7 +2,7 @@
 //! and check what it returned. A reader may fail (with an `IbrError`); it must not panic, hang or
 //! allocate past the limits, and what it accepts must be within them.
 //!
-//! This file is shared: the fuzz crate runs it, and `tests/broken_inputs.rs` includes it to run
+//! This file is shared: the fuzz crate runs it, and `tests/inputs/broken_inputs.rs` includes it to run
 //! every regression input kept in `tests/fuzz_regressions/` through the same target.
 
 use std::path::Path;

@@ -43,7 +43,7 @@
 //! all four lie on the anchor's surface (else the Gaussian sum runs). That is the interpolation
 //! of an exact-geometry oracle resampling the reference, and a quarter of the taps, and on
 //! magnified textures closer to the exact render than the Gaussian
-//! (`tests/transfer.rs`, `magnified_holes_are_the_bilinear_interpolation_at_their_preimage`).
+//! (`tests/pipeline/transfer.rs`, `magnified_holes_are_the_bilinear_interpolation_at_their_preimage`).
 //!
 //! When the surface behind the hole is not in the reference (a disocclusion inside one layer:
 //! the taps around `u` lie on another surface and carry less than
@@ -67,7 +67,7 @@ use crate::transfer::{ForwardTransfer, TransferMap, ceil_i32, floor_i32};
 /// The defaults (`V_r = 0.2`, `V_h = 0.1`) are smaller than the unit variances of EWA splatting:
 /// here the kernel reconstructs the reference inside holes rather than anti-aliasing a
 /// minified image; on smooth textures the cracks they fill stay close to bilinear resampling,
-/// where unit-sized variances blur them (`tests/transfer.rs` measures the fill against the
+/// where unit-sized variances blur them (`tests/pipeline/transfer.rs` measures the fill against the
 /// exact render).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
@@ -603,7 +603,7 @@ impl Ctx<'_> {
         let depth_at_u = (k.c0.z * u.x + k.c1.z * u.y + k.c2.z + rho_u * k.b4.z) / rho_u;
         if !(depth_at_u > 0.0 && depth_at_u.is_finite()) {
             // The local plane passes behind the view's camera there (a surface seen edge-on):
-            // no preimage that the view can show (found by tests/invariants.rs).
+            // no preimage that the view can show (found by tests/pipeline/invariants.rs).
             return Err(false);
         }
         let depth_at_u = || depth_at_u;

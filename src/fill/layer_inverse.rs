@@ -80,7 +80,7 @@ pub fn fill_inverse_layers(
 
 /// [`fill_inverse_layers`] testing every covered sample of every view for every hole pixel
 /// instead of walking the epipolar lines: the plain reference the walk is tested against
-/// (`tests/environment.rs`).
+/// (`tests/pipeline/environment.rs`).
 #[doc(hidden)]
 pub fn fill_inverse_layers_everywhere(
     frame: &mut Frame,

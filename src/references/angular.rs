@@ -28,7 +28,7 @@ const MIN_ANGLE: f64 = 1e-9;
 /// The weight of a reference whose ray to a surface point makes `angle` (radians) with the
 /// view's ray to it: `1 / angle`. Two references at angles `a` and `b` mix as `b / (a + b)`
 /// and `a / (a + b)`: for a view on the line between them, about in proportion to how near it
-/// is to each (`tests/references.rs`, `angular_weighting_blends_two_references_that_see_one_surface`).
+/// is to each (`tests/pipeline/references.rs`, `angular_weighting_blends_two_references_that_see_one_surface`).
 pub fn angular_weight(angle: f64) -> f64 {
     1.0 / angle.abs().max(MIN_ANGLE)
 }

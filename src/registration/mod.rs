@@ -25,7 +25,7 @@
 //!
 //! # Accuracy
 //!
-//! `tests/registration.rs` measures it against ground truth and prints the figures:
+//! `tests/inputs/registration.rs` measures it against ground truth and prints the figures:
 //! `motorcycle_disparity_and_view_synthesis_against_ground_truth` (Middlebury's disparity, and
 //! the right view synthesised from the recovered correspondence against the one from the ground
 //! truth), `leuven_focal_length_pose_and_f_against_the_calibration` (focal length, pose and `F`

@@ -67,7 +67,7 @@
 //! closes most of them itself: a reference cell (a pixel's square to the next column and row)
 //! whose four corners lie on one surface is drawn over every target pixel centre its image
 //! covers, with the bilinear colour at that centre's preimage, which is the colour the EWA's tent
-//! would give the crack (`tests/transfer.rs`: within a level of the bilinear interpolation at
+//! would give the crack (`tests/pipeline/transfer.rs`: within a level of the bilinear interpolation at
 //! the exact preimage, and as close to the exact render as the hole-filled view, 2 dB closer
 //! beside silhouettes). Cells across a silhouette are not drawn, and their holes are classified
 //! and filled as the paper has it.

@@ -121,7 +121,7 @@ const FORWARD_CHUNK: usize = 1024;
 /// view holding a hole pixel, which few do; the lists of all layers and references are
 /// transferred together, cut into one range per task of the pool. The footprints are then
 /// written in list order, in one pass. The result is the same bits as
-/// [`fill_forward_reference`], one plain pass over the lists (`tests/environment.rs`).
+/// [`fill_forward_reference`], one plain pass over the lists (`tests/pipeline/environment.rs`).
 pub fn fill_forward(
     frame: &mut Frame,
     hole: &[bool],

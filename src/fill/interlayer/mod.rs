@@ -133,7 +133,7 @@ fn spread((p, z): (DVec2, f64), neighbours: [Option<(DVec2, f64)>; 2]) -> Option
 /// rectangle holding the layer's unexposed samples in that reference (layers that hide nothing
 /// there are skipped); hole pixels are searched in parallel bands on the task pool. The walk
 /// visits the same line pixels as a walk over the layer's whole drawing, so the result is the
-/// same ([`fill_inverse_unrestricted`], `tests/environment.rs`).
+/// same ([`fill_inverse_unrestricted`], `tests/pipeline/environment.rs`).
 pub fn fill_inverse(
     frame: &mut Frame,
     hole: &[bool],

@@ -171,7 +171,7 @@ impl Model {
             ::gltf::Gltf::from_slice_without_validation(bytes).map_err(invalid)?;
         let json = document.into_json();
         // gltf-json 1.4's validation indexes the accessors with a primitive's POSITION index
-        // unchecked (a panic, found by tests/broken_inputs.rs): check it before validating.
+        // unchecked (a panic, found by tests/inputs/broken_inputs.rs): check it before validating.
         for (m, mesh) in json.meshes.iter().enumerate() {
             for (p, prim) in mesh.primitives.iter().enumerate() {
                 for (semantic, index) in &prim.attributes {

@@ -101,7 +101,7 @@ fn edits() -> impl Strategy<Value = (Vec<(usize, u8)>, usize)> {
 
 proptest! {
     // 400 cases a target in `cargo test`; a longer run:
-    // BROKEN_INPUT_CASES=20000 cargo test --release --test broken_inputs mutated
+    // BROKEN_INPUT_CASES=20000 cargo test --release --test inputs broken_inputs::mutated
     #![proptest_config(ProptestConfig::with_cases(
         std::env::var("BROKEN_INPUT_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(400)
     ))]

@@ -19,6 +19,8 @@ use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, 
 use bevy_layered_ibr::vision::*;
 use glam::{DMat3, DQuat, DVec2, DVec3};
 
+use crate::support::PoolTurn;
+
 // ---------------------------------------------------------------------------------------------
 // The scene: the exact ray-caster's, every layer textured in one channel of its own.
 
@@ -2109,14 +2111,15 @@ fn serial_and_parallel_renders_agree() {
     ] {
         let s = settings(method, fill);
         let mut r = EnvironmentRenderer::new();
+        let turn = PoolTurn::take();
         let pooled = r.render(&env, &cam, W, H, &s).unwrap();
         let (frame, holes) = (pooled.frame.clone(), pooled.holes.clone());
-        bevy_layered_ibr::parallel::set_serial(true);
+        turn.set_serial(true);
         let mut one = EnvironmentRenderer::new();
         let serial = one
             .render(&env, &cam, W, H, &s)
             .map(|v| (v.frame.clone(), v.holes.clone()));
-        bevy_layered_ibr::parallel::set_serial(false);
+        drop(turn);
         let (sf, sh) = serial.unwrap();
         assert!(sf == frame, "{method:?} {fill:?}");
         assert!(
@@ -2430,10 +2433,11 @@ fn the_fast_forward_fill_equals_the_plain_pass() {
             .collect();
         for mask in [&holes, &with_covered] {
             for serial in [false, true] {
-                bevy_layered_ibr::parallel::set_serial(serial);
+                let turn = PoolTurn::take();
+                turn.set_serial(serial);
                 let (mut a, mut b) = (out.frame.clone(), out.frame.clone());
                 let sa = fill_forward(&mut a, mask, &cam, env.composite(), &drawings, &mut scratch);
-                bevy_layered_ibr::parallel::set_serial(false);
+                drop(turn);
                 let sa = sa.unwrap();
                 let sb =
                     fill_forward_reference(&mut b, mask, &cam, env.composite(), &drawings).unwrap();

@@ -1,14 +1,12 @@
 //! Hole classification on constructed frames, and on a real disocclusion between two layers.
 
-mod ibr_scenes;
-
+use crate::ibr_scenes::*;
+use crate::support::PoolTurn;
 use bevy_layered_ibr::frame::NO_LAYER;
 use bevy_layered_ibr::holes::{HoleKind, HoleMap, classify};
-use bevy_layered_ibr::parallel::set_serial;
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use bevy_layered_ibr::vision::*;
 use glam::{DVec2, DVec3};
-use ibr_scenes::*;
 
 /// A frame covered by `layer_of(x, y)` (`None`: a hole).
 fn frame(w: u32, h: u32, layer_of: impl Fn(u32, u32) -> Option<LayerId>) -> Frame {
@@ -920,23 +918,12 @@ fn classify_equals_the_plain_reference_on_mosaics() {
     }
 }
 
-/// Resets [`set_serial`] when dropped, so that a failing assertion does not leave the other tests
-/// of this binary on one thread.
-struct SerialGuard;
-
-impl Drop for SerialGuard {
-    fn drop(&mut self) {
-        set_serial(false);
-    }
-}
-
 /// [`assert_like_reference`] with the bands on the compute pool, then on the calling thread
-/// alone ([`set_serial`]): the bands of the scan and of the labelling join the same way on
-/// either.
+/// alone: the bands of the scan and of the labelling join the same way on either.
 fn assert_like_reference_both_ways(f: &Frame, m: &mut HoleMap, margin: u16, what: &str) {
-    let _guard = SerialGuard;
+    let turn = PoolTurn::take();
     for serial in [false, true] {
-        set_serial(serial);
+        turn.set_serial(serial);
         assert_like_reference(f, m, margin, &format!("{what}, serial {serial}"));
     }
 }

@@ -1,7 +1,6 @@
 //! Forward transfer, hole classification and EWA fill against an exact ray-caster.
 
-mod ibr_scenes;
-
+use crate::ibr_scenes::*;
 use bevy_layered_ibr::geometry::trifocal::{Trifocal, projective_depth};
 use bevy_layered_ibr::holes::HoleKind;
 use bevy_layered_ibr::metrics::psnr;
@@ -10,7 +9,6 @@ use bevy_layered_ibr::transfer::{Resample, TransferOrder, transfer_by_contractio
 use bevy_layered_ibr::view::{MapSource, RenderSettings, ViewRenderer};
 use bevy_layered_ibr::vision::*;
 use glam::{DMat3, DVec2, DVec3};
-use ibr_scenes::*;
 
 /// The transfer as the paper has it, one target pixel per reference sample (no splatted
 /// cells), in visibility order `order`.
@@ -1233,7 +1231,11 @@ fn the_wide_and_baseline_kernels_render_the_same_bits() {
     let child = std::process::Command::new(std::env::current_exe().unwrap())
         .args([
             "--exact",
-            "the_wide_and_baseline_kernels_render_the_same_bits",
+            // The test's name in this binary: its module path less the crate's.
+            &format!(
+                "{}::the_wide_and_baseline_kernels_render_the_same_bits",
+                module_path!().split_once("::").map_or("", |(_, m)| m)
+            ),
             "--nocapture",
             "--test-threads=1",
         ])

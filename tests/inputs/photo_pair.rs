@@ -409,7 +409,7 @@ fn a_bad_photographs_layer_leaves_the_rest_of_the_environment() {
 #[test]
 fn the_scene_module_docs_example_parses_with_its_photographs_layer() {
     // The first RON block of the module docs of src/scene/mod.rs is a whole scene.
-    let source = include_str!("../src/scene/mod.rs");
+    let source = include_str!("../../src/scene/mod.rs");
     let text: String = source
         .lines()
         .skip_while(|l| !l.starts_with("//! ```ron"))
@@ -499,7 +499,7 @@ fn the_leuven_scene_recovers_the_calibrated_focal_length_and_pose_from_a_cold_ca
         panic!("focal length not recovered: {:?}", g.focal);
     };
     // Within 7 % (the gallery shows -5.4 %; the lens is not a pinhole, see
-    // tests/registration.rs), and the environment's cameras use it.
+    // tests/inputs/registration.rs), and the environment's cameras use it.
     let rel = focal / cal.intrinsics1.focal - 1.0;
     assert!(
         rel.abs() < 0.07,

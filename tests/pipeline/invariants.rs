@@ -12,24 +12,22 @@
 //! with focal lengths from 1e-3 to 1e5 times the references' and principal points outside the
 //! image.
 //!
-//! `INVARIANT_CASES=2000 cargo test --release --test invariants` for a longer run (64 cases a
+//! `INVARIANT_CASES=2000 cargo test --release --test pipeline invariants::` for a longer run (64 cases a
 //! test by default).
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose};
 use bevy_layered_ibr::composite::{Environment, LayerSource};
 use bevy_layered_ibr::frame::{Frame, NO_LAYER, ReferenceView};
 use bevy_layered_ibr::layer::cutout::CutOut;
-use bevy_layered_ibr::parallel::set_serial;
 use bevy_layered_ibr::placement::Placement;
 use bevy_layered_ibr::transfer::{Resample, TransferOrder};
 use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill, RenderMethod, ViewSettings};
 use glam::{DMat3, DQuat, DVec2, DVec3, EulerRot};
 use proptest::prelude::*;
 
-/// `set_serial` is process-wide: the tests of this file take turns.
-static POOL_MODE: Mutex<()> = Mutex::new(());
+use crate::support::PoolTurn;
 
 /// A small xorshift generator: the images come from one seed, so that a failing case is its
 /// seed and a few numbers.
@@ -258,11 +256,11 @@ fn settings(c: &Case) -> ViewSettings {
 /// counts the invariants need, or the error's text.
 type Outcome = Result<(Frame, usize, usize, usize), String>;
 
-fn render(env: &Environment, c: &Case, serial: bool) -> Outcome {
-    set_serial(serial);
+fn render(env: &Environment, c: &Case, turn: &PoolTurn, serial: bool) -> Outcome {
+    turn.set_serial(serial);
     let mut r = EnvironmentRenderer::new();
     let out = r.render(env, &camera(c), c.view.0, c.view.1, &settings(c));
-    set_serial(false);
+    turn.set_serial(false);
     let frame = out.map_err(|e| e.to_string())?.frame.clone();
     let s = r.stats();
     Ok((
@@ -290,11 +288,11 @@ proptest! {
 
     #[test]
     fn every_pixel_is_covered_or_counted_and_one_thread_renders_what_the_pool_does(c in case()) {
-        let _turn = POOL_MODE.lock().unwrap_or_else(|e| e.into_inner());
+        let turn = PoolTurn::take();
         let env = environment(&c);
         let ids = env.layer_ids();
-        let pool = render(&env, &c, false);
-        let serial = render(&env, &c, true);
+        let pool = render(&env, &c, &turn, false);
+        let serial = render(&env, &c, &turn, true);
         let (w, h) = c.view;
         let n = w as usize * h as usize;
         match (&pool, &serial) {

@@ -706,15 +706,12 @@ fn a_video_frame_whose_depth_is_all_nan_names_the_file_and_the_cause() {
 
 // ---- Mutated inputs: every reader returns, never panics, never allocates past the limits ----
 
-#[path = "broken_inputs/mutated.rs"]
 mod mutated;
 
 // ---- Symbolic links, photographs, the plugin's loader, the background's name --------------
 
-#[path = "broken_inputs/paths.rs"]
 mod paths;
 
-#[path = "broken_inputs/degenerate.rs"]
 mod degenerate;
 
 // ---- Fuzz regressions: every kept input through its fuzz target ----------------------------
@@ -766,7 +763,7 @@ fn a_gltf_image_without_a_source_is_a_bad_file() {
     );
 }
 
-#[path = "../fuzz/src/targets.rs"]
+#[path = "../../fuzz/src/targets.rs"]
 mod fuzz_targets;
 
 #[test]
