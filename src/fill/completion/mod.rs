@@ -42,7 +42,9 @@
 //! into holes, finds each pixel's four candidates by two sweeps over that list and one walk
 //! over its runs, and computes only the pyramid cells the hole's pixels read (a cell of level
 //! `k` where the level below is still empty there, with the cells under it): a hole's box is
-//! never scanned whole. The holes are shared out among the tasks of
+//! never scanned whole, nor stored whole: a level keeps its cells in pages of 8 x 8 given to
+//! the hole only where it touches them, so the scratch kept from frame to frame follows the
+//! largest hole's pixels (a thin crack across the frame holds a few MB, not its box's tens). The holes are shared out among the tasks of
 //! [`crate::parallel::task_pool`]; a hole of more pixels than a task's share has its pyramid
 //! built level by level with each level's cells cut into bands on the pool, the same values
 //! as on one thread. No per-frame clearing of a frame-sized buffer: the per-pixel
@@ -248,11 +250,13 @@ impl CompletionFill {
     }
 
     /// Gives every empty pixel of `frame` a value (see the module documentation) and returns
-    /// how many it filled. `maybe_empty` lists, in row-major order, every pixel that may be empty
-    /// (pixels not in it are taken as covered and never written; the hole pixels of the frame's
-    /// classification, [`HoleMap::hole_pixels_by_row`](crate::holes::HoleMap::hole_pixels_by_row),
-    /// serve). `tolerance` is the relative depth difference within which two neighbouring
-    /// samples count as one surface. Indices out of the frame are skipped.
+    /// how many it filled. `maybe_empty` lists every pixel that may be empty, best in row-major
+    /// order (the hole pixels of the frame's classification,
+    /// [`HoleMap::hole_pixels_by_row`](crate::holes::HoleMap::hole_pixels_by_row), serve); a
+    /// list in another order, or with repeats, is sorted first. An empty pixel not in the list
+    /// is never written and holds no sample: the holes end at it, as at the frame border.
+    /// `tolerance` is the relative depth difference within which two neighbouring samples
+    /// count as one surface. Indices out of the frame are skipped.
     pub fn fill(&mut self, frame: &mut Frame, maybe_empty: &[u32], tolerance: f32) -> usize {
         let n = frame.len();
         self.completed.clear();
@@ -263,6 +267,12 @@ impl CompletionFill {
                 .copied()
                 .filter(|&p| (p as usize) < n && frame.layer[p as usize] == NO_LAYER),
         );
+        // The runs, the sweeps and the candidates' walk below read the list in row-major order
+        // with each pixel once.
+        if !self.todo.is_sorted_by(|a, b| a < b) {
+            self.todo.sort_unstable();
+            self.todo.dedup();
+        }
         // A frame with no sample has nothing to extend.
         if self.todo.is_empty() || self.todo.len() == n {
             return 0;
@@ -304,6 +314,16 @@ impl CompletionFill {
     /// The pixels the last [`CompletionFill::fill`] completed.
     pub fn completed(&self) -> &[u32] {
         &self.completed
+    }
+
+    /// Bytes the pyramids hold, for the memory bound's test.
+    #[cfg(test)]
+    fn pyramid_bytes(&self) -> usize {
+        self.tasks
+            .iter()
+            .map(|t| t.pyramid.footprint())
+            .sum::<usize>()
+            + self.bigs.iter().map(Pyramid::footprint).sum::<usize>()
     }
 
     /// Fills the holes on the task pool; each task's values go to its own list.
@@ -392,15 +412,15 @@ impl CompletionFill {
     /// Cuts `todo` into runs along rows.
     fn find_runs(&mut self, w: usize) {
         self.runs.clear();
+        let todo = &self.todo[..];
         let mut k = 0;
-        while k < self.todo.len() {
-            let start = self.todo[k] as usize;
+        while k < todo.len() {
+            let start = todo[k] as usize;
             let y = start / w;
+            // One division a run: the run ends at a gap or at the row's end.
+            let row_end = ((y + 1) * w) as u32;
             let mut end = k + 1;
-            while end < self.todo.len()
-                && self.todo[end] as usize == self.todo[end - 1] as usize + 1
-                && self.todo[end] as usize / w == y
-            {
+            while end < todo.len() && todo[end] == todo[end - 1] + 1 && todo[end] < row_end {
                 end += 1;
             }
             self.runs.push(Run {
@@ -501,25 +521,38 @@ impl CompletionFill {
         let w = frame.width() as usize;
         let h = frame.height() as usize;
         let layer = &frame.layer;
-        // Above: row-major order, so the pixel above an empty pixel was visited first.
-        for &p in &self.todo {
+        // Above: row-major order, so the pixel above an empty pixel was visited first. An
+        // empty pixel above that is not listed (a cursor into the sorted list tells) has no
+        // candidate of its own: the walk ends there.
+        let todo = &self.todo[..];
+        let mut k = 0;
+        for &p in todo {
             let i = p as usize;
             self.up[i] = if i < w {
                 NONE
             } else if layer[i - w] != NO_LAYER {
                 (i - w) as u32
             } else {
-                self.up[i - w]
+                let q = (i - w) as u32;
+                while todo[k] < q {
+                    k += 1;
+                }
+                if todo[k] == q { self.up[i - w] } else { NONE }
             };
         }
-        for &p in self.todo.iter().rev() {
+        let mut k = todo.len() - 1;
+        for &p in todo.iter().rev() {
             let i = p as usize;
             self.down[i] = if i / w + 1 >= h {
                 NONE
             } else if layer[i + w] != NO_LAYER {
                 (i + w) as u32
             } else {
-                self.down[i + w]
+                let q = (i + w) as u32;
+                while todo[k] > q {
+                    k -= 1;
+                }
+                if todo[k] == q { self.down[i + w] } else { NONE }
             };
         }
         // Each run's nearest kept depth, runs shared among the tasks; then each hole's.
@@ -533,12 +566,11 @@ impl CompletionFill {
                     for (run, cut) in runs.iter().zip(cuts) {
                         let (y, x0) = (run.y as usize, run.x0 as usize);
                         let x1 = x0 + run.len as usize;
-                        let left = if x0 > 0 {
-                            (y * w + x0 - 1) as u32
-                        } else {
-                            NONE
-                        };
-                        let right = if x1 < w { (y * w + x1) as u32 } else { NONE };
+                        // A run ends at a covered pixel, the frame border or an unlisted
+                        // empty pixel (no candidate).
+                        let side = |q: usize| if layer[q] != NO_LAYER { q as u32 } else { NONE };
+                        let left = if x0 > 0 { side(y * w + x0 - 1) } else { NONE };
+                        let right = if x1 < w { side(y * w + x1) } else { NONE };
                         for i in y * w + x0..y * w + x1 {
                             let z = kept_nearest(frame, [left, right, up[i], down[i]], tolerance);
                             *cut = cut.min(z);
@@ -791,6 +823,191 @@ mod tests {
             assert_eq!(n, holes.len(), "{w}x{h}: every hole filled");
             assert!(fast == plain, "{w}x{h}: fast and plain differ");
             assert!(serial == plain, "{w}x{h}: one thread and plain differ");
+        }
+    }
+    /// The empty pixels of `f`, row-major.
+    fn empty_pixels(f: &Frame) -> Vec<u32> {
+        (0..f.len() as u32)
+            .filter(|&p| f.layer[p as usize] == NO_LAYER)
+            .collect()
+    }
+
+    /// Resets [`crate::parallel::set_serial`] when dropped, so that a failing assertion does not
+    /// leave the other tests on one thread.
+    struct SerialGuard;
+
+    impl Drop for SerialGuard {
+        fn drop(&mut self) {
+            crate::parallel::set_serial(false);
+        }
+    }
+
+    #[test]
+    fn a_list_in_any_order_with_repeats_fills_as_the_sorted_one() {
+        for (w, h, seed) in [(64, 48, 7), (300, 200, 13)] {
+            let base = random_frame(w, h, seed);
+            let sorted = empty_pixels(&base);
+            // Reversed, every third pixel repeated, interleaved with covered pixels.
+            let mut messy: Vec<u32> = sorted.iter().rev().copied().collect();
+            messy.extend(sorted.iter().step_by(3).copied());
+            messy.extend((0..base.len() as u32).step_by(5));
+            let mut plain = base.clone();
+            let m = complete_reference(&mut plain, 0.05);
+            for list in [&sorted, &messy] {
+                let mut f = base.clone();
+                let n = CompletionFill::new().fill(&mut f, list, 0.05);
+                assert_eq!(n, m, "{w}x{h}");
+                assert!(f == plain, "{w}x{h}: differs from the plain reference");
+            }
+        }
+    }
+
+    /// The 4-connected sets of empty pixels of `f`, each sorted.
+    fn holes_of(f: &Frame) -> Vec<Vec<u32>> {
+        let (w, h) = (f.width() as usize, f.height() as usize);
+        let mut seen = vec![false; f.len()];
+        let mut out = Vec::new();
+        for s in empty_pixels(f) {
+            if seen[s as usize] {
+                continue;
+            }
+            seen[s as usize] = true;
+            let (mut stack, mut hole) = (vec![s as usize], Vec::new());
+            while let Some(i) = stack.pop() {
+                hole.push(i as u32);
+                let (x, y) = (i % w, i / w);
+                let next = [
+                    (x > 0).then(|| i - 1),
+                    (x + 1 < w).then(|| i + 1),
+                    (y > 0).then(|| i - w),
+                    (y + 1 < h).then(|| i + w),
+                ];
+                for j in next.into_iter().flatten() {
+                    if f.layer[j] == NO_LAYER && !seen[j] {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+            hole.sort_unstable();
+            out.push(hole);
+        }
+        out
+    }
+
+    #[test]
+    fn pixels_left_out_of_the_list_stay_empty_and_no_stale_scratch_is_read() {
+        let (w, h) = (160, 120);
+        let base = random_frame(w, h, 21);
+        let empty = empty_pixels(&base);
+        // Scratch dirtied by another frame of the same size, filled whole.
+        let other = random_frame(w, h, 22);
+        let dirty = |c: &mut CompletionFill| {
+            let mut o = other.clone();
+            let list = empty_pixels(&o);
+            assert!(c.fill(&mut o, &list, 0.05) > 0);
+        };
+        let mut used = CompletionFill::new();
+        dirty(&mut used);
+        // Every other hole left out whole: the listed ones are filled as the plain reference
+        // fills them (holes are independent), the others stay empty.
+        let holes = holes_of(&base);
+        let mut listed: Vec<u32> = holes.iter().step_by(2).flatten().copied().collect();
+        listed.sort_unstable();
+        let mut plain = base.clone();
+        complete_reference(&mut plain, 0.05);
+        let mut f = base.clone();
+        assert_eq!(used.fill(&mut f, &listed, 0.05), listed.len());
+        for &p in &empty {
+            let i = p as usize;
+            if listed.binary_search(&p).is_ok() {
+                assert_eq!(
+                    (f.color[i], f.depth[i].to_bits(), f.layer[i]),
+                    (plain.color[i], plain.depth[i].to_bits(), plain.layer[i]),
+                    "pixel {p}"
+                );
+            } else {
+                assert_eq!(f.layer[i], NO_LAYER, "pixel {p} was not listed");
+            }
+        }
+        // Pixels left out inside holes (every seventh): the walks end at them, on fresh and on
+        // used scratch alike, on the pool and on one thread.
+        let some: Vec<u32> = empty
+            .iter()
+            .copied()
+            .filter(|p| !p.is_multiple_of(7))
+            .collect();
+        let mut fresh = base.clone();
+        let n = CompletionFill::new().fill(&mut fresh, &some, 0.05);
+        assert_eq!(n, some.len());
+        let _guard = SerialGuard;
+        for serial in [false, true] {
+            crate::parallel::set_serial(serial);
+            let mut again = base.clone();
+            dirty(&mut used);
+            assert_eq!(used.fill(&mut again, &some, 0.05), n);
+            assert!(
+                again == fresh,
+                "serial {serial}: used scratch changed the fill"
+            );
+        }
+        for &p in empty.iter().filter(|p| p.is_multiple_of(7)) {
+            assert_eq!(
+                fresh.layer[p as usize], NO_LAYER,
+                "pixel {p} was not listed"
+            );
+        }
+    }
+
+    #[test]
+    fn a_thin_hole_across_a_large_frame_holds_memory_along_the_hole_not_its_box() {
+        // A two-pixel-high staircase from corner to corner of a 3000 x 1500 frame: its box is
+        // the frame, its pixels 6000. A pyramid stored over the box would hold
+        // 1500 x 750 cells at level 1 alone, 32 bytes each with their stamps.
+        let (w, h) = (3000u32, 1500u32);
+        let mut base = frame(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let layer = (x / 700 % 2) as LayerId;
+                set(
+                    &mut base,
+                    x,
+                    y,
+                    (x * 7 + y * 3) as u8,
+                    2.0 + layer as f32 + x as f32 * 1e-4,
+                    layer,
+                );
+            }
+        }
+        for x in 0..w {
+            for y in [x / 2, x / 2 + 1] {
+                let i = base.index(x, y.min(h - 1));
+                base.layer[i] = NO_LAYER;
+            }
+        }
+        let holes = empty_pixels(&base);
+        let mut plain = base.clone();
+        complete_reference(&mut plain, 0.05);
+        let dense = (w as usize / 2) * (h as usize / 2) * 32;
+        let _guard = SerialGuard;
+        for serial in [false, true] {
+            crate::parallel::set_serial(serial);
+            let mut f = base.clone();
+            let mut c = CompletionFill::new();
+            assert_eq!(c.fill(&mut f, &holes, 0.05), holes.len());
+            assert!(
+                f == plain,
+                "serial {serial}: differs from the plain reference"
+            );
+            let bytes = c.pyramid_bytes();
+            // Pages of 8 x 8 cells (2 KiB) along the hole, each level's few per page the
+            // staircase crosses: about 1.9 MB here (313 bytes a pixel), against 36 MB for level
+            // 1 stored over the box.
+            assert!(
+                bytes * 16 < dense && bytes < 512 * holes.len(),
+                "serial {serial}: {bytes} bytes for {} pixels (box {dense})",
+                holes.len()
+            );
         }
     }
 }

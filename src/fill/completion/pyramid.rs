@@ -7,7 +7,10 @@
 //! among them (the weights of the others are dropped and the rest renormalised). A coarse cell
 //! therefore never mixes two surfaces, and a pixel never blends a nearer surface into a farther
 //! one. Only the cells a hole's pixels read, directly or through the levels above, are
-//! computed ([`Pyramid`]).
+//! computed ([`Pyramid`]), and only they are stored: a level's cells live in pages of
+//! [`PAGE`] x [`PAGE`] cells, allocated where the hole lists a cell, so that a thin hole across
+//! a large box (a diagonal crack across the frame) holds memory along the hole, not over its
+//! box.
 
 use crate::frame::{Frame, LayerId, NO_LAYER};
 use crate::parallel::{task_count, task_pool};
@@ -123,11 +126,25 @@ pub(super) fn interpolate(
     y: usize,
     tolerance: f32,
 ) -> Cell {
+    interpolate_with(|cx, cy| coarse[cy * cw + cx], cw, ch, x, y, tolerance)
+}
+
+/// [`interpolate`] with the coarse cells read by `cell(x, y)` (the same arithmetic, so the
+/// same bits).
+#[inline(always)]
+fn interpolate_with(
+    cell: impl Fn(usize, usize) -> Cell,
+    cw: usize,
+    ch: usize,
+    x: usize,
+    y: usize,
+    tolerance: f32,
+) -> Cell {
     let (ty, tx) = (taps(y, ch), taps(x, cw));
     let mut items = [(Cell::default(), 0.0); 4];
     for (k, &(cy, wy)) in ty.iter().enumerate() {
         for (l, &(cx, wx)) in tx.iter().enumerate() {
-            items[k * 2 + l] = (coarse[cy * cw + cx], wy * wx);
+            items[k * 2 + l] = (cell(cx, cy), wy * wx);
         }
     }
     farthest_mean(&items, tolerance)
@@ -156,28 +173,123 @@ pub(super) fn pull_cell(
     farthest_mean(&items, tolerance)
 }
 
+/// Cells a page of a level holds along each axis (see [`Level`]). The four children of a cell
+/// (an aligned 2 x 2 block) always lie in one page.
+pub(super) const PAGE: usize = 1 << PAGE_BITS;
+const PAGE_BITS: usize = 3;
+const PAGE_MASK: usize = PAGE - 1;
+/// A page of the level that the current hole has not touched.
+const FREE: u32 = u32::MAX;
+
+/// A cell's coordinates in one word, as the lists hold them: `y << 16 | x` (a level is at most
+/// `MAX_DIMENSION / 2` cells wide).
+#[inline(always)]
+fn pack(x: usize, y: usize) -> u32 {
+    (y << 16 | x) as u32
+}
+
+#[inline(always)]
+fn unpack(c: u32) -> (usize, usize) {
+    ((c & 0xffff) as usize, (c >> 16) as usize)
+}
+
+const _: () = assert!(crate::frame::MAX_DIMENSION as usize <= 1 << 16);
+
 /// One level (1 and up) of the pyramid, reused from hole to hole. Only the cells a hole needs
-/// are computed; `pulled` and `needed` hold the number of the hole they were last computed or
-/// listed for, so nothing is cleared between holes.
+/// are computed, and only the pages of [`PAGE`]² cells holding them are given storage for the
+/// hole; `pulled` and `needed` hold the number of the hole a cell was last computed or listed
+/// for, so nothing is cleared between holes but the page table's used entries.
 #[derive(Clone, Debug, Default)]
 struct Level {
     w: usize,
     h: usize,
+    /// Pages per row of the level.
+    pw: usize,
+    /// Per page of the level, its slot (`FREE` while the current hole has none): slot `s`
+    /// holds the page's cells at `s * PAGE² ..`, row-major within the page.
+    table: Vec<u32>,
+    /// Per slot in use, the page it holds (freed at the next hole).
+    owner: Vec<u32>,
     cells: Vec<Cell>,
     pulled: Vec<u32>,
     needed: Vec<u32>,
-    /// The cells the push needs at this level (listed once each).
+    /// The cells the push needs at this level (listed once each, [`pack`]ed).
     list: Vec<u32>,
     /// [`Pyramid::build_parallel`]'s cells to pull at this level in the current step.
     todo: Vec<u32>,
+}
+
+impl Level {
+    /// Frees the last hole's pages and sizes the page table for `w` x `h` cells.
+    fn reset(&mut self, w: usize, h: usize) {
+        for &p in &self.owner {
+            self.table[p as usize] = FREE;
+        }
+        self.owner.clear();
+        (self.w, self.h) = (w, h);
+        self.pw = w.div_ceil(PAGE);
+        let pages = self.pw * h.div_ceil(PAGE);
+        if self.table.len() < pages {
+            self.table.resize(pages, FREE);
+        }
+        self.list.clear();
+    }
+
+    /// Where cell `(x, y)` is stored; its page must have a slot ([`Level::alloc`]).
+    #[inline(always)]
+    fn at(&self, x: usize, y: usize) -> usize {
+        let slot = self.table[(y >> PAGE_BITS) * self.pw + (x >> PAGE_BITS)] as usize;
+        slot << (2 * PAGE_BITS) | (y & PAGE_MASK) << PAGE_BITS | (x & PAGE_MASK)
+    }
+
+    /// [`Level::at`], giving the cell's page a slot first if it has none. A slot's old stamps
+    /// are of earlier holes, so they match nothing.
+    #[inline]
+    fn alloc(&mut self, x: usize, y: usize) -> usize {
+        let page = (y >> PAGE_BITS) * self.pw + (x >> PAGE_BITS);
+        if self.table[page] == FREE {
+            let slot = self.owner.len();
+            self.owner.push(page as u32);
+            self.table[page] = slot as u32;
+            let end = (slot + 1) << (2 * PAGE_BITS);
+            if self.cells.len() < end {
+                self.cells.resize(end, Cell::default());
+                self.pulled.resize(end, 0);
+                self.needed.resize(end, 0);
+            }
+        }
+        self.at(x, y)
+    }
+
+    /// The stored cell `(x, y)`.
+    #[inline(always)]
+    fn cell(&self, x: usize, y: usize) -> Cell {
+        self.cells[self.at(x, y)]
+    }
+
+    /// Bytes this level holds.
+    #[cfg(test)]
+    fn footprint(&self) -> usize {
+        use std::mem::size_of;
+        self.cells.capacity() * size_of::<Cell>()
+            + (self.table.capacity()
+                + self.owner.capacity()
+                + self.pulled.capacity()
+                + self.needed.capacity()
+                + self.list.capacity()
+                + self.todo.capacity())
+                * size_of::<u32>()
+    }
 }
 
 /// The pyramid of one hole's box, computed only where the hole needs it.
 ///
 /// A pixel of the hole reads four cells of level 1; an invalid cell of level `k` reads four of
 /// level `k + 1`. Those cells (and, for their pull, the cells under them) are all the fill
-/// computes: cells far from the hole, or under a level already valid there, are never touched.
-/// The values are those of the whole pyramid ([`super::complete_reference`] builds it whole).
+/// computes and stores: cells far from the hole, or under a level already valid there, are
+/// never touched, and a page of a level gets storage only where the hole touches it, so the
+/// memory follows the hole's pixels, not its box ([`Pyramid::footprint`]). The values are
+/// those of the whole pyramid ([`super::complete_reference`] builds it whole).
 #[derive(Clone, Debug, Default)]
 pub(super) struct Pyramid {
     /// `levels[j]` is level `j + 1`.
@@ -194,14 +306,16 @@ pub(super) struct Pyramid {
 /// thread: a scope's start costs more than the cells.
 const MIN_PARALLEL_CELLS: usize = 2048;
 
-/// `vals[t] = value(items[t])` for every `t`, cut into bands on the task pool when `items` is
-/// long enough. Each value depends on its item alone, so the cut changes no bit.
-fn compute(items: &[u32], vals: &mut Vec<Cell>, value: impl Fn(usize) -> Cell + Sync) {
+/// `vals[t] = value(items[t])` for every `t` (the item's cell coordinates), cut into bands on
+/// the task pool when `items` is long enough. Each value depends on its item alone, so the cut
+/// changes no bit.
+fn compute(items: &[u32], vals: &mut Vec<Cell>, value: impl Fn(usize, usize) -> Cell + Sync) {
     vals.clear();
     vals.resize(items.len(), Cell::default());
     if items.len() < MIN_PARALLEL_CELLS {
         for (v, &c) in vals.iter_mut().zip(items) {
-            *v = value(c as usize);
+            let (x, y) = unpack(c);
+            *v = value(x, y);
         }
         return;
     }
@@ -211,7 +325,8 @@ fn compute(items: &[u32], vals: &mut Vec<Cell>, value: impl Fn(usize) -> Cell + 
         for (part, out) in items.chunks(per).zip(vals.chunks_mut(per)) {
             scope.spawn(async move {
                 for (v, &c) in out.iter_mut().zip(part) {
-                    *v = value(c as usize);
+                    let (x, y) = unpack(c);
+                    *v = value(x, y);
                 }
             });
         }
@@ -255,8 +370,7 @@ impl Pyramid {
         loop {
             let mut any_invalid = false;
             for t in 0..self.levels[j].list.len() {
-                let c = self.levels[j].list[t] as usize;
-                let (x, y) = (c % self.levels[j].w, c / self.levels[j].w);
+                let (x, y) = unpack(self.levels[j].list[t]);
                 let cell = pull(&mut self.levels[..=j], j, x, y, &src, epoch);
                 if !cell.valid {
                     if j + 1 >= self.used {
@@ -279,11 +393,18 @@ impl Pyramid {
             let (fine, coarse) = (&mut fine[k], &coarse[0]);
             // Level k + 1 from level k + 2, whose cells lie 2^(k + 2) pixels apart.
             let tol = level_tolerance(tolerance, k + 2);
-            for &c in &fine.list {
-                let c = c as usize;
-                if !fine.cells[c].valid {
-                    let (x, y) = (c % fine.w, c / fine.w);
-                    fine.cells[c] = interpolate(&coarse.cells, coarse.w, coarse.h, x, y, tol);
+            for t in 0..fine.list.len() {
+                let (x, y) = unpack(fine.list[t]);
+                let i = fine.at(x, y);
+                if !fine.cells[i].valid {
+                    fine.cells[i] = interpolate_with(
+                        |cx, cy| coarse.cell(cx, cy),
+                        coarse.w,
+                        coarse.h,
+                        x,
+                        y,
+                        tol,
+                    );
                 }
             }
         }
@@ -316,9 +437,12 @@ impl Pyramid {
             }
             let top = &mut self.levels[j];
             top.todo.clear();
-            for &c in &top.list {
-                if top.pulled[c as usize] != epoch {
-                    top.pulled[c as usize] = epoch;
+            for t in 0..top.list.len() {
+                let c = top.list[t];
+                let (x, y) = unpack(c);
+                let i = top.at(x, y);
+                if top.pulled[i] != epoch {
+                    top.pulled[i] = epoch;
                     top.todo.push(c);
                 }
             }
@@ -326,13 +450,13 @@ impl Pyramid {
                 let (below, here) = self.levels.split_at_mut(i);
                 let (below, here) = (&mut below[i - 1], &here[0]);
                 for &c in &here.todo {
-                    let (x, y) = (c as usize % here.w, c as usize / here.w);
+                    let (x, y) = unpack(c);
                     for cy in 2 * y..(2 * y + 2).min(below.h) {
                         for cx in 2 * x..(2 * x + 2).min(below.w) {
-                            let b = cy * below.w + cx;
+                            let b = below.alloc(cx, cy);
                             if below.pulled[b] != epoch {
                                 below.pulled[b] = epoch;
-                                below.todo.push(b as u32);
+                                below.todo.push(pack(cx, cy));
                             }
                         }
                     }
@@ -343,39 +467,39 @@ impl Pyramid {
                 let here = &mut here[0];
                 // Level i + 1 from level i, whose cells lie 2^i pixels apart.
                 let tol = level_tolerance(tolerance, i);
-                let hw = here.w;
                 if i == 0 {
                     let fw = frame.width() as usize;
-                    compute(&here.todo, &mut self.vals, |c| {
+                    compute(&here.todo, &mut self.vals, |x, y| {
                         pull_cell(
                             |x, y| Cell::from_frame(frame, (rect.y + y) * fw + rect.x + x, floor),
                             rect.w,
                             rect.h,
-                            c % hw,
-                            c / hw,
+                            x,
+                            y,
                             tol,
                         )
                     });
                 } else {
                     let b = &below[i - 1];
-                    compute(&here.todo, &mut self.vals, |c| {
-                        pull_cell(|x, y| b.cells[y * b.w + x], b.w, b.h, c % hw, c / hw, tol)
+                    compute(&here.todo, &mut self.vals, |x, y| {
+                        pull_cell(|x, y| b.cell(x, y), b.w, b.h, x, y, tol)
                     });
                 }
                 for (&c, &v) in here.todo.iter().zip(&self.vals) {
-                    here.cells[c as usize] = v;
+                    let (x, y) = unpack(c);
+                    let at = here.at(x, y);
+                    here.cells[at] = v;
                 }
             }
             let mut any_invalid = false;
             for t in 0..self.levels[j].list.len() {
-                let c = self.levels[j].list[t] as usize;
-                if !self.levels[j].cells[c].valid {
+                let (x, y) = unpack(self.levels[j].list[t]);
+                if !self.levels[j].cell(x, y).valid {
                     if j + 1 >= self.used {
                         // The top cell is empty: no sample in the whole box.
                         return false;
                     }
                     any_invalid = true;
-                    let (x, y) = (c % self.levels[j].w, c / self.levels[j].w);
                     need_taps(&mut self.levels[j + 1], epoch, x, y);
                 }
             }
@@ -389,24 +513,27 @@ impl Pyramid {
             let (fine, coarse) = self.levels.split_at_mut(k + 1);
             let (fine, coarse) = (&mut fine[k], &coarse[0]);
             let tol = level_tolerance(tolerance, k + 2);
-            let cells = &fine.cells;
-            let fw = fine.w;
-            compute(&fine.list, &mut self.vals, |c| {
-                if cells[c].valid {
-                    cells[c]
+            let view = &*fine;
+            compute(&view.list, &mut self.vals, |x, y| {
+                let c = view.cell(x, y);
+                if c.valid {
+                    c
                 } else {
-                    interpolate(&coarse.cells, coarse.w, coarse.h, c % fw, c / fw, tol)
+                    interpolate_with(|cx, cy| coarse.cell(cx, cy), coarse.w, coarse.h, x, y, tol)
                 }
             });
-            for (&c, &v) in fine.list.iter().zip(&self.vals) {
-                fine.cells[c as usize] = v;
+            for t in 0..fine.list.len() {
+                let (x, y) = unpack(fine.list[t]);
+                let at = fine.at(x, y);
+                fine.cells[at] = self.vals[t];
             }
         }
         true
     }
 
-    /// Starts a hole: a new epoch, the levels sized for `rect`, and level 1's list: the cells
-    /// the pixels of `runs` read. False when the box is a single pixel (no level).
+    /// Starts a hole: a new epoch, the levels sized for `rect` (the last hole's pages freed),
+    /// and level 1's list: the cells the pixels of `runs` read. False when the box is a single
+    /// pixel (no level).
     fn start(&mut self, rect: BoxRect, runs: impl Iterator<Item = (usize, usize, usize)>) -> bool {
         self.next_epoch();
         let epoch = self.epoch;
@@ -417,14 +544,7 @@ impl Pyramid {
             if self.levels.len() <= self.used {
                 self.levels.push(Level::default());
             }
-            let l = &mut self.levels[self.used];
-            (l.w, l.h) = (w, h);
-            if l.cells.len() < w * h {
-                l.cells.resize(w * h, Cell::default());
-                l.pulled.resize(w * h, 0);
-                l.needed.resize(w * h, 0);
-            }
-            l.list.clear();
+            self.levels[self.used].reset(w, h);
             self.used += 1;
         }
         if self.used == 0 {
@@ -432,15 +552,15 @@ impl Pyramid {
         }
         // The level-1 cells the pixels read: for a run, the cells between its ends' taps on
         // the two rows its row reads.
+        let l = &mut self.levels[0];
         for (y, x0, x1) in runs {
-            let l = &mut self.levels[0];
             let (c0, c1) = (taps(x0, l.w)[0].0, taps(x1 - 1, l.w)[1].0);
             for (cy, _) in taps(y, l.h) {
                 for cx in c0..=c1 {
-                    let c = cy * l.w + cx;
+                    let c = l.alloc(cx, cy);
                     if l.needed[c] != epoch {
                         l.needed[c] = epoch;
-                        l.list.push(c as u32);
+                        l.list.push(pack(cx, cy));
                     }
                 }
             }
@@ -453,7 +573,22 @@ impl Pyramid {
     #[inline]
     pub fn sample(&self, x: usize, y: usize, tolerance: f32) -> Cell {
         let l = &self.levels[0];
-        interpolate(&l.cells, l.w, l.h, x, y, level_tolerance(tolerance, 1))
+        interpolate_with(
+            |cx, cy| l.cell(cx, cy),
+            l.w,
+            l.h,
+            x,
+            y,
+            level_tolerance(tolerance, 1),
+        )
+    }
+
+    /// Bytes the pyramid holds (its levels' pages, page tables and lists): it grows with the
+    /// cells the largest hole so far touched, not with its box.
+    #[cfg(test)]
+    pub fn footprint(&self) -> usize {
+        self.levels.iter().map(Level::footprint).sum::<usize>()
+            + self.vals.capacity() * std::mem::size_of::<Cell>()
     }
 
     fn next_epoch(&mut self) {
@@ -474,10 +609,10 @@ impl Pyramid {
 fn need_taps(level: &mut Level, epoch: u32, x: usize, y: usize) {
     for (cy, _) in taps(y, level.h) {
         for (cx, _) in taps(x, level.w) {
-            let c = cy * level.w + cx;
+            let c = level.alloc(cx, cy);
             if level.needed[c] != epoch {
                 level.needed[c] = epoch;
-                level.list.push(c as u32);
+                level.list.push(pack(cx, cy));
             }
         }
     }
@@ -486,7 +621,7 @@ fn need_taps(level: &mut Level, epoch: u32, x: usize, y: usize) {
 /// The pull value of cell `(x, y)` of `levels[j]` (level `j + 1`), computing the cells under it
 /// that are not computed yet for this hole.
 fn pull(levels: &mut [Level], j: usize, x: usize, y: usize, src: &Source, epoch: u32) -> Cell {
-    let c = y * levels[j].w + x;
+    let c = levels[j].alloc(x, y);
     if levels[j].pulled[c] == epoch {
         return levels[j].cells[c];
     }
