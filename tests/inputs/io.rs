@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::common::asset;
 use bevy_layered_ibr::error::IbrError;
 use bevy_layered_ibr::io::{
     ColorImage, FloatImage, MapEncoding, decode_color, decode_gray_png, decode_pfm,
@@ -10,12 +11,6 @@ use bevy_layered_ibr::io::{
     load_pfm_map, load_scalar_map, write_pfm, write_png_gray16, write_png_rgba,
 };
 use proptest::prelude::*;
-
-fn asset(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("assets")
-        .join(rel)
-}
 
 /// A fresh directory for this test's files.
 fn scratch(name: &str) -> PathBuf {

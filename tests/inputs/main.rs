@@ -4,6 +4,8 @@
 //! file's tests with a filter, e.g. `cargo test --release --test inputs broken_inputs::`.
 
 mod broken_inputs;
+#[path = "../common/mod.rs"]
+mod common;
 mod io;
 mod photo_pair;
 mod registration;

@@ -5,8 +5,9 @@
 //! Thresholds are the values measured when the tests were written plus a small margin (see the
 //! README's registration section for the numbers).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
+use crate::common::asset;
 use bevy_layered_ibr::error::IbrError;
 use bevy_layered_ibr::geometry::Match;
 use bevy_layered_ibr::io::{ColorImage, MapEncoding, load_color, load_pfm_map};
@@ -26,10 +27,6 @@ use bevy_layered_ibr::registration::{
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
 use bevy_layered_ibr::vision::{Camera, Intrinsics, Pose};
 use glam::{DMat3, DVec2, DVec3};
-
-fn asset(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets").join(p)
-}
 
 /// A band-limited texture: a sum of sinusoids with fixed pseudo-random directions and phases.
 fn texture(x: f64, y: f64) -> f64 {

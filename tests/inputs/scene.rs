@@ -1,7 +1,7 @@
 //! The RON scene description: parsing (with positions in errors), validation of bad numbers,
 //! camera paths, and building the bundled scenes' reference views.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose};
@@ -14,24 +14,22 @@ use bevy_layered_ibr::scene::{
 use bevy_layered_ibr::view::EnvironmentRenderer;
 use glam::{DMat3, DVec2, DVec3};
 
-fn assets() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
-}
+use crate::common::{assets, motorcycle};
 
 /// A one-layer scene in memory whose file paths point into `assets/`.
 fn scene_text(layer_extra: &str, depth_extra: &str, intrinsics: &str) -> String {
+    let bike = motorcycle::depth_layer(
+        "bike",
+        "motorcycle",
+        depth_extra,
+        intrinsics,
+        false,
+        layer_extra,
+    );
     format!(
         r#"(
     layers: [
-        (
-            name: "bike",
-            source: DepthImage(
-                color: "motorcycle/left.png",
-                depth: (path: "motorcycle/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086){depth_extra}),
-                intrinsics: {intrinsics},
-            ),
-            {layer_extra}
-        ),
+        {bike},
     ],
     camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
 )"#

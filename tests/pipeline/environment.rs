@@ -1638,29 +1638,25 @@ fn a_magnified_layer_shows_no_farther_layer_through_its_cracks() {
 
 mod scenes {
     use super::*;
+    use crate::common::{assets, motorcycle};
     use bevy_layered_ibr::io::{load_color, write_png_rgba};
     use bevy_layered_ibr::scene::SceneDescription;
-    use std::path::{Path, PathBuf};
-
-    fn assets() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
-    }
 
     /// A scene with the Motorcycle background and the given layers (RON), read relative to
     /// `assets/`.
     fn scene(layers: &str) -> SceneDescription {
+        let background = motorcycle::depth_layer(
+            "motorcycle",
+            "motorcycle",
+            "",
+            &motorcycle::intrinsics_left(),
+            true,
+            "",
+        );
         let text = format!(
             r#"(
     layers: [
-        (
-            name: "motorcycle",
-            source: DepthImage(
-                color: "motorcycle/left.png",
-                depth: (path: "motorcycle/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086)),
-                intrinsics: (focal: 994.978, principal: (311.193, 254.877)),
-                second_view: (color: "motorcycle/right.png"),
-            ),
-        ),
+        {background},
         {layers}
     ],
     camera_path: (keyframes: [(position: (0.0, -0.05, 0.0))]),

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::common::asset;
 use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose, rotation};
 use bevy_layered_ibr::error::IbrError;
 use bevy_layered_ibr::frame::{NO_LAYER, ReferenceView};
@@ -16,12 +17,6 @@ use bevy_layered_ibr::layer::correspondence::{
 use bevy_layered_ibr::layer::depth::{DepthKind, DepthLayer};
 use bevy_layered_ibr::layer::splat::MeshSettings;
 use glam::{DMat3, DVec2, DVec3};
-
-fn asset(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("assets")
-        .join(rel)
-}
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("ibr-layers-{}-{name}", std::process::id()));

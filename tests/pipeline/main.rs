@@ -4,6 +4,8 @@
 //! invariants. Run one file's tests with a filter, e.g.
 //! `cargo test --release --test pipeline transfer::`.
 
+#[path = "../common/mod.rs"]
+mod common;
 mod environment;
 mod geometry;
 mod holes;

@@ -5,6 +5,8 @@
 //! `tests/plugin_alloc.rs` stays a binary of its own: its counting allocator would see the other
 //! tests' allocations.
 
+#[path = "../common/mod.rs"]
+mod common;
 mod environments;
 mod layers;
 mod photographs;

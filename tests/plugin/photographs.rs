@@ -1,6 +1,7 @@
 //! Photographs layers registered in the background while the rest renders, then joining the
 //! composite.
 
+use super::common::motorcycle;
 use super::support::*;
 
 /// The `RegistrationFinished` messages an app has sent.
@@ -35,26 +36,22 @@ fn photographs_scene_dir() -> PathBuf {
     std::fs::copy(assets.join("cutouts/logo.png"), dir.join("logo.png")).unwrap();
     let small = vec![[200, 10, 10, 255]; 64 * 64];
     bevy_layered_ibr::io::write_png_rgba(dir.join("small.png"), 64, 64, &small).unwrap();
-    let text = r#"(
+    let background = motorcycle::depth_layer(
+        "motorcycle",
+        "motorcycle",
+        "",
+        &motorcycle::intrinsics_left(),
+        true,
+        "",
+    );
+    let photos = motorcycle::photographs("motorcycle");
+    let text = format!(
+        r#"(
     layers: [
-        (
-            name: "motorcycle",
-            source: DepthImage(
-                color: "motorcycle/left.png",
-                depth: (path: "motorcycle/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086)),
-                intrinsics: (focal: 994.978, principal: (311.193, 254.877)),
-                second_view: (color: "motorcycle/right.png"),
-            ),
-        ),
+        {background},
         (
             name: "photos",
-            source: Photographs((
-                image1: "motorcycle/left.png",
-                image2: "motorcycle/right.png",
-                baseline: 0.193001,
-                intrinsics1: (focal: 994.978, principal: (311.193, 254.877)),
-                intrinsics2: (focal: 994.978, principal: (342.279, 254.877)),
-            )),
+            source: {photos},
             pose: (translation: (-0.375, 0.0, 0.0), scale: 0.625),
         ),
         (
@@ -68,7 +65,8 @@ fn photographs_scene_dir() -> PathBuf {
         ),
     ],
     camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
-)"#;
+)"#
+    );
     std::fs::write(dir.join("photos.ibr.ron"), text).unwrap();
     dir
 }
@@ -274,22 +272,19 @@ fn photographs_layers_register_in_the_background_and_join_the_composite() {
 
     // The photographs as the background (registered, here from the cache): the cut-out waits
     // for it without an error, then the scene renders from the registered cameras.
-    let text = r#"(
+    let photos = motorcycle::photographs("motorcycle");
+    let text = format!(
+        r#"(
     layers: [
         (
             name: "photos",
-            source: Photographs((
-                image1: "motorcycle/left.png",
-                image2: "motorcycle/right.png",
-                baseline: 0.193001,
-                intrinsics1: (focal: 994.978, principal: (311.193, 254.877)),
-                intrinsics2: (focal: 994.978, principal: (342.279, 254.877)),
-            )),
+            source: {photos},
         ),
         (name: "logo", source: CutOut((image: "logo.png", depth: 3.0)), pose: (translation: (0.5, -0.25, 0.0))),
     ],
     camera_path: (keyframes: [(position: (0.0, 0.0, 0.0))]),
-)"#;
+)"#
+    );
     std::fs::write(dir.join("photos_background.ibr.ron"), text).unwrap();
     let mut bg_app = photographs_app(&dir);
     let (scene3, handle3) = load_scene(&mut bg_app, "photos_background.ibr.ron");

@@ -1,6 +1,7 @@
 //! Scene assets: spawned scenes render like the library's build of the file, a missing file
 //! fails only its layer, image assets as cut-outs, edited assets redraw.
 
+use super::common::motorcycle;
 use super::support::*;
 
 /// A scene loaded as an asset and spawned renders exactly what the library builds from the file.
@@ -74,17 +75,18 @@ fn a_scene_with_a_missing_file_keeps_its_other_layers() {
     let dir = std::env::temp_dir().join(format!("ibr-plugin-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let assets = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/motorcycle");
+    let background = motorcycle::depth_layer(
+        "motorcycle",
+        assets,
+        "",
+        &motorcycle::intrinsics_left(),
+        false,
+        "",
+    );
     let text = format!(
         r#"(
     layers: [
-        (
-            name: "motorcycle",
-            source: DepthImage(
-                color: "{assets}/left.png",
-                depth: (path: "{assets}/disp_left.pfm", kind: Disparity(baseline: 0.193001, doffs: 31.086)),
-                intrinsics: (focal: 994.978, principal: (311.193, 254.877)),
-            ),
-        ),
+        {background},
         (
             name: "ghost",
             source: DepthImage(

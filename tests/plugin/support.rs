@@ -134,10 +134,7 @@ pub fn differing_pixels(a: &[u8], b: &[u8]) -> usize {
         .count()
 }
 
-/// The bundled assets folder.
-pub fn assets() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
-}
+pub use super::common::assets;
 
 /// Loads a scene asset headless, waiting (bounded) for the asset task pool.
 pub fn load_scene(app: &mut App, path: &str) -> (Entity, Handle<IbrSceneAsset>) {
