@@ -194,7 +194,7 @@ impl SplatJob<'_> {
         let tw = self.target.width as i32;
         let key = pack_key(hz, x as u32, y as u32);
         let c32 = u32::from_le_bytes;
-        let taps = [c32(c[0]), c32(c[1]), c32(c[w]), c32(c[w + 1])];
+        let taps = WideTaps::new([c32(c[0]), c32(c[1]), c32(c[w]), c32(c[w + 1])]);
         let lo = out.rows.start * tw as usize;
         let n = out
             .vis
@@ -216,7 +216,7 @@ impl SplatJob<'_> {
                 if inside && t < n && (layers[t] == NO_LAYER || key < vis[t]) {
                     let (wx, wy) = (round_small(a * 256.0) as u32, round_small(b * 256.0) as u32);
                     vis[t] = key;
-                    colors[t] = blend(taps, wx, wy).to_le_bytes();
+                    colors[t] = blend_wide(taps, wx, wy).to_le_bytes();
                     depths[t] = hz;
                     layers[t] = layer;
                 }

@@ -39,6 +39,9 @@ pub struct ForwardTransfer {
     /// Set up every splatted cell per sample ([`SplatJob::splat_cell`], the plain reference)
     /// instead of by the vectorised row pass ([`SplatJob::row_cells`]); the same bits (tested).
     pub(super) plain_cells: bool,
+    /// Merge a later reference's pass over the whole band ([`merge`], the plain reference)
+    /// instead of over the pixels its pass reached ([`merge_listed`]); the same bits (tested).
+    pub(super) plain_merge: bool,
 }
 
 impl ForwardTransfer {
@@ -117,6 +120,7 @@ impl ForwardTransfer {
             settings: *settings,
             target,
             plain_cells: self.plain_cells,
+            plain_merge: self.plain_merge,
         };
         match settings.order {
             TransferOrder::ZBuffer => {
@@ -314,6 +318,9 @@ pub(crate) struct SplatScratch {
     pub(super) cx1: Vec<i32>,
     pub(super) cy0: Vec<i32>,
     pub(super) cy1: Vec<i32>,
+    /// The band's pixels whose slot a later reference's pass filled (each once, in the order
+    /// reached), for [`merge_listed`].
+    pub(super) touched: Vec<u32>,
 }
 
 impl SplatScratch {
@@ -705,8 +712,48 @@ impl SplatJob<'_> {
     /// and the nearest sample of each pixel kept. For the first reference (`FIRST`) the
     /// sample's depth and layer go straight into the band's `depth` and `layer` too; a later
     /// one leaves them to [`merge`] (and they are the [`Prior`] it is tested against).
-    #[allow(clippy::too_many_arguments)]
+    /// A later reference's pass lists the pixels whose slot it fills in `s.touched` (see
+    /// [`merge_listed`]).
+    #[inline(never)]
     pub(super) fn zbuffer<const FIRST: bool>(
+        &self,
+        band: std::ops::Range<usize>,
+        vis: &mut [Slot],
+        colors: &mut [[u8; 4]],
+        depth_out: &mut [f32],
+        layer_out: &mut [LayerId],
+        s: &mut SplatScratch,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if cpu::wide() {
+            // SAFETY: `wide()` checked that this CPU has every feature `zbuffer_wide` is
+            // compiled with, which is the only requirement of calling it.
+            return unsafe {
+                self.zbuffer_wide::<FIRST>(band, vis, colors, depth_out, layer_out, s)
+            };
+        }
+        self.zbuffer_body::<FIRST>(band, vis, colors, depth_out, layer_out, s)
+    }
+
+    /// [`SplatJob::zbuffer`] compiled with the x86-64-v3 features (see [`crate::cpu`]): the
+    /// band loop and the cell pixel loop inlined into it are scalar code, which gains from
+    /// the three-operand forms; the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+    fn zbuffer_wide<const FIRST: bool>(
+        &self,
+        band: std::ops::Range<usize>,
+        vis: &mut [Slot],
+        colors: &mut [[u8; 4]],
+        depth_out: &mut [f32],
+        layer_out: &mut [LayerId],
+        s: &mut SplatScratch,
+    ) {
+        self.zbuffer_body::<FIRST>(band, vis, colors, depth_out, layer_out, s)
+    }
+
+    #[inline(always)]
+    fn zbuffer_body<const FIRST: bool>(
         &self,
         band: std::ops::Range<usize>,
         vis: &mut [Slot],
@@ -734,6 +781,8 @@ impl SplatJob<'_> {
             (&mut [][..], &mut [][..])
         };
         s.resize(w);
+        let mut touched = std::mem::take(&mut s.touched);
+        touched.clear();
         // The colour pass computes every pixel's colour, wanted or not: it pays where it
         // vectorises 8 wide, and for the first reference, whose samples mostly win.
         let vector_colors = FIRST && self.bilinear && cpu::wide();
@@ -822,6 +871,9 @@ impl SplatJob<'_> {
                 let Some(color) = color else {
                     continue;
                 };
+                if !FIRST && vis[t] == EMPTY {
+                    touched.push(t as u32);
+                }
                 vis[t] = key;
                 colors[t] = color.to_le_bytes();
                 if FIRST {
@@ -830,5 +882,6 @@ impl SplatJob<'_> {
                 }
             }
         }
+        s.touched = touched;
     }
 }

@@ -81,7 +81,8 @@
 //! fills the frame; each later one fills what is still empty and replaces a covered pixel only
 //! where it is nearer by the relative margin [`TransferSettings::merge_margin`], so the earlier
 //! references have priority where both see the same surface. A later reference is splatted into
-//! a second set of slots, and its band merged right after (that merge empties those slots again).
+//! a second set of slots, and its band merged right after, over the pixels that pass reached
+//! (which it lists; the merge empties those slots again).
 //! Per target pixel the key of the winning sample stays, with the reference that won it, and
 //! [`ForwardTransfer::sample`] gives them back to the EWA fill.
 
@@ -183,6 +184,35 @@ mod tests {
         assert_eq!(blend(c32, 256, 256), u32::from_le_bytes(c[3]));
     }
 
+    /// The SSE2 blend of a splatted cell's pixels gives the bits of the plain blend for every
+    /// weight pair, on random colours and on the extremes.
+    #[test]
+    fn blend_wide_equals_blend() {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 32) as u32
+        };
+        let mut sets: Vec<[u32; 4]> = (0..6).map(|_| [0; 4].map(|_: u32| next())).collect();
+        sets.push([u32::MAX; 4]);
+        sets.push([0, u32::MAX, 0, u32::MAX]);
+        sets.push([u32::MAX, 0, 0, u32::MAX]);
+        for c in sets {
+            let taps = WideTaps::new(c);
+            for wx in 0..=256 {
+                for wy in 0..=256 {
+                    assert_eq!(
+                        blend_wide(taps, wx, wy),
+                        blend(c, wx, wy),
+                        "{c:x?} {wx} {wy}"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn axis_split_scans_toward_and_away_from_the_epipole() {
         assert_eq!(spans(5, 2.2, true), vec![vec![0, 1], vec![4, 3, 2]]);
@@ -250,16 +280,31 @@ mod tests {
         ReferenceView::new(Camera::new(k, crate::camera::Pose::IDENTITY), frame).unwrap()
     }
 
-    /// The cells set up by the vectorised row pass (`SplatJob::row_cells`) splat the same
-    /// pixels with the same bits as the plain per-sample set-up (`SplatJob::splat_cell`), for
-    /// magnified views from several places, with one and two references, on both kernel
-    /// copies; and they do splat: without cells far fewer pixels are covered.
+    /// Resets `set_serial` when dropped, so that a failing assertion does not leave the other
+    /// tests of the process on one thread.
+    struct SerialGuard;
+
+    impl Drop for SerialGuard {
+        fn drop(&mut self) {
+            crate::parallel::set_serial(false);
+            crate::cpu::set_baseline_kernels(false);
+        }
+    }
+
+    /// The fast paths of the z-buffer splat against its plain references, bit for bit: cells
+    /// set up by the vectorised row pass (`SplatJob::row_cells`) against the plain per-sample
+    /// set-up (`SplatJob::splat_cell`), and later references merged over the pixels their pass
+    /// reached (`merge_listed`) against the merge over the whole band (`merge`). Magnified
+    /// views from several places, one to three references, both kernel copies, on the task
+    /// pool and on one thread (whose bands differ); and they do splat and merge: without cells
+    /// far fewer pixels are covered, and the later references win many pixels.
     #[test]
-    fn prepared_cells_equal_the_plain_cell_splat() {
+    fn fast_splat_paths_equal_the_plain_references() {
+        let _guard = SerialGuard;
         let view = magnified_reference();
         let (tw, th) = (200u32, 150u32);
         let tk = crate::camera::Intrinsics::new(150.0, DVec2::new(100.0, 75.0));
-        let mut splatted = 0;
+        let (mut splatted, mut merged) = (0, 0);
         for (i, c) in [
             DVec3::new(0.0, 0.0, 0.0),
             DVec3::new(0.08, -0.03, 0.2),
@@ -272,24 +317,33 @@ mod tests {
             let r = crate::camera::rotation(DVec3::new(0.3, 1.0, -0.2), 0.03 * i as f64);
             let cam = Camera::new(tk, crate::camera::Pose::from_center(r, c));
             let map = TransferMap::new(&view.camera, &cam).unwrap();
-            let second = crate::camera::Pose::from_center(
-                crate::camera::rotation(DVec3::Y, 0.02),
-                DVec3::new(0.1, 0.0, 0.0),
-            );
-            let view2 = ReferenceView::new(
-                Camera::new(view.camera.intrinsics, second),
-                view.frame.clone(),
-            )
-            .unwrap();
+            let other = |angle: f64, x: f64| {
+                let pose = crate::camera::Pose::from_center(
+                    crate::camera::rotation(DVec3::Y, angle),
+                    DVec3::new(x, 0.0, 0.0),
+                );
+                ReferenceView::new(
+                    Camera::new(view.camera.intrinsics, pose),
+                    view.frame.clone(),
+                )
+                .unwrap()
+            };
+            let (view2, view3) = (other(0.02, 0.1), other(-0.03, -0.12));
             let map2 = TransferMap::new(&view2.camera, &cam).unwrap();
-            let refs: [(&[&ReferenceView], &[TransferMap]); 2] =
-                [(&[&view], &[map]), (&[&view, &view2], &[map, map2])];
+            let map3 = TransferMap::new(&view3.camera, &cam).unwrap();
+            let refs: [(&[&ReferenceView], &[TransferMap]); 3] = [
+                (&[&view], &[map]),
+                (&[&view, &view2], &[map, map2]),
+                (&[&view, &view2, &view3], &[map, map2, map3]),
+            ];
             for (views, maps) in refs {
-                for baseline in [false, true] {
+                for (baseline, serial) in [(false, false), (true, false), (false, true)] {
                     crate::cpu::set_baseline_kernels(baseline);
+                    crate::parallel::set_serial(serial);
                     let mut out = [(); 3].map(|_| Frame::new(tw, th).unwrap());
                     let mut transfers = [(); 3].map(|_| ForwardTransfer::new());
                     transfers[1].plain_cells = true;
+                    transfers[1].plain_merge = true;
                     for (k, (t, f)) in transfers.iter_mut().zip(&mut out).enumerate() {
                         let settings = TransferSettings {
                             splat_cells: k < 2,
@@ -298,19 +352,28 @@ mod tests {
                         t.run(f, views, maps, &settings).unwrap();
                     }
                     crate::cpu::set_baseline_kernels(false);
-                    assert_eq!(out[0].color, out[1].color, "camera {i}");
-                    assert_eq!(out[0].depth, out[1].depth, "camera {i}");
-                    assert_eq!(out[0].layer, out[1].layer, "camera {i}");
+                    crate::parallel::set_serial(false);
+                    let what = format!(
+                        "camera {i}, {} references, {baseline} {serial}",
+                        views.len()
+                    );
+                    assert_eq!(out[0].color, out[1].color, "{what}");
+                    assert_eq!(out[0].depth, out[1].depth, "{what}");
+                    assert_eq!(out[0].layer, out[1].layer, "{what}");
                     for p in 0..out[0].len() {
-                        assert_eq!(transfers[0].sample(p), transfers[1].sample(p), "{i} {p}");
+                        assert_eq!(transfers[0].sample(p), transfers[1].sample(p), "{what} {p}");
                     }
                     let covered = |f: &Frame| f.layer.iter().filter(|&&l| l != NO_LAYER).count();
-                    assert!(covered(&out[0]) > covered(&out[2]) + 1000, "camera {i}");
+                    assert!(covered(&out[0]) > covered(&out[2]) + 1000, "{what}");
                     splatted += covered(&out[0]) - covered(&out[2]);
+                    merged += (0..out[0].len())
+                        .filter(|&p| matches!(transfers[0].sample(p), Some((r, _)) if r > 0))
+                        .count();
                 }
             }
         }
         assert!(splatted > 50_000, "{splatted}");
+        assert!(merged > 5_000, "{merged}");
     }
 
     /// The z-buffer takes its colours from the vectorised row pass (on CPUs with AVX2), the

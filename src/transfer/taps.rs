@@ -55,6 +55,79 @@ pub(super) fn blend(p: [u32; 4], wx: u32, wy: u32) -> u32 {
     (((rb + 0x0080_0080) >> 8) & LANES) | ((ga + 0x0080_0080) & !LANES)
 }
 
+/// Four RGBA8 colours (as [`blend`] takes them) widened to 16-bit lanes for [`blend_wide`]:
+/// the top pair `[p0, p1]` and the bottom pair `[p2, p3]`, each channel in its own lane. Set up
+/// once for the many target pixels of one splatted cell.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+pub(super) struct WideTaps {
+    top: std::arch::x86_64::__m128i,
+    bottom: std::arch::x86_64::__m128i,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl WideTaps {
+    #[inline(always)]
+    pub(super) fn new(p: [u32; 4]) -> Self {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2, the only feature these intrinsics need, is part of the x86-64 baseline.
+        let pair = |a: u32, b: u32| unsafe {
+            let v = _mm_cvtsi64_si128(((b as u64) << 32 | a as u64) as i64);
+            _mm_unpacklo_epi8(v, _mm_setzero_si128())
+        };
+        WideTaps {
+            top: pair(p[0], p[1]),
+            bottom: pair(p[2], p[3]),
+        }
+    }
+}
+
+/// [`blend`] of the taps `t` with the same weights and rounding, the four channels in 16-bit
+/// lanes of one SSE2 register: two vector multiplies where [`blend`] has eight scalar ones
+/// (which share one port). Each lane's products sum to at most `255 * 256` (the weights sum to
+/// 256), so nothing wraps, and each channel is `(sum + 128) >> 8` as in [`blend`]: the same
+/// bits (`blend_wide_equals_blend` checks every weight pair).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(super) fn blend_wide(t: WideTaps, wx: u32, wy: u32) -> u32 {
+    use std::arch::x86_64::*;
+    let [w00, w10, w01, w11] = bilinear_weights(wx, wy);
+    let w = (w00 as u64) | (w10 as u64) << 16 | (w01 as u64) << 32 | (w11 as u64) << 48;
+    // SAFETY: SSE2, the only feature these intrinsics need, is part of the x86-64 baseline.
+    unsafe {
+        // [w00, w00, w10, w10, w01, w01, w11, w11], then each weight over the four channels of
+        // its tap.
+        let w = _mm_cvtsi64_si128(w as i64);
+        let w = _mm_unpacklo_epi16(w, w);
+        let (wt, wb) = (_mm_unpacklo_epi32(w, w), _mm_unpackhi_epi32(w, w));
+        let sum = _mm_add_epi16(_mm_mullo_epi16(t.top, wt), _mm_mullo_epi16(t.bottom, wb));
+        // The left tap's channels in the low half, the right tap's in the high half.
+        let sum = _mm_add_epi16(sum, _mm_srli_si128::<8>(sum));
+        let v = _mm_srli_epi16::<8>(_mm_add_epi16(sum, _mm_set1_epi16(128)));
+        _mm_cvtsi128_si32(_mm_packus_epi16(v, v)) as u32
+    }
+}
+
+/// The taps as they are, where there is no SSE2 copy of the blend.
+#[cfg(not(target_arch = "x86_64"))]
+#[derive(Clone, Copy)]
+pub(super) struct WideTaps([u32; 4]);
+
+#[cfg(not(target_arch = "x86_64"))]
+impl WideTaps {
+    #[inline(always)]
+    pub(super) fn new(p: [u32; 4]) -> Self {
+        WideTaps(p)
+    }
+}
+
+/// [`blend`] itself, where there is no SSE2 copy.
+#[cfg(not(target_arch = "x86_64"))]
+#[inline(always)]
+pub(super) fn blend_wide(t: WideTaps, wx: u32, wy: u32) -> u32 {
+    blend(t.0, wx, wy)
+}
+
 /// The bilinear colour of reference cell `(x0, y0)` (weights `wx`, `wy` in 1/256) from the taps
 /// on the surface of layer `layer` at depth `depth` (within `tol`), renormalised; `None` when
 /// the tap nearest to the point is not on it: the point is then beyond the surface's

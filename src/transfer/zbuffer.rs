@@ -85,6 +85,8 @@ pub(super) struct Pass<'a> {
     pub(super) target: Target,
     /// [`SplatJob::plain_cells`] for every job.
     pub(super) plain_cells: bool,
+    /// [`ForwardTransfer::plain_merge`](super::ForwardTransfer).
+    pub(super) plain_merge: bool,
 }
 
 /// The target's per-pixel buffers, or one band of rows of them.
@@ -229,6 +231,7 @@ impl Pass<'_> {
                 continue;
             }
             let prior = Prior { depth, layer, keep };
+            s.touched.clear();
             if let Some(job) = self.job(r, b, Some(prior)) {
                 job.zbuffer::<false>(band.clone(), next, color, &mut [], &mut [], s);
             }
@@ -239,7 +242,11 @@ impl Pass<'_> {
                 depth,
                 layer,
             };
-            merge(r as u16, f, keep, next, out);
+            if self.plain_merge {
+                merge(r as u16, f, keep, next, out);
+            } else {
+                merge_listed(r as u16, f, keep, next, out, &s.touched);
+            }
         }
     }
 
@@ -393,26 +400,68 @@ cpu::dispatch! {
 /// layer, key and reference follow.
 #[inline(always)]
 pub(super) fn merge_body(r: u16, f: &Frame, keep: f32, next: &mut [Slot], out: Merge<'_>) {
-    let rw = f.width() as usize;
     let pixels = next
         .iter_mut()
         .zip(out.vis.iter_mut())
         .zip(out.reference.iter_mut())
         .zip(out.depth.iter_mut().zip(out.layer.iter_mut()));
     for (((slot, v), reference), (depth, layer)) in pixels {
-        let key = std::mem::replace(slot, EMPTY);
-        if key == EMPTY {
-            continue;
+        merge_pixel(r, f, keep, slot, v, reference, depth, layer);
+    }
+}
+
+/// [`merge`] of only the pixels `touched` of the band, those whose slot the later reference's
+/// pass filled (it lists each one once, [`SplatJob::zbuffer`]): every other slot is empty, so
+/// the full merge would leave those pixels alone. A later reference mostly fills the few
+/// pixels the earlier ones left empty or farther, so this reads a fraction of the band's
+/// buffers; the same bits as [`merge`] (tested).
+pub(super) fn merge_listed(
+    r: u16,
+    f: &Frame,
+    keep: f32,
+    next: &mut [Slot],
+    out: Merge<'_>,
+    touched: &[u32],
+) {
+    for &t in touched {
+        let t = t as usize;
+        if let (Some(slot), Some(v), Some(reference), Some(depth), Some(layer)) = (
+            next.get_mut(t),
+            out.vis.get_mut(t),
+            out.reference.get_mut(t),
+            out.depth.get_mut(t),
+            out.layer.get_mut(t),
+        ) {
+            merge_pixel(r, f, keep, slot, v, reference, depth, layer);
         }
-        let (z, sx, sy) = unpack_key(key);
-        if !(*layer == NO_LAYER || z < *depth * keep) {
-            continue;
-        }
-        if let Some(&l) = f.layer.get(sy as usize * rw + sx as usize) {
-            *depth = z;
-            *layer = l;
-            *v = key;
-            *reference = r;
-        }
+    }
+}
+
+/// One pixel of [`merge`]: empties its slot and takes that sample where the rule admits it.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn merge_pixel(
+    r: u16,
+    f: &Frame,
+    keep: f32,
+    slot: &mut Slot,
+    v: &mut Slot,
+    reference: &mut u16,
+    depth: &mut f32,
+    layer: &mut LayerId,
+) {
+    let key = std::mem::replace(slot, EMPTY);
+    if key == EMPTY {
+        return;
+    }
+    let (z, sx, sy) = unpack_key(key);
+    if !(*layer == NO_LAYER || z < *depth * keep) {
+        return;
+    }
+    if let Some(&l) = f.layer.get(sy as usize * f.width() as usize + sx as usize) {
+        *depth = z;
+        *layer = l;
+        *v = key;
+        *reference = r;
     }
 }
