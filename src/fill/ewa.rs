@@ -439,8 +439,9 @@ impl Ctx<'_> {
         let mut last: Option<(usize, Option<Anchored<'_>>)> = None;
         for (j, (o, &p)) in out.iter_mut().zip(px).enumerate() {
             // The hole pixels are sparse in buffers larger than the caches, and each one's
-            // loads depend on the one before (pixel, anchor, sample): the first two are
-            // prefetched, for pixels PREFETCH and PREFETCH / 2 ahead.
+            // loads depend on the one before (pixel, anchor, sample, the reference around the
+            // sample): the first three are prefetched, for pixels PREFETCH, PREFETCH / 2 and
+            // PREFETCH / 4 ahead.
             if let Some(&q) = px.get(j + PREFETCH) {
                 self.holes.prefetch_anchor(q as usize);
             }
@@ -451,8 +452,35 @@ impl Ctx<'_> {
                 self.transfer.prefetch_sample(a);
                 crate::cpu::prefetch(&self.frame.layer, a);
             }
+            if let Some(&q) = px.get(j + PREFETCH / 4) {
+                self.prefetch_reference(q as usize);
+            }
             *o = self.fill_pixel(p as usize, &mut last);
         }
+    }
+
+    /// Prefetches the reference pixels that the set-up of hole pixel `p`'s anchor reads (the
+    /// sample and its neighbours above and below, whose rows also hold the taps of most
+    /// preimages). It changes no value.
+    #[inline(always)]
+    fn prefetch_reference(&self, p: usize) {
+        let Some((r, s)) = self
+            .holes
+            .stored_anchor(p)
+            .and_then(|a| self.transfer.sample(a))
+        else {
+            return;
+        };
+        let Some(view) = self.views.get(r) else {
+            return;
+        };
+        let f = &view.frame;
+        let rw = f.width() as usize;
+        for i in [s.wrapping_sub(rw), s, s + rw] {
+            crate::cpu::prefetch(&f.depth, i);
+            crate::cpu::prefetch(&f.layer, i);
+        }
+        crate::cpu::prefetch(&f.color, s);
     }
 
     /// Fills hole pixel `p`; `last` is the anchor of the pixel before and its set-up.

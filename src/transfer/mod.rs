@@ -122,7 +122,7 @@ pub(crate) fn ceil_i32(x: f32) -> i32 {
 mod tests {
     use super::*;
     use crate::camera::Camera;
-    use crate::frame::{Frame, NO_LAYER, ReferenceView};
+    use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
     use glam::{DMat3, DVec2, DVec3};
 
     fn spans(n: u32, p: f64, toward: bool) -> Vec<Vec<u32>> {
@@ -210,6 +210,52 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// The chunked clear of the uncovered pixels gives the plain per-pixel clear's bits, on
+    /// both kernel copies, for band lengths that leave a tail and uncovered fractions from
+    /// none to all.
+    #[test]
+    fn chunked_clear_equals_the_plain_clear() {
+        let _guard = SerialGuard;
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        for (n, empty_in_256) in [(1000, 0), (1003, 3), (517, 80), (64, 256), (15, 128)] {
+            let layer: Vec<LayerId> = (0..n)
+                .map(|_| {
+                    if next() % 256 < empty_in_256 {
+                        NO_LAYER
+                    } else {
+                        (next() % 5) as LayerId
+                    }
+                })
+                .collect();
+            let vis: Vec<Slot> = (0..n)
+                .map(|_| (next() as u64) << 20 | next() as u64)
+                .collect();
+            let color: Vec<[u8; 4]> = (0..n).map(|_| next().to_le_bytes()).collect();
+            let depth: Vec<f32> = (0..n).map(|_| 1.0 + next() as f32 * 1e-9).collect();
+            let mut want = (vis.clone(), color.clone(), depth.clone());
+            clear_uncovered_plain(&mut want.0, &mut want.1, &mut want.2, &layer);
+            for baseline in [false, true] {
+                crate::cpu::set_baseline_kernels(baseline);
+                let mut got = (vis.clone(), color.clone(), depth.clone());
+                clear_uncovered(&mut got.0, &mut got.1, &mut got.2, &layer);
+                crate::cpu::set_baseline_kernels(false);
+                assert_eq!(got.0, want.0, "{n} {empty_in_256} {baseline}");
+                assert_eq!(got.1, want.1, "{n} {empty_in_256} {baseline}");
+                let bits = |d: &[f32]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got.2), bits(&want.2), "{n} {empty_in_256} {baseline}");
+            }
+            let cleared = want.0.iter().filter(|&&v| v == EMPTY).count();
+            let uncovered = layer.iter().filter(|&&l| l == NO_LAYER).count();
+            assert_eq!(cleared, uncovered, "{n} {empty_in_256}");
         }
     }
 
