@@ -1,7 +1,7 @@
 //! Hole classification on constructed frames, and on a real disocclusion between two layers.
 
-use crate::ibr_scenes::*;
 use crate::support::PoolTurn;
+use bevy_layered_ibr::exact::solid::*;
 use bevy_layered_ibr::frame::NO_LAYER;
 use bevy_layered_ibr::holes::{HoleKind, HoleMap, classify};
 use bevy_layered_ibr::view::{RenderSettings, ViewRenderer};
@@ -218,7 +218,7 @@ fn a_disocclusion_between_two_layers_is_interlayer_and_not_blended() {
         .with(wall(5.0), 0, SMOOTH)
         .with(board, 1, BOX);
     let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, _) = scene.reference(&rc, w, h);
+    let (reference, _) = scene.reference(&rc, w, h).unwrap();
     let vc = at(f, w, h, DVec3::new(0.12, 0.0, 0.0));
     let mut r = ViewRenderer::new();
     // Completion off: the holes are checked as the EWA leaves them.

@@ -9,7 +9,6 @@ mod common;
 mod environment;
 mod geometry;
 mod holes;
-mod ibr_scenes;
 mod invariants;
 mod layers;
 mod model;

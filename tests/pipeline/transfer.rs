@@ -1,6 +1,6 @@
 //! Forward transfer, hole classification and EWA fill against an exact ray-caster.
 
-use crate::ibr_scenes::*;
+use bevy_layered_ibr::exact::solid::*;
 use bevy_layered_ibr::geometry::trifocal::{Trifocal, projective_depth};
 use bevy_layered_ibr::holes::HoleKind;
 use bevy_layered_ibr::metrics::psnr;
@@ -39,7 +39,7 @@ fn translation_shifts_a_fronto_parallel_plane_by_f_t_over_z() {
     let (w, h, f, z) = (96u32, 64u32, 120.0, 4.0);
     let scene = Scene::default().with(wall(z), 0, BUSY);
     let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, _) = scene.reference(&rc, w, h);
+    let (reference, _) = scene.reference(&rc, w, h).unwrap();
     // Camera 0.2 right and 1/6 down: the plane moves left by f t / Z = 6 px and up by 5 px.
     let t = DVec3::new(0.2, 1.0 / 6.0, 0.0);
     let vc = at(f, w, h, t);
@@ -104,7 +104,7 @@ fn rotation_about_the_centre_is_the_homography_k_r_k_inverse() {
     );
     let k = Intrinsics::new(f, DVec2::new(w as f64 / 2.0, h as f64 / 2.0));
     let rc = Camera::new(k, Pose::IDENTITY);
-    let (reference, ref_surface) = scene.reference(&rc, w, h);
+    let (reference, ref_surface) = scene.reference(&rc, w, h).unwrap();
     let r = bevy_layered_ibr::camera::rotation(DVec3::new(0.3, 1.0, 0.1), 0.06);
     let vc = Camera::new(k, Pose::new(r, DVec3::ZERO));
     let map = TransferMap::new(&rc, &vc).unwrap();
@@ -129,7 +129,7 @@ fn rotation_about_the_centre_is_the_homography_k_r_k_inverse() {
     }
     // The image: compare with the exact homography warp of the reference (bilinear at
     // H^-1 x: the oracle for a pure rotation) and with the ray-cast truth.
-    let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+    let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h).unwrap();
     let hinv = hom.inverse();
     let rf = &reference.frame;
     let mut warp = vec![[0u8; 4]; (w * h) as usize];
@@ -214,7 +214,7 @@ fn painter_order_and_zbuffer_agree_for_all_nine_epipole_placements() {
     let (w, h, f) = (128u32, 96u32, 110.0);
     let scene = box_scene();
     let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, ref_surface) = scene.reference(&rc, w, h);
+    let (reference, ref_surface) = scene.reference(&rc, w, h).unwrap();
     let mut seen = Vec::new();
     for front in [true, false] {
         for (ix, ex) in [-1.0f64, 0.0, 1.0].iter().enumerate() {
@@ -248,7 +248,8 @@ fn painter_order_and_zbuffer_agree_for_all_nine_epipole_placements() {
                 assert_eq!((&px, &py), (&want[wx], &want[wy]), "front {front} c {c}");
                 seen.push((front, wx, wy));
 
-                let (_, visible, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+                let (_, visible, truth) =
+                    oracle(&scene, &reference, &ref_surface, &vc, w, h).unwrap();
                 let mut a = ViewRenderer::new();
                 let mut b = ViewRenderer::new();
                 let za = a
@@ -335,7 +336,7 @@ fn ewa_leaves_no_hole_under_pure_magnification_and_keeps_covered_pixels() {
     let (w, h, f) = (120u32, 90u32, 100.0);
     for scene in [Scene::default().with(wall(4.0), 0, SMOOTH), tilted_plane()] {
         let rc = at(f, w, h, DVec3::ZERO);
-        let (reference, _) = scene.reference(&rc, w, h);
+        let (reference, _) = scene.reference(&rc, w, h).unwrap();
         for zoom in [2.0, 2.5, 3.0, 4.0] {
             // Zoom in by the focal length (same centre), and by moving toward the plane.
             let dolly = DVec3::new(0.0, 0.0, 4.0 * (1.0 - 1.0 / zoom));
@@ -343,7 +344,7 @@ fn ewa_leaves_no_hole_under_pure_magnification_and_keeps_covered_pixels() {
                 ("focal", at(f * zoom, w, h, DVec3::ZERO)),
                 ("dolly", at(f, w, h, dolly)),
             ] {
-                let truth = scene.render(&vc, w, h);
+                let truth = scene.render(&vc, w, h).unwrap();
                 let mut r = ViewRenderer::new();
                 let off = RenderSettings {
                     intralayer_fill: false,
@@ -394,7 +395,7 @@ fn magnified_holes_are_the_bilinear_interpolation_at_their_preimage() {
     let (w, h, f) = (120u32, 90u32, 100.0);
     let scene = Scene::default().with(wall(4.0), 0, SMOOTH);
     let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, _) = scene.reference(&rc, w, h);
+    let (reference, _) = scene.reference(&rc, w, h).unwrap();
     let bilinear_at = |u: DVec2| -> Option<[f64; 4]> {
         let (gx, gy) = (u.x - 0.5, u.y - 0.5);
         let (x0, y0) = (gx.floor(), gy.floor());
@@ -415,7 +416,7 @@ fn magnified_holes_are_the_bilinear_interpolation_at_their_preimage() {
     };
     for zoom in [1.6, 2.5] {
         let vc = at(f * zoom, w, h, DVec3::ZERO);
-        let truth = scene.render(&vc, w, h);
+        let truth = scene.render(&vc, w, h).unwrap();
         let mut worst = [0.0f64; 2];
         let mut db = [0.0; 2];
         for (k, tent) in [true, false].into_iter().enumerate() {
@@ -462,7 +463,7 @@ fn splatted_cells_give_the_bilinear_interpolation_at_each_pixels_preimage() {
     let (w, h, f) = (120u32, 90u32, 100.0);
     let scene = Scene::default().with(wall(4.0), 0, SMOOTH);
     let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, _) = scene.reference(&rc, w, h);
+    let (reference, _) = scene.reference(&rc, w, h).unwrap();
     let rf = &reference.frame;
     for zoom in [1.3, 1.6, 2.5, 3.5] {
         let vc = at(f * zoom, w, h, DVec3::ZERO);
@@ -514,7 +515,7 @@ fn one_pixel_cracks_are_filled() {
     let (w, h, f) = (160u32, 120u32, 140.0);
     let scene = tilted_plane();
     let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, _) = scene.reference(&rc, w, h);
+    let (reference, _) = scene.reference(&rc, w, h).unwrap();
     let vc = at(f * 1.06, w, h, DVec3::new(0.0, 0.0, 0.05));
     let mut r = ViewRenderer::new();
     let out = r
@@ -539,7 +540,7 @@ fn quality_is_within_half_a_db_of_the_bilinear_oracle() {
     for period in [0.35, 0.12] {
         let scene = tilted_plane_with(Texture { period, ..SMOOTH });
         let rc = at(f, w, h, DVec3::ZERO);
-        let (reference, ref_surface) = scene.reference(&rc, w, h);
+        let (reference, ref_surface) = scene.reference(&rc, w, h).unwrap();
         // A realistic small motion: 2-3 % of the depth, one degree of rotation.
         let motions = [
             (
@@ -557,7 +558,8 @@ fn quality_is_within_half_a_db_of_the_bilinear_oracle() {
         for (t, axis, angle) in motions {
             let pose = Pose::from_center(bevy_layered_ibr::camera::rotation(axis, angle), t);
             let vc = camera(f, w, h, pose);
-            let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+            let (oracle_img, mask, truth) =
+                oracle(&scene, &reference, &ref_surface, &vc, w, h).unwrap();
             let mut r = ViewRenderer::new();
             let out = r
                 .render(&[&reference], &vc, w, h, &RenderSettings::default())
@@ -616,14 +618,15 @@ fn splatted_cells_match_the_hole_fill_and_leave_few_holes_where_a_view_magnifies
     ];
     for (name, scene) in scenes {
         let rc = at(f, w, h, DVec3::ZERO);
-        let (reference, ref_surface) = scene.reference(&rc, w, h);
+        let (reference, ref_surface) = scene.reference(&rc, w, h).unwrap();
         for zoom in [1.3, 1.7, 2.5] {
             let pose = Pose::from_center(
                 bevy_layered_ibr::camera::rotation(DVec3::new(0.2, 1.0, 0.1), 0.01),
                 DVec3::new(0.05, -0.03, 0.05),
             );
             let vc = camera(f * zoom, w, h, pose);
-            let (oracle_img, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+            let (oracle_img, mask, truth) =
+                oracle(&scene, &reference, &ref_surface, &vc, w, h).unwrap();
             let mut db = [0.0; 2];
             let mut holes = [0usize; 2];
             let mut frames = Vec::new();
@@ -665,7 +668,7 @@ fn filling_beats_not_filling_against_the_exact_render() {
     let (w, h, f) = (160u32, 120u32, 140.0);
     let scene = box_scene();
     let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, ref_surface) = scene.reference(&rc, w, h);
+    let (reference, ref_surface) = scene.reference(&rc, w, h).unwrap();
     let pose = Pose::look_at(
         DVec3::new(0.25, -0.1, 0.5),
         DVec3::new(0.0, 0.0, 3.0),
@@ -673,7 +676,7 @@ fn filling_beats_not_filling_against_the_exact_render() {
     )
     .unwrap();
     let vc = camera(f * 1.1, w, h, pose);
-    let (_, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h);
+    let (_, mask, truth) = oracle(&scene, &reference, &ref_surface, &vc, w, h).unwrap();
     let mut r = ViewRenderer::new();
     let out = r
         .render(&[&reference], &vc, w, h, &RenderSettings::default())
@@ -771,7 +774,7 @@ fn scalar_contraction_path_agrees_with_the_fast_kernel() {
     let map = TransferMap::from_tensor(&g, &a, &a4).unwrap();
     let (w, h) = (164u32, 122u32);
     let scene = box_scene();
-    let (reference, _) = scene.reference(&c1, w, h);
+    let (reference, _) = scene.reference(&c1, w, h).unwrap();
     let mut row = Vec::new();
     let mut worst = 0.0f64;
     let mut count = 0;
@@ -803,7 +806,7 @@ fn bad_input_is_an_error() {
     let (w, h) = (32u32, 24u32);
     let scene = Scene::default().with(wall(3.0), 0, SMOOTH);
     let rc = at(40.0, w, h, DVec3::ZERO);
-    let (reference, _) = scene.reference(&rc, w, h);
+    let (reference, _) = scene.reference(&rc, w, h).unwrap();
     let mut r = ViewRenderer::new();
     let s = RenderSettings::default();
     // A virtual camera with NaN in its pose or intrinsics.
@@ -861,10 +864,10 @@ fn a_second_reference_fills_what_the_first_does_not_see() {
     let scene = box_scene();
     let left = at(f, w, h, DVec3::new(-0.3, 0.0, 0.0));
     let right = at(f, w, h, DVec3::new(0.3, 0.0, 0.0));
-    let (a, _) = scene.reference(&left, w, h);
-    let (b, _) = scene.reference(&right, w, h);
+    let (a, _) = scene.reference(&left, w, h).unwrap();
+    let (b, _) = scene.reference(&right, w, h).unwrap();
     let view = at(f, w, h, DVec3::new(0.1, -0.05, 0.0));
-    let truth = scene.render(&view, w, h);
+    let truth = scene.render(&view, w, h).unwrap();
     let s = RenderSettings {
         intralayer_fill: false,
         completion: false,
@@ -930,8 +933,8 @@ fn every_covered_pixel_names_the_reference_sample_that_landed_in_it() {
     let scene = box_scene();
     let left = at(f, 150, h, DVec3::new(-0.3, 0.0, 0.0));
     let right = at(f, 130, h, DVec3::new(0.3, 0.0, 0.0));
-    let (a, _) = scene.reference(&left, 150, h);
-    let (b, _) = scene.reference(&right, 130, h);
+    let (a, _) = scene.reference(&left, 150, h).unwrap();
+    let (b, _) = scene.reference(&right, 130, h).unwrap();
     let (w, vh) = (140u32, 96u32);
     let near = at(f, w, vh, DVec3::new(0.05, 0.0, 0.0));
     let far = at(f * 1.6, w, vh, DVec3::new(0.1, -0.05, 0.1));
@@ -1044,8 +1047,8 @@ fn views_rendered_through_the_tensor_match_the_calibrated_maps() {
     let scene = box_scene();
     let left = at(f, w, h, DVec3::new(-0.3, 0.0, 0.0));
     let right = at(f, w, h, DVec3::new(0.3, 0.0, 0.0));
-    let (a, _) = scene.reference(&left, w, h);
-    let (b, _) = scene.reference(&right, w, h);
+    let (a, _) = scene.reference(&left, w, h).unwrap();
+    let (b, _) = scene.reference(&right, w, h).unwrap();
     let view = at(f, w, h, DVec3::new(0.1, -0.05, -0.2));
     let tensor = RenderSettings::default();
     assert_eq!(tensor.maps, MapSource::Tensor);
@@ -1081,7 +1084,7 @@ fn a_reused_renderer_gives_what_a_fresh_one_gives() {
     let (w, h, f) = (160u32, 120u32, 140.0);
     let scene = box_scene();
     let left = at(f, w, h, DVec3::new(-0.3, 0.0, 0.0));
-    let (a, _) = scene.reference(&left, w, h);
+    let (a, _) = scene.reference(&left, w, h).unwrap();
     // With splatted cells most magnification cracks never open, so fewer pixels reach the EWA.
     for (s, least) in [(pixels_only(), 500), (RenderSettings::default(), 200)] {
         let mut reused = ViewRenderer::new();
@@ -1123,9 +1126,9 @@ fn the_crack_fill_closes_the_cracks_and_leaves_the_rest_to_the_ewa() {
         ..SMOOTH
     });
     let rc = at(f, w, h, DVec3::ZERO);
-    let (reference, _) = scene.reference(&rc, w, h);
+    let (reference, _) = scene.reference(&rc, w, h).unwrap();
     let vc = at(f * 1.6, w, h, DVec3::new(0.05, -0.02, 0.0));
-    let truth = scene.render(&vc, w, h);
+    let truth = scene.render(&vc, w, h).unwrap();
     let ewa_only = pixels_only();
     assert!(!ewa_only.crack_fill);
     let with_cracks = RenderSettings {
@@ -1193,7 +1196,7 @@ fn frame_hash(frames: &[&Frame]) -> u64 {
 }
 
 /// The render kernels have a baseline copy and, on CPUs with AVX2, a wider one
-/// (`render/cpu.rs`); both must give the same bits. This test renders a few views (two
+/// (`src/cpu.rs`); both must give the same bits. This test renders a few views (two
 /// references, z-buffer and painter, magnified and not) and compares its result with the same
 /// test run again in a child process with `IBR_NO_AVX2=1`, which keeps the baseline copies. On a
 /// CPU without AVX2 both runs take the baseline and agree trivially.
@@ -1201,8 +1204,10 @@ fn frame_hash(frames: &[&Frame]) -> u64 {
 fn the_wide_and_baseline_kernels_render_the_same_bits() {
     let (w, h, f) = (160u32, 120u32, 140.0);
     let scene = tilted_plane();
-    let (a, _) = scene.reference(&at(f, w, h, DVec3::ZERO), w, h);
-    let (b, _) = scene.reference(&at(f, w, h, DVec3::new(0.3, 0.0, 0.0)), w, h);
+    let (a, _) = scene.reference(&at(f, w, h, DVec3::ZERO), w, h).unwrap();
+    let (b, _) = scene
+        .reference(&at(f, w, h, DVec3::new(0.3, 0.0, 0.0)), w, h)
+        .unwrap();
     let mut frames = Vec::new();
     for (zoom, order) in [
         (1.0, TransferOrder::ZBuffer),

@@ -1,10 +1,15 @@
-//! Synthetic scenes for the rendering tests: planes, rectangles and boxes with procedural solid
-//! textures, and an exact ray-caster. The ray-caster is the truth the renderer is compared
-//! against; it shares no code with the code under test beyond the camera model.
-#![allow(dead_code)]
+//! Exact scenes of solid shapes: planes of any orientation, rectangles and axis-aligned boxes,
+//! each with a solid texture (a colour as a function of the world position, so every face of a
+//! box and every tilt of a plane is textured without a parameterisation), ray-cast from any
+//! camera. The pipeline tests of single views (transfer, hole classification, the fills) compare
+//! the renderer with these views; they share no code with the code under test beyond the camera
+//! model. [`oracle`] is the resampling ceiling of one reference view, decided by surface index.
 
-use bevy_layered_ibr::vision::*;
 use glam::{DVec2, DVec3};
+
+use crate::camera::{Camera, Intrinsics, Pose};
+use crate::error::Result;
+use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 
 /// A solid texture: a base colour modulated by sinusoids of the world position.
 #[derive(Clone, Copy, Debug)]
@@ -18,6 +23,7 @@ pub struct Texture {
 }
 
 impl Texture {
+    /// The colour at world point `p` (opaque).
     pub fn color(&self, p: DVec3) -> [u8; 4] {
         let w = std::f64::consts::TAU / self.period;
         let a = (w * p.x).sin() * (w * 0.8 * p.y).cos();
@@ -35,35 +41,57 @@ impl Texture {
     }
 }
 
+/// A surface's geometry, in world coordinates.
 #[derive(Clone, Copy, Debug)]
 pub enum Shape {
     /// `n . X = d`.
-    Plane { n: DVec3, d: f64 },
+    Plane {
+        /// The normal.
+        n: DVec3,
+        /// The offset along the normal.
+        d: f64,
+    },
     /// An axis-aligned box.
-    Box { min: DVec3, max: DVec3 },
+    Box {
+        /// The corner of least coordinates.
+        min: DVec3,
+        /// The corner of greatest coordinates.
+        max: DVec3,
+    },
     /// A rectangle: centre, two orthonormal in-plane axes and half sizes.
     Rect {
+        /// The centre.
         center: DVec3,
+        /// The first in-plane axis (unit).
         u: DVec3,
+        /// The second in-plane axis (unit, orthogonal to `u`).
         v: DVec3,
+        /// Half sizes along `u` and `v`.
         half: DVec2,
     },
 }
 
+/// A shape with the layer id its pixels carry and its texture.
 #[derive(Clone, Copy, Debug)]
 pub struct Surface {
+    /// Its geometry.
     pub shape: Shape,
+    /// The layer id of the pixels that see it.
     pub layer: LayerId,
+    /// Its texture.
     pub texture: Texture,
 }
 
+/// Surfaces; a ray sees the nearest.
 #[derive(Clone, Debug, Default)]
 pub struct Scene {
+    /// The surfaces, indexed by [`Render::surface`].
     pub surfaces: Vec<Surface>,
 }
 
 /// A ray-cast image with the surface seen at each pixel.
 pub struct Render {
+    /// Colour, camera-space depth and layer id per pixel.
     pub frame: Frame,
     /// Index of the surface hit, `usize::MAX` for none.
     pub surface: Vec<usize>,
@@ -72,6 +100,7 @@ pub struct Render {
 }
 
 impl Scene {
+    /// The scene with one more surface.
     pub fn with(mut self, shape: Shape, layer: LayerId, texture: Texture) -> Self {
         self.surfaces.push(Surface {
             shape,
@@ -133,9 +162,10 @@ impl Scene {
         best
     }
 
-    /// The exact image from `camera`: the scene point at each pixel centre.
-    pub fn render(&self, camera: &Camera, w: u32, h: u32) -> Render {
-        let mut frame = Frame::new(w, h).unwrap();
+    /// The exact image from `camera`: the scene point at each pixel centre. Fails for a size
+    /// [`Frame::new`] refuses.
+    pub fn render(&self, camera: &Camera, w: u32, h: u32) -> Result<Render> {
+        let mut frame = Frame::new(w, h)?;
         let n = frame.len();
         let mut surface = vec![usize::MAX; n];
         let mut point = vec![DVec3::ZERO; n];
@@ -158,23 +188,29 @@ impl Scene {
                 }
             }
         }
-        Render {
+        Ok(Render {
             frame,
             surface,
             point,
-        }
+        })
     }
 
-    pub fn reference(&self, camera: &Camera, w: u32, h: u32) -> (ReferenceView, Vec<usize>) {
-        let r = self.render(camera, w, h);
-        (ReferenceView::new(*camera, r.frame).unwrap(), r.surface)
+    /// The exact view from `camera` as a reference view, with the surface index per pixel.
+    pub fn reference(
+        &self,
+        camera: &Camera,
+        w: u32,
+        h: u32,
+    ) -> Result<(ReferenceView, Vec<usize>)> {
+        let r = self.render(camera, w, h)?;
+        Ok((ReferenceView::new(*camera, r.frame)?, r.surface))
     }
 }
 
 /// The oracle: exact geometry, then bilinear resampling of the reference. For each target pixel
 /// whose scene point the reference sees (inside it, not occluded, all four bilinear taps on the
 /// same surface), the reference sampled bilinearly at the point's exact projection. Returns the
-/// colours and that "commonly visible" mask.
+/// colours, that "commonly visible" mask and the exact view from `target`.
 pub fn oracle(
     scene: &Scene,
     reference: &ReferenceView,
@@ -182,8 +218,8 @@ pub fn oracle(
     target: &Camera,
     w: u32,
     h: u32,
-) -> (Vec<[u8; 4]>, Vec<bool>, Render) {
-    let truth = scene.render(target, w, h);
+) -> Result<(Vec<[u8; 4]>, Vec<bool>, Render)> {
+    let truth = scene.render(target, w, h)?;
     let rf = &reference.frame;
     let (rw, rh) = (rf.width() as usize, rf.height() as usize);
     let mut out = vec![[0u8; 4]; truth.frame.len()];
@@ -228,7 +264,7 @@ pub fn oracle(
         out[i] = c.map(|v| v.round().clamp(0.0, 255.0) as u8);
         mask[i] = true;
     }
-    (out, mask, truth)
+    Ok((out, mask, truth))
 }
 
 /// A frame's colours with uncovered pixels black.
@@ -254,16 +290,19 @@ pub fn at(f: f64, w: u32, h: u32, center: DVec3) -> Camera {
     camera(f, w, h, Pose::from_center(glam::DMat3::IDENTITY, center))
 }
 
+/// A smooth texture of long period.
 pub const SMOOTH: Texture = Texture {
     base: [128.0, 120.0, 110.0],
     amplitude: 90.0,
     period: 0.35,
 };
+/// A busy texture of short period.
 pub const BUSY: Texture = Texture {
     base: [90.0, 140.0, 200.0],
     amplitude: 60.0,
     period: 0.15,
 };
+/// A box's texture: saturated, of very short period.
 pub const BOX: Texture = Texture {
     base: [220.0, 90.0, 40.0],
     amplitude: 35.0,

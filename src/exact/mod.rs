@@ -14,6 +14,9 @@
 //! *layered* ([`ExactScene::layered_environment`]: the background alone plus one cut-out per
 //! card, placed exactly).
 //!
+//! [`solid`] holds the other kind of exact scene: planes of any orientation, rectangles and
+//! boxes with solid (world-position) textures, which the single-view pipeline tests use.
+//!
 //! [`PixelClasses`] sorts the pixels of a virtual view by what the references know of them
 //! (seen, disoccluded, outside every reference, silhouette band), from the exact geometry only;
 //! [`oracle`] is the resampling ceiling on the seen pixels. The definitions are those of the
@@ -29,6 +32,8 @@ use crate::error::Result;
 use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::layer::cutout::CutOut;
 use crate::placement::Placement;
+
+pub mod solid;
 
 /// A colour as a function of surface coordinates: what textures the surfaces of an
 /// [`ExactScene`].
@@ -449,13 +454,25 @@ pub fn oracle(classes: &PixelClasses, references: &[ReferenceView]) -> Vec<[u8; 
 /// Bilinear sample of a frame's colour at image point `q` (pixel centres at `+0.5`, clamped to
 /// the border).
 fn bilinear(f: &Frame, q: DVec2) -> [u8; 4] {
-    let (w, h) = (f.width() as f64, f.height() as f64);
+    bilinear_rgba(&f.color, f.width(), f.height(), q)
+}
+
+/// Bilinear sample of a `width x height` row-major RGBA image at image point `q`: pixel centres
+/// at `+0.5`, `q` clamped to the border pixels' centres, RGB interpolated and rounded, alpha 255.
+/// The resampling the [`oracle`] and the quality benchmark's oracles use. An empty image gives
+/// black.
+pub fn bilinear_rgba(pixels: &[[u8; 4]], width: u32, height: u32, q: DVec2) -> [u8; 4] {
+    let (wu, hu) = (width as usize, height as usize);
+    if wu == 0 || hu == 0 || pixels.len() < wu * hu {
+        return [0, 0, 0, 255];
+    }
+    let (w, h) = (width as f64, height as f64);
     let x = (q.x - 0.5).clamp(0.0, w - 1.0);
     let y = (q.y - 0.5).clamp(0.0, h - 1.0);
     let (x0, y0) = (x.floor(), y.floor());
     let (x1, y1) = ((x0 + 1.0).min(w - 1.0), (y0 + 1.0).min(h - 1.0));
     let (tx, ty) = (x - x0, y - y0);
-    let at = |x: f64, y: f64| f.color[f.index(x as u32, y as u32)];
+    let at = |x: f64, y: f64| pixels[y as usize * wu + x as usize];
     let (a, b, c, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
     let mut out = [0u8, 0, 0, 255];
     for k in 0..3 {
