@@ -189,6 +189,8 @@ pub struct StageTimes {
     pub extend: Duration,
     /// Completion of what no other fill reached.
     pub completion: Duration,
+    /// Soft cut-out edges composited over the view ([`crate::layer::matte`]).
+    pub matte: Duration,
 }
 
 impl StageTimes {
@@ -201,6 +203,7 @@ impl StageTimes {
             + self.models
             + self.extend
             + self.completion
+            + self.matte
     }
 }
 

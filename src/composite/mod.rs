@@ -31,6 +31,7 @@ use crate::placement::Placement;
 use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result};
 use crate::frame::{LayerId, ReferenceView};
+use crate::layer::matte::Matte;
 use crate::layer::model::Model;
 
 /// One layer of the environment.
@@ -45,6 +46,8 @@ struct LayerSlot {
     placed: Vec<ReferenceView>,
     /// The layer drawn into each reference viewpoint.
     drawings: Vec<LayerDrawing>,
+    /// A soft cut-out's edge, composited over each view.
+    matte: Option<Matte>,
     error: Option<Arc<IbrError>>,
     draws: u64,
 }
@@ -374,9 +377,10 @@ impl Environment {
         slot.dirty = false;
         slot.draws += 1;
         match drawer.draw(id, &slot.source, &slot.placement, background, cameras, size) {
-            Ok((placed, drawings)) => {
+            Ok((placed, drawings, matte)) => {
                 slot.placed = placed;
                 slot.drawings = drawings;
+                slot.matte = matte;
                 slot.error = None;
                 report.redrawn.push(id);
             }
@@ -384,6 +388,7 @@ impl Environment {
                 let e = Arc::new(e);
                 slot.placed.clear();
                 slot.drawings.clear();
+                slot.matte = None;
                 slot.error = Some(e.clone());
                 report.failed.push((id, e));
             }
@@ -454,6 +459,13 @@ impl Environment {
         self.slot(id).map_or(&[], |s| s.placed.as_slice())
     }
 
+    /// A layer's soft edge (a cut-out with [`MatteMode::Soft`](crate::layer::cutout::MatteMode)
+    /// and partly covered pixels), composited over every view of the environment; `None` for
+    /// every other layer.
+    pub fn matte(&self, id: LayerId) -> Option<&Matte> {
+        self.slot(id).and_then(|s| s.matte.as_ref())
+    }
+
     fn slot(&self, id: LayerId) -> Option<&LayerSlot> {
         self.layers.get(id as usize).and_then(Option::as_ref)
     }
@@ -477,6 +489,7 @@ impl LayerSlot {
             dirty: true,
             placed: vec![],
             drawings: vec![],
+            matte: None,
             error: None,
             draws: 0,
         }

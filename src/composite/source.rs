@@ -8,7 +8,8 @@ use crate::camera::{Camera, Pose};
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::holes::HoleMap;
-use crate::layer::cutout::CutOut;
+use crate::layer::cutout::{CutOut, EdgeSample};
+use crate::layer::matte::Matte;
 use crate::layer::model::{Model, ModelRenderer};
 use crate::layer::video::VideoClip;
 use crate::single_view::{RenderSettings, ViewRenderer};
@@ -63,7 +64,7 @@ impl LayerSource {
     pub(crate) fn background_views(&self) -> Result<Vec<ReferenceView>> {
         let views = match self {
             LayerSource::Views(v) => v.to_vec(),
-            LayerSource::CutOut(c) => vec![c.reference_view(0, None)?],
+            LayerSource::CutOut(c) => vec![c.background_view()?],
             LayerSource::Model(_) => {
                 return Err(IbrError::Invalid(
                     "the background must be made of reference views, not a 3-D model".into(),
@@ -78,7 +79,8 @@ impl LayerSource {
         Ok(views)
     }
 
-    /// The source's views in its own frame, with every covered pixel tagged `id`. `placed`
+    /// The source's views in its own frame, with every covered pixel tagged `id`, and a soft
+    /// cut-out's edge (empty for every other source, and for the background, layer 0). `placed`
     /// turns a layer-frame camera into the world camera that sees the placed layer (for a
     /// cut-out that follows the background beneath it), with the placement's scale.
     fn own_views(
@@ -86,16 +88,20 @@ impl LayerSource {
         id: LayerId,
         background: Option<&ReferenceView>,
         placed: Option<(&PlaceCamera, f64)>,
-    ) -> Result<Vec<ReferenceView>> {
+    ) -> Result<(Vec<ReferenceView>, Vec<EdgeSample>)> {
+        let mut edge = Vec::new();
         let mut views = match self {
             LayerSource::Views(v) => v.to_vec(),
+            LayerSource::CutOut(c) if id == 0 => vec![c.background_view()?],
             LayerSource::CutOut(c) => {
                 let camera = placed.map(|(f, s)| (f(&c.camera()), s));
-                vec![c.reference_view_placed(
+                let (view, samples) = c.reference_view_and_edge(
                     id,
                     background,
                     camera.as_ref().map(|(c, s)| (c, *s)),
-                )?]
+                )?;
+                edge = samples;
+                vec![view]
             }
             // Model sources become model content when they enter the environment.
             LayerSource::Model(_) => {
@@ -115,7 +121,7 @@ impl LayerSource {
                 .filter(|l| **l != NO_LAYER)
                 .for_each(|l| *l = id);
         }
-        Ok(views)
+        Ok((views, edge))
     }
 }
 
@@ -162,6 +168,10 @@ pub(crate) fn in_world(placement: &Placement, frame: &Pose) -> Placement {
 /// Turns a camera of a layer's own frame into the world camera that sees the placed layer.
 type PlaceCamera<'a> = dyn Fn(&Camera) -> Camera + 'a;
 
+/// What [`Drawer::draw`] makes of a layer: its placed views (in world coordinates, as the
+/// reference cameras are), one drawing per reference camera, and a soft cut-out's edge.
+pub(crate) type Drawn = (Vec<ReferenceView>, Vec<LayerDrawing>, Option<Matte>);
+
 /// Draws layers into the reference viewpoints, reusing one renderer's buffers.
 #[derive(Debug, Default)]
 pub(crate) struct Drawer {
@@ -178,8 +188,7 @@ const DRAW_MARGIN: f64 = 2.0;
 const MAX_SPACING: f64 = 16.0;
 
 impl Drawer {
-    /// Places the layer and draws it into every reference camera. Returns the placed views (in
-    /// world coordinates, as the reference cameras are) and one drawing per camera.
+    /// Places the layer and draws it into every reference camera (see [`Drawn`]).
     ///
     /// `frame` is the pose of the environment frame, the background's first reference camera:
     /// placements are relative to it.
@@ -192,10 +201,13 @@ impl Drawer {
         background: Option<&ReferenceView>,
         cameras: &[Camera],
         size: (u32, u32),
-    ) -> Result<(Vec<ReferenceView>, Vec<LayerDrawing>)> {
+    ) -> Result<Drawn> {
         match content {
             Content::Source(s) => self.draw_source(id, s, placement, background, cameras, size),
-            Content::Model(m) => self.draw_model(id, m, placement, cameras, size),
+            Content::Model(m) => {
+                let (placed, drawings) = self.draw_model(id, m, placement, cameras, size)?;
+                Ok((placed, drawings, None))
+            }
         }
     }
 
@@ -294,7 +306,7 @@ impl Drawer {
         background: Option<&ReferenceView>,
         cameras: &[Camera],
         size: (u32, u32),
-    ) -> Result<(Vec<ReferenceView>, Vec<LayerDrawing>)> {
+    ) -> Result<Drawn> {
         placement.validate()?;
         let frame_pose = cameras.first().map_or(Pose::IDENTITY, |c| c.pose);
         let to_world = |c: &Camera| {
@@ -302,7 +314,7 @@ impl Drawer {
             p.pose = p.pose.compose(&frame_pose);
             p
         };
-        let own = if id == 0 {
+        let (own, edge) = if id == 0 {
             source.own_views(id, None, None)?
         } else {
             source.own_views(id, background, Some((&to_world, placement.scale)))?
@@ -313,7 +325,7 @@ impl Drawer {
                 .iter()
                 .map(|v| LayerDrawing::new(v.frame.clone()))
                 .collect();
-            return Ok((own, drawings));
+            return Ok((own, drawings, None));
         }
         let placed = own
             .iter()
@@ -324,6 +336,21 @@ impl Drawer {
             })
             .collect::<Result<Vec<_>>>()?;
         ensure_in_front(&placed, cameras)?;
+        let matte = match source {
+            LayerSource::CutOut(c) if !edge.is_empty() => {
+                // The edge's depths scale with the placement, as the placed view's do.
+                let s = placement.scale as f32;
+                let samples = edge
+                    .into_iter()
+                    .map(|e| EdgeSample {
+                        depth: e.depth * s,
+                        ..e
+                    })
+                    .collect();
+                Some(Matte::new(c.clone(), placed[0].camera, id, samples))
+            }
+            _ => None,
+        };
         let refs: Vec<&ReferenceView> = placed.iter().collect();
         let settings = RenderSettings {
             order: TransferOrder::ZBuffer,
@@ -347,7 +374,7 @@ impl Drawer {
                 (rect.x0, rect.y0),
             ));
         }
-        Ok((placed, drawings))
+        Ok((placed, drawings, matte))
     }
 }
 

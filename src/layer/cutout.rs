@@ -7,6 +7,13 @@
 //! centre. At the identity placement it therefore covers the middle of the background's first
 //! reference view at its native pixel size; the layer's [`Placement`](crate::placement::Placement)
 //! moves, turns and scales it from there.
+//!
+//! Its alpha is coverage ([`MatteMode::Soft`], the default): the pixels the cut-out covers only
+//! partly, and the opaque ones within [`EDGE_RING`] pixels of them, are its *edge*
+//! ([`CutOut::reference_view_and_edge`]); the rest of the opaque pixels are its reference view,
+//! drawn into the composite like any layer, and the edge is composited over each novel view
+//! ([`crate::layer::matte`]). A matte with no partly covered pixel has no edge and is drawn as
+//! the paper's hard threshold ([`MatteMode::Hard`]) draws it.
 
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
@@ -32,6 +39,37 @@ pub enum DepthProfile {
     Bump,
 }
 
+/// How a cut-out's alpha decides what it covers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum MatteMode {
+    /// The paper's: a pixel belongs to the cut-out, wholly, where its alpha is at least
+    /// [`CutOut::alpha_threshold`]; the rest is not drawn.
+    Hard,
+    /// Alpha is the fraction of the pixel the cut-out covers: partly covered pixels keep their
+    /// coverage through to the novel view, composited over what the view sees behind them (see
+    /// [`crate::layer::matte`]). [`CutOut::alpha_threshold`] still shapes the depth profile.
+    #[default]
+    Soft,
+}
+
+/// How far (pixels, in the chessboard metric) from a partly covered pixel an opaque pixel still
+/// belongs to a soft cut-out's edge rather than to its drawn interior. The interior is resampled
+/// twice on its way to a novel view (drawn into the composite, then transferred), each time by
+/// nearest sample, so its outline can move by up to about a pixel; kept this far inside, it never
+/// reaches a pixel the cut-out covers only partly, and the edge, composited by coverage, decides
+/// every pixel the silhouette crosses.
+pub const EDGE_RING: usize = 2;
+
+/// One pixel of a cut-out's edge: its index in the cut-out image and its depth along the
+/// cut-out camera's axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeSample {
+    /// Row-major index of the pixel in the cut-out image.
+    pub index: u32,
+    /// Depth of the pixel's centre along the cut-out camera's axis (positive).
+    pub depth: f32,
+}
+
 /// A masked image with a depth profile.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CutOut {
@@ -39,7 +77,8 @@ pub struct CutOut {
     pub width: u32,
     /// Height of the image.
     pub height: u32,
-    /// Straight RGBA8 pixels; alpha >= [`CutOut::alpha_threshold`] is inside the mask.
+    /// Straight RGBA8 pixels; alpha >= [`CutOut::alpha_threshold`] is inside the mask (the
+    /// depth profile's shape); under [`MatteMode::Soft`] alpha is also the pixel's coverage.
     pub pixels: Vec<[u8; 4]>,
     /// The profile.
     pub profile: DepthProfile,
@@ -49,8 +88,11 @@ pub struct CutOut {
     pub depth_scale: f64,
     /// Focal length of the cut-out's camera in pixels.
     pub focal: f64,
-    /// Alpha from which a pixel belongs to the cut-out.
+    /// Alpha from which a pixel belongs to the cut-out (under [`MatteMode::Hard`]) and to the
+    /// depth profile's mask.
     pub alpha_threshold: u8,
+    /// Hard threshold or soft coverage.
+    pub matte: MatteMode,
 }
 
 impl CutOut {
@@ -71,6 +113,7 @@ impl CutOut {
             depth_scale: 0.0,
             focal,
             alpha_threshold: 128,
+            matte: MatteMode::default(),
         };
         c.validate()?;
         Ok(c)
@@ -135,11 +178,52 @@ impl CutOut {
         background: Option<&ReferenceView>,
         placed: Option<(&Camera, f64)>,
     ) -> Result<ReferenceView> {
+        Ok(self.reference_view_and_edge(layer, background, placed)?.0)
+    }
+
+    /// [`CutOut::reference_view_placed`] and the cut-out's edge (see [`MatteMode::Soft`]): the
+    /// reference view holds the interior only, the edge samples (in increasing index order) are
+    /// every pixel with some coverage within [`EDGE_RING`] pixels of a partly covered one, each
+    /// with its depth (the profile's where the profile's mask has it, else taken from the
+    /// nearest pixels that have one, else the base depth). The edge is empty under
+    /// [`MatteMode::Hard`], for a matte without partly covered pixels, and for one whose interior
+    /// would be empty (a cut-out translucent everywhere is drawn by the hard threshold).
+    pub fn reference_view_and_edge(
+        &self,
+        layer: LayerId,
+        background: Option<&ReferenceView>,
+        placed: Option<(&Camera, f64)>,
+    ) -> Result<(ReferenceView, Vec<EdgeSample>)> {
+        self.drawn(layer, background, placed, self.matte)
+    }
+
+    /// The cut-out as the background layer: nothing lies behind it to composite an edge over,
+    /// so it is drawn by the hard threshold whatever its [`CutOut::matte`].
+    pub fn background_view(&self) -> Result<ReferenceView> {
+        Ok(self.drawn(0, None, None, MatteMode::Hard)?.0)
+    }
+
+    /// [`CutOut::reference_view_and_edge`] under `matte`.
+    fn drawn(
+        &self,
+        layer: LayerId,
+        background: Option<&ReferenceView>,
+        placed: Option<(&Camera, f64)>,
+        matte: MatteMode,
+    ) -> Result<(ReferenceView, Vec<EdgeSample>)> {
         self.validate()?;
         let mut frame = Frame::new(self.width, self.height)?;
-        let depth = self.depth_map(background, placed)?;
+        let mut depth = self.depth_map(background, placed)?;
+        let edge = match matte {
+            MatteMode::Hard => None,
+            MatteMode::Soft => self.edge_mask(),
+        };
         for i in 0..frame.len() {
-            if self.inside(i) && depth[i] > 0.0 {
+            let drawn = match &edge {
+                Some(e) => self.pixels[i][3] == 255 && !e[i],
+                None => self.inside(i),
+            };
+            if drawn && depth[i] > 0.0 {
                 let p = self.pixels[i];
                 frame.color[i] = [p[0], p[1], p[2], 255];
                 frame.depth[i] = depth[i];
@@ -151,7 +235,91 @@ impl CutOut {
                 "cut-out depth profile leaves no pixel in front of its camera".into(),
             ));
         }
-        ReferenceView::new(self.camera(), frame)
+        let samples = match edge {
+            Some(e) => self.edge_samples(&e, &mut depth),
+            None => Vec::new(),
+        };
+        Ok((ReferenceView::new(self.camera(), frame)?, samples))
+    }
+
+    /// Under [`MatteMode::Soft`], which pixels are edge: covered at all and within
+    /// [`EDGE_RING`] pixels of a partly covered one. `None` when no pixel is partly covered or
+    /// no opaque pixel is left for the interior.
+    fn edge_mask(&self) -> Option<Vec<bool>> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let partial: Vec<bool> = self.pixels.iter().map(|p| p[3] > 0 && p[3] < 255).collect();
+        if !partial.contains(&true) {
+            return None;
+        }
+        // Separable dilation by a (2 EDGE_RING + 1)-square: rows, then columns.
+        let r = EDGE_RING;
+        let mut rows = vec![false; w * h];
+        for y in 0..h {
+            let row = &partial[y * w..(y + 1) * w];
+            for x in 0..w {
+                rows[y * w + x] = row[x.saturating_sub(r)..(x + r + 1).min(w)].contains(&true);
+            }
+        }
+        let mut edge = vec![false; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if self.pixels[i][3] == 0 {
+                    continue;
+                }
+                edge[i] = (y.saturating_sub(r)..(y + r + 1).min(h)).any(|yy| rows[yy * w + x]);
+            }
+        }
+        let interior = (0..w * h).any(|i| self.pixels[i][3] == 255 && !edge[i]);
+        interior.then_some(edge)
+    }
+
+    /// The edge pixels of `edge` with their depths. `depth` is the profile's (0 outside its
+    /// mask); edge pixels without one take the mean of their 8 neighbours' that have one, ring
+    /// by ring outward, and the base depth where none is connected to a depth. Pixels whose
+    /// depth is not in front of the camera are left out.
+    fn edge_samples(&self, edge: &[bool], depth: &mut [f32]) -> Vec<EdgeSample> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let mut missing: Vec<usize> = (0..w * h)
+            .filter(|&i| edge[i] && !(depth[i] > 0.0) && !self.inside(i))
+            .collect();
+        let mut found: Vec<(usize, f32)> = Vec::new();
+        while !missing.is_empty() {
+            found.clear();
+            missing.retain(|&i| {
+                let (x, y) = (i % w, i / w);
+                let (mut sum, mut n) = (0.0f32, 0u32);
+                for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                    for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                        let d = depth[yy * w + xx];
+                        if d > 0.0 {
+                            sum += d;
+                            n += 1;
+                        }
+                    }
+                }
+                if n > 0 {
+                    found.push((i, sum / n as f32));
+                }
+                n == 0
+            });
+            if found.is_empty() {
+                break;
+            }
+            for &(i, d) in &found {
+                depth[i] = d;
+            }
+        }
+        for &i in &missing {
+            depth[i] = self.depth as f32;
+        }
+        (0..w * h)
+            .filter(|&i| edge[i] && depth[i] > 0.0)
+            .map(|i| EdgeSample {
+                index: i as u32,
+                depth: depth[i],
+            })
+            .collect()
     }
 
     /// Depth per pixel (0 outside the mask).

@@ -18,7 +18,7 @@ use crate::camera::{Camera, Intrinsics};
 use crate::composite::LayerSource;
 use crate::error::{IbrError, Result};
 use crate::frame::LayerId;
-use crate::layer::cutout::{CutOut, DepthProfile};
+use crate::layer::cutout::{CutOut, DepthProfile, MatteMode};
 use crate::scene::PhotographsDescription;
 use crate::view::RenderedView;
 use crate::view::{EnvironmentRenderer, ViewSettings, ViewStats};
@@ -84,6 +84,8 @@ pub struct ImageCutOut {
     pub depth_scale: f64,
     /// Alpha from which a pixel belongs to the cut-out.
     pub alpha_threshold: u8,
+    /// Hard threshold or soft coverage.
+    pub matte: MatteMode,
 }
 
 impl ImageCutOut {
@@ -96,6 +98,7 @@ impl ImageCutOut {
             profile: DepthProfile::Flat,
             depth_scale: 0.0,
             alpha_threshold: 128,
+            matte: MatteMode::Soft,
         }
     }
 
@@ -127,11 +130,16 @@ impl ImageCutOut {
             )));
         }
         let threshold = self.alpha_threshold;
+        // Under a soft matte every pixel with some coverage shows.
+        let shown = match self.matte {
+            MatteMode::Hard => threshold,
+            MatteMode::Soft => 1,
+        };
         let pixels = data
             .chunks_exact(4)
             // Colour outside the mask is never shown.
             .map(|p| {
-                if p[3] < threshold {
+                if p[3] < shown {
                     [0; 4]
                 } else {
                     [p[0], p[1], p[2], p[3]]
@@ -147,6 +155,7 @@ impl ImageCutOut {
             depth_scale: self.depth_scale,
             focal,
             alpha_threshold: threshold,
+            matte: self.matte,
         };
         cutout.validate()?;
         Ok(cutout)

@@ -14,7 +14,7 @@ use crate::io::{
     decode_scalar_map_with, probe_image,
 };
 use crate::layer::correspondence::{CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap};
-use crate::layer::cutout::{CutOut, DepthProfile};
+use crate::layer::cutout::{CutOut, DepthProfile, MatteMode};
 use crate::layer::depth::{DepthKind, DepthLayer, SecondView};
 use crate::layer::model::Model;
 use crate::layer::occlusion::ConfidenceCounts;
@@ -320,13 +320,17 @@ impl SceneDescription {
             depth_scale: c.depth_scale,
             focal,
             alpha_threshold: c.alpha_threshold,
+            matte: c.matte,
         };
         cutout
             .validate()
             .map_err(|e| IbrError::bad_file(&shown, e.to_string()))?;
-        // Straight colour outside the mask is never shown; clear it so that files compare by
-        // what they show.
-        let threshold = cutout.alpha_threshold;
+        // Straight colour outside the mask (under a soft matte: where nothing is covered) is
+        // never shown; clear it so that files compare by what they show.
+        let threshold = match cutout.matte {
+            MatteMode::Hard => cutout.alpha_threshold,
+            MatteMode::Soft => 1,
+        };
         cutout
             .pixels
             .iter_mut()

@@ -269,6 +269,10 @@ pub struct CutOutDescription {
     /// Mask level from which a pixel belongs to the cut-out (default 128).
     #[serde(default = "default_alpha_threshold")]
     pub alpha_threshold: u8,
+    /// Hard threshold or soft coverage (default soft: see
+    /// [`MatteMode`](crate::layer::cutout::MatteMode)).
+    #[serde(default)]
+    pub matte: crate::layer::cutout::MatteMode,
 }
 
 /// A depth or disparity map file.

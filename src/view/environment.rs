@@ -14,10 +14,12 @@
 //! 3. the interlayer pixels no layer saw are extended from the farther layer around them;
 //! 4. completion ([`RenderSettings::completion`], on by default): every pixel still empty
 //!    (beyond every reference, out of the EWA's reach) takes a value from the farther side of
-//!    its hole ([`crate::fill::completion`]).
+//!    its hole ([`crate::fill::completion`]);
+//! 5. the soft edges of cut-outs are composited over the filled view by their coverage
+//!    ([`crate::layer::matte`]; both methods).
 //!
-//! No step mixes two layers in one pixel: step 3 averages pixels of one layer only, step 2
-//! copies one sample.
+//! No fill mixes two layers in one pixel: step 3 averages pixels of one layer only, step 2
+//! copies one sample; only step 5 blends, an edge's coverage over what is behind it.
 //!
 //! The direct method ([`RenderMethod::Direct`]) is the paper's "each layer is reprojected
 //! separately, and the reprojected layers are combined": every layer's own placed views are
@@ -34,6 +36,7 @@ use crate::camera::Camera;
 use crate::error::{IbrError, Result};
 use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView, check_size};
 use crate::holes::{HoleKind, HoleMap, classify};
+use crate::layer::matte::{Matte, MatteCompositor};
 use crate::layer::model::ModelRenderer;
 use crate::single_view::{RenderSettings, RenderStats, RenderedView, StageTimes, ViewRenderer};
 use crate::transfer::TransferMap;
@@ -128,6 +131,8 @@ pub struct ViewStats {
     pub cracks: usize,
     /// Hole pixels drawn by rasterizing 3-D model layers there (cached method).
     pub model_fragments: usize,
+    /// View pixels the soft edges of cut-outs changed (see [`crate::layer::matte`]).
+    pub matte: usize,
     /// Layers rendered on their own (direct method).
     pub layers: usize,
     /// Pixels of the rectangles the layers were rendered into, summed over the layers (direct
@@ -191,6 +196,7 @@ pub struct EnvironmentRenderer {
     /// Depths of the EWA-filled pixels a model may replace, put back where it does not.
     saved: Vec<(u32, f32)>,
     models: ModelRenderer,
+    mattes: MatteCompositor,
     stats: ViewStats,
     times: StageTimes,
     last: Option<RenderKey>,
@@ -209,6 +215,7 @@ impl Default for EnvironmentRenderer {
             unseen: Vec::new(),
             saved: Vec::new(),
             models: ModelRenderer::default(),
+            mattes: MatteCompositor::new(),
             stats: ViewStats::default(),
             times: StageTimes::default(),
             last: None,
@@ -325,6 +332,21 @@ impl EnvironmentRenderer {
         let done = self.view.output().stats;
         self.stats.render.completed = done.completed;
         self.stats.render.empty = done.empty;
+        let t = Instant::now();
+        let mattes: Vec<&Matte> = env
+            .layer_ids()
+            .into_iter()
+            .filter_map(|id| env.matte(id))
+            .collect();
+        if !mattes.is_empty() {
+            self.stats.matte = self.mattes.composite(
+                &mut self.view.output_mut().frame,
+                camera,
+                &mattes,
+                settings.render.depth_tolerance,
+            );
+        }
+        self.times.matte = t.elapsed();
         Ok(())
     }
 
