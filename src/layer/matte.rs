@@ -37,7 +37,7 @@
 
 use std::sync::Arc;
 
-use glam::DVec2;
+use glam::{DVec2, DVec3};
 
 use crate::camera::Camera;
 use crate::frame::{Frame, LayerId, NO_LAYER};
@@ -185,10 +185,14 @@ impl MatteCompositor {
         depth_tolerance: f32,
     ) -> usize {
         let (w, h) = (frame.width() as i64, frame.height() as i64);
-        let centre = camera.center();
-        // The cut-out camera's depth of the view's centre: with the depth of a point one unit
-        // along a view ray, the ray's cut with any plane of constant cut-out depth.
-        let a = m.camera.depth_of(centre);
+        // The point at view depth t on the ray through view pixel p is, in the cut-out camera's
+        // coordinates, `origin + t * rays * (p, 1)`: its cut with the plane at cut-out depth d
+        // is at t = (d - origin.z) / (rays * (p, 1)).z.
+        let origin = m.camera.pose.transform_point(camera.center());
+        let rays = m.camera.pose.rotation
+            * camera.pose.rotation.transpose()
+            * camera.intrinsics.inverse_matrix();
+        let k = m.camera.intrinsics.matrix();
         let ratio = camera.intrinsics.focal / m.camera.intrinsics.focal;
         let mut changed = 0;
         for s in &m.samples {
@@ -212,20 +216,14 @@ impl MatteCompositor {
                         continue;
                     }
                     self.stamp[i] = self.pass;
-                    let px = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
-                    let one = camera.back_project(px, 1.0);
-                    let b = m.camera.depth_of(one) - a;
-                    if !(b > 0.0) {
-                        continue;
-                    }
+                    let ray = rays * DVec3::new(x as f64 + 0.5, y as f64 + 0.5, 1.0);
                     // View depth of the ray's cut with the plane at the sample's depth.
-                    let t = (s.depth as f64 - a) / b;
-                    if !(t > 0.0) {
+                    let t = (s.depth as f64 - origin.z) / ray.z;
+                    if !(ray.z > 0.0 && t > 0.0) {
                         continue;
                     }
-                    let Some(u) = m.camera.project(centre + (one - centre) * t) else {
-                        continue;
-                    };
+                    let hit = k * (origin + ray * t);
+                    let u = DVec2::new(hit.x / hit.z, hit.y / hit.z);
                     let (rgb, alpha) = m.sample(u);
                     if alpha < MIN_COVERAGE {
                         continue;
