@@ -23,10 +23,9 @@
 //!   profile that varies), the hit is mapped into the cut-out image, and the cut-out's
 //!   premultiplied colour and coverage are sampled bilinearly at it: each pixel's coverage is
 //!   the cut-out's, resampled at that pixel's own preimage, so the silhouette's half-coverage
-//!   line lands where the cut-out's does, to a fraction of a pixel
-//!   (`a_soft_disc_lands_within_half_a_pixel` in this module's tests measures it). The result
-//!   is blended over the filled frame, `premultiplied + (1 - coverage) x behind`, with the
-//!   z-test: a pixel whose surface is nearer than the edge (beyond the depth tolerance) keeps
+//!   line lands where the cut-out's does, to a fraction of a pixel (measured by
+//!   `a_soft_disc_lands_within_half_a_pixel` in `tests/pipeline/soft_edges.rs`). The result is
+//!   blended over the filled frame, `premultiplied + (1 - coverage) x behind`, with the z-test: a pixel whose surface is nearer than the edge (beyond the depth tolerance) keeps
 //!   it. Where the edge covers at least half a pixel, the pixel takes the edge's layer id and
 //!   depth. The edges of several layers are composited farthest first.
 //!

@@ -67,7 +67,8 @@ pub struct BuiltLayer {
     pub name: String,
     /// Its id (its index in the scene; 0 is the background).
     pub id: LayerId,
-    /// Its reference views (one or more) in the layer's own frame, covered pixels tagged `id`.
+    /// Its reference views (one or more) in the layer's own frame, covered pixels tagged `id`
+    /// (a soft cut-out's: its interior, without the edge the environment composites apart).
     pub views: Vec<ReferenceView>,
     /// For a depth-image layer, per view, how many pixels have a measured, carried or inferred
     /// depth ([`crate::layer::occlusion::Confidence`]); empty for other kinds.
@@ -216,7 +217,13 @@ impl SceneDescription {
                 } else {
                     None
                 };
-                vec![cutout.reference_view(id, background.as_ref())?]
+                // As the environment draws them: a background by the hard threshold, another
+                // layer's soft edge apart from its reference view.
+                if id == 0 {
+                    vec![cutout.background_view()?]
+                } else {
+                    vec![cutout.reference_view(id, background.as_ref())?]
+                }
             }
             LayerSource::Model(_) => {
                 return Err(self.in_layer(
