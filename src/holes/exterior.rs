@@ -177,12 +177,12 @@ pub(super) fn exterior(g: Grid, map: &mut HoleMap) {
 /// joins it (the first such neighbour's, decided on the labelling before any pixel moves);
 /// crack components left empty go, and the pixel lists, bounds and counts follow.
 ///
-/// Cost: the tips are found a band of rows at a time on the pool (each band's hole pixels in
-/// row-major order, reading only the labels: what a pixel joins does not depend on the others),
-/// then only the components that lost or gained a pixel are listed again (their pixels
-/// filtered and merged with the tips they gain, bounds and largest distance recomputed); the
-/// others' lists are copied, and relabelled where an emptied component before them shifts
-/// their index.
+/// Cost: the tips are found from the interlayer pixels (8-adjacency is symmetric, so the crack
+/// pixels next to one are all there is to look at), in pieces on the pool, reading only the
+/// labels: what a pixel joins does not depend on the others. Then only the components that
+/// lost or gained a pixel are listed again (their pixels filtered and merged with the tips they
+/// gain, bounds and largest distance recomputed); the others' lists are copied, and relabelled
+/// where an emptied component before them shifts their index.
 pub(super) fn join_tips(g: Grid, map: &mut HoleMap, bands: usize) {
     if map.counts.interlayer == 0 {
         return;
@@ -191,19 +191,31 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap, bands: usize) {
         let HoleMap {
             label,
             components,
+            pixels,
+            inter,
             bands: band_list,
             ..
         } = map;
+        inter.clear();
+        for c in components.iter().filter(|c| c.kind == HoleKind::Interlayer) {
+            inter.extend_from_slice(&pixels[c.pixels.0 as usize..c.pixels.1 as usize]);
+        }
         let (label, components) = (&label[..], &components[..]);
         let list = &mut band_list[..bands];
-        if bands == 1 {
-            for band in list.iter_mut() {
-                band_tips(g, label, components, band);
+        let per = inter.len().div_ceil(bands).max(1);
+        if bands == 1 || inter.len() < MIN_PARALLEL_TIPS {
+            for (k, band) in list.iter_mut().enumerate() {
+                let part = if k == 0 { &inter[..] } else { &[] };
+                tips_beside(g, label, components, part, &mut band.tips);
             }
         } else {
+            let mut parts = inter.chunks(per);
             task_pool().scope(|scope| {
                 for band in list.iter_mut() {
-                    scope.spawn(async move { band_tips(g, label, components, band) });
+                    let part = parts.next().unwrap_or(&[]);
+                    scope.spawn(
+                        async move { tips_beside(g, label, components, part, &mut band.tips) },
+                    );
                 }
             });
         }
@@ -229,7 +241,9 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap, bands: usize) {
     if keys.is_empty() {
         return;
     }
+    // A crack pixel beside several interlayer pixels was found by each.
     keys.sort_unstable();
+    keys.dedup();
     changed.clear();
     changed.resize(components.len(), false);
     for &key in keys.iter() {
@@ -316,29 +330,42 @@ pub(super) fn join_tips(g: Grid, map: &mut HoleMap, bands: usize) {
     std::mem::swap(pixels, moved);
 }
 
-/// [`join_tips`] for one band: the crack pixels among its hole pixels that have an interlayer
-/// component among their 8-neighbours, as `(joined component << 32) | pixel` in `band.tips`.
-fn band_tips(g: Grid, label: &[u32], components: &[HoleComponent], band: &mut Band) {
-    band.tips.clear();
-    for &p in &band.holes {
-        let own = label[p as usize];
-        if !components.get(own as usize).is_some_and(|c| c.crack) {
-            continue;
-        }
-        let mut target = None;
-        // Its own component (a crack's, intralayer) is most neighbours: no lookup for it.
-        g.each_neighbour(p, |q| {
-            let l = label[q];
-            if target.is_none()
-                && l != own
-                && l < CRACK
-                && components[l as usize].kind == HoleKind::Interlayer
-            {
-                target = Some(l);
+/// Below this many interlayer pixels [`join_tips`] looks for the tips on the calling thread.
+const MIN_PARALLEL_TIPS: usize = 4096;
+
+/// [`join_tips`] for some interlayer pixels (`inter`): the crack pixels among their
+/// 8-neighbours, each with the interlayer component it joins (the first in
+/// [`Grid::each_neighbour`] order among its own neighbours), as `(component << 32) | pixel`
+/// in `tips` (a pixel once per interlayer pixel beside it).
+fn tips_beside(
+    g: Grid,
+    label: &[u32],
+    components: &[HoleComponent],
+    inter: &[u32],
+    tips: &mut Vec<u64>,
+) {
+    tips.clear();
+    for &q in inter {
+        g.each_neighbour(q, |p| {
+            let own = label[p];
+            if !components.get(own as usize).is_some_and(|c| c.crack) {
+                return;
+            }
+            let mut target = None;
+            g.each_neighbour(p as u32, |r| {
+                let l = label[r];
+                if target.is_none()
+                    && l != own
+                    && l < CRACK
+                    && components[l as usize].kind == HoleKind::Interlayer
+                {
+                    target = Some(l);
+                }
+            });
+            // `q` itself is one, so there is a target.
+            if let Some(t) = target {
+                tips.push((t as u64) << 32 | p as u64);
             }
         });
-        if let Some(t) = target {
-            band.tips.push((t as u64) << 32 | p as u64);
-        }
     }
 }

@@ -218,7 +218,8 @@ struct Band {
     far: Vec<u32>,
     rim: Vec<u32>,
     runs: Vec<Run>,
-    /// Its crack pixels that join an interlayer component (see [`join_tips`]).
+    /// Crack pixels that join an interlayer component, found by this band's piece of
+    /// [`join_tips`].
     tips: Vec<u64>,
     /// The hole bits of rows `y - 2..=y + 2` around the row being scanned (see [`row_bits`]).
     bits: [Vec<u32>; 5],
@@ -254,7 +255,9 @@ pub struct HoleMap {
     firsts: Vec<u32>,
     sets: Vec<LayerPair>,
     offsets: Vec<u32>,
-    /// [`join_tips`]' new pixel lists (swapped with `pixels`) and changed components.
+    /// [`join_tips`]' interlayer pixels, new pixel lists (swapped with `pixels`) and changed
+    /// components.
+    inter: Vec<u32>,
     moved: Vec<u32>,
     changed: Vec<bool>,
     exterior_margin: u16,
@@ -296,6 +299,7 @@ impl HoleMap {
             firsts: Vec::new(),
             sets: Vec::new(),
             offsets: Vec::new(),
+            inter: Vec::new(),
             moved: Vec::new(),
             changed: Vec::new(),
             exterior_margin: DEFAULT_EXTERIOR_MARGIN,
