@@ -940,15 +940,19 @@ proptest::proptest! {
     }
 }
 
-/// The frames the bundled scenes' transfer leaves along their camera paths at 1280x720 (every
-/// fill off, so the frame is the classification's input): real cracks of magnified layers,
-/// disocclusions between twelve cut-outs and the exterior beyond the references, classified
-/// on the pool and on one thread like the plain reference.
-#[test]
-fn classify_equals_the_plain_reference_on_the_scenes_frames() {
+/// A frame the bundled scenes' transfer leaves along their camera paths at 1280x720 (every
+/// fill off, so the frame is the classification's input), path frames first, middle and last:
+/// real cracks of magnified layers, disocclusions between twelve cut-outs and the exterior
+/// beyond the references. With each, what it is, its exterior margin, the counts of the
+/// renderer's own classification and the scene's depth tolerance (completion's).
+type SceneFrame = (String, Frame, u16, bevy_layered_ibr::holes::HoleCounts, f32);
+
+/// See [`SceneFrame`].
+fn scenes_frames() -> Vec<SceneFrame> {
     use bevy_layered_ibr::scene::SceneDescription;
     use bevy_layered_ibr::view::{EnvironmentRenderer, InterlayerFill};
     let (w, h) = (1280, 720);
+    let mut out = Vec::new();
     for name in ["twelve_layers.ron", "motorcycle.ron"] {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("assets")
@@ -968,15 +972,60 @@ fn classify_equals_the_plain_reference_on_the_scenes_frames() {
             .intrinsics_for((w, h), &bg.intrinsics, env.reference_size());
         let count = desc.frame_count().max(1);
         let mut renderer = EnvironmentRenderer::new();
-        let mut m = HoleMap::new();
         for frame in [0, count / 2, count - 1] {
             let cam = Camera::new(k, desc.camera_path.pose_at(frame).compose(&bg.pose));
-            let out = renderer.render(&env, &cam, w, h, &settings).unwrap();
-            let f = out.frame.clone();
+            let out_view = renderer.render(&env, &cam, w, h, &settings).unwrap();
             // The renderer classified this very frame: the test sees real holes.
-            assert!(out.holes.counts().total() > 0, "{name} frame {frame}");
-            assert_like_reference_both_ways(&f, &mut m, margin, &format!("{name} frame {frame}"));
-            assert_eq!(m.counts(), out.holes.counts(), "{name} frame {frame}");
+            assert!(out_view.holes.counts().total() > 0, "{name} frame {frame}");
+            out.push((
+                format!("{name} frame {frame}"),
+                out_view.frame.clone(),
+                margin,
+                out_view.holes.counts(),
+                settings.render.depth_tolerance,
+            ));
+        }
+    }
+    out
+}
+
+/// [`scenes_frames`] classified on the pool and on one thread like the plain reference.
+#[test]
+fn classify_equals_the_plain_reference_on_the_scenes_frames() {
+    let mut m = HoleMap::new();
+    for (what, f, margin, counts, _) in scenes_frames() {
+        assert_like_reference_both_ways(&f, &mut m, margin, &what);
+        assert_eq!(m.counts(), counts, "{what}");
+    }
+}
+
+/// [`scenes_frames`] completed from their classification's hole pixels (as the view does) on
+/// the pool and on one thread, bit for bit like the plain completion (flood fill, walks,
+/// whole pyramids); one scratch for all frames, so that what a frame leaves in it cannot leak
+/// into the next.
+#[test]
+fn completion_equals_the_plain_reference_on_the_scenes_frames() {
+    use bevy_layered_ibr::fill::completion::{CompletionFill, complete_reference};
+    let (mut m, mut fill) = (HoleMap::new(), CompletionFill::new());
+    for (what, f, margin, _, tolerance) in scenes_frames() {
+        m.set_exterior_margin(margin);
+        classify(&f, &mut m);
+        let mut plain = f.clone();
+        let n = complete_reference(&mut plain, tolerance);
+        assert!(n > 0, "{what}");
+        let turn = PoolTurn::take();
+        for serial in [false, true] {
+            turn.set_serial(serial);
+            let mut fast = f.clone();
+            assert_eq!(
+                fill.fill(&mut fast, m.hole_pixels_by_row(), tolerance),
+                n,
+                "{what}, serial {serial}"
+            );
+            assert!(
+                fast == plain,
+                "{what}, serial {serial}: differs from the plain one"
+            );
         }
     }
 }

@@ -69,6 +69,9 @@ pub const COMPLETION_COLOR: [u8; 4] = [0, 200, 90, 255];
 /// rim more closely.
 pub const MARGIN: usize = 2;
 
+/// Below this many listed pixels the list is filtered on the calling thread.
+const MIN_PARALLEL_LIST: usize = 1 << 15;
+
 /// No candidate in that direction.
 const NONE: u32 = u32::MAX;
 
@@ -123,10 +126,12 @@ pub struct CompletionFill {
     completed: Vec<u32>,
 }
 
-/// A task's scratch: its pyramid and the values it found (position in `todo`, value).
+/// A task's scratch: its pyramid and the values it found (pixel index, value).
 #[derive(Clone, Debug, Default)]
 struct Task {
     pyramid: Pyramid,
+    /// Its piece of the pixels still empty ([`CompletionFill::fill`]'s first step).
+    kept: Vec<u32>,
     found: Vec<(u32, Sample)>,
     /// The holes it filled.
     filled: Vec<u32>,
@@ -174,7 +179,8 @@ impl Holes<'_> {
             let (y, x0) = (run.y as usize - rect.y, run.x0 as usize - rect.x);
             for k in 0..run.len as usize {
                 let cell = pyramid.sample(x0 + k, y, self.tolerance);
-                out.push((run.first + k as u32, Sample::from_cell(cell)));
+                let i = run.y as usize * self.w + run.x0 as usize + k;
+                out.push((i as u32, Sample::from_cell(cell)));
             }
         }
     }
@@ -260,13 +266,11 @@ impl CompletionFill {
     pub fn fill(&mut self, frame: &mut Frame, maybe_empty: &[u32], tolerance: f32) -> usize {
         let n = frame.len();
         self.completed.clear();
-        self.todo.clear();
-        self.todo.extend(
-            maybe_empty
-                .iter()
-                .copied()
-                .filter(|&p| (p as usize) < n && frame.layer[p as usize] == NO_LAYER),
-        );
+        let pieces = task_pool().thread_num().max(1) * 2;
+        if self.tasks.len() < pieces {
+            self.tasks.resize_with(pieces, Task::default);
+        }
+        self.keep_empty(frame, maybe_empty, pieces);
         // The runs, the sweeps and the candidates' walk below read the list in row-major order
         // with each pixel once.
         if !self.todo.is_sorted_by(|a, b| a < b) {
@@ -286,24 +290,71 @@ impl CompletionFill {
         self.join_runs();
         self.cut_holes(frame, tolerance);
         self.fill_holes(frame, tolerance);
-        // Written after every hole is done: no hole reads another's completion.
-        for t in &self.tasks {
-            for &(k, s) in &t.found {
-                let i = self.todo[k as usize] as usize;
-                frame.color[i] = s.color;
-                frame.depth[i] = s.depth;
-                frame.layer[i] = s.layer;
-            }
-        }
-        // Row-major: the runs in order, those of the holes that had a sample to fill from.
-        for (r, run) in self.runs.iter().enumerate() {
-            if self.holes[self.parent[r] as usize].filled {
-                let k = run.first as usize;
-                self.completed
-                    .extend_from_slice(&self.todo[k..k + run.len as usize]);
-            }
-        }
+        // Written after every hole is done: no hole reads another's completion. Colours,
+        // depths and layers are three arrays, written by three tasks at once (each pixel once),
+        // the list of completed pixels by a fourth.
+        let tasks = &self.tasks[..];
+        let (runs, holes, parent, todo) = (&self.runs, &self.holes, &self.parent, &self.todo);
+        let completed = &mut self.completed;
+        let Frame {
+            color,
+            depth,
+            layer,
+            ..
+        } = frame;
+        let found = move || tasks.iter().flat_map(|t| t.found.iter());
+        task_pool().scope(|scope| {
+            scope.spawn(async move {
+                for &(i, s) in found() {
+                    color[i as usize] = s.color;
+                }
+            });
+            scope.spawn(async move {
+                for &(i, s) in found() {
+                    depth[i as usize] = s.depth;
+                }
+            });
+            scope.spawn(async move {
+                for &(i, s) in found() {
+                    layer[i as usize] = s.layer;
+                }
+            });
+            // Row-major: the runs in order, those of the holes that had a sample to fill from.
+            scope.spawn(async move {
+                for (r, run) in runs.iter().enumerate() {
+                    if holes[parent[r] as usize].filled {
+                        let k = run.first as usize;
+                        completed.extend_from_slice(&todo[k..k + run.len as usize]);
+                    }
+                }
+            });
+        });
         self.completed.len()
+    }
+
+    /// `todo`: the pixels of `maybe_empty` in the frame and empty, in pieces on the pool for a
+    /// long list (each piece's into its task's `kept`, then joined in order).
+    fn keep_empty(&mut self, frame: &Frame, maybe_empty: &[u32], pieces: usize) {
+        let n = frame.len();
+        let layer = &frame.layer[..];
+        let keep = move |p: &u32| (*p as usize) < n && layer[*p as usize] == NO_LAYER;
+        self.todo.clear();
+        if maybe_empty.len() < MIN_PARALLEL_LIST {
+            self.todo.extend(maybe_empty.iter().filter(|p| keep(p)));
+            return;
+        }
+        let per = maybe_empty.len().div_ceil(pieces);
+        task_pool().scope(|scope| {
+            for (part, task) in maybe_empty.chunks(per).zip(self.tasks.iter_mut()) {
+                scope.spawn(async move {
+                    task.kept.clear();
+                    task.kept.extend(part.iter().filter(|p| keep(p)));
+                });
+            }
+        });
+        for task in &self.tasks[..maybe_empty.len().div_ceil(per)] {
+            self.todo.extend_from_slice(&task.kept);
+        }
     }
 
     /// Forgets the last fill's list of completed pixels.
@@ -329,9 +380,6 @@ impl CompletionFill {
     /// Fills the holes on the task pool; each task's values go to its own list.
     fn fill_holes(&mut self, frame: &Frame, tolerance: f32) {
         let pieces = task_pool().thread_num().max(1) * 2;
-        if self.tasks.len() < pieces {
-            self.tasks.resize_with(pieces, Task::default);
-        }
         for t in &mut self.tasks {
             t.found.clear();
             t.filled.clear();
@@ -520,41 +568,13 @@ impl CompletionFill {
     fn cut_holes(&mut self, frame: &Frame, tolerance: f32) {
         let w = frame.width() as usize;
         let h = frame.height() as usize;
-        let layer = &frame.layer;
-        // Above: row-major order, so the pixel above an empty pixel was visited first. An
-        // empty pixel above that is not listed (a cursor into the sorted list tells) has no
-        // candidate of its own: the walk ends there.
-        let todo = &self.todo[..];
-        let mut k = 0;
-        for &p in todo {
-            let i = p as usize;
-            self.up[i] = if i < w {
-                NONE
-            } else if layer[i - w] != NO_LAYER {
-                (i - w) as u32
-            } else {
-                let q = (i - w) as u32;
-                while todo[k] < q {
-                    k += 1;
-                }
-                if todo[k] == q { self.up[i - w] } else { NONE }
-            };
-        }
-        let mut k = todo.len() - 1;
-        for &p in todo.iter().rev() {
-            let i = p as usize;
-            self.down[i] = if i / w + 1 >= h {
-                NONE
-            } else if layer[i + w] != NO_LAYER {
-                (i + w) as u32
-            } else {
-                let q = (i + w) as u32;
-                while todo[k] > q {
-                    k -= 1;
-                }
-                if todo[k] == q { self.down[i + w] } else { NONE }
-            };
-        }
+        // The sweeps up and down are independent: one task each.
+        let (todo, layer) = (&self.todo[..], &frame.layer[..]);
+        let (up, down) = (&mut self.up[..], &mut self.down[..]);
+        task_pool().scope(|scope| {
+            scope.spawn(async move { sweep_up(todo, layer, w, up) });
+            scope.spawn(async move { sweep_down(todo, layer, w, h, down) });
+        });
         // Each run's nearest kept depth, runs shared among the tasks; then each hole's.
         self.run_cut.clear();
         self.run_cut.resize(self.runs.len(), f32::INFINITY);
@@ -583,6 +603,50 @@ impl CompletionFill {
             let hole = &mut self.holes[self.parent[r] as usize];
             hole.cut = hole.cut.min(cut);
         }
+    }
+}
+
+/// `up[i]` for every listed empty pixel `i` (`todo`, sorted): the nearest covered pixel above
+/// it through listed empty pixels, or [`NONE`]. Row-major, so the pixel above was visited
+/// first; an empty pixel above that is not listed (a cursor into the list tells) has no
+/// candidate of its own, and the walk ends there.
+fn sweep_up(todo: &[u32], layer: &[LayerId], w: usize, up: &mut [u32]) {
+    let mut k = 0;
+    for &p in todo {
+        let i = p as usize;
+        up[i] = if i < w {
+            NONE
+        } else if layer[i - w] != NO_LAYER {
+            (i - w) as u32
+        } else {
+            let q = (i - w) as u32;
+            while todo[k] < q {
+                k += 1;
+            }
+            if todo[k] == q { up[i - w] } else { NONE }
+        };
+    }
+}
+
+/// [`sweep_up`] downwards: `down[i]`, the nearest covered pixel below, in reverse order.
+fn sweep_down(todo: &[u32], layer: &[LayerId], w: usize, h: usize, down: &mut [u32]) {
+    let last_row = (h - 1) * w;
+    let Some(mut k) = todo.len().checked_sub(1) else {
+        return;
+    };
+    for &p in todo.iter().rev() {
+        let i = p as usize;
+        down[i] = if i >= last_row {
+            NONE
+        } else if layer[i + w] != NO_LAYER {
+            (i + w) as u32
+        } else {
+            let q = (i + w) as u32;
+            while todo[k] > q {
+                k -= 1;
+            }
+            if todo[k] == q { down[i + w] } else { NONE }
+        };
     }
 }
 
