@@ -9,8 +9,9 @@
 //!
 //! Files are read only when they are regular files ([`read_regular_file`]): a FIFO, a device or
 //! a directory is refused before it is opened for reading, and no file is read past
-//! [`Limits::file_bytes`]. Relative paths of a scene or a glTF resolve inside the folder of the
-//! file that names them ([`FileAccess::resolve`]).
+//! [`Limits::file_bytes`]. Relative paths of a scene, a clip or a glTF resolve inside the folder
+//! of the file that names them ([`FileAccess::resolve`]), and every file one of them names is
+//! read through a [`FileScope`], which checks the file again once it is open.
 
 use std::io::Read;
 use std::path::{Component, Path, PathBuf};
@@ -307,6 +308,96 @@ impl FileAccess {
             return Err(changed());
         }
         Ok(())
+    }
+}
+
+/// The files one file names (a scene's layer files, a clip's frames, a model's buffers and
+/// images, photographs and their registration cache), read in the naming file's folder.
+///
+/// Every such read goes through [`FileScope::open`]: the path is checked first
+/// ([`FileAccess::resolve`]: lexically and through symbolic links), the file is opened only
+/// when it is a regular file within the byte cap ([`open_regular_file`]: non-blocking, so a
+/// FIFO cannot block), and the file that was opened is checked again
+/// ([`FileAccess::confine_opened`]), so a symbolic link swapped in between the check and the
+/// open is refused instead of read.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FileScope {
+    /// The file that names the others (a scene, a clip, a model): errors about where a file
+    /// may come from name it.
+    pub naming: PathBuf,
+    /// The folder relative paths resolve in (the naming file's, as it is on the filesystem).
+    pub base: PathBuf,
+    /// Where files may come from.
+    pub access: FileAccess,
+    /// Bytes read from one file ([`Limits::file_bytes`]).
+    pub max_bytes: u64,
+}
+
+impl FileScope {
+    /// The files `naming` names relative to `base`, under `limits`' file access and byte cap.
+    pub fn new(naming: impl Into<PathBuf>, base: impl Into<PathBuf>, limits: &Limits) -> Self {
+        FileScope {
+            naming: naming.into(),
+            base: base.into(),
+            access: limits.files.clone(),
+            max_bytes: limits.file_bytes,
+        }
+    }
+
+    /// Where `file` (as the naming file writes it) is, refused when it leaves the allowed
+    /// folders ([`FileAccess::resolve`]).
+    pub fn resolve(&self, file: &Path) -> Result<PathBuf> {
+        self.access.resolve(&self.naming, &self.base, file)
+    }
+
+    /// Opens `file` (as the naming file writes it) for reading, with the path it was opened by:
+    /// checked, opened only as a regular file within the cap, then checked again as opened
+    /// (see [`FileScope`]).
+    pub fn open(&self, file: &Path) -> Result<(std::fs::File, PathBuf)> {
+        let path = self.resolve(file)?;
+        let opened = open_regular_file(&path, self.max_bytes)?;
+        self.access
+            .confine_opened(&self.naming, &self.base, file, &opened)?;
+        Ok((opened, path))
+    }
+
+    /// The bytes of `file` ([`FileScope::open`], read to at most the cap), with the path it
+    /// was read from.
+    pub fn read(&self, file: &Path) -> Result<(Vec<u8>, PathBuf)> {
+        let (opened, path) = self.open(file)?;
+        let bytes = read_opened_file(opened, &path, self.max_bytes)?;
+        Ok((bytes, path))
+    }
+
+    /// [`FileScope::read`] as UTF-8 text.
+    pub fn read_text(&self, file: &Path) -> Result<(String, PathBuf)> {
+        let (bytes, path) = self.read(file)?;
+        let text = String::from_utf8(bytes)
+            .map_err(|e| IbrError::bad_file(&path, format!("not UTF-8 text: {e}")))?;
+        Ok((text, path))
+    }
+
+    /// [`FileScope::read`] of a path this scope already resolved (`base` joined with the
+    /// file): the part under `base` is what is checked, so the file is confined exactly as
+    /// when it was named.
+    pub fn read_resolved(&self, path: &Path) -> Result<Vec<u8>> {
+        Ok(self.read(self.named(path))?.0)
+    }
+
+    /// [`FileScope::open`] of a path this scope already resolved (see
+    /// [`FileScope::read_resolved`]).
+    pub fn open_resolved(&self, path: &Path) -> Result<std::fs::File> {
+        Ok(self.open(self.named(path))?.0)
+    }
+
+    /// `path` as the naming file would write it: relative to `base` when it is under it.
+    fn named<'p>(&self, path: &'p Path) -> &'p Path {
+        if self.base.as_os_str().is_empty() {
+            return path;
+        }
+        path.strip_prefix(&self.base)
+            .or_else(|_| path.strip_prefix(normalize(&self.base)))
+            .unwrap_or(path)
     }
 }
 

@@ -63,14 +63,14 @@ use crate::camera::{Camera, Intrinsics, Pose};
 use crate::error::{IbrError, Result};
 use crate::frame::ReferenceView;
 use crate::io::{
-    ColorImage, MapEncoding, check_not_at_infinity, load_color_with, load_scalar_map_with,
-    probe_image,
+    ColorImage, MapEncoding, check_not_at_infinity, decode_color_with, decode_pfm_with,
+    decode_scalar_map_with, probe_image,
 };
 use crate::layer::correspondence::{
     CorrespondenceFormat, CorrespondenceLayer, CorrespondenceMap, PairSettings,
 };
 use crate::layer::depth::{DepthKind, DepthLayer, disparity_map_to_depth};
-use crate::limits::{Limits, read_regular_file, read_regular_text};
+use crate::limits::{FileScope, Limits, read_regular_text};
 
 /// How the depth files of a clip are read.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -263,11 +263,12 @@ struct FrameCache {
 #[derive(Debug)]
 pub struct VideoClip {
     source: PathBuf,
-    base_dir: PathBuf,
     description: VideoDescription,
     cameras: Vec<Camera>,
     size: (u32, u32),
     limits: Limits,
+    /// The clip's folder: every frame file is read through it, checked again once open.
+    files: FileScope,
     cache: Mutex<FrameCache>,
 }
 
@@ -289,6 +290,16 @@ impl VideoClip {
         let description = VideoDescription::parse(&text, path)?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         VideoClip::new_with(description, &base, path, limits)
+    }
+
+    /// [`VideoClip::load_with`] of the clip `file` as `files` (the folder of the file that
+    /// names it, a scene) writes it: the description is read through `files`, checked again once
+    /// open, and its frames in the clip's own folder under `limits`.
+    pub fn load_in(files: &FileScope, file: &Path, limits: &Limits) -> Result<VideoClip> {
+        let (text, path) = files.read_text(file)?;
+        let description = VideoDescription::parse(&text, &path)?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        VideoClip::new_with(description, &base, &path, limits)
     }
 
     /// A clip from a description whose paths are relative to `base_dir`; `source` names it in
@@ -331,6 +342,7 @@ impl VideoClip {
         }
         .validate()
         .map_err(|e| err(format!("depth encoding: {e}")))?;
+        let files = FileScope::new(source, base_dir, limits);
         let mut cameras = Vec::with_capacity(description.frames.len());
         let mut size = None;
         for (i, f) in description.frames.iter().enumerate() {
@@ -363,18 +375,17 @@ impl VideoClip {
                     "frame {i}: a correspondence frame needs a second frame to pair with"
                 )));
             }
-            let files = [
+            let frame_files = [
                 Some(("colour image", &f.color)),
                 f.matte.as_ref().map(|m| ("matte", m)),
                 f.depth.as_ref().map(|d| ("depth map", d)),
                 f.correspondence.as_ref().map(|c| ("correspondence map", c)),
             ];
-            for (what, rel) in files.into_iter().flatten() {
-                let path = limits
-                    .files
-                    .resolve(source, base_dir, rel)
+            for (what, rel) in frame_files.into_iter().flatten() {
+                let (bytes, path) = files
+                    .read(rel)
                     .map_err(|e| err(format!("frame {i}: {what}: {e}")))?;
-                let got = header_size(&path, limits)
+                let got = header_size(&bytes, &path, limits)
                     .map_err(|e| err(format!("frame {i}: {what} {}: {e}", path.display())))?;
                 let want = *size.get_or_insert(got);
                 if got != want {
@@ -391,11 +402,11 @@ impl VideoClip {
         let size = size.ok_or_else(|| err("the clip has no frames".into()))?;
         Ok(VideoClip {
             source: source.to_path_buf(),
-            base_dir: base_dir.to_path_buf(),
             description,
             cameras,
             size,
             limits: limits.clone(),
+            files,
             cache: Mutex::new(FrameCache {
                 capacity: DEFAULT_CACHE_FRAMES,
                 entries: VecDeque::new(),
@@ -496,13 +507,14 @@ impl VideoClip {
         let color = self.frame_image(index).map_err(frame_err)?;
         let camera = self.cameras[index];
         let mut views = if let Some(rel) = &f.depth {
-            let path = self.base_dir.join(rel);
+            let (bytes, path) = self.files.read(rel).map_err(frame_err)?;
             let d = &self.description.depth;
             let encoding = MapEncoding {
                 scale: d.scale,
                 invalid: d.invalid,
             };
-            let map = load_scalar_map_with(&path, &encoding, &self.limits).map_err(frame_err)?;
+            let map = decode_scalar_map_with(&bytes, &path, &encoding, &self.limits)
+                .map_err(frame_err)?;
             if map.valid_count() == 0 {
                 // Otherwise reported later as a frame "behind the cameras", naming no file.
                 return Err(frame_err(IbrError::bad_file(
@@ -523,7 +535,7 @@ impl VideoClip {
             check_not_at_infinity(&view.frame, &path, "the frame's view").map_err(frame_err)?;
             vec![view]
         } else if let Some(rel) = &f.correspondence {
-            let path = self.base_dir.join(rel);
+            let (bytes, path) = self.files.read(rel).map_err(frame_err)?;
             let partner = if index == 0 { 1 } else { index - 1 };
             let image2 = self
                 .frame_image(partner)
@@ -533,8 +545,17 @@ impl VideoClip {
                 scale: c.scale,
                 invalid: c.invalid,
             };
-            let map = CorrespondenceMap::load_with(&path, c.format, &encoding, &self.limits)
-                .map_err(frame_err)?;
+            let map = match c.format {
+                CorrespondenceFormat::Disparity => CorrespondenceMap::from_disparity(
+                    &decode_scalar_map_with(&bytes, &path, &encoding, &self.limits)
+                        .map_err(frame_err)?,
+                ),
+                CorrespondenceFormat::Flow => CorrespondenceMap::from_flow(
+                    &decode_pfm_with(&bytes, &path, &self.limits).map_err(frame_err)?,
+                    &path,
+                )
+                .map_err(frame_err)?,
+            };
             self.check_size(index, "correspondence map", &path, (map.width, map.height))?;
             let pair = CorrespondenceLayer::new(
                 color,
@@ -564,12 +585,12 @@ impl VideoClip {
     /// Colour of a frame with its matte applied, size-checked.
     fn frame_image(&self, index: usize) -> Result<ColorImage> {
         let f = &self.description.frames[index];
-        let path = self.base_dir.join(&f.color);
-        let mut color = load_color_with(&path, &self.limits)?;
+        let (bytes, path) = self.files.read(&f.color)?;
+        let mut color = decode_color_with(&bytes, &path, &self.limits)?;
         self.check_size(index, "colour image", &path, (color.width, color.height))?;
         if let Some(rel) = &f.matte {
-            let mpath = self.base_dir.join(rel);
-            let matte = load_color_with(&mpath, &self.limits)?;
+            let (bytes, mpath) = self.files.read(rel)?;
+            let matte = decode_color_with(&bytes, &mpath, &self.limits)?;
             self.check_size(index, "matte", &mpath, (matte.width, matte.height))?;
             for (c, m) in color.pixels.iter_mut().zip(&matte.pixels) {
                 // Grey mattes have r = g = b; the red channel is the mask.
@@ -623,10 +644,9 @@ impl VideoClip {
 }
 
 /// Width and height from an image or PFM header, without decoding the pixels, checked against
-/// the image limits. Only a regular file is read (a FIFO must not block the clip's loading).
-fn header_size(path: &Path, limits: &Limits) -> Result<(u32, u32)> {
-    let bytes = read_regular_file(path, limits.file_bytes)?;
-    let header = probe_image(&bytes, path, limits)?;
+/// the image limits.
+fn header_size(bytes: &[u8], path: &Path, limits: &Limits) -> Result<(u32, u32)> {
+    let header = probe_image(bytes, path, limits)?;
     Ok((header.width, header.height))
 }
 

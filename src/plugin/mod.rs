@@ -33,6 +33,12 @@
 //! message reports the result (or the error, also the layer's [`LayerError`]), and the layer
 //! joins the composite when it is done; [`IbrStats::registrations`] counts them and the cache hits.
 //!
+//! Scene files are read by Bevy's asset source before the scene loader runs; with Bevy's own
+//! file reader a scene path that is a FIFO blocks its load forever. Registered as the default
+//! source before `AssetPlugin`, [`regular_file_source`] opens only regular files, within the
+//! byte cap and inside the asset folder, so such a scene fails with an error naming it (see
+//! the `asset_source` module's [`RegularFileReader`]).
+//!
 //! # Threads
 //! The transfer, the hole classification and the fill run in parallel on Bevy's
 //! `ComputeTaskPool`, from the system that renders the views, which itself runs on that pool:
@@ -73,6 +79,7 @@
 //!     .run();
 //! ```
 
+mod asset_source;
 mod components;
 mod convert;
 pub mod environment;
@@ -90,6 +97,7 @@ use std::path::PathBuf;
 use bevy::app::{App, Plugin, PostUpdate, TaskPoolOptions};
 use bevy::ecs::schedule::{InternedScheduleLabel, IntoScheduleConfigs, ScheduleLabel, SystemSet};
 
+pub use asset_source::{RegularFileReader, regular_file_source};
 pub use components::{
     Background, IbrLayer, IbrLayerId, IbrSource, IbrView, IbrViewImage, IbrViewOutput, ImageCutOut,
     LayerError, ReferenceIndex, SourceProvider, VIEW_IMAGE_FORMAT, ViewOverlay, new_view_image,

@@ -38,7 +38,7 @@ use crate::camera::{Camera, Intrinsics, Pose};
 use crate::composite::{Environment, LayerSource};
 use crate::error::{IbrError, Result};
 use crate::layer::video::{Playback, VideoClip};
-use crate::limits::{Limits, check_regular_path};
+use crate::limits::{FileScope, Limits, normalize};
 use crate::placement::Placement;
 use crate::scene::{
     LayerSourceDescription, PhotographsDescription, SceneDescription, SceneFiles, SceneUsage,
@@ -344,16 +344,21 @@ impl AssetFiles {
             };
             let shown = PathBuf::from(path.to_string());
             let cap = scene.limits.file_bytes;
-            match check_regular_path(&self.local_checked(scene, &file)?, cap) {
+            // A file under the asset root is read as the library reads it: checked, opened only
+            // as a regular file, checked again once open (a link swapped in is not read).
+            let bytes = match self.local_scope(scene).read(&file) {
+                Ok((bytes, _)) => bytes,
                 // Not on the filesystem under the asset root: another kind of asset source
                 // (or missing), which reports it itself.
-                Ok(()) | Err(IbrError::Io { .. }) => {}
+                Err(IbrError::Io { source, .. })
+                    if source.kind() == std::io::ErrorKind::NotFound =>
+                {
+                    ctx.read_asset_bytes(path)
+                        .await
+                        .map_err(|e| IbrError::bad_file(&shown, format!("cannot read: {e}")))?
+                }
                 Err(e) => return Err(e),
-            }
-            let bytes = ctx
-                .read_asset_bytes(path)
-                .await
-                .map_err(|e| IbrError::bad_file(&shown, format!("cannot read: {e}")))?;
+            };
             Limits::check(&shown, "the file", "file_bytes", bytes.len() as u64, cap)?;
             self.read.insert(file, (bytes, shown));
         }
@@ -378,12 +383,16 @@ impl SceneFiles for AssetFiles {
     }
 
     fn local_checked(&self, scene: &SceneDescription, file: &Path) -> Result<PathBuf> {
+        self.local_scope(scene).resolve(file)
+    }
+
+    fn local_scope(&self, scene: &SceneDescription) -> FileScope {
         // The scene's folder as it is on the filesystem, so that symbolic links are resolved
         // where they really are.
-        scene.limits.files.resolve(
+        FileScope::new(
             &scene.source_path,
-            &self.asset_root.join(&scene.base_dir),
-            file,
+            normalize(&self.asset_root.join(&scene.base_dir)),
+            &scene.limits,
         )
     }
 }

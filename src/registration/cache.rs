@@ -21,7 +21,7 @@ use super::{
 };
 use crate::error::{IbrError, Result};
 use crate::io::{ColorImage, decode_color_with};
-use crate::limits::{Limits, read_regular_file};
+use crate::limits::{FileScope, Limits, read_regular_file};
 
 const MAGIC: &[u8] = b"bevy_layered_ibr registration 1\n";
 /// Name of the cache folder created beside image 1.
@@ -227,9 +227,31 @@ pub fn register_files_with_limits(
     limits: &Limits,
     progress: &dyn Fn(Progress),
 ) -> Result<(ColorImage, ColorImage, PairRegistration, CacheStatus)> {
-    let (p1, p2) = (path1.as_ref(), path2.as_ref());
+    register_files_scoped(
+        path1.as_ref(),
+        path2.as_ref(),
+        settings,
+        limits,
+        None,
+        progress,
+    )
+}
+
+/// [`register_files_with_limits`] reading the images and the cache entry through `files` when
+/// given (paths it resolved: each file is checked again once open, see [`FileScope`]).
+pub(crate) fn register_files_scoped(
+    p1: &Path,
+    p2: &Path,
+    settings: &RegistrationSettings,
+    limits: &Limits,
+    files: Option<&FileScope>,
+    progress: &dyn Fn(Progress),
+) -> Result<(ColorImage, ColorImage, PairRegistration, CacheStatus)> {
     settings.validate()?;
-    let read = |p: &Path| read_regular_file(p, limits.file_bytes);
+    let read = |p: &Path| match files {
+        Some(scope) => scope.read_resolved(p),
+        None => read_regular_file(p, limits.file_bytes),
+    };
     let (b1, b2) = (read(p1)?, read(p2)?);
     let img1 = decode_color_with(&b1, p1, limits)?;
     let img2 = decode_color_with(&b2, p2, limits)?;

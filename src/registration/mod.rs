@@ -68,6 +68,7 @@ use std::time::Instant;
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 
+pub(crate) use cache::register_files_scoped;
 pub use cache::{
     CacheStatus, register_files, register_files_with_limits, register_files_with_progress,
 };

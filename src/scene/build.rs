@@ -19,7 +19,7 @@ use crate::layer::depth::{DepthKind, DepthLayer, SecondView};
 use crate::layer::model::Model;
 use crate::layer::occlusion::ConfidenceCounts;
 use crate::layer::video::VideoClip;
-use crate::limits::{LAYER_BYTES_PER_PIXEL, Limits, read_regular_file};
+use crate::limits::{FileScope, LAYER_BYTES_PER_PIXEL, Limits};
 use crate::placement::Placement;
 use crate::registration::Progress;
 
@@ -103,6 +103,12 @@ impl SceneDescription {
         self.limits
             .files
             .resolve(&self.source_path, &self.base_dir, file)
+    }
+
+    /// The scene's folder as a [`FileScope`]: the files the scene names, read under its
+    /// [`Limits::files`] and [`Limits::file_bytes`], checked again once open.
+    pub fn file_scope(&self) -> FileScope {
+        FileScope::new(&self.source_path, &self.base_dir, &self.limits)
     }
 
     /// Number of frames on the camera path.
@@ -393,8 +399,10 @@ impl SceneDescription {
         let before = usage.get();
         let budget = Budget::new(&self.limits, usage);
         let p = self.local_photographs(index, files)?;
+        let scope = files.local_scope(self);
         for path in [&p.image1, &p.image2] {
-            read_regular_file(path, self.limits.file_bytes)
+            scope
+                .read_resolved(path)
                 .and_then(|bytes| budget.charge(&bytes, path))
                 .map_err(|e| self.in_layer(index, e))
                 .inspect_err(|_| usage.set(before))?;
@@ -424,6 +432,8 @@ impl SceneDescription {
         };
         local.image1 = local_checked(&p.image1)?;
         local.image2 = local_checked(&p.image2)?;
+        // The registration reads them (and its cache) again: checked again once open there too.
+        local.files = Some(files.local_scope(self));
         Ok(local)
     }
 
@@ -684,9 +694,7 @@ impl SceneDescription {
         };
         self.validate_layer(index, layer)
             .map_err(|e| self.in_layer(index, e))?;
-        files
-            .local_checked(self, &v.clip)
-            .and_then(|clip| VideoClip::load_with(clip, &self.limits))
+        VideoClip::load_in(&files.local_scope(self), &v.clip, &self.limits)
             .map_err(|e| self.in_layer(index, e))
     }
 

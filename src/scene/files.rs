@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::error::Result;
-use crate::limits::{open_regular_file, read_opened_file};
+use crate::limits::FileScope;
 
 use super::*;
 
@@ -28,6 +28,12 @@ pub trait SceneFiles {
         scene.resolve_checked(file)?;
         Ok(self.local(scene, file))
     }
+    /// The scene's folder on the local filesystem as a [`FileScope`]: what is opened from the
+    /// filesystem (a video clip, photographs and their cache) is read through it, checked again
+    /// once open. Default: the scene's own folder ([`SceneDescription::file_scope`]).
+    fn local_scope(&self, scene: &SceneDescription) -> FileScope {
+        scene.file_scope()
+    }
 }
 
 /// The files of a scene on the filesystem, relative to [`SceneDescription::base_dir`] and
@@ -38,16 +44,8 @@ pub struct SceneDirectory;
 
 impl SceneFiles for SceneDirectory {
     fn read(&mut self, scene: &SceneDescription, file: &Path) -> Result<(Vec<u8>, PathBuf)> {
-        let path = scene.resolve_checked(file)?;
-        let max = scene.limits.file_bytes;
         // Checked again once open: a link swapped in after the check is not read.
-        let opened = open_regular_file(&path, max)?;
-        scene
-            .limits
-            .files
-            .confine_opened(&scene.source_path, &scene.base_dir, file, &opened)?;
-        let bytes = read_opened_file(opened, &path, max)?;
-        Ok((bytes, path))
+        scene.file_scope().read(file)
     }
 
     fn local(&self, scene: &SceneDescription, file: &Path) -> PathBuf {

@@ -11,8 +11,7 @@ use crate::frame::{LayerId, ReferenceView};
 use crate::layer::correspondence::{CorrespondenceLayer, PairSettings};
 use crate::limits::{Limits, open_regular_file};
 use crate::registration::{
-    CacheStatus, FocalEstimate, PairGeometry, Progress, RegistrationSettings,
-    register_files_with_limits,
+    CacheStatus, FocalEstimate, PairGeometry, Progress, RegistrationSettings, register_files_scoped,
 };
 
 use super::*;
@@ -30,6 +29,7 @@ impl PhotographsDescription {
             intrinsics2: None,
             registration: RegistrationSettings::default(),
             settings: PairSettings::default(),
+            files: None,
         }
     }
 
@@ -99,7 +99,10 @@ impl PhotographsDescription {
             s.geometry.intrinsics = Some([k1, self.intrinsics2.unwrap_or(k1)]);
         } else if let Some(f) = self.focal {
             // Opened as a regular file only: a FIFO's `open` would block here.
-            let file = open_regular_file(&self.image1, Limits::default().file_bytes)?;
+            let file = match &self.files {
+                Some(scope) => scope.open_resolved(&self.image1)?,
+                None => open_regular_file(&self.image1, Limits::default().file_bytes)?,
+            };
             let (w, h) = image::ImageReader::new(std::io::BufReader::new(file))
                 .with_guessed_format()
                 .map_err(|e| IbrError::io(&self.image1, e))?
@@ -117,8 +120,9 @@ impl PhotographsDescription {
     /// Registers the photographs (or reads the registration from the cache beside `image1`)
     /// and builds the layer's two reference views, covered pixels tagged `id`, camera 2 at
     /// `baseline` from camera 1. `progress` is called on this thread (see
-    /// [`register_files_with_limits`]). The paths are used as they are (resolve them first),
-    /// under the default [`Limits`].
+    /// [`register_files_with_limits`](crate::registration::register_files_with_limits)). The
+    /// paths are used as they are (resolve them first), or read in
+    /// [`PhotographsDescription::files`] when it is set, under the default [`Limits`].
     ///
     /// Errors name the photographs: [`IbrError::Io`] or [`IbrError::BadFile`] for a missing or
     /// bad file, [`IbrError::SizeMismatch`] for photographs of different sizes,
@@ -133,7 +137,7 @@ impl PhotographsDescription {
     }
 
     /// [`PhotographsDescription::register`] reading the photographs under `limits` (see
-    /// [`register_files_with_limits`]).
+    /// [`register_files_with_limits`](crate::registration::register_files_with_limits)).
     pub fn register_with(
         &self,
         id: LayerId,
@@ -151,7 +155,8 @@ impl PhotographsDescription {
         };
         let settings = self.registration_settings()?;
         let (img1, img2, reg, cache) =
-            register_files_with_limits(p1, p2, &settings, limits, progress).map_err(name_both)?;
+            register_files_scoped(p1, p2, &settings, limits, self.files.as_ref(), progress)
+                .map_err(name_both)?;
         let size = (img1.width, img1.height);
         let (c1, c2) = reg.cameras();
         let c2 = Camera::new(

@@ -188,6 +188,12 @@ pub struct PhotographsDescription {
     /// How the matches become the layer's depth (epipolar tolerance, mesh).
     #[serde(default)]
     pub settings: PairSettings,
+    /// The folder the photographs and their registration cache are read in, each file checked
+    /// again once open ([`FileScope`](crate::limits::FileScope)): set to the scene's by
+    /// [`SceneDescription::local_photographs`]; `None` (the default, and in scene files) reads
+    /// the paths as they are.
+    #[serde(skip)]
+    pub files: Option<crate::limits::FileScope>,
 }
 
 /// A 3-D model layer: a `.gltf` or `.glb` file read by [`Model::load`](crate::layer::model::Model::load).

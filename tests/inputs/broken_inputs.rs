@@ -714,6 +714,8 @@ mod paths;
 
 mod degenerate;
 
+mod links;
+
 // ---- Fuzz regressions: every kept input through its fuzz target ----------------------------
 
 #[test]

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use glam::{DMat4, DVec3, Vec2, Vec3, Vec4};
 
 use crate::io::{decode_color_with, probe_image};
-use crate::limits::{Limits, read_regular_file};
+use crate::limits::{FileScope, Limits};
 
 use super::*;
 /// Reads one glTF document into a [`Model`].
@@ -174,11 +174,9 @@ impl<'a> Loader<'a> {
         let decoded = percent_decode(uri).map_err(|e| self.bad(format!("{what}: {e}")))?;
         let rel = String::from_utf8(decoded)
             .map_err(|_| self.bad(format!("{what}: URI {uri:?} is not UTF-8 once decoded")))?;
-        let path = self
-            .limits
-            .files
-            .resolve(self.source, self.base_dir, Path::new(&rel))?;
-        read_regular_file(&path, self.limits.file_bytes)
+        // Checked again once open: a link swapped in after the check is not read.
+        let scope = FileScope::new(self.source, self.base_dir, self.limits);
+        Ok(scope.read(Path::new(&rel))?.0)
     }
 
     fn load_mesh(

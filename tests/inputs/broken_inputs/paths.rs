@@ -401,3 +401,79 @@ fn the_opened_file_is_checked_not_only_its_path() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Opens the FIFO at `path` for writing and closes it at once, from another thread: a reader
+/// blocked in its `open` then sees the end of the file and returns.
+#[cfg(unix)]
+fn unblock_fifo(path: &Path) {
+    let path = path.to_path_buf();
+    std::thread::spawn(move || drop(std::fs::OpenOptions::new().write(true).open(path)));
+}
+
+#[cfg(unix)]
+#[test]
+fn a_fifo_scene_through_the_checked_asset_source_fails_its_load_naming_the_file() {
+    use bevy::asset::io::AssetSourceId;
+    use bevy_layered_ibr::plugin::regular_file_source;
+    let root = scratch("fifo-scene");
+    let dir = root.join("assets");
+    std::fs::create_dir_all(&dir).unwrap();
+    let fifo = dir.join("fifo.ibr.ron");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    write_rgba(&dir.join("bg.png"), 8, 8);
+    write_scene(&dir, "bg.png", "");
+    std::fs::write(
+        root.join("outside.ibr.ron"),
+        std::fs::read(dir.join("scene.ron")).unwrap(),
+    )
+    .unwrap();
+    std::os::unix::fs::symlink(root.join("outside.ibr.ron"), dir.join("link.ibr.ron")).unwrap();
+    let folder = dir.to_string_lossy().into_owned();
+    let mut app = App::new();
+    app.register_asset_source(
+        AssetSourceId::Default,
+        regular_file_source(&folder, Limits::default()),
+    )
+    .add_plugins((
+        MinimalPlugins,
+        AssetPlugin {
+            file_path: folder,
+            ..Default::default()
+        },
+        ImagePlugin::default(),
+    ))
+    .add_plugins(LayeredIbrPlugin::default());
+    app.update();
+
+    // The timeout is the guard: with a reader that opens the FIFO, the load never ends and
+    // spawn_scene gives up (then the FIFO is unblocked, so no thread stays stuck in `open`).
+    let spawned = spawn_scene(&mut app, "fifo.ibr.ron", Duration::from_secs(30));
+    let spawned = spawned.inspect_err(|_| unblock_fifo(&fifo)).unwrap();
+    let e = spawned.error.expect("a FIFO scene fails").to_string();
+    let refused = format!(
+        "{}: a FIFO (named pipe), not a regular file: refused",
+        fifo.display()
+    );
+    assert!(e.contains("fifo.ibr.ron") && e.contains(&refused), "{e}");
+
+    // A scene reached through a link out of the asset folder is refused the same way.
+    let spawned = spawn_scene(&mut app, "link.ibr.ron", Duration::from_secs(30)).unwrap();
+    let e = spawned.error.expect("a linked-out scene fails").to_string();
+    assert!(
+        e.contains(&format!(
+            "the path link.ibr.ron leads through a symbolic link to {}",
+            canonical(&root.join("outside.ibr.ron")).display()
+        )),
+        "{e}"
+    );
+
+    // A regular scene loads through the same source, its layers read as before.
+    let spawned = spawn_scene(&mut app, "scene.ron", Duration::from_secs(60)).unwrap();
+    assert!(spawned.error.is_none(), "{:?}", spawned.error);
+    assert_eq!(spawned.layers.len(), 1);
+    std::fs::remove_dir_all(&root).unwrap();
+}
