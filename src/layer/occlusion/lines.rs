@@ -471,35 +471,29 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_far_epipole_keeps_only_the_lines_that_cross_the_image_and_agrees_with_the_march() {
-        // An epipole a billion pixels away (a camera moved almost purely sideways) would need
-        // billions of lines over the half-turn; the family keeps the ones that cross the image
-        // (about its diagonal over the spacing), and the pass still agrees with the march.
-        let (w, h) = (83usize, 61usize);
-        let far = [
-            DVec2::new(41.5, -1e9),
-            DVec2::new(3e8, 2e8),
-            DVec2::new(-5e8, 30.0),
-        ];
-        for e in far {
-            let family = Family::new(EpipolarLines::Through(e), w, h);
-            assert!(matches!(family, Family::Span { .. }), "{e}");
-            let diagonal = ((w * w + h * h) as f64).sqrt();
-            assert!(
-                family.count() as f64 <= diagonal / SPACING + 2.0,
-                "{e}: {} lines",
-                family.count()
-            );
-        }
-        let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
-        for keep in [0.5, 0.1] {
-            let (mut pixels, mut filled, mut close, mut extra) = (0usize, 0, 0, 0);
+    /// What the line pass gives against the march, summed over three random maps of a share
+    /// `keep` of valid pixels drawn from `seed`, each under every epipole of `epipoles`.
+    #[derive(Clone, Copy, Debug, Default)]
+    struct Agreement {
+        /// Pixels the march fills.
+        pixels: usize,
+        /// Of those, the ones the line pass fills too, to the same bits, within 5 %.
+        filled: usize,
+        same_bits: usize,
+        close: usize,
+        /// Pixels the line pass fills that the march does not.
+        extra: usize,
+    }
+
+    impl Agreement {
+        fn of(seed: u64, keep: f64, epipoles: &[EpipolarLines]) -> Agreement {
+            let (w, h) = (83usize, 61usize);
+            let mut next = xorshift(seed);
+            let mut a = Agreement::default();
             for _ in 0..3 {
                 let (depth, has_color) = random_map(w, h, keep, &mut next);
                 let valid: Vec<bool> = depth.iter().map(|&z| z.is_finite() && z > 0.0).collect();
-                for e in far {
-                    let lines = EpipolarLines::Through(e);
+                for &lines in epipoles {
                     let ln = 1.05f64.ln();
                     let fast = by_lines(&depth, &valid, w, h, &has_color, lines, ln);
                     let plain = by_marching(&depth, &valid, w, h, &has_color, lines, ln);
@@ -507,29 +501,115 @@ mod tests {
                     for &(i, z) in &plain {
                         reference[i] = Some(z);
                     }
-                    pixels += plain.len();
+                    a.pixels += plain.len();
                     for (i, f) in fast {
-                        match reference[i] {
-                            Some(z) => {
-                                filled += 1;
-                                close += usize::from((f / z - 1.0).abs() < 0.05);
-                            }
-                            None => extra += 1,
-                        }
+                        let Some(z) = reference[i] else {
+                            a.extra += 1;
+                            continue;
+                        };
+                        a.filled += 1;
+                        a.same_bits += usize::from(f.to_bits() == z.to_bits());
+                        a.close += usize::from((f / z - 1.0).abs() < 0.05);
                     }
                 }
             }
-            let share = |k: usize| k as f64 / pixels.max(1) as f64;
-            eprintln!(
-                "far epipoles, keep {keep}: {pixels} pixels, filled {:.4}, within 5 % {:.4}, \
-                 {extra} more",
-                share(filled),
-                share(close)
+            a
+        }
+
+        /// The shares filled, same bits, within 5 % and extra, of the march's pixels.
+        fn shares(&self) -> [f64; 4] {
+            let share = |k: usize| k as f64 / self.pixels.max(1) as f64;
+            [
+                share(self.filled),
+                share(self.same_bits),
+                share(self.close),
+                share(self.extra),
+            ]
+        }
+    }
+
+    /// Floors of the shares filled, same bits and within 5 %, and a ceiling of the extra share,
+    /// one row per share of valid pixels, for [`EPIPOLES`] on 83x61 maps. Set from the spread
+    /// over seeds 1 to 200 (`every_seed_of_the_spread_meets_the_floors`, which prints it):
+    /// each floor a little below the lowest seed's share, each ceiling a little above the
+    /// highest.
+    const FLOORS: [(f64, [f64; 4]); 5] = [
+        // Lowest over the 200 seeds: [0.9999, 0.6476, 0.8741], highest extra 0.0001.
+        (0.9, [0.999, 0.64, 0.87, 0.0005]),
+        // [0.9996, 0.6508, 0.8102], 0.0002.
+        (0.5, [0.999, 0.645, 0.805, 0.0005]),
+        // [0.9925, 0.7039, 0.7726], 0.0028.
+        (0.1, [0.99, 0.70, 0.77, 0.004]),
+        // [0.8698, 0.7765, 0.8018], 0.0781.
+        (0.01, [0.86, 0.77, 0.795, 0.09]),
+        // [0.8008, 0.7963, 0.7965], 0.1153.
+        (0.002, [0.79, 0.79, 0.79, 0.13]),
+    ];
+
+    /// The epipoles a billion pixels away of the far-epipole test, and its floors (filled,
+    /// within 5 %) and ceiling (extra), set like [`FLOORS`].
+    const FAR: [EpipolarLines; 3] = [
+        EpipolarLines::Through(DVec2::new(41.5, -1e9)),
+        EpipolarLines::Through(DVec2::new(3e8, 2e8)),
+        EpipolarLines::Through(DVec2::new(-5e8, 30.0)),
+    ];
+    const FAR_FLOORS: [(f64, [f64; 3]); 2] = [
+        // Lowest over the 200 seeds: filled 0.9993, within 5 % 0.8799; highest extra 0.0003.
+        (0.5, [0.998, 0.875, 0.001]),
+        // 0.9931, 0.8698; 0.0025.
+        (0.1, [0.99, 0.865, 0.004]),
+    ];
+
+    /// The march's pixel count and the shares of seed `seed`, a row for each row of
+    /// [`FLOORS`], then of [`FAR_FLOORS`].
+    fn seed_rows(seed: u64) -> Vec<(usize, [f64; 4])> {
+        let near = FLOORS.iter().map(|f| (f.0, &EPIPOLES[..]));
+        let far = FAR_FLOORS.iter().map(|f| (f.0, &FAR[..]));
+        near.chain(far)
+            .map(|(keep, epipoles)| {
+                let a = Agreement::of(seed, keep, epipoles);
+                (a.pixels, a.shares())
+            })
+            .collect()
+    }
+
+    /// Fails unless the rows of seed `seed` meet every floor and ceiling.
+    fn check_seed(seed: u64, rows: &[(usize, [f64; 4])]) {
+        for (&(keep, [filled, bits, close, extra]), &(pixels, got)) in FLOORS.iter().zip(rows) {
+            // Enough of the march's pixels for the shares to mean something (the fewest over
+            // the 200 seeds: printed by the spread test).
+            assert!(pixels > 2_000, "seed {seed} keep {keep}: {pixels} pixels");
+            assert!(
+                got[0] >= filled && got[1] >= bits && got[2] >= close && got[3] <= extra,
+                "seed {seed} keep {keep}: {got:?}"
             );
-            assert!(pixels > 0);
-            assert!(share(filled) >= 0.99, "keep {keep}: {}", share(filled));
-            assert!(share(close) >= 0.74, "keep {keep}: {}", share(close));
-            assert!(share(extra) <= 0.005, "keep {keep}: {extra}");
+        }
+        let far = FAR_FLOORS.iter().zip(&rows[FLOORS.len()..]);
+        for (&(keep, [filled, close, extra]), &(pixels, got)) in far {
+            assert!(pixels > 0, "seed {seed} far keep {keep}");
+            assert!(
+                got[0] >= filled && got[2] >= close && got[3] <= extra,
+                "seed {seed} far keep {keep}: {got:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_far_epipole_keeps_only_the_lines_that_cross_the_image() {
+        // An epipole a billion pixels away (a camera moved almost purely sideways) would need
+        // billions of lines over the half-turn; the family keeps the ones that cross the image
+        // (about its diagonal over the spacing). That the pass still agrees with the march
+        // there is checked with the other epipoles' agreement (`FAR_FLOORS`).
+        let (w, h) = (83usize, 61usize);
+        for lines in FAR {
+            let family = Family::new(lines, w, h);
+            assert!(matches!(family, Family::Span { .. }), "{lines:?}");
+            let diagonal = ((w * w + h * h) as f64).sqrt();
+            assert!(
+                family.count() as f64 <= diagonal / SPACING + 2.0,
+                "{lines:?}: {} lines",
+                family.count()
+            );
         }
     }
 
@@ -541,66 +621,52 @@ mod tests {
         // pixel in ten it fills the pixels the march fills and gives most of them the march's
         // depth to the bit. The rest find a neighbour one pixel beside the march's (the digital
         // line against the march's samples), or, on nearly empty maps, none where the march's
-        // samples happen to land on a rare valid pixel the digital line passes beside.
-        let (w, h) = (83usize, 61usize);
-        let mut next = xorshift(0x2545_f491_4f6c_dd1d);
-        // (share of valid pixels, then floors of the shares of the march's pixels the line
-        // pass fills, gives the same bits, gives within 5 %, and a ceiling of the pixels it
-        // fills that the march does not, against the march's count)
-        for (keep, min_filled, min_bits, min_close, max_extra) in [
-            (0.9, 0.999, 0.6, 0.85, 0.001),
-            (0.5, 0.999, 0.6, 0.78, 0.001),
-            (0.1, 0.99, 0.65, 0.74, 0.005),
-            (0.01, 0.85, 0.75, 0.78, 0.08),
-            (0.002, 0.75, 0.75, 0.75, 0.15),
+        // samples happen to land on a rare valid pixel the digital line passes beside. Each of
+        // several seeds must meet the floors (set from 200 seeds' spread).
+        for seed in [
+            0x2545_f491_4f6c_dd1d,
+            0x9e37_79b9_7f4a_7c15,
+            3,
+            17,
+            101,
+            7919,
         ] {
-            let (mut pixels, mut filled, mut same_bits, mut close, mut extra) =
-                (0usize, 0, 0, 0, 0);
-            for _ in 0..3 {
-                let (depth, has_color) = random_map(w, h, keep, &mut next);
-                let valid: Vec<bool> = depth.iter().map(|&z| z.is_finite() && z > 0.0).collect();
-                for lines in EPIPOLES {
-                    let ln = 1.05f64.ln();
-                    let fast = by_lines(&depth, &valid, w, h, &has_color, lines, ln);
-                    let plain = by_marching(&depth, &valid, w, h, &has_color, lines, ln);
-                    let mut reference = vec![None; w * h];
-                    for &(i, z) in &plain {
-                        reference[i] = Some(z);
-                    }
-                    pixels += plain.len();
-                    for (i, f) in fast {
-                        let Some(z) = reference[i] else {
-                            extra += 1;
-                            continue;
-                        };
-                        filled += 1;
-                        same_bits += usize::from(f.to_bits() == z.to_bits());
-                        close += usize::from((f / z - 1.0).abs() < 0.05);
-                    }
-                }
-            }
-            let share = |k: usize| k as f64 / pixels.max(1) as f64;
-            let got = (share(filled), share(same_bits), share(close));
-            eprintln!(
-                "keep {keep}: {pixels} pixels, filled / same bits / within 5 %: {got:.4?}, \
-                 {extra} more"
-            );
-            // Only where the two lines leave the image differently (a corner).
-            assert!(
-                share(extra) <= max_extra,
-                "keep {keep}: {extra} filled, not by the march"
-            );
-            assert!(pixels > 5_000, "keep {keep}: {pixels}");
-            assert!(
-                got.0 >= min_filled && got.1 >= min_bits && got.2 >= min_close,
-                "keep {keep}: {got:?}"
-            );
+            check_seed(seed, &seed_rows(seed));
         }
+        let (w, h) = (83usize, 61usize);
         // An empty map: nothing for either.
         let none = vec![f32::NAN; w * h];
         let valid = vec![false; w * h];
         for lines in EPIPOLES {
             assert!(by_lines(&none, &valid, w, h, &vec![true; w * h], lines, 0.05).is_empty());
+        }
+    }
+
+    #[test]
+    #[ignore = "about a minute idle, 3 here: the spread the floors were set from (run with --ignored)"]
+    fn every_seed_of_the_spread_meets_the_floors() {
+        let seeds: Vec<(u64, Vec<(usize, [f64; 4])>)> =
+            (1..=200).map(|seed| (seed, seed_rows(seed))).collect();
+        let keeps = FLOORS
+            .iter()
+            .map(|f| f.0)
+            .chain(FAR_FLOORS.iter().map(|f| f.0));
+        for (r, keep) in keeps.enumerate() {
+            let (mut lo, mut hi) = ([f64::INFINITY; 4], [0.0f64; 4]);
+            for (_, rows) in &seeds {
+                for k in 0..4 {
+                    lo[k] = lo[k].min(rows[r].1[k]);
+                    hi[k] = hi[k].max(rows[r].1[k]);
+                }
+            }
+            let fewest = seeds.iter().map(|(_, rows)| rows[r].0).min().unwrap_or(0);
+            let far = if r >= FLOORS.len() { "far " } else { "" };
+            eprintln!(
+                "{far}keep {keep}: lowest {lo:.4?}, highest {hi:.4?}, fewest pixels {fewest}"
+            );
+        }
+        for (seed, rows) in &seeds {
+            check_seed(*seed, rows);
         }
     }
 }
