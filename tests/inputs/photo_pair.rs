@@ -451,12 +451,14 @@ fn bundled_scene_cold(name: &str, files: &[&str]) -> (PathBuf, SceneDescription)
 }
 
 /// Renders path frame `frame` of a built scene at the background's size, with the scene's
-/// settings: the frame and how many of its pixels were left empty.
+/// settings and completion on or off: the shares of the frame's pixels the transfer covered and
+/// completion filled, and how many pixels were left empty.
 fn render_path_frame(
     scene: &SceneDescription,
     built: &bevy_layered_ibr::scene::SceneEnvironment,
     frame: u32,
-) -> (usize, usize) {
+    completion: bool,
+) -> (f64, f64, usize) {
     use bevy_layered_ibr::camera::Camera;
     use bevy_layered_ibr::view::EnvironmentRenderer;
     let env = &built.environment;
@@ -464,13 +466,47 @@ fn render_path_frame(
     let size = env.reference_size();
     let k = scene.camera_path.intrinsics_for(size, &bg.intrinsics, size);
     let camera = Camera::new(k, scene.camera_path.pose_at(frame).compose(&bg.pose));
-    let settings = scene.output_settings().view_settings();
+    let mut settings = scene.output_settings().view_settings();
+    settings.render.completion = completion;
     let mut r = EnvironmentRenderer::new();
     let view = r.render(env, &camera, size.0, size.1, &settings).unwrap();
     let pixels = view.frame.len();
     let empty = (0..pixels).filter(|&i| !view.frame.is_covered(i)).count();
-    assert_eq!(empty, r.stats().render.empty);
-    (pixels, empty)
+    let stats = r.stats().render;
+    assert_eq!(empty, stats.empty);
+    let share = |n: usize| n as f64 / pixels as f64;
+    (share(stats.covered), share(stats.completed), empty)
+}
+
+/// Checks path frame `frame` of a built photographs scene against what was measured here for
+/// it: with completion off, the transfer alone covers at least `min_covered` of the frame (a
+/// registration that lost its matches, or a transfer that sends them elsewhere, covers less);
+/// with completion on, completion fills at most `max_completed` and no pixel is left empty.
+fn check_path_frame(
+    scene: &SceneDescription,
+    built: &bevy_layered_ibr::scene::SceneEnvironment,
+    frame: u32,
+    min_covered: f64,
+    max_completed: f64,
+) {
+    let (covered, completed, empty) = render_path_frame(scene, built, frame, false);
+    assert_eq!(completed, 0.0, "frame {frame}: completion off");
+    assert!(empty > 0, "frame {frame}: holes left without completion");
+    let (covered_on, completed_on, empty_on) = render_path_frame(scene, built, frame, true);
+    eprintln!(
+        "frame {frame}: covered {covered:.4} (completion on: {covered_on:.4}), completed \
+         {completed_on:.4}"
+    );
+    assert_eq!(
+        covered_on, covered,
+        "frame {frame}: completion changes only the holes"
+    );
+    assert!(covered >= min_covered, "frame {frame}: covered {covered}");
+    assert!(
+        completed_on <= max_completed,
+        "frame {frame}: completed {completed_on}"
+    );
+    assert_eq!(empty_on, 0, "frame {frame}: {empty_on} pixels empty");
 }
 
 #[test]
@@ -518,9 +554,10 @@ fn the_leuven_scene_recovers_the_calibrated_focal_length_and_pose_from_a_cold_ca
     // Camera 2 of the layer is that pose at the scene's baseline of 1.
     let c2 = cameras[1].center() - cameras[0].center();
     assert!((c2.length() - 1.0).abs() < 1e-6, "{c2}");
-    // A view between the two photographs has no empty pixel.
-    let (pixels, empty) = render_path_frame(&scene, &built, scene.frame_count() / 4);
-    assert_eq!(empty, 0, "{empty} of {pixels} pixels empty");
+    // A view between the two photographs: the transfer covers what the matches give (9.96 %
+    // of the frame here, from 11.5 % of photograph 1 matched) and completion fills most of the
+    // rest (77.7 % here).
+    check_path_frame(&scene, &built, scene.frame_count() / 4, 0.08, 0.85);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -528,7 +565,8 @@ fn the_leuven_scene_recovers_the_calibrated_focal_length_and_pose_from_a_cold_ca
 fn the_figure5_photographs_scene_registers_with_the_gallerys_match_share_from_a_cold_cache() {
     // What the gallery claims for assets/figure5_photos.ron (docs/FIGURES.md, Figure 5 from
     // the photographs): about three quarters of the pixels with a reliable match and F from
-    // almost all its samples; both models drawn, and the path's views have no empty pixel.
+    // almost all its samples; both models drawn, and the path's views mostly transferred, the
+    // rest completed.
     let (dir, scene) = bundled_scene_cold(
         "figure5_photos.ron",
         &[
@@ -563,9 +601,9 @@ fn the_figure5_photographs_scene_registers_with_the_gallerys_match_share_from_a_
         "{:?}",
         g.focal
     );
+    // The transfer covers 69-79 % of these three frames here, completion fills 4.0-7.9 %.
     for frame in [0, scene.frame_count() / 4, scene.frame_count() / 2] {
-        let (pixels, empty) = render_path_frame(&scene, &built, frame);
-        assert_eq!(empty, 0, "frame {frame}: {empty} of {pixels} pixels empty");
+        check_path_frame(&scene, &built, frame, 0.6, 0.12);
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
