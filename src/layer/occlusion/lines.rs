@@ -560,9 +560,12 @@ mod tests {
         (0.1, [0.99, 0.865, 0.004]),
     ];
 
-    /// The march's pixel count and the shares of seed `seed`, a row for each row of
-    /// [`FLOORS`], then of [`FAR_FLOORS`].
-    fn seed_rows(seed: u64) -> Vec<(usize, [f64; 4])> {
+    /// The march's pixel count and the shares of [`Agreement::shares`], for one share of valid
+    /// pixels.
+    type Row = (usize, [f64; 4]);
+
+    /// The rows of seed `seed`, one for each row of [`FLOORS`], then of [`FAR_FLOORS`].
+    fn seed_rows(seed: u64) -> Vec<Row> {
         let near = FLOORS.iter().map(|f| (f.0, &EPIPOLES[..]));
         let far = FAR_FLOORS.iter().map(|f| (f.0, &FAR[..]));
         near.chain(far)
@@ -574,7 +577,7 @@ mod tests {
     }
 
     /// Fails unless the rows of seed `seed` meet every floor and ceiling.
-    fn check_seed(seed: u64, rows: &[(usize, [f64; 4])]) {
+    fn check_seed(seed: u64, rows: &[Row]) {
         for (&(keep, [filled, bits, close, extra]), &(pixels, got)) in FLOORS.iter().zip(rows) {
             // Enough of the march's pixels for the shares to mean something (the fewest over
             // the 200 seeds: printed by the spread test).
@@ -645,8 +648,7 @@ mod tests {
     #[test]
     #[ignore = "about a minute idle, 3 here: the spread the floors were set from (run with --ignored)"]
     fn every_seed_of_the_spread_meets_the_floors() {
-        let seeds: Vec<(u64, Vec<(usize, [f64; 4])>)> =
-            (1..=200).map(|seed| (seed, seed_rows(seed))).collect();
+        let seeds: Vec<(u64, Vec<Row>)> = (1..=200).map(|seed| (seed, seed_rows(seed))).collect();
         let keeps = FLOORS
             .iter()
             .map(|f| f.0)
