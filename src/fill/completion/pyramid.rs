@@ -244,21 +244,30 @@ impl Level {
 
     /// [`Level::at`], giving the cell's page a slot first if it has none. A slot's old stamps
     /// are of earlier holes, so they match nothing.
-    #[inline]
+    #[inline(always)]
     fn alloc(&mut self, x: usize, y: usize) -> usize {
         let page = (y >> PAGE_BITS) * self.pw + (x >> PAGE_BITS);
-        if self.table[page] == FREE {
-            let slot = self.owner.len();
-            self.owner.push(page as u32);
-            self.table[page] = slot as u32;
-            let end = (slot + 1) << (2 * PAGE_BITS);
-            if self.cells.len() < end {
-                self.cells.resize(end, Cell::default());
-                self.pulled.resize(end, 0);
-                self.needed.resize(end, 0);
-            }
+        let mut slot = self.table[page];
+        if slot == FREE {
+            slot = self.new_page(page);
         }
-        self.at(x, y)
+        (slot as usize) << (2 * PAGE_BITS) | (y & PAGE_MASK) << PAGE_BITS | (x & PAGE_MASK)
+    }
+
+    /// Gives `page` the next slot (a hole's first touch of a page: rare next to the cells).
+    #[cold]
+    #[inline(never)]
+    fn new_page(&mut self, page: usize) -> u32 {
+        let slot = self.owner.len();
+        self.owner.push(page as u32);
+        self.table[page] = slot as u32;
+        let end = (slot + 1) << (2 * PAGE_BITS);
+        if self.cells.len() < end {
+            self.cells.resize(end, Cell::default());
+            self.pulled.resize(end, 0);
+            self.needed.resize(end, 0);
+        }
+        slot as u32
     }
 
     /// The stored cell `(x, y)`.
