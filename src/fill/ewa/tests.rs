@@ -293,10 +293,11 @@ fn reference_fill(
 /// and minified views, with and without cell splats, one and two references, on the task pool
 /// and on one thread. The fill's lookup table of the Gaussian, its integer weights and `f32`
 /// may decide a threshold (the surface tolerance, the cutoff, the support) the other way than
-/// `f64` on a few pixels: at most 1 % of the hole pixels may be filled differently (one
+/// `f64` on a few pixels: at most 0.1 % of the hole pixels may be filled differently (one
 /// filled and the other not, or by another rule: a channel more than 3 levels or the depth
-/// more than 0.1 % apart). On the others the layers are the same and the colours 0.5 level
-/// apart on average (the table's weights are within 0.3 % of `exp`).
+/// more than 0.1 % apart). On the others the layers are the same and the colours at most 0.3
+/// level apart on average (the table's weights are within 0.3 % of `exp`; on this scene none
+/// of the 130 thousand hole pixels compared differ, and the mean is 0.18 level).
 #[test]
 fn fill_equals_an_independent_per_pixel_reference() {
     struct Serial;
@@ -372,11 +373,11 @@ fn fill_equals_an_independent_per_pixel_reference() {
         }
     }
     assert!(
-        apart * 100 <= pixels,
+        apart * 1000 <= pixels,
         "{apart} of {pixels} filled differently"
     );
     assert!(
-        sum / count as f64 <= 0.5,
+        sum / count as f64 <= 0.3,
         "mean difference {}",
         sum / count as f64
     );
