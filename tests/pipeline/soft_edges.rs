@@ -4,8 +4,8 @@
 //! front of a flat background, and seen from a novel camera. In the view the disc's coverage is
 //! read from its colour channel (the background has none of it), the silhouette's
 //! half-coverage crossing is located to sub-pixel along the rows and columns that cross it, and
-//! each crossing is carried back to the disc's plane: its distance from the exact circle there,
-//! in view pixels, is the error.
+//! each crossing is carried back to the disc's plane: its distance in the view from the exact
+//! circle's point nearest to it there is the error.
 
 use std::sync::Arc;
 
@@ -25,6 +25,21 @@ const SIZE: u32 = 48;
 const R: f64 = 17.3;
 /// Where the placement moves the cut-out's camera (and so the disc's centre) in x and y.
 const SHIFT: DVec2 = DVec2::new(-0.3, 0.1);
+
+/// The disc facing the first reference camera, moved by [`SHIFT`].
+fn facing() -> Placement {
+    Placement::new(DQuat::IDENTITY, SHIFT.extend(0.0), 1.0)
+}
+
+/// The disc turned 35 degrees about a slanted axis through its centre and scaled by 0.8 about
+/// the cut-out camera, then moved by [`SHIFT`]: its outline is an ellipse in every view.
+fn slanted() -> Placement {
+    let rotation = DQuat::from_axis_angle(DVec3::new(0.3, 1.0, 0.1).normalize(), 0.61);
+    let (s, c) = (0.8, DVec3::new(0.0, 0.0, DISC));
+    // x -> s R x + t keeps the centre c * s at SHIFT + c * s.
+    let centre = SHIFT.extend(0.0) + c * s;
+    Placement::new(rotation, centre - s * (rotation * c), s)
+}
 
 fn camera_at(center: DVec3, rotation: DMat3) -> Camera {
     Camera::new(
@@ -119,6 +134,13 @@ fn disc(soft: bool, matte: MatteMode) -> CutOut {
 }
 
 fn environment(disc: Option<CutOut>) -> (Environment, Option<LayerId>) {
+    environment_placed(disc, facing())
+}
+
+fn environment_placed(
+    disc: Option<CutOut>,
+    placement: Placement,
+) -> (Environment, Option<LayerId>) {
     let refs = [
         camera_at(DVec3::ZERO, DMat3::IDENTITY),
         camera_at(DVec3::new(0.5, 0.0, 0.0), DMat3::IDENTITY),
@@ -126,12 +148,8 @@ fn environment(disc: Option<CutOut>) -> (Environment, Option<LayerId>) {
     let views = refs.iter().map(background_view).collect();
     let mut env = Environment::new("background", LayerSource::views(views)).unwrap();
     let id = disc.map(|d| {
-        env.add_layer(
-            "disc",
-            LayerSource::CutOut(Arc::new(d)),
-            Placement::new(DQuat::IDENTITY, SHIFT.extend(0.0), 1.0),
-        )
-        .unwrap()
+        env.add_layer("disc", LayerSource::CutOut(Arc::new(d)), placement)
+            .unwrap()
     });
     let report = env.update();
     assert!(report.failed.is_empty(), "{:?}", report.failed);
@@ -165,34 +183,42 @@ fn render(env: &Environment, camera: &Camera) -> Frame {
         .clone()
 }
 
-/// Signed distance, in view pixels, from the exact silhouette of the disc to view point `p`
-/// (positive outside): `p`'s ray cut with the disc's plane, measured from the circle in the
-/// cut-out's pixels, scaled by the view's pixels per cut-out pixel there.
-fn silhouette_error(camera: &Camera, p: DVec2) -> f64 {
+/// Signed distance, in view pixels, from the exact silhouette of the disc placed by
+/// `placement` to view point `p` (positive outside): `p`'s ray is cut with the disc's plane and
+/// mapped into the cut-out image, the circle's point nearest to it there is projected back into
+/// the view, and the two are compared.
+fn silhouette_error(camera: &Camera, placement: &Placement, p: DVec2) -> f64 {
+    let cut = Camera::new(
+        Intrinsics::new(F, DVec2::splat(SIZE as f64 / 2.0)),
+        Pose::IDENTITY,
+    );
+    let placed = placement.place_camera(&cut);
+    let depth = DISC * placement.scale;
     let o = camera.center();
     let d = camera.back_project(p, 1.0) - o;
-    let hit = o + d * ((DISC - o.z) / d.z);
-    let per_world = F / DISC;
-    let r = (hit.truncate() - SHIFT).length() * per_world;
-    let view_per_cut = F / camera.depth_of(hit) / per_world;
-    (r - R) * view_per_cut
+    // The placed cut-out camera's depth is affine along the ray.
+    let (a, b) = (
+        placed.depth_of(o),
+        placed.depth_of(o + d) - placed.depth_of(o),
+    );
+    let hit = o + d * ((depth - a) / b);
+    let u = placed.project(hit).unwrap();
+    let centre = DVec2::splat(SIZE as f64 / 2.0);
+    let r = (u - centre).length();
+    let nearest = centre + (u - centre) * (R / r);
+    let q = camera.project(placed.back_project(nearest, depth)).unwrap();
+    (p - q).length() * (r - R).signum()
 }
 
 /// The half-coverage crossings of the disc's silhouette in `frame` along rows and columns that
 /// meet it within 45 degrees of its normal, as the error of each ([`silhouette_error`]).
-fn crossing_errors(frame: &Frame, camera: &Camera) -> Vec<f64> {
-    let centre = camera.project(DVec3::new(SHIFT.x, SHIFT.y, DISC)).unwrap();
-    let radius = R * DISC / camera.depth_of(DVec3::new(SHIFT.x, SHIFT.y, DISC));
+fn crossing_errors(frame: &Frame, camera: &Camera, placement: &Placement) -> Vec<f64> {
     let cov = |x: u32, y: u32| frame.color[frame.index(x, y)][1] as f64 / 255.0;
     let mut errors = Vec::new();
     // Rows (dir 0) and columns (dir 1).
     for dir in 0..2 {
         let (lines, along) = if dir == 0 { (H, W) } else { (W, H) };
         for l in 0..lines {
-            let offset = l as f64 + 0.5 - if dir == 0 { centre.y } else { centre.x };
-            if offset.abs() > radius * std::f64::consts::FRAC_1_SQRT_2 {
-                continue;
-            }
             for k in 0..along - 1 {
                 let (a, b) = if dir == 0 {
                     (cov(k, l), cov(k + 1, l))
@@ -208,7 +234,19 @@ fn crossing_errors(frame: &Frame, camera: &Camera) -> Vec<f64> {
                 } else {
                     DVec2::new(l as f64 + 0.5, t)
                 };
-                errors.push(silhouette_error(camera, p));
+                // The coverage's gradient (from the neighbours across the line) against the
+                // scan: a crossing within 45 degrees of tangent is ill-conditioned along it.
+                let (x, y) = (p.x.floor() as u32, p.y.floor() as u32);
+                if x == 0 || y == 0 || x + 1 >= W || y + 1 >= H {
+                    continue;
+                }
+                let gx = cov(x + 1, y) - cov(x - 1, y);
+                let gy = cov(x, y + 1) - cov(x, y - 1);
+                let (g_along, g_across) = if dir == 0 { (gx, gy) } else { (gy, gx) };
+                if g_along.abs() < g_across.abs() {
+                    continue;
+                }
+                errors.push(silhouette_error(camera, placement, p));
             }
         }
     }
@@ -225,21 +263,23 @@ fn max_abs(e: &[f64]) -> f64 {
 
 #[test]
 fn a_soft_disc_lands_within_half_a_pixel() {
-    let (soft, _) = environment(Some(disc(true, MatteMode::Soft)));
-    let (hard, _) = environment(Some(disc(true, MatteMode::Hard)));
-    for camera in novel_cameras() {
-        let s = crossing_errors(&render(&soft, &camera), &camera);
-        let h = crossing_errors(&render(&hard, &camera), &camera);
-        let (sm, sx, hm, hx) = (mean_abs(&s), max_abs(&s), mean_abs(&h), max_abs(&h));
-        println!(
-            "{} crossings: soft mean {sm:.3} max {sx:.3} px, hard mean {hm:.3} max {hx:.3} px",
-            s.len()
-        );
-        // Every row and column that meets the silhouette steeply crosses it twice.
-        assert!(s.len() >= 60, "{} crossings", s.len());
-        assert!(sm < 0.15 && sx < 0.5, "soft: mean {sm}, max {sx}");
-        // The hard threshold is the paper's behaviour: aliased, and farther off on average.
-        assert!(sm < 0.5 * hm, "soft mean {sm} against hard {hm}");
+    for placement in [facing(), slanted()] {
+        let (soft, _) = environment_placed(Some(disc(true, MatteMode::Soft)), placement);
+        let (hard, _) = environment_placed(Some(disc(true, MatteMode::Hard)), placement);
+        for camera in novel_cameras() {
+            let s = crossing_errors(&render(&soft, &camera), &camera, &placement);
+            let h = crossing_errors(&render(&hard, &camera), &camera, &placement);
+            let (sm, sx, hm, hx) = (mean_abs(&s), max_abs(&s), mean_abs(&h), max_abs(&h));
+            println!(
+                "{} crossings: soft mean {sm:.3} max {sx:.3} px, hard mean {hm:.3} max {hx:.3} px",
+                s.len()
+            );
+            // Every row and column that meets the silhouette steeply crosses it twice.
+            assert!(s.len() >= 60, "{} crossings", s.len());
+            assert!(sm < 0.15 && sx < 0.5, "soft: mean {sm}, max {sx}");
+            // The hard threshold is the paper's behaviour: aliased, and farther off on average.
+            assert!(sm < 0.5 * hm, "soft mean {sm} against hard {hm}");
+        }
     }
 }
 
