@@ -44,11 +44,15 @@
 //! `k` where the level below is still empty there, with the cells under it): a hole's box is
 //! never scanned whole, nor stored whole: a level keeps its cells in pages of 8 x 8 given to
 //! the hole only where it touches them, so the scratch kept from frame to frame follows the
-//! largest hole's pixels (a thin crack across the frame holds a few MB, not its box's tens). The holes are shared out among the tasks of
-//! [`crate::parallel::task_pool`]; a hole of more pixels than a task's share has its pyramid
-//! built level by level with each level's cells cut into bands on the pool, the same values
-//! as on one thread. No per-frame clearing of a frame-sized buffer: the per-pixel
-//! candidate arrays are written before they are read, at empty pixels only.
+//! largest hole's pixels (a thin crack across the frame holds a few MB, not its box's tens).
+//! The holes are shared out among the tasks of [`crate::parallel::task_pool`]; a hole of more
+//! pixels than a task's share has its pyramid built level by level with each level's cells cut
+//! into bands on the pool, the same values as on one thread. The list's filtering (in
+//! pieces), the sweeps up and down (one task each) and the write of the values (colours,
+//! depths and layers, one task each) run on the pool too; the runs' union-find and the
+//! numbering of the holes stay serial, a few operations a run. No per-frame clearing of a
+//! frame-sized buffer: the per-pixel candidate arrays are written before they are read, at
+//! empty pixels only.
 //! [`complete_reference`] is the plain version (flood fill, walks along the four directions,
 //! every level of each pyramid built whole, one thread) the fast one is tested against.
 
