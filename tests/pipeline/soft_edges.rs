@@ -378,3 +378,52 @@ fn empty_and_translucent_mattes() {
     assert!(edge.is_empty());
     assert_eq!(view.frame.covered_count(), 64);
 }
+
+#[test]
+fn edge_pixels_outside_the_profile_mask_take_the_depth_beside_them() {
+    // A bump: the profile's mask is alpha >= 128, so the edge pixels below it have no profile
+    // depth of their own and take their neighbours'.
+    let mut cut = disc(true, MatteMode::Soft);
+    cut.profile = bevy_layered_ibr::layer::cutout::DepthProfile::Bump;
+    cut.depth_scale = 1.0;
+    let (view, edge) = cut.reference_view_and_edge(1, None, None).unwrap();
+    let (w, n) = (SIZE as usize, (SIZE * SIZE) as usize);
+    let top = (0..n)
+        .filter(|&i| view.frame.is_covered(i))
+        .map(|i| view.frame.depth[i])
+        .fold(f32::INFINITY, f32::min);
+    assert!(
+        (top - (DISC - 1.0) as f32).abs() < 0.05,
+        "bump top at {top}"
+    );
+    let below: Vec<_> = edge
+        .iter()
+        .filter(|e| cut.pixels[e.index as usize][3] < 128)
+        .collect();
+    assert!(!below.is_empty());
+    let depth_at = |i: usize| edge.iter().find(|e| e.index as usize == i).map(|e| e.depth);
+    for e in below {
+        let i = e.index as usize;
+        let (x, y) = (i % w, i / w);
+        // The mean of the neighbours that had a depth when it was reached: between the
+        // nearest and the farthest of its neighbours' depths.
+        let around: Vec<f32> = (y.saturating_sub(1)..(y + 2).min(w))
+            .flat_map(|yy| (x.saturating_sub(1)..(x + 2).min(w)).map(move |xx| yy * w + xx))
+            .filter(|&j| j != i)
+            .filter_map(|j| {
+                if view.frame.is_covered(j) {
+                    Some(view.frame.depth[j])
+                } else {
+                    depth_at(j)
+                }
+            })
+            .collect();
+        let lo = around.iter().copied().fold(f32::INFINITY, f32::min);
+        let hi = around.iter().copied().fold(0.0f32, f32::max);
+        assert!(
+            e.depth >= lo - 1e-5 && e.depth <= hi + 1e-5 && e.depth <= DISC as f32,
+            "pixel ({x}, {y}) at depth {} outside its neighbours' {lo}..{hi}",
+            e.depth
+        );
+    }
+}
