@@ -344,9 +344,10 @@ cpu::dispatch! {
 }
 
 /// Most of a frame is covered: whole chunks of 16 covered pixels are skipped after one
-/// vectorised test of their layers (`NO_LAYER` is the largest id); a chunk with uncovered
-/// pixels (the cracks are scattered, so many chunks have one) is rewritten whole by
-/// branch-free selects, which vectorise, instead of pixel by pixel.
+/// vectorised test of their layers (`NO_LAYER` is the largest id). In the other chunks the
+/// few uncovered pixels are cleared one by one: branch-free selects over the whole chunk
+/// rewrite its covered pixels too and cost more (`tools/perf_alternate.sh` on
+/// `twelve_layers.ron`).
 #[inline(always)]
 pub(super) fn clear_uncovered_body(
     vis: &mut [Slot],
@@ -356,33 +357,29 @@ pub(super) fn clear_uncovered_body(
 ) {
     const CHUNK: usize = 16;
     let n = vis.len().min(color.len()).min(depth.len()).min(layer.len());
-    let (vis, color, depth, layer) = (&mut vis[..n], &mut color[..n], &mut depth[..n], &layer[..n]);
-    let chunks = layer
-        .chunks_exact(CHUNK)
-        .zip(vis.chunks_exact_mut(CHUNK))
-        .zip(
-            color
-                .chunks_exact_mut(CHUNK)
-                .zip(depth.chunks_exact_mut(CHUNK)),
-        );
-    for ((l, v), (c, d)) in chunks {
-        if l.iter().fold(0, |a: LayerId, &b| a.max(b)) != NO_LAYER {
+    let mut clear = |i: usize| {
+        if let (Some(v), Some(c), Some(d)) = (vis.get_mut(i), color.get_mut(i), depth.get_mut(i)) {
+            *v = EMPTY;
+            *c = [0; 4];
+            *d = 0.0;
+        }
+    };
+    let chunks = layer[..n].chunks_exact(CHUNK);
+    let tail = n - chunks.remainder().len();
+    for (c, chunk) in chunks.enumerate() {
+        let chunk: &[LayerId; CHUNK] = chunk.try_into().unwrap_or(&[0; CHUNK]);
+        if chunk.iter().fold(0, |a: LayerId, &b| a.max(b)) != NO_LAYER {
             continue;
         }
-        for k in 0..CHUNK {
-            let empty = l[k] == NO_LAYER;
-            v[k] = if empty { EMPTY } else { v[k] };
-            let cc = u32::from_ne_bytes(c[k]);
-            c[k] = (if empty { 0 } else { cc }).to_ne_bytes();
-            d[k] = if empty { 0.0 } else { d[k] };
+        for (k, &l) in chunk.iter().enumerate() {
+            if l == NO_LAYER {
+                clear(c * CHUNK + k);
+            }
         }
     }
-    let tail = n - n % CHUNK;
     for i in tail..n {
         if layer[i] == NO_LAYER {
-            vis[i] = EMPTY;
-            color[i] = [0; 4];
-            depth[i] = 0.0;
+            clear(i);
         }
     }
 }
