@@ -3,7 +3,7 @@
 //! exact-geometry oracle and a plain DIBR baseline.
 //!
 //! ```sh
-//! cargo run --release --example evaluate -- [--out DIR] [--no-write]
+//! cargo run --release --example evaluate -- [--out DIR] [--no-write] [--errors DIR]
 //! ```
 //!
 //! Prints one table and writes it, with the definitions and the pictures, to `DIR/evaluation.md`
@@ -19,9 +19,10 @@
 //!   around the virtual one (left, right, above, below; the virtual camera a little off their
 //!   middle, moved toward the scene and turned), so that each pair sees less of the view than
 //!   the four do. Rows: *default* (the default settings: the 2 references nearest to the
-//!   view), *4 references* (all four, z-test), *4, angular* (all four, angular weighting), and
-//!   the oracle and the baseline over all four. The notes give the pixels the transfer covers
-//!   from two and from four.
+//!   view), *4 references* (all four, z-test), *4, angular* (all four, angular weighting), the
+//!   oracle (over all four), the *baseline* from the references the default render used (the
+//!   default's targets compare with it: the same input) and the *baseline, all 4*. The notes
+//!   give the pixels the transfer covers from two and from four.
 //! - **Motorcycle** (the bundled Middlebury pair): the right view synthesised from the left image
 //!   and its ground-truth disparity alone, scored against the real right image.
 //!
@@ -69,6 +70,10 @@ struct Cli {
     /// Print the table only.
     #[arg(long)]
     no_write: bool,
+    /// Also write error pictures of the analytic scenes to this folder (see [`diagnose`]) and
+    /// print where the default render shows the wrong surface, per pixel class.
+    #[arg(long, value_name = "DIR")]
+    errors: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -119,7 +124,7 @@ fn run(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
     for (w, h) in [(320u32, 240u32), (1280, 720)] {
         for layered in [false, true] {
             eprintln!("evaluate: analytic {w}x{h} {}", kind(layered));
-            all.push(analytic(w, h, layered)?);
+            all.push(analytic(w, h, layered, cli.errors.as_deref())?);
         }
     }
     for layered in [false, true] {
@@ -127,7 +132,7 @@ fn run(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
             "evaluate: analytic 320x240 {}, 4 references around",
             kind(layered)
         );
-        all.push(surrounded(320, 240, layered)?);
+        all.push(surrounded(320, 240, layered, cli.errors.as_deref())?);
     }
     eprintln!("evaluate: motorcycle");
     all.push(motorcycle(root)?);
@@ -276,7 +281,12 @@ fn scene_for(w: u32) -> (ExactScene, Intrinsics) {
     (scene, Intrinsics::new(f, DVec2::new(w as f64 / 2.0, 0.0)))
 }
 
-fn analytic(w: u32, h: u32, layered: bool) -> Result<Scored, Box<dyn std::error::Error>> {
+fn analytic(
+    w: u32,
+    h: u32,
+    layered: bool,
+    errors: Option<&Path>,
+) -> Result<Scored, Box<dyn std::error::Error>> {
     let (scene, mut k) = scene_for(w);
     k.principal.y = h as f64 / 2.0;
     let cam = |c: DVec3, r: DMat3| Camera::new(k, Pose::from_center(r, c));
@@ -301,6 +311,11 @@ fn analytic(w: u32, h: u32, layered: bool) -> Result<Scored, Box<dyn std::error:
     };
     let name = format!("analytic {w}x{h} {}", kind(layered));
     let (default, paper) = render_both(&env, &virt, w, h)?;
+    if let Some(dir) = errors {
+        let mut r = EnvironmentRenderer::new();
+        let view = r.render(&env, &virt, w, h, &ViewSettings::default())?;
+        diagnose(dir, &name, &truth, view, &classes)?;
+    }
     let base = baseline(&refs, &virt, w, h);
     let orc = oracle(&classes, &refs);
     // The disoccluded pixels away from the silhouette band, where a pixel's layer is not
@@ -705,7 +720,12 @@ fn downsample2(img: &[[u8; 4]], w: u32, h: u32) -> Vec<[u8; 4]> {
 
 /// The analytic world seen from a virtual camera amid four references (see the module docs),
 /// rendered from the 2 nearest references (the default) and from all four.
-fn surrounded(w: u32, h: u32, layered: bool) -> Result<Scored, Box<dyn std::error::Error>> {
+fn surrounded(
+    w: u32,
+    h: u32,
+    layered: bool,
+    errors: Option<&Path>,
+) -> Result<Scored, Box<dyn std::error::Error>> {
     use bevy_layered_ibr::references::{ReferenceMerge, ReferenceSettings};
     let (scene, mut k) = scene_for(w);
     k.principal.y = h as f64 / 2.0;
@@ -748,10 +768,40 @@ fn surrounded(w: u32, h: u32, layered: bool) -> Result<Scored, Box<dyn std::erro
         r.render(&env, &virt, w, h, &s)
             .map(|out| (colors(&out.frame), out.stats.covered))
     };
+    if let Some(dir) = errors {
+        for count in [2, 4] {
+            let mut s = ViewSettings::default();
+            s.render.references.count = count;
+            let mut r = EnvironmentRenderer::new();
+            let view = r.render(&env, &virt, w, h, &s)?;
+            diagnose(dir, &format!("{name}, {count}"), &truth, view, &classes)?;
+        }
+    }
     let (two, covered2) = render(2, ReferenceMerge::ZTest)?;
     let (four, covered4) = render(4, ReferenceMerge::ZTest)?;
     let (angular, _) = render(4, ReferenceMerge::Angular)?;
     let base = baseline(&refs, &virt, w, h);
+    // The baseline from the references the default render used (a fair comparison with it).
+    let mut selector = EnvironmentRenderer::new();
+    selector.render(&env, &virt, w, h, &ViewSettings::default())?;
+    let used: Vec<usize> = selector.selected().to_vec();
+    let same: Vec<ReferenceView> = used.iter().map(|&i| refs[i].clone()).collect();
+    let base_same = baseline(&same, &virt, w, h);
+    if errors.is_some() && !layered {
+        for a in 0..refs_cam.len() {
+            for b in a + 1..refs_cam.len() {
+                let pair = scene.flat_environment(&[refs_cam[a], refs_cam[b]], w, h)?;
+                let mut r = EnvironmentRenderer::new();
+                let out = r.render(&pair, &virt, w, h, &ViewSettings::default())?;
+                let c = out.stats.covered;
+                let p = psnr(&colors(&out.frame), &truth.color, None).ok();
+                eprintln!(
+                    "pairs: {name}: references {a},{b}: covered {c}, whole frame {}",
+                    fmt(p)
+                );
+            }
+        }
+    }
     let orc = oracle(&classes, &refs);
     let off_band: Vec<bool> = classes
         .disoccluded
@@ -779,7 +829,8 @@ fn surrounded(w: u32, h: u32, layered: bool) -> Result<Scored, Box<dyn std::erro
         ("default", &two),
         ("4 references", &four),
         ("4, angular", &angular),
-        ("baseline", &base),
+        ("baseline", &base_same),
+        ("baseline, all 4", &base),
     ] {
         rows.push(Row {
             scene: name.clone(),
@@ -813,6 +864,139 @@ fn surrounded(w: u32, h: u32, layered: bool) -> Result<Scored, Box<dyn std::erro
         strip: None,
         notes: vec![note],
     })
+}
+
+/// Error pictures of one render against the exact view, written to `dir/<name>.png` (spaces and
+/// commas as `_`): left to right the exact view, the render, `4 |render - exact|` per channel,
+/// and the surface map: grey where the render's depth agrees with the exact depth within 1 %,
+/// red where it is nearer (a nearer surface shown: a silhouette dilated, a fill that took the
+/// foreground), blue where it is farther (a silhouette eroded, a surface dropped), black where
+/// it is empty; each pixel's class tints the grey (seen grey, disoccluded magenta, outside
+/// cyan, silhouette band yellow). Prints, per class, the pixels nearer / farther / agreeing
+/// and the share of the class's squared error each group holds.
+fn diagnose(
+    dir: &Path,
+    name: &str,
+    truth: &Frame,
+    view: &bevy_layered_ibr::view::RenderedView,
+    classes: &PixelClasses,
+) -> Result<(), Box<dyn std::error::Error>> {
+    std::fs::create_dir_all(dir)?;
+    let frame = &view.frame;
+    let mut completed = vec![false; frame.len()];
+    for &p in view.completed_pixels() {
+        completed[p as usize] = true;
+    }
+    // The stage that gave a pixel its value: 0 transfer, 1 intralayer fill, 2 interlayer
+    // fill, 3 exterior (by a fill), 4 completion.
+    let stage = |i: usize| -> usize {
+        use bevy_layered_ibr::holes::HoleKind;
+        if completed[i] {
+            return 4;
+        }
+        match view.holes.kind(i) {
+            None => 0,
+            Some(HoleKind::Intralayer) => 1,
+            Some(HoleKind::Interlayer) => 2,
+            Some(_) => 3,
+        }
+    };
+    let (w, h) = (truth.width(), truth.height());
+    let n = truth.len();
+    let err = |i: usize| -> f64 {
+        (0..3)
+            .map(|k| (frame.color[i][k] as f64 - truth.color[i][k] as f64).powi(2))
+            .sum::<f64>()
+            / 3.0
+    };
+    // 0 agrees, 1 nearer, 2 farther, 3 empty.
+    let surface = |i: usize| -> usize {
+        if frame.layer[i] == bevy_layered_ibr::frame::NO_LAYER {
+            return 3;
+        }
+        let (z, t) = (frame.depth[i] as f64, truth.depth[i] as f64);
+        if !t.is_finite() {
+            return 2;
+        }
+        if z < t * 0.99 {
+            1
+        } else if z > t * 1.01 {
+            2
+        } else {
+            0
+        }
+    };
+    let mut abs = Vec::with_capacity(n);
+    let mut map = Vec::with_capacity(n);
+    for i in 0..n {
+        let mut e = [0u8, 0, 0, 255];
+        for (k, v) in e.iter_mut().take(3).enumerate() {
+            let d = (frame.color[i][k] as i32 - truth.color[i][k] as i32).unsigned_abs();
+            *v = (4 * d).min(255) as u8;
+        }
+        abs.push(e);
+        map.push(match surface(i) {
+            1 => [230, 40, 40, 255],
+            2 => [40, 80, 230, 255],
+            3 => [0, 0, 0, 255],
+            _ if classes.silhouette[i] => [170, 170, 90, 255],
+            _ if classes.disoccluded[i] => [170, 90, 170, 255],
+            _ if classes.outside[i] => [90, 170, 170, 255],
+            _ => [128, 128, 128, 255],
+        });
+    }
+    let shown = colors(frame);
+    let strip = side_by_side(w, h, &[&truth.color, &shown, &abs, &map]);
+    let file: String = name
+        .chars()
+        .map(|c| if c == ' ' || c == ',' { '_' } else { c })
+        .collect();
+    write_png_rgba(dir.join(format!("{file}.png")), w * 4, h, &strip)?;
+    for (class, mask) in [
+        ("seen", &classes.seen),
+        ("disoccluded", &classes.disoccluded),
+        ("outside", &classes.outside),
+        ("silhouette", &classes.silhouette),
+    ] {
+        let mut count = [0usize; 4];
+        let mut sq = [0.0f64; 4];
+        let mut by_stage = [[0usize; 5]; 4];
+        for i in (0..n).filter(|&i| mask[i]) {
+            let s = surface(i);
+            count[s] += 1;
+            sq[s] += err(i);
+            by_stage[s][stage(i)] += 1;
+        }
+        let total: f64 = sq.iter().sum::<f64>().max(1e-9);
+        let all: usize = count.iter().sum();
+        let psnr_of = |s: f64, c: usize| {
+            if c == 0 || s == 0.0 {
+                "-".to_string()
+            } else {
+                format!("{:.1}", 10.0 * (65025.0 / (s / c as f64)).log10())
+            }
+        };
+        eprintln!(
+            "errors: {name}: {class} ({all} px): agrees {} ({:.0} % of the error, {} dB), nearer {} \
+             ({:.0} %, {} dB), farther {} ({:.0} %, {} dB), empty {}",
+            count[0],
+            100.0 * sq[0] / total,
+            psnr_of(sq[0], count[0]),
+            count[1],
+            100.0 * sq[1] / total,
+            psnr_of(sq[1], count[1]),
+            count[2],
+            100.0 * sq[2] / total,
+            psnr_of(sq[2], count[2]),
+            count[3]
+        );
+        eprintln!(
+            "errors: {name}: {class}: by stage (transfer, intralayer, interlayer, exterior, \
+             completion): agrees {:?}, nearer {:?}, farther {:?}",
+            by_stage[0], by_stage[1], by_stage[2]
+        );
+    }
+    Ok(())
 }
 
 fn fmt(v: Option<f64>) -> String {
@@ -864,6 +1048,22 @@ fn targets(all: &[Scored], side: &(usize, usize, usize)) -> String {
                 t,
                 "- {name}: whole frame {d:.2} dB against the baseline's {b:.2} (target +2 dB: {})",
                 yes(d >= b + 2.0)
+            );
+        }
+        if let (Some(d), Some(b)) = (get(s, "4 references", 0), get(s, "baseline, all 4", 0)) {
+            let _ = writeln!(
+                t,
+                "- {name}: whole frame from all 4 references {d:.2} dB against the baseline's \
+                 from all 4, {b:.2} (target +2 dB: {})",
+                yes(d >= b + 2.0)
+            );
+        }
+        if let (Some(d), Some(o)) = (get(s, "4 references", 1), get(s, "oracle", 1)) {
+            let _ = writeln!(
+                t,
+                "- {name}: seen from all 4 references {d:.2} dB against the oracle's {o:.2} \
+                 (target within 0.5 dB: {})",
+                yes(d >= o - 0.5)
             );
         }
         if let (Some(d), Some(o)) = (get(s, "default", 1), get(s, "oracle", 1)) {

@@ -364,7 +364,7 @@ impl ViewRenderer {
             select(
                 references,
                 camera,
-                focus_depth(references),
+                focus_depth(references, camera),
                 count,
                 &mut self.selected,
             );

@@ -49,7 +49,9 @@
 //! the taps around `u` lie on another surface and carry less than
 //! [`EwaSettings::min_support`] of the kernel's mass), the pixel is filled in the target
 //! instead, from the covered pixels of its layer around it that lie on the farthest surface
-//! there (a disocclusion shows what is behind). Hole pixels whose preimage is outside the
+//! there (a disocclusion shows what is behind); where the reference shows a farther surface than
+//! the anchor's at the preimage (the anchor is a silhouette), only pixels farther than the
+//! anchor, else the pixel is left to completion. Hole pixels whose preimage is outside the
 //! reference image altogether are left alone.
 //!
 //! Covered pixels are never changed; only pixels of intralayer holes are written.
@@ -57,7 +59,7 @@
 use glam::Vec2;
 
 use crate::error::{IbrError, Result};
-use crate::frame::{Frame, LayerId, ReferenceView};
+use crate::frame::{Frame, LayerId, NO_LAYER, ReferenceView};
 use crate::holes::{HoleKind, HoleMap};
 use crate::parallel::{task_count, task_pool};
 use crate::transfer::{ForwardTransfer, TransferMap, ceil_i32, floor_i32};
@@ -261,6 +263,14 @@ struct Anchored<'a> {
     m: Vec2,
     /// `J^-1`, view to reference.
     kinv: [f32; 4],
+}
+
+/// Why a hole pixel is not taken from the reference: no preimage there (`Outside`), or too
+/// little of the kernel on the anchor's surface (`past`: a farther surface shows there).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Miss {
+    Outside,
+    Off { past: bool },
 }
 
 impl EwaFill {
@@ -514,8 +524,12 @@ impl Ctx<'_> {
         let x = Vec2::new(px as f32 + 0.5, py as f32 + 0.5);
         match self.sample_reference(&an, x) {
             Ok(f) => f,
-            Err(true) => self.extrapolate(p, an.layer, dist),
-            Err(false) => none,
+            // Looking past the anchor's surface, only a farther one may fill the pixel.
+            Err(Miss::Off { past }) => {
+                let beyond = past.then(|| self.frame.depth[a] * (1.0 + self.s.depth_tolerance));
+                self.extrapolate(p, an.layer, dist, beyond)
+            }
+            Err(Miss::Outside) => none,
         }
     }
 
@@ -600,10 +614,9 @@ impl Ctx<'_> {
     }
 
     /// The EWA sum over reference pixels around the preimage of `x` on the anchor's surface
-    /// `an`. `Err(true)`: the preimage is in the reference but not enough of the kernel lies on
-    /// that surface; `Err(false)`: no preimage in the reference.
+    /// `an`, or why the reference cannot give it ([`Miss`]).
     #[inline(always)]
-    fn sample_reference(&self, an: &Anchored<'_>, x: Vec2) -> std::result::Result<Fill, bool> {
+    fn sample_reference(&self, an: &Anchored<'_>, x: Vec2) -> std::result::Result<Fill, Miss> {
         let Anchored {
             f,
             map,
@@ -625,14 +638,14 @@ impl Ctx<'_> {
         let u = Vec2::new(xs + k00 * d.x + k01 * d.y, ys + k10 * d.x + k11 * d.y);
         let rho_u = rho_s + gx * (u.x - xs) + gy * (u.y - ys);
         if !(rho_u > 0.0) {
-            return Err(false);
+            return Err(Miss::Outside);
         }
         // Target depth of the preimage on the local plane: g_z / rho with g = B u + rho b4.
         let depth_at_u = (k.c0.z * u.x + k.c1.z * u.y + k.c2.z + rho_u * k.b4.z) / rho_u;
         if !(depth_at_u > 0.0 && depth_at_u.is_finite()) {
             // The local plane passes behind the view's camera there (a surface seen edge-on):
             // no preimage that the view can show (found by tests/pipeline/invariants.rs).
-            return Err(false);
+            return Err(Miss::Outside);
         }
         let depth_at_u = || depth_at_u;
         let magnified = k00 * k00 + k01 * k01 <= 1.0 && k10 * k10 + k11 * k11 <= 1.0;
@@ -660,7 +673,7 @@ impl Ctx<'_> {
         let vyy = vr + vh * (k10 * k10 + k11 * k11);
         let vdet = vxx * vyy - vxy * vxy;
         if !(vdet > 0.0) || !vdet.is_finite() {
-            return Err(false);
+            return Err(Miss::Outside);
         }
         let inv_vdet = 1.0 / vdet;
         let (qxx, qxy, qyy) = (vyy * inv_vdet, -vxy * inv_vdet, vxx * inv_vdet);
@@ -671,15 +684,25 @@ impl Ctx<'_> {
         // Far outside the reference (or NaN): no taps.
         let limit = (rw.max(rh) as f32) * 4.0 + 64.0;
         if !(u.x.abs() < limit && u.y.abs() < limit) {
-            return Err(false);
+            return Err(Miss::Outside);
         }
         let inside = u.x >= 0.0 && u.y >= 0.0 && u.x <= rw as f32 && u.y <= rh as f32;
+        // Computed only when the taps fail: is a farther surface than the plane at u?
+        let miss = || {
+            if !inside {
+                return Miss::Outside;
+            }
+            let t = (u.y as usize).min(rh - 1) * rw + (u.x as usize).min(rw - 1);
+            let past = f.layer.get(t).is_some_and(|&l| l != NO_LAYER)
+                && f.depth.get(t).is_some_and(|&d| d * rho_u > 1.0 + tol);
+            Miss::Off { past }
+        };
         let i0 = ceil_i32(u.x - 0.5 - rx).max(0);
         let i1 = floor_i32(u.x - 0.5 + rx).min(rw as i32 - 1);
         let j0 = ceil_i32(u.y - 0.5 - ry).max(0);
         let j1 = floor_i32(u.y - 0.5 + ry).min(rh as i32 - 1);
         if !(i0 <= i1 && j0 <= j1) {
-            return Err(inside);
+            return Err(miss());
         }
         let (i0, i1, j0, j1) = (i0 as usize, i1 as usize, j0 as usize, j1 as usize);
         let c2 = c * c;
@@ -717,7 +740,7 @@ impl Ctx<'_> {
         }
         let mass = self.unit_mass * vdet.sqrt();
         if wsum == 0 || (wsum as f32) < self.s.min_support * mass * LUT_ONE as f32 {
-            return Err(inside);
+            return Err(miss());
         }
         let t = wsum as u64;
         let r = |v: u64, sh: u32| ((((v >> sh) & 0xffff_ffff) + (t >> 1)) / t).min(255) as u8;
@@ -731,8 +754,10 @@ impl Ctx<'_> {
 
     /// Fills from the target: the covered pixels of `layer` within the pixel's distance to the
     /// hole border (plus one, at most 4), on the farthest surface there, Gaussian-weighted by
-    /// distance ([`Spread`]).
-    fn extrapolate(&self, p: usize, layer: LayerId, dist: u16) -> Fill {
+    /// distance ([`Spread`]); with `beyond`, only those farther than it (none: left empty for
+    /// completion, which sees the whole hole, when the far side is out of the window's reach).
+    fn extrapolate(&self, p: usize, layer: LayerId, dist: u16, beyond: Option<f32>) -> Fill {
+        let floor = beyond.unwrap_or(0.0);
         let f = self.frame;
         let w = f.width() as usize;
         let h = f.height() as usize;
@@ -766,10 +791,10 @@ impl Ctx<'_> {
                 zmax = if l == layer && d > zmax { d } else { zmax };
             }
         }
-        if !(zmax > 0.0) {
+        if !(zmax > 0.0 && zmax > floor) {
             return Fill::default();
         }
-        let zmin = zmax * (1.0 - self.s.depth_tolerance);
+        let zmin = (zmax * (1.0 - self.s.depth_tolerance)).max(floor);
         // Integer weights, the channels in two 32-bit lanes of a u64 each (as the EWA sum).
         let (mut lo, mut hi, mut wsum) = (0u64, 0u64, 0u32);
         let mut dacc = 0.0f32;

@@ -14,7 +14,8 @@
 //! cameras are as seen from the surface, which is what decides how much of the surface the
 //! reference sees as the view does), plus the angle between the two optical axes (a reference
 //! beside the view that looks elsewhere sees little of what the view sees). The focus point
-//! lies at the median depth of the references' samples ([`focus_depth`]). A reference that has
+//! lies at the median depth, along the view's axis, of the scene points the references' samples
+//! show ([`focus_depth`]). A reference that has
 //! the focus point behind it scores [`BEHIND`] more than any that has it in front.
 
 mod angular;
@@ -112,11 +113,14 @@ pub fn score(reference: &Camera, view: &Camera, focus: f64) -> f64 {
 /// Samples per axis [`focus_depth`] reads of each view.
 pub const FOCUS_SAMPLES: usize = 32;
 
-/// The median depth of the covered samples of `views` on a grid of about
-/// [`FOCUS_SAMPLES`]² pixels each, or `None` when no grid pixel is covered: the scene's scale in
-/// the depth of its references.
-pub fn focus_depth(views: &[&ReferenceView]) -> Option<f64> {
-    let mut depths: Vec<f32> = Vec::with_capacity(views.len() * FOCUS_SAMPLES * FOCUS_SAMPLES);
+/// The median depth, along `view`'s optical axis, of the scene points the covered samples of
+/// `views` show (on a grid of about [`FOCUS_SAMPLES`]² pixels each), counting only the points in
+/// front of `view`; `None` when there is none. The focus point then lies on the scene whatever
+/// the view's distance from the references: measured in the references' own depths instead, a
+/// view far behind them would put it between the view and the references (or behind them), and
+/// one far ahead of them beyond the scene.
+pub fn focus_depth(views: &[&ReferenceView], view: &Camera) -> Option<f64> {
+    let mut depths: Vec<f64> = Vec::with_capacity(views.len() * FOCUS_SAMPLES * FOCUS_SAMPLES);
     for v in views {
         let f = &v.frame;
         let (w, h) = (f.width() as usize, f.height() as usize);
@@ -126,7 +130,11 @@ pub fn focus_depth(views: &[&ReferenceView]) -> Option<f64> {
                 let i = y * w + x;
                 let z = f.depth[i];
                 if f.layer[i] != NO_LAYER && z > 0.0 && z.is_finite() {
-                    depths.push(z);
+                    let pixel = glam::DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
+                    let d = view.depth_of(v.camera.back_project(pixel, z as f64));
+                    if d > 0.0 && d.is_finite() {
+                        depths.push(d);
+                    }
                 }
             }
         }
@@ -135,8 +143,8 @@ pub fn focus_depth(views: &[&ReferenceView]) -> Option<f64> {
         return None;
     }
     let mid = depths.len() / 2;
-    let (_, m, _) = depths.select_nth_unstable_by(mid, f32::total_cmp);
-    Some(*m as f64)
+    let (_, m, _) = depths.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*m)
 }
 
 /// The indices of the `count` references nearest to `view` by [`score`] (ties to the lower
@@ -273,7 +281,7 @@ mod tests {
     fn picked(refs: &[ReferenceView], view: &Camera, count: usize) -> Vec<usize> {
         let r: Vec<&ReferenceView> = refs.iter().collect();
         let mut out = vec![];
-        select(&r, view, focus_depth(&r), count, &mut out);
+        select(&r, view, focus_depth(&r, view), count, &mut out);
         out
     }
 
@@ -361,10 +369,49 @@ mod tests {
         for i in 0..64 * 16 {
             b.frame.layer[i] = NO_LAYER;
         }
-        assert_eq!(focus_depth(&[&a, &b]), Some(3.0));
-        assert_eq!(focus_depth(&[&b, &b, &a]), Some(7.0));
+        let view = a.camera;
+        assert_eq!(focus_depth(&[&a, &b], &view), Some(3.0));
+        assert_eq!(focus_depth(&[&b, &b, &a], &view), Some(7.0));
+        // Measured along the view's axis: from 2 units behind the references, 5 and 9.
+        let behind = Camera::new(k(), Pose::from_center(DMat3::IDENTITY, -2.0 * DVec3::Z));
+        assert_eq!(focus_depth(&[&b, &b, &a], &behind), Some(9.0));
+        // Points behind the view do not count: from 5 units ahead, only b's remain (at 2).
+        let ahead = Camera::new(k(), Pose::from_center(DMat3::IDENTITY, 5.0 * DVec3::Z));
+        let d = focus_depth(&[&a, &b], &ahead).unwrap();
+        assert!((d - 2.0).abs() < 1e-5, "{d}");
         b.frame.layer.fill(NO_LAYER);
-        assert_eq!(focus_depth(&[&b]), None);
+        assert_eq!(focus_depth(&[&b], &view), None);
+    }
+
+    #[test]
+    fn a_view_far_behind_or_ahead_of_the_references_picks_the_nearest_in_position() {
+        // Five cameras on the x axis looking down +Z at a wall 10 units away; views far behind
+        // them (the wall 40 units away) and close to the wall, both beside cameras 3 and 4. Had
+        // the focus point been put at the references' own depth (10) along the view's axis,
+        // the first would put it 20 units behind the references, where the farthest camera in x
+        // makes the smallest angle with the view.
+        let refs: Vec<ReferenceView> = (0..5)
+            .map(|i| {
+                let c = DVec3::new(i as f64, 0.0, 0.0);
+                reference(
+                    Camera::new(k(), Pose::from_center(DMat3::IDENTITY, c)),
+                    10.0,
+                )
+            })
+            .collect();
+        let at = |x: f64, z: f64| {
+            Camera::new(
+                k(),
+                Pose::from_center(DMat3::IDENTITY, DVec3::new(x, 0.0, z)),
+            )
+        };
+        for z in [-30.0, -200.0, 8.0] {
+            assert_eq!(picked(&refs, &at(3.6, z), 2), vec![3, 4], "z {z}");
+            assert_eq!(picked(&refs, &at(0.2, z), 2), vec![0, 1], "z {z}");
+        }
+        let r: Vec<&ReferenceView> = refs.iter().collect();
+        let d = focus_depth(&r, &at(3.6, -30.0)).unwrap();
+        assert!((d - 40.0).abs() < 1e-4, "{d}");
     }
 
     #[test]

@@ -42,7 +42,9 @@ use crate::single_view::{RenderSettings, RenderStats, RenderedView, StageTimes, 
 use crate::transfer::TransferMap;
 
 use crate::composite::{Environment, LayerDrawing, PixelRect};
-use crate::fill::interlayer::{InterlayerScratch, InterlayerStats, fill_forward, fill_inverse};
+use crate::fill::interlayer::{
+    InterlayerScratch, InterlayerStats, fill_forward_from, fill_inverse_from,
+};
 use crate::fill::layer_inverse::fill_inverse_layers;
 
 /// How a novel view is produced.
@@ -452,6 +454,13 @@ impl EnvironmentRenderer {
         self.stats
     }
 
+    /// The indices (into the composite's reference views) of the references the last cached
+    /// render was transferred from, increasing ([`ViewRenderer::selected`]); its interlayer fill
+    /// reads only those.
+    pub fn selected(&self) -> &[usize] {
+        self.view.selected()
+    }
+
     /// The last render.
     pub fn output(&self) -> &RenderedView {
         self.view.output()
@@ -498,26 +507,31 @@ impl EnvironmentRenderer {
         if settings.interlayer == InterlayerFill::Off {
             return Ok(());
         }
+        // Only the references the view was transferred from: the others' hidden pixels would
+        // cost a transfer each, and the view was not rendered from them.
+        let used = self.view.selected().to_vec();
         let out = self.view.output_mut();
         let ids = env.layer_ids();
         let max = ids.iter().copied().max().unwrap_or(0) as usize;
         let drawings: Vec<&[LayerDrawing]> =
             (0..=max).map(|id| env.drawings(id as LayerId)).collect();
         self.stats.interlayer = match settings.interlayer {
-            InterlayerFill::Forward => fill_forward(
+            InterlayerFill::Forward => fill_forward_from(
                 &mut out.frame,
                 &self.mask,
                 camera,
                 env.composite(),
                 &drawings,
+                &used,
                 &mut self.scratch,
             )?,
-            InterlayerFill::Inverse => fill_inverse(
+            InterlayerFill::Inverse => fill_inverse_from(
                 &mut out.frame,
                 &self.mask,
                 camera,
                 env.composite(),
                 &drawings,
+                &used,
                 settings.inverse_tolerance,
             )?,
             InterlayerFill::InverseLayers => {

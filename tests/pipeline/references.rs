@@ -673,3 +673,51 @@ fn bad_view_lists_in_a_scene_name_the_layer_the_view_and_the_file() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_interlayer_fill_reads_only_the_selected_references() {
+    // The layered input (the background's views and two cut-outs) from four references around
+    // the view, the first at the origin (the cut-outs are placed relative to it); the view is
+    // nearest to the first (left) and the last (below).
+    let scene = scene();
+    let shift = DVec3::new(0.6, 0.0, 0.0);
+    let cameras: Vec<Camera> = surrounding()
+        .iter()
+        .map(|c| camera_at(200.0, c.center() + shift))
+        .collect();
+    let view = camera_at(200.0, DVec3::new(0.15, 0.3, -0.2));
+    let two = with_references(2, ReferenceMerge::ZTest);
+    let env = scene.layered_environment(&cameras, W, H).unwrap();
+    let mut r = EnvironmentRenderer::new();
+    let out = r.render(&env, &view, W, H, &two).unwrap();
+    let frame = out.frame.clone();
+    assert_eq!(r.selected(), &[0, 3]);
+    let stats = r.stats().interlayer;
+    assert!(stats.hole_pixels > 0 && stats.filled > 0, "{stats:?}");
+    // The forward fill transfers the hidden samples of the two selected references only.
+    let hidden = |k: usize| -> usize {
+        env.composite()
+            .unexposed
+            .iter()
+            .map(|lists| lists.get(k).map_or(0, Vec::len))
+            .sum()
+    };
+    assert!(hidden(1) + hidden(2) > 0);
+    assert_eq!(stats.work, hidden(0) + hidden(3));
+    // So the view is the one the environment of those two references alone gives, bit for bit.
+    let pair = scene
+        .layered_environment(&[cameras[0], cameras[3]], W, H)
+        .unwrap();
+    let mut alone = EnvironmentRenderer::new();
+    let out = alone.render(&pair, &view, W, H, &two).unwrap();
+    assert_eq!(out.frame.color, frame.color);
+    assert_eq!(out.frame.depth, frame.depth);
+    assert_eq!(alone.stats().interlayer, stats);
+    // Inverse mapping likewise.
+    let mut inverse = two;
+    inverse.interlayer = bevy_layered_ibr::view::InterlayerFill::Inverse;
+    let a = r.render(&env, &view, W, H, &inverse).unwrap().frame.clone();
+    let b = alone.render(&pair, &view, W, H, &inverse).unwrap();
+    assert_eq!(a.color, b.frame.color);
+    assert_eq!(a.depth, b.frame.depth);
+}

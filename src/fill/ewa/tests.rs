@@ -122,7 +122,8 @@ enum Path {
 /// sharing no code with [`Ctx`]: the anchor's local plane, the transfer's Jacobian on it by
 /// central differences of [`TransferMap::apply`] (not the closed form), the preimage by the
 /// affine map, the tent where the view magnifies, else the Gaussian sum with `exp` (not the
-/// table), else the Gaussian-weighted average of the farthest surface around the pixel.
+/// table), else the Gaussian-weighted average of the farthest surface around the pixel (only
+/// farther than the anchor where the reference shows a farther surface at the preimage).
 /// `None` where the pixel stays empty.
 fn reference_fill(
     frame: &Frame,
@@ -252,6 +253,15 @@ fn reference_fill(
     if !in_reference {
         return None;
     }
+    // Where the reference shows a surface farther than the anchor's plane at the preimage, the
+    // pixel looks past the anchor: only pixels farther than the anchor count.
+    let t = ((u.y.floor() as i64).min(rh - 1) * rw + (u.x.floor() as i64).min(rw - 1)) as usize;
+    let past = f.layer[t] != NO_LAYER && (f.depth[t] as f64) * rho_u > 1.0 + tol;
+    let beyond = if past {
+        frame.depth[a] as f64 * (1.0 + tol)
+    } else {
+        0.0
+    };
     // A disocclusion: the farthest surface of the layer around the pixel, within the
     // distance to the hole's border plus one (at most 4).
     let rad = (dist as i64 + 1).min(4).min(s.max_radius as i64);
@@ -268,13 +278,13 @@ fn reference_fill(
     let zmax = window()
         .map(|(_, _, t)| frame.depth[t] as f64)
         .fold(0.0, f64::max);
-    if !(zmax > 0.0) {
+    if !(zmax > 0.0 && zmax > beyond) {
         return None;
     }
     let (mut acc, mut total, mut zsum) = ([0.0; 4], 0.0, 0.0);
     for (x, y, t) in window() {
         let z = frame.depth[t] as f64;
-        if z < zmax * (1.0 - tol) {
+        if z < (zmax * (1.0 - tol)).max(beyond) {
             continue;
         }
         let r2 = ((x - px).pow(2) + (y - py).pow(2)) as f64;
@@ -386,4 +396,81 @@ fn fill_equals_an_independent_per_pixel_reference() {
         paths.iter().all(|&n| n > 300),
         "{paths:?} (tent, Gaussian, target)"
     );
+}
+
+/// A disocclusion inside one layer (one depth image: a square at depth 2 on a wall at 4)
+/// opens a 10-pixel strip beside the square when the camera moves 0.4 to the left; every
+/// pixel of the strip sees the wall. The EWA fills the strip's pixels from the wall or
+/// leaves them to completion, never from the square: a pixel anchored on the square looks
+/// past its edge (the reference shows the wall at its preimage).
+#[test]
+fn a_disocclusion_is_never_filled_from_the_nearer_side() {
+    let (w, h) = (80u32, 60u32);
+    let k = Intrinsics::new(100.0, DVec2::new(40.0, 30.0));
+    let mut frame = Frame::new(w, h).unwrap();
+    let square = |x: u32, y: u32| (30..50).contains(&x) && (20..40).contains(&y);
+    for y in 0..h {
+        for x in 0..w {
+            let i = frame.index(x, y);
+            frame.depth[i] = if square(x, y) { 2.0 } else { 4.0 };
+            frame.layer[i] = 0;
+            let v = (x * 37 + y * 11) as u8;
+            frame.color[i] = if square(x, y) {
+                [250, v, 0, 255]
+            } else {
+                [0, v, 250, 255]
+            };
+        }
+    }
+    let reference = ReferenceView::new(Camera::new(k, Pose::IDENTITY), frame).unwrap();
+    let view = Camera::new(
+        k,
+        Pose::from_center(glam::DMat3::IDENTITY, DVec3::new(-0.4, 0.0, 0.0)),
+    );
+    let map = TransferMap::new(&reference.camera, &view).unwrap();
+    let mut out = Frame::new(w, h).unwrap();
+    let mut transfer = ForwardTransfer::new();
+    transfer
+        .run(
+            &mut out,
+            &[&reference],
+            &[map],
+            &TransferSettings::default(),
+        )
+        .unwrap();
+    let mut holes = HoleMap::new();
+    classify(&out, &mut holes);
+    // The strip: view columns 40..50 (the wall shifts by 10 pixels, the square by 20).
+    let strip: Vec<usize> = (20..40)
+        .flat_map(|y| (40..50).map(move |x| (y * w + x) as usize))
+        .collect();
+    let holes_in_strip = strip.iter().filter(|&&i| holes.kind(i).is_some()).count();
+    assert!(holes_in_strip >= 180, "{holes_in_strip} of 200 are holes");
+    let mut ewa = EwaFill::new();
+    ewa.fill(
+        &mut out,
+        &holes,
+        &transfer,
+        &[&reference],
+        &EwaSettings::default(),
+    )
+    .unwrap();
+    let (mut wall, mut empty) = (0, 0);
+    for &i in &strip {
+        if out.layer[i] == NO_LAYER {
+            empty += 1;
+            continue;
+        }
+        assert!(
+            out.depth[i] > 3.8 && out.color[i][0] < 50,
+            "pixel ({}, {}): depth {} colour {:?}",
+            i % w as usize,
+            i / w as usize,
+            out.depth[i],
+            out.color[i]
+        );
+        wall += 1;
+    }
+    // The wall's side of the strip is filled, the square's left to completion.
+    assert!(wall >= 40 && empty >= 40, "wall {wall}, empty {empty}");
 }

@@ -130,6 +130,23 @@ pub fn fill_forward(
     drawings: &[&[LayerDrawing]],
     scratch: &mut InterlayerScratch,
 ) -> Result<InterlayerStats> {
+    let all: Vec<usize> = (0..composite.views.len()).collect();
+    fill_forward_from(frame, hole, camera, composite, drawings, &all, scratch)
+}
+
+/// [`fill_forward`] from the composite's reference views `references` only (indices into
+/// `composite.views`; others are skipped): the ones the view was transferred from
+/// ([`ViewRenderer::selected`](crate::view::ViewRenderer::selected)), so that the fill's cost
+/// follows the references used, not all the composite has.
+pub fn fill_forward_from(
+    frame: &mut Frame,
+    hole: &[bool],
+    camera: &Camera,
+    composite: &CachedComposite,
+    drawings: &[&[LayerDrawing]],
+    references: &[usize],
+    scratch: &mut InterlayerScratch,
+) -> Result<InterlayerStats> {
     check_mask(frame, hole)?;
     let InterlayerScratch {
         best,
@@ -160,7 +177,11 @@ pub fn fill_forward(
     jobs.clear();
     let mut total = 0usize;
     for (k, reference) in composite.views.iter().enumerate() {
+        // Every reference's map, so that `maps[k]` is reference `k`'s (a 3x4 product each).
         maps.push(TransferMap::new(&reference.camera, camera)?);
+        if !references.contains(&k) {
+            continue;
+        }
         for (layer, lists) in composite.unexposed.iter().enumerate() {
             let (Some(list), Some(_)) = (lists.get(k), drawings.get(layer).and_then(|d| d.get(k)))
             else {

@@ -26,7 +26,7 @@ use crate::drawing::{CachedComposite, LayerDrawing, PixelRect};
 
 mod forward;
 
-pub use forward::{InterlayerScratch, fill_forward, fill_forward_reference};
+pub use forward::{InterlayerScratch, fill_forward, fill_forward_from, fill_forward_reference};
 
 /// Largest footprint (in view pixels, per axis) one forward-mapped sample may cover: larger
 /// stretches are depth discontinuities within the layer, not surface.
@@ -142,7 +142,26 @@ pub fn fill_inverse(
     drawings: &[&[LayerDrawing]],
     tolerance: f64,
 ) -> Result<InterlayerStats> {
-    inverse(frame, hole, camera, composite, drawings, tolerance, true)
+    let all: Vec<usize> = (0..composite.views.len()).collect();
+    inverse(
+        frame, hole, camera, composite, drawings, &all, tolerance, true,
+    )
+}
+
+/// [`fill_inverse`] searching the composite's reference views `references` only (indices into
+/// `composite.views`; the others are skipped), as [`fill_forward_from`] does.
+pub fn fill_inverse_from(
+    frame: &mut Frame,
+    hole: &[bool],
+    camera: &Camera,
+    composite: &CachedComposite,
+    drawings: &[&[LayerDrawing]],
+    references: &[usize],
+    tolerance: f64,
+) -> Result<InterlayerStats> {
+    inverse(
+        frame, hole, camera, composite, drawings, references, tolerance, true,
+    )
 }
 
 /// [`fill_inverse`] walking every epipolar line over the whole of each layer's drawing: the
@@ -156,7 +175,10 @@ pub fn fill_inverse_unrestricted(
     drawings: &[&[LayerDrawing]],
     tolerance: f64,
 ) -> Result<InterlayerStats> {
-    inverse(frame, hole, camera, composite, drawings, tolerance, false)
+    let all: Vec<usize> = (0..composite.views.len()).collect();
+    inverse(
+        frame, hole, camera, composite, drawings, &all, tolerance, false,
+    )
 }
 
 /// Side of the square tiles of [`Hidden`], as a shift.
@@ -261,6 +283,7 @@ fn inverse(
     camera: &Camera,
     composite: &CachedComposite,
     drawings: &[&[LayerDrawing]],
+    references: &[usize],
     tolerance: f64,
     restrict: bool,
 ) -> Result<InterlayerStats> {
@@ -294,6 +317,10 @@ fn inverse(
                 .iter()
                 .enumerate()
                 .map(|(layer, d)| {
+                    // A reference not searched hides nothing.
+                    if !references.contains(&k) {
+                        return None;
+                    }
                     let bounds = d.get(k)?.bounds?;
                     if !restrict {
                         return Some(Hidden::everywhere(bounds));
