@@ -18,8 +18,8 @@
 //! - **N references** (the same world at 320x240, flat and layered): four reference cameras
 //!   around the virtual one (left, right, above, below; the virtual camera a little off their
 //!   middle, moved toward the scene and turned), so that each pair sees less of the view than
-//!   the four do. Rows: *default* (the default settings: the 2 references nearest to the
-//!   view), *4 references* (all four, z-test), *4, angular* (all four, angular weighting), the
+//!   the four do. Rows: *default* (the default settings: the 2 references the selection
+//!   picks), *4 references* (all four, z-test), *4, angular* (all four, angular weighting), the
 //!   oracle (over all four), the *baseline* from the references the default render used (the
 //!   default's targets compare with it: the same input) and the *baseline, all 4*. The notes
 //!   give the pixels the transfer covers from two and from four.
@@ -161,9 +161,10 @@ fn run(cli: &Cli) -> Result<(), Box<dyn std::error::Error>> {
         md,
         "Pipelines: **default** (`ViewSettings::default()`), **paper** (completion off: what no \
          fill reaches stays black), **oracle** (bilinear sample of the first reference that \
-         sees the pixel at the exact projection of its surface point), **baseline** (both \
-         references forward-warped to the nearest pixel with a z-buffer, then a Telea-like \
-         fast-marching inpainting of radius 3 written in the example).\n"
+         sees the pixel at the exact projection of its surface point), **baseline** (the \
+         references the default render used forward-warped to the nearest pixel with a \
+         z-buffer, then a Telea-like fast-marching inpainting of radius 3 written in the \
+         example; on the 4-reference scene also **baseline, all 4**).\n"
     )?;
     writeln!(md, "{table}")?;
     writeln!(md, "## Pixels per class\n")?;
@@ -719,7 +720,7 @@ fn downsample2(img: &[[u8; 4]], w: u32, h: u32) -> Vec<[u8; 4]> {
 }
 
 /// The analytic world seen from a virtual camera amid four references (see the module docs),
-/// rendered from the 2 nearest references (the default) and from all four.
+/// rendered from the 2 references the selection picks (the default) and from all four.
 fn surrounded(
     w: u32,
     h: u32,
@@ -851,9 +852,12 @@ fn surrounded(
         },
     );
     let (p2, p4) = (rows[0].psnr[0], rows[1].psnr[0]);
+    // Views numbered from 1 as everywhere: 1 left, 2 right, 3 above, 4 below.
+    let named: Vec<usize> = used.iter().map(|i| i + 1).collect();
     let note = format!(
         "{name}: the transfer covers {covered4} pixels from 4 references against {covered2} from \
-         the 2 nearest; whole frame {} dB against {} dB",
+         the 2 the default selects (views {named:?} of 1 left, 2 right, 3 above, 4 below); whole \
+         frame {} dB against {} dB",
         fmt(p4),
         fmt(p2)
     );

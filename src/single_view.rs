@@ -85,8 +85,8 @@ pub struct RenderSettings {
     /// side of their hole ([`crate::fill::completion`]). On by default; off is the paper's
     /// behaviour: they show the background colour.
     pub completion: bool,
-    /// How many of the reference views each render uses (the nearest to the view, see
-    /// [`crate::references`]; default 2) and how those that see one surface are merged (the
+    /// How many of the reference views each render uses (near the view and together seeing its
+    /// field, see [`crate::references`]; default 2) and how those that see one surface are merged (the
     /// z-test by default, or weighted by angular proximity).
     pub references: ReferenceSettings,
 }
@@ -339,7 +339,7 @@ impl ViewRenderer {
     }
 
     /// Renders `references` into a `width x height` view from `camera`: the
-    /// [`ReferenceSettings::count`] nearest to the view ([`crate::references::select`]; all of
+    /// [`ReferenceSettings::count`] best for the view ([`crate::references::select`]; all of
     /// them when there are no more), merged in their order in `references` (earlier ones have
     /// priority, see [`TransferSettings::merge_margin`]), each reference's map from its pair's
     /// trilinear tensor or from the cameras as [`RenderSettings::maps`] says. With
@@ -364,6 +364,7 @@ impl ViewRenderer {
             select(
                 references,
                 camera,
+                (width, height),
                 focus_depth(references, camera),
                 count,
                 &mut self.selected,

@@ -1,12 +1,14 @@
 //! Which of a set of reference views a virtual view is rendered from
-//! ([`ReferenceSettings::count`]: the nearest ones in position and viewing direction), and how
+//! ([`ReferenceSettings::count`]: near ones in position and viewing direction that together see
+//! the view's field), and how
 //! references that see the same surface are merged ([`ReferenceMerge`]).
 //!
 //! A layer, and the background whose viewpoints the cached composite uses, may hold any number
 //! of reference views. Per render, [`ViewRenderer::render`](crate::view::ViewRenderer::render)
-//! keeps the [`ReferenceSettings::count`] best ones by [`score`] (all of them, in their order,
-//! when there are no more than that), transfers each (the trilinear tensor of consecutive
-//! selected pairs, see [`MapSource::Tensor`](crate::view::MapSource::Tensor)) and
+//! keeps the [`ReferenceSettings::count`] best ones ([`select`]: the pair that is near by
+//! [`score`] and together sees the view's field, then the nearest by [`score`]; all of them, in
+//! their order, when there are no more than that), transfers each (the trilinear tensor of
+//! consecutive selected pairs, see [`MapSource::Tensor`](crate::view::MapSource::Tensor)) and
 //! merges them by depth.
 //!
 //! The score of a reference for a virtual camera is the angle, at a *focus point* on the
@@ -147,13 +149,57 @@ pub fn focus_depth(views: &[&ReferenceView], view: &Camera) -> Option<f64> {
     Some(*m)
 }
 
-/// The indices of the `count` references nearest to `view` by [`score`] (ties to the lower
-/// index), written to `out` in increasing index order. All of them when there are no more than
+/// Rays per axis of the view on which [`select`] measures how much of the view a pair of
+/// references sees ([`COVERAGE_SAMPLES`]² in all).
+pub const COVERAGE_SAMPLES: usize = 16;
+
+/// Which of the [`COVERAGE_SAMPLES`]² rays of a `size` view (a grid over its image, each put at
+/// `focus` depth) `reference` has in front of it and inside its image, one bit per ray.
+fn coverage(reference: &ReferenceView, view: &Camera, size: (u32, u32), focus: f64) -> [u64; 4] {
+    let mut bits = [0u64; 4];
+    let (rw, rh) = (
+        reference.frame.width() as f64,
+        reference.frame.height() as f64,
+    );
+    let n = COVERAGE_SAMPLES;
+    for gy in 0..n {
+        for gx in 0..n {
+            let px = glam::DVec2::new(
+                (gx as f64 + 0.5) * size.0 as f64 / n as f64,
+                (gy as f64 + 0.5) * size.1 as f64 / n as f64,
+            );
+            let p = view.back_project(px, focus);
+            let seen = reference.camera.depth_of(p) > 0.0
+                && reference
+                    .camera
+                    .project(p)
+                    .is_some_and(|q| q.x >= 0.0 && q.y >= 0.0 && q.x < rw && q.y < rh);
+            if seen {
+                let k = gy * n + gx;
+                bits[k / 64] |= 1 << (k % 64);
+            }
+        }
+    }
+    bits
+}
+
+/// The indices of the `count` references that best render `view` (a `size` image), written to
+/// `out` in increasing index order; all of them, in order, when there are no more than
 /// `count`. `focus` is the focus depth ([`focus_depth`]); without one the mean distance of the
 /// reference centres from the view's stands in for it.
+///
+/// One reference: the nearest by [`score`]. Two or more: first the pair of least `score(a) +
+/// score(b) + pi * unseen(a, b)`, `unseen` the fraction of the view's rays (a grid of
+/// [`COVERAGE_SAMPLES`]² put at the focus depth) that neither has inside its image. A view beside
+/// its nearest references on one side is thus rendered from a pair that together see all of it
+/// (say one on each side) when the nearest two would leave a band outside both, and where
+/// both see it all the pair is the nearest two; pi weighs a pair that sees none of the view as
+/// one reference turned to look the other way. The others follow by [`score`]. Ties go to the
+/// lower indices.
 pub fn select(
     references: &[&ReferenceView],
     view: &Camera,
+    size: (u32, u32),
     focus: Option<f64>,
     count: usize,
     out: &mut Vec<usize>,
@@ -176,6 +222,29 @@ pub fn select(
         .map(|r| score(&r.camera, view, focus))
         .collect();
     out.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]).then(a.cmp(&b)));
+    if count >= 2 {
+        let seen: Vec<[u64; 4]> = references
+            .iter()
+            .map(|r| coverage(r, view, size, focus))
+            .collect();
+        let rays = (COVERAGE_SAMPLES * COVERAGE_SAMPLES) as f64;
+        let mut best: Option<(f64, usize, usize)> = None;
+        for a in 0..references.len() {
+            for b in a + 1..references.len() {
+                let both: u32 = (0..4).map(|k| (seen[a][k] | seen[b][k]).count_ones()).sum();
+                let unseen = 1.0 - both as f64 / rays;
+                let cost = scores[a] + scores[b] + std::f64::consts::PI * unseen;
+                if best.is_none_or(|(c, _, _)| cost < c) {
+                    best = Some((cost, a, b));
+                }
+            }
+        }
+        if let Some((_, a, b)) = best {
+            // The pair first, the others after it in the order of their scores.
+            out.retain(|&i| i != a && i != b);
+            out.splice(0..0, [a, b]);
+        }
+    }
     out.truncate(count);
     out.sort_unstable();
 }
@@ -281,7 +350,7 @@ mod tests {
     fn picked(refs: &[ReferenceView], view: &Camera, count: usize) -> Vec<usize> {
         let r: Vec<&ReferenceView> = refs.iter().collect();
         let mut out = vec![];
-        select(&r, view, focus_depth(&r, view), count, &mut out);
+        select(&r, view, (64, 48), focus_depth(&r, view), count, &mut out);
         out
     }
 
@@ -356,6 +425,33 @@ mod tests {
         assert_eq!(picked(&refs, &turned, 2), vec![3, 4]);
         // With no more references than the count, all of them in order.
         assert_eq!(picked(&refs[..2], &at(7.0), 2), vec![0, 1]);
+    }
+
+    #[test]
+    fn a_pair_that_sees_the_whole_view_beats_the_nearest_two_that_leave_a_band() {
+        // Looking down +Z at a wall 10 units away, 64 pixels at focal 100: a camera at x sees
+        // the wall over x +- 3.2. The view at 0; references at -0.4 and -0.8 (the nearest two,
+        // both to the left: the wall beyond 2.8 is outside both) and at +1.0.
+        let at = |x: f64| Camera::new(k(), Pose::from_center(DMat3::IDENTITY, DVec3::X * x));
+        let refs: Vec<ReferenceView> = [-0.4, -0.8, 1.0]
+            .iter()
+            .map(|&x| reference(at(x), 10.0))
+            .collect();
+        let view = at(0.0);
+        assert_eq!(picked(&refs, &view, 2), vec![0, 2]);
+        assert_eq!(picked(&refs, &view, 1), vec![0]);
+        // With the right one far off, the band costs less than the angle: the nearest two.
+        let far: Vec<ReferenceView> = [-0.4, -0.8, 6.0]
+            .iter()
+            .map(|&x| reference(at(x), 10.0))
+            .collect();
+        assert_eq!(picked(&far, &view, 2), vec![0, 1]);
+        // Where the nearest two see all of the view, they are the pair.
+        let both: Vec<ReferenceView> = [-0.4, 0.5, 1.0]
+            .iter()
+            .map(|&x| reference(at(x), 10.0))
+            .collect();
+        assert_eq!(picked(&both, &view, 2), vec![0, 1]);
     }
 
     #[test]
