@@ -12,7 +12,8 @@
 //!
 //! The numerical core ([`camera`], [`geometry`], [`layer`], [`transfer`], [`holes`], [`fill`], [`composite`], [`references`], [`view`]) knows nothing of Bevy's
 //! ECS and can be used on its own; [`vision`] glob-imports it. A Bevy app imports [`prelude`]
-//! beside Bevy's own.
+//! beside Bevy's own. The `plugin` feature (on by default) is the Bevy plugin and the prelude;
+//! without it the crate is the core alone, on Bevy's task pools (`bevy_tasks`) only.
 //!
 //! ```
 //! use bevy_layered_ibr::vision::*;
@@ -57,6 +58,7 @@ pub mod limits;
 pub mod metrics;
 pub mod parallel;
 pub mod placement;
+#[cfg(feature = "plugin")]
 pub mod plugin;
 pub mod raster;
 pub mod references;
@@ -87,6 +89,7 @@ pub mod view;
 /// // The core's are one path away.
 /// let _: bevy_layered_ibr::error::Result<()> = Err(IbrError::SecondBackground);
 /// ```
+#[cfg(feature = "plugin")]
 pub mod prelude {
     pub use crate::camera::{Intrinsics, Pose};
     pub use crate::composite::LayerSource;

@@ -13,7 +13,7 @@
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use bevy::tasks::{ComputeTaskPool, TaskPool, TaskPoolBuilder};
+use bevy_tasks::{ComputeTaskPool, TaskPool, TaskPoolBuilder};
 
 static SERIAL: AtomicBool = AtomicBool::new(false);
 static SERIAL_POOL: OnceLock<TaskPool> = OnceLock::new();

@@ -65,7 +65,7 @@
 //! assert_eq!(frame.depth[frame.index(32, 32)], 4.0);
 //! ```
 
-use bevy::tasks::TaskPool;
+use bevy_tasks::TaskPool;
 use glam::{Vec2, Vec3, Vec4};
 
 use crate::camera::Intrinsics;
