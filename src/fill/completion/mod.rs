@@ -48,9 +48,8 @@
 //! The holes are shared out among the tasks of [`crate::parallel::task_pool`]; a hole of more
 //! pixels than a task's share has its pyramid built level by level with each level's cells cut
 //! into bands on the pool, the same values as on one thread. The list's filtering (in
-//! pieces), the sweeps up and down (one task each) and the write of the values (colours,
-//! depths and layers, one task each) run on the pool too; the runs' union-find and the
-//! numbering of the holes stay serial, a few operations a run. No per-frame clearing of a
+//! pieces) and the sweeps up and down (one task each) run on the pool too; the runs'
+//! union-find, the numbering of the holes and the write of the values stay serial. No per-frame clearing of a
 //! frame-sized buffer: the per-pixel candidate arrays are written before they are read, at
 //! empty pixels only.
 //! [`complete_reference`] is the plain version (flood fill, walks along the four directions,
@@ -294,45 +293,25 @@ impl CompletionFill {
         self.join_runs();
         self.cut_holes(frame, tolerance);
         self.fill_holes(frame, tolerance);
-        // Written after every hole is done: no hole reads another's completion. Colours,
-        // depths and layers are three arrays, written by three tasks at once (each pixel once),
-        // the list of completed pixels by a fourth.
-        let tasks = &self.tasks[..];
-        let (runs, holes, parent, todo) = (&self.runs, &self.holes, &self.parent, &self.todo);
-        let completed = &mut self.completed;
-        let Frame {
-            color,
-            depth,
-            layer,
-            ..
-        } = frame;
-        let found = move || tasks.iter().flat_map(|t| t.found.iter());
-        task_pool().scope(|scope| {
-            scope.spawn(async move {
-                for &(i, s) in found() {
-                    color[i as usize] = s.color;
-                }
-            });
-            scope.spawn(async move {
-                for &(i, s) in found() {
-                    depth[i as usize] = s.depth;
-                }
-            });
-            scope.spawn(async move {
-                for &(i, s) in found() {
-                    layer[i as usize] = s.layer;
-                }
-            });
-            // Row-major: the runs in order, those of the holes that had a sample to fill from.
-            scope.spawn(async move {
-                for (r, run) in runs.iter().enumerate() {
-                    if holes[parent[r] as usize].filled {
-                        let k = run.first as usize;
-                        completed.extend_from_slice(&todo[k..k + run.len as usize]);
-                    }
-                }
-            });
-        });
+        // Written after every hole is done: no hole reads another's completion. One pass on
+        // the calling thread: split into a task per array, each task reads every value, which
+        // costs more than it saves on a loaded machine (perf_alternate at load 10-12).
+        for t in &self.tasks {
+            for &(i, s) in &t.found {
+                let i = i as usize;
+                frame.color[i] = s.color;
+                frame.depth[i] = s.depth;
+                frame.layer[i] = s.layer;
+            }
+        }
+        // Row-major: the runs in order, those of the holes that had a sample to fill from.
+        for (r, run) in self.runs.iter().enumerate() {
+            if self.holes[self.parent[r] as usize].filled {
+                let k = run.first as usize;
+                self.completed
+                    .extend_from_slice(&self.todo[k..k + run.len as usize]);
+            }
+        }
         self.completed.len()
     }
 
