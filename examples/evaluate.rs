@@ -49,7 +49,7 @@ use std::process::ExitCode;
 
 use bevy_layered_ibr::camera::{Camera, Intrinsics, Pose};
 use bevy_layered_ibr::composite::{Environment, LayerSource};
-use bevy_layered_ibr::exact::{Card, ExactScene, PixelClasses, Plane, Texture, oracle};
+use bevy_layered_ibr::exact::{self, Card, ExactScene, PixelClasses, Plane, Texture, oracle};
 use bevy_layered_ibr::frame::{Frame, ReferenceView};
 use bevy_layered_ibr::io::{MapEncoding, load_color, load_pfm_map, write_png_rgba};
 use bevy_layered_ibr::layer::depth::DepthLayer;
@@ -589,7 +589,7 @@ fn motorcycle(root: &Path) -> Result<Scored, Box<dyn std::error::Error>> {
             let px = DVec2::new((i % w as usize) as f64 + 0.5, (i / w as usize) as f64 + 0.5);
             let p = cam2.back_project(px, reached.frame.depth[i] as f64);
             match layer.camera.project(p) {
-                Some(q) => bilinear_color(&left, q),
+                Some(q) => exact::bilinear_rgba(&left.pixels, left.width, left.height, q),
                 None => [0, 0, 0, 255],
             }
         })
@@ -668,24 +668,6 @@ fn side_view(root: &Path) -> Result<(usize, usize, usize), Box<dyn std::error::E
     let mut r = EnvironmentRenderer::new();
     let view = r.render(env, &camera, w, h, &scene.output_settings().view_settings())?;
     Ok((view.stats.completed, view.stats.empty, (w * h) as usize))
-}
-
-fn bilinear_color(img: &bevy_layered_ibr::io::ColorImage, q: DVec2) -> [u8; 4] {
-    let (w, h) = (img.width as f64, img.height as f64);
-    let x = (q.x - 0.5).clamp(0.0, w - 1.0);
-    let y = (q.y - 0.5).clamp(0.0, h - 1.0);
-    let (x0, y0) = (x.floor(), y.floor());
-    let (x1, y1) = ((x0 + 1.0).min(w - 1.0), (y0 + 1.0).min(h - 1.0));
-    let (tx, ty) = (x - x0, y - y0);
-    let at = |x: f64, y: f64| img.pixels[y as usize * img.width as usize + x as usize];
-    let (a, b, c, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
-    let mut out = [0u8, 0, 0, 255];
-    for k in 0..3 {
-        let top = a[k] as f64 * (1.0 - tx) + b[k] as f64 * tx;
-        let bottom = c[k] as f64 * (1.0 - tx) + d[k] as f64 * tx;
-        out[k] = (top * (1.0 - ty) + bottom * ty).round() as u8;
-    }
-    out
 }
 
 /// Images of one size side by side.
