@@ -765,6 +765,23 @@ fn a_gltf_image_without_a_source_is_a_bad_file() {
     );
 }
 
+#[test]
+fn a_glb_whose_length_is_under_its_header_is_a_bad_file() {
+    // The libFuzzer finding kept in tests/fuzz_regressions/gltf (gltf 1.4 subtracted the header
+    // from that length unchecked).
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz_regressions/gltf");
+    let bytes = std::fs::read(root.join("glb-length-under-its-header.glb")).unwrap();
+    let path = Path::new("x.glb");
+    let e = Model::from_slice(&bytes, Path::new(""), path).unwrap_err();
+    assert_eq!(
+        bad_file(&e),
+        (
+            path,
+            "GLB header length 0 is shorter than the 12-byte header"
+        )
+    );
+}
+
 #[path = "../../fuzz/src/targets.rs"]
 mod fuzz_targets;
 

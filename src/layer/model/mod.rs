@@ -167,6 +167,17 @@ impl Model {
         let invalid = |e: ::gltf::Error| {
             IbrError::bad_file(source, format!("not a valid glTF 2.0 file: {e}"))
         };
+        // gltf 1.4's GLB reader takes the 12-byte header off the header's total length
+        // unchecked (an overflow panic under overflow checks, found by cargo-fuzz).
+        if let Some(length) = bytes.strip_prefix(b"glTF").and_then(|r| r.get(4..8)) {
+            let total = u32::from_le_bytes([length[0], length[1], length[2], length[3]]);
+            if total < 12 {
+                return Err(IbrError::bad_file(
+                    source,
+                    format!("GLB header length {total} is shorter than the 12-byte header"),
+                ));
+            }
+        }
         let ::gltf::Gltf { document, blob } =
             ::gltf::Gltf::from_slice_without_validation(bytes).map_err(invalid)?;
         let json = document.into_json();
