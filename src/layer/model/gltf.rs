@@ -6,11 +6,13 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use glam::{DMat4, DVec3, Vec2, Vec3, Vec4};
+use glam::{DMat4, DVec3, Vec2, Vec4};
 
 use crate::io::{decode_color_with, probe_image};
 use crate::limits::{FileScope, Limits};
 
+use super::mesh::{flatten, repair_normals, triangles};
+use super::uri::{decode_base64, percent_decode};
 use super::*;
 /// Reads one glTF document into a [`Model`].
 pub(super) struct Loader<'a> {
@@ -734,179 +736,5 @@ fn component_value(ty: ::gltf::accessor::DataType, c: &[u8]) -> f32 {
         (DataType::U16, [a, b]) => u16::from_le_bytes([*a, *b]) as f32 / 65535.0,
         (DataType::I16, [a, b]) => (i16::from_le_bytes([*a, *b]) as f32 / 32767.0).max(-1.0),
         _ => 0.0,
-    }
-}
-
-/// Triangle list from a triangle list, strip or fan's vertex order.
-fn triangles(mode: ::gltf::mesh::Mode, order: &[u32]) -> std::result::Result<Vec<u32>, String> {
-    use ::gltf::mesh::Mode;
-    let n = order.len();
-    let mut out = Vec::new();
-    match mode {
-        Mode::Triangles => {
-            if !n.is_multiple_of(3) {
-                return Err(format!("{n} vertices is not a whole number of triangles"));
-            }
-            out.extend_from_slice(order);
-        }
-        Mode::TriangleStrip => {
-            for i in 0..n.saturating_sub(2) {
-                // Every other triangle of a strip is reversed to keep one winding.
-                if i.is_multiple_of(2) {
-                    out.extend_from_slice(&[order[i], order[i + 1], order[i + 2]]);
-                } else {
-                    out.extend_from_slice(&[order[i + 1], order[i], order[i + 2]]);
-                }
-            }
-        }
-        Mode::TriangleFan => {
-            for i in 1..n.saturating_sub(1) {
-                out.extend_from_slice(&[order[0], order[i], order[i + 1]]);
-            }
-        }
-        other => return Err(format!("{other:?} is not a triangle mode")),
-    }
-    Ok(out)
-}
-
-/// Replaces zero normals by the area-weighted normal of the faces around the vertex.
-fn repair_normals(p: &mut Primitive) {
-    if p.normals.iter().all(|n| *n != Vec3::ZERO) {
-        return;
-    }
-    let mut acc = vec![Vec3::ZERO; p.positions.len()];
-    for t in p.indices.chunks_exact(3) {
-        let [a, b, c] = [t[0] as usize, t[1] as usize, t[2] as usize];
-        let (Some(pa), Some(pb), Some(pc)) =
-            (p.positions.get(a), p.positions.get(b), p.positions.get(c))
-        else {
-            continue;
-        };
-        let n = (*pb - *pa).cross(*pc - *pa);
-        for v in [a, b, c] {
-            if let Some(x) = acc.get_mut(v) {
-                *x += n;
-            }
-        }
-    }
-    for (n, a) in p.normals.iter_mut().zip(acc) {
-        if *n == Vec3::ZERO {
-            *n = a.normalize_or_zero();
-        }
-    }
-}
-
-/// Gives every triangle its own three vertices with the face normal (glTF: a primitive without
-/// normals is flat shaded).
-fn flatten(p: &mut Primitive) {
-    let mut positions = Vec::with_capacity(p.indices.len());
-    let mut normals = Vec::with_capacity(p.indices.len());
-    let mut uvs = Vec::new();
-    let mut colors = Vec::new();
-    for t in p.indices.chunks_exact(3) {
-        let v: Vec<usize> = t.iter().map(|&i| i as usize).collect();
-        let pos: Vec<Vec3> = v
-            .iter()
-            .map(|&i| p.positions.get(i).copied().unwrap_or_default())
-            .collect();
-        let n = (pos[1] - pos[0]).cross(pos[2] - pos[0]).normalize_or_zero();
-        for (k, &i) in v.iter().enumerate() {
-            positions.push(pos[k]);
-            normals.push(n);
-            if !p.uvs.is_empty() {
-                uvs.push(p.uvs.get(i).copied().unwrap_or_default());
-            }
-            if !p.colors.is_empty() {
-                colors.push(p.colors.get(i).copied().unwrap_or(Vec4::ONE));
-            }
-        }
-    }
-    p.indices = (0..positions.len() as u32).collect();
-    p.positions = positions;
-    p.normals = normals;
-    p.uvs = uvs;
-    p.colors = colors;
-}
-
-/// Standard base64 (RFC 4648, `+` and `/`), padding optional, whitespace ignored.
-fn decode_base64(s: &str) -> std::result::Result<Vec<u8>, String> {
-    let mut out = Vec::with_capacity(s.len() / 4 * 3);
-    let mut acc = 0u32;
-    let mut bits = 0;
-    for (i, ch) in s.bytes().enumerate() {
-        let v = match ch {
-            b'A'..=b'Z' => ch - b'A',
-            b'a'..=b'z' => ch - b'a' + 26,
-            b'0'..=b'9' => ch - b'0' + 52,
-            b'+' | b'-' => 62,
-            b'/' | b'_' => 63,
-            b'=' => break,
-            b' ' | b'\n' | b'\r' | b'\t' => continue,
-            _ => return Err(format!("character {:?} at {i}", ch as char)),
-        };
-        acc = (acc << 6) | v as u32;
-        bits += 6;
-        if bits >= 8 {
-            bits -= 8;
-            out.push((acc >> bits) as u8);
-            acc &= (1 << bits) - 1;
-        }
-    }
-    Ok(out)
-}
-
-/// Decodes `%XX` escapes.
-fn percent_decode(s: &str) -> std::result::Result<Vec<u8>, String> {
-    let b = s.as_bytes();
-    let mut out = Vec::with_capacity(b.len());
-    let mut i = 0;
-    while i < b.len() {
-        if b[i] == b'%' {
-            let hex = b
-                .get(i + 1..i + 3)
-                .and_then(|h| std::str::from_utf8(h).ok())
-                .and_then(|h| u8::from_str_radix(h, 16).ok())
-                .ok_or_else(|| format!("bad percent escape at {i} in {s:?}"))?;
-            out.push(hex);
-            i += 3;
-        } else {
-            out.push(b[i]);
-            i += 1;
-        }
-    }
-    Ok(out)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn base64_decodes_known_strings() {
-        assert_eq!(decode_base64("aGVsbG8=").unwrap(), b"hello");
-        assert_eq!(decode_base64("aGVsbG8").unwrap(), b"hello");
-        assert_eq!(decode_base64("AAECAw==").unwrap(), vec![0, 1, 2, 3]);
-        assert!(decode_base64("a*b").is_err());
-    }
-
-    #[test]
-    fn percent_escapes_decode_and_bad_ones_fail() {
-        assert_eq!(percent_decode("a%20b").unwrap(), b"a b");
-        assert!(percent_decode("a%2").is_err());
-        assert!(percent_decode("a%zz").is_err());
-    }
-
-    #[test]
-    fn strips_and_fans_become_lists_with_one_winding() {
-        use ::gltf::mesh::Mode;
-        assert_eq!(
-            triangles(Mode::TriangleStrip, &[0, 1, 2, 3]).unwrap(),
-            vec![0, 1, 2, 2, 1, 3]
-        );
-        assert_eq!(
-            triangles(Mode::TriangleFan, &[0, 1, 2, 3]).unwrap(),
-            vec![0, 1, 2, 0, 2, 3]
-        );
-        assert!(triangles(Mode::Triangles, &[0, 1]).is_err());
     }
 }

@@ -53,6 +53,8 @@ use crate::raster::{
 };
 
 mod gltf;
+mod mesh;
+mod uri;
 use self::gltf::Loader;
 
 /// Most vertices a model may have once every node's instance of its mesh is baked (about 1 GB
