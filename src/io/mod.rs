@@ -619,18 +619,8 @@ pub fn write_png_rgba(
             pixels.len()
         )));
     }
-    let raw: Vec<u8> = pixels.iter().flatten().copied().collect();
-    save_png(
-        path,
-        image::save_buffer_with_format(
-            path,
-            &raw,
-            width,
-            height,
-            image::ExtendedColorType::Rgba8,
-            ImageFormat::Png,
-        ),
-    )
+    // The same bytes, packed, without a copy.
+    write_png_rgba_bytes(path, width, height, pixels.as_flattened())
 }
 
 /// Writes packed RGBA8 bytes (`4 * width * height` of them) as a PNG.
